@@ -1,0 +1,76 @@
+"""Set-point equilibrium, linearisation and the LQR terminal weight.
+
+* ``theta_equilibrium``: theta_d with g(q_d) + psi(q_d - theta_d) = 0 (report eq. 41-42; the
+  report solves the cubic analytically, we solve per joint for any monotone law and fall back
+  to a damped Newton solve for coupled learned laws).
+* ``linearize``: A, B of a discrete step function at (x, u).
+* ``dlqr_terminal``: S from the discrete algebraic Riccati equation (report eq. 25).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+
+class EquilibriumError(RuntimeError):
+    pass
+
+
+def theta_equilibrium(robot, q_d, law) -> np.ndarray:
+    """theta_d (n,) [rad] holding the link at rest at q_d (n,) under ``law``."""
+    q_d = np.asarray(q_d, dtype=float).reshape(-1)
+    if q_d.size != robot.n:
+        raise ValueError(f"q_d must have {robot.n} entries, got {q_d.size}")
+    target = -robot.gravity(q_d)  # psi(z) must equal -g(q_d)
+    if hasattr(law, "invert"):
+        z = law.invert(target)
+    else:
+        z = _solve_psi(law, target, robot.n)
+    return q_d - z
+
+
+def _solve_psi(law, target: np.ndarray, n: int) -> np.ndarray:
+    """Solve psi(z) = target for z (n,) with a Jacobian-based root finder."""
+    zs = ca.SX.sym("z", n)
+    p = law.params()
+    expr = law.casadi(zs, ca.DM(p))
+    F = ca.Function("F", [zs], [expr - ca.DM(target), ca.jacobian(expr, zs)])
+
+    def fun(z):
+        r, J = F(z)
+        return np.asarray(r).reshape(-1), np.asarray(J)
+
+    # initial guess from the local stiffness at z = 0
+    _, J0 = fun(np.zeros(n))
+    try:
+        z0 = np.linalg.solve(J0, target)
+    except np.linalg.LinAlgError:
+        z0 = np.zeros(n)
+    sol = scipy.optimize.root(fun, z0, jac=True, method="hybr")
+    scale = max(1.0, float(np.abs(target).max()))
+    if not sol.success or np.abs(fun(sol.x)[0]).max() > 1e-8 * scale:
+        raise EquilibriumError(f"no deflection z found with psi(z) = {target} "
+                               f"(residual {np.abs(fun(sol.x)[0]).max():.2e})")
+    return sol.x
+
+
+def linearize(step: ca.Function, x: np.ndarray, u: np.ndarray, p=None):
+    """A = d step/dx, B = d step/du at (x, u) for a step Function (x, u, p) -> x+."""
+    xs = ca.SX.sym("x", step.size1_in(0))
+    us = ca.SX.sym("u", step.size1_in(1))
+    ps = ca.SX.sym("p", step.size1_in(2))
+    xn = step(xs, us, ps)
+    J = ca.Function("J", [xs, us, ps], [ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    A, B = J(x, u, np.zeros(step.size1_in(2)) if p is None else p)
+    return np.asarray(A), np.asarray(B)
+
+
+def dlqr_terminal(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray):
+    """S solving S = A'SA - A'SB (B'SB + R)^-1 B'SA + Q, and the gain K (u = -K dx)."""
+    S = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(B.T @ S @ B + R, B.T @ S @ A)
+    return S, K
