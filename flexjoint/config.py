@@ -328,7 +328,7 @@ def _parse_value(tp: Any, v: Any, md: dict, ctx: _Ctx, path: str) -> Any:
         if not isinstance(v, str):
             raise ctx.error(path, f"expected a string, got {_describe(v)}")
         return v
-    if tp is Vec or origin is tuple:
+    if tp is Vec or tp is tuple or origin is tuple:
         return _parse_array(v, md, ctx, path)
     raise TypeError(f"unsupported config type {tp!r} at {path}")  # programming error
 

@@ -1,0 +1,175 @@
+"""The flexjoint command line: thin wrappers around the library, no numerics here.
+
+Every user error (bad config, missing or foreign file) prints one line ``error: ...`` and exits
+with code 2, without a traceback and without writing anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Learning-based NMPC experiments for robots with nonlinear elastic "
+                       "joints.")
+
+EXIT_USER_ERROR = 2
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(EXIT_USER_ERROR)
+
+
+def _user_errors():
+    """Exception types that are the user's input, reported in one line."""
+    from .config import ConfigError
+    from .results import ResultFileError
+
+    errs = [ConfigError, ResultFileError]
+    try:
+        from .learning.errors import LearningFileError
+
+        errs.append(LearningFileError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+def _load(config: Path, overrides: list[str]):
+    from .config import load
+
+    return load(config, overrides or [])
+
+
+def _fmt(v, unit="", scale=1.0, digits=4) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "not settled" if unit == "s" else "n/a"
+    return f"{v * scale:.{digits}g} {unit}".strip()
+
+
+def print_summary(res, console=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    m = res.metrics
+    tab = Table(title=f"{res.name}  ({res.provenance.get('scenario')}, "
+                      f"{res.provenance.get('case')}, solver {res.provenance.get('solver')})",
+                show_header=False)
+    tab.add_column("metric")
+    tab.add_column("value", justify="right")
+    rows = [
+        ("final ||q - q_d||", _fmt(m["final_error"], "rad")),
+        (f"settling time ({m['settle_tol']:g} rad)", _fmt(m["settling_time"], "s")),
+        ("settling time (2 % band)", _fmt(m["settling_time_2pct"], "s")),
+        ("max |tau|", _fmt(m["max_abs_tau"], "Nm")),
+        ("max |tau_MPC|", _fmt(m["max_abs_tau_mpc"], "Nm")),
+        ("solve time p50 / p99", f"{m['solve_time_p50'] * 1e3:.3f} / "
+                                 f"{m['solve_time_p99'] * 1e3:.3f} ms"),
+        ("real-time factor", f"{m['real_time_factor']:.2f} x"),
+        ("solver failures / fallbacks", f"{m['n_solver_fail']} / {m['n_fallback']}"),
+    ]
+    if "psi_rmse" in m:
+        rows.append(("psi prediction RMSE", _fmt(m["psi_rmse"], "Nm")))
+    for r in rows:
+        tab.add_row(*r)
+    console.print(tab)
+
+
+def _check_overwrite(out: Path, digest: str, force: bool) -> None:
+    from .results import stored_digest
+
+    if out.exists() and not force:
+        d = stored_digest(out)
+        if d != digest:
+            _fail(f"{out}: exists and holds a run of a different config "
+                  f"(or is not a run file); use --force to overwrite")
+
+
+@app.command()
+def simulate(
+    config: Path = typer.Argument(..., help="experiment YAML"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="result file (default results/<name>.h5)"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    force: bool = typer.Option(False, "--force", help="overwrite a result of another config"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+):
+    """Run one closed-loop experiment and write one HDF5 result file."""
+    try:
+        cfg = _load(config, set_)
+        out = out or Path("results") / f"{cfg.name}.h5"
+        _check_overwrite(out, cfg.digest, force)
+        from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+
+        from .results import write_run
+        from .simulate import run
+
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} steps"), TimeElapsedColumn(),
+                      TimeRemainingColumn(), disable=quiet, transient=True) as prog:
+            task = prog.add_task(f"simulate {cfg.name}", total=1)
+
+            def cb(k, total):
+                prog.update(task, completed=k, total=total)
+
+            res = run(cfg, progress=cb)
+        write_run(out, res)
+    except _user_errors() as e:
+        _fail(str(e))
+    print_summary(res)
+    typer.echo(f"wrote {out}")
+
+
+@app.command("check-config")
+def check_config(
+    config: Path = typer.Argument(..., help="experiment YAML"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    show: bool = typer.Option(False, "--show", help="print the resolved config"),
+):
+    """Validate a config (and overrides) without running anything."""
+    try:
+        cfg = _load(config, set_)
+    except _user_errors() as e:
+        _fail(str(e))
+    if show:
+        typer.echo(cfg.text)
+    typer.echo(f"ok: {config} ({cfg.name}: {cfg.robot.n_links} links, scenario "
+               f"{cfg.scenario.name}, case {cfg.case.name}, solver {cfg.mpc.solver})")
+
+
+@app.command()
+def bench(
+    config: Path = typer.Argument(Path("configs/experiments/case1_nominal.yaml"),
+                                  help="experiment YAML (default: case 1 nominal)"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    duration: Optional[float] = typer.Option(None, help="simulated time [s] (default config)"),
+):
+    """Fast solver vs converged reference on the same closed loop, in one process."""
+    try:
+        cfg = _load(config, set_)
+    except _user_errors() as e:
+        _fail(str(e))
+    from .bench import run_bench
+
+    summary = run_bench(cfg, duration=duration, echo=typer.echo)
+    typer.echo(json.dumps(summary))
+
+
+def main() -> None:  # console script entry point
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted: no result was written", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""The model HDF5 file: learned laws stored as data (never pickles).
+
+Layout: root attrs kind='model', schema_version=1, primary_structure; /models/<name> one group
+per law (attr model = 'gp' | 'nn'; GP: X, Y, alpha, lengthscales, signal_variance, noise,
+y_mean, y_std + kernel attrs; NN: net<i>/{x_mean, x_scale, W1, b1, W2, b2, y_mean, y_scale});
+/evaluation (optional): the learning-curve table and per-sample test errors; /provenance attrs.
+
+Names used by ``train``: ``gp_full``, ``nn_full``, ``gp_per_joint``, ``nn_per_joint``;
+:func:`load_law` resolves the short names ``gp`` / ``nn`` to the primary structure.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .gp import GPLaw, gp_from_h5, gp_to_h5
+from .h5io import FileFormatError, atomic_h5, open_checked, read_dict_attrs, write_dict_attrs
+from .nn import NNLaw, nn_from_h5, nn_to_h5
+
+KIND = "model"
+
+
+def write_model(path: str | Path, models: dict[str, Any], provenance: dict[str, Any] | None = None,
+                evaluation: dict[str, np.ndarray] | None = None,
+                primary_structure: str = "full") -> None:
+    """Write laws (name -> GPLaw | NNLaw) atomically. ``evaluation``: name -> array (or str)
+    stored under /evaluation."""
+    with atomic_h5(path, KIND) as f:
+        f.attrs["primary_structure"] = primary_structure
+        g = f.create_group("models")
+        for name, law in models.items():
+            h = g.create_group(name)
+            if isinstance(law, GPLaw):
+                gp_to_h5(h, law)
+            elif isinstance(law, NNLaw):
+                nn_to_h5(h, law)
+            else:
+                raise TypeError(f"model {name}: cannot store a {type(law).__name__}")
+        if evaluation:
+            e = f.create_group("evaluation")
+            for k, v in evaluation.items():
+                if isinstance(v, str):
+                    e.attrs[k] = v
+                else:
+                    e.create_dataset(k, data=np.asarray(v))
+        write_dict_attrs(f.create_group("provenance"), provenance or {})
+
+
+def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """-> (name -> law, info) with info keys primary_structure, provenance, evaluation.
+    Raises FileFormatError (one line) for missing / corrupt / other-kind / other-version
+    files."""
+    with open_checked(path, KIND) as f:
+        models: dict[str, Any] = {}
+        for name in f["models"].keys():
+            h = f["models"][name]
+            kind = h.attrs["model"]
+            kind = kind.decode() if isinstance(kind, bytes) else str(kind)
+            if kind == "gp":
+                models[name] = gp_from_h5(h)
+            elif kind == "nn":
+                models[name] = nn_from_h5(h)
+            else:
+                raise FileFormatError(path, f"model {name}: found model type {kind!r}, "
+                                            f"expected 'gp' or 'nn'")
+        ps = f.attrs.get("primary_structure", "full")
+        info: dict[str, Any] = {"primary_structure": ps.decode() if isinstance(ps, bytes)
+                                else str(ps),
+                                "provenance": read_dict_attrs(f["provenance"])
+                                if "provenance" in f else {}}
+        if "evaluation" in f:
+            e = f["evaluation"]
+            ev = {k: e[k][()] for k in e.keys()}
+            ev.update(read_dict_attrs(e))
+            info["evaluation"] = ev
+    return models, info
+
+
+def load_law(path: str | Path, name: str = "gp", n_points: int | None = None,
+             max_points: int | None = None):
+    """One law from a model file, ready for a predictor.
+
+    name: a stored name (``gp_full`` ...) or ``gp`` / ``nn`` for the primary structure;
+    n_points (GP only): keep the first n training points (fast refit, hyperparameters kept);
+    max_points (GP only): number of parameter slots (e.g. OnlineConfig.max_points)."""
+    models, info = read_model(path)
+    key = name if name in models else f"{name}_{info['primary_structure']}"
+    if key not in models:
+        raise FileFormatError(path, f"no model {name!r}; found {', '.join(sorted(models))}")
+    law = models[key]
+    if isinstance(law, GPLaw):
+        if n_points is not None:
+            if not 1 <= n_points <= law.n_points:
+                raise ValueError(f"{path}: n_points must be in 1..{law.n_points}, got "
+                                 f"{n_points}")
+            law = law.first(n_points)
+        if max_points is not None:
+            if max_points < law.n_points:
+                raise ValueError(f"{path}: max_points {max_points} is below the model's "
+                                 f"{law.n_points} training points")
+            law = law.resized(max_points)
+    elif n_points is not None or max_points is not None:
+        raise ValueError(f"{path}: n_points / max_points apply to GP models only")
+    return law
+
+
+__all__ = ["write_model", "read_model", "load_law", "FileFormatError"]

@@ -1,0 +1,59 @@
+"""Pure functions of a trajectory: errors, settling times, torque and solver statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float:
+    """First time after which err stays <= tol until the end [s]; NaN if it never settles.
+
+    t: (T,) [s], err: (T,) error norm [rad].
+    """
+    above = np.nonzero(err > tol)[0]
+    if above.size == 0:
+        return float(t[0])
+    last = above[-1]
+    if last == err.size - 1:
+        return float("nan")
+    return float(t[last + 1])
+
+
+def percentile(x: np.ndarray, p: float) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(np.percentile(x, p)) if x.size else float("nan")
+
+
+def run_metrics(t, q, q_d, q_start, tau, tau_mpc, solve_time, status, solver_ok, wall_time,
+                settle_tol: float, psi_pred=None, psi_true=None) -> dict[str, float]:
+    """Summary numbers of one closed-loop run (units in the key names' docs below).
+
+    final_error [rad], settling_time (tol settle_tol) and settling_time_2pct (2 % of the
+    initial error) [s], max_abs_tau / max_abs_tau_mpc [Nm], rms_error [rad], solve time
+    percentiles [s], real_time_factor (simulated / wall time), failure counts, psi_rmse [Nm]
+    (predictor vs true elastic torque along the run, when given).
+    """
+    err = np.linalg.norm(q - q_d, axis=1)
+    e0 = float(np.linalg.norm(np.asarray(q_start) - q_d))
+    duration = float(t[-1] - t[0])
+    m = {
+        "final_error": float(err[-1]),
+        "settling_time": settling_time(t, err, settle_tol),
+        "settle_tol": float(settle_tol),
+        "settling_time_2pct": settling_time(t, err, 0.02 * e0) if e0 > 0 else 0.0,
+        "max_error_last_10pct": float(err[int(0.9 * err.size):].max()),
+        "rms_error": float(np.sqrt(np.mean(err**2))),
+        "max_abs_tau": float(np.abs(tau).max()),
+        "max_abs_tau_mpc": float(np.abs(tau_mpc).max()),
+        "solve_time_p50": percentile(solve_time, 50),
+        "solve_time_p99": percentile(solve_time, 99),
+        "solve_time_max": float(np.max(solve_time)),
+        "real_time_factor": duration / wall_time if wall_time > 0 else float("inf"),
+        "wall_time": float(wall_time),
+        "n_fallback": int(np.count_nonzero(status != 0)),
+        "n_solver_fail": int(np.count_nonzero(~np.asarray(solver_ok, dtype=bool))),
+        "finite_torques": bool(np.all(np.isfinite(tau))),
+    }
+    if psi_pred is not None and psi_true is not None:
+        m["psi_rmse"] = float(np.sqrt(np.mean((psi_pred - psi_true) ** 2)))
+    return m

@@ -1,0 +1,141 @@
+"""Closed loop: the true plant driven by the NMPC (optionally with an online learner).
+
+``run(cfg)`` builds everything from a validated :class:`flexjoint.config.Config` and returns a
+:class:`flexjoint.results.RunResult`; it writes nothing. The plant integrates the true model
+(``sim.plant_integrator`` with ``sim.plant_substeps`` per control period) and the controller sees
+the exact state (no measurement noise in closed loop).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .config import Config
+from .elastic import CubicLaw
+from .results import RunResult, SolverLog, Trajectory, provenance
+
+
+class SimulationError(RuntimeError):
+    pass
+
+
+def predictor_law(cfg: Config, robot):
+    """The elastic law the NMPC's prediction model uses (scenario.predictor)."""
+    pred = cfg.scenario.predictor
+    if pred is None:
+        return robot.law
+    if pred.law == "cubic":
+        return CubicLaw(tuple(pred.k1), tuple(pred.k2))
+    from .learning.loading import load_law  # learned laws live with the learning code
+
+    return load_law(cfg.resolve_path(pred.model), pred.law, n_points=pred.n_points,
+                    max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled
+                    else None)
+
+
+def plant_step(robot, cfg: Config):
+    """Step function of the true plant over one control period, as a fast callable."""
+    from .integrators import discretize
+    from .mpc import _Buffered
+
+    F = discretize(robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator,
+                   cfg.sim.plant_substeps, name="plant")
+    buf = _Buffered(F)
+
+    def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return buf(x, u).__getitem__(0).copy()
+
+    return step
+
+
+def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
+        law=None, learner=None) -> RunResult:
+    """Simulate the closed loop described by cfg.
+
+    progress(k, total) is called every few steps. ``law`` overrides the predictor law (tests,
+    fault injection); ``learner`` is an online learner with ``observe`` / ``maybe_retrain``.
+    """
+    from .model import build_robot
+    from .mpc import build_controller
+
+    robot = build_robot(cfg.robot)
+    n = robot.n
+    law = predictor_law(cfg, robot) if law is None else law
+    q_d = np.asarray(cfg.case.q_goal, dtype=float)
+    q_s = np.asarray(cfg.case.q_start, dtype=float)
+    ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+    if learner is None and cfg.scenario.online.enabled:
+        from .learning.loading import make_online_learner
+
+        learner = make_online_learner(cfg, robot, law)
+    step = plant_step(robot, cfg)
+    dt = cfg.sim.dt
+    steps = int(round(cfg.sim.duration / dt))
+    x = robot.rest_state(q_s)
+    X = np.empty((steps + 1, 4 * n))
+    TAU = np.empty((steps, n))
+    TAU_MPC = np.empty((steps, n))
+    st = np.empty(steps)
+    status = np.empty(steps, dtype=np.int8)
+    ok = np.empty(steps, dtype=bool)
+    iters = np.empty(steps, dtype=np.int32)
+    cost = np.empty(steps)
+    X[0] = x
+    ctrl.reset(x)
+    every = max(1, steps // 100)
+    t_wall = time.perf_counter()
+    for k in range(steps):
+        info = ctrl.step(x)
+        tau = info.tau
+        if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
+            raise SimulationError(f"non-finite torque at step {k}")
+        x_next = step(x, tau)
+        if not np.all(np.isfinite(x_next)):
+            raise SimulationError(f"plant state became non-finite at t = {(k + 1) * dt:.3f} s")
+        if learner is not None:
+            learner.observe(x, tau, x_next)
+            p = learner.maybe_retrain((k + 1) * dt)
+            if p is not None:
+                ctrl.set_params(p)
+        X[k + 1] = x_next
+        TAU[k], TAU_MPC[k] = tau, info.u_mpc
+        st[k], status[k], ok[k], iters[k], cost[k] = (info.solve_time, info.status,
+                                                      info.solver_ok, info.iterations,
+                                                      info.cost)
+        x = x_next
+        if progress is not None and (k % every == 0 or k == steps - 1):
+            progress(k + 1, steps)
+    wall = time.perf_counter() - t_wall
+    t = np.arange(steps + 1) * dt
+    traj = Trajectory(t=t, q=X[:, :n], theta=X[:, n:2 * n], qdot=X[:, 2 * n:3 * n],
+                      thetadot=X[:, 3 * n:], tau=TAU, tau_mpc=TAU_MPC, q_d=q_d,
+                      theta_d=robot.theta_d(q_d))
+    from .metrics import run_metrics
+
+    z = traj.q - traj.theta
+    psi_pred = _law_numpy(law, z, ctrl.prob.p)
+    metrics = run_metrics(t, traj.q, q_d, q_s, TAU, TAU_MPC, st, status, ok, wall,
+                          cfg.sim.settle_tol, psi_pred=psi_pred, psi_true=robot.law.numpy(z))
+    metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
+    prov = provenance(cfg.text, seed=cfg.sim.seed, scenario=cfg.scenario.name,
+                      case=cfg.case.name, solver=cfg.mpc.solver, source=cfg.source)
+    learning = learner.log() if learner is not None else {}
+    extra = {"controller": {"theta_d_predictor": ctrl.prob.theta_d, "tau_g": ctrl.prob.tau_g,
+                            "S": ctrl.prob.S, "K_lqr": ctrl.prob.K_lqr}}
+    return RunResult(name=cfg.name, trajectory=traj,
+                     solver=SolverLog(solve_time=st, status=status, solver_ok=ok,
+                                      iterations=iters, cost=cost),
+                     metrics=metrics, provenance=prov, learning=learning, extra=extra)
+
+
+def _law_numpy(law, z: np.ndarray, p) -> np.ndarray:
+    """psi of the predictor along the run (with its final parameters)."""
+    try:
+        if hasattr(law, "numpy_with"):
+            return law.numpy_with(z, p)
+        return law.numpy(z)
+    except Exception:  # a broken learned model must not lose the run's data
+        return np.full_like(z, np.nan)
