@@ -93,6 +93,8 @@ class WeightsConfig:
     smooth: float = spec(1.0e-3, ge=0, doc="alpha3, input change |u_i - u_{i-1}|^2")
     link: float = spec(0.0, ge=0, doc="link error |q - q_d|^2 (not in the report)")
     linkdot: float = spec(0.0, ge=0, doc="link velocity |qdot|^2 (not in the report)")
+    lqr_stage: bool = spec(False, doc="add the LQR stage cost dx' Q dx + u' R u (then the "
+                                      "NMPC near the set point is the LQR)")
 
 
 @dataclass(frozen=True)

@@ -81,7 +81,7 @@ class Problem:
     S: np.ndarray
     K_lqr: np.ndarray
     a_smooth: float
-    a_u: float                      # extra input weight (LQR stage form), usually 0
+    R_stage: np.ndarray             # (n, n) input weight u' R u in the stage cost, usually 0
     box_steps: int
     box_eps: float
     box_hard: bool
@@ -116,9 +116,10 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
             rows.append(np.sqrt(a) * eye[sl])
     Q = weight_matrix(cfg.lqr.Q, 4 * n)
     R = weight_matrix(cfg.lqr.R, n)
-    a_u = 0.0
-    if getattr(w, "lqr_stage", False):
+    R_stage = np.zeros((n, n))
+    if w.lqr_stage:
         rows.append(_psd_sqrt(Q))
+        R_stage = R
     C_stage = np.vstack(rows) if rows else np.zeros((0, 4 * n))
     A, B = linearize(F, x_d, tau_g, p)
     if cfg.lqr.enabled:
@@ -129,7 +130,7 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     tb = cfg.terminal_box
     return Problem(n=n, N=cfg.horizon, dt_pred=dt_pred, dt=dt, F=F, p=p, x_d=x_d, q_d=q_d,
                    theta_d=theta_d, tau_g=tau_g, u_lb=u_lb, u_ub=u_ub, C_stage=C_stage,
-                   L_term=_psd_sqrt(S), S=S, K_lqr=K, a_smooth=w.smooth, a_u=a_u,
+                   L_term=_psd_sqrt(S), S=S, K_lqr=K, a_smooth=w.smooth, R_stage=R_stage,
                    box_steps=tb.steps, box_eps=tb.eps, box_hard=(tb.mode == "hard"),
                    rho1=tb.penalty_l1, rho2=tb.penalty_l2)
 
@@ -276,6 +277,7 @@ class RTIController(Controller):
                                               [ca.densify(X), ca.densify(A), ca.densify(B)]))
         self._D, self._E = _smooth_matrices(n, N)
         self._Hs = 2.0 * prob.a_smooth * (self._D.T @ self._D)
+        self._Ru = np.kron(np.eye(N), prob.R_stage) if np.any(prob.R_stage) else None
         K = prob.box_steps if prob.box_eps > 0 else 0
         self._K = K
         self._nslack = 0 if (prob.box_hard or K == 0) else n * K
@@ -354,10 +356,11 @@ class RTIController(Controller):
         srow = self._D @ u_flat - self._E @ self.u_prev
         g[:nU] = 2.0 * (Y.T @ r) + 2.0 * pr.a_smooth * (self._D.T @ srow)
         cost0 = float(r @ r + pr.a_smooth * srow @ srow)
-        if pr.a_u:
-            H[:nU, :nU] += 2.0 * pr.a_u * np.eye(nU)
-            g[:nU] += 2.0 * pr.a_u * u_flat
-            cost0 += pr.a_u * float(u_flat @ u_flat)
+        if self._Ru is not None:
+            H[:nU, :nU] += 2.0 * self._Ru
+            Ru = self._Ru @ u_flat
+            g[:nU] += 2.0 * Ru
+            cost0 += float(u_flat @ Ru)
         H[np.diag_indices(nU)] += 1e-9
         self._lbx[:nU] = np.tile(pr.u_lb, N) - u_flat
         self._ubx[:nU] = np.tile(pr.u_ub, N) - u_flat
@@ -477,7 +480,7 @@ class IpoptController(Controller):
                 r = Cs @ (X[:, k] - xd)
                 J += ca.dot(r, r)
             du = U[:, k] - (up if k == 0 else U[:, k - 1])
-            J += prob.a_smooth * ca.dot(du, du) + prob.a_u * ca.dot(U[:, k], U[:, k])
+            J += prob.a_smooth * ca.dot(du, du) + ca.bilin(ca.DM(prob.R_stage), U[:, k], U[:, k])
             g.append(prob.F(X[:, k], U[:, k] + ca.DM(prob.tau_g), pp) - X[:, k + 1])
             lbg.append(np.zeros(nx))
             ubg.append(np.zeros(nx))

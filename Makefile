@@ -1,0 +1,29 @@
+# flexjoint: set-up, tests, benchmarks and the whole study.
+# `make reproduce-all` and `make test` each work from a fresh clone with nothing installed.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
+
+.PHONY: install test bench reproduce-all clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@touch $(STAMP)
+
+test: install
+	$(BIN)/python -m pytest -q
+
+bench: install
+	$(BIN)/flexjoint bench configs/experiments/case1_nominal.yaml
+
+reproduce-all: install
+	$(BIN)/flexjoint reproduce configs/study.yaml --jobs $(JOBS)
+
+clean:
+	rm -rf results/*.h5 results/data results/models results/report

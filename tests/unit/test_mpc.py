@@ -1,0 +1,72 @@
+"""The NMPC: fast RTI vs converged reference, LQR consistency, bounds."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flexjoint.config import load
+from flexjoint.model import build_robot
+from flexjoint.mpc import OK, build_controller
+from flexjoint.simulate import run
+
+# RTI tracks the converged solution within a few 1e-6 rad on this problem (measured 2e-6 on
+# 100 steps of case 1); 1e-4 rad leaves margin for other BLAS / platforms.
+RTI_VS_IPOPT_TOL = 1e-4
+# first move vs -K dx for a 1e-5 rad perturbation: the difference is second order in dx
+LQR_REL_TOL = 1e-3
+
+
+def _cfg(configs_dir, *sets, exp="case1_nominal"):
+    return load(configs_dir / "experiments" / f"{exp}.yaml", list(sets))
+
+
+def test_rti_matches_ipopt_closed_loop(configs_dir):
+    cfg = _cfg(configs_dir, "sim.duration=0.1")
+    fast = run(cfg)
+    ref = run(dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="ipopt")))
+    assert fast.metrics["n_solver_fail"] == 0 and ref.metrics["n_solver_fail"] == 0
+    dq = np.abs(fast.trajectory.q - ref.trajectory.q).max()
+    assert dq < RTI_VS_IPOPT_TOL
+    dtau = np.abs(fast.trajectory.tau - ref.trajectory.tau).max()
+    assert dtau < 0.05  # Nm: same torques to a small fraction of the 100 Nm bound
+
+
+@pytest.mark.parametrize("solver", ["rti", "ipopt"])
+def test_first_move_matches_lqr_near_set_point(configs_dir, solver):
+    cfg = _cfg(configs_dir, f"mpc.solver={solver}", "mpc.weights.theta=0",
+               "mpc.weights.thetadot=0", "mpc.weights.smooth=0", "mpc.weights.lqr_stage=true",
+               "mpc.terminal_box.steps=0")
+    robot = build_robot(cfg.robot)
+    q_d = np.array(cfg.case.q_goal)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
+    dx = 1e-5 * np.array([1.0, -0.5, 0.8, -0.3, 2.0, 1.0, -1.0, 0.5])
+    x = ctrl.prob.x_d + dx
+    ctrl.reset(x)
+    info = ctrl.step(x)
+    u_lqr = -ctrl.prob.K_lqr @ dx
+    assert info.status == OK
+    np.testing.assert_allclose(info.u_mpc, u_lqr, rtol=LQR_REL_TOL,
+                               atol=LQR_REL_TOL * np.abs(u_lqr).max())
+
+
+@pytest.mark.parametrize("bound_on", ["mpc", "total"])
+def test_torque_bounds_respected(configs_dir, bound_on):
+    cfg = _cfg(configs_dir, "sim.duration=0.1", f"mpc.bound_on={bound_on}", "mpc.u_max=60",
+               exp="case2_nominal")
+    res = run(cfg)
+    tr = res.trajectory
+    if bound_on == "mpc":
+        assert np.abs(tr.tau_mpc).max() <= 60 + 1e-9
+        assert np.abs(tr.tau_mpc).max() > 59  # the bound is reached in this swing-up
+    else:
+        assert np.abs(tr.tau).max() <= 60 + 1e-9
+        assert np.abs(tr.tau).max() > 59
+
+
+def test_equilibrium_is_kept(configs_dir):
+    """Started at the set point, the NMPC applies g(q_d) and stays there."""
+    cfg = _cfg(configs_dir, "sim.duration=0.05", "case.q_start=[pi/4, pi/4]")
+    res = run(cfg)
+    assert res.metrics["final_error"] < 1e-9
+    np.testing.assert_allclose(res.trajectory.tau_mpc, 0.0, atol=1e-6)
