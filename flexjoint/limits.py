@@ -32,9 +32,9 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -440,11 +440,16 @@ def min_time(robot, q_start, q_goal, u_max=100.0, bound_on: str = "mpc",
             U_cur = _zoh_rows(s_old, U_cur, 0.5 * (s_new[1:] + s_new[:-1]))
             X_cur = _interp_rows(s_old, X_cur, s_new)
         regs = [reg, 0.0] if reg > 0 else [0.0]
-        T_cur, X_cur, U_cur, st = _solve_min_time(robot, x0, xg, offset, lo, hi, Ns, m,
+        T_new, X_new, U_new, st = _solve_min_time(robot, x0, xg, offset, lo, hi, Ns, m,
                                                   T_cur, X_cur, U_cur, regs, tol, max_iter,
                                                   verbose, T_bounds)
+        if st.get("success") or Ns == stages[-1]:
+            T_cur, X_cur, U_cur = T_new, X_new, U_new
+        # else: a failed coarse stage is discarded; the next starts from the previous guess
     solve_time = time.perf_counter() - t_start
-
+    # IPOPT may relax bounds by ~1e-8 relative; clip so the reported plan obeys them exactly
+    # (the verification below simulates the clipped input)
+    U_cur = np.clip(U_cur, lo[None, :], hi[None, :])
     tau = U_cur + offset[None, :]
     res = MinTimeResult(
         T=T_cur, t=np.linspace(0, T_cur, N + 1), x=X_cur, u=U_cur, tau=tau,
@@ -584,6 +589,7 @@ def min_settling(robot, q_start, q_goal, u_max=100.0, tol: float = 1e-3,
     t1v = float(wopt[0])
     Xo = wopt[1: 1 + nx * (n1 + n2 + 1)].reshape(n1 + n2 + 1, nx)
     Uo = wopt[1 + nx * (n1 + n2 + 1):].reshape(n1 + n2, nu) * scale
+    Uo = np.clip(Uo, lo[None, :], hi[None, :])  # as in min_time
     tgrid = np.concatenate([np.linspace(0, t1v, n1 + 1),
                             np.linspace(t1v, T_end, n2 + 1)[1:]])
     res = SettlingResult(

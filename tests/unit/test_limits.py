@@ -1,0 +1,162 @@
+"""Minimum-time and minimum-settling OCPs (flexjoint.limits) on the report's case 1.
+
+The grids are coarse (20 intervals) so the file runs in well under a minute; the anchors
+(T* = 0.471 s, settling 0.400 s at 1e-2 rad, total-torque bound T* = 0.485 s) were measured
+on fine grids and must agree within one interval of the coarse grid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from flexjoint.integrators import discretize
+from flexjoint.limits import (LimitsError, MinTimeResult, SettlingResult, limits_command,
+                              min_settling, min_time, read_limits, settling_time,
+                              write_limits)
+from flexjoint.model import build_robot
+
+Q_START = (0.0, 0.0)
+Q_GOAL = (math.pi / 4, math.pi / 4)
+U_MAX = 100.0
+N = 20  # coarse grid: T*/N ~ 24 ms
+
+# Re-simulating the optimal input reaches the target rest state up to the OCP's own RK4
+# discretisation error (4 sub-steps of ~6 ms per interval; about 3e-4 measured): 2e-3 in the
+# inf-norm of (q, theta, qdot, thetadot) leaves margin while catching any wrong plan (an
+# input off by one interval misses by ~1e-1).
+RESIM_TOL = 2e-3
+# IPOPT relaxes bounds by ~1e-8; the plan is clipped to them, so this is exact up to round-off.
+BOUND_TOL = 1e-9
+
+T_STAR_ANCHOR = 0.471
+SETTLE_ANCHOR_1E2 = 0.400
+T_STAR_TOTAL_ANCHOR = 0.485
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return build_robot()
+
+
+@pytest.fixture(scope="module")
+def mt(robot) -> MinTimeResult:
+    return min_time(robot, Q_START, Q_GOAL, U_MAX, "mpc", n_intervals=N)
+
+
+@pytest.fixture(scope="module")
+def st(robot, mt) -> SettlingResult:
+    return min_settling(robot, Q_START, Q_GOAL, U_MAX, tol=1e-2, init=mt, n1=N, dt2=0.02)
+
+
+def test_min_time_converges_near_anchor(mt):
+    assert mt.success, mt.status
+    assert mt.x.shape == (N + 1, 8) and mt.u.shape == (N, 2) and mt.t.shape == (N + 1,)
+    assert mt.t[-1] == pytest.approx(mt.T)
+    # within the grid's resolution (one interval) of the fine-grid anchor
+    assert abs(mt.T - T_STAR_ANCHOR) <= mt.resolution
+
+
+def test_min_time_resimulation_reaches_target(robot, mt):
+    # an independent re-simulation with the package's own RK4 step, 50 steps per interval
+    F = discretize(robot.dynamics(), mt.resolution / 50, "rk4", 1)
+    x = robot.rest_state(Q_START)
+    for k in range(N):
+        for _ in range(50):
+            x = np.asarray(F(x, mt.tau[k], np.zeros(0))).reshape(-1)
+    x_goal = robot.rest_state(Q_GOAL)
+    assert np.max(np.abs(x - x_goal)) <= RESIM_TOL
+    assert mt.verify_error <= RESIM_TOL
+    assert mt.verify_error_ts <= RESIM_TOL  # replayed on a 1 ms zero-order hold
+    # the OCP's shooting nodes agree with the simulation at the end, too
+    assert np.max(np.abs(mt.sim_x[-1] - x_goal)) == pytest.approx(mt.verify_error)
+
+
+def test_min_time_respects_input_bound(robot, mt):
+    assert np.max(np.abs(mt.u)) <= U_MAX + BOUND_TOL
+    assert mt.max_tau_violation <= BOUND_TOL
+    np.testing.assert_allclose(mt.tau - mt.u, np.tile(robot.gravity(Q_GOAL), (N, 1)), atol=1e-12)
+    # minimum time is bang-bang: the bound is active on a good share of the intervals
+    assert np.mean(np.abs(mt.u) > 0.99 * U_MAX) > 0.3
+
+
+def test_total_torque_bound_is_slower(robot, mt):
+    tot = min_time(robot, Q_START, Q_GOAL, U_MAX, "total", n_intervals=N)
+    assert tot.success, tot.status
+    assert np.max(np.abs(tot.tau)) <= U_MAX + BOUND_TOL
+    assert abs(tot.T - T_STAR_TOTAL_ANCHOR) <= tot.resolution
+    assert tot.T > mt.T
+
+
+def test_min_settling_below_min_time(mt, st):
+    assert st.success, st.status
+    assert st.t1 <= mt.T
+    assert abs(st.t1 - SETTLE_ANCHOR_1E2) <= st.resolution
+    # the re-simulation stays in the band after t1 and ends at rest at the target
+    assert st.max_band_excess <= st.band_slack * st.tol
+    assert st.sim_settling_time <= st.t1 + 1e-9
+    assert st.verify_error <= RESIM_TOL
+    assert np.max(np.abs(st.u)) <= U_MAX + BOUND_TOL
+    assert st.t[st.n1] == pytest.approx(st.t1) and st.t[-1] == pytest.approx(st.T_end)
+
+
+def test_settling_time_helper():
+    t = np.linspace(0, 1, 11)
+    q = np.zeros((11, 2))
+    q[:4, 0] = 1.0  # outside until t = 0.3, inside from t = 0.4
+    assert settling_time(t, q, np.zeros(2), 0.1) == pytest.approx(0.4)
+    assert settling_time(t, np.zeros((11, 2)), np.zeros(2), 0.1) == 0.0
+
+
+def test_hdf5_round_trip(tmp_path, mt, st):
+    path = tmp_path / "sub" / "limits.h5"
+    write_limits(path, [mt, st], {"config_digest": "abc", "n": N, "arr": np.arange(2)})
+    assert not list(path.parent.glob("*.tmp"))  # atomic: no temp file left behind
+    data = read_limits(path)
+    assert data["provenance"] == {"config_digest": "abc", "n": N, "arr": [0, 1]}
+    got_mt = data["results"]["min_time"]
+    got_st = data["results"]["settling_tol_1e-02"]
+    assert isinstance(got_mt, MinTimeResult) and isinstance(got_st, SettlingResult)
+    assert got_mt.T == mt.T and got_mt.bound_on == "mpc" and got_mt.success is True
+    np.testing.assert_array_equal(got_mt.u, mt.u)
+    np.testing.assert_array_equal(got_st.x, st.x)
+    assert got_st.t1 == st.t1 and got_st.tol == st.tol
+    assert data["summary"]["T_star"] == mt.T
+    assert data["summary"]["settling"]["0.01"]["t1"] == st.t1
+
+
+def test_reader_rejects_wrong_schema_and_kind(tmp_path, mt):
+    path = tmp_path / "limits.h5"
+    write_limits(path, {"min_time": mt}, {})
+    with h5py.File(path, "a") as fh:
+        fh.attrs["schema_version"] = 99
+    with pytest.raises(LimitsError, match="schema_version 99") as e:
+        read_limits(path)
+    assert "\n" not in str(e.value)
+    with h5py.File(path, "a") as fh:
+        fh.attrs["schema_version"] = 1
+        fh.attrs["kind"] = "run"
+    with pytest.raises(LimitsError, match="kind is 'run'"):
+        read_limits(path)
+    with pytest.raises(LimitsError, match="file not found"):
+        read_limits(tmp_path / "missing.h5")
+
+
+def test_limits_command(tmp_path):
+    from flexjoint.config import load
+
+    cfg_path = tmp_path / "exp.yaml"
+    cfg_path.write_text("name: lim\ncase: {name: case1, q_start: [0, 0], "
+                        "q_goal: [pi/4, pi/4]}\nmpc: {u_max: 100, bound_on: mpc}\n")
+    cfg = load(cfg_path)
+    out = tmp_path / "lim.h5"
+    s = limits_command(cfg, tol_list=(1e-2,), out=out, n_intervals=N)
+    assert abs(s["T_star"] - T_STAR_ANCHOR) <= s["T_star_resolution"]
+    assert s["settling"]["0.01"]["t1"] <= s["T_star"]
+    assert s["T_star_verify_error"] <= RESIM_TOL and s["case"] == "case1"
+    data = read_limits(out)
+    assert data["provenance"]["config_digest"] == cfg.digest
+    assert set(data["results"]) == {"min_time", "settling_tol_1e-02"}
