@@ -163,6 +163,23 @@ def bench(
     typer.echo(json.dumps(summary))
 
 
+@app.command()
+def reproduce(
+    study: Path = typer.Argument(Path("configs/study.yaml"), help="study YAML"),
+    jobs: int = typer.Option(0, "--jobs", "-j", help="parallel runs (default: CPU count)"),
+    force: bool = typer.Option(False, "--force", help="re-run everything"),
+):
+    """Collect, train, run every experiment and report: the whole study, resumable."""
+    import os
+
+    from .reproduce import run_study
+
+    try:
+        run_study(study, jobs=jobs or (os.cpu_count() or 1), echo=typer.echo, force=force)
+    except _user_errors() as e:
+        _fail(str(e))
+
+
 def main() -> None:  # console script entry point
     try:
         app()

@@ -310,6 +310,15 @@ class RTIController(Controller):
             self._ubx[n * N:] = np.inf
         self._H = np.zeros((nv, nv))
         self._G = np.zeros((N, nx, n * N))
+        kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
+        self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
+        # stage cost rows: a diagonal selection (the report's design) or a general C_stage
+        C = prob.C_stage
+        diag_like = C.shape[0] > 0 and np.all(np.count_nonzero(C, axis=1) == 1)
+        self._diag_stage = bool(diag_like)
+        if diag_like:
+            self._stage_rows = np.argmax(C != 0, axis=1)
+            self._stage_w = C[np.arange(C.shape[0]), self._stage_rows]
         self._g = np.zeros(nv)
         self._A = np.zeros((ncon, nv))
         self._lba = np.zeros(ncon)
@@ -338,16 +347,22 @@ class RTIController(Controller):
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)   # B[k] = d x_{k+1} / d u_k
         nU = n * N
         G = self._G                # G[k] = d x_{k+1} / dU, causal: columns > k zero
-        G[0, :, :n] = B[0]
+        G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # G[k][:, block k] = B_k
         for k in range(1, N):
             c = k * n
             np.matmul(A[k], G[k - 1, :, :c], out=G[k, :, :c])
-            G[k, :, c:c + n] = B[k]
         dX = X - pr.x_d[:, None]
-        Cs, Lt = pr.C_stage, pr.L_term
+        Lt = pr.L_term
+        Cs = pr.C_stage
         if Cs.shape[0] and N > 1:
-            Y = np.concatenate([(Cs @ G[:-1]).reshape(-1, nU), Lt @ G[-1]])
-            r = np.concatenate([(Cs @ dX[:, :-1]).T.reshape(-1), Lt @ dX[:, -1]])
+            if self._diag_stage:  # selection of state rows: fancy indexing, no products
+                Ys = (G[:-1, self._stage_rows, :] * self._stage_w[None, :, None])
+                rs = (dX[self._stage_rows, :-1] * self._stage_w[:, None]).T.reshape(-1)
+            else:
+                Ys = Cs @ G[:-1]
+                rs = (Cs @ dX[:, :-1]).T.reshape(-1)
+            Y = np.concatenate([Ys.reshape(-1, nU), Lt @ G[-1]])
+            r = np.concatenate([rs, Lt @ dX[:, -1]])
         else:
             Y, r = Lt @ G[-1], Lt @ dX[:, -1]
         u_flat = Ubar.reshape(-1)

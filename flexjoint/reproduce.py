@@ -1,0 +1,181 @@
+"""The whole study from one file: collect, train, simulate every experiment, report.
+
+A study YAML (``configs/study.yaml``) lists the stages; paths are relative to the study file,
+outputs relative to ``results``::
+
+    results: ../results
+    collect:                        # datasets (flexjoint collect)
+      - {config: learning/collect_small.yaml, out: data/small.h5}
+    train:                          # models (flexjoint train)
+      - {config: learning/train.yaml, data: data/small.h5, out: models/small.h5}
+    experiments:                    # closed-loop runs (flexjoint simulate), in parallel
+      - experiments/case1_nominal.yaml
+    report: {out: report}           # figures and tables (flexjoint report)
+
+Resumable: an output whose stored config digest equals the current one is reused, a changed
+config re-runs. Every stage says what it ran and what it reused.
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .config import ConfigError, read_yaml
+
+STUDY_KEYS = ("results", "collect", "train", "experiments", "report", "limits")
+
+
+@dataclass
+class Study:
+    source: Path
+    results: Path
+    collect: list[dict] = field(default_factory=list)
+    train: list[dict] = field(default_factory=list)
+    experiments: list[Path] = field(default_factory=list)
+    limits: list[dict] = field(default_factory=list)
+    report: dict | None = None
+
+
+def load_study(path: str | Path) -> Study:
+    path = Path(path)
+    data = read_yaml(path) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(str(path), "", "expected a mapping at the top level")
+    for k in data:
+        if k not in STUDY_KEYS:
+            raise ConfigError(str(path), str(k), f"unknown key; allowed: {', '.join(STUDY_KEYS)}")
+    base = path.parent
+    import os
+
+    results = Path(os.path.normpath(base / str(data.get("results", "../results"))))
+
+    def entries(key, required):
+        items = data.get(key) or []
+        if not isinstance(items, list):
+            raise ConfigError(str(path), key, "expected a list")
+        out = []
+        for i, it in enumerate(items):
+            if not isinstance(it, dict) or any(r not in it for r in required):
+                raise ConfigError(str(path), f"{key}[{i}]",
+                                  f"expected a mapping with keys {', '.join(required)}")
+            out.append(it)
+        return out
+
+    exps = data.get("experiments") or []
+    if not isinstance(exps, list) or not all(isinstance(e, str) for e in exps):
+        raise ConfigError(str(path), "experiments", "expected a list of config paths")
+    rep = data.get("report")
+    if rep is not None and not isinstance(rep, dict):
+        raise ConfigError(str(path), "report", "expected a mapping such as {out: report}")
+    return Study(source=path, results=results, collect=entries("collect", ("config", "out")),
+                 train=entries("train", ("config", "data", "out")),
+                 experiments=[Path(os.path.normpath(base / e)) for e in exps], limits=entries("limits", ("config",)),
+                 report=rep)
+
+
+def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
+    """Worker: run one experiment and write its result (in a separate process)."""
+    from .config import load
+    from .results import write_run
+    from .simulate import run
+
+    cfg = load(config_path)
+    t0 = time.perf_counter()
+    res = run(cfg)
+    write_run(out_path, res)
+    return {"name": cfg.name, "out": out_path, "wall": time.perf_counter() - t0,
+            "metrics": res.metrics}
+
+
+def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = print,
+              force: bool = False) -> dict[str, Any]:
+    """Run every stage of the study; returns what ran and what was reused."""
+    from .config import load
+    from .results import stored_digest
+
+    study = load_study(path)
+    study.results.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"ran": [], "reused": []}
+    t_start = time.perf_counter()
+
+    # 1-2. datasets and models (sequential: later stages depend on them)
+    if study.collect or study.train:
+        from .learning import commands as lc
+
+        for it in study.collect:
+            out = study.results / it["out"]
+            cfg_path = study.source.parent / it["config"]
+            if not force and lc.is_current(out, cfg_path, kind="dataset"):
+                echo(f"reuse   collect {it['config']} -> {out}")
+                summary["reused"].append(str(out))
+                continue
+            echo(f"run     collect {it['config']} -> {out}")
+            lc.collect(cfg_path, out)
+            summary["ran"].append(str(out))
+        for it in study.train:
+            out = study.results / it["out"]
+            cfg_path = study.source.parent / it["config"]
+            data = study.results / it["data"]
+            if not force and lc.is_current(out, cfg_path, kind="model", data=data):
+                echo(f"reuse   train {it['config']} ({it['data']}) -> {out}")
+                summary["reused"].append(str(out))
+                continue
+            echo(f"run     train {it['config']} ({it['data']}) -> {out}")
+            lc.train(cfg_path, data, out)
+            summary["ran"].append(str(out))
+
+    # 3. experiments, in parallel
+    todo = []
+    for exp in study.experiments:
+        cfg = load(exp)
+        out = study.results / f"{cfg.name}.h5"
+        if not force and out.exists() and stored_digest(out) == cfg.digest:
+            echo(f"reuse   simulate {cfg.name} -> {out}")
+            summary["reused"].append(str(out))
+        else:
+            todo.append((str(exp), str(out), cfg.name))
+    if todo:
+        echo(f"running {len(todo)} experiment(s) on {max(1, jobs)} worker(s)")
+        if jobs <= 1:
+            for exp, out, name in todo:
+                r = _simulate_one(exp, out)
+                _echo_run(echo, r)
+                summary["ran"].append(out)
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futs = {pool.submit(_simulate_one, exp, out): name for exp, out, name in todo}
+                for fut in as_completed(futs):
+                    r = fut.result()
+                    _echo_run(echo, r)
+                    summary["ran"].append(r["out"])
+
+    # 4. limits (optional) and report
+    for it in study.limits:
+        from .limits_cli import run_limits_entry
+
+        out = run_limits_entry(study, it, echo=echo, force=force)
+        summary.setdefault("limits", []).append(str(out))
+    if study.report is not None:
+        from .report import make_report
+
+        out_dir = study.results / str(study.report.get("out", "report"))
+        echo(f"run     report {study.results} -> {out_dir}")
+        make_report(study.results, out_dir, echo=echo)
+        summary["report"] = str(out_dir)
+    summary["wall_time"] = time.perf_counter() - t_start
+    echo(f"study done in {summary['wall_time']:.1f} s: {len(summary['ran'])} ran, "
+         f"{len(summary['reused'])} reused")
+    return summary
+
+
+def _echo_run(echo, r):
+    m = r["metrics"]
+    st = m["settling_time"]
+    st_s = "not settled" if st != st else f"{st:.3f} s"
+    echo(f"done    simulate {r['name']}: final ||q - q_d|| {m['final_error']:.2e} rad, "
+         f"settling {st_s}, max |tau| {m['max_abs_tau']:.1f} Nm, solve p50 "
+         f"{m['solve_time_p50'] * 1e3:.3f} ms, {r['wall']:.1f} s wall -> {r['out']}")
