@@ -124,6 +124,9 @@ def simulate(
         write_run(out, res)
     except _user_errors() as e:
         _fail(str(e))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: no result was written ({out} is unchanged)", err=True)
+        raise typer.Exit(130)
     print_summary(res)
     typer.echo(f"wrote {out}")
 

@@ -144,6 +144,7 @@ class MPCConfig:
     terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
     ipopt: IpoptConfig = spec(factory=IpoptConfig)
     qp_solver: Literal["daqp", "qpoases", "osqp"] = "daqp"
+    qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,11 @@ class _Ctx:
                 best, best_len = f, len(prefix)
         return best
 
-    def error(self, path: str, msg: str) -> ConfigError:
+    def error(self, path: str, msg: str, other: str | None = None) -> ConfigError:
+        """An error at ``path``; ``other`` names a second field involved (cross-field check),
+        whose origin is added when it comes from another file or a --set item."""
+        if other is not None and self.file_for(other) != self.file_for(path):
+            msg = f"{msg} [{other} from {self.file_for(other)}]"
         return ConfigError(self.file_for(path), path, msg)
 
 
@@ -452,7 +457,7 @@ def _validate(cfg: Config, ctx: _Ctx) -> Config:
     for i, (l, d) in enumerate(zip(robot.length, robot.com)):
         if d > l:
             raise ctx.error("robot.com", f"CoM distance {d:g} m of link {i + 1} exceeds its "
-                                         f"length {l:g} m")
+                                         f"length {l:g} m", other="robot.length")
     weight_matrix(mpc.lqr.Q, 4 * n, ctx, "mpc.lqr.Q")
     weight_matrix(mpc.lqr.R, n, ctx, "mpc.lqr.R", definite=True)
     pred = scenario.predictor
@@ -466,12 +471,15 @@ def _validate(cfg: Config, ctx: _Ctx) -> Config:
     sim = cfg.sim
     dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
     if dt_pred < sim.dt * (1 - 1e-9):
-        raise ctx.error("mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s")
+        raise ctx.error("mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s",
+                        other="sim.dt")
     if mpc.horizon * dt_pred > sim.duration + 1e-12:
         raise ctx.error("mpc.horizon", f"horizon {mpc.horizon} x {dt_pred:g} s is longer than "
-                                       f"the run (sim.duration = {sim.duration:g} s)")
+                                       f"the run (sim.duration = {sim.duration:g} s)",
+                        other="sim.duration")
     if mpc.terminal_box.steps > mpc.horizon:
-        raise ctx.error("mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}")
+        raise ctx.error("mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}",
+                        other="mpc.horizon")
     steps = sim.duration / sim.dt
     if abs(steps - round(steps)) > 1e-6 * steps:
         raise ctx.error("sim.duration", f"must be a whole number of control periods "

@@ -262,8 +262,10 @@ class RTIController(Controller):
 
     FEAS_TOL = 1e-6  # accepted QP constraint violation (absolute, in Nm / rad)
 
-    def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20):
+    def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
+                 qp_max_iter: int = 1000):
         super().__init__(prob)
+        self.qp_max_iter = qp_max_iter
         n, N, nx = prob.n, prob.N, 4 * prob.n
         self.init_iterations = init_iterations
         xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
@@ -411,7 +413,7 @@ class RTIController(Controller):
             if self._lam is not None:
                 kw["dual_start"] = self._lam
             x, f, flag, info = self._daqp.solve(self._H, self._g, self._A, self._bu, self._bl,
-                                                **kw)
+                                                iter_limit=self.qp_max_iter, **kw)
             ok = flag == 1
             self._lam = self._shift_duals(np.asarray(info["lam"])) if ok else None
             return np.asarray(x), float(f), ok, int(info["iterations"]), \
@@ -576,6 +578,6 @@ def build_controller(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Cont
     """A ready NMPC for the prediction model (robot's rigid part + ``law``)."""
     prob = build_problem(robot, law, cfg, dt, q_d, p)
     if cfg.solver == "rti":
-        return RTIController(prob, qp_solver=cfg.qp_solver)
+        return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter)
     return IpoptController(prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter,
                            hessian=cfg.ipopt.hessian)
