@@ -184,6 +184,11 @@ def reproduce(
 
 
 def main() -> None:  # console script entry point
+    import os
+
+    # the NMPC's matrices are small: BLAS threads only add overhead and contention
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     try:
         app()
     except KeyboardInterrupt:

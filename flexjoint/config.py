@@ -143,7 +143,9 @@ class MPCConfig:
     lqr: LQRConfig = spec(factory=LQRConfig)
     terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
     ipopt: IpoptConfig = spec(factory=IpoptConfig)
-    qp_solver: Literal["daqp", "qpoases", "osqp"] = "daqp"
+    qp_solver: Literal["daqp", "qpoases", "osqp"] = spec(
+        "daqp", doc="daqp: DAQP warm-started from the shifted duals; qpoases/osqp: CasADi "
+                    "plugins (cold-started, slower)")
     qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
 
 

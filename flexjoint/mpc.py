@@ -402,25 +402,29 @@ class RTIController(Controller):
     def _solve_qp(self):
         """Solve the QP in the buffers -> (solution (nv,), cost, ok, iterations, message)."""
         if self.qp_solver == "daqp":
-            nv = self._nv
-            big = 1e30
-            np.minimum(self._ubx, big, out=self._bu[:nv])
-            np.maximum(self._lbx, -big, out=self._bl[:nv])
-            if self._ncon:
-                np.minimum(self._uba, big, out=self._bu[nv:])
-                np.maximum(self._lba, -big, out=self._bl[nv:])
-            kw = {}
-            if self._lam is not None:
-                kw["dual_start"] = self._lam
-            x, f, flag, info = self._daqp.solve(self._H, self._g, self._A, self._bu, self._bl,
-                                                iter_limit=self.qp_max_iter, **kw)
-            ok = flag == 1
-            self._lam = self._shift_duals(np.asarray(info["lam"])) if ok else None
-            return np.asarray(x), float(f), ok, int(info["iterations"]), \
-                ("" if ok else f"daqp exit flag {flag}")
+            return self._solve_daqp()
         sol, cost, _, _ = self._qp(self._H, self._g, self._A, self._lba, self._uba,
                                    self._lbx, self._ubx)
         return sol, float(cost[0]), True, 1, ""
+
+    def _solve_daqp(self):
+        """DAQP, warm-started from the shifted duals of the previous step."""
+        nv = self._nv
+        big = 1e30
+        np.minimum(self._ubx, big, out=self._bu[:nv])
+        np.maximum(self._lbx, -big, out=self._bl[:nv])
+        if self._ncon:
+            np.minimum(self._uba, big, out=self._bu[nv:])
+            np.maximum(self._lba, -big, out=self._bl[nv:])
+        kw = {}
+        if self._lam is not None:
+            kw["dual_start"] = self._lam
+        x, f, flag, info = self._daqp.solve(self._H, self._g, self._A, self._bu, self._bl,
+                                            iter_limit=self.qp_max_iter, **kw)
+        ok = flag == 1
+        self._lam = self._shift_duals(np.asarray(info["lam"])) if ok else None
+        return np.asarray(x), float(f), ok, int(info["iterations"]), \
+            ("" if ok else f"daqp exit flag {flag}")
 
     def _shift_duals(self, lam: np.ndarray) -> np.ndarray:
         """Duals of the next step's QP guessed by shifting the input bounds one stage."""
@@ -469,8 +473,7 @@ class RTIController(Controller):
 
     def _on_failure(self):
         self._need_init = False
-        if self.qp_solver == "daqp":
-            self._lam = None
+        self._lam = None
 
 
 class IpoptController(Controller):

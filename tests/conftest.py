@@ -4,6 +4,10 @@ from pathlib import Path
 
 import pytest
 
+# as the CLI does: single-threaded BLAS for the small NMPC matrices
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
