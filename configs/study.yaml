@@ -6,3 +6,4 @@ experiments:
   - experiments/case2_nominal.yaml
   - experiments/case1_wrong_stiffness.yaml
   - experiments/case2_wrong_stiffness.yaml
+report: {out: report}

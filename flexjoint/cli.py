@@ -167,6 +167,20 @@ def bench(
 
 
 @app.command()
+def report(
+    results_dir: Path = typer.Argument(Path("results"), help="folder with result files"),
+    out: Path = typer.Option(Path("results/report"), "--out", "-o", help="report folder"),
+):
+    """Figures and tables (Markdown, CSV) from result files; re-runs nothing."""
+    from .report import make_report
+
+    try:
+        make_report(results_dir, out, echo=typer.echo)
+    except _user_errors() as e:
+        _fail(str(e))
+
+
+@app.command()
 def reproduce(
     study: Path = typer.Argument(Path("configs/study.yaml"), help="study YAML"),
     jobs: int = typer.Option(0, "--jobs", "-j", help="parallel runs (default: CPU count)"),

@@ -130,6 +130,8 @@ class IpoptConfig:
 class MPCConfig:
     """NMPC set-point regulator (report sec. 3 and Table 2)."""
 
+    design: str = spec("report", doc="label of this NMPC design in reports (report, "
+                                     "near_limit, ...)")
     solver: Literal["rti", "ipopt"] = spec("rti", doc="rti: one Gauss-Newton QP per step (daqp)"
                                            "; ipopt: converged multiple shooting")
     horizon: int = spec(30, ge=1, le=500, doc="prediction steps p")

@@ -121,7 +121,8 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
                           cfg.sim.settle_tol, psi_pred=psi_pred, psi_true=robot.law.numpy(z))
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
     prov = provenance(cfg.text, seed=cfg.sim.seed, scenario=cfg.scenario.name,
-                      case=cfg.case.name, solver=cfg.mpc.solver, source=cfg.source)
+                      case=cfg.case.name, solver=cfg.mpc.solver, design=cfg.mpc.design,
+                      source=cfg.source)
     learning = learner.log() if learner is not None else {}
     extra = {"controller": {"theta_d_predictor": ctrl.prob.theta_d, "tau_g": ctrl.prob.tau_g,
                             "S": ctrl.prob.S, "K_lqr": ctrl.prob.K_lqr}}

@@ -1,0 +1,154 @@
+"""Figures: the only module that imports matplotlib. Functions draw results on an Axes.
+
+Results are data, plots are views: every function takes a RunResult (or plain arrays) and an
+optional Axes, and returns the Axes. One colour per scenario across all figures.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+
+SCENARIO_COLORS = {
+    "nominal": "#1b9e77",
+    "wrong_stiffness": "#d95f02",
+    "offline_gp_small": "#7570b3",
+    "offline_gp_rich": "#e7298a",
+    "online_gp": "#66a61e",
+}
+_EXTRA = ["#e6ab02", "#a6761d", "#666666", "#1f78b4", "#b2df8a"]
+SCENARIO_LABELS = {
+    "nominal": "nominal",
+    "wrong_stiffness": "wrong stiffness (+20 %)",
+    "offline_gp_small": "offline GP, small data",
+    "offline_gp_rich": "offline GP, rich data",
+    "online_gp": "online GP",
+}
+JOINT_STYLES = ["-", "--", ":", "-."]
+
+
+def color(scenario: str) -> str:
+    if scenario not in SCENARIO_COLORS:
+        SCENARIO_COLORS[scenario] = _EXTRA[len(SCENARIO_COLORS) % len(_EXTRA)]
+    return SCENARIO_COLORS[scenario]
+
+
+def label(scenario: str, extra: str = "") -> str:
+    base = SCENARIO_LABELS.get(scenario, scenario.replace("_", " "))
+    return f"{base} ({extra})" if extra else base
+
+
+def style() -> None:
+    plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 150, "font.size": 9,
+                         "axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False,
+                         "axes.spines.right": False, "legend.frameon": False,
+                         "figure.constrained_layout.use": True})
+
+
+def _scenario(res) -> str:
+    return str(res.provenance.get("scenario", res.name))
+
+
+def plot_link_errors(res, ax=None, title: str | None = None, extra_label: str = ""):
+    """q_i - q_d,i [rad] against t [s], one line style per joint."""
+    ax = ax or plt.subplots(figsize=(5, 3))[1]
+    tr = res.trajectory
+    c = color(_scenario(res))
+    for i in range(tr.q.shape[1]):
+        ax.plot(tr.t, tr.q[:, i] - tr.q_d[i], JOINT_STYLES[i % 4], color=c, lw=1.2,
+                label=f"joint {i + 1}")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel(r"link error $q_i - q_{d,i}$ [rad]")
+    ax.set_title(title or f"{label(_scenario(res), extra_label)}, {res.provenance.get('case')}")
+    ax.legend()
+    return ax
+
+
+def plot_torques(res, ax=None, title: str | None = None):
+    """tau_MPC (solid) and applied tau = tau_MPC + g(q_d) (thin) [Nm] against t [s]."""
+    ax = ax or plt.subplots(figsize=(5, 3))[1]
+    tr = res.trajectory
+    t = tr.t[:-1]
+    c = color(_scenario(res))
+    for i in range(tr.tau.shape[1]):
+        ax.plot(t, tr.tau_mpc[:, i], JOINT_STYLES[i % 4], color=c, lw=1.2,
+                label=rf"$\tau_{{MPC,{i + 1}}}$")
+        ax.plot(t, tr.tau[:, i], JOINT_STYLES[i % 4], color="0.5", lw=0.7,
+                label=rf"$\tau_{i + 1}$ (with $g(q_d)$)")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("motor torque [Nm]")
+    ax.set_title(title or f"torques: {label(_scenario(res))}, {res.provenance.get('case')}")
+    ax.legend(ncol=2)
+    return ax
+
+
+def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = ""):
+    """||q - q_d|| [rad] on a log scale for several runs (one colour per scenario)."""
+    ax = ax or plt.subplots(figsize=(6, 3.5))[1]
+    for res, extra in results:
+        tr = res.trajectory
+        err = np.maximum(np.linalg.norm(tr.q - tr.q_d, axis=1), 1e-12)
+        ls = "--" if res.provenance.get("design", "report") != "report" else "-"
+        ax.semilogy(tr.t, err, ls, color=color(_scenario(res)), lw=1.2,
+                    label=label(_scenario(res), extra))
+    if tol:
+        ax.axhline(tol, color="k", lw=0.6, ls=":", label=f"{tol:g} rad")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel(r"$\|q - q_d\|$ [rad]")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def plot_prediction_error(t, err, rmse, name: str, ax=None, colour=None):
+    """Prediction error psi_hat - psi [Nm] per component along a test trajectory (figs. 5-6)."""
+    ax = ax or plt.subplots(figsize=(5, 3))[1]
+    for i in range(err.shape[1]):
+        ax.plot(t, err[:, i], JOINT_STYLES[i % 4], color=colour, lw=1.0,
+                label=f"component {i + 1} (RMSE {rmse[i]:.3g} Nm)")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("time along the test trajectory [s]")
+    ax.set_ylabel(r"$\hat\psi - \psi$ [Nm]")
+    ax.set_title(name)
+    ax.legend()
+    return ax
+
+
+def plot_online_error(results, ax=None):
+    """Prediction error on the fixed test set after each online retrain (fig. 12b)."""
+    ax = ax or plt.subplots(figsize=(5, 3))[1]
+    for res in results:
+        lg = res.learning
+        err = np.asarray(lg.get("test_rmse", []), dtype=float)
+        if err.size == 0:
+            continue
+        sizes = np.asarray(lg.get("dataset_size", np.arange(err.size)))
+        e = err if err.ndim == 1 else np.linalg.norm(err, axis=1)
+        ax.plot(np.arange(e.size), e, "o-", color=color(_scenario(res)), ms=3,
+                label=f"{res.provenance.get('case')} (final dataset {int(sizes[-1])} points)")
+    ax.set_xlabel("retrain (0 = initial GP)")
+    ax.set_ylabel("test prediction RMSE [Nm]")
+    ax.set_title("online GP: prediction error after each retrain")
+    ax.legend()
+    return ax
+
+
+def save(fig, path_stem) -> list[str]:
+    """Save a figure as PNG and PDF; returns the paths."""
+    out = []
+    for ext in ("png", "pdf"):
+        p = f"{path_stem}.{ext}"
+        fig.savefig(p)
+        out.append(p)
+    plt.close(fig)
+    return out
+
+
+def new_figure(nrows=1, ncols=1, figsize=(5, 3)):
+    style()
+    return plt.subplots(nrows, ncols, figsize=figsize, squeeze=False)
