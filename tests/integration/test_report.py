@@ -1,0 +1,66 @@
+"""The report reads result files only, and its tables match the numbers in them."""
+
+import csv
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from flexjoint.config import load
+from flexjoint.report import make_report
+from flexjoint.results import write_run
+from flexjoint.simulate import run
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    from pathlib import Path
+
+    d = tmp_path_factory.mktemp("results")
+    configs = Path(__file__).resolve().parents[2] / "configs" / "experiments"
+    for exp in ("case1_nominal", "case1_wrong_stiffness"):
+        cfg = load(configs / f"{exp}.yaml", ["sim.duration=0.12"])
+        write_run(d / f"{cfg.name}.h5", run(cfg))
+    (d / "notes.h5").write_bytes(b"not a result file")  # a foreign file is skipped
+    return d
+
+
+def test_tables_match_the_files(results_dir, tmp_path):
+    out = tmp_path / "report"
+    rep = make_report(results_dir, out, echo=lambda s: None)
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert len(rows) == 2
+    for row in rows:
+        with h5py.File(results_dir / row["file"]) as f:
+            m = f["metrics"].attrs
+            assert float(row["final_error"]) == pytest.approx(m["final_error"], rel=1e-12)
+            assert float(row["max_abs_tau"]) == pytest.approx(m["max_abs_tau"], rel=1e-12)
+            assert float(row["solve_p50_ms"]) == pytest.approx(1e3 * m["solve_time_p50"],
+                                                               rel=1e-12)
+            assert row["scenario"] == f.attrs["scenario"]
+            # and the metric itself is the trajectory's
+            q, qd = f["trajectory/q"][()], f["trajectory/q_d"][()]
+            assert m["final_error"] == pytest.approx(np.linalg.norm(q[-1] - qd), rel=1e-12)
+    md = (out / "summary.md").read_text()
+    assert md.count("\n") == 2 + len(rows)
+    claims = list(csv.DictReader(open(out / "claims.csv")))
+    assert claims[0]["claim"].startswith("Nominal MPC converges")
+    assert all(c["verdict"] in ("holds", "partly", "does not hold", "not measured")
+               for c in claims)
+    for stem in ("errors_case1_nominal", "torques_case1_wrong_stiffness", "overlay_case1"):
+        assert (out / f"{stem}.png").stat().st_size > 10_000
+        assert (out / f"{stem}.pdf").exists()
+    assert rep["rows"][0]["scenario"] == "nominal"
+
+
+def test_report_cli_errors(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "flexjoint.cli", "report", str(tmp_path / "none"),
+                        "--out", str(tmp_path / "rep")], capture_output=True, text=True)
+    assert r.returncode == 2 and "no such results folder" in r.stderr
+    (tmp_path / "empty").mkdir()
+    r = subprocess.run([sys.executable, "-m", "flexjoint.cli", "report", str(tmp_path / "empty"),
+                        "--out", str(tmp_path / "rep")], capture_output=True, text=True)
+    assert r.returncode == 2 and "no run files" in r.stderr
+    assert not (tmp_path / "rep").exists()
