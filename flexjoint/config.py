@@ -149,6 +149,8 @@ class MPCConfig:
         "daqp", doc="daqp: DAQP warm-started from the shifted duals; qpoases/osqp: CasADi "
                     "plugins (cold-started, slower)")
     qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
+    jit: bool = spec(True, doc="compile the rti rollout and Jacobians to C (cached; falls "
+                               "back to CasADi's virtual machine without a compiler)")
 
 
 @dataclass(frozen=True)

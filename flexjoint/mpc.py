@@ -263,7 +263,7 @@ class RTIController(Controller):
     FEAS_TOL = 1e-6  # accepted QP constraint violation (absolute, in Nm / rad)
 
     def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
-                 qp_max_iter: int = 1000):
+                 qp_max_iter: int = 1000, jit: bool = False):
         super().__init__(prob)
         self.qp_max_iter = qp_max_iter
         n, N, nx = prob.n, prob.N, 4 * prob.n
@@ -274,12 +274,26 @@ class RTIController(Controller):
                             [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
         acc = stage.mapaccum("rollout", N)
         x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
-        X, A, B = acc(x0m, Um + ca.repmat(ca.DM(prob.tau_g), 1, N), ca.repmat(pm, 1, N))
-        self._rollout = _Buffered(ca.Function("rti_lin", [x0m, Um, pm],
-                                              [ca.densify(X), ca.densify(A), ca.densify(B)]))
+        tgm = ca.MX.sym("tau_g", n)
+        X, A, B = acc(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
+        lin = ca.Function("rti_lin", [x0m, Um, pm, tgm],
+                          [ca.densify(X), ca.densify(A), ca.densify(B)])
+        self.jit_error = ""
+        if jit:
+            from . import jit as _jit
+
+            native = _jit.compiled(lin)
+            self.jit_error = "" if native is not lin else _jit.LAST_ERROR
+            lin = native
+        self._rollout = _Buffered(lin)
         self._D, self._E = _smooth_matrices(n, N)
         self._Hs = 2.0 * prob.a_smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), prob.R_stage) if np.any(prob.R_stage) else None
+        self._Hconst = self._Hs + 1e-9 * np.eye(n * N)
+        if self._Ru is not None:
+            self._Hconst += 2.0 * self._Ru
+        self._ulb_tiled = np.tile(prob.u_lb, N)
+        self._uub_tiled = np.tile(prob.u_ub, N)
         K = prob.box_steps if prob.box_eps > 0 else 0
         self._K = K
         self._nslack = 0 if (prob.box_hard or K == 0) else n * K
@@ -343,7 +357,7 @@ class RTIController(Controller):
         """Condensed QP in dU around the rollout of Ubar (N, n) from x0 (fills buffers)."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
-        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p)
+        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.tau_g)
         X = Xf.reshape(N, nx).T                      # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)   # B[k] = d x_{k+1} / d u_k
@@ -369,18 +383,19 @@ class RTIController(Controller):
             Y, r = Lt @ G[-1], Lt @ dX[:, -1]
         u_flat = Ubar.reshape(-1)
         H, g = self._H, self._g
-        H[:nU, :nU] = 2.0 * (Y.T @ Y) + self._Hs
+        Hu = H[:nU, :nU]
+        np.matmul(Y.T, Y, out=Hu)
+        Hu *= 2.0
+        Hu += self._Hconst       # smoothness, input weight and a 1e-9 regularisation
         srow = self._D @ u_flat - self._E @ self.u_prev
         g[:nU] = 2.0 * (Y.T @ r) + 2.0 * pr.a_smooth * (self._D.T @ srow)
         cost0 = float(r @ r + pr.a_smooth * srow @ srow)
         if self._Ru is not None:
-            H[:nU, :nU] += 2.0 * self._Ru
             Ru = self._Ru @ u_flat
             g[:nU] += 2.0 * Ru
             cost0 += float(u_flat @ Ru)
-        H[np.diag_indices(nU)] += 1e-9
-        self._lbx[:nU] = np.tile(pr.u_lb, N) - u_flat
-        self._ubx[:nU] = np.tile(pr.u_ub, N) - u_flat
+        np.subtract(self._ulb_tiled, u_flat, out=self._lbx[:nU])
+        np.subtract(self._uub_tiled, u_flat, out=self._ubx[:nU])
         K = self._K
         if K:
             th = slice(n, 2 * n)
@@ -581,6 +596,7 @@ def build_controller(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Cont
     """A ready NMPC for the prediction model (robot's rigid part + ``law``)."""
     prob = build_problem(robot, law, cfg, dt, q_d, p)
     if cfg.solver == "rti":
-        return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter)
+        return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter,
+                             jit=cfg.jit)
     return IpoptController(prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter,
                            hessian=cfg.ipopt.hessian)
