@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: install test bench reproduce-all clean
+.PHONY: install test bench reproduce-all docs clean
 
 install: $(STAMP)
 
@@ -27,3 +27,6 @@ reproduce-all: install
 
 clean:
 	rm -rf results/*.h5 results/data results/models results/report
+
+docs: install
+	$(BIN)/python scripts/make_docs.py results/report

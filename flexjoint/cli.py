@@ -167,6 +167,23 @@ def bench(
 
 
 @app.command()
+def limits(
+    config: Path = typer.Argument(..., help="experiment YAML (robot, case, torque bound)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o",
+                                       help="limits file (default results/limits/<case>.h5)"),
+    tol: List[float] = typer.Option([1e-2, 1e-3], "--tol", help="settling tolerances [rad]"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+):
+    """Minimum rest-to-rest time T* and minimum settling times under the torque bound."""
+    from .limits_cli import limits_main
+
+    try:
+        limits_main(config, set_, out, tuple(tol), echo=typer.echo)
+    except _user_errors() as e:
+        _fail(str(e))
+
+
+@app.command()
 def report(
     results_dir: Path = typer.Argument(Path("results"), help="folder with result files"),
     out: Path = typer.Option(Path("results/report"), "--out", "-o", help="report folder"),
