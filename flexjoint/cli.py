@@ -33,9 +33,15 @@ def _user_errors():
 
     errs = [ConfigError, ResultFileError]
     try:
-        from .learning.errors import LearningFileError
+        from .learning.errors import FileFormatError
 
-        errs.append(LearningFileError)
+        errs.append(FileFormatError)
+    except ImportError:
+        pass
+    try:
+        from .limits import LimitsError
+
+        errs.append(LimitsError)
     except ImportError:
         pass
     return tuple(errs)
