@@ -12,5 +12,10 @@ Modules (each imported on use; importing this package imports nothing heavy):
 * :mod:`flexjoint.learning.evaluate`: prediction error along held-out trajectories, learning
   curves GP vs NN, ``full`` vs ``per_joint``.
 * :mod:`flexjoint.learning.online`: ``OnlineLearner``, retraining while the robot moves.
-* :mod:`flexjoint.learning.commands`: ``collect`` and ``train``, the whole jobs behind the CLI.
+* :mod:`flexjoint.learning.commands`: ``collect`` and ``train``, the whole jobs behind the CLI,
+  and ``is_current`` (is an output up to date with its config?).
+* :mod:`flexjoint.learning.loading`: ``load_law`` and ``make_online_learner`` for the closed
+  loop.
+* :mod:`flexjoint.learning.errors`: ``FileFormatError`` (= ``LearningFileError``), the one-line
+  error for bad dataset / model files. :mod:`flexjoint.learning.h5io`: atomic HDF5 writing.
 """

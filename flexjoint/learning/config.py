@@ -101,7 +101,7 @@ class ExtremeSource:
 
 
 @dataclass(frozen=True)
-class TestSource:
+class HoldoutSource:
     """Held-out exciting trajectories for evaluation (like source b, own random stream)."""
 
     n_trajectories: int = spec(1, ge=0, le=1000, doc="0: no test set")
@@ -132,7 +132,7 @@ class CollectConfig:
     open_loop: OpenLoopSource = spec(factory=OpenLoopSource)
     exciting: ExcitingSource = spec(factory=ExcitingSource)
     extreme: ExtremeSource = spec(factory=ExtremeSource)
-    test: TestSource = spec(factory=TestSource)
+    test: HoldoutSource = spec(factory=HoldoutSource)
 
     @property
     def sources(self) -> dict[str, Any]:
@@ -159,7 +159,8 @@ class GPConfig:
     signal_variance: float = spec(1.0, gt=0, doc="initial signal variance")
     signal_variance_bounds: tuple = spec((1.0e-3, 1.0e4), gt=0)
     noise: float = spec(1.0e-4, gt=0, doc="initial white-noise variance")
-    noise_bounds: tuple = spec((1.0e-8, 1.0), gt=0, doc="lower bound keeps duplicates fittable")
+    noise_bounds: tuple = spec((1.0e-6, 1.0), gt=0, doc="the lower bound keeps duplicates "
+                               "fittable and the dual weights moderate")
     jitter: float = spec(1.0e-10, ge=0, doc="added to the kernel diagonal (sklearn alpha)")
     n_restarts: int = spec(2, ge=0, le=100, doc="optimizer restarts")
     normalize_y: bool = True
@@ -186,7 +187,8 @@ class TrainConfig:
     compare_structures: bool = spec(True, doc="also fit and evaluate the other structure")
     sizes: tuple = spec((10.0, 20.0, 50.0, 100.0), ge=1, doc="training-set sizes to evaluate")
     seed: int = spec(0, ge=0)
-    max_points: int = spec(200, ge=1, doc="GP parameter slots of the exported law")
+    max_points: int = spec(200, ge=1, doc="largest training set accepted (the stored GP has "
+                           "one slot per training point; load_law(max_points=...) resizes)")
     gp: GPConfig = spec(factory=GPConfig)
     nn: NNConfig = spec(factory=NNConfig)
 
@@ -399,6 +401,7 @@ def default_collect(**changes) -> CollectConfig:
 
 
 __all__ = ["CollectConfig", "TrainConfig", "GPConfig", "NNConfig", "NoiseConfig",
-           "FilterConfig", "OpenLoopSource", "ExcitingSource", "ExtremeSource", "TestSource",
-           "Loaded", "load_collect_config", "load_train_config", "ConfigError"]
+           "FilterConfig", "OpenLoopSource", "ExcitingSource", "ExtremeSource", "HoldoutSource",
+           "Loaded", "load_collect_config", "load_train_config", "default_collect",
+           "ConfigError"]
 

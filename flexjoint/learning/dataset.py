@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import CollectConfig, ExcitingSource, ExtremeSource, OpenLoopSource, TestSource
+from .config import CollectConfig, ExcitingSource, ExtremeSource, OpenLoopSource, HoldoutSource
 from .h5io import (FileFormatError, atomic_h5, from_str_array, open_checked, read_dict_attrs,
                    str_array, write_dict_attrs)
 
@@ -210,7 +210,7 @@ def rigid_inverse_dynamics(robot, q, qd, qdd) -> np.ndarray:
     return np.einsum("kij,kj->ki", M, qdd) + B * qdd + c + g + D * qd
 
 
-def sines_excitation(robot, src: ExcitingSource | TestSource, x0, dt: float, n_steps: int,
+def sines_excitation(robot, src: ExcitingSource | HoldoutSource, x0, dt: float, n_steps: int,
                      rng: np.random.Generator) -> np.ndarray:
     """(b) tau (N, n) = g(q0) [if gravity_compensation] + sum_h a_h sin(2 pi f_h t + phi_h)."""
     n = robot.n
@@ -436,11 +436,11 @@ def _assemble(robot, rows, trajectories, dt: float) -> Dataset:
                    label_check=label_check(robot, trajectories, dt))
 
 
-def exciting_test_set(robot, test: TestSource | None = None, dt: float = 1.0e-3,
+def exciting_test_set(robot, test: HoldoutSource | None = None, dt: float = 1.0e-3,
                       seed: int = 0) -> Dataset:
     """The held-out exciting test set alone (noise-free, Euler plant at dt): the same points
-    as the ``test`` source of a collect config with this seed and TestSource."""
-    test = TestSource() if test is None else test
+    as the ``test`` source of a collect config with this seed and HoldoutSource."""
+    test = HoldoutSource() if test is None else test
     cfg = dataclasses.replace(CollectConfig(), seed=seed, dt=dt, test=test)
     ss_traj, _ = np.random.SeedSequence(seed).spawn(len(SOURCE_TAGS))[_STREAM["test"]].spawn(2)
     trs = _run_source(robot, cfg, "test", test, ss_traj)

@@ -17,19 +17,28 @@ noise, jitter and the y normalisation. The posterior mean is
 with z_j = z (full) or z_j (per_joint).
 
 :class:`GPLaw` implements :class:`flexjoint.elastic.ElasticLaw`. ALL data (training inputs,
-alpha, inverse lengthscales, signal variance, y mean / std) enter ``casadi(z, p)`` through the
-parameter vector p of fixed size set by ``max_points`` slots; unused slots have alpha = 0 (and
-X = 0), so a retrain (:meth:`GPLaw.with_data`, :meth:`GPLaw.refit`) changes only p, never the
-expression or a solver built on it. Layout of p (M = max_points, d = n or 1):
+dual weights, lengthscales, signal variance, y normalisation) enter ``casadi(z, p)`` through
+the parameter vector p of fixed size set by ``max_points`` slots; unused slots have weight 0
+(and inputs 0), so a retrain (:meth:`GPLaw.with_data`, :meth:`GPLaw.refit`) changes only p,
+never the expression or a solver built on it. To keep the expression short (it is evaluated
+and differentiated at every prediction step of the NMPC) the numbers are folded:
 
-    [ X (M x n, row-major) | alpha (n blocks of M) | l (n x d) | s2 (n) | y_mean (n) |
-      y_std (n) ]
+    w_j = c / l_j  (c = 1/sqrt(2) for RBF, sqrt(3) Matern 3/2, sqrt(5) Matern 5/2),
+    Xw_ij = X_i,j * w_j,   beta_ij = s2_j alpha_ij y_std_j,
+    psi_j(z) = sum_i beta_ij rho(||z_j w_j - Xw_ij||) + y_mean_j,
+    rho(r) = exp(-r^2) | (1 + r) exp(-r) | (1 + r + r^2 / 3) exp(-r),
 
-The expression mirrors scikit-learn's order of operations (inputs divided by l, squared
-distances summed over the input dimensions, s2 r(.) dotted with alpha) so that it agrees with
-``predict`` to rounding; note that a GP whose hyperparameters sit at large lengthscales and
-signal variances (a nearly linear psi) has dual weights that cancel strongly, and any two
-implementations then differ by about eps * sum_i |alpha_i k_i| * y_std.
+about 8 operations per slot and output for n = 2 (5 for ``per_joint``). Layout of p
+(M = max_points, d = n for ``full``, 1 for ``per_joint``):
+
+    [ Xw_1 (M x d, row-major) | ... | Xw_n | beta_1 (M) | ... | beta_n | w (n x d) |
+      y_mean (n) ]
+
+:meth:`GPLaw.numpy` follows scikit-learn's order of operations exactly (it reproduces
+``predict`` bit for bit); the CasADi expression sums in another order. A GP whose
+hyperparameters sit at long lengthscales (a nearly linear psi, noise-free labels) has dual
+weights that cancel strongly, and the two then differ by up to :func:`mean_rounding_bound`
+(about 1e-10 relative to |psi| on the elastic data here).
 """
 
 from __future__ import annotations
@@ -72,7 +81,8 @@ class GPData:
     normalize_y: bool = True
     lengthscale_bounds: tuple = (1.0e-3, 1.0e3)
     signal_variance_bounds: tuple = (1.0e-3, 1.0e4)
-    noise_bounds: tuple = (1.0e-8, 1.0)
+    noise_bounds: tuple = (1.0e-6, 1.0)
+    ard: bool = True
 
     @property
     def n(self) -> int:
@@ -98,11 +108,16 @@ class GPData:
 
 def _corr(kernel: str, A: np.ndarray, B: np.ndarray, ls: np.ndarray) -> np.ndarray:
     """Correlation matrix r(||(a - b) / l||) (k, m) between rows of A (k, d), B (m, d)."""
+    return _corr_scaled(kernel, A / ls, B / ls)
+
+
+def _corr_scaled(kernel: str, As: np.ndarray, Bs: np.ndarray) -> np.ndarray:
+    """Correlation matrix between rows of already scaled inputs As (k, d), Bs (m, d)."""
     from scipy.spatial.distance import cdist
 
     if kernel == "rbf":
-        return np.exp(-0.5 * _sqdist(A, B, ls))
-    r = cdist(A / ls, B / ls, metric="euclidean")
+        return np.exp(-0.5 * cdist(As, Bs, metric="sqeuclidean"))
+    r = cdist(As, Bs, metric="euclidean")
     if kernel == "matern32":
         a = np.sqrt(3.0) * r
         return (1.0 + a) * np.exp(-a)
@@ -165,6 +180,44 @@ def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
                                y_std=std)
 
 
+def mean_rounding_bound(data: GPData, Z: np.ndarray) -> np.ndarray:
+    """Worst-case rounding (k, n) [Nm] of the posterior-mean sum at Z (k, n):
+    eps sum_i |s2 rho_i alpha_i| y_std (m + 8 + 4 r2_i), the dot product of m terms plus the
+    relative error of each term (scaled squared distance r2_i, exp, folding). Two correct
+    implementations that sum in different orders (scikit-learn's BLAS, CasADi's virtual
+    machine) differ by less; it is large when the dual weights cancel (long lengthscales on
+    nearly linear, noise-free data)."""
+    Z = np.atleast_2d(np.asarray(Z, dtype=float))
+    out = np.empty((Z.shape[0], data.n))
+    for j in range(data.n):
+        ls = data.lengthscales[j]
+        Zi, Xi = data.inputs(j, Z) / ls, data.inputs(j, data.X) / ls
+        R = _corr_scaled(data.kernel, Zi, Xi)
+        from scipy.spatial.distance import cdist
+
+        r2 = cdist(Zi, Xi, metric="sqeuclidean")
+        terms = np.abs(data.signal_variance[j] * R * data.alpha[:, j]) * data.y_std[j]
+        out[:, j] = (terms * (data.m + 8 + 4 * r2)).sum(axis=1)
+    return np.finfo(float).eps * out
+
+
+def log_marginal_likelihood(data: GPData) -> np.ndarray:
+    """Log marginal likelihood (n,) of each output's GP on its own training data (normalised
+    targets, as scikit-learn's ``log_marginal_likelihood_value_``)."""
+    import scipy.linalg
+
+    out = np.empty(data.n)
+    for j in range(data.n):
+        Xi = data.inputs(j, data.X)
+        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+        L = scipy.linalg.cholesky(K, lower=True)
+        y = (data.Y[:, j] - data.y_mean[j]) / data.y_std[j]
+        a = scipy.linalg.cho_solve((L, True), y)
+        out[j] = -0.5 * y @ a - np.log(np.diag(L)).sum() - 0.5 * data.m * np.log(2 * np.pi)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # scikit-learn fit and export
 # ---------------------------------------------------------------------------------------------
@@ -175,7 +228,8 @@ def sk_kernel(kernel: str, d: int, lengthscale, signal_variance: float, noise: f
     """The scikit-learn kernel s2 * (RBF | Matern) + White."""
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
 
-    ls = np.broadcast_to(np.asarray(lengthscale, dtype=float), (d if ard else 1,)).copy()
+    ls = np.asarray(lengthscale, dtype=float).reshape(-1)
+    ls = np.broadcast_to(ls, (d,)).copy() if ard else ls[:1].copy()
     ls = ls if ls.size > 1 else float(ls[0])
     lb = tuple(float(b) for b in ls_bounds)
     if kernel == "rbf":
@@ -212,7 +266,7 @@ def fit_sklearn(X: np.ndarray, Y: np.ndarray, cfg: GPConfig, structure: str = "f
                              np.clip(init.lengthscales[j], *init.lengthscale_bounds),
                              clip(init.signal_variance[j], init.signal_variance_bounds),
                              clip(init.noise[j], init.noise_bounds), init.lengthscale_bounds,
-                             init.signal_variance_bounds, init.noise_bounds, ard=True)
+                             init.signal_variance_bounds, init.noise_bounds, ard=init.ard)
         gpr = GaussianProcessRegressor(
             kernel=kern, alpha=cfg.jitter, normalize_y=cfg.normalize_y,
             n_restarts_optimizer=cfg.n_restarts if n_restarts is None else n_restarts,
@@ -252,7 +306,7 @@ def export_sklearn(models, X: np.ndarray, Y: np.ndarray, cfg: GPConfig,
                   jitter=float(cfg.jitter), normalize_y=bool(cfg.normalize_y),
                   lengthscale_bounds=tuple(cfg.lengthscale_bounds),
                   signal_variance_bounds=tuple(cfg.signal_variance_bounds),
-                  noise_bounds=tuple(cfg.noise_bounds))
+                  noise_bounds=tuple(cfg.noise_bounds), ard=bool(cfg.ard))
 
 
 def sklearn_predict(models, structure: str, Z: np.ndarray) -> np.ndarray:
@@ -277,51 +331,64 @@ def fit_gp(X: np.ndarray, Y: np.ndarray, cfg: GPConfig | None = None, structure:
 # ---------------------------------------------------------------------------------------------
 
 
+_SCALE = {"rbf": 1.0 / np.sqrt(2.0), "matern32": np.sqrt(3.0), "matern52": np.sqrt(5.0)}
+
+
 def _build_function(structure: str, kernel: str, n: int, M: int):
-    """SX Function psi(z (n,), p (n_params,)) -> (n,) for the slot layout of the module doc."""
+    """SX Function psi(z (n,), p (n_params,)) -> (n,) for the folded layout of the module
+    docstring."""
     import casadi as ca
 
     d = n if structure == "full" else 1
-    n_params = param_size(structure, n, M)
     z = ca.SX.sym("z", n)
-    p = ca.SX.sym("p", n_params)
+    p = ca.SX.sym("p", param_size(structure, n, M))
     off = 0
-    Xs = ca.reshape(p[off: off + M * n], n, M)  # column i = training input i
-    off += M * n
-    alpha = [p[off + j * M: off + (j + 1) * M] for j in range(n)]
-    off += n * M
-    ls = ca.reshape(p[off: off + n * d], d, n)  # column j = lengthscales of output j
+    Xw = []  # per output: (d, M), column i = scaled training input i
+    for _ in range(n):
+        Xw.append(ca.reshape(p[off: off + M * d], d, M))
+        off += M * d
+    beta = []
+    for _ in range(n):
+        beta.append(p[off: off + M])
+        off += M
+    w = ca.reshape(p[off: off + n * d], d, n)  # column j = input scale of output j
     off += n * d
-    s2 = p[off: off + n]
-    ym = p[off + n: off + 2 * n]
-    ys = p[off + 2 * n: off + 3 * n]
+    ym = p[off: off + n]
     outs = []
     for j in range(n):
-        if structure == "full":
-            lj = ca.repmat(ls[:, j], 1, M)
-            diff = ca.repmat(z / ls[:, j], 1, M) - Xs / lj  # (n, M)
-            r2 = diff[0, :] ** 2
-            for r in range(1, n):
-                r2 = r2 + diff[r, :] ** 2  # (1, M), summed in order like cdist
-        else:
-            diff = z[j] / ls[0, j] - Xs[j, :] / ls[0, j]
-            r2 = diff**2
+        zj = z * w[:, j] if structure == "full" else z[j] * w[0, j]  # (d,)
+        r2 = (zj[0] - Xw[j][0, :]) ** 2
+        for r in range(1, d):
+            r2 = r2 + (zj[r] - Xw[j][r, :]) ** 2  # (1, M)
         if kernel == "rbf":
-            k = ca.exp(-0.5 * r2)
+            k = ca.exp(-r2)
         else:
-            r = ca.sqrt(r2 + EPS_R2)
-            c = np.sqrt(3.0) if kernel == "matern32" else np.sqrt(5.0)
-            a = c * r
+            a = ca.sqrt(r2 + EPS_R2)
             k = (1 + a) * ca.exp(-a) if kernel == "matern32" else \
                 (1 + a + a**2 / 3) * ca.exp(-a)
-        outs.append(ca.mtimes(s2[j] * k, alpha[j]) * ys[j] + ym[j])
+        outs.append(ca.mtimes(k, beta[j]) + ym[j])
     return ca.Function(f"gp_{structure}_{kernel}_{M}", [z, p], [ca.vertcat(*outs)],
                        ["z", "p"], ["psi"])
 
 
 def param_size(structure: str, n: int, max_points: int) -> int:
+    """n_params of a GPLaw: M n d (inputs) + M n (weights) + n d (scales) + n (means)."""
     d = n if structure == "full" else 1
-    return max_points * n + max_points * n + n * d + 3 * n
+    return max_points * n * d + max_points * n + n * d + n
+
+
+def _unpack(p: np.ndarray, structure: str, n: int, M: int):
+    d = n if structure == "full" else 1
+    off = 0
+    Xw = []
+    for _ in range(n):
+        Xw.append(p[off: off + M * d].reshape(M, d))
+        off += M * d
+    beta = p[off: off + n * M].reshape(n, M)
+    off += n * M
+    w = p[off: off + n * d].reshape(n, d)
+    off += n * d
+    return Xw, beta, w, p[off: off + n]
 
 
 class GPLaw:
@@ -384,11 +451,36 @@ class GPLaw:
         out = gp_mean_numpy(self.data, np.atleast_2d(z))
         return out[0] if z.ndim == 1 else out
 
+    def numpy_with(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Posterior mean of the GP packed in the parameter vector p (n_params,), e.g. the
+        latest parameters of an online run, evaluated like the CasADi expression:
+        z (k, n) -> (k, n) [Nm]."""
+        from scipy.spatial.distance import cdist
+
+        p = np.asarray(p, dtype=float).reshape(-1)
+        if p.size != self.n_params:
+            raise ValueError(f"p must have {self.n_params} entries, got {p.size}")
+        d0, n = self.data, self.n
+        Xw, beta, w, ym = _unpack(p, d0.structure, n, self.max_points)
+        z = np.asarray(z, dtype=float)
+        Z = np.atleast_2d(z)
+        out = np.empty((Z.shape[0], n))
+        for j in range(n):
+            r2 = cdist(d0.inputs(j, Z) * w[j], Xw[j], metric="sqeuclidean")
+            if d0.kernel == "rbf":
+                k = np.exp(-r2)
+            else:
+                a = np.sqrt(r2 + EPS_R2)
+                k = (1 + a) * np.exp(-a) if d0.kernel == "matern32" else \
+                    (1 + a + a**2 / 3) * np.exp(-a)
+            out[:, j] = k @ beta[j] + ym[j]
+        return out[0] if z.ndim == 1 else out
+
     # --- retraining ---------------------------------------------------------------------------
     def with_data(self, X: np.ndarray, Y: np.ndarray) -> "GPLaw":
         """Fast refit on new data X, Y (m, n), m <= max_points, hyperparameters fixed
         (Cholesky solve, no search). Same structure and n_params."""
-        return GPLaw(solve_alpha(self.data, X, Y), self.max_points, self._fn)
+        return GPLaw(solve_alpha(self.data, X, Y), self.max_points, self.function())
 
     def refit(self, X: np.ndarray, Y: np.ndarray, optimize: bool = False, seed: int = 0,
               n_restarts: int = 0) -> "GPLaw":
@@ -404,14 +496,14 @@ class GPLaw:
         models = fit_sklearn(X, Y, cfg, self.data.structure, seed, init=self.data,
                              n_restarts=n_restarts)
         return GPLaw(export_sklearn(models, X, Y, cfg, self.data.structure), self.max_points,
-                     self._fn)
+                     self.function())
 
     def fit_config(self) -> GPConfig:
         d = self.data
         return GPConfig(kernel=d.kernel, jitter=d.jitter, normalize_y=d.normalize_y,
                         lengthscale_bounds=tuple(d.lengthscale_bounds),
                         signal_variance_bounds=tuple(d.signal_variance_bounds),
-                        noise_bounds=tuple(d.noise_bounds), n_restarts=0)
+                        noise_bounds=tuple(d.noise_bounds), n_restarts=0, ard=d.ard)
 
     def resized(self, max_points: int) -> "GPLaw":
         """The same GP with another number of slots (a NEW expression: build solvers after)."""
@@ -426,13 +518,16 @@ class GPLaw:
     # --- internals ----------------------------------------------------------------------------
     def _pack(self) -> np.ndarray:
         d, M, n = self.data, self.max_points, self.data.n
-        Xs = np.zeros((M, n))
-        Xs[: d.m] = d.X
-        al = np.zeros((n, M))
-        al[:, : d.m] = d.alpha.T
-        ls = d.lengthscales.reshape(-1)  # (n*d,), output-major = column j of (d, n)
-        return np.concatenate([Xs.reshape(-1), al.reshape(-1), ls, d.signal_variance,
-                               d.y_mean, d.y_std]).astype(float)
+        w = _SCALE[d.kernel] / d.lengthscales  # (n, d)
+        blocks = []
+        for j in range(n):
+            Xj = np.zeros((M, d.d))
+            Xj[: d.m] = d.inputs(j, d.X) * w[j]
+            blocks.append(Xj.reshape(-1))
+        beta = np.zeros((n, M))
+        beta[:, : d.m] = (d.alpha * (d.signal_variance * d.y_std)).T
+        return np.concatenate([*blocks, beta.reshape(-1), w.reshape(-1),
+                               d.y_mean]).astype(float)
 
     def __repr__(self) -> str:
         d = self.data
@@ -459,6 +554,7 @@ def gp_to_h5(group: Any, law: GPLaw) -> None:
     group.attrs["max_points"] = law.max_points
     group.attrs["jitter"] = d.jitter
     group.attrs["normalize_y"] = bool(d.normalize_y)
+    group.attrs["ard"] = bool(d.ard)
     for name in ("lengthscale_bounds", "signal_variance_bounds", "noise_bounds"):
         group.attrs[name] = np.asarray(getattr(d, name), dtype=float)
     for name in ("X", "Y", "alpha", "lengthscales", "signal_variance", "noise", "y_mean",
@@ -475,9 +571,11 @@ def gp_from_h5(group: Any) -> GPLaw:
                   jitter=float(a["jitter"]), normalize_y=bool(a["normalize_y"]),
                   lengthscale_bounds=tuple(float(v) for v in a["lengthscale_bounds"]),
                   signal_variance_bounds=tuple(float(v) for v in a["signal_variance_bounds"]),
-                  noise_bounds=tuple(float(v) for v in a["noise_bounds"]))
+                  noise_bounds=tuple(float(v) for v in a["noise_bounds"]),
+                  ard=bool(a["ard"]))
     return GPLaw(data, int(a["max_points"]))
 
 
 __all__ = ["GPData", "GPLaw", "fit_gp", "fit_sklearn", "export_sklearn", "sklearn_predict",
-           "solve_alpha", "gp_mean_numpy", "param_size", "time_refit"]
+           "solve_alpha", "gp_mean_numpy", "param_size", "time_refit",
+           "log_marginal_likelihood", "mean_rounding_bound"]

@@ -23,21 +23,9 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from .errors import FileFormatError
+
 SCHEMA_VERSION = 1
-
-
-class FileFormatError(ValueError):
-    """A dataset / model file that is missing, unreadable, of another kind or schema version.
-
-    ``str`` is one line: ``path: what was found; what was expected``.
-    """
-
-    def __init__(self, path: str | Path, message: str):
-        self.path, self.message = str(path), message
-        super().__init__(str(self))
-
-    def __str__(self) -> str:
-        return f"{self.path}: {self.message}".replace("\n", " ")
 
 
 @contextlib.contextmanager
@@ -85,6 +73,10 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
         if found_kind != kind:
             raise FileFormatError(path, f"found kind {found_kind!r}, expected {kind!r}")
         version = f.attrs.get("schema_version")
+        if isinstance(version, np.generic):
+            version = version.item()
+        if isinstance(version, bytes):
+            version = version.decode()
         try:
             version_i = int(version) if version is not None else None
         except (TypeError, ValueError):
@@ -101,6 +93,12 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
             raise FileFormatError(path, f"incomplete or corrupt {kind} file: {detail}") from None
     finally:
         f.close()
+
+
+def read_provenance(path: str | Path, kind: str) -> dict[str, Any]:
+    """Only the /provenance attributes of a checked file (cheap; for up-to-date checks)."""
+    with open_checked(path, kind) as f:
+        return read_dict_attrs(f["provenance"]) if "provenance" in f else {}
 
 
 def _attr_str(v: Any) -> str | None:

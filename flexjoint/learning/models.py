@@ -94,16 +94,17 @@ def load_law(path: str | Path, name: str = "gp", n_points: int | None = None,
     if isinstance(law, GPLaw):
         if n_points is not None:
             if not 1 <= n_points <= law.n_points:
-                raise ValueError(f"{path}: n_points must be in 1..{law.n_points}, got "
-                                 f"{n_points}")
+                raise FileFormatError(path, f"n_points must be in 1..{law.n_points} (the "
+                                            f"model's training points), got {n_points}")
             law = law.first(n_points)
         if max_points is not None:
             if max_points < law.n_points:
-                raise ValueError(f"{path}: max_points {max_points} is below the model's "
-                                 f"{law.n_points} training points")
+                raise FileFormatError(path, f"max_points {max_points} is below the model's "
+                                            f"{law.n_points} training points")
             law = law.resized(max_points)
     elif n_points is not None or max_points is not None:
-        raise ValueError(f"{path}: n_points / max_points apply to GP models only")
+        raise FileFormatError(path, f"model {key}: n_points / max_points apply to GP models "
+                                    f"only")
     return law
 
 

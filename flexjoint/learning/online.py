@@ -1,0 +1,201 @@
+"""Online GP refinement while the robot moves (report sec. 6.4, issue 6 sec. 4).
+
+:class:`OnlineLearner` collects candidate points from the measured motion of the closed loop
+(labels as in :mod:`flexjoint.learning.dataset`: psi = B thdd + D_m thd - tau, the backward
+difference paired with the PREVIOUS sample) and, on a schedule, adds ``points_per_retrain`` of
+them to the GP's data and refits. A retrain only changes numbers: the returned parameter vector
+has the size of the law's fixed slots, so the NMPC solver built on ``learner.law`` is reused.
+
+Use (one control period dt)::
+
+    learner = OnlineLearner(gp_law, cfg.scenario.online, robot, dt, rng, test=test_set)
+    law = learner.law                    # build the predictor / solver on THIS law
+    p = law.params()
+    for k in range(N):
+        ...  tau_k applied, x_{k+1} measured ...
+        learner.observe(x_k, tau_k, x_{k+1})
+        new = learner.maybe_retrain(t_{k+1})
+        if new is not None:
+            p = new                      # pass p to the solver; nothing is rebuilt
+    learner.history()                    # arrays for the /learning group
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from .gp import GPLaw
+
+
+class OnlineLearner:
+    """Online data gathering and retraining of a :class:`GPLaw`.
+
+    gp_law: the initial GP (offline, small dataset); resized to ``cfg.max_points`` slots if
+    needed (then ``learner.law`` differs from ``gp_law``: build the solver on ``learner.law``).
+    cfg: :class:`flexjoint.config.OnlineConfig` (retrains, points_per_retrain, start [s],
+    period [s], selection spread | recent | random, optimize_hyperparameters, max_points).
+    robot: the robot (B and D_m for the labels); dt: sampling period [s]; rng: a
+    ``numpy.random.Generator`` (selection ``random`` and hyperparameter restarts).
+    test: a Dataset (X, psi_true) or a pair (X (k, n), psi (k, n)) for the fixed test error
+    recorded after each retrain; None records no test error.
+    """
+
+    def __init__(self, gp_law: GPLaw, cfg, robot, dt: float, rng: np.random.Generator,
+                 test: Any = None):
+        if not isinstance(gp_law, GPLaw):
+            raise TypeError(f"online learning needs a GPLaw, got {type(gp_law).__name__}")
+        if dt <= 0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        need = gp_law.n_points + cfg.retrains * cfg.points_per_retrain
+        if need > cfg.max_points:
+            raise ValueError(f"online learning needs {need} GP slots ({gp_law.n_points} initial"
+                             f" + {cfg.retrains} x {cfg.points_per_retrain}) but max_points = "
+                             f"{cfg.max_points}")
+        self.cfg = cfg
+        self.dt = float(dt)
+        self.rng = rng
+        self.law = gp_law if gp_law.max_points == cfg.max_points else \
+            gp_law.resized(cfg.max_points)
+        self._B = np.asarray(robot.params.motor_inertia, dtype=float)
+        self._D = np.asarray(robot.params.damping_motor, dtype=float)
+        self.n = robot.n
+        self._Z: list[np.ndarray] = []
+        self._Y: list[np.ndarray] = []
+        self._T: list[float] = []
+        self._used_upto = 0  # candidates before this index belong to earlier retrains
+        self._X = self.law.data.X.copy()
+        self._Yd = self.law.data.Y.copy()
+        if test is None:
+            self._test = None
+        elif hasattr(test, "psi_true"):
+            self._test = (np.asarray(test.X, float), np.asarray(test.psi_true, float))
+        else:
+            self._test = (np.asarray(test[0], float), np.asarray(test[1], float))
+        self._rec: dict[str, list] = {"t_retrain": [], "retrain_time_s": [],
+                                      "candidates": [], "dataset_size": [self.law.n_points]}
+        self._errs: list[tuple[np.ndarray, float, float]] = []
+        self._record_error()
+
+    # --- data ---------------------------------------------------------------------------------
+    def label(self, x_prev, tau_prev, x_now) -> tuple[np.ndarray, np.ndarray]:
+        """z_prev = q_prev - theta_prev (n,) and psi label (n,) = B (thd_now - thd_prev) / dt
+        + D_m thd_prev - tau_prev."""
+        n = self.n
+        x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
+        x_now = np.asarray(x_now, dtype=float).reshape(-1)
+        tau_prev = np.asarray(tau_prev, dtype=float).reshape(-1)
+        z = x_prev[:n] - x_prev[n: 2 * n]
+        thd0, thd1 = x_prev[3 * n:], x_now[3 * n:]
+        y = self._B * (thd1 - thd0) / self.dt + self._D * thd0 - tau_prev
+        return z, y
+
+    def observe(self, x_prev, tau_prev, x_now, t: float | None = None) -> None:
+        """Keep the candidate point of the step x_prev --tau_prev--> x_now (states (4n,),
+        tau (n,)); t: time of x_prev [s] (default: count * dt). Non-finite points are
+        dropped."""
+        z, y = self.label(x_prev, tau_prev, x_now)
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(y))):
+            return
+        self._Z.append(z)
+        self._Y.append(y)
+        self._T.append(len(self._T) * self.dt if t is None else float(t))
+
+    @property
+    def retrains_done(self) -> int:
+        return len(self._rec["t_retrain"])
+
+    @property
+    def n_candidates(self) -> int:
+        """Candidates gathered since the last retrain."""
+        return len(self._Z) - self._used_upto
+
+    def next_time(self) -> float | None:
+        """Earliest time of the next retrain [s]; None when all are done."""
+        if self.retrains_done >= self.cfg.retrains:
+            return None
+        return self.cfg.start + self.retrains_done * self.cfg.period
+
+    def _select(self, k: int) -> np.ndarray:
+        idx = np.arange(self._used_upto, len(self._Z))
+        if len(idx) <= k:
+            return idx
+        how = self.cfg.selection
+        if how == "recent":
+            return idx[-k:]
+        if how == "random":
+            return np.sort(self.rng.choice(idx, size=k, replace=False))
+        return idx[np.round(np.linspace(0, len(idx) - 1, k)).astype(int)]  # spread
+
+    def maybe_retrain(self, t: float) -> np.ndarray | None:
+        """Retrain when due at time t [s] and enough new candidates exist (at least
+        points_per_retrain since the last retrain; otherwise it waits). Returns the new
+        parameter vector (n_params,) or None."""
+        nt = self.next_time()
+        if nt is None or t < nt - 1e-9 * max(1.0, abs(nt)):
+            return None
+        k = self.cfg.points_per_retrain
+        if self.n_candidates < k:
+            return None
+        sel = self._select(k)
+        Z = np.vstack([self._Z[i] for i in sel])
+        Y = np.vstack([self._Y[i] for i in sel])
+        X_new = np.vstack([self._X, Z])
+        Y_new = np.vstack([self._Yd, Y])
+        t0 = time.perf_counter()
+        law = self.law.refit(X_new, Y_new, optimize=self.cfg.optimize_hyperparameters,
+                             seed=int(self.rng.integers(2**31 - 1)))
+        p = law.params()
+        wall = time.perf_counter() - t0
+        self.law, self._X, self._Yd = law, X_new, Y_new
+        self._rec["t_retrain"].append(float(t))
+        self._rec["retrain_time_s"].append(wall)
+        self._rec["candidates"].append(self.n_candidates)
+        self._rec["dataset_size"].append(law.n_points)
+        self._used_upto = len(self._Z)
+        self._record_error()
+        return p
+
+    def _record_error(self) -> None:
+        if self._test is None:
+            return
+        X, P = self._test
+        err = self.law.numpy(X) - P
+        rmse = np.sqrt(np.mean(err**2, axis=0))
+        rms = np.sqrt(np.mean(P**2, axis=0))
+        self._errs.append((rmse, float(np.linalg.norm(rmse)),
+                           float(np.linalg.norm(rmse) / max(np.linalg.norm(rms), 1e-300))))
+
+    def history(self) -> dict[str, np.ndarray]:
+        """Arrays for the /learning group. R = retrains done, n joints:
+        t_retrain (R,) [s]; retrain_time_s (R,) [s] wall time of each refit (packing p
+        included, test evaluation excluded); candidates (R,) points available at each
+        retrain; dataset_size (R+1,) GP training points, [0] = initial; test_rmse (R+1, n)
+        [Nm], test_rmse_norm (R+1,) [Nm], test_relative (R+1,) (only with a test set)."""
+        out = {k: np.asarray(v, dtype=float if k != "dataset_size" else np.int64)
+               for k, v in self._rec.items()}
+        out["candidates"] = out["candidates"].astype(np.int64)
+        if self._errs:
+            out["test_rmse"] = np.vstack([e[0] for e in self._errs])
+            out["test_rmse_norm"] = np.array([e[1] for e in self._errs])
+            out["test_relative"] = np.array([e[2] for e in self._errs])
+        return out
+
+    def log(self) -> dict[str, Any]:
+        """:meth:`history` plus the schedule as scalars (for the /learning group: arrays as
+        datasets, scalars as attributes) and the final GP's training set (X, Y)."""
+        out: dict[str, Any] = dict(self.history())
+        c = self.cfg
+        out.update({"retrains_planned": int(c.retrains), "retrains_done": self.retrains_done,
+                    "points_per_retrain": int(c.points_per_retrain), "start": float(c.start),
+                    "period": float(c.period), "selection": str(c.selection),
+                    "optimize_hyperparameters": bool(c.optimize_hyperparameters),
+                    "max_points": int(c.max_points), "n_test": 0 if self._test is None
+                    else int(self._test[0].shape[0]),
+                    "final_X": self.law.data.X, "final_Y": self.law.data.Y})
+        return out
+
+
+__all__ = ["OnlineLearner"]

@@ -1,0 +1,284 @@
+"""GP export: the CasADi mean equals scikit-learn's predict, its Jacobian matches finite
+differences, retrains change numbers only, awkward data still fits, the model file round
+trips."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import h5py
+import numpy as np
+import pytest
+
+from flexjoint.elastic import ElasticLaw
+from flexjoint.learning.config import (ExcitingSource, ExtremeSource, GPConfig, HoldoutSource,
+                                       NNConfig, OpenLoopSource, default_collect)
+from flexjoint.learning.dataset import collect_dataset
+from flexjoint.learning.gp import (GPLaw, export_sklearn, fit_gp, fit_sklearn,
+                                   log_marginal_likelihood, mean_rounding_bound,
+                                   sklearn_predict, time_refit)
+from flexjoint.learning.h5io import FileFormatError
+from flexjoint.learning.models import load_law, read_model, write_model
+from flexjoint.learning.nn import fit_nn
+from flexjoint.model import build_robot
+
+# CasADi and scikit-learn evaluate the same sum in a different order; on well-conditioned
+# data (dual weights of moderate size) they agree to rounding, far inside 1e-10 Nm.
+TOL_CASADI = 1e-10
+# On noise-free elastic-torque data the optimum sits at long lengthscales with dual weights
+# that cancel (sum_i |s2 k_i alpha_i| y_std ~ 1e6 x |psi|): any two summation orders then
+# differ by up to the dot-product rounding bound (m + 4) eps sum_i |s2 k_i alpha_i| y_std
+# (m terms, plus the exp and scalings), which is what those comparisons allow.
+
+
+def rounding_bound(law, Z):
+    return mean_rounding_bound(law.data, Z)
+
+
+# Central differences with step h: truncation h^2 |f'''| / 6 plus rounding eps |f| / h, about
+# 1e-8 of |J| for h = 1e-6 rad here; allow 1e-6.
+FD_STEP = 1e-6
+TOL_FD_REL = 1e-6
+# The file stores exact doubles, so loading reproduces every prediction bit for bit; the issue
+# asks for 1e-12.
+TOL_ROUND_TRIP = 1e-12
+# Issue 6: a retrain without hyperparameter search takes <= 50 ms for 100 points.
+RETRAIN_BUDGET_S = 0.050
+
+FAST = GPConfig(n_restarts=0)
+
+
+def smooth_data(m=40, noise=0.5, seed=0):
+    """A clearly nonlinear coupled test function on z in [-0.3, 0.3]^2 [Nm] with label noise
+    (so the fitted noise sits above its bound and the problem is well conditioned)."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-0.3, 0.3, (m, 2))
+    f = np.column_stack([100 * np.sin(8 * X[:, 0]) * np.cos(5 * X[:, 1]),
+                         50 * np.sin(6 * X[:, 1] + 4 * X[:, 0])])
+    return X, f + rng.normal(0, noise, f.shape), rng.uniform(-0.3, 0.3, (60, 2))
+
+
+def casadi_eval(law, Z):
+    F = law.function()
+    return np.asarray(F.map(Z.shape[0])(Z.T, law.params())).T
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return build_robot()
+
+
+@pytest.fixture(scope="module")
+def elastic_data(robot):
+    cfg = default_collect(open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.5),
+                          exciting=ExcitingSource(n_points=20, n_trajectories=1, duration=0.5,
+                                                  amplitude=60.0),
+                          extreme=ExtremeSource(n_points=20, n_trajectories=1, duration=0.3),
+                          test=HoldoutSource(n_trajectories=1, duration=0.5, stride=5))
+    return collect_dataset(cfg, robot)
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32", "matern52"])
+@pytest.mark.parametrize("structure", ["full", "per_joint"])
+def test_casadi_mean_equals_sklearn_predict(kernel, structure):
+    X, Y, Z = smooth_data()
+    cfg = GPConfig(kernel=kernel, n_restarts=0)
+    models = fit_sklearn(X, Y, cfg, structure, seed=0)
+    law = GPLaw(export_sklearn(models, X, Y, cfg, structure), max_points=64)
+    ref = sklearn_predict(models, structure, Z)
+    np.testing.assert_allclose(casadi_eval(law, Z), ref, rtol=0, atol=TOL_CASADI)
+    # the numpy path follows scikit-learn's order of operations
+    np.testing.assert_allclose(law.numpy(Z), ref, rtol=0, atol=TOL_CASADI)
+    # the symbolic route gives the same numbers
+    z = ca.SX.sym("z", 2)
+    p = ca.SX.sym("p", law.n_params)
+    G = ca.Function("G", [z, p], [law.casadi(z, p)])
+    np.testing.assert_allclose(np.asarray(G(Z[0], law.params())).ravel(), ref[0], atol=TOL_CASADI)
+    assert isinstance(law, ElasticLaw)
+
+
+@pytest.mark.parametrize("structure", ["full", "per_joint"])
+def test_casadi_mean_on_collected_elastic_data(elastic_data, structure):
+    tr, te = elastic_data.train(), elastic_data.test()
+    models = fit_sklearn(tr.X, tr.Y, FAST, structure, seed=0)
+    law = GPLaw(export_sklearn(models, tr.X, tr.Y, FAST, structure), max_points=100)
+    ref = sklearn_predict(models, structure, te.X)
+    diff = np.abs(casadi_eval(law, te.X) - ref)
+    assert np.all(diff <= rounding_bound(law, te.X)), diff.max()
+    assert np.abs(law.numpy(te.X) - ref).max() <= TOL_CASADI  # same order as scikit-learn
+    # and the GP is a good model of the truth (known answer: psi = K1 z + K2 z^3)
+    rel = np.linalg.norm(ref - te.psi_true) / np.linalg.norm(te.psi_true)
+    assert rel < 1e-3
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32", "matern52"])
+def test_jacobian_matches_finite_differences(kernel):
+    X, Y, Z = smooth_data()
+    law = fit_gp(X, Y, GPConfig(kernel=kernel, n_restarts=0), "full", max_points=50)
+    z = ca.SX.sym("z", 2)
+    J = ca.Function("J", [z], [ca.jacobian(law.casadi(z, ca.DM(law.params())), z)])
+    # random points, an exact training input (Matern's r = 0) and z = 0 (masked slots' X)
+    for z0 in [*Z[:5], X[3], np.zeros(2)]:
+        Jc = np.asarray(J(z0))
+        assert np.all(np.isfinite(Jc))
+        Jfd = np.column_stack([(law.numpy(z0 + FD_STEP * e) - law.numpy(z0 - FD_STEP * e))
+                               / (2 * FD_STEP) for e in np.eye(2)])
+        np.testing.assert_allclose(Jc, Jfd, rtol=0, atol=TOL_FD_REL * np.abs(Jc).max())
+
+
+def test_retrain_changes_numbers_not_the_expression(elastic_data):
+    tr = elastic_data.train()
+    law = fit_gp(tr.X[:10], tr.Y[:10], FAST, "full", max_points=60)
+    # a "solver" built once on symbolic parameters
+    z = ca.SX.sym("z", 2)
+    p = ca.SX.sym("p", law.n_params)
+    solver_like = ca.Function("S", [z, p], [law.casadi(z, p)])
+    bigger = law.with_data(tr.X, tr.Y)
+    assert bigger.n_params == law.n_params and bigger.max_points == 60
+    assert bigger.function() is law.function()
+    assert bigger.n_points == len(tr) and law.n_points == 10
+    Z = elastic_data.test().X[:20]
+    got = np.vstack([np.asarray(solver_like(zz, bigger.params())).ravel() for zz in Z])
+    assert np.all(np.abs(got - bigger.numpy(Z)) <= rounding_bound(bigger, Z))
+    # masked slots are zero and change nothing
+    assert np.all(law.params()[10 * 2: 60 * 2] == 0.0)
+    np.testing.assert_array_equal(law.numpy(Z), GPLaw(law.data).numpy(Z))
+    with pytest.raises(ValueError, match="max_points"):
+        law.with_data(np.zeros((61, 2)), np.zeros((61, 2)))
+
+
+def test_fast_refit_equals_sklearn_on_the_same_data(elastic_data):
+    tr = elastic_data.train()
+    models = fit_sklearn(tr.X, tr.Y, FAST, "full", seed=0)
+    law = GPLaw(export_sklearn(models, tr.X, tr.Y, FAST, "full"), max_points=120)
+    again = law.with_data(tr.X, tr.Y)  # Cholesky with the fitted hyperparameters
+    Z = elastic_data.test().X
+    ref = sklearn_predict(models, "full", Z)
+    # the dual weights come from another (equivalent) Cholesky call: same rounding scale
+    assert np.all(np.abs(again.numpy(Z) - ref) <= 1e3 * rounding_bound(law, Z))
+    np.testing.assert_allclose(again.numpy(Z), ref, rtol=0,
+                               atol=1e-6 * np.abs(ref).max())
+
+
+def test_retrain_time_for_100_points(elastic_data, robot):
+    X, Y, _ = smooth_data(m=100)
+    law = fit_gp(X[:10], Y[:10], FAST, "full", max_points=200)
+    assert time_refit(law, X, Y, repeats=5) < RETRAIN_BUDGET_S
+
+
+def test_duplicated_and_collinear_points_still_fit():
+    rng = np.random.default_rng(1)
+    base = rng.uniform(-0.1, 0.1, (15, 2))
+    law_true = build_robot().law
+    # every point three times, plus points on a line (z2 = 2 z1) up to 1e-13 rad
+    t = rng.uniform(-0.1, 0.1, 15)
+    line = np.column_stack([t, 2 * t + 1e-13 * rng.normal(size=15)])
+    X = np.vstack([base, base, base, line, line])
+    Y = law_true.numpy(X)
+    for structure in ("full", "per_joint"):
+        law = fit_gp(X, Y, FAST, structure)
+        assert np.all(law.data.noise >= FAST.noise_bounds[0] * (1 - 1e-12))
+        pred = law.numpy(X)
+        assert np.all(np.isfinite(pred))
+        assert np.abs(pred - Y).max() < 1e-2 * np.abs(Y).max()
+        # the fast refit on the same awkward data works too
+        assert np.all(np.isfinite(law.with_data(X, Y).params()))
+
+
+def test_refit_with_hyperparameter_optimisation(elastic_data):
+    tr = elastic_data.train()
+    law = fit_gp(tr.X[:10], tr.Y[:10], GPConfig(n_restarts=0, lengthscale=0.5), "per_joint",
+                 max_points=80)
+    new = law.refit(tr.X, tr.Y, optimize=True, seed=3)
+    assert new.n_params == law.n_params and new.function() is law.function()
+    assert not np.allclose(new.data.lengthscales, law.data.lengthscales)
+    # known answer: the search raises the marginal likelihood on the new data above that of
+    # the old hyperparameters (it starts from them)
+    fixed = law.with_data(tr.X, tr.Y)
+    assert np.all(log_marginal_likelihood(new.data) >= log_marginal_likelihood(fixed.data)
+                  - 1e-8)
+    # and our likelihood is scikit-learn's
+    models = fit_sklearn(tr.X, tr.Y, FAST, "per_joint", seed=0)
+    exp = export_sklearn(models, tr.X, tr.Y, FAST, "per_joint")
+    np.testing.assert_allclose(log_marginal_likelihood(exp),
+                               [m.log_marginal_likelihood_value_ for m in models], rtol=1e-8)
+    te = elastic_data.test()
+    assert np.linalg.norm(new.numpy(te.X) - te.psi_true) < 1e-3 * np.linalg.norm(te.psi_true)
+
+
+def test_model_file_round_trip(tmp_path, elastic_data):
+    tr, te = elastic_data.train(), elastic_data.test()
+    gp = fit_gp(tr.X, tr.Y, GPConfig(kernel="matern52", n_restarts=0), "full", max_points=120)
+    gpj = fit_gp(tr.X, tr.Y, FAST, "per_joint", max_points=120)
+    nn = fit_nn(tr.X, tr.Y, NNConfig(hidden=6, max_iter=300), "full")
+    path = tmp_path / "m.h5"
+    write_model(path, {"gp_full": gp, "gp_per_joint": gpj, "nn_full": nn}, {"seed": 0},
+                evaluation={"rmse": np.array([1.0, 2.0]), "note": "x"})
+    models, info = read_model(path)
+    assert info["primary_structure"] == "full" and info["provenance"]["seed"] == 0
+    assert info["evaluation"]["note"] == "x"
+    for name, law in (("gp_full", gp), ("gp_per_joint", gpj), ("nn_full", nn)):
+        back = models[name]
+        np.testing.assert_allclose(back.numpy(te.X), law.numpy(te.X), rtol=0,
+                                   atol=TOL_ROUND_TRIP)
+        np.testing.assert_array_equal(back.params(), law.params())
+        np.testing.assert_allclose(casadi_eval(back, te.X[:10]), casadi_eval(law, te.X[:10]),
+                                   rtol=0, atol=TOL_ROUND_TRIP)
+    # the short names, truncation and slot resizing
+    assert load_law(path, "gp").data.structure == "full"
+    small = load_law(path, "gp", n_points=10, max_points=200)
+    assert small.n_points == 10 and small.max_points == 200
+    np.testing.assert_array_equal(small.data.X, gp.data.X[:10])
+    with pytest.raises(FileFormatError, match="no model 'svm'"):
+        load_law(path, "svm")
+    with pytest.raises(ValueError, match="GP models only"):
+        load_law(path, "nn", n_points=3)
+    assert [q.name for q in tmp_path.iterdir()] == ["m.h5"]
+
+
+def test_model_file_errors(tmp_path, elastic_data):
+    with pytest.raises(FileFormatError, match="file not found"):
+        read_model(tmp_path / "none.h5")
+    p = tmp_path / "m.h5"
+    tr = elastic_data.train()
+    write_model(p, {"gp_full": fit_gp(tr.X[:5], tr.Y[:5], FAST)})
+    with h5py.File(p, "r+") as f:
+        f.attrs["kind"] = "dataset"
+    with pytest.raises(FileFormatError, match="found kind 'dataset', expected 'model'"):
+        read_model(p)
+    with h5py.File(p, "r+") as f:
+        f.attrs["kind"] = "model"
+        f.attrs["schema_version"] = 0
+    with pytest.raises(FileFormatError, match="found schema_version 0, expected 1"):
+        read_model(p)
+    p.write_bytes(p.read_bytes()[:100])  # truncated
+    with pytest.raises(FileFormatError, match="not a readable HDF5"):
+        read_model(p)
+
+
+def test_casadi_gp_evaluation_is_fast_enough_to_report():
+    """Not a target, a record: time of one mapped CasADi evaluation with 100 points."""
+    X, Y, Z = smooth_data(m=100)
+    law = fit_gp(X, Y, FAST, "full", max_points=100)
+    Fm = law.function().map(1000)
+    Zs = np.tile(Z.T, (1, 17))[:, :1000]
+    Fm(Zs, law.params())
+    t0 = time.perf_counter()
+    Fm(Zs, law.params())
+    per_eval = (time.perf_counter() - t0) / 1000
+    assert per_eval < 1e-3  # generous: about 2e-5 s on a 2-core laptop-class CPU
+
+
+def test_numpy_with_parameters_matches_the_expression(elastic_data):
+    tr, te = elastic_data.train(), elastic_data.test()
+    for kernel in ("rbf", "matern32"):
+        law = fit_gp(tr.X[:12], tr.Y[:12], GPConfig(kernel=kernel, n_restarts=0), "full",
+                     max_points=60)
+        new = law.with_data(tr.X, tr.Y)
+        # the initial law evaluated with the retrained parameters is the retrained GP
+        got = law.numpy_with(te.X, new.params())
+        assert np.all(np.abs(got - new.numpy(te.X)) <= rounding_bound(new, te.X))
+        assert np.all(np.abs(got - casadi_eval(new, te.X)) <= rounding_bound(new, te.X))
+        with pytest.raises(ValueError, match="entries"):
+            law.numpy_with(te.X, np.zeros(3))

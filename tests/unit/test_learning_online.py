@@ -1,0 +1,187 @@
+"""Online learning: a small run that retrains while the robot moves, numbers not solvers."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from flexjoint.config import OnlineConfig
+from flexjoint.learning.config import (ExcitingSource, GPConfig, HoldoutSource, OpenLoopSource,
+                                       default_collect)
+from flexjoint.learning.dataset import collect_dataset, exciting_test_set, motor_labels
+from flexjoint.learning.gp import fit_gp, mean_rounding_bound
+from flexjoint.learning.online import OnlineLearner
+from flexjoint.model import build_robot
+
+RETRAIN_BUDGET_S = 0.050  # issue 6: <= 50 ms per retrain (100 points, no search)
+TOL_LABEL = 1e-9  # the same arithmetic as motor_labels, element by element [Nm]
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return build_robot()
+
+
+@pytest.fixture(scope="module")
+def setting(robot):
+    """An initial GP on 10 open-loop points, a moving robot (exciting trajectory) and a fixed
+    held-out test set."""
+    cfg = default_collect(open_loop=OpenLoopSource(n_points=10, n_trajectories=1,
+                                                   duration=0.5),
+                          exciting=ExcitingSource(n_points=1, n_trajectories=1, duration=0.6,
+                                                  amplitude=80.0),
+                          test=HoldoutSource(n_trajectories=0))
+    ds = collect_dataset(cfg, robot)
+    init = ds.select("open_loop")
+    gp = fit_gp(init.X, init.Y, GPConfig(n_restarts=0), "full", seed=0)
+    motion = ds.trajectories[1]
+    assert motion.source == "exciting"
+    test = exciting_test_set(robot, HoldoutSource(n_trajectories=1, duration=0.6, stride=6,
+                                                  amplitude=80.0), seed=5)
+    return gp, motion, test, cfg.dt
+
+
+def run(learner, motion, dt, solver=None):
+    """Feed the motion step by step as a closed loop would; returns the parameter vectors."""
+    ps = []
+    for k in range(motion.tau.shape[0]):
+        learner.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+        new = learner.maybe_retrain((k + 1) * dt)
+        if new is not None:
+            ps.append(new)
+    return ps
+
+
+def test_small_online_run(robot, setting):
+    gp, motion, test, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=5, points_per_retrain=10, start=0.1, period=0.1,
+                       selection="spread", max_points=80)
+    learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0), test=test)
+    law0 = learner.law
+    assert law0.max_points == 80 and law0.n_points == 10
+    # the "solver": built ONCE on the law's symbolic parameters
+    z = ca.SX.sym("z", 2)
+    p = ca.SX.sym("p", law0.n_params)
+    solver_like = ca.Function("S", [z, p], [law0.casadi(z, p)])
+    ps = run(learner, motion, dt)
+    h = learner.history()
+    assert len(ps) == 5 and learner.retrains_done == 5
+    assert all(q.shape == (law0.n_params,) for q in ps)
+    np.testing.assert_array_equal(h["dataset_size"], [10, 20, 30, 40, 50, 60])
+    np.testing.assert_allclose(h["t_retrain"], [0.1, 0.2, 0.3, 0.4, 0.5], atol=1e-12)
+    assert h["test_rmse"].shape == (6, 2) and h["test_rmse_norm"].shape == (6,)
+    assert np.all(h["retrain_time_s"] < RETRAIN_BUDGET_S)
+    # known answer: the exciting motion teaches what the open-loop data could not
+    assert h["test_rmse_norm"][-1] < 0.5 * h["test_rmse_norm"][0]
+    # the once-built expression evaluated with the last parameters is the new GP
+    Z = test.X[:10]
+    got = np.vstack([np.asarray(solver_like(zz, ps[-1])).ravel() for zz in Z])
+    # (equal up to the rounding of the GP's sums, see mean_rounding_bound)
+    assert np.all(np.abs(got - learner.law.numpy(Z)) <= mean_rounding_bound(learner.law.data, Z))
+    assert learner.law.function() is law0.function()
+    # the points added are labelled like the dataset (previous-sample pairing) and lie on the
+    # motion
+    Zm, Ym = motor_labels(motion.x, motion.tau, dt, robot.params.motor_inertia,
+                          robot.params.damping_motor)
+    added_X, added_Y = learner.law.data.X[10:], learner.law.data.Y[10:]
+    rows = [np.flatnonzero(np.all(Zm == x, axis=1))[0] for x in added_X]
+    np.testing.assert_allclose(added_Y, Ym[rows], rtol=0, atol=TOL_LABEL)
+    assert learner.next_time() is None and learner.maybe_retrain(10.0) is None
+
+
+@pytest.mark.parametrize("selection", ["recent", "random"])
+def test_selection_rules(robot, setting, selection):
+    gp, motion, _, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=1, points_per_retrain=5, start=0.2, period=0.1,
+                       selection=selection, max_points=40)
+    learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(1))
+    n_obs = 200
+    for k in range(n_obs):
+        learner.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+        learner.maybe_retrain((k + 1) * dt)
+    added = learner.law.data.X[10:]
+    Zm = motion.x[:n_obs, :2] - motion.x[:n_obs, 2:4]
+    rows = sorted(int(np.flatnonzero(np.all(Zm == x, axis=1))[0]) for x in added)
+    assert learner.retrains_done == 1
+    if selection == "recent":
+        # due at t = 0.2 s, i.e. after 200 observations: the last five of them
+        assert rows == list(range(n_obs - 5, n_obs))
+    else:
+        again = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(1))
+        for k in range(n_obs):
+            again.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+            again.maybe_retrain((k + 1) * dt)
+        np.testing.assert_array_equal(again.law.data.X, learner.law.data.X)  # seeded
+        assert "test_rmse" not in learner.history()  # no test set given
+
+
+def test_waits_for_candidates_and_checks_its_budget(robot, setting):
+    gp, motion, _, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=10, start=0.0, period=0.01,
+                       max_points=40)
+    learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
+    assert learner.maybe_retrain(0.0) is None  # due, but nothing observed yet
+    for k in range(9):
+        learner.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+    assert learner.maybe_retrain(0.009) is None  # 9 < 10 candidates
+    learner.observe(motion.x[9], motion.tau[9], motion.x[10])
+    assert learner.maybe_retrain(0.010) is not None
+    bad = np.full(8, np.nan)
+    learner.observe(bad, np.zeros(2), bad)  # non-finite samples are dropped
+    assert learner.n_candidates == 0
+    with pytest.raises(ValueError, match="needs 210 GP slots"):
+        OnlineLearner(gp, dataclasses.replace(cfg, retrains=20, max_points=200), robot, dt,
+                      np.random.default_rng(0))
+
+
+def test_hyperparameter_reoptimisation_online(robot, setting):
+    gp, motion, test, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=10, start=0.2, period=0.2,
+                       optimize_hyperparameters=True, max_points=40)
+    learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0), test=test)
+    ps = run(learner, motion, dt)
+    assert len(ps) == 2 and all(q.size == learner.law.n_params for q in ps)
+    assert not np.allclose(learner.law.data.lengthscales, gp.data.lengthscales)
+
+
+def test_make_online_learner_from_an_experiment_config(tmp_path, robot, setting):
+    from flexjoint.config import ConfigError, load
+    from flexjoint.learning.loading import load_law, make_online_learner
+    from flexjoint.learning.models import write_model
+
+    gp, motion, test, dt = setting
+    write_model(tmp_path / "m.h5", {"gp_full": gp},
+                evaluation={"test_X": test.X, "test_psi_true": test.psi_true})
+    exp = tmp_path / "online.yaml"
+    exp.write_text("""
+name: online_tiny
+case: {q_start: [0, 0], q_goal: [0.1, 0.1]}
+scenario:
+  name: online_gp
+  predictor: {law: gp, model: m.h5}
+  online: {enabled: true, retrains: 2, points_per_retrain: 5, start: 0.01, period: 0.01,
+           max_points: 30}
+sim: {duration: 0.05}
+""")
+    cfg = load(exp)
+    law = load_law(cfg.resolve_path("m.h5"), "gp", max_points=30)
+    learner = make_online_learner(cfg, robot, law)
+    assert learner.law is law  # the solver built on ``law`` takes the learner's parameters
+    run(learner, motion, dt)
+    log = learner.log()
+    assert log["retrains_done"] == 2 and log["selection"] == "spread"
+    assert log["test_rmse"].shape == (3, 2) and log["n_test"] == len(test)
+    np.testing.assert_array_equal(log["dataset_size"], [10, 15, 20])
+    assert log["final_X"].shape == (20, 2)
+    # the initial law evaluated with the learner's parameters is the learner's GP
+    p = learner.law.params()
+    np.testing.assert_allclose(law.numpy_with(test.X, p), learner.law.numpy(test.X), rtol=0,
+                               atol=1e-9 * np.abs(test.psi_true).max())
+    with pytest.raises(ValueError, match="max_points"):
+        make_online_learner(cfg, robot, load_law(cfg.resolve_path("m.h5"), "gp"))
+    small = load(exp, ["scenario.online.retrains=5"])
+    with pytest.raises(ConfigError, match="scenario.online.max_points"):
+        make_online_learner(small, robot, law)
