@@ -172,6 +172,57 @@ def bench(
     typer.echo(json.dumps(summary))
 
 
+def _refuse_foreign(out: Path, config: Path, kind: str, force: bool, set_, data=None):
+    if out.exists() and not force:
+        from .learning.commands import is_current
+
+        if not is_current(out, config, kind, data=data, overrides=set_):
+            _fail(f"{out}: exists and is not a {kind} of this config; use --force to overwrite")
+
+
+@app.command()
+def collect(
+    config: Path = typer.Argument(..., help="collect YAML (configs/learning/collect_*.yaml)"),
+    out: Path = typer.Option(..., "--out", "-o", help="dataset file to write (HDF5)"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    force: bool = typer.Option(False, "--force", help="overwrite a dataset of another config"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+):
+    """Excite the true plant and write a dataset of (q - theta, psi) points."""
+    from .learning.commands import collect as _collect
+
+    try:
+        _refuse_foreign(out, config, "dataset", force, set_)
+        _collect(config, out, set_, quiet=quiet)
+    except _user_errors() as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: no dataset was written ({out} is unchanged)", err=True)
+        raise typer.Exit(130)
+
+
+@app.command()
+def train(
+    config: Path = typer.Argument(..., help="train YAML (configs/learning/train.yaml)"),
+    data: Path = typer.Option(..., "--data", "-d", help="dataset file (flexjoint collect)"),
+    out: Path = typer.Option(..., "--out", "-o", help="model file to write (HDF5)"),
+    set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    force: bool = typer.Option(False, "--force", help="overwrite a model of another config"),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+):
+    """Fit the GP and the shallow NN, compare them by training-set size, store both."""
+    from .learning.commands import train as _train
+
+    try:
+        _refuse_foreign(out, config, "model", force, set_, data=data)
+        _train(config, data, out, set_, quiet=quiet)
+    except _user_errors() as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: no model was written ({out} is unchanged)", err=True)
+        raise typer.Exit(130)
+
+
 @app.command()
 def limits(
     config: Path = typer.Argument(..., help="experiment YAML (robot, case, torque bound)"),

@@ -43,17 +43,22 @@ def _solve_psi(law, target: np.ndarray, n: int) -> np.ndarray:
         r, J = F(z)
         return np.asarray(r).reshape(-1), np.asarray(J)
 
-    # initial guess from the local stiffness at z = 0
-    _, J0 = fun(np.zeros(n))
+    # initial guess: one Newton step from z = 0 (also right when the target is ~0, e.g. an
+    # arm hanging or standing vertically, where hybr cannot size a first step from |z0|)
+    r0, J0 = fun(np.zeros(n))
     try:
-        z0 = np.linalg.solve(J0, target)
+        z0 = -np.linalg.solve(J0, r0)
     except np.linalg.LinAlgError:
         z0 = np.zeros(n)
-    sol = scipy.optimize.root(fun, z0, jac=True, method="hybr")
     scale = max(1.0, float(np.abs(target).max()))
-    if not sol.success or np.abs(fun(sol.x)[0]).max() > 1e-8 * scale:
+    tol = 1e-8 * scale  # a learned law's own rounding floor is ~1e-10 Nm
+    if np.abs(fun(z0)[0]).max() <= tol:
+        return z0
+    sol = scipy.optimize.root(fun, z0, jac=True, method="hybr")
+    res = np.abs(fun(sol.x)[0]).max()
+    if res > tol:  # judged on the residual, not on the solver's own success flag
         raise EquilibriumError(f"no deflection z found with psi(z) = {target} "
-                               f"(residual {np.abs(fun(sol.x)[0]).max():.2e})")
+                               f"(residual {res:.2e} Nm)")
     return sol.x
 
 

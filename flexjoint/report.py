@@ -155,6 +155,7 @@ def write_table(rows: list[dict], columns: list[tuple[str, str]], stem: Path) ->
 CONVERGED_TOL = 1e-2     # rad: "converges" within the run = final ||q - q_d|| below 0.01 rad
 GROWTH_MIN = 1.0         # late / early error-peak ratio above 1: oscillations grow
 CLOSE_TO_NOMINAL = 0.25  # rms error within 25 % of nominal counts as "close"
+MEANINGFUL = 0.10        # a difference of less than 10 % between two runs is "no difference"
 
 
 @dataclass
@@ -175,10 +176,22 @@ def _verdict(flags: list[bool]) -> str:
     return "does not hold"
 
 
-def _by(runs, scenario, design="report"):
-    return {r.provenance.get("case"): r for r in runs
-            if r.provenance.get("scenario") == scenario
-            and r.provenance.get("design", "report") == design}
+REPORT_T = 1.0  # s, the report's "time to perform task" (Table 2)
+
+
+def _by(runs, scenario, design="report", duration=REPORT_T):
+    """case -> run of this scenario and design, preferring the report's duration."""
+    out: dict[str, RunResult] = {}
+    for r in runs:
+        if r.provenance.get("scenario") != scenario or \
+                r.provenance.get("design", "report") != design:
+            continue
+        case = r.provenance.get("case")
+        T = float(r.trajectory.t[-1])
+        best = out.get(case)
+        if best is None or abs(T - duration) < abs(float(best.trajectory.t[-1]) - duration):
+            out[case] = r
+    return out
 
 
 def _peak_growth(res: RunResult) -> float:
@@ -234,11 +247,10 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
         a, b = small[case].metrics["rms_error"], rich[case].metrics["rms_error"]
         ratios[case] = a / b if b > 0 else float("inf")
     if ratios:
-        degrade = all(v > 1.0 for v in ratios.values())
+        worse = {c: v > 1.0 + MEANINGFUL for c, v in ratios.items()}
         most2 = ratios.get("case2", 0) >= max(ratios.values())
-        verdict = "holds" if degrade and most2 else ("partly" if any(v > 1 for v in
-                                                                       ratios.values())
-                                                    else "does not hold")
+        verdict = "holds" if all(worse.values()) and most2 else (
+            "partly" if any(worse.values()) else "does not hold")
         meas = "; ".join(f"{c}: rms error small/rich = {v:.2f}" for c, v in ratios.items())
     else:
         verdict, meas = "not measured", ""
@@ -274,7 +286,7 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
     for case, r in sorted(online.items()):
         if case in small:
             a, b = r.metrics["final_error"], small[case].metrics["final_error"]
-            flags.append(a < b)
+            flags.append(a < (1.0 - MEANINGFUL) * b)
             parts.append(f"{case}: final error online {a:.2e} vs offline small {b:.2e} rad")
     out.append(Claim("Online learning makes the links converge more precisely than the "
                      "offline GP on the initial data", "6.4", "; ".join(parts),
@@ -287,13 +299,43 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
 # ---------------------------------------------------------------------------------------------
 
 
+def read_evaluation(path: Path) -> dict:
+    """GP-vs-NN evaluation stored in a model file (flexjoint train): the learning curve of the
+    primary structure and the per-sample test errors along the exciting test trajectory."""
+    from .learning.models import read_model
+
+    models, info = read_model(path)
+    ev = info.get("evaluation", {})
+    prim = info.get("primary_structure", "full")
+    struct = np.array([s.decode() if isinstance(s, bytes) else str(s)
+                       for s in np.atleast_1d(ev.get("curve_structure", []))])
+    out: dict[str, Any] = {"structure": prim, "curve": []}
+    sizes = np.atleast_1d(ev.get("curve_size", []))
+    for i, n in enumerate(sizes):
+        out["curve"].append({"n": int(n), "structure": str(struct[i]) if struct.size else prim,
+                             "gp_rmse": float(np.atleast_1d(ev["curve_gp_rmse_norm"])[i]),
+                             "nn_rmse": float(np.atleast_1d(ev["curve_nn_rmse_norm"])[i])})
+    sel = [c for c in out["curve"] if c["structure"] == prim]
+    out["sizes"] = np.array([c["n"] for c in sel])
+    out["gp_rmse"] = np.array([c["gp_rmse"] for c in sel])
+    out["nn_rmse"] = np.array([c["nn_rmse"] for c in sel])
+    for k in ("gp", "nn"):
+        key = f"err_{k}_{prim}"
+        if key in ev:
+            out[f"{k}_err"] = np.asarray(ev[key])
+            out[f"{k}_err_rmse"] = np.asarray(ev[f"rmse_{k}_{prim}"])
+    t = np.asarray(ev.get("test_t", []), dtype=float)
+    if "gp_err" in out:
+        m = out["gp_err"].shape[0]
+        out["t"] = t if t.size == m else np.arange(m, dtype=float)
+    gp = models.get(f"gp_{prim}")
+    out["n_train"] = int(getattr(gp, "n_points", 0) or 0) if gp is not None else 0
+    return out
+
+
 def load_model_evals(results_dir: Path) -> list[dict]:
     d = results_dir / "models"
     if not d.is_dir():
-        return []
-    try:
-        from .learning.commands import read_evaluation
-    except ImportError:
         return []
     out = []
     for p in sorted(d.glob("*.h5")):
@@ -372,15 +414,10 @@ def make_report(results_dir: str | Path, out_dir: str | Path,
     write_table(cl_rows, [("claim", "claim of the report"), ("section", "sec."),
                           ("measured", "measured"), ("verdict", "verdict")], out_dir / "claims")
     if evals:
-        lc_rows = []
-        for ev in evals:
-            for i, n in enumerate(np.asarray(ev.get("sizes", []))):
-                lc_rows.append({"model": ev["name"], "n": int(n),
-                                "gp_rmse": float(ev["gp_rmse"][i]),
-                                "nn_rmse": float(ev["nn_rmse"][i])})
-        write_table(lc_rows, [("model", "model file"), ("n", "training points"),
-                              ("gp_rmse", "GP RMSE [Nm]"), ("nn_rmse", "NN RMSE [Nm]")],
-                    out_dir / "learning_curve")
+        lc_rows = [{"model": ev["name"], **c} for ev in evals for c in ev["curve"]]
+        write_table(lc_rows, [("model", "model file"), ("structure", "structure"),
+                              ("n", "training points"), ("gp_rmse", "GP RMSE [Nm]"),
+                              ("nn_rmse", "NN RMSE [Nm]")], out_dir / "learning_curve")
     echo(f"report: {len(runs)} runs, {len(written)} figure files, tables in {out_dir}")
     for c in cl:
         echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")
