@@ -149,6 +149,9 @@ class MPCConfig:
         "daqp", doc="daqp: DAQP warm-started from the shifted duals; qpoases/osqp: CasADi "
                     "plugins (cold-started, slower)")
     qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
+    hessian_refresh: int = spec(10, ge=1, le=1000,
+                                doc="rti: rebuild the QP Hessian and constraint Jacobian every "
+                                    "k steps; in between, only the gradient and bounds change")
     jit: bool = spec(True, doc="compile the rti rollout and Jacobians to C (cached; falls "
                                "back to CasADi's virtual machine without a compiler)")
 

@@ -263,9 +263,11 @@ class RTIController(Controller):
     FEAS_TOL = 1e-6  # accepted QP constraint violation (absolute, in Nm / rad)
 
     def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
-                 qp_max_iter: int = 1000, jit: bool = False):
+                 qp_max_iter: int = 1000, jit: bool = False, hessian_refresh: int = 1):
         super().__init__(prob)
         self.qp_max_iter = qp_max_iter
+        self.hessian_refresh = max(1, int(hessian_refresh))
+        self._since_refresh = 0
         n, N, nx = prob.n, prob.N, 4 * prob.n
         self.init_iterations = init_iterations
         xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
@@ -286,6 +288,23 @@ class RTIController(Controller):
             self.jit_error = "" if native is not lin else _jit.LAST_ERROR
             lin = native
         self._rollout = _Buffered(lin)
+        # gradient path (steps between Hessian refreshes): rollout only, exact gradient of the
+        # state cost by reverse AD, and the terminal-box values; no Jacobian matrices
+        Fmap = prob.F.mapaccum("roll", N)
+        xdm, Ltm = ca.MX.sym("x_d", nx), ca.MX.sym("L", nx, nx)
+        Xr = Fmap(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
+        dXr = Xr - ca.repmat(xdm, 1, N)
+        Cs = ca.DM(prob.C_stage)
+        Vs = ca.sumsqr(ca.mtimes(Ltm, dXr[:, N - 1]))
+        if prob.C_stage.shape[0] and N > 1:
+            Vs += ca.sumsqr(ca.mtimes(Cs, dXr[:, : N - 1]))
+        Kb = prob.box_steps if prob.box_eps > 0 else 0
+        ebox = ca.vec(dXr[n:2 * n, N - Kb:]) if Kb else ca.MX(0, 1)
+        grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm],
+                           [ca.vec(ca.gradient(Vs, Um)), ebox, Vs])
+        if jit:
+            grad = _jit.compiled(grad)
+        self._grad = _Buffered(grad)
         self._D, self._E = _smooth_matrices(n, N)
         self._Hs = 2.0 * prob.a_smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), prob.R_stage) if np.any(prob.R_stage) else None
@@ -302,12 +321,17 @@ class RTIController(Controller):
         self._nv, self._ncon = nv, ncon
         self.qp_solver = qp_solver
         if qp_solver == "daqp":
-            import daqp  # the DAQP C library; warm start from the shifted dual solution
+            import daqp  # the DAQP C library: a workspace kept across steps (warm start)
 
             self._daqp = daqp
-            self._lam = None
+            self._model = None
             self._bu = np.empty(nv + ncon)
             self._bl = np.empty(nv + ncon)
+            self._A1 = np.zeros((1, nv))
+            self._bu1 = np.full(nv + 1, 1e30)
+            self._bl1 = np.full(nv + 1, -1e30)
+        elif self.hessian_refresh > 1:
+            raise ValueError("hessian_refresh > 1 needs qp_solver daqp")
         else:
             opts = {"error_on_fail": False}
             if qp_solver == "qpoases":
@@ -414,16 +438,52 @@ class RTIController(Controller):
                 self._lba[m:] = -eps - e
         return cost0
 
-    def _solve_qp(self):
-        """Solve the QP in the buffers -> (solution (nv,), cost, ok, iterations, message)."""
+    def _qp_gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
+        """Between Hessian refreshes: new gradient and constraint values, same H and A.
+
+        The gradient of the state cost comes exactly from reverse AD through the rollout and
+        the terminal-box rows keep their last Jacobian; a fixed point of these iterations
+        (dU = 0) is therefore a KKT point of the exact problem, while the Hessian only sets
+        the rate at which the iteration gets there (a fixed-Hessian SQP step).
+        """
+        pr = self.prob
+        n, N = pr.n, pr.N
+        nU = n * N
+        gs, e, Vs = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.L_term)
+        u_flat = Ubar.reshape(-1)
+        srow = self._D @ u_flat - self._E @ self.u_prev
+        g = self._g
+        np.add(gs, 2.0 * pr.a_smooth * (self._D.T @ srow), out=g[:nU])
+        cost0 = float(Vs[0]) + pr.a_smooth * float(srow @ srow)
+        if self._Ru is not None:
+            Ru = self._Ru @ u_flat
+            g[:nU] += 2.0 * Ru
+            cost0 += float(u_flat @ Ru)
+        np.subtract(self._ulb_tiled, u_flat, out=self._lbx[:nU])
+        np.subtract(self._uub_tiled, u_flat, out=self._ubx[:nU])
+        if self._K:
+            eps = pr.box_eps
+            if pr.box_hard:
+                self._lba[:] = -eps - e
+                self._uba[:] = eps - e
+            else:
+                m = n * self._K
+                self._uba[:m] = eps - e
+                self._lba[m:] = -eps - e
+        return cost0
+
+    def _solve_qp(self, refresh: bool = True):
+        """Solve the QP in the buffers -> (solution (nv,), cost, ok, iterations, message).
+        With ``refresh`` False only g and the bounds changed since the last solve."""
         if self.qp_solver == "daqp":
-            return self._solve_daqp()
+            return self._solve_daqp(refresh)
         sol, cost, _, _ = self._qp(self._H, self._g, self._A, self._lba, self._uba,
                                    self._lbx, self._ubx)
         return sol, float(cost[0]), True, 1, ""
 
-    def _solve_daqp(self):
-        """DAQP, warm-started from the shifted duals of the previous step."""
+    def _solve_daqp(self, refresh: bool):
+        """DAQP with a workspace kept across steps: its working set warm-starts the next
+        solve, and without a refresh the factorisation of H is reused."""
         nv = self._nv
         big = 1e30
         np.minimum(self._ubx, big, out=self._bu[:nv])
@@ -431,27 +491,32 @@ class RTIController(Controller):
         if self._ncon:
             np.minimum(self._uba, big, out=self._bu[nv:])
             np.maximum(self._lba, -big, out=self._bl[nv:])
-        kw = {}
-        if self._lam is not None:
-            kw["dual_start"] = self._lam
-        x, f, flag, info = self._daqp.solve(self._H, self._g, self._A, self._bu, self._bl,
-                                            iter_limit=self.qp_max_iter, **kw)
-        ok = flag == 1
-        self._lam = self._shift_duals(np.asarray(info["lam"])) if ok else None
+        A, bu, bl = self._A, self._bu, self._bl
+        if not self._ncon:  # DAQP wants at least one general row: a free dummy row
+            A, bu, bl = self._A1, self._bu1, self._bl1
+            bu[:nv], bl[:nv] = self._bu[:nv], self._bl[:nv]
+        if self._model is None:
+            self._model = self._daqp.Model()
+            self._model.settings = {"iter_limit": int(self.qp_max_iter)}
+            flag = self._model.setup(self._H, self._g, A, bu, bl)
+        elif refresh:
+            flag = self._model.update(H=self._H, f=self._g, A=A, bupper=bu, blower=bl)
+        else:
+            flag = self._model.update(f=self._g, bupper=bu, blower=bl)
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag is not None and flag < 0:
+            self._model = None
+            return np.full(nv, np.nan), float("nan"), False, 0, f"daqp setup failed ({flag})"
+        x, f, flag, info = self._model.solve()
+        ok = flag >= 1
+        if not ok:
+            self._model = None  # start the next solve from a clean workspace
         return np.asarray(x), float(f), ok, int(info["iterations"]), \
             ("" if ok else f"daqp exit flag {flag}")
 
-    def _shift_duals(self, lam: np.ndarray) -> np.ndarray:
-        """Duals of the next step's QP guessed by shifting the input bounds one stage."""
-        n, N = self.prob.n, self.prob.N
-        out = lam.copy()
-        if abs(self._shift - 1.0) < 1e-12:
-            out[: n * (N - 1)] = lam[n: n * N]
-        return out
-
-    def _qp_step(self, x0, Ubar):
-        cost0 = self._qp_data(x0, Ubar)
-        sol, qcost, ok, iters, msg = self._solve_qp()
+    def _qp_step(self, x0, Ubar, refresh: bool = True):
+        cost0 = self._qp_data(x0, Ubar) if refresh else self._qp_gradient(x0, Ubar)
+        sol, qcost, ok, iters, msg = self._solve_qp(refresh)
         pr = self.prob
         nU = pr.n * pr.N
         if ok and not np.all(np.isfinite(sol)):
@@ -483,12 +548,21 @@ class RTIController(Controller):
                 if converged:
                     break
             self._need_init = not ok
+            self._since_refresh = 0
             return U, ok, it_total, cost, msg
-        return self._qp_step(x, self.shifted(self.U))
+        self._since_refresh += 1
+        refresh = self._since_refresh >= self.hessian_refresh
+        if refresh:
+            self._since_refresh = 0
+        return self._qp_step(x, self.shifted(self.U), refresh)
+
+    def set_params(self, p):
+        super().set_params(p)
+        self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
 
     def _on_failure(self):
         self._need_init = False
-        self._lam = None
+        self._since_refresh = self.hessian_refresh  # refresh at the next step
 
 
 class IpoptController(Controller):
@@ -597,6 +671,6 @@ def build_controller(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Cont
     prob = build_problem(robot, law, cfg, dt, q_d, p)
     if cfg.solver == "rti":
         return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter,
-                             jit=cfg.jit)
+                             jit=cfg.jit, hessian_refresh=cfg.hessian_refresh)
     return IpoptController(prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter,
                            hessian=cfg.ipopt.hessian)

@@ -21,8 +21,9 @@ def _cfg(configs_dir, *sets, exp="case1_nominal"):
     return load(configs_dir / "experiments" / f"{exp}.yaml", list(sets))
 
 
-def test_rti_matches_ipopt_closed_loop(configs_dir):
-    cfg = _cfg(configs_dir, "sim.duration=0.1")
+@pytest.mark.parametrize("refresh", [1, 10])
+def test_rti_matches_ipopt_closed_loop(configs_dir, refresh):
+    cfg = _cfg(configs_dir, "sim.duration=0.1", f"mpc.hessian_refresh={refresh}")
     fast = run(cfg)
     ref = run(dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="ipopt")))
     assert fast.metrics["n_solver_fail"] == 0 and ref.metrics["n_solver_fail"] == 0
