@@ -54,3 +54,47 @@ def run_bench(cfg, duration: float | None = None, echo: Callable[[str], None] = 
     echo(f"  max |q_fast - q_ref|: {max_dq:.2e} rad; solver failures fast/ref: "
          f"{out['fast_failures']}/{out['ref_failures']}")
     return out
+
+
+def _finite_or_none(v: float):
+    """JSON has no NaN: 'not settled' becomes null."""
+    return None if v is None or v != v else float(v)
+
+
+def fast_row(cfg, label: str, echo: Callable[[str], None] = print,
+             duration: float | None = None) -> dict:
+    """Solve-time statistics of one more configuration (fast solver only)."""
+    from .simulate import run
+
+    if duration is not None:
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, duration=duration))
+    res = run(cfg)
+    st = res.solver.solve_time[1:] * 1e3
+    row = {"label": label, "config": cfg.name, "p50_ms": float(np.percentile(st, 50)),
+           "p99_ms": float(np.percentile(st, 99)), "max_ms": float(st.max()),
+           "rtf": float(res.metrics["real_time_factor"]),
+           "failures": int(res.metrics["n_solver_fail"]),
+           "settling_time": _finite_or_none(res.metrics["settling_time"])}
+    st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
+    echo(f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
+         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}")
+    return row
+
+
+def gp_model_for_bench(results_dir, echo: Callable[[str], None] = print):
+    """The rich GP model (100 points): results/models/rich.h5, or trained now in a temp dir."""
+    from pathlib import Path
+
+    p = Path(results_dir) / "models" / "rich.h5"
+    if p.exists():
+        return p
+    import tempfile
+
+    from .learning.commands import collect, train
+
+    root = Path(__file__).resolve().parents[1] / "configs" / "learning"
+    tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
+    echo(f"  (no {p}: collecting and training the rich GP in {tmp})")
+    collect(root / "collect_rich.yaml", tmp / "rich_data.h5", quiet=True)
+    train(root / "train.yaml", tmp / "rich_data.h5", tmp / "rich.h5", quiet=True)
+    return tmp / "rich.h5"

@@ -160,15 +160,37 @@ def bench(
                                   help="experiment YAML (default: case 1 nominal)"),
     set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
     duration: Optional[float] = typer.Option(None, help="simulated time [s] (default config)"),
+    extra: bool = typer.Option(True, "--extra/--no-extra",
+                               help="also time exact RTI, the near-limit design and the GP"),
 ):
     """Fast solver vs converged reference on the same closed loop, in one process."""
+    from .config import load
+
     try:
         cfg = _load(config, set_)
     except _user_errors() as e:
         _fail(str(e))
-    from .bench import run_bench
+    from .bench import fast_row, gp_model_for_bench, run_bench
 
     summary = run_bench(cfg, duration=duration, echo=typer.echo)
+    if extra:
+        typer.echo("more rows (fast solver only):")
+        rows = []
+        root = Path(__file__).resolve().parents[1] / "configs" / "experiments"
+        try:
+            rows.append(fast_row(load(config, [*set_, "mpc.hessian_refresh=1"]),
+                                 "exact RTI (Hessian every step)", typer.echo, duration))
+            nl = root / "case1_nominal_near_limit.yaml"
+            if nl.exists():
+                rows.append(fast_row(load(nl), "near-limit design (30 x 10 ms, RK4)",
+                                     typer.echo))
+            model = gp_model_for_bench(Path("results"), echo=typer.echo)
+            gp_cfg = load(root / "case1_offline_gp_rich.yaml",
+                          [f"scenario.predictor.model={model.resolve()}"])
+            rows.append(fast_row(gp_cfg, "offline GP, 100 points", typer.echo, duration))
+        except _user_errors() as e:
+            typer.echo(f"  (extra rows skipped: {e})")
+        summary["rows"] = rows
     typer.echo(json.dumps(summary))
 
 

@@ -288,20 +288,36 @@ class RTIController(Controller):
             self.jit_error = "" if native is not lin else _jit.LAST_ERROR
             lin = native
         self._rollout = _Buffered(lin)
-        # gradient path (steps between Hessian refreshes): rollout only, exact gradient of the
-        # state cost by reverse AD, and the terminal-box values; no Jacobian matrices
-        Fmap = prob.F.mapaccum("roll", N)
+        # gradient path (steps between Hessian refreshes): the rollout and the exact gradient
+        # of the state cost by an adjoint sweep (lam_k = A_k' lam_{k+1} + w_k, g_k = B_k'
+        # lam_{k+1}) with vector-Jacobian products of the stage: no Jacobian matrices
+        tgs = ca.SX.sym("tg", n)
+        Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
+        lam, ws = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)
+        xn2 = prob.F(xs, us + tgs, ps)
+        adj = ca.Function("adj", [lam, xs, us, ps, tgs, ws],
+                          [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)])
         xdm, Ltm = ca.MX.sym("x_d", nx), ca.MX.sym("L", nx, nx)
-        Xr = Fmap(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
+        Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), ca.repmat(tgm, 1, N))
         dXr = Xr - ca.repmat(xdm, 1, N)
         Cs = ca.DM(prob.C_stage)
+        LtL = ca.mtimes(Ltm.T, Ltm)
         Vs = ca.sumsqr(ca.mtimes(Ltm, dXr[:, N - 1]))
+        W = ca.MX.zeros(nx, N)  # w_k = 2 C'C (x_k - x_d) for k = 1 .. N-1 (x_k = Xr[:, k-1])
         if prob.C_stage.shape[0] and N > 1:
             Vs += ca.sumsqr(ca.mtimes(Cs, dXr[:, : N - 1]))
+            W = ca.horzcat(ca.MX.zeros(nx, 1), 2 * ca.mtimes(ca.mtimes(Cs.T, Cs),
+                                                              dXr[:, : N - 1]))
+        Xprev = ca.horzcat(x0m, Xr[:, : N - 1])  # x_0 .. x_{N-1}
+        rev = list(range(N - 1, -1, -1))
+        _, Grev = adj.mapaccum("adjoint", N)(2 * ca.mtimes(LtL, dXr[:, N - 1]), Xprev[:, rev],
+                                             Um[:, rev], ca.repmat(pm, 1, N),
+                                             ca.repmat(tgm, 1, N), W[:, rev])
+        Gq = Grev[:, rev]
         Kb = prob.box_steps if prob.box_eps > 0 else 0
         ebox = ca.vec(dXr[n:2 * n, N - Kb:]) if Kb else ca.MX(0, 1)
         grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm],
-                           [ca.vec(ca.gradient(Vs, Um)), ebox, Vs])
+                           [ca.vec(Gq), ebox, Vs])
         if jit:
             grad = _jit.compiled(grad)
         self._grad = _Buffered(grad)

@@ -71,3 +71,23 @@ def test_equilibrium_is_kept(configs_dir):
     res = run(cfg)
     assert res.metrics["final_error"] < 1e-9
     np.testing.assert_allclose(res.trajectory.tau_mpc, 0.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("exp", ["case1_nominal", "case2_wrong_stiffness"])
+def test_adjoint_gradient_equals_condensed_gradient(configs_dir, exp):
+    """The fixed-Hessian steps use g from an adjoint sweep; it must equal 2 Y'r + smoothness
+    from the condensed QP (both exact; differences are round-off)."""
+    cfg = _cfg(configs_dir, exp=exp)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, np.array(cfg.case.q_goal))
+    rng = np.random.default_rng(0)
+    x = robot.rest_state(cfg.case.q_start) + 1e-2 * rng.standard_normal(8)
+    U = rng.uniform(-50, 50, (cfg.mpc.horizon, 2))
+    ctrl.u_prev = rng.uniform(-5, 5, 2)
+    c_full = ctrl._qp_data(x, U)
+    g_full, lbx_full, uba_full = ctrl._g.copy(), ctrl._lbx.copy(), ctrl._uba.copy()
+    c_fast = ctrl._qp_gradient(x, U)
+    np.testing.assert_allclose(ctrl._g, g_full, rtol=1e-9, atol=1e-9 * np.abs(g_full).max())
+    np.testing.assert_allclose(ctrl._lbx, lbx_full, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctrl._uba, uba_full, rtol=0, atol=1e-12)
+    assert c_fast == pytest.approx(c_full, rel=1e-10)
