@@ -1,0 +1,184 @@
+"""The near-limit NMPC design (configs/mpc/near_limit.yaml) and the limits command wiring.
+
+* Near the set point, with the LQR stage cost and no other term, the NMPC's first move is the
+  LQR's, u = -K dx, where K is the gain of the *prediction* model: the design predicts on
+  30 intervals of dt_pred = 10 ms with RK4, so flexjoint computes S and K on that
+  discretisation, not on the 1 ms control period.
+* In closed loop, the design settles to 1e-3 rad within 1.25x the minimum settling time
+  (0.422 s case 1, 0.909 s case 2; flexjoint.limits at 1e-3 rad, |u| <= 100 Nm).
+* ``limits:`` entries of a study file compute, store and then reuse the limits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flexjoint.config import load
+from flexjoint.equilibrium import dlqr_terminal, linearize
+from flexjoint.integrators import discretize
+from flexjoint.model import build_robot
+from flexjoint.mpc import OK, build_controller
+from flexjoint.simulate import run
+
+# First move vs -K dx for a 1e-5 perturbation of every state: the model's nonlinearity makes
+# the difference second order in dx (measured 1e-7 relative, RTI and IPOPT alike); the QP's
+# 1e-9 regularisation is far below. 1e-3 relative (of the largest entry) leaves margin, as in
+# test_mpc.py, and is far tighter than the gap to the gain of the 1 ms model with the same
+# Q, R (measured 150 %; the test asserts > 10 %).
+LQR_REL_TOL = 1e-3
+# min settling to 1e-3 rad [s] (issue 5 anchors; reproduced by flexjoint.limits on 60
+# intervals) and the target ratio
+MIN_SETTLING = {"case1": 0.422, "case2": 0.909}
+TARGET_RATIO = 1.25
+BOUND_TOL = 1e-9
+
+
+def _cfg(configs_dir, case="case1", scenario="nominal", *sets):
+    return load(configs_dir / "experiments" / f"{case}_{scenario}_near_limit.yaml", list(sets))
+
+
+def test_design_uses_coarse_grid_and_link_cost(configs_dir):
+    cfg = _cfg(configs_dir)
+    m = cfg.mpc
+    assert m.dt_pred is not None and m.dt_pred > cfg.sim.dt  # coarser than the control rate
+    assert m.integrator == "rk4"
+    assert m.weights.link > 0 and m.weights.theta == 0
+    assert m.bound_on == "mpc" and all(u == 100.0 for u in m.u_max)
+    assert m.horizon * m.dt_pred <= cfg.sim.duration
+
+
+@pytest.mark.parametrize("solver", ["rti", "ipopt"])
+def test_first_move_matches_lqr_of_prediction_grid(configs_dir, solver):
+    # the design's own LQR weights (its terminal cost) as the whole stage cost
+    cfg = _cfg(configs_dir, "case1", "nominal", f"mpc.solver={solver}",
+               "mpc.weights.theta=0", "mpc.weights.thetadot=0", "mpc.weights.smooth=0",
+               "mpc.weights.link=0", "mpc.weights.linkdot=0", "mpc.weights.lqr_stage=true",
+               "mpc.terminal_box.steps=0")
+    robot = build_robot(cfg.robot)
+    q_d = np.array(cfg.case.q_goal)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
+    pr = ctrl.prob
+    assert pr.dt_pred == pytest.approx(cfg.mpc.dt_pred) and pr.dt == pytest.approx(cfg.sim.dt)
+    # K is the LQR gain of the prediction model's own discretisation (RK4 over dt_pred)
+    F = discretize(robot.dynamics(robot.law), cfg.mpc.dt_pred, cfg.mpc.integrator, 1)
+    A, B = linearize(F, pr.x_d, pr.tau_g)
+    Q = np.diag(cfg.mpc.lqr.Q)
+    R = np.diag(cfg.mpc.lqr.R)
+    _, K_pred = dlqr_terminal(A, B, Q, R)
+    np.testing.assert_allclose(pr.K_lqr, K_pred, rtol=1e-8, atol=1e-10 * np.abs(K_pred).max())
+    dx = 1e-5 * np.array([1.0, -0.5, 0.8, -0.3, 2.0, 1.0, -1.0, 0.5])
+    x = pr.x_d + dx
+    ctrl.reset(x)
+    info = ctrl.step(x)
+    u_lqr = -K_pred @ dx
+    assert info.status == OK
+    np.testing.assert_allclose(info.u_mpc, u_lqr, rtol=LQR_REL_TOL,
+                               atol=LQR_REL_TOL * np.abs(u_lqr).max())
+    # the test discriminates: the gain of the 1 ms model is a different controller
+    F1 = discretize(robot.dynamics(robot.law), cfg.sim.dt, cfg.mpc.integrator, 1)
+    A1, B1 = linearize(F1, pr.x_d, pr.tau_g)
+    _, K_1ms = dlqr_terminal(A1, B1, Q, R)
+    u_1ms = -K_1ms @ dx
+    assert np.abs(u_1ms - u_lqr).max() > 0.1 * np.abs(u_lqr).max()
+
+
+@pytest.mark.parametrize("case,duration", [("case1", 0.7), ("case2", 1.2)])
+def test_closed_loop_settles_near_limit(configs_dir, case, duration):
+    cfg = _cfg(configs_dir, case, "nominal", f"sim.duration={duration}")
+    res = run(cfg)
+    m = res.metrics
+    assert m["n_solver_fail"] == 0 and m["n_fallback"] == 0
+    assert np.abs(res.trajectory.tau_mpc).max() <= 100.0 + BOUND_TOL
+    st = m["settling_time"]
+    assert not math.isnan(st)
+    assert st <= TARGET_RATIO * MIN_SETTLING[case], (case, st)
+
+
+# ---------------------------------------------------------------------------------------------
+# limits: study entry, command, ratios
+# ---------------------------------------------------------------------------------------------
+
+N_COARSE = 12  # 12 intervals: about 4 s for T* and one settling OCP; T*/N ~ 39 ms
+
+
+@pytest.fixture
+def tiny_study(tmp_path, tiny_experiment):
+    exp = tiny_experiment(name="c1", duration=0.05)
+    study = tmp_path / "study.yaml"
+    study.write_text(f"results: out\nlimits:\n  - {{config: {exp.name}, tol: [0.01], "
+                     f"n_intervals: {N_COARSE}}}\n")
+    return study
+
+
+def test_study_limits_round_trip(tiny_study, tmp_path):
+    from flexjoint.limits import read_limits
+    from flexjoint.limits_cli import limit_ratios
+    from flexjoint.reproduce import run_study
+
+    said: list[str] = []
+    s1 = run_study(tiny_study, echo=said.append)
+    out = tmp_path / "out" / "limits" / "case1.h5"
+    assert s1["limits"] == [str(out)] and out.exists()
+    assert any(line.startswith("run     limits") for line in said)
+    lim = read_limits(out)
+    summ = lim["summary"]
+    assert summ["T_star_success"]
+    assert abs(summ["T_star"] - 0.471) <= summ["T_star_resolution"]  # within one interval
+    assert set(summ["settling"]) == {"0.01"}
+    assert lim["provenance"]["n_intervals"] == N_COARSE
+
+    said.clear()
+    mtime = out.stat().st_mtime_ns
+    run_study(tiny_study, echo=said.append)
+    assert any(line.startswith("reuse   limits") for line in said)
+    assert out.stat().st_mtime_ns == mtime  # not rewritten
+
+    # the report's ratios, from the stored summary
+    t1 = summ["settling"]["0.01"]["t1"]
+    r = limit_ratios({"settling_time": 2 * t1, "settle_tol": 0.01}, lim)
+    assert r["settle_over_min_settling"] == pytest.approx(2.0)
+    assert r["settle_over_T_star"] == pytest.approx(2 * t1 / summ["T_star"])
+
+
+def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_experiment):
+    from flexjoint.limits import LimitsError
+    from flexjoint.limits_cli import limits_main
+    from flexjoint.reproduce import run_study
+
+    run_study(tiny_study, echo=lambda s: None)
+    stored = tmp_path / "out" / "limits" / "case1.h5"
+    # another experiment of the same case and torque bound (other scenario): same limits
+    other = tiny_experiment(name="c1_ws", scenario="wrong_stiffness")
+    lines: list[str] = []
+    s = limits_main(other, [], stored, (0.01,), echo=lines.append, n_intervals=N_COARSE)
+    assert s["reused"] and lines[-1] == f"reused {stored}"
+    assert lines[0].startswith("case1: T* = ")
+    assert any("minimum settling to 0.01 rad" in ln for ln in lines)
+    # another torque bound: not the same limits, never overwritten silently
+    with pytest.raises(LimitsError, match="another robot, case or torque bound"):
+        limits_main(other, ["mpc.u_max=90"], stored, (0.01,), echo=lines.append,
+                    n_intervals=N_COARSE)
+    foreign = tmp_path / "foreign.h5"
+    foreign.write_bytes(b"not hdf5")
+    with pytest.raises(LimitsError, match="not a limits file"):
+        limits_main(other, [], foreign, (0.01,), echo=lines.append, n_intervals=N_COARSE)
+    assert foreign.read_bytes() == b"not hdf5"
+
+
+def test_limit_ratios_pure():
+    from flexjoint.limits_cli import limit_ratios
+
+    summ = {"T_star": 0.5, "settling": {"0.01": {"tol": 0.01, "t1": 0.4},
+                                        "0.001": {"tol": 0.001, "t1": 0.42}}}
+    r = limit_ratios({"settling_time": 0.504, "settle_tol": 1e-3}, summ)
+    assert r["min_settling"] == 0.42 and r["T_star"] == 0.5
+    assert r["settle_over_min_settling"] == pytest.approx(1.2)
+    assert r["settle_over_T_star"] == pytest.approx(1.008)
+    # unsettled run, or a tolerance the limits file lacks: NaN, no exception
+    assert math.isnan(limit_ratios({"settling_time": float("nan"), "settle_tol": 1e-3},
+                                   summ)["settle_over_min_settling"])
+    r = limit_ratios({"settling_time": 0.5, "settle_tol": 5e-3}, summ)
+    assert math.isnan(r["settle_over_min_settling"]) and r["settle_over_T_star"] == 1.0
