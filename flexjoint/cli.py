@@ -252,12 +252,15 @@ def limits(
                                        help="limits file (default results/limits/<case>.h5)"),
     tol: List[float] = typer.Option([1e-2, 1e-3], "--tol", help="settling tolerances [rad]"),
     set_: List[str] = typer.Option([], "--set", help="override: key.path=value (repeatable)"),
+    n_intervals: int = typer.Option(60, "--n-intervals", min=4, help="OCP grid intervals"),
+    force: bool = typer.Option(False, "--force", help="overwrite limits of another setting"),
 ):
     """Minimum rest-to-rest time T* and minimum settling times under the torque bound."""
     from .limits_cli import limits_main
 
     try:
-        limits_main(config, set_, out, tuple(tol), echo=typer.echo)
+        limits_main(config, set_, out, tuple(tol), echo=typer.echo, force=force,
+                    n_intervals=n_intervals)
     except _user_errors() as e:
         _fail(str(e))
 

@@ -566,8 +566,14 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Confi
             hint = f" (did you mean {close}?)" if close else ""
             raise ConfigError(label, str(key), f"unknown key{hint}; allowed: {', '.join(allowed)}")
         if key in SECTIONS and isinstance(value, str):
+            if not value.strip() or (path.parent / value).is_dir():
+                raise ConfigError(label, key, f"expected a mapping or the path of a section "
+                                              f"file, got {_describe(value)}")
             inc = (path.parent / value)
-            sub = read_yaml(inc, str(inc))
+            try:
+                sub = read_yaml(inc, str(inc))
+            except ConfigError as e:
+                raise ConfigError(label, key, f"section file {e}") from None
             if sub is not None and not isinstance(sub, dict):
                 raise ConfigError(str(inc), key, "expected a mapping of keys to values")
             origins[key] = str(inc)

@@ -360,10 +360,10 @@ def make_report(results_dir: str | Path, out_dir: str | Path,
 
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     if not results_dir.is_dir():
-        raise ResultFileError(f"{results_dir}: no such results folder")
+        raise ResultFileError(results_dir, "no such results folder")
     runs = load_runs(results_dir, echo=echo)
     if not runs:
-        raise ResultFileError(f"{results_dir}: no run files (*.h5 of kind run) found")
+        raise ResultFileError(results_dir, "no run files (*.h5 of kind run) found")
     out_dir.mkdir(parents=True, exist_ok=True)
     limits = load_limits(results_dir)
     evals = load_model_evals(results_dir)

@@ -15,25 +15,20 @@ over the final name, so an interrupted run never leaves a file that looks finish
 
 from __future__ import annotations
 
-import datetime as _dt
-import os
-import subprocess
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
-from . import SCHEMA_VERSION, __version__
+from . import h5 as _h5
+from .h5 import FileFormatError
 
 UNITS = {"t": "s", "q": "rad", "theta": "rad", "qdot": "rad/s", "thetadot": "rad/s",
          "tau": "Nm", "tau_mpc": "Nm", "q_d": "rad", "theta_d": "rad"}
 
 
-class ResultFileError(Exception):
-    """A result, dataset or model file that is missing, corrupt or of another schema."""
+ResultFileError = FileFormatError  # a run file that is missing, corrupt or of another schema
 
 
 @dataclass
@@ -88,126 +83,30 @@ class RunResult:
 
 
 # ---------------------------------------------------------------------------------------------
-# provenance
+# provenance and files (shared helpers in flexjoint.h5)
 # ---------------------------------------------------------------------------------------------
 
 
-def git_revision() -> str:
-    """The git revision of the flexjoint checkout (with '-dirty' if modified), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                             text=True, timeout=5)
-        if rev.returncode != 0:
-            return "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True, timeout=5)
-        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def package_versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {}
-    for pkg in ("flexjoint", "casadi", "numpy", "scipy", "scikit-learn", "h5py", "daqp",
-                "pyyaml", "typer", "matplotlib"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "not installed"
-    import platform
-
-    out["python"] = platform.python_version()
-    return out
-
-
 def provenance(config_text: str = "", seed: int | None = None, **extra) -> dict[str, Any]:
+    """Provenance of a run: versions, git revision, time, the resolved config and its digest."""
     import hashlib
 
-    prov = {"schema_version": SCHEMA_VERSION, "flexjoint_version": __version__,
-            "git_revision": git_revision(),
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "config": config_text,
-            "config_digest": hashlib.sha256(config_text.encode()).hexdigest()}
+    prov = _h5.provenance({"config": config_text,
+                           "config_digest": hashlib.sha256(config_text.encode()).hexdigest()})
     if seed is not None:
         prov["seed"] = int(seed)
-    for k, v in package_versions().items():
-        prov[f"version_{k}"] = v
     prov.update(extra)
     return prov
 
 
-# ---------------------------------------------------------------------------------------------
-# atomic HDF5 writing and checked reading
-# ---------------------------------------------------------------------------------------------
-
-
-@contextmanager
-def atomic_h5(path: str | Path) -> Iterator[Any]:
-    """Open a temporary HDF5 file beside ``path``; on success rename it over ``path``.
-
-    On any exception (including KeyboardInterrupt) the temporary file is removed and an
-    existing file at ``path`` is left untouched.
-    """
-    import h5py
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.h5", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            yield f
-            f.flush()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _set_attrs(obj, attrs: dict[str, Any]) -> None:
-    for k, v in attrs.items():
-        if v is None:
-            continue
-        obj.attrs[k] = v
-
-
-def open_checked(path: str | Path, kind: str):
-    """Open an HDF5 file for reading; check it exists, is HDF5, has ``kind`` and our schema."""
-    import h5py
-
-    path = Path(path)
-    if not path.exists():
-        raise ResultFileError(f"{path}: file not found")
-    try:
-        f = h5py.File(path, "r")
-    except OSError:
-        raise ResultFileError(f"{path}: not a readable HDF5 file (corrupt or truncated?)") \
-            from None
-    found_kind = f.attrs.get("kind", None)
-    if isinstance(found_kind, bytes):
-        found_kind = found_kind.decode()
-    if found_kind != kind:
-        f.close()
-        raise ResultFileError(f"{path}: expected a flexjoint {kind} file, found "
-                              f"kind={found_kind!r}")
-    ver = f.attrs.get("schema_version", None)
-    if ver is None or int(ver) != SCHEMA_VERSION:
-        f.close()
-        raise ResultFileError(f"{path}: schema_version {ver} found, this flexjoint reads "
-                              f"schema_version {SCHEMA_VERSION}")
-    return f
+    _h5.write_dict_attrs(obj, {k: v for k, v in attrs.items() if v is not None})
 
 
 def write_run(path: str | Path, res: RunResult) -> Path:
     """Write a RunResult atomically; returns the path."""
     path = Path(path)
-    with atomic_h5(path) as f:
-        f.attrs["kind"] = "run"
+    with _h5.atomic_h5(path, "run") as f:
         f.attrs["name"] = res.name
         _set_attrs(f, res.provenance)
         tr = f.create_group("trajectory")
@@ -239,29 +138,17 @@ def write_run(path: str | Path, res: RunResult) -> Path:
     return path
 
 
-def _attrs(obj) -> dict[str, Any]:
-    out = {}
-    for k, v in obj.attrs.items():
-        if isinstance(v, bytes):
-            v = v.decode()
-        elif isinstance(v, np.generic):
-            v = v.item()
-        out[k] = v
-    return out
-
-
 def read_run(path: str | Path) -> RunResult:
-    """Read a run file written by write_run (schema-checked)."""
-    f = open_checked(path, "run")
-    try:
+    """Read a run file written by write_run (kind and schema checked)."""
+    with _h5.open_checked(path, "run") as f:
         tr = Trajectory(**{k: np.asarray(f["trajectory"][k]) for k in UNITS})
         sv = SolverLog(**{k: np.asarray(f["solver"][k]) for k in
                           ("solve_time", "status", "solver_ok", "iterations", "cost")})
-        metrics = _attrs(f["metrics"])
-        prov = _attrs(f)
+        metrics = _h5.read_dict_attrs(f["metrics"])
+        prov = _h5.read_dict_attrs(f)
         learning = {}
         if "learning" in f:
-            learning.update(_attrs(f["learning"]))
+            learning.update(_h5.read_dict_attrs(f["learning"]))
             for k in f["learning"]:
                 learning[k] = np.asarray(f["learning"][k])
         extra = {}
@@ -269,11 +156,7 @@ def read_run(path: str | Path) -> RunResult:
             if gname in ("trajectory", "solver", "metrics", "learning"):
                 continue
             g = f[gname]
-            extra[gname] = {**_attrs(g), **{k: np.asarray(g[k]) for k in g}}
-    except KeyError as e:
-        raise ResultFileError(f"{path}: incomplete run file (missing {e})") from None
-    finally:
-        f.close()
+            extra[gname] = {**_h5.read_dict_attrs(g), **{k: np.asarray(g[k]) for k in g}}
     return RunResult(name=str(prov.get("name", Path(path).stem)), trajectory=tr, solver=sv,
                      metrics=metrics, provenance=prov, learning=learning, extra=extra)
 
@@ -281,11 +164,8 @@ def read_run(path: str | Path) -> RunResult:
 def stored_digest(path: str | Path) -> str | None:
     """The config digest stored in a run file, or None if unreadable."""
     try:
-        f = open_checked(path, "run")
-    except ResultFileError:
+        with _h5.open_checked(path, "run") as f:
+            d = f.attrs.get("config_digest")
+            return d.decode() if isinstance(d, bytes) else (str(d) if d is not None else None)
+    except FileFormatError:
         return None
-    try:
-        d = f.attrs.get("config_digest")
-        return d.decode() if isinstance(d, bytes) else (str(d) if d is not None else None)
-    finally:
-        f.close()

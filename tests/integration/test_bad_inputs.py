@@ -91,4 +91,5 @@ def test_missing_section_file(tmp_path):
     p = tmp_path / "exp.yaml"
     p.write_text("robot: robots/none.yaml\n")
     r = _run(["check-config", str(p)], tmp_path)
-    assert r.returncode == 2 and "none.yaml: file not found" in r.stderr
+    assert r.returncode == 2 and "exp.yaml: robot: section file" in r.stderr
+    assert "none.yaml: file not found" in r.stderr

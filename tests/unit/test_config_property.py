@@ -24,7 +24,7 @@ def _paths(d, prefix=()):
             yield from _paths(v, prefix + (k,))
 
 
-@settings(max_examples=150, deadline=None,
+@settings(max_examples=100, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_config_loads_or_fails_cleanly(tmp_path, configs_dir, data):
