@@ -548,9 +548,11 @@ def _set_path(data: dict, key: str, value: Any, label: str) -> None:
     node[parts[-1]] = value
 
 
-def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
-    """Read, resolve and validate an experiment config. Raises ConfigError."""
-    path = Path(path)
+def read_sections(path: Path, allowed: list[str], sections: list[str], overrides=(),
+                  unwrap: dict[str, str] | None = None) -> tuple[dict, _Ctx]:
+    """Read a top-level YAML mapping whose ``sections`` may be paths to section files
+    (relative to ``path``), apply ``--set`` overrides and remember where each value came
+    from. ``unwrap``: section -> key, for section files that hold ``{key: {...}}``."""
     label = str(path)
     raw = read_yaml(path, label)
     if raw is None:
@@ -559,13 +561,12 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Confi
         raise ConfigError(label, "", f"expected a mapping at the top level, got {_describe(raw)}")
     origins: dict[str, str] = {}
     data: dict[str, Any] = {}
-    allowed = ["name", *SECTIONS]
     for key, value in raw.items():
         if key not in allowed:
             close = _close_matches(str(key), allowed)
             hint = f" (did you mean {close}?)" if close else ""
             raise ConfigError(label, str(key), f"unknown key{hint}; allowed: {', '.join(allowed)}")
-        if key in SECTIONS and isinstance(value, str):
+        if key in sections and isinstance(value, str):
             if not value.strip() or (path.parent / value).is_dir():
                 raise ConfigError(label, key, f"expected a mapping or the path of a section "
                                               f"file, got {_describe(value)}")
@@ -576,18 +577,29 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Confi
                 raise ConfigError(label, key, f"section file {e}") from None
             if sub is not None and not isinstance(sub, dict):
                 raise ConfigError(str(inc), key, "expected a mapping of keys to values")
+            inner = (unwrap or {}).get(key)
+            if inner and isinstance(sub, dict) and set(sub) == {inner} \
+                    and isinstance(sub[inner], dict):
+                sub = sub[inner]
             origins[key] = str(inc)
             value = sub or {}
         data[key] = value
     for item in overrides:
         key, value = parse_override(item)
         top = key.split(".")[0]
-        if top not in allowed:
+        if top not in allowed or (top == "name" and "." in key):
             raise ConfigError(f"--set {item}", key, f"unknown section; allowed: "
                                                     f"{', '.join(allowed)}")
         _set_path(data, key, value, f"--set {item}")
         origins[key] = f"--set {item}"
-    ctx = _Ctx(origins, label)
+    return data, _Ctx(origins, label)
+
+
+def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Read, resolve and validate an experiment config. Raises ConfigError."""
+    path = Path(path)
+    label = str(path)
+    data, ctx = read_sections(path, ["name", *SECTIONS], list(SECTIONS), overrides)
     name = data.get("name", path.stem)
     if not isinstance(name, str):
         raise ctx.error("name", f"expected a string, got {_describe(name)}")

@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -642,7 +640,7 @@ def _result_name(r) -> str:
 
 
 def write_limits(path: str | Path, results, provenance: Mapping[str, Any] | None = None) -> Path:
-    """Write limit results to an HDF5 file atomically (temp file in the same folder, then
+    """Write limit results to an HDF5 file atomically (flexjoint.h5.atomic_h5: temp file, then
     os.replace).
 
     Parameters
@@ -667,32 +665,24 @@ def write_limits(path: str | Path, results, provenance: Mapping[str, Any] | None
                 raise ValueError(f"two results would be named {name}; pass a mapping")
             items[name] = r
         results = items
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as fh:
-            fh.attrs["schema_version"] = SCHEMA_VERSION
-            fh.attrs["kind"] = KIND
-            fh.attrs["provenance"] = json.dumps(dict(provenance or {}), default=_json_default,
-                                                sort_keys=True)
-            grp = fh.create_group("results")
-            for name, r in results.items():
-                typ = "min_time" if isinstance(r, MinTimeResult) else "settling"
-                if not isinstance(r, (MinTimeResult, SettlingResult)):
-                    raise TypeError(f"result {name}: expected MinTimeResult or SettlingResult")
-                g = grp.create_group(name)
-                g.attrs["type"] = typ
-                for f in fields(r):
-                    v = getattr(r, f.name)
-                    if isinstance(v, np.ndarray):
-                        g.create_dataset(f.name, data=v)
-                    else:
-                        g.attrs[f.name] = v
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from .h5 import atomic_h5
+
+    for name, r in results.items():
+        if not isinstance(r, (MinTimeResult, SettlingResult)):
+            raise TypeError(f"result {name}: expected MinTimeResult or SettlingResult")
+    with atomic_h5(path, KIND) as fh:
+        fh.attrs["provenance"] = json.dumps(dict(provenance or {}), default=_json_default,
+                                            sort_keys=True)
+        grp = fh.create_group("results")
+        for name, r in results.items():
+            g = grp.create_group(name)
+            g.attrs["type"] = "min_time" if isinstance(r, MinTimeResult) else "settling"
+            for f in fields(r):
+                v = getattr(r, f.name)
+                if isinstance(v, np.ndarray):
+                    g.create_dataset(f.name, data=v)
+                else:
+                    g.attrs[f.name] = v
     return path
 
 
@@ -702,34 +692,23 @@ def read_limits(path: str | Path) -> dict:
     Raises :class:`LimitsError` (one line) if the file is not a limits file or has another
     schema version.
     """
-    import h5py
+    from .h5 import FileFormatError, open_checked
 
-    path = Path(path)
-    if not path.exists():
-        raise LimitsError(f"{path}: file not found")
     try:
-        fh = h5py.File(path, "r")
-    except OSError:
-        raise LimitsError(f"{path}: not an HDF5 file") from None
-    with fh:
-        kind = _attr_str(fh.attrs.get("kind"))
-        if kind != KIND:
-            raise LimitsError(f"{path}: kind is {kind!r}, expected {KIND!r}")
-        ver = fh.attrs.get("schema_version")
-        if ver is None or int(ver) != SCHEMA_VERSION:
-            raise LimitsError(f"{path}: schema_version {ver} is not supported "
-                              f"(this reader reads {SCHEMA_VERSION})")
-        prov = json.loads(_attr_str(fh.attrs.get("provenance", "{}")))
-        out = {}
-        for name, g in fh["results"].items():
-            cls = _RESULT_TYPES[_attr_str(g.attrs["type"])]
-            kw = {}
-            for f in fields(cls):
-                if f.name in g:
-                    kw[f.name] = np.asarray(g[f.name][()])
-                elif f.name in g.attrs:
-                    kw[f.name] = _from_attr(g.attrs[f.name])
-            out[name] = cls(**kw)
+        with open_checked(path, KIND) as fh:
+            prov = json.loads(_attr_str(fh.attrs.get("provenance", "{}")))
+            out = {}
+            for name, g in fh["results"].items():
+                cls = _RESULT_TYPES[_attr_str(g.attrs["type"])]
+                kw = {}
+                for f in fields(cls):
+                    if f.name in g:
+                        kw[f.name] = np.asarray(g[f.name][()])
+                    elif f.name in g.attrs:
+                        kw[f.name] = _from_attr(g.attrs[f.name])
+                out[name] = cls(**kw)
+    except FileFormatError as e:
+        raise LimitsError(str(e)) from None
     return {"provenance": prov, "results": out, "summary": summarize(out)}
 
 

@@ -427,15 +427,9 @@ class RTIController(Controller):
         np.matmul(Y.T, Y, out=Hu)
         Hu *= 2.0
         Hu += self._Hconst       # smoothness, input weight and a 1e-9 regularisation
-        srow = self._D @ u_flat - self._E @ self.u_prev
-        g[:nU] = 2.0 * (Y.T @ r) + 2.0 * pr.a_smooth * (self._D.T @ srow)
-        cost0 = float(r @ r + pr.a_smooth * srow @ srow)
-        if self._Ru is not None:
-            Ru = self._Ru @ u_flat
-            g[:nU] += 2.0 * Ru
-            cost0 += float(u_flat @ Ru)
-        np.subtract(self._ulb_tiled, u_flat, out=self._lbx[:nU])
-        np.subtract(self._uub_tiled, u_flat, out=self._ubx[:nU])
+        np.matmul(Y.T, r, out=g[:nU])
+        g[:nU] *= 2.0
+        cost0 = float(r @ r) + self._input_terms(u_flat)
         K = self._K
         if K:
             th = slice(n, 2 * n)
@@ -454,6 +448,23 @@ class RTIController(Controller):
                 self._lba[m:] = -eps - e
         return cost0
 
+    def _input_terms(self, u_flat: np.ndarray) -> float:
+        """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns
+        their cost at the linearisation point. g[:nU] holds the state-cost gradient."""
+        pr = self.prob
+        nU = u_flat.size
+        srow = self._D @ u_flat - self._E @ self.u_prev
+        g = self._g
+        g[:nU] += 2.0 * pr.a_smooth * (self._D.T @ srow)
+        cost = pr.a_smooth * float(srow @ srow)
+        if self._Ru is not None:
+            Ru = self._Ru @ u_flat
+            g[:nU] += 2.0 * Ru
+            cost += float(u_flat @ Ru)
+        np.subtract(self._ulb_tiled, u_flat, out=self._lbx[:nU])
+        np.subtract(self._uub_tiled, u_flat, out=self._ubx[:nU])
+        return cost
+
     def _qp_gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between Hessian refreshes: new gradient and constraint values, same H and A.
 
@@ -467,16 +478,8 @@ class RTIController(Controller):
         nU = n * N
         gs, e, Vs = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.L_term)
         u_flat = Ubar.reshape(-1)
-        srow = self._D @ u_flat - self._E @ self.u_prev
-        g = self._g
-        np.add(gs, 2.0 * pr.a_smooth * (self._D.T @ srow), out=g[:nU])
-        cost0 = float(Vs[0]) + pr.a_smooth * float(srow @ srow)
-        if self._Ru is not None:
-            Ru = self._Ru @ u_flat
-            g[:nU] += 2.0 * Ru
-            cost0 += float(u_flat @ Ru)
-        np.subtract(self._ulb_tiled, u_flat, out=self._lbx[:nU])
-        np.subtract(self._uub_tiled, u_flat, out=self._ubx[:nU])
+        self._g[:nU] = gs
+        cost0 = float(Vs[0]) + self._input_terms(u_flat)
         if self._K:
             eps = pr.box_eps
             if pr.box_hard:

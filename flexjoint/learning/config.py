@@ -30,8 +30,9 @@ from typing import Any, Literal
 
 import yaml
 
-from ..config import (ConfigError, RobotConfig, Vec, _broadcast, _close_matches, _Ctx,
-                      _parse_section, _plain, _set_path, parse_override, read_yaml, spec)
+from ..config import (ConfigError, RobotConfig, Vec, _broadcast, _Ctx, _parse_section, _plain,
+                      read_sections, spec)
+
 
 # ---------------------------------------------------------------------------------------------
 # collect
@@ -223,42 +224,9 @@ class Loaded:
 
 
 def _read_raw(path: Path, overrides) -> tuple[dict, _Ctx]:
-    label = str(path)
-    raw = read_yaml(path, label)
-    if raw is None:
-        raw = {}
-    if not isinstance(raw, dict):
-        raise ConfigError(label, "", f"expected a mapping at the top level, got "
-                                     f"{type(raw).__name__}")
-    origins: dict[str, str] = {}
-    data: dict[str, Any] = {}
-    for key, value in raw.items():
-        if key not in TOP_KEYS:
-            close = _close_matches(str(key), list(TOP_KEYS))
-            hint = f" (did you mean {close}?)" if close else ""
-            raise ConfigError(label, str(key), f"unknown key{hint}; allowed: "
-                                               f"{', '.join(TOP_KEYS)}")
-        if key in ("robot", "collect", "train") and isinstance(value, str):
-            inc = path.parent / value
-            sub = read_yaml(inc, str(inc))
-            if sub is not None and not isinstance(sub, dict):
-                raise ConfigError(str(inc), key, "expected a mapping of keys to values")
-            # a robot file may itself be a {robot: {...}} file
-            if key == "robot" and isinstance(sub, dict) and set(sub) == {"robot"} \
-                    and isinstance(sub["robot"], dict):
-                sub = sub["robot"]
-            origins[key] = str(inc)
-            value = sub or {}
-        data[key] = value
-    for item in overrides:
-        key, value = parse_override(item)
-        top = key.split(".")[0]
-        if top not in TOP_KEYS or top == "name" and "." in key:
-            raise ConfigError(f"--set {item}", key, f"unknown section; allowed: "
-                                                    f"{', '.join(TOP_KEYS)}")
-        _set_path(data, key, value, f"--set {item}")
-        origins[key] = f"--set {item}"
-    return data, _Ctx(origins, label)
+    """The top-level mapping with section files read in (shared with flexjoint.config)."""
+    return read_sections(Path(path), list(TOP_KEYS), ["robot", "collect", "train"], overrides,
+                         unwrap={"robot": "robot"})
 
 
 def _robot(data: dict, ctx: _Ctx) -> RobotConfig:

@@ -139,7 +139,7 @@ def test_reader_rejects_wrong_schema_and_kind(tmp_path, mt):
     with h5py.File(path, "a") as fh:
         fh.attrs["schema_version"] = 1
         fh.attrs["kind"] = "run"
-    with pytest.raises(LimitsError, match="kind is 'run'"):
+    with pytest.raises(LimitsError, match="found kind 'run', expected 'limits'"):
         read_limits(path)
     with pytest.raises(LimitsError, match="file not found"):
         read_limits(tmp_path / "missing.h5")
