@@ -27,6 +27,12 @@ experiments:                               # sec. 6: 5 scenarios x 2 cases, repo
   - experiments/case2_nominal_near_limit.yaml
   - experiments/case1_wrong_stiffness_near_limit.yaml
   - experiments/case2_wrong_stiffness_near_limit.yaml
+  - experiments/case1_offline_gp_small_near_limit.yaml
+  - experiments/case2_offline_gp_small_near_limit.yaml
+  - experiments/case1_offline_gp_rich_near_limit.yaml
+  - experiments/case2_offline_gp_rich_near_limit.yaml
+  - experiments/case1_online_gp_near_limit.yaml
+  - experiments/case2_online_gp_near_limit.yaml
 
 limits:                                    # minimum time / minimum settling per case
   - {config: experiments/case1_nominal.yaml}

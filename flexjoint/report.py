@@ -75,17 +75,14 @@ def load_limits(results_dir: Path) -> dict[str, dict]:
 
 
 def _min_settling(limits: dict, case: str, tol: float) -> float | None:
+    """Minimum settling time [s] of ``case`` at ``tol`` from the limits summaries, if any."""
+    from .limits_cli import _min_settling_at
+
     s = limits.get(case)
     if not s:
         return None
-    settle = s.get("min_settling") or s.get("settling") or {}
-    for k, v in (settle.items() if isinstance(settle, dict) else []):
-        try:
-            if abs(float(k) - tol) <= 1e-12 * max(1.0, tol) or str(k) == f"{tol:g}":
-                return float(v["t1"] if isinstance(v, dict) else v)
-        except (TypeError, ValueError, KeyError):
-            continue
-    return None
+    v = _min_settling_at(s, tol)
+    return None if math.isnan(v) else v
 
 
 def summary_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict[str, Any]]:
@@ -120,6 +117,35 @@ def summary_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict
     rows.sort(key=lambda r: (r["design"] != "report", r["design"], r["case"],
                              order.get(r["scenario"], 9), r["scenario"]))
     return rows
+
+
+def design_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict[str, Any]]:
+    """One row per scenario x case: the report's design beside every other design (the
+    longest run of each), with the minimum settling time where limits were computed."""
+    table: dict[tuple, dict[str, Any]] = {}
+    designs = sorted({r.provenance.get("design", "report") for r in runs} - {"report"})
+    for r in runs:
+        key = (r.provenance.get("scenario"), r.provenance.get("case"))
+        d = r.provenance.get("design", "report")
+        row = table.setdefault(key, {"scenario": key[0], "case": key[1]})
+        T = float(r.trajectory.t[-1])
+        if T >= row.get(f"{d}_T", -1.0):
+            row[f"{d}_T"] = T
+            row[f"{d}_settling"] = r.metrics.get("settling_time")
+            row[f"{d}_p50_ms"] = r.metrics.get("solve_time_p50", float("nan")) * 1e3
+    for (sc, case), row in table.items():
+        ms = _min_settling(limits or {}, case, 1e-3)
+        row["min_settling"] = ms
+        if limits and case in limits:
+            row["T_star"] = limits[case].get("T_star")
+        for d in ["report", *designs]:
+            st = row.get(f"{d}_settling")
+            row[f"{d}_ratio"] = st / ms if (ms and st is not None and not math.isnan(st)) \
+                else None
+    order = {"nominal": 0, "wrong_stiffness": 1, "offline_gp_small": 2, "offline_gp_rich": 3,
+             "online_gp": 4}
+    rows = sorted(table.values(), key=lambda r: (r["case"], order.get(r["scenario"], 9)))
+    return rows, designs
 
 
 def _fmt(v: Any) -> str:
@@ -409,6 +435,15 @@ def make_report(results_dir: str | Path, out_dir: str | Path,
 
     rows = summary_rows(runs, limits)
     write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
+    drows, designs = design_rows(runs, limits)
+    cols = [("scenario", "scenario"), ("case", "case"), ("T_star", "T* [s]"),
+            ("min_settling", "min settling 1e-3 [s]"), ("report_settling", "report design [s]"),
+            ("report_T", "(run T [s])"), ("report_ratio", "ratio"),
+            ("report_p50_ms", "p50 [ms]")]
+    for d in designs:
+        cols += [(f"{d}_settling", f"{d} [s]"), (f"{d}_T", "(run T [s])"),
+                 (f"{d}_ratio", "ratio"), (f"{d}_p50_ms", "p50 [ms]")]
+    write_table(drows, cols, out_dir / "designs")
     cl = claims(runs, evals)
     cl_rows = [vars(c) for c in cl]
     write_table(cl_rows, [("claim", "claim of the report"), ("section", "sec."),
