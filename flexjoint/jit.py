@@ -22,7 +22,8 @@ from pathlib import Path
 import casadi as ca
 
 LAST_ERROR: str = ""
-FLAGS = ["-O2", "-fPIC", "-shared", "-w"]
+FLAGS = ["-fPIC", "-shared", "-w"]
+BIG_SOURCE = 400_000  # bytes of C: above this, -O1 (half the compile time, same speed here)
 
 
 def cache_dir() -> Path:
@@ -57,14 +58,15 @@ def compiled(fn: ca.Function) -> ca.Function:
         except Exception as e:  # codegen unsupported for some node: keep the VM
             LAST_ERROR = f"code generation failed: {e}"
             return fn
-        key = hashlib.sha256((src + " ".join(FLAGS) + ca.__version__).encode()).hexdigest()[:20]
+        flags = ["-O1" if len(src) > BIG_SOURCE else "-O2", *FLAGS]
+        key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:20]
         cache = cache_dir()
         lib = cache / f"{fn.name()}_{key}.so"
         if not lib.exists():
             try:
                 cache.mkdir(parents=True, exist_ok=True)
                 part = cache / f".{lib.name}.{os.getpid()}.tmp"
-                r = subprocess.run([cc, *FLAGS, str(Path(tmp, cname)), "-o", str(part), "-lm"],
+                r = subprocess.run([cc, *flags, str(Path(tmp, cname)), "-o", str(part), "-lm"],
                                    capture_output=True, text=True, timeout=300)
                 if r.returncode != 0:
                     LAST_ERROR = f"{cc} failed: {r.stderr.strip()[:200]}"
