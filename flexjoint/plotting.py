@@ -92,6 +92,9 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
     ax = ax or plt.subplots(figsize=(6, 3.5))[1]
     for res, extra in results:
         tr = res.trajectory
+        T = float(tr.t[-1])
+        if abs(T - 1.0) > 1e-9 and res.provenance.get("design", "report") == "report":
+            extra = ", ".join(x for x in (extra, f"{T:g} s run") if x)
         err = np.maximum(np.linalg.norm(tr.q - tr.q_d, axis=1), 1e-12)
         ls = "--" if res.provenance.get("design", "report") != "report" else "-"
         ax.semilogy(tr.t, err, ls, color=color(_scenario(res)), lw=1.2,
@@ -108,6 +111,13 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
 def plot_prediction_error(t, err, rmse, name: str, ax=None, colour=None):
     """Prediction error psi_hat - psi [Nm] per component along a test trajectory (figs. 5-6)."""
     ax = ax or plt.subplots(figsize=(5, 3))[1]
+    t = np.asarray(t, dtype=float)
+    err = np.asarray(err, dtype=float)
+    # several test trajectories one after the other: break the line where time restarts
+    cut = np.nonzero(np.diff(t) < 0)[0] + 1
+    if cut.size:
+        t = np.insert(t, cut, np.nan)
+        err = np.insert(err, cut, np.nan, axis=0)
     for i in range(err.shape[1]):
         ax.plot(t, err[:, i], JOINT_STYLES[i % 4], color=colour, lw=1.0,
                 label=f"component {i + 1} (RMSE {rmse[i]:.3g} Nm)")
@@ -129,12 +139,16 @@ def plot_online_error(results, ax=None):
             continue
         sizes = np.asarray(lg.get("dataset_size", np.arange(err.size)))
         e = err if err.ndim == 1 else np.linalg.norm(err, axis=1)
-        ax.plot(np.arange(e.size), e, "o-", color=color(_scenario(res)), ms=3,
-                label=f"{res.provenance.get('case')} (final dataset {int(sizes[-1])} points)")
+        case = str(res.provenance.get("case"))
+        design = str(res.provenance.get("design", "report"))
+        ax.plot(np.arange(e.size), e, "-" if design == "report" else "--",
+                marker="o" if case.endswith("1") else "s", color=color(_scenario(res)), ms=3,
+                label=f"{case}, {design} design (dataset {int(sizes[0])} -> "
+                      f"{int(sizes[-1])} points)")
     ax.set_xlabel("retrain (0 = initial GP)")
     ax.set_ylabel("test prediction RMSE [Nm]")
     ax.set_title("online GP: prediction error after each retrain")
-    ax.legend()
+    ax.legend(fontsize=7)
     return ax
 
 

@@ -3,8 +3,8 @@
 Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files under
 ``models/`` (GP vs NN evaluation) and limit files under ``limits/``, and writes into REPORT_DIR:
 
-* ``errors_<case>_<scenario>[_<design>].{png,pdf}``: link position errors (report figs. 7, 9-12a)
-* ``torques_<case>_<scenario>.{png,pdf}``: MPC and applied torques (fig. 8)
+* ``errors_<run>.{png,pdf}``: link position errors (report figs. 7, 9-12a), one per run file
+* ``torques_<run>.{png,pdf}``: MPC and applied torques (fig. 8)
 * ``overlay_<case>.{png,pdf}``: ||q - q_d|| of every scenario and design on one log axis
 * ``gp_vs_nn.{png,pdf}``: prediction error along the exciting test trajectory (figs. 5-6)
 * ``online_error.{png,pdf}``: test prediction error after each online retrain (fig. 12b)
@@ -396,15 +396,13 @@ def make_report(results_dir: str | Path, out_dir: str | Path,
     written: list[str] = []
 
     for r in runs:
-        sc, case = r.provenance.get("scenario"), r.provenance.get("case")
         design = r.provenance.get("design", "report")
-        suffix = "" if design == "report" else f"_{design}"
         fig, ax = P.new_figure()
         P.plot_link_errors(r, ax=ax[0, 0], extra_label="" if design == "report" else design)
-        written += P.save(fig, out_dir / f"errors_{case}_{sc}{suffix}")
+        written += P.save(fig, out_dir / f"errors_{r.name}")
         fig, ax = P.new_figure()
         P.plot_torques(r, ax=ax[0, 0])
-        written += P.save(fig, out_dir / f"torques_{case}_{sc}{suffix}")
+        written += P.save(fig, out_dir / f"torques_{r.name}")
 
     for case in sorted({r.provenance.get("case") for r in runs}):
         sel = [(r, "" if r.provenance.get("design", "report") == "report"
