@@ -53,9 +53,21 @@ def _scenario(res) -> str:
     return str(res.provenance.get("scenario", res.name))
 
 
+def data_label(res) -> str:
+    """'20 points' for a run whose predictor is learned ('20 -> 120 points' online)."""
+    n0 = res.provenance.get("predictor_points")
+    if n0 is None:
+        return ""
+    sizes = res.learning.get("dataset_size") if res.learning else None
+    if sizes is not None and len(sizes) > 1:
+        return f"{int(sizes[0])} -> {int(sizes[-1])} points"
+    return f"{int(n0)} points"
+
+
 def plot_link_errors(res, ax=None, title: str | None = None, extra_label: str = ""):
     """q_i - q_d,i [rad] against t [s], one line style per joint."""
     ax = ax or plt.subplots(figsize=(5, 3))[1]
+    extra_label = ", ".join(x for x in (extra_label, data_label(res)) if x)
     tr = res.trajectory
     c = color(_scenario(res))
     for i in range(tr.q.shape[1]):
@@ -97,6 +109,7 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
             extra = ", ".join(x for x in (extra, f"{T:g} s run") if x)
         err = np.maximum(np.linalg.norm(tr.q - tr.q_d, axis=1), 1e-12)
         ls = "--" if res.provenance.get("design", "report") != "report" else "-"
+        extra = ", ".join(x for x in (extra, data_label(res)) if x)
         ax.semilogy(tr.t, err, ls, color=color(_scenario(res)), lw=1.2,
                     label=label(_scenario(res), extra))
     if tol:

@@ -122,7 +122,10 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
     prov = provenance(cfg.text, seed=cfg.sim.seed, scenario=cfg.scenario.name,
                       case=cfg.case.name, solver=cfg.mpc.solver, design=cfg.mpc.design,
-                      source=cfg.source)
+                      source=cfg.source, predictor_law=getattr(law, "name", type(law).__name__))
+    if getattr(law, "n_points", None) is not None:  # learned law: its initial training set
+        prov["predictor_points"] = int(law.n_points) if learner is None else \
+            int(learner.log().get("dataset_size", [law.n_points])[0])
     learning = learner.log() if learner is not None else {}
     extra = {"controller": {"theta_d_predictor": ctrl.prob.theta_d, "tau_g": ctrl.prob.tau_g,
                             "S": ctrl.prob.S, "K_lqr": ctrl.prob.K_lqr}}
