@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import List, Optional
 
@@ -45,6 +46,19 @@ def _user_errors():
     except ImportError:
         pass
     return tuple(errs)
+
+
+@contextmanager
+def _cli_errors(what: str = "result", out: Path | None = None):
+    """User errors -> one line and exit 2; Ctrl-C -> exit 130, saying nothing was written."""
+    try:
+        yield
+    except _user_errors() as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        where = f" ({out} is unchanged)" if out is not None else ""
+        typer.echo(f"interrupted: no {what} was written{where}", err=True)
+        raise typer.Exit(130)
 
 
 def _load(config: Path, overrides: list[str]):
@@ -108,10 +122,11 @@ def simulate(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
 ):
     """Run one closed-loop experiment and write one HDF5 result file."""
-    try:
+    with _cli_errors("result"):
         cfg = _load(config, set_)
         out = out or Path("results") / f"{cfg.name}.h5"
         _check_overwrite(out, cfg.digest, force)
+    with _cli_errors("result", out):
         from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
                                    TimeRemainingColumn)
 
@@ -128,11 +143,6 @@ def simulate(
 
             res = run(cfg, progress=cb)
         write_run(out, res)
-    except _user_errors() as e:
-        _fail(str(e))
-    except KeyboardInterrupt:
-        typer.echo(f"interrupted: no result was written ({out} is unchanged)", err=True)
-        raise typer.Exit(130)
     print_summary(res)
     typer.echo(f"wrote {out}")
 
@@ -144,10 +154,8 @@ def check_config(
     show: bool = typer.Option(False, "--show", help="print the resolved config"),
 ):
     """Validate a config (and overrides) without running anything."""
-    try:
+    with _cli_errors("file"):
         cfg = _load(config, set_)
-    except _user_errors() as e:
-        _fail(str(e))
     if show:
         typer.echo(cfg.text)
     typer.echo(f"ok: {config} ({cfg.name}: {cfg.robot.n_links} links, scenario "
@@ -166,10 +174,8 @@ def bench(
     """Fast solver vs converged reference on the same closed loop, in one process."""
     from .config import load
 
-    try:
+    with _cli_errors("file"):
         cfg = _load(config, set_)
-    except _user_errors() as e:
-        _fail(str(e))
     from .bench import fast_row, gp_model_for_bench, run_bench
 
     summary = run_bench(cfg, duration=duration, echo=typer.echo)
@@ -213,14 +219,9 @@ def collect(
     """Excite the true plant and write a dataset of (q - theta, psi) points."""
     from .learning.commands import collect as _collect
 
-    try:
+    with _cli_errors("dataset", out):
         _refuse_foreign(out, config, "dataset", force, set_)
         _collect(config, out, set_, quiet=quiet)
-    except _user_errors() as e:
-        _fail(str(e))
-    except KeyboardInterrupt:
-        typer.echo(f"interrupted: no dataset was written ({out} is unchanged)", err=True)
-        raise typer.Exit(130)
 
 
 @app.command()
@@ -235,14 +236,9 @@ def train(
     """Fit the GP and the shallow NN, compare them by training-set size, store both."""
     from .learning.commands import train as _train
 
-    try:
+    with _cli_errors("model", out):
         _refuse_foreign(out, config, "model", force, set_, data=data)
         _train(config, data, out, set_, quiet=quiet)
-    except _user_errors() as e:
-        _fail(str(e))
-    except KeyboardInterrupt:
-        typer.echo(f"interrupted: no model was written ({out} is unchanged)", err=True)
-        raise typer.Exit(130)
 
 
 @app.command()
@@ -258,11 +254,9 @@ def limits(
     """Minimum rest-to-rest time T* and minimum settling times under the torque bound."""
     from .limits_cli import limits_main
 
-    try:
+    with _cli_errors("limits file", out):
         limits_main(config, set_, out, tuple(tol), echo=typer.echo, force=force,
                     n_intervals=n_intervals)
-    except _user_errors() as e:
-        _fail(str(e))
 
 
 @app.command()
@@ -273,10 +267,8 @@ def report(
     """Figures and tables (Markdown, CSV) from result files; re-runs nothing."""
     from .report import make_report
 
-    try:
+    with _cli_errors("report"):
         make_report(results_dir, out, echo=typer.echo)
-    except _user_errors() as e:
-        _fail(str(e))
 
 
 @app.command()
@@ -290,10 +282,8 @@ def reproduce(
 
     from .reproduce import run_study
 
-    try:
+    with _cli_errors("partial result (finished runs are kept)"):
         run_study(study, jobs=jobs or (os.cpu_count() or 1), echo=typer.echo, force=force)
-    except _user_errors() as e:
-        _fail(str(e))
 
 
 def main() -> None:  # console script entry point
