@@ -317,6 +317,49 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
     out.append(Claim("Online learning makes the links converge more precisely than the "
                      "offline GP on the initial data", "6.4", "; ".join(parts),
                      _verdict(flags)))
+    for design in sorted({r.provenance.get("design", "report") for r in runs} - {"report"}):
+        out += claims_by_settling(runs, design)
+    return out
+
+
+def _settle(r: RunResult) -> float:
+    st = r.metrics.get("settling_time")
+    return float("inf") if st is None or math.isnan(st) else float(st)
+
+
+def claims_by_settling(runs: list[RunResult], design: str) -> list[Claim]:
+    """The closed-loop claims again for another design, judged on settling time to 1e-3 rad
+    (its runs settle, so settling is the telling number there)."""
+    tag = f" [{design} design, settling to 1e-3 rad]"
+    nom, wrong = _by(runs, "nominal", design), _by(runs, "wrong_stiffness", design)
+    small, rich = _by(runs, "offline_gp_small", design), _by(runs, "offline_gp_rich", design)
+    online = _by(runs, "online_gp", design)
+    out = []
+
+    def compare(a_runs, b_runs, worse: bool, text: str, section: str, claim: str):
+        flags, parts = [], []
+        for case in sorted(set(a_runs) & set(b_runs)):
+            a, b = _settle(a_runs[case]), _settle(b_runs[case])
+            ratio = a / b if b > 0 else float("inf")
+            flags.append(ratio > 1 + MEANINGFUL if worse else ratio < 1 - MEANINGFUL)
+            parts.append(f"{case}: {text} {a:.3f} vs {b:.3f} s ({ratio:.3f}x)")
+        if parts:
+            out.append(Claim(claim + tag, section, "; ".join(parts), _verdict(flags)))
+
+    compare(wrong, nom, True, "wrong stiffness vs nominal", "6.2",
+            "+20 % stiffness in the predictor degrades the closed loop")
+    compare(small, rich, True, "small vs rich GP", "6.3",
+            "A small dataset degrades the offline GP")
+    flags, parts = [], []
+    for case in sorted(set(rich) & set(nom)):
+        a, b = _settle(rich[case]), _settle(nom[case])
+        flags.append(abs(a - b) <= CLOSE_TO_NOMINAL * b)
+        parts.append(f"{case}: rich GP {a:.3f} vs nominal {b:.3f} s")
+    if parts:
+        out.append(Claim("The GP on the rich dataset comes close to nominal" + tag, "6.3",
+                     "; ".join(parts), _verdict(flags)))
+    compare(online, small, False, "online vs offline small GP", "6.4",
+            "Online learning improves on the offline GP on the initial data")
     return out
 
 
