@@ -123,7 +123,7 @@ class TerminalBoxConfig:
 class IpoptConfig:
     tol: float = spec(1.0e-8, gt=0)
     max_iter: int = spec(200, ge=1)
-    hessian: Literal["exact", "gauss-newton"] = "exact"
+    hessian: Literal["exact", "limited-memory"] = spec("exact", doc="limited-memory: IPOPT's L-BFGS")
 
 
 @dataclass(frozen=True)
@@ -146,8 +146,8 @@ class MPCConfig:
     terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
     ipopt: IpoptConfig = spec(factory=IpoptConfig)
     qp_solver: Literal["daqp", "qpoases", "osqp"] = spec(
-        "daqp", doc="daqp: DAQP warm-started from the shifted duals; qpoases/osqp: CasADi "
-                    "plugins (cold-started, slower)")
+        "daqp", doc="daqp: DAQP, its working set kept from the previous step; qpoases/osqp: "
+                    "CasADi plugins (cold-started, slower; need hessian_refresh 1)")
     qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
     hessian_refresh: int = spec(10, ge=1, le=1000,
                                 doc="rti: rebuild the QP Hessian and constraint Jacobian every "
@@ -477,6 +477,10 @@ def _validate(cfg: Config, ctx: _Ctx) -> Config:
         raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
     if scenario.online.enabled and (pred is None or pred.law != "gp"):
         raise ctx.error("scenario.online.enabled", "online learning needs predictor law gp")
+    if mpc.solver == "rti" and mpc.qp_solver != "daqp" and mpc.hessian_refresh > 1:
+        raise ctx.error("mpc.hessian_refresh", f"must be 1 with qp_solver {mpc.qp_solver} (the "
+                                               f"fixed-Hessian steps need daqp)",
+                        other="mpc.qp_solver")
     sim = cfg.sim
     dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
     if dt_pred < sim.dt * (1 - 1e-9):

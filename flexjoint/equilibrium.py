@@ -19,23 +19,24 @@ class EquilibriumError(RuntimeError):
     pass
 
 
-def theta_equilibrium(robot, q_d, law) -> np.ndarray:
-    """theta_d (n,) [rad] holding the link at rest at q_d (n,) under ``law``."""
+def theta_equilibrium(robot, q_d, law, p=None) -> np.ndarray:
+    """theta_d (n,) [rad] holding the link at rest at q_d (n,) under ``law`` (with parameter
+    vector ``p``, default ``law.params()``)."""
     q_d = np.asarray(q_d, dtype=float).reshape(-1)
     if q_d.size != robot.n:
         raise ValueError(f"q_d must have {robot.n} entries, got {q_d.size}")
     target = -robot.gravity(q_d)  # psi(z) must equal -g(q_d)
-    if hasattr(law, "invert"):
+    if hasattr(law, "invert") and p is None:
         z = law.invert(target)
     else:
-        z = _solve_psi(law, target, robot.n)
+        z = _solve_psi(law, target, robot.n, p)
     return q_d - z
 
 
-def _solve_psi(law, target: np.ndarray, n: int) -> np.ndarray:
+def _solve_psi(law, target: np.ndarray, n: int, p=None) -> np.ndarray:
     """Solve psi(z) = target for z (n,) with a Jacobian-based root finder."""
     zs = ca.SX.sym("z", n)
-    p = law.params()
+    p = law.params() if p is None else np.asarray(p, dtype=float)
     expr = law.casadi(zs, ca.DM(p))
     F = ca.Function("F", [zs], [expr - ca.DM(target), ca.jacobian(expr, zs)])
 

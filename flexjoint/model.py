@@ -127,12 +127,13 @@ class Robot:
     def inertia(self, q) -> np.ndarray:
         return np.asarray(self.M_fn(np.asarray(q, dtype=float)))
 
-    def theta_d(self, q_d, law: ElasticLaw | None = None) -> np.ndarray:
+    def theta_d(self, q_d, law: ElasticLaw | None = None, p=None) -> np.ndarray:
         """Motor position that holds the link at rest at q_d (report eq. 41-42):
-        g(q_d) + psi(q_d - theta_d) = 0, solved with ``law`` (default: the plant's)."""
+        g(q_d) + psi(q_d - theta_d) = 0, solved with ``law`` (default: the plant's) and its
+        parameters ``p`` (default: the law's own)."""
         from .equilibrium import theta_equilibrium
 
-        return theta_equilibrium(self, q_d, self.law if law is None else law)
+        return theta_equilibrium(self, q_d, self.law if law is None else law, p)
 
     def rest_state(self, q, law: ElasticLaw | None = None) -> np.ndarray:
         """x = (q, theta_d(q), 0, 0): the static equilibrium holding q, (4n,)."""

@@ -15,12 +15,14 @@ at (q_d, theta_d) (eq. 25), and tau = tau_MPC + tau_g, tau_g = g(q_d) (eqs. 27-2
 Two solvers for the same problem:
 
 * ``rti`` (fast default): one Gauss-Newton QP per control step, linearised along the rollout of
-  the shifted previous solution (real-time iteration). Stage Jacobians come from one CasADi call
-  (a ``mapaccum`` over the horizon); the QP is condensed onto the inputs with BLAS and solved by
-  CasADi's ``daqp`` plugin. All costs are quadratic in (x, u), so the Gauss-Newton Hessian is the
-  exact Hessian of the linearised problem.
+  the shifted previous solution (real-time iteration). Stage Jacobians come from one compiled
+  CasADi call (a ``mapaccum`` over the horizon); the QP is condensed onto the inputs (and the
+  soft-box slacks) with BLAS and solved by DAQP (the ``daqp`` package) with a workspace kept
+  across steps. All costs are quadratic in (x, u), so the Gauss-Newton Hessian is the exact
+  Hessian of the linearised problem. Between Hessian refreshes only the gradient (exact, by an
+  adjoint sweep) and the bounds change.
 * ``ipopt`` (converged reference): multiple shooting, exact Hessian, warm-started from the
-  shifted previous primal and dual solution.
+  previous duals and a rollout of the shifted previous inputs.
 
 Every step returns a :class:`StepInfo`; a failed step (solver failure, non-finite numbers) falls
 back to the shifted previous plan, then to pure gravity compensation, and the applied torque is
@@ -87,6 +89,17 @@ class Problem:
     box_hard: bool
     rho1: float
     rho2: float
+    robot: object = None            # the prediction model's rigid part and law, to re-solve
+    law: object = None              # the set point when the law's parameters change
+
+    def update_params(self, p: np.ndarray) -> None:
+        """New law parameters (a retrained GP): the set point theta_d follows the new model.
+        x_d is updated in place, so every solver sees it; S and K stay those of the initial
+        model (a terminal weight, not a model)."""
+        self.p = np.asarray(p, dtype=float)
+        if self.robot is not None and self.law is not None:
+            self.theta_d[:] = self.robot.theta_d(self.q_d, self.law, self.p)
+            self.x_d[self.n:2 * self.n] = self.theta_d
 
 
 def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem:
@@ -130,16 +143,20 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     tb = cfg.terminal_box
     return Problem(n=n, N=cfg.horizon, dt_pred=dt_pred, dt=dt, F=F, p=p, x_d=x_d, q_d=q_d,
                    theta_d=theta_d, tau_g=tau_g, u_lb=u_lb, u_ub=u_ub, C_stage=C_stage,
-                   L_term=_psd_sqrt(S), S=S, K_lqr=K, a_smooth=w.smooth, R_stage=R_stage,
+                   L_term=_psd_sqrt(S, square=True), S=S, K_lqr=K, a_smooth=w.smooth,
+                   R_stage=R_stage,
                    box_steps=tb.steps, box_eps=tb.eps, box_hard=(tb.mode == "hard"),
-                   rho1=tb.penalty_l1, rho2=tb.penalty_l2)
+                   rho1=tb.penalty_l1, rho2=tb.penalty_l2, robot=robot, law=law)
 
 
-def _psd_sqrt(S: np.ndarray) -> np.ndarray:
-    """L with L'L = S for a symmetric PSD S (eigen-decomposition; tolerates singular S)."""
+def _psd_sqrt(S: np.ndarray, square: bool = False) -> np.ndarray:
+    """L with L'L = S for a symmetric PSD S (eigen-decomposition; tolerates singular S).
+    rank(S) rows, or with ``square`` as many rows as S (zero rows for the null space)."""
     w, V = np.linalg.eigh(0.5 * (S + S.T))
     w = np.clip(w, 0.0, None)
     keep = w > 1e-14 * max(1.0, w.max(initial=0.0))
+    if square:
+        return np.where(keep[:, None], np.sqrt(w)[:, None] * V.T, 0.0)
     return (np.sqrt(w[keep])[:, None] * V[:, keep].T)
 
 
@@ -177,8 +194,9 @@ class Controller:
         return np.clip(u, self.prob.u_lb, self.prob.u_ub)
 
     def set_params(self, p: np.ndarray) -> None:
-        """New model parameters (e.g. a retrained GP): numbers change, the solver does not."""
-        self.prob.p = np.asarray(p, dtype=float)
+        """New model parameters (e.g. a retrained GP): numbers change, the solver does not;
+        the set point theta_d is re-solved with the new model."""
+        self.prob.update_params(p)
 
     def reset(self, x0: np.ndarray) -> None:
         self.U[:] = 0.0
@@ -260,7 +278,8 @@ class RTIController(Controller):
     (numpy) and solved by the QP plugin, both through zero-copy buffers.
     """
 
-    FEAS_TOL = 1e-6  # accepted QP constraint violation (absolute, in Nm / rad)
+    FEAS_TOL = 1e-6  # accepted QP constraint violation, relative to max |u_max| (1e-4 at 100 Nm;
+    # the same absolute number is applied to the box rows, in rad)
 
     def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
                  qp_max_iter: int = 1000, jit: bool = False, hessian_refresh: int = 1):
@@ -337,7 +356,8 @@ class RTIController(Controller):
         self._nv, self._ncon = nv, ncon
         self.qp_solver = qp_solver
         if qp_solver == "daqp":
-            import daqp  # the DAQP C library: a workspace kept across steps (warm start)
+            import daqp  # the DAQP C library: a workspace kept across steps (its working set
+            # warm-starts the next solve)
 
             self._daqp = daqp
             self._model = None
@@ -468,10 +488,11 @@ class RTIController(Controller):
     def _qp_gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between Hessian refreshes: new gradient and constraint values, same H and A.
 
-        The gradient of the state cost comes exactly from reverse AD through the rollout and
-        the terminal-box rows keep their last Jacobian; a fixed point of these iterations
-        (dU = 0) is therefore a KKT point of the exact problem, while the Hessian only sets
-        the rate at which the iteration gets there (a fixed-Hessian SQP step).
+        The gradient of the state cost comes exactly from an adjoint sweep through the rollout
+        and the constraint values are exact; the Hessian and the terminal-box rows' Jacobian
+        are those of the last refresh. A fixed point (dU = 0) is a KKT point of the exact
+        problem whenever no terminal-box row is active (with active rows, stationarity holds
+        with the box Jacobian of the last refresh, at most hessian_refresh - 1 steps old).
         """
         pr = self.prob
         n, N = pr.n, pr.N
@@ -598,7 +619,8 @@ class IpoptController(Controller):
         x0 = ca.SX.sym("x0", nx)
         up = ca.SX.sym("uprev", n)
         pp = ca.SX.sym("p", prob.F.size1_in(2))
-        xd, thd = ca.DM(prob.x_d), ca.DM(prob.theta_d)
+        xd = ca.SX.sym("x_d", nx)  # a parameter: the set point follows a retrained model
+        thd = xd[n:2 * n]
         Cs, Lt = ca.DM(prob.C_stage), ca.DM(prob.L_term)
         J = 0
         g = [X[:, 0] - x0]
@@ -632,10 +654,10 @@ class IpoptController(Controller):
                 "print_time": False, "ipopt.sb": "yes", "error_on_fail": False,
                 "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
                 "ipopt.warm_start_bound_push": 1e-8, "ipopt.warm_start_mult_bound_push": 1e-8}
-        if hessian == "gauss-newton":
+        if hessian == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
         self._nlp = ca.nlpsol("ref", "ipopt", {"x": w, "f": J, "g": ca.vertcat(*g),
-                                               "p": ca.vertcat(x0, up, pp)}, opts)
+                                               "p": ca.vertcat(x0, up, pp, xd)}, opts)
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         lbw = np.concatenate([np.full(self._nX, -np.inf), np.tile(prob.u_lb, N),
                               np.zeros(self._nS)])
@@ -665,7 +687,7 @@ class IpoptController(Controller):
         Ug = self.shifted(self.U) if self._w is not None else self.U
         w0 = self._guess(x, Ug)
         args = dict(x0=w0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
-                    p=np.concatenate([x, self.u_prev, pr.p]))
+                    p=np.concatenate([x, self.u_prev, pr.p, pr.x_d]))
         if self._lam_g is not None:
             args["lam_g0"] = self._lam_g
             args["lam_x0"] = self._lam_x

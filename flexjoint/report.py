@@ -130,11 +130,12 @@ def design_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict[
         row = table.setdefault(key, {"scenario": key[0], "case": key[1]})
         T = float(r.trajectory.t[-1])
         if T >= row.get(f"{d}_T", -1.0):
+            row["settle_tol"] = float(r.metrics.get("settle_tol", 1e-3))
             row[f"{d}_T"] = T
             row[f"{d}_settling"] = r.metrics.get("settling_time")
             row[f"{d}_p50_ms"] = r.metrics.get("solve_time_p50", float("nan")) * 1e3
     for (sc, case), row in table.items():
-        ms = _min_settling(limits or {}, case, 1e-3)
+        ms = _min_settling(limits or {}, case, row.get("settle_tol", 1e-3))
         row["min_settling"] = ms
         if limits and case in limits:
             row["T_star"] = limits[case].get("T_star")
@@ -182,6 +183,7 @@ CONVERGED_TOL = 1e-2     # rad: "converges" within the run = final ||q - q_d|| b
 GROWTH_MIN = 1.0         # late / early error-peak ratio above 1: oscillations grow
 CLOSE_TO_NOMINAL = 0.25  # rms error within 25 % of nominal counts as "close"
 MEANINGFUL = 0.10        # a difference of less than 10 % between two runs is "no difference"
+WORSE_THAN_NOMINAL = 2.0  # "oscillations grow": also a final error above 2x nominal
 
 
 @dataclass
@@ -249,8 +251,9 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
         g = _peak_growth(r)
         ratio = (r.metrics["final_error"] / nom[case].metrics["final_error"]
                  if case in nom and nom[case].metrics["final_error"] > 0 else float("nan"))
-        flags.append(g > GROWTH_MIN and ratio > 2.0)
-        parts.append(f"{case}: late/early error peak {g:.2f}, final error {ratio:.2f}x nominal")
+        flags.append(g > GROWTH_MIN and ratio > WORSE_THAN_NOMINAL)
+        parts.append(f"{case}: late/early error peak {g:.2f} (grows if > {GROWTH_MIN:g}), "
+                     f"final error {ratio:.2f}x nominal (needs > {WORSE_THAN_NOMINAL:g}x)")
     out.append(Claim("+20 % stiffness in the predictor gives growing oscillations", "6.2",
                      "; ".join(parts), _verdict(flags)))
 
@@ -287,8 +290,8 @@ def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
     for case, r in sorted(rich.items()):
         if case in nom:
             a, b = r.metrics["rms_error"], nom[case].metrics["rms_error"]
-            rel = abs(a - b) / b
-            flags.append(rel <= CLOSE_TO_NOMINAL)
+            rel = (a - b) / b
+            flags.append(abs(rel) <= CLOSE_TO_NOMINAL)
             parts.append(f"{case}: rms error {a:.3g} vs nominal {b:.3g} rad ({rel:+.0%}); "
                          f"final {r.metrics['final_error']:.2e} vs "
                          f"{nom[case].metrics['final_error']:.2e} rad")
@@ -353,7 +356,7 @@ def claims_by_settling(runs: list[RunResult], design: str) -> list[Claim]:
     flags, parts = [], []
     for case in sorted(set(rich) & set(nom)):
         a, b = _settle(rich[case]), _settle(nom[case])
-        flags.append(abs(a - b) <= CLOSE_TO_NOMINAL * b)
+        flags.append(a == b or abs(a - b) <= CLOSE_TO_NOMINAL * b)  # inf == inf: both unsettled
         parts.append(f"{case}: rich GP {a:.3f} vs nominal {b:.3f} s")
     if parts:
         out.append(Claim("The GP on the rich dataset comes close to nominal" + tag, "6.3",

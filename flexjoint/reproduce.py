@@ -12,8 +12,9 @@ outputs relative to ``results``::
       - experiments/case1_nominal.yaml
     report: {out: report}           # figures and tables (flexjoint report)
 
-Resumable: an output whose stored config digest equals the current one is reused, a changed
-config re-runs. Every stage says what it ran and what it reused.
+Resumable: an output whose stored digest equals the current one is reused (for a run: its
+resolved config and, with a learned predictor, the model's training and dataset digests), a
+changed config or a retrained model re-runs. Every stage says what it ran and what it reused.
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
     """Run every stage of the study; returns what ran and what was reused."""
     from .config import load
     from .results import stored_digest
+    from .simulate import inputs_digest
 
     study = load_study(path)
     study.results.mkdir(parents=True, exist_ok=True)
@@ -133,7 +135,8 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
     for exp in study.experiments:
         cfg = load(exp)
         out = study.results / f"{cfg.name}.h5"
-        if not force and out.exists() and stored_digest(out) == cfg.digest:
+        if not force and out.exists() and \
+                stored_digest(out, "inputs_digest") == inputs_digest(cfg):
             echo(f"reuse   simulate {cfg.name} -> {out}")
             summary["reused"].append(str(out))
         else:

@@ -161,11 +161,11 @@ def read_run(path: str | Path) -> RunResult:
                      metrics=metrics, provenance=prov, learning=learning, extra=extra)
 
 
-def stored_digest(path: str | Path) -> str | None:
-    """The config digest stored in a run file, or None if unreadable."""
+def stored_digest(path: str | Path, key: str = "config_digest") -> str | None:
+    """A digest stored in a run file (config_digest, inputs_digest), or None if unreadable."""
     try:
         with _h5.open_checked(path, "run") as f:
-            d = f.attrs.get("config_digest")
+            d = f.attrs.get(key)
             return d.decode() if isinstance(d, bytes) else (str(d) if d is not None else None)
     except FileFormatError:
         return None

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from .config import Config
+from .config import Config, ConfigError
 from .elastic import CubicLaw
 from .results import RunResult, SolverLog, Trajectory, provenance
 
@@ -34,6 +34,26 @@ def predictor_law(cfg: Config, robot):
     return load_law(cfg.resolve_path(pred.model), pred.law, n_points=pred.n_points,
                     max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled
                     else None)
+
+
+def inputs_digest(cfg: Config) -> str:
+    """SHA-256 of everything a run depends on: the resolved config and, for a learned
+    predictor, the digests its model file stores (training config and dataset config), so that
+    a retrained model makes ``reproduce`` run the experiment again."""
+    import hashlib
+
+    parts = [cfg.text]
+    pred = cfg.scenario.predictor
+    if pred is not None and pred.model:
+        from .h5 import FileFormatError, read_provenance
+
+        try:
+            prov = read_provenance(cfg.resolve_path(pred.model), "model")
+            parts += [str(prov.get("config_digest", "")),
+                      str(prov.get("dataset_config_digest", ""))]
+        except FileFormatError:
+            parts.append("missing model")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
 def plant_step(robot, cfg: Config):
@@ -66,11 +86,21 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     law = predictor_law(cfg, robot) if law is None else law
     q_d = np.asarray(cfg.case.q_goal, dtype=float)
     q_s = np.asarray(cfg.case.q_start, dtype=float)
-    ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+    try:
+        ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+    except ValueError as e:  # e.g. g(q_d) beyond the torque bound: the config's fault
+        raise ConfigError(cfg.source, "mpc.u_max", str(e)) from None
     if learner is None and cfg.scenario.online.enabled:
         from .learning.loading import make_online_learner
 
-        learner = make_online_learner(cfg, robot, law)
+        from .h5 import FileFormatError
+
+        try:
+            learner = make_online_learner(cfg, robot, law)
+        except FileFormatError:
+            raise
+        except ValueError as e:  # slot budget and initial GP disagree
+            raise ConfigError(cfg.source, "scenario.online.max_points", str(e)) from None
     step = plant_step(robot, cfg)
     dt = cfg.sim.dt
     steps = int(round(cfg.sim.duration / dt))
@@ -85,6 +115,7 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     cost = np.empty(steps)
     X[0] = x
     ctrl.reset(x)
+    p_history = [(0, np.array(ctrl.prob.p))]  # (first sample, parameters) of the predictor
     every = max(1, steps // 100)
     t_wall = time.perf_counter()
     for k in range(steps):
@@ -100,6 +131,7 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
             p = learner.maybe_retrain((k + 1) * dt)
             if p is not None:
                 ctrl.set_params(p)
+                p_history.append((k + 1, np.array(p)))
         X[k + 1] = x_next
         TAU[k], TAU_MPC[k] = tau, info.u_mpc
         st[k], status[k], ok[k], iters[k], cost[k] = (info.solve_time, info.status,
@@ -116,13 +148,18 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     from .metrics import run_metrics
 
     z = traj.q - traj.theta
-    psi_pred = _law_numpy(law, z, ctrl.prob.p)
+    # the predictor's psi along the run, each sample with the parameters in use at that time
+    psi_pred = np.empty_like(z)
+    bounds = [k0 for k0, _ in p_history[1:]] + [z.shape[0]]
+    for (k0, pk), k1 in zip(p_history, bounds):
+        psi_pred[k0:k1] = _law_numpy(law, z[k0:k1], pk)
     metrics = run_metrics(t, traj.q, q_d, q_s, TAU, TAU_MPC, st, status, ok, wall,
                           cfg.sim.settle_tol, psi_pred=psi_pred, psi_true=robot.law.numpy(z))
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
     prov = provenance(cfg.text, seed=cfg.sim.seed, scenario=cfg.scenario.name,
                       case=cfg.case.name, solver=cfg.mpc.solver, design=cfg.mpc.design,
-                      source=cfg.source, predictor_law=getattr(law, "name", type(law).__name__))
+                      source=cfg.source, predictor_law=getattr(law, "name", type(law).__name__),
+                      inputs_digest=inputs_digest(cfg))
     if getattr(law, "n_points", None) is not None:  # learned law: its initial training set
         prov["predictor_points"] = int(law.n_points) if learner is None else \
             int(learner.log().get("dataset_size", [law.n_points])[0])

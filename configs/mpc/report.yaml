@@ -23,4 +23,4 @@ terminal_box:            # |theta - theta_d| <= eps on the last K steps (eq. 23)
   penalty_l2: 10000.0
 ipopt: {tol: 1.0e-8, max_iter: 200, hessian: exact}
 hessian_refresh: 10      # rti: new QP Hessian / box Jacobian every 10 steps, exact gradient every step
-qp_solver: daqp          # DAQP, warm-started from the shifted duals of the previous step
+qp_solver: daqp          # DAQP; its working set is kept from the previous step

@@ -96,3 +96,26 @@ def test_learning_file_errors(tmp_path, model):
         line = r.stderr.strip()
         assert line.startswith("error: ") and "\n" not in line and words in line, line
     assert sorted(p.name for p in tmp_path.glob("*.h5")) == ["junk.h5"]
+
+
+def test_retrained_model_changes_the_run_digest(tmp_path, model):
+    """reproduce reuses a run only if its inputs are unchanged, the model file included."""
+    import shutil
+
+    from flexjoint.config import load
+    from flexjoint.simulate import inputs_digest
+
+    mine = tmp_path / "model.h5"
+    shutil.copy(model, mine)
+    cfg = load(_exp(tmp_path, mine, "offline_gp_small"))
+    before = inputs_digest(cfg)
+    assert inputs_digest(cfg) == before  # deterministic
+    data = tmp_path / "d.h5"
+    assert fj("collect", str(CONFIGS / "learning/collect_small.yaml"), "--out", str(data), "-q",
+              "--set", "collect.open_loop.n_points=8",
+              "--set", "collect.test.n_trajectories=1").returncode == 0
+    r = fj("train", str(CONFIGS / "learning/train.yaml"), "--data", str(data), "--out",
+           str(mine), "-q", "--force", "--set", "train.sizes=[8]", "--set",
+           "train.gp.n_restarts=0", "--set", "train.compare_structures=false")
+    assert r.returncode == 0, r.stderr
+    assert inputs_digest(cfg) != before  # same config text, new model: the run is redone

@@ -91,3 +91,12 @@ def test_adjoint_gradient_equals_condensed_gradient(configs_dir, exp):
     np.testing.assert_allclose(ctrl._lbx, lbx_full, rtol=0, atol=1e-12)
     np.testing.assert_allclose(ctrl._uba, uba_full, rtol=0, atol=1e-12)
     assert c_fast == pytest.approx(c_full, rel=1e-10)
+
+
+@pytest.mark.parametrize("sets", [["mpc.lqr.enabled=false"], ["mpc.lqr.scale=0"],
+                                  ["mpc.lqr.Q=[0, 0, 0, 0, 0, 0, 0, 0]"]])
+def test_rank_deficient_terminal_weight(configs_dir, sets):
+    """A singular (or zero) terminal weight works on the fixed-Hessian steps too (found in
+    review: a rank-sized L broke the gradient path and every other step fell back)."""
+    res = run(_cfg(configs_dir, "sim.duration=0.05", *sets))
+    assert res.metrics["n_solver_fail"] == 0 and res.metrics["n_fallback"] == 0
