@@ -52,7 +52,9 @@ def _solve_psi(law, target: np.ndarray, n: int, p=None) -> np.ndarray:
     except np.linalg.LinAlgError:
         z0 = np.zeros(n)
     scale = max(1.0, float(np.abs(target).max()))
-    tol = 1e-8 * scale  # a learned law's own rounding floor is ~1e-10 Nm
+    # 1e-6 Nm of torque is 1e-9 rad of deflection at K1 = 1e3; a learned law's own rounding
+    # floor is 1e-10 .. 1e-8 Nm (the GP's dual weights cancel), so tighter is not meaningful
+    tol = 1e-6 * scale
     if np.abs(fun(z0)[0]).max() <= tol:
         return z0
     sol = scipy.optimize.root(fun, z0, jac=True, method="hybr")

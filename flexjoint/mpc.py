@@ -96,9 +96,14 @@ class Problem:
         """New law parameters (a retrained GP): the set point theta_d follows the new model.
         x_d is updated in place, so every solver sees it; S and K stay those of the initial
         model (a terminal weight, not a model)."""
+        from .equilibrium import EquilibriumError
+
         self.p = np.asarray(p, dtype=float)
         if self.robot is not None and self.law is not None:
-            self.theta_d[:] = self.robot.theta_d(self.q_d, self.law, self.p)
+            try:
+                self.theta_d[:] = self.robot.theta_d(self.q_d, self.law, self.p)
+            except EquilibriumError:
+                return  # keep the previous set point rather than stop the robot
             self.x_d[self.n:2 * self.n] = self.theta_d
 
 
