@@ -47,6 +47,10 @@ STATUS_NAMES = {OK: "ok", FALLBACK_PLAN: "fallback: shifted previous plan",
                 FALLBACK_GRAVITY: "fallback: gravity compensation"}
 
 
+class SetPointError(ValueError):
+    """The set point cannot be held within the torque bound (g(q_d) beyond it)."""
+
+
 @dataclass
 class StepInfo:
     """One control step. u_mpc, tau: (n,) [Nm]; solve_time [s]; status: see STATUS_NAMES;
@@ -123,7 +127,7 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     else:
         u_lb, u_ub = -u_max.copy(), u_max.copy()
     if np.any(u_lb > 0) or np.any(u_ub < 0):
-        raise ValueError("gravity compensation g(q_d) exceeds the torque bound: the set point "
+        raise SetPointError("gravity compensation g(q_d) exceeds the torque bound: the set point "
                          "cannot be held")
     w = cfg.weights
     rows = []

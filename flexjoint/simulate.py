@@ -66,7 +66,7 @@ def plant_step(robot, cfg: Config):
     buf = _Buffered(F)
 
     def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return buf(x, u).__getitem__(0).copy()
+        return buf(x, u)[0].copy()
 
     return step
 
@@ -79,7 +79,7 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     fault injection); ``learner`` is an online learner with ``observe`` / ``maybe_retrain``.
     """
     from .model import build_robot
-    from .mpc import build_controller
+    from .mpc import SetPointError, build_controller
 
     robot = build_robot(cfg.robot)
     n = robot.n
@@ -88,7 +88,7 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     q_s = np.asarray(cfg.case.q_start, dtype=float)
     try:
         ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
-    except ValueError as e:  # e.g. g(q_d) beyond the torque bound: the config's fault
+    except SetPointError as e:  # g(q_d) beyond the torque bound: the config's fault
         raise ConfigError(cfg.source, "mpc.u_max", str(e)) from None
     if learner is None and cfg.scenario.online.enabled:
         from .learning.loading import make_online_learner
