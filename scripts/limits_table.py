@@ -13,7 +13,8 @@ import argparse
 import math
 import time
 
-from flexjoint.limits import min_settling, min_time, write_limits
+from flexjoint.limits import min_settling, min_time
+from flexjoint.limits.store import write_limits
 from flexjoint.model import build_robot
 
 CASES = {

@@ -82,10 +82,10 @@ CANDIDATES: dict[str, list[str]] = {
 
 def slowest_pole(cfg) -> complex:
     """Slowest pole [1/s] of the closed loop linearised at the set point."""
-    from flexjoint.equilibrium import linearize
-    from flexjoint.integrators import discretize
+    from flexjoint.model.equilibrium import linearize
+    from flexjoint.model.integrators import discretize
     from flexjoint.model import build_robot
-    from flexjoint.mpc import build_controller
+    from flexjoint.control import build_controller
 
     robot = build_robot(cfg.robot)
     n = robot.n
@@ -115,7 +115,7 @@ def slowest_pole(cfg) -> complex:
 
 def main(argv=None) -> int:
     from flexjoint.config import load
-    from flexjoint.simulate import run
+    from flexjoint.experiments.simulate import run
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default="case1,case2")

@@ -48,9 +48,9 @@ def collect(config_path: str | Path, out_path: str | Path, overrides=(), quiet: 
     Returns {out, name, seed, n_train, n_test, counts, label_check (per source: relative,
     rms_error, relative_misaligned), max_abs_z (per source, (n,) rad), elapsed_s}."""
     from ..model import build_robot
-    from .config import load_collect_config
+    from ..config.learning import load_collect_config
     from .dataset import collect_dataset, write_dataset
-    from .h5io import provenance
+    from ..io.h5 import provenance
 
     t0 = time.perf_counter()
     loaded = load_collect_config(config_path, overrides)
@@ -101,11 +101,11 @@ def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, 
 
     Returns {out, name, primary_structure, n_train, n_test, models: {name: {rmse (n,),
     rmse_norm, relative, max_abs}}, table: learning-curve rows, elapsed_s}."""
-    from .config import load_train_config
+    from ..config.learning import load_train_config
     from .dataset import read_dataset
     from .evaluate import curve_arrays, evaluate, learning_curve
     from .gp import fit_gp
-    from .h5io import FileFormatError, provenance
+    from ..io.h5 import FileFormatError, provenance
     from .models import write_model
     from .nn import fit_nn
 
@@ -180,7 +180,7 @@ def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, 
 def config_digest(config_path: str | Path, kind: str, overrides=()) -> str:
     """SHA-256 of the resolved config text that ``collect`` (kind 'dataset') or ``train``
     (kind 'model') would store."""
-    from .config import load_collect_config, load_train_config
+    from ..config.learning import load_collect_config, load_train_config
 
     load = load_collect_config if kind == "dataset" else load_train_config
     return hashlib.sha256(load(config_path, overrides).text.encode()).hexdigest()
@@ -192,8 +192,8 @@ def is_current(out: str | Path, config_path: str | Path, kind: str,
     the same resolved config (and, for a model, from a dataset of the same config as ``data``
     now holds). Any problem (missing, corrupt, other schema, bad config) means False."""
     from ..config import ConfigError
-    from .errors import FileFormatError
-    from .h5io import read_provenance
+    from ..io.h5 import FileFormatError
+    from ..io.h5 import read_provenance
 
     if kind not in ("dataset", "model"):
         raise ValueError(f"kind must be 'dataset' or 'model', got {kind!r}")

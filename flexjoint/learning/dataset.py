@@ -1,4 +1,4 @@
-"""Data collection on the true plant and labels from the motor equation (issue 6, sec. 1).
+"""Data collection on the true plant and labels from the motor equation .
 
 Labels. The motor equation (report eq. 13) B thdd - psi(z) + D_m thd = tau gives
 
@@ -29,9 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from .config import CollectConfig, ExcitingSource, ExtremeSource, OpenLoopSource, HoldoutSource
-from .h5io import (FileFormatError, atomic_h5, from_str_array, open_checked, read_dict_attrs,
-                   str_array, write_dict_attrs)
+from ..config.learning import (CollectConfig, ExcitingSource, ExtremeSource, HoldoutSource,
+                               OpenLoopSource)
+from ..model.layout import joint_vector
+from ..io.h5 import (FileFormatError, atomic_h5, from_str_array, open_checked, read_dict_attrs,
+                     read_group, str_array, write_group)
 
 SOURCE_TAGS = ("open_loop", "exciting", "extreme", "test")
 _STREAM = {tag: i for i, tag in enumerate(SOURCE_TAGS)}  # fixed child index per source
@@ -122,7 +124,7 @@ def plant_rollout_function(robot, dt: float, n_steps: int, integrator: str = "eu
     thd_k), W's columns (tau_ff, q_ref, qd_ref), held constant over each step (ZOH)."""
     import casadi as ca
 
-    from ..integrators import discretize
+    from ..model.integrators import discretize
 
     n = robot.n
     F = discretize(robot.dynamics(), dt, integrator, substeps)
@@ -156,10 +158,6 @@ def rollout(robot, x0, tau_ff, dt: float, integrator: str = "euler", substeps: i
 # ---------------------------------------------------------------------------------------------
 
 
-def _vec(v, n: int) -> np.ndarray:
-    return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), (n,)).copy()
-
-
 def _weights(rng: np.random.Generator, k: int, n: int) -> np.ndarray:
     """(k, n) positive weights summing to 1 along k."""
     w = rng.uniform(0.2, 1.0, size=(k, n))
@@ -169,7 +167,7 @@ def _weights(rng: np.random.Generator, k: int, n: int) -> np.ndarray:
 def random_start(robot, q0_low, q0_high, rng: np.random.Generator) -> np.ndarray:
     """A rest state x0 (4n,) at the static equilibrium of q0 ~ U[q0_low, q0_high]."""
     n = robot.n
-    q0 = rng.uniform(_vec(q0_low, n), _vec(q0_high, n))
+    q0 = rng.uniform(joint_vector(q0_low, n), joint_vector(q0_high, n))
     return robot.rest_state(q0)
 
 
@@ -184,7 +182,7 @@ def open_loop_excitation(robot, src: OpenLoopSource, x0, dt: float, n_steps: int
     n = robot.n
     t = np.arange(n_steps) * dt
     q0 = np.asarray(x0, dtype=float)[:n]
-    amp = _vec(src.amplitude, n) * _weights(rng, src.n_sines, n)  # (h, n)
+    amp = joint_vector(src.amplitude, n) * _weights(rng, src.n_sines, n)  # (h, n)
     amp = amp * rng.choice((-1.0, 1.0), size=amp.shape)
     f = rng.uniform(src.f_max / 4, src.f_max, size=(src.n_sines, n))
     w = np.pi * f[None]  # (1, h, n)
@@ -215,7 +213,7 @@ def sines_excitation(robot, src: ExcitingSource | HoldoutSource, x0, dt: float, 
     """(b) tau (N, n) = g(q0) [if gravity_compensation] + sum_h a_h sin(2 pi f_h t + phi_h)."""
     n = robot.n
     t = np.arange(n_steps) * dt
-    amp = _vec(src.amplitude, n) * _weights(rng, src.n_sines, n)
+    amp = joint_vector(src.amplitude, n) * _weights(rng, src.n_sines, n)
     f = rng.uniform(src.f_min, src.f_max, size=(src.n_sines, n))
     ph = rng.uniform(0, 2 * np.pi, size=(src.n_sines, n))
     tau = np.sum(amp * np.sin(2 * np.pi * f[None] * t[:, None, None] + ph[None]), axis=1)
@@ -229,7 +227,7 @@ def pulses_excitation(robot, src: ExtremeSource, x0, dt: float, n_steps: int,
     """(c) tau (N, n) = g(q0) + A s_j(t): per joint, pulses of random sign s in {-1, +1} and
     random length in [pulse_min, pulse_max] (bang-bang)."""
     n = robot.n
-    amp = _vec(src.amplitude, n)
+    amp = joint_vector(src.amplitude, n)
     tau = np.zeros((n_steps, n))
     for i in range(n):
         k = 0
@@ -486,15 +484,8 @@ def write_dataset(path: str | Path, ds: Dataset, provenance: dict[str, Any] | No
             h.create_dataset("tau", data=tr.tau)
             if tr.x_measured is not None:
                 h.create_dataset("x_measured", data=tr.x_measured)
-        lg = f.create_group("label_check")
-        for key, d in ds.label_check.items():
-            h = lg.create_group(key)
-            for k, v in d.items():
-                if isinstance(v, np.ndarray):
-                    h.create_dataset(k, data=v)
-                else:
-                    h.attrs[k] = v
-        write_dict_attrs(f.create_group("provenance"), provenance or {})
+        write_group(f, "label_check", ds.label_check)
+        write_group(f, "provenance", provenance or {})
 
 
 def read_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
@@ -508,12 +499,7 @@ def read_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
             trs.append(RawTrajectory(str(read_dict_attrs(h)["source"]), h["t"][()],
                                      h["x"][()], h["tau"][()],
                                      h["x_measured"][()] if "x_measured" in h else None))
-        checks = {}
-        for key in f["label_check"].keys():
-            h = f["label_check"][key]
-            d = read_dict_attrs(h)
-            d.update({k: h[k][()] for k in h.keys()})
-            checks[key] = d
+        checks = read_group(f["label_check"])
         ds = Dataset(X=g["X"][()], Y=g["Y"][()], psi_true=g["psi_true"][()],
                      source=from_str_array(g["source"][()]), traj=g["traj"][()],
                      step=g["step"][()], t=g["t"][()], dt=float(f.attrs["dt"]),

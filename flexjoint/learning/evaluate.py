@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import TrainConfig
+from ..config.learning import TrainConfig
 from .dataset import Dataset
 
 

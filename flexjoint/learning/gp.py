@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import GPConfig
+from ..config.learning import GPConfig
 
 KERNELS = ("rbf", "matern32", "matern52")
 STRUCTURES = ("full", "per_joint")
@@ -123,14 +123,6 @@ def _corr_scaled(kernel: str, As: np.ndarray, Bs: np.ndarray) -> np.ndarray:
         return (1.0 + a) * np.exp(-a)
     a = np.sqrt(5.0) * r
     return (1.0 + a + a**2 / 3.0) * np.exp(-a)
-
-
-def _sqdist(A: np.ndarray, B: np.ndarray, ls: np.ndarray) -> np.ndarray:
-    """Squared scaled distances (k, m) between rows of A (k, d) and B (m, d), lengthscales
-    ls (d,) (computed as scikit-learn does: cdist(A / ls, B / ls))."""
-    from scipy.spatial.distance import cdist
-
-    return cdist(A / ls, B / ls, metric="sqeuclidean")
 
 
 def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:

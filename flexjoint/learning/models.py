@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from .gp import GPLaw, gp_from_h5, gp_to_h5
-from .h5io import FileFormatError, atomic_h5, open_checked, read_dict_attrs, write_dict_attrs
+from ..io.h5 import (FileFormatError, atomic_h5, open_checked, read_dict_attrs, read_group,
+                     write_group)
 from .nn import NNLaw, nn_from_h5, nn_to_h5
 
 KIND = "model"
@@ -40,13 +41,8 @@ def write_model(path: str | Path, models: dict[str, Any], provenance: dict[str, 
             else:
                 raise TypeError(f"model {name}: cannot store a {type(law).__name__}")
         if evaluation:
-            e = f.create_group("evaluation")
-            for k, v in evaluation.items():
-                if isinstance(v, str):
-                    e.attrs[k] = v
-                else:
-                    e.create_dataset(k, data=np.asarray(v))
-        write_dict_attrs(f.create_group("provenance"), provenance or {})
+            write_group(f, "evaluation", evaluation)
+        write_group(f, "provenance", provenance or {})
 
 
 def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -72,10 +68,7 @@ def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
                                 "provenance": read_dict_attrs(f["provenance"])
                                 if "provenance" in f else {}}
         if "evaluation" in f:
-            e = f["evaluation"]
-            ev = {k: e[k][()] for k in e.keys()}
-            ev.update(read_dict_attrs(e))
-            info["evaluation"] = ev
+            info["evaluation"] = read_group(f["evaluation"])
     return models, info
 
 

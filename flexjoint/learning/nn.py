@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import NNConfig
+from ..config.learning import NNConfig
 
 STRUCTURES = ("full", "per_joint")
 

@@ -1,4 +1,4 @@
-"""Online GP refinement while the robot moves (report sec. 6.4, issue 6 sec. 4).
+"""Online GP refinement while the robot moves (report sec. 6.4).
 
 :class:`OnlineLearner` collects candidate points from the measured motion of the closed loop
 (labels as in :mod:`flexjoint.learning.dataset`: psi = B thdd + D_m thd - tau, the backward
@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from .dataset import motor_labels
+from .evaluate import prediction_error
 from .gp import GPLaw
 
 
@@ -64,7 +66,7 @@ class OnlineLearner:
         self.n = robot.n
         self._Z: list[np.ndarray] = []
         self._Y: list[np.ndarray] = []
-        self._T: list[float] = []
+        self._t: list[float] = []
         self._used_upto = 0  # candidates before this index belong to earlier retrains
         self._X = self.law.data.X.copy()
         self._Yd = self.law.data.Y.copy()
@@ -83,14 +85,12 @@ class OnlineLearner:
     def label(self, x_prev, tau_prev, x_now) -> tuple[np.ndarray, np.ndarray]:
         """z_prev = q_prev - theta_prev (n,) and psi label (n,) = B (thd_now - thd_prev) / dt
         + D_m thd_prev - tau_prev."""
-        n = self.n
         x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
         x_now = np.asarray(x_now, dtype=float).reshape(-1)
         tau_prev = np.asarray(tau_prev, dtype=float).reshape(-1)
-        z = x_prev[:n] - x_prev[n: 2 * n]
-        thd0, thd1 = x_prev[3 * n:], x_now[3 * n:]
-        y = self._B * (thd1 - thd0) / self.dt + self._D * thd0 - tau_prev
-        return z, y
+        Z, Y = motor_labels(np.vstack([x_prev, x_now]), tau_prev[None, :], self.dt, self._B,
+                            self._D)
+        return Z[0], Y[0]
 
     def observe(self, x_prev, tau_prev, x_now, t: float | None = None) -> None:
         """Keep the candidate point of the step x_prev --tau_prev--> x_now (states (4n,),
@@ -101,7 +101,7 @@ class OnlineLearner:
             return
         self._Z.append(z)
         self._Y.append(y)
-        self._T.append(len(self._T) * self.dt if t is None else float(t))
+        self._t.append(len(self._t) * self.dt if t is None else float(t))
 
     @property
     def retrains_done(self) -> int:
@@ -161,12 +161,8 @@ class OnlineLearner:
     def _record_error(self) -> None:
         if self._test is None:
             return
-        X, P = self._test
-        err = self.law.numpy(X) - P
-        rmse = np.sqrt(np.mean(err**2, axis=0))
-        rms = np.sqrt(np.mean(P**2, axis=0))
-        self._errs.append((rmse, float(np.linalg.norm(rmse)),
-                           float(np.linalg.norm(rmse) / max(np.linalg.norm(rms), 1e-300))))
+        ev = prediction_error(self.law, *self._test)
+        self._errs.append((ev.rmse, ev.rmse_norm, ev.relative))
 
     def history(self) -> dict[str, np.ndarray]:
         """Arrays for the /learning group. R = retrains done, n joints:

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from flexjoint.config import load
-from flexjoint.results import ResultFileError, read_run, write_run
-from flexjoint.simulate import run
+from flexjoint.experiments.results import ResultFileError, read_run, write_run
+from flexjoint.experiments.simulate import run
 
 
 def test_same_config_same_numbers(configs_dir):
@@ -34,7 +34,7 @@ def test_round_trip_and_schema_check(configs_dir, tmp_path):
     assert back.metrics["final_error"] == res.metrics["final_error"]
     with h5py.File(p, "a") as f:
         f.attrs["schema_version"] = 99
-    with pytest.raises(ResultFileError, match="found schema_version 99, expected 1"):
+    with pytest.raises(ResultFileError, match="found schema_version 99, expected 2"):
         read_run(p)
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5 at all")

@@ -103,7 +103,7 @@ def test_retrained_model_changes_the_run_digest(tmp_path, model):
     import shutil
 
     from flexjoint.config import load
-    from flexjoint.simulate import inputs_digest
+    from flexjoint.experiments.simulate import inputs_digest
 
     mine = tmp_path / "model.h5"
     shutil.copy(model, mine)

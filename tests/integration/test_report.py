@@ -10,8 +10,8 @@ import pytest
 
 from flexjoint.config import load
 from flexjoint.report import make_report
-from flexjoint.results import write_run
-from flexjoint.simulate import run
+from flexjoint.experiments.results import write_run
+from flexjoint.experiments.simulate import run
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from flexjoint.config import ConfigError, load, parse_override
+from flexjoint.config import ConfigError, load
+from flexjoint.config.schema import parse_override
 
 
 def test_default_experiment_loads(configs_dir):

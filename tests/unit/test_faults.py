@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 
 from flexjoint.config import load
-from flexjoint.elastic import CubicLaw
-from flexjoint.mpc import FALLBACK_GRAVITY, FALLBACK_PLAN
-from flexjoint.simulate import run
+from flexjoint.model.elastic import CubicLaw
+from flexjoint.control import FALLBACK_GRAVITY, FALLBACK_PLAN
+from flexjoint.experiments.simulate import run
 
 U_MAX = 100.0
 
@@ -74,7 +74,7 @@ def test_iteration_cap_of_one_ipopt(configs_dir):
 
 
 def test_fallback_counts_reach_the_file(configs_dir, tmp_path):
-    from flexjoint.results import read_run, write_run
+    from flexjoint.experiments.results import read_run, write_run
 
     res = run(_cfg(configs_dir, "mpc.qp_max_iter=1", "sim.duration=0.05"))
     back = read_run(write_run(tmp_path / "r.h5", res))

@@ -10,7 +10,7 @@ import pytest
 from flexjoint.config import ConfigError
 from flexjoint.learning.commands import collect, train
 from flexjoint.learning.dataset import read_dataset
-from flexjoint.learning.h5io import FileFormatError
+from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.models import load_law, read_model
 
 TINY = """

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from flexjoint.config import ConfigError
-from flexjoint.learning.config import load_collect_config, load_train_config
+from flexjoint.config.learning import load_collect_config, load_train_config
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs" / "learning"
 

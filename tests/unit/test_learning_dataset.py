@@ -9,13 +9,13 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.learning.config import (CollectConfig, ExcitingSource, ExtremeSource,
+from flexjoint.config.learning import (CollectConfig, ExcitingSource, ExtremeSource,
                                        FilterConfig, NoiseConfig, OpenLoopSource, HoldoutSource,
                                        default_collect)
 from flexjoint.learning.dataset import (collect_dataset, exciting_test_set, misaligned_labels,
                                         motor_labels, read_dataset, rigid_inverse_dynamics,
                                         rollout, write_dataset)
-from flexjoint.learning.h5io import FileFormatError
+from flexjoint.io.h5 import FileFormatError
 from flexjoint.model import build_robot
 
 # On an explicit-Euler plant the backward-difference label paired with sample k-1 is exact up
@@ -192,9 +192,9 @@ def test_dataset_file_errors(tmp_path, ds):
         f.attrs["schema_version"] = 99
     with pytest.raises(FileFormatError) as e:
         read_dataset(p)
-    assert "found schema_version 99, expected 1" in str(e.value) and "\n" not in str(e.value)
+    assert "found schema_version 99, expected 2" in str(e.value) and "\n" not in str(e.value)
     with h5py.File(p, "r+") as f:
-        f.attrs["schema_version"] = 1
+        f.attrs["schema_version"] = 2
         f.attrs["kind"] = "model"
     with pytest.raises(FileFormatError, match="found kind 'model', expected 'dataset'"):
         read_dataset(p)

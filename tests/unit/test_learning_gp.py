@@ -11,14 +11,14 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.elastic import ElasticLaw
-from flexjoint.learning.config import (ExcitingSource, ExtremeSource, GPConfig, HoldoutSource,
+from flexjoint.model.elastic import ElasticLaw
+from flexjoint.config.learning import (ExcitingSource, ExtremeSource, GPConfig, HoldoutSource,
                                        NNConfig, OpenLoopSource, default_collect)
 from flexjoint.learning.dataset import collect_dataset
 from flexjoint.learning.gp import (GPLaw, export_sklearn, fit_gp, fit_sklearn,
                                    log_marginal_likelihood, mean_rounding_bound,
                                    sklearn_predict, time_refit)
-from flexjoint.learning.h5io import FileFormatError
+from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.models import load_law, read_model, write_model
 from flexjoint.learning.nn import fit_nn
 from flexjoint.model import build_robot
@@ -250,7 +250,7 @@ def test_model_file_errors(tmp_path, elastic_data):
     with h5py.File(p, "r+") as f:
         f.attrs["kind"] = "model"
         f.attrs["schema_version"] = 0
-    with pytest.raises(FileFormatError, match="found schema_version 0, expected 1"):
+    with pytest.raises(FileFormatError, match="found schema_version 0, expected 2"):
         read_model(p)
     p.write_bytes(p.read_bytes()[:100])  # truncated
     with pytest.raises(FileFormatError, match="not a readable HDF5"):

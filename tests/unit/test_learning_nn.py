@@ -6,8 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flexjoint.elastic import ElasticLaw
-from flexjoint.learning.config import NNConfig
+from flexjoint.model.elastic import ElasticLaw
+from flexjoint.config.learning import NNConfig
 from flexjoint.learning.models import read_model, write_model
 from flexjoint.learning.nn import NNLaw, export_sklearn, fit_nn, fit_sklearn, sklearn_predict
 

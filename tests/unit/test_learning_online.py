@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flexjoint.config import OnlineConfig
-from flexjoint.learning.config import (ExcitingSource, GPConfig, HoldoutSource, OpenLoopSource,
+from flexjoint.config.learning import (ExcitingSource, GPConfig, HoldoutSource, OpenLoopSource,
                                        default_collect)
 from flexjoint.learning.dataset import collect_dataset, exciting_test_set, motor_labels
 from flexjoint.learning.gp import fit_gp, mean_rounding_bound

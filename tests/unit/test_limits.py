@@ -13,10 +13,12 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.integrators import discretize
-from flexjoint.limits import (LimitsError, MinTimeResult, SettlingResult, limits_command,
-                              min_settling, min_time, read_limits, settling_time,
-                              write_limits)
+from flexjoint.model.integrators import discretize
+from flexjoint import SCHEMA_VERSION
+from flexjoint.experiments.metrics import settling_time
+from flexjoint.limits import LimitsError, MinTimeResult, SettlingResult, min_settling, min_time
+from flexjoint.limits.command import limits_command
+from flexjoint.limits.store import read_limits, write_limits
 from flexjoint.model import build_robot
 
 Q_START = (0.0, 0.0)
@@ -103,12 +105,17 @@ def test_min_settling_below_min_time(mt, st):
     assert st.t[st.n1] == pytest.approx(st.t1) and st.t[-1] == pytest.approx(st.T_end)
 
 
-def test_settling_time_helper():
+def test_settling_time_rule():
+    """One rule for the closed loop and the limits' re-simulation: the first sample after
+    the last one outside the band; the start if never outside; NaN if still outside at the
+    end (the limits' own copy used to return the last sample then)."""
     t = np.linspace(0, 1, 11)
-    q = np.zeros((11, 2))
-    q[:4, 0] = 1.0  # outside until t = 0.3, inside from t = 0.4
-    assert settling_time(t, q, np.zeros(2), 0.1) == pytest.approx(0.4)
-    assert settling_time(t, np.zeros((11, 2)), np.zeros(2), 0.1) == 0.0
+    err = np.zeros(11)
+    err[:4] = 1.0  # outside until t = 0.3, inside from t = 0.4
+    assert settling_time(t, err, 0.1) == pytest.approx(0.4)
+    assert settling_time(t, np.zeros(11), 0.1) == 0.0
+    err[-1] = 1.0
+    assert math.isnan(settling_time(t, err, 0.1))
 
 
 def test_hdf5_round_trip(tmp_path, mt, st):
@@ -116,7 +123,11 @@ def test_hdf5_round_trip(tmp_path, mt, st):
     write_limits(path, [mt, st], {"config_digest": "abc", "n": N, "arr": np.arange(2)})
     assert not list(path.parent.glob("*.tmp"))  # atomic: no temp file left behind
     data = read_limits(path)
-    assert data["provenance"] == {"config_digest": "abc", "n": N, "arr": [0, 1]}
+    prov = data["provenance"]
+    assert prov["config_digest"] == "abc" and prov["n"] == N
+    np.testing.assert_array_equal(prov["arr"], [0, 1])
+    # the common provenance of every flexjoint file
+    assert {"git_revision", "created", "version_casadi", "flexjoint_version"} <= set(prov)
     got_mt = data["results"]["min_time"]
     got_st = data["results"]["settling_tol_1e-02"]
     assert isinstance(got_mt, MinTimeResult) and isinstance(got_st, SettlingResult)
@@ -137,7 +148,7 @@ def test_reader_rejects_wrong_schema_and_kind(tmp_path, mt):
         read_limits(path)
     assert "\n" not in str(e.value)
     with h5py.File(path, "a") as fh:
-        fh.attrs["schema_version"] = 1
+        fh.attrs["schema_version"] = SCHEMA_VERSION
         fh.attrs["kind"] = "run"
     with pytest.raises(LimitsError, match="found kind 'run', expected 'limits'"):
         read_limits(path)

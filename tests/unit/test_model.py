@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flexjoint.config import RobotConfig
-from flexjoint.integrators import discretize
+from flexjoint.model.integrators import discretize
 from flexjoint.model import build_robot
 
 # RK4 with h = 1e-4 s over 1 s: local error ~ h^5 * |f^(5)|; the stiff elastic mode (~40 rad/s)

@@ -1,14 +1,12 @@
 """The NMPC: fast RTI vs converged reference, LQR consistency, bounds."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 from flexjoint.config import load
 from flexjoint.model import build_robot
-from flexjoint.mpc import OK, build_controller
-from flexjoint.simulate import run
+from flexjoint.control import OK, build_controller
+from flexjoint.experiments.simulate import run
 
 # RTI tracks the converged solution within a few 1e-6 rad on this problem (measured 2e-6 on
 # 100 steps of case 1); 1e-4 rad leaves margin for other BLAS / platforms.
@@ -25,7 +23,7 @@ def _cfg(configs_dir, *sets, exp="case1_nominal"):
 def test_rti_matches_ipopt_closed_loop(configs_dir, refresh):
     cfg = _cfg(configs_dir, "sim.duration=0.1", f"mpc.hessian_refresh={refresh}")
     fast = run(cfg)
-    ref = run(dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver="ipopt")))
+    ref = run(cfg.with_overrides("mpc.solver=ipopt"))
     assert fast.metrics["n_solver_fail"] == 0 and ref.metrics["n_solver_fail"] == 0
     dq = np.abs(fast.trajectory.q - ref.trajectory.q).max()
     assert dq < RTI_VS_IPOPT_TOL
@@ -84,13 +82,49 @@ def test_adjoint_gradient_equals_condensed_gradient(configs_dir, exp):
     x = robot.rest_state(cfg.case.q_start) + 1e-2 * rng.standard_normal(8)
     U = rng.uniform(-50, 50, (cfg.mpc.horizon, 2))
     ctrl.u_prev = rng.uniform(-5, 5, 2)
-    c_full = ctrl._qp_data(x, U)
-    g_full, lbx_full, uba_full = ctrl._g.copy(), ctrl._lbx.copy(), ctrl._uba.copy()
-    c_fast = ctrl._qp_gradient(x, U)
-    np.testing.assert_allclose(ctrl._g, g_full, rtol=1e-9, atol=1e-9 * np.abs(g_full).max())
-    np.testing.assert_allclose(ctrl._lbx, lbx_full, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ctrl._uba, uba_full, rtol=0, atol=1e-12)
+    c_full = ctrl.linearise(x, U)
+    qp = ctrl.qp
+    g_full, lbx_full, uba_full = qp.g.copy(), qp.lbx.copy(), qp.uba.copy()
+    c_fast = ctrl.gradient(x, U)
+    np.testing.assert_allclose(qp.g, g_full, rtol=1e-9, atol=1e-9 * np.abs(g_full).max())
+    np.testing.assert_allclose(qp.lbx, lbx_full, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(qp.uba, uba_full, rtol=0, atol=1e-12)
     assert c_fast == pytest.approx(c_full, rel=1e-10)
+
+
+# the same number summed in three orders (numpy, compiled C, CasADi's VM): round-off only
+SAME_COST_RTOL = 1e-10
+
+
+@pytest.mark.parametrize("sets", [[], ["mpc.weights.lqr_stage=true"],
+                                  ["mpc.weights.link=5", "mpc.weights.linkdot=0.5"]])
+def test_every_solver_sees_the_same_cost(configs_dir, sets):
+    """One cost object: the RTI's refresh and gradient paths, IPOPT's NLP objective and
+    Cost.value (numpy) give the same number for the same plan. Fails if a solver drops or
+    changes a term (e.g. the input weight of the LQR stage cost or the link weights)."""
+    from flexjoint.control.ipopt import IpoptController
+
+    cfg = _cfg(configs_dir, *sets)
+    robot = build_robot(cfg.robot)
+    q_d = np.array(cfg.case.q_goal)
+    rti = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
+    ref = build_controller(robot, robot.law, cfg.with_overrides("mpc.solver=ipopt").mpc,
+                           cfg.sim.dt, q_d)
+    assert isinstance(ref, IpoptController)
+    rng = np.random.default_rng(1)
+    x = robot.rest_state(cfg.case.q_start) + 1e-2 * rng.standard_normal(8)
+    U = rng.uniform(-50, 50, (cfg.mpc.horizon, 2))
+    u_prev = rng.uniform(-5, 5, 2)
+    rti.u_prev = ref.u_prev = u_prev
+    c_refresh = rti.linearise(x, U)
+    c_gradient = rti.gradient(x, U)
+    w = ref.guess(x, U)  # the rollout of U, slacks 0: feasible for the dynamics
+    c_ipopt = float(ref.objective(w, ref.parameters(x)))
+    X = w[:ref._nX].reshape(-1, 8)[1:]  # x_1 .. x_N
+    c_numpy = rti.prob.cost.value(X, U, u_prev, rti.prob.x_d)
+    assert c_refresh == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
+    assert c_gradient == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
+    assert c_ipopt == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
 
 
 @pytest.mark.parametrize("sets", [["mpc.lqr.enabled=false"], ["mpc.lqr.scale=0"],

@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from flexjoint.config import load
-from flexjoint.equilibrium import dlqr_terminal, linearize
-from flexjoint.integrators import discretize
+from flexjoint.model.equilibrium import dlqr_terminal, linearize
+from flexjoint.model.integrators import discretize
 from flexjoint.model import build_robot
-from flexjoint.mpc import OK, build_controller
-from flexjoint.simulate import run
+from flexjoint.control import OK, build_controller
+from flexjoint.experiments.simulate import run
 
 # First move vs -K dx for a 1e-5 perturbation of every state: the model's nonlinearity makes
 # the difference second order in dx (measured 1e-7 relative, RTI and IPOPT alike); the QP's
@@ -114,9 +114,9 @@ def tiny_study(tmp_path, tiny_experiment):
 
 
 def test_study_limits_round_trip(tiny_study, tmp_path):
-    from flexjoint.limits import read_limits
-    from flexjoint.limits_cli import limit_ratios
-    from flexjoint.reproduce import run_study
+    from flexjoint.limits.store import read_limits
+    from flexjoint.limits.command import limit_ratios
+    from flexjoint.experiments.reproduce import run_study
 
     said: list[str] = []
     s1 = run_study(tiny_study, echo=said.append)
@@ -145,8 +145,8 @@ def test_study_limits_round_trip(tiny_study, tmp_path):
 
 def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_experiment):
     from flexjoint.limits import LimitsError
-    from flexjoint.limits_cli import limits_main
-    from flexjoint.reproduce import run_study
+    from flexjoint.limits.command import limits_main
+    from flexjoint.experiments.reproduce import run_study
 
     run_study(tiny_study, echo=lambda s: None)
     stored = tmp_path / "out" / "limits" / "case1.h5"
@@ -169,7 +169,7 @@ def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_exper
 
 
 def test_limit_ratios_pure():
-    from flexjoint.limits_cli import limit_ratios
+    from flexjoint.limits.command import limit_ratios
 
     summ = {"T_star": 0.5, "settling": {"0.01": {"tol": 0.01, "t1": 0.4},
                                         "0.001": {"tol": 0.001, "t1": 0.42}}}

@@ -1,20 +1,23 @@
 """Closed loop: the true plant driven by the NMPC (optionally with an online learner).
 
-``run(cfg)`` builds everything from a validated :class:`flexjoint.config.Config` and returns a
-:class:`flexjoint.results.RunResult`; it writes nothing. The plant integrates the true model
-(``sim.plant_integrator`` with ``sim.plant_substeps`` per control period) and the controller sees
-the exact state (no measurement noise in closed loop).
+:func:`run` builds everything from a validated :class:`flexjoint.config.Config` and returns a
+:class:`~flexjoint.experiments.results.RunResult`; it writes nothing. The plant integrates the
+true model (``sim.plant_integrator`` with ``sim.plant_substeps`` per control period) and the
+controller sees the exact state (no measurement noise in closed loop). BLAS runs on one thread
+inside (the NMPC's matrices are small: more threads only add overhead and jitter), whoever
+calls it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
-from .config import Config, ConfigError
-from .elastic import CubicLaw
+from ..config import Config, ConfigError
+from ..model.elastic import law_from_config
 from .results import RunResult, SolverLog, Trajectory, provenance
 
 
@@ -22,14 +25,14 @@ class SimulationError(RuntimeError):
     pass
 
 
-def predictor_law(cfg: Config, robot):
+def predictor_law(cfg: Config, robot: Any) -> Any:
     """The elastic law the NMPC's prediction model uses (scenario.predictor)."""
     pred = cfg.scenario.predictor
     if pred is None:
         return robot.law
-    if pred.law == "cubic":
-        return CubicLaw(tuple(pred.k1), tuple(pred.k2))
-    from .learning.loading import load_law  # learned laws live with the learning code
+    if pred.law not in ("gp", "nn"):
+        return law_from_config(pred)
+    from ..learning.loading import load_law  # learned laws live with the learning code
 
     return load_law(cfg.resolve_path(pred.model), pred.law, n_points=pred.n_points,
                     max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled
@@ -40,12 +43,10 @@ def inputs_digest(cfg: Config) -> str:
     """SHA-256 of everything a run depends on: the resolved config and, for a learned
     predictor, the digests its model file stores (training config and dataset config), so that
     a retrained model makes ``reproduce`` run the experiment again."""
-    import hashlib
-
     parts = [cfg.text]
     pred = cfg.scenario.predictor
     if pred is not None and pred.model:
-        from .h5 import FileFormatError, read_provenance
+        from ..io.h5 import FileFormatError, read_provenance
 
         try:
             prov = read_provenance(cfg.resolve_path(pred.model), "model")
@@ -56,14 +57,14 @@ def inputs_digest(cfg: Config) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
-def plant_step(robot, cfg: Config):
+def plant_step(robot: Any, cfg: Config) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """Step function of the true plant over one control period, as a fast callable."""
-    from .integrators import discretize
-    from .mpc import _Buffered
+    from ..control.functions import Buffered
+    from ..model.integrators import discretize
 
     F = discretize(robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator,
                    cfg.sim.plant_substeps, name="plant")
-    buf = _Buffered(F)
+    buf = Buffered(F)
 
     def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return buf(x, u)[0].copy()
@@ -72,28 +73,33 @@ def plant_step(robot, cfg: Config):
 
 
 def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
-        law=None, learner=None) -> RunResult:
-    """Simulate the closed loop described by cfg.
+        law: Any = None, learner: Any = None) -> RunResult:
+    """Simulate the closed loop described by cfg (BLAS on one thread).
 
     progress(k, total) is called every few steps. ``law`` overrides the predictor law (tests,
     fault injection); ``learner`` is an online learner with ``observe`` / ``maybe_retrain``.
     """
-    from .model import build_robot
-    from .mpc import SetPointError, build_controller
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run(cfg, progress, law, learner)
+
+
+def _build(cfg: Config, law: Any, learner: Any):
+    """Robot, predictor law, controller and learner of cfg; config faults as ConfigError."""
+    from ..control import SetPointError, build_controller
+    from ..model import build_robot
 
     robot = build_robot(cfg.robot)
-    n = robot.n
     law = predictor_law(cfg, robot) if law is None else law
     q_d = np.asarray(cfg.case.q_goal, dtype=float)
-    q_s = np.asarray(cfg.case.q_start, dtype=float)
     try:
         ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
     except SetPointError as e:  # g(q_d) beyond the torque bound: the config's fault
         raise ConfigError(cfg.source, "mpc.u_max", str(e)) from None
     if learner is None and cfg.scenario.online.enabled:
-        from .learning.loading import make_online_learner
-
-        from .h5 import FileFormatError
+        from ..io.h5 import FileFormatError
+        from ..learning.loading import make_online_learner
 
         try:
             learner = make_online_learner(cfg, robot, law)
@@ -101,6 +107,15 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
             raise
         except ValueError as e:  # slot budget and initial GP disagree
             raise ConfigError(cfg.source, "scenario.online.max_points", str(e)) from None
+    return robot, law, ctrl, learner
+
+
+def _run(cfg: Config, progress, law, learner) -> RunResult:
+    robot, law, ctrl, learner = _build(cfg, law, learner)
+    n = robot.n
+    lay = robot.layout
+    q_d = np.asarray(cfg.case.q_goal, dtype=float)
+    q_s = np.asarray(cfg.case.q_start, dtype=float)
     step = plant_step(robot, cfg)
     dt = cfg.sim.dt
     steps = int(round(cfg.sim.duration / dt))
@@ -113,6 +128,7 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     ok = np.empty(steps, dtype=bool)
     iters = np.empty(steps, dtype=np.int32)
     cost = np.empty(steps)
+    messages = np.full(steps, "", dtype=object)
     X[0] = x
     ctrl.reset(x)
     p_history = [(0, np.array(ctrl.prob.p))]  # (first sample, parameters) of the predictor
@@ -137,14 +153,16 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
         st[k], status[k], ok[k], iters[k], cost[k] = (info.solve_time, info.status,
                                                       info.solver_ok, info.iterations,
                                                       info.cost)
+        if info.message:
+            messages[k] = info.message
         x = x_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
     wall = time.perf_counter() - t_wall
     t = np.arange(steps + 1) * dt
-    traj = Trajectory(t=t, q=X[:, :n], theta=X[:, n:2 * n], qdot=X[:, 2 * n:3 * n],
-                      thetadot=X[:, 3 * n:], tau=TAU, tau_mpc=TAU_MPC, q_d=q_d,
-                      theta_d=robot.theta_d(q_d))
+    q, theta, qdot, thetadot = lay.split_rows(X)
+    traj = Trajectory(t=t, q=q, theta=theta, qdot=qdot, thetadot=thetadot, tau=TAU,
+                      tau_mpc=TAU_MPC, q_d=q_d, theta_d=robot.theta_d(q_d))
     from .metrics import run_metrics
 
     z = traj.q - traj.theta
@@ -166,17 +184,42 @@ def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
     learning = learner.log() if learner is not None else {}
     extra = {"controller": {"theta_d_predictor": ctrl.prob.theta_d, "tau_g": ctrl.prob.tau_g,
                             "S": ctrl.prob.S, "K_lqr": ctrl.prob.K_lqr}}
-    return RunResult(name=cfg.name, trajectory=traj,
-                     solver=SolverLog(solve_time=st, status=status, solver_ok=ok,
-                                      iterations=iters, cost=cost),
-                     metrics=metrics, provenance=prov, learning=learning, extra=extra)
+    solver = SolverLog(solve_time=st, status=status, solver_ok=ok, iterations=iters, cost=cost,
+                       message=messages, jit_used=dict(ctrl.jit_used),
+                       jit_error=ctrl.jit_error)
+    return RunResult(name=cfg.name, trajectory=traj, solver=solver, metrics=metrics,
+                     provenance=prov, learning=learning, extra=extra)
 
 
-def _law_numpy(law, z: np.ndarray, p) -> np.ndarray:
-    """psi of the predictor along the run (with its final parameters)."""
+def _law_numpy(law: Any, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """psi of the predictor along the run, with the parameters p in use."""
+    from ..control.base import NUMERICAL_FAILURES
+
     try:
         if hasattr(law, "numpy_with"):
             return law.numpy_with(z, p)
         return law.numpy(z)
-    except Exception:  # a broken learned model must not lose the run's data
+    except NUMERICAL_FAILURES + (ValueError,):  # a broken learned model must not lose the run
         return np.full_like(z, np.nan)
+
+
+def simulate(cfg: Config, out: Any = None, progress: Callable[[int, int], None] | None = None,
+             force: bool = False) -> RunResult:
+    """The Python API's closed loop: run ``cfg`` and, only if ``out`` is given, write the
+    result file there (atomically; a file of another config is refused unless ``force``)."""
+    res = run(cfg, progress=progress)
+    if out is not None:
+        from pathlib import Path
+
+        from .results import stored_digest, write_run
+
+        out = Path(out)
+        if out.exists() and not force and stored_digest(out) != cfg.digest:
+            raise FileExistsError(f"{out}: exists and holds a run of another config; pass "
+                                  f"force=True to overwrite")
+        write_run(out, res)
+    return res
+
+
+__all__ = ["run", "simulate", "predictor_law", "inputs_digest", "plant_step",
+           "SimulationError"]

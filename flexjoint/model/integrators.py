@@ -29,19 +29,28 @@ def rk4_step(f, x, u, p, h):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-def discretize(f: ca.Function, h: float, method: str = "euler", substeps: int = 1,
-               name: str = "F") -> ca.Function:
-    """Step Function F(x, u, p) -> x+ over an interval h [s]."""
+def substep_states(f, x, u, p, h, method: str = "euler", substeps: int = 1) -> list:
+    """States after each of ``substeps`` equal sub-steps of an interval h (numeric or
+    symbolic) with the input held: [x(h/m), x(2h/m), ..., x(h)]."""
     if method not in METHODS:
         raise ValueError(f"integrator must be one of {', '.join(METHODS)}, got {method!r}")
     if substeps < 1:
         raise ValueError("substeps must be >= 1")
     step = euler_step if method == "euler" else rk4_step
-    x = ca.SX.sym("x", f.size1_in(0))
-    u = ca.SX.sym("u", f.size1_in(1))
-    p = ca.SX.sym("p", f.size1_in(2))
+    out = []
     xn = x
     hs = h / substeps
     for _ in range(substeps):
         xn = step(f, xn, u, p, hs)
+        out.append(xn)
+    return out
+
+
+def discretize(f: ca.Function, h: float, method: str = "euler", substeps: int = 1,
+               name: str = "F") -> ca.Function:
+    """Step Function F(x, u, p) -> x+ over an interval h [s]."""
+    x = ca.SX.sym("x", f.size1_in(0))
+    u = ca.SX.sym("u", f.size1_in(1))
+    p = ca.SX.sym("p", f.size1_in(2))
+    xn = substep_states(f, x, u, p, h, method, substeps)[-1]
     return ca.Function(name, [x, u, p], [xn], ["x", "u", "p"], ["xnext"])

@@ -1,86 +1,23 @@
-"""The whole study from one file: collect, train, simulate every experiment, report.
+"""The whole study from one file: collect, train, simulate every experiment, limits, report.
 
-A study YAML (``configs/study.yaml``) lists the stages; paths are relative to the study file,
-outputs relative to ``results``::
-
-    results: ../results
-    collect:                        # datasets (flexjoint collect)
-      - {config: learning/collect_small.yaml, out: data/small.h5}
-    train:                          # models (flexjoint train)
-      - {config: learning/train.yaml, data: data/small.h5, out: models/small.h5}
-    experiments:                    # closed-loop runs (flexjoint simulate), in parallel
-      - experiments/case1_nominal.yaml
-    report: {out: report}           # figures and tables (flexjoint report)
-
-Resumable: an output whose stored digest equals the current one is reused (for a run: its
-resolved config and, with a learned predictor, the model's training and dataset digests), a
-changed config or a retrained model re-runs. Every stage says what it ran and what it reused.
+The study file is described in :mod:`flexjoint.config.study`. Resumable: an output whose
+stored digest equals the current one is reused (for a run: its resolved config and, with a
+learned predictor, the model's training and dataset digests); a changed config or a retrained
+model re-runs. Every stage says what it ran and what it reused.
 """
 
 from __future__ import annotations
 
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from .config import ConfigError, read_yaml
-
-STUDY_KEYS = ("results", "collect", "train", "experiments", "report", "limits")
-
-
-@dataclass
-class Study:
-    source: Path
-    results: Path
-    collect: list[dict] = field(default_factory=list)
-    train: list[dict] = field(default_factory=list)
-    experiments: list[Path] = field(default_factory=list)
-    limits: list[dict] = field(default_factory=list)
-    report: dict | None = None
-
-
-def load_study(path: str | Path) -> Study:
-    path = Path(path)
-    data = read_yaml(path) or {}
-    if not isinstance(data, dict):
-        raise ConfigError(str(path), "", "expected a mapping at the top level")
-    for k in data:
-        if k not in STUDY_KEYS:
-            raise ConfigError(str(path), str(k), f"unknown key; allowed: {', '.join(STUDY_KEYS)}")
-    base = path.parent
-    import os
-
-    results = Path(os.path.normpath(base / str(data.get("results", "../results"))))
-
-    def entries(key, required):
-        items = data.get(key) or []
-        if not isinstance(items, list):
-            raise ConfigError(str(path), key, "expected a list")
-        out = []
-        for i, it in enumerate(items):
-            if not isinstance(it, dict) or any(r not in it for r in required):
-                raise ConfigError(str(path), f"{key}[{i}]",
-                                  f"expected a mapping with keys {', '.join(required)}")
-            out.append(it)
-        return out
-
-    exps = data.get("experiments") or []
-    if not isinstance(exps, list) or not all(isinstance(e, str) for e in exps):
-        raise ConfigError(str(path), "experiments", "expected a list of config paths")
-    rep = data.get("report")
-    if rep is not None and not isinstance(rep, dict):
-        raise ConfigError(str(path), "report", "expected a mapping such as {out: report}")
-    return Study(source=path, results=results, collect=entries("collect", ("config", "out")),
-                 train=entries("train", ("config", "data", "out")),
-                 experiments=[Path(os.path.normpath(base / e)) for e in exps], limits=entries("limits", ("config",)),
-                 report=rep)
-
+from ..config.study import load_study
 
 def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
     """Worker: run one experiment and write its result (in a separate process)."""
-    from .config import load
+    from ..config import load
     from .results import write_run
     from .simulate import run
 
@@ -95,7 +32,7 @@ def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
 def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = print,
               force: bool = False) -> dict[str, Any]:
     """Run every stage of the study; returns what ran and what was reused."""
-    from .config import load
+    from ..config import load
     from .results import stored_digest
     from .simulate import inputs_digest
 
@@ -106,7 +43,7 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
 
     # 1-2. datasets and models (sequential: later stages depend on them)
     if study.collect or study.train:
-        from .learning import commands as lc
+        from ..learning import commands as lc
 
         for it in study.collect:
             out = study.results / it["out"]
@@ -158,12 +95,12 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
 
     # 4. limits (optional) and report
     for it in study.limits:
-        from .limits_cli import run_limits_entry
+        from ..limits.command import run_limits_entry
 
         out = run_limits_entry(study, it, echo=echo, force=force)
         summary.setdefault("limits", []).append(str(out))
     if study.report is not None:
-        from .report import make_report
+        from ..report import make_report
 
         out_dir = study.results / str(study.report.get("out", "report"))
         echo(f"run     report {study.results} -> {out_dir}")

@@ -1,4 +1,4 @@
-"""Validated configuration of data collection and training (issue 6).
+"""Validated configuration of data collection and training .
 
 A learning config file is YAML with a top-level ``collect:`` and/or ``train:`` section and an
 optional ``robot:`` section (an inline mapping or a path to a robot file, relative to the file
@@ -30,8 +30,9 @@ from typing import Any, Literal
 
 import yaml
 
-from ..config import (ConfigError, RobotConfig, Vec, _broadcast, _Ctx, _parse_section, _plain,
-                      read_sections, spec)
+from .experiment import RobotConfig, validate_robot
+from .schema import (ConfigError, Context, Vec, broadcast, parse_section, plain, read_sections,
+                     spec)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -223,25 +224,17 @@ class Loaded:
     base_dir: str
 
 
-def _read_raw(path: Path, overrides) -> tuple[dict, _Ctx]:
+def _read_raw(path: Path, overrides) -> tuple[dict, Context]:
     """The top-level mapping with section files read in (shared with flexjoint.config)."""
     return read_sections(Path(path), list(TOP_KEYS), ["robot", "collect", "train"], overrides,
                          unwrap={"robot": "robot"})
 
 
-def _robot(data: dict, ctx: _Ctx) -> RobotConfig:
-    robot = _parse_section(RobotConfig, data.get("robot") or {}, ctx, "robot")
-    robot = _broadcast(robot, robot.n_links, ctx, "robot")
-    if robot.elastic.law != "cubic":
-        raise ctx.error("robot.elastic.law", "the plant needs an analytic law: allowed: cubic")
-    for i, (l, d) in enumerate(zip(robot.length, robot.com)):
-        if d > l:
-            raise ctx.error("robot.com", f"CoM distance {d:g} m of link {i + 1} exceeds its "
-                                         f"length {l:g} m")
-    return robot
+def _robot(data: dict, ctx: Context) -> RobotConfig:
+    return validate_robot(parse_section(RobotConfig, data.get("robot") or {}, ctx, "robot"), ctx)
 
 
-def _name(data: dict, ctx: _Ctx, path: Path) -> str:
+def _name(data: dict, ctx: Context, path: Path) -> str:
     name = data.get("name", path.stem)
     if not isinstance(name, str):
         raise ctx.error("name", f"expected a string, got {name!r}")
@@ -249,12 +242,12 @@ def _name(data: dict, ctx: _Ctx, path: Path) -> str:
 
 
 def _text(name: str, robot: RobotConfig, key: str, section: Any) -> str:
-    resolved = {"name": name, "robot": _plain(robot), key: _plain(section)}
+    resolved = {"name": name, "robot": plain(robot), key: plain(section)}
     return yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None, width=100)
 
 
-def _validate_collect(c: CollectConfig, n: int, ctx: _Ctx) -> CollectConfig:
-    c = _broadcast(c, n, ctx, "collect")
+def _validate_collect(c: CollectConfig, n: int, ctx: Context) -> CollectConfig:
+    c = broadcast(c, n, ctx, "collect")
     for i, (lo, hi) in enumerate(zip(c.q0_low, c.q0_high)):
         if lo > hi:
             raise ctx.error("collect.q0_low", f"joint {i + 1}: q0_low {lo:g} rad is above "
@@ -303,7 +296,7 @@ def _validate_collect(c: CollectConfig, n: int, ctx: _Ctx) -> CollectConfig:
     return c
 
 
-def _bounds(value: tuple, init: float, ctx: _Ctx, path: str, init_path: str) -> None:
+def _bounds(value: tuple, init: float, ctx: Context, path: str, init_path: str) -> None:
     if len(value) != 2 or any(isinstance(v, tuple) for v in value):
         raise ctx.error(path, f"expected [low, high], got {len(value)} values")
     lo, hi = value
@@ -314,7 +307,7 @@ def _bounds(value: tuple, init: float, ctx: _Ctx, path: str, init_path: str) -> 
                                    f"[{lo:g}, {hi:g}]")
 
 
-def _validate_train(t: TrainConfig, ctx: _Ctx) -> TrainConfig:
+def _validate_train(t: TrainConfig, ctx: Context) -> TrainConfig:
     g = t.gp
     _bounds(g.lengthscale_bounds, g.lengthscale, ctx, "train.gp.lengthscale_bounds",
             "train.gp.lengthscale")
@@ -341,7 +334,7 @@ def load_collect_config(path: str | Path, overrides=()) -> Loaded:
     if "collect" not in data:
         raise ctx.error("collect", "missing required section")
     robot = _robot(data, ctx)
-    c = _parse_section(CollectConfig, data["collect"] or {}, ctx, "collect")
+    c = parse_section(CollectConfig, data["collect"] or {}, ctx, "collect")
     c = _validate_collect(c, robot.n_links, ctx)
     name = _name(data, ctx, path)
     return Loaded(name, c, robot, _text(name, robot, "collect", c), str(path),
@@ -356,7 +349,7 @@ def load_train_config(path: str | Path, overrides=()) -> Loaded:
     if "train" not in data:
         raise ctx.error("train", "missing required section")
     robot = _robot(data, ctx)
-    t = _parse_section(TrainConfig, data["train"] or {}, ctx, "train")
+    t = parse_section(TrainConfig, data["train"] or {}, ctx, "train")
     t = _validate_train(t, ctx)
     name = _name(data, ctx, path)
     return Loaded(name, t, robot, _text(name, robot, "train", t), str(path), str(path.parent))
@@ -365,7 +358,7 @@ def load_train_config(path: str | Path, overrides=()) -> Loaded:
 def default_collect(**changes) -> CollectConfig:
     """A validated CollectConfig for the 2R robot from Python (tests, scripts)."""
     c = dataclasses.replace(CollectConfig(), **changes) if changes else CollectConfig()
-    return _validate_collect(c, 2, _Ctx({}, "<python>"))
+    return _validate_collect(c, 2, Context({}, "<python>"))
 
 
 __all__ = ["CollectConfig", "TrainConfig", "GPConfig", "NNConfig", "NoiseConfig",

@@ -1,46 +1,19 @@
 """Figures: the only module that imports matplotlib. Functions draw results on an Axes.
 
 Results are data, plots are views: every function takes a RunResult (or plain arrays) and an
-optional Axes, and returns the Axes. One colour per scenario across all figures.
+optional Axes, and returns the Axes. One colour per scenario across all figures
+(:mod:`.catalog`). The matplotlib backend is never switched here: the CLI selects Agg (files
+only) through ``MPLBACKEND``; a notebook keeps its own.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import matplotlib.pyplot as plt
 import numpy as np
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-
-SCENARIO_COLORS = {
-    "nominal": "#1b9e77",
-    "wrong_stiffness": "#d95f02",
-    "offline_gp_small": "#7570b3",
-    "offline_gp_rich": "#e7298a",
-    "online_gp": "#66a61e",
-}
-_EXTRA = ["#e6ab02", "#a6761d", "#666666", "#1f78b4", "#b2df8a"]
-SCENARIO_LABELS = {
-    "nominal": "nominal",
-    "wrong_stiffness": "wrong stiffness (+20 %)",
-    "offline_gp_small": "offline GP, small data",
-    "offline_gp_rich": "offline GP, rich data",
-    "online_gp": "online GP",
-}
-JOINT_STYLES = ["-", "--", ":", "-."]
-
-
-def color(scenario: str) -> str:
-    if scenario not in SCENARIO_COLORS:
-        SCENARIO_COLORS[scenario] = _EXTRA[len(SCENARIO_COLORS) % len(_EXTRA)]
-    return SCENARIO_COLORS[scenario]
-
-
-def label(scenario: str, extra: str = "") -> str:
-    base = SCENARIO_LABELS.get(scenario, scenario.replace("_", " "))
-    return f"{base} ({extra})" if extra else base
-
+from .catalog import JOINT_STYLES, REPORT_DESIGN, color, label
 
 def style() -> None:
     plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 150, "font.size": 9,
@@ -105,10 +78,10 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
     for res, extra in results:
         tr = res.trajectory
         T = float(tr.t[-1])
-        if abs(T - 1.0) > 1e-9 and res.provenance.get("design", "report") == "report":
+        if abs(T - 1.0) > 1e-9 and res.provenance.get("design", REPORT_DESIGN) == "report":
             extra = ", ".join(x for x in (extra, f"{T:g} s run") if x)
         err = np.maximum(np.linalg.norm(tr.q - tr.q_d, axis=1), 1e-12)
-        ls = "--" if res.provenance.get("design", "report") != "report" else "-"
+        ls = "--" if res.provenance.get("design", REPORT_DESIGN) != "report" else "-"
         extra = ", ".join(x for x in (extra, data_label(res)) if x)
         ax.semilogy(tr.t, err, ls, color=color(_scenario(res)), lw=1.2,
                     label=label(_scenario(res), extra))
@@ -153,7 +126,7 @@ def plot_online_error(results, ax=None):
         sizes = np.asarray(lg.get("dataset_size", np.arange(err.size)))
         e = err if err.ndim == 1 else np.linalg.norm(err, axis=1)
         case = str(res.provenance.get("case"))
-        design = str(res.provenance.get("design", "report"))
+        design = str(res.provenance.get("design", REPORT_DESIGN))
         ax.plot(np.arange(e.size), e, "-" if design == "report" else "--",
                 marker="o" if case.endswith("1") else "s", color=color(_scenario(res)), ms=3,
                 label=f"{case}, {design} design (dataset {int(sizes[0])} -> "

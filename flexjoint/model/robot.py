@@ -23,8 +23,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .config import ConfigError, RobotConfig, read_yaml, _Ctx, _parse_section, _broadcast
-from .elastic import CubicLaw, ElasticLaw
+from ..config import Context, RobotConfig, read_yaml, validate_robot
+from ..config.schema import parse_section
+from .elastic import ElasticLaw, law_from_config
+from .layout import StateLayout
 
 
 def rigid_terms(p: RobotConfig):
@@ -75,7 +77,7 @@ class Robot:
     """
 
     params: RobotConfig
-    law: Any
+    law: ElasticLaw
     n: int
     M_fn: ca.Function = field(repr=False)
     c_fn: ca.Function = field(repr=False)
@@ -89,17 +91,21 @@ class Robot:
         """Continuous dynamics xdot = f(x, u) as a CasADi expression, with elastic law
         ``law`` (default: the plant's) and its parameter vector p (symbolic or numeric)."""
         law = self.law if law is None else law
-        n = self.n
-        q, th, qd, thd = x[:n], x[n: 2 * n], x[2 * n: 3 * n], x[3 * n:]
+        q, th, qd, thd = self.layout.split(x)
         psi = law.casadi(q - th, p)
         Dl = ca.DM(self.params.damping_link)
         Dm = ca.DM(self.params.damping_motor)
         Binv = ca.DM(1.0 / np.asarray(self.params.motor_inertia))
         M = self.M_fn(q)
         rhs = -self.c_fn(q, qd) - self.g_fn(q) - psi - Dl * qd
-        qdd = ca.solve(M, rhs) if n > 1 else rhs / M
+        qdd = ca.solve(M, rhs) if self.n > 1 else rhs / M
         thdd = Binv * (u + psi - Dm * thd)
         return ca.vertcat(qd, thd, qdd, thdd)
+
+    @property
+    def layout(self) -> StateLayout:
+        """Named slices of the state x (4n,)."""
+        return StateLayout(self.n)
 
     def dynamics(self, law: ElasticLaw | None = None) -> ca.Function:
         """CasADi Function f(x (4n,), u (n,), p (n_params,)) -> xdot (4n,)."""
@@ -143,22 +149,14 @@ class Robot:
     def energy(self, x) -> float:
         """Total energy with the plant's law [J]: links + rotors kinetic, gravity, elastic."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        n = self.n
-        q, th, qd, thd = x[:n], x[n: 2 * n], x[2 * n: 3 * n], x[3 * n:]
+        q, th, qd, thd = self.layout.split(x)
         T = float(self.T_fn(q, qd)) + 0.5 * float(np.sum(np.asarray(self.params.motor_inertia)
                                                           * thd**2))
         return T + float(self.U_fn(q)) + self.law.potential(q - th)
 
 
-def law_from_config(robot_cfg: RobotConfig, elastic=None) -> ElasticLaw:
-    e = robot_cfg.elastic if elastic is None else elastic
-    if e.law == "cubic":
-        return CubicLaw(tuple(e.k1), tuple(e.k2))
-    raise ValueError(f"law {e.law} is not analytic; load it with flexjoint.learning")
-
-
 def robot_config_from_file(path: str | Path) -> RobotConfig:
-    """Load a robot section file (or an experiment file's robot section)."""
+    """Load and validate a robot section file (or an experiment file's robot section)."""
     path = Path(path)
     data = read_yaml(path) or {}
     if isinstance(data, dict) and "robot" in data and isinstance(data["robot"], (dict, str)):
@@ -167,23 +165,22 @@ def robot_config_from_file(path: str | Path) -> RobotConfig:
             data = read_yaml(path) or {}
         else:
             data = data["robot"]
-    ctx = _Ctx({}, str(path))
-    cfg = _parse_section(RobotConfig, data, ctx, "robot")
-    return _broadcast(cfg, cfg.n_links, ctx, "robot")
+    ctx = Context({}, str(path))
+    return validate_robot(parse_section(RobotConfig, data, ctx, "robot"), ctx)
 
 
 def build_robot(config: RobotConfig | str | Path | None = None) -> Robot:
     """Build the robot: Table 1 2R by default, or from a RobotConfig / robot YAML path."""
     if config is None:
-        cfg = _broadcast(RobotConfig(), 2, _Ctx({}, "<defaults>"), "robot")
+        cfg = validate_robot(RobotConfig(), Context({}, "<defaults>"))
     elif isinstance(config, (str, Path)):
         cfg = robot_config_from_file(config)
     elif isinstance(config, RobotConfig):
-        cfg = _broadcast(config, config.n_links, _Ctx({}, "<RobotConfig>"), "robot")
+        cfg = validate_robot(config, Context({}, "<RobotConfig>"))
     else:
         raise TypeError(f"build_robot expects a RobotConfig or a path, got {type(config)}")
     q, qd, M, c, g, T, U = rigid_terms(cfg)
-    law = law_from_config(cfg)
+    law = law_from_config(cfg.elastic)
     fns = dict(
         M_fn=ca.Function("M", [q], [M]),
         c_fn=ca.Function("c", [q, qd], [c]),
@@ -196,4 +193,4 @@ def build_robot(config: RobotConfig | str | Path | None = None) -> Robot:
     return robot
 
 
-__all__ = ["Robot", "build_robot", "rigid_terms", "law_from_config", "ConfigError"]
+__all__ = ["Robot", "build_robot", "rigid_terms", "robot_config_from_file"]

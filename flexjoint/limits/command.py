@@ -1,8 +1,9 @@
 """The ``flexjoint limits`` command, the study's ``limits:`` stage and settling / limit ratios.
 
-* :func:`limits_main` is the body of ``flexjoint limits CONFIG [--out FILE] [--tol ...]``: it
-  computes T* and the minimum settling times for the case in CONFIG with
-  :func:`flexjoint.limits.limits_command`, prints them and stores them in HDF5 (default
+* :func:`limits_command` computes T* and the minimum settling times for the case of a loaded
+  config (and writes them with :func:`flexjoint.limits.store.write_limits`).
+* :func:`limits_main` is the body of ``flexjoint limits CONFIG [--out FILE] [--tol ...]``:
+  compute or reuse (see :mod:`flexjoint.limits.store`), print, store (default
   ``results/limits/<case>.h5``).
 * :func:`run_limits_entry` runs one entry ``{config: ..., tol: [...], n_intervals: N,
   substeps: m}`` of a study file's ``limits:`` list into ``<results>/limits/<case>.h5``.
@@ -10,25 +11,19 @@
   report's summary rows (settling time / minimum settling time at the same tolerance, and
   settling time / T*).
 
-A stored limits file is reused (nothing is recomputed) when it was computed from the same
-inputs: the limits depend only on the robot, the case (q_start, q_goal) and the torque bound
-(mpc.u_max, mpc.bound_on, mpc.gravity_compensation), so a file made from
-``case1_nominal.yaml`` serves ``case1_wrong_stiffness.yaml`` and ``case1_nominal_near_limit.yaml``
-alike; the grid (n_intervals, substeps) must match and the file must hold every requested
-tolerance. Units: seconds, radians, Nm.
+Units: seconds, radians, Nm.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-import yaml
-
-from .config import Config, ConfigError, load
+from ..config import Config, ConfigError, load
+from .ocp import LimitsError, min_settling, min_time
+from .store import (is_limits_file, read_limits, result_name, same_tol, stored_is_current,
+                    summarize, write_limits)
 
 DEFAULT_TOLS = (1e-2, 1e-3)
 DEFAULT_N_INTERVALS = 60
@@ -37,77 +32,61 @@ ENTRY_KEYS = ("config", "tol", "n_intervals", "substeps")
 
 
 # ---------------------------------------------------------------------------------------------
-# what the limits depend on
-# ---------------------------------------------------------------------------------------------
-
-
-def limits_inputs(config_text: str) -> dict[str, Any]:
-    """The parts of a resolved config text that the limits depend on (plain data)."""
-    d = yaml.safe_load(config_text) or {}
-    mpc = d.get("mpc") or {}
-    case = d.get("case") or {}
-    return {"robot": d.get("robot"),
-            "case": {"q_start": case.get("q_start"), "q_goal": case.get("q_goal")},
-            "mpc": {k: mpc.get(k) for k in ("u_max", "bound_on", "gravity_compensation")}}
-
-
-def limits_digest(config_text: str) -> str:
-    """SHA-256 of :func:`limits_inputs` (stable JSON)."""
-    blob = json.dumps(limits_inputs(config_text), sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()
-
-
-def _same_tol(a: float, b: float) -> bool:
-    return abs(float(a) - float(b)) <= 1e-9 * max(abs(float(a)), abs(float(b)))
-
-
-def stored_is_current(path: Path, cfg: Config, tol_list: Sequence[float],
-                      n_intervals: int, substeps: int) -> tuple[bool, str]:
-    """(True, why) if the limits file at ``path`` can be reused for cfg; else (False, why)."""
-    from .limits import LimitsError, read_limits
-
-    if not path.exists():
-        return False, "no file"
-    try:
-        stored = read_limits(path)
-    except (LimitsError, OSError, KeyError, ValueError) as e:
-        return False, f"unreadable ({e})"
-    prov = stored["provenance"]
-    if prov.get("config_digest") != cfg.digest:
-        text = prov.get("config_text")
-        if not text or limits_digest(text) != limits_digest(cfg.text):
-            return False, "computed for another robot, case or torque bound"
-    if int(prov.get("n_intervals", -1)) != int(n_intervals) \
-            or int(prov.get("substeps", -1)) != int(substeps):
-        return False, "computed on another grid"
-    have = [float(t) for t in prov.get("tol_list", [])]
-    if not all(any(_same_tol(t, h) for h in have) for t in tol_list):
-        return False, "lacks a requested tolerance"
-    return True, "same inputs"
-
-
-def _is_limits_file(path: Path) -> bool:
-    try:
-        import h5py
-
-        with h5py.File(path, "r") as fh:
-            k = fh.attrs.get("kind")
-            return (k.decode() if isinstance(k, bytes) else k) == "limits"
-    except (OSError, ImportError):
-        return False
-
-
-# ---------------------------------------------------------------------------------------------
 # compute or reuse
 # ---------------------------------------------------------------------------------------------
+
+
+def limits_command(config: Config, tol_list: Sequence[float] = (1e-2, 1e-3), *,
+                   out: str | Path | None = None, n_intervals: int = 60, substeps: int = 4,
+                   T_end: float | None = None, verbose: bool = False) -> dict:
+    """Compute T* and the minimum settling times for the case in an experiment config.
+
+    Parameters
+    ----------
+    config: a loaded :class:`flexjoint.config.Config` (robot, case.q_start/q_goal, mpc.u_max,
+        mpc.bound_on, mpc.gravity_compensation are used).
+    tol_list: settling bands [rad].
+    out: optional path of an HDF5 file to write (see :func:`write_limits`).
+    n_intervals: grid of both OCPs (phase 1 for settling); substeps: RK4 sub-steps.
+
+    Returns
+    -------
+    dict with case, T_star [s], settling {tol: {...}} [s], verification errors, solve times
+    [s], and ``file`` if written.
+    """
+    from ..model import build_robot
+
+    robot = build_robot(config.robot)
+    case = config.case
+    mpc = config.mpc
+    gc = bool(getattr(mpc, "gravity_compensation", True))
+    mt = min_time(robot, case.q_start, case.q_goal, mpc.u_max, mpc.bound_on,
+                  n_intervals=n_intervals, substeps=substeps, gravity_compensation=gc,
+                  verbose=verbose)
+    results: dict[str, Any] = {"min_time": mt}
+    for tol in tol_list:
+        sr = min_settling(robot, case.q_start, case.q_goal, mpc.u_max, tol=float(tol),
+                          bound_on=mpc.bound_on, T_end=T_end, n1=n_intervals,
+                          substeps=substeps, gravity_compensation=gc, init=mt,
+                          verbose=verbose)
+        results[result_name(sr)] = sr
+    summary = summarize(results)
+    summary.update(case=getattr(case, "name", ""), q_start=list(case.q_start),
+                   q_goal=list(case.q_goal), config=getattr(config, "source", ""))
+    if out is not None:
+        prov = dict(config_digest=config.digest, config_text=config.text,
+                    config_source=config.source, command="limits",
+                    n_intervals=n_intervals, substeps=substeps,
+                    tol_list=[float(t) for t in tol_list])
+        write_limits(out, results, prov)
+        summary["file"] = str(out)
+    return summary
 
 
 def compute_or_reuse(cfg: Config, out: Path, tol_list: Sequence[float] = DEFAULT_TOLS, *,
                      n_intervals: int = DEFAULT_N_INTERVALS, substeps: int = DEFAULT_SUBSTEPS,
                      force: bool = False) -> tuple[dict, bool]:
     """Summary of the limits for cfg's case, stored in ``out``; (summary, reused)."""
-    from .limits import limits_command, read_limits
-
     out = Path(out)
     if not force:
         ok, _ = stored_is_current(out, cfg, tol_list, n_intervals, substeps)
@@ -163,8 +142,6 @@ def limits_main(config_path: str | Path, overrides: Sequence[str] = (),
     :class:`flexjoint.limits.LimitsError`). Returns the summary (``flexjoint.limits.summarize``
     plus case, file, reused).
     """
-    from .limits import LimitsError
-
     cfg = load(config_path, list(overrides or []))
     tols = tuple(float(t) for t in (tol_list or DEFAULT_TOLS))
     for t in tols:
@@ -172,7 +149,7 @@ def limits_main(config_path: str | Path, overrides: Sequence[str] = (),
             raise ConfigError("--tol", "", f"tolerances must be > 0 rad, got {t:g}")
     out = Path(out) if out is not None else Path("results") / "limits" / f"{cfg.case.name}.h5"
     if out.exists() and not force:
-        if not _is_limits_file(out):
+        if not is_limits_file(out):
             raise LimitsError(f"{out}: exists and is not a limits file; use --force to "
                               f"overwrite")
         ok, why = stored_is_current(out, cfg, tols, n_intervals, substeps)
@@ -245,12 +222,12 @@ def run_limits_entry(study, item: Mapping[str, Any], echo: Callable[[str], None]
 # ---------------------------------------------------------------------------------------------
 
 
-def _min_settling_at(limits_summary: Mapping[str, Any], tol: float) -> float:
+def min_settling_at(limits_summary: Mapping[str, Any], tol: float) -> float:
     settle = limits_summary.get("settling") or {}
     for key, v in settle.items():
         t = v.get("tol", key) if isinstance(v, Mapping) else key
         try:
-            if _same_tol(float(t), tol):
+            if same_tol(float(t), tol):
                 return float(v["t1"] if isinstance(v, Mapping) else v)
         except (TypeError, ValueError, KeyError):
             continue
@@ -277,7 +254,7 @@ def limit_ratios(run_metrics: Mapping[str, Any], limits_summary: Mapping[str, An
     tol = float(run_metrics.get("settle_tol", math.nan))
     st = run_metrics.get("settling_time")
     st = math.nan if st is None else float(st)
-    ms = _min_settling_at(s, tol) if tol == tol else math.nan
+    ms = min_settling_at(s, tol) if tol == tol else math.nan
     T = s.get("T_star")
     T = math.nan if T is None else float(T)
 
@@ -288,5 +265,5 @@ def limit_ratios(run_metrics: Mapping[str, Any], limits_summary: Mapping[str, An
             "settle_over_min_settling": ratio(st, ms), "settle_over_T_star": ratio(st, T)}
 
 
-__all__ = ["limits_main", "run_limits_entry", "limit_ratios", "compute_or_reuse",
-           "stored_is_current", "limits_inputs", "limits_digest", "format_summary"]
+__all__ = ["limits_command", "limits_main", "run_limits_entry", "limit_ratios",
+           "compute_or_reuse", "format_summary", "min_settling_at"]

@@ -24,7 +24,7 @@ from typing import Any, Iterator
 import numpy as np
 
 
-from . import SCHEMA_VERSION
+from .. import SCHEMA_VERSION
 
 
 class FileFormatError(ValueError):
@@ -83,7 +83,7 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
         raise FileFormatError(path, f"not a readable HDF5 file (corrupt or truncated?); "
                                     f"expected a {kind} file") from None
     try:
-        found_kind = _attr_str(f.attrs.get("kind"))
+        found_kind = attr_str(f.attrs.get("kind"))
         if found_kind != kind:
             raise FileFormatError(path, f"found kind {found_kind!r}, expected {kind!r}")
         version = f.attrs.get("schema_version")
@@ -115,7 +115,8 @@ def read_provenance(path: str | Path, kind: str) -> dict[str, Any]:
         return read_dict_attrs(f["provenance"]) if "provenance" in f else {}
 
 
-def _attr_str(v: Any) -> str | None:
+def attr_str(v: Any) -> str | None:
+    """An HDF5 attribute as str (bytes decoded); None stays None."""
     if v is None:
         return None
     if isinstance(v, bytes):
@@ -141,6 +142,32 @@ def read_dict_attrs(group: Any) -> dict[str, Any]:
         elif isinstance(v, np.generic):
             v = v.item()
         out[k] = v
+    return out
+
+
+def write_group(parent: Any, name: str, content: dict[str, Any]) -> Any:
+    """Create group ``name`` under ``parent`` from a dict: scalars and strings become
+    attributes (None -> ''), arrays (and lists of numbers) datasets, dicts sub-groups.
+    The one writer of every file kind (runs, datasets, models, limits)."""
+    g = parent.create_group(name)
+    for k, v in content.items():
+        if isinstance(v, dict):
+            write_group(g, str(k), v)
+        elif v is None or isinstance(v, (str, bytes, bool, int, float, np.generic)):
+            g.attrs[str(k)] = "" if v is None else v
+        else:
+            g.create_dataset(str(k), data=np.asarray(v))
+    return g
+
+
+def read_group(group: Any) -> dict[str, Any]:
+    """The inverse of :func:`write_group`: attributes and datasets (as numpy arrays) of a
+    group, sub-groups as nested dicts."""
+    import h5py
+
+    out = read_dict_attrs(group)
+    for k, v in group.items():
+        out[k] = read_group(v) if isinstance(v, h5py.Group) else np.asarray(v[()])
     return out
 
 

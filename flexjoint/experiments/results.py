@@ -5,7 +5,8 @@ One file per run (layout in ``shared/DESIGN.md``)::
     /                attrs: kind="run", schema_version, flexjoint_version, git_revision, created,
                      seed, config (resolved YAML), config_digest, name, scenario, case, versions
     /trajectory      t, q, theta, qdot, thetadot, tau, tau_mpc, q_d, theta_d   (attrs: units)
-    /solver          solve_time, status, solver_ok, iterations, cost          (one row per step)
+    /solver          solve_time, status, solver_ok, iterations, cost, message (one row per step;
+                     attrs: status_legend, jit_used_<function>, jit_error)
     /metrics         attrs: final_error, settling_time, ... (see metrics.py)
     /learning        (GP scenarios) dataset sizes, retrain times, prediction errors
 
@@ -21,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from . import h5 as _h5
-from .h5 import FileFormatError
+from ..io import h5 as _h5
+from ..io.h5 import FileFormatError
 
 UNITS = {"t": "s", "q": "rad", "theta": "rad", "qdot": "rad/s", "thetadot": "rad/s",
          "tau": "Nm", "tau_mpc": "Nm", "q_d": "rad", "theta_d": "rad"}
@@ -53,16 +54,24 @@ class Trajectory:
         return np.linalg.norm(self.q - self.q_d, axis=1)
 
 
+SOLVER_FIELDS = ("solve_time", "status", "solver_ok", "iterations", "cost")
+
+
 @dataclass
 class SolverLog:
-    """Per control step: solve_time [s], status (0 ok, 1 plan fallback, 2 gravity fallback),
-    solver_ok, iterations, cost."""
+    """Per control step (T,): solve_time [s], status (0 ok, 1 plan fallback, 2 gravity
+    fallback), solver_ok, iterations, cost, message (the solver's message on a failed step,
+    '' otherwise). jit_used: compiled function name -> native code was used (False: CasADi's
+    virtual machine, about 10x slower); jit_error: why not."""
 
     solve_time: np.ndarray
     status: np.ndarray
     solver_ok: np.ndarray
     iterations: np.ndarray
     cost: np.ndarray
+    message: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    jit_used: dict[str, bool] = field(default_factory=dict)
+    jit_error: str = ""
 
 
 @dataclass
@@ -75,9 +84,10 @@ class RunResult:
     learning: dict[str, np.ndarray] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def plot(self, ax=None, **kw):
-        """Link position errors on an Axes (delegates to flexjoint.plotting)."""
-        from .plotting import plot_link_errors
+    def plot(self, ax: Any = None, **kw: Any) -> Any:
+        """Link position errors on a matplotlib Axes (delegates to
+        :func:`flexjoint.report.figures.plot_link_errors`; the backend is left alone)."""
+        from ..report.figures import plot_link_errors
 
         return plot_link_errors(self, ax=ax, **kw)
 
@@ -87,7 +97,7 @@ class RunResult:
 # ---------------------------------------------------------------------------------------------
 
 
-def provenance(config_text: str = "", seed: int | None = None, **extra) -> dict[str, Any]:
+def provenance(config_text: str = "", seed: int | None = None, **extra: Any) -> dict[str, Any]:
     """Provenance of a run: versions, git revision, time, the resolved config and its digest."""
     import hashlib
 
@@ -99,42 +109,34 @@ def provenance(config_text: str = "", seed: int | None = None, **extra) -> dict[
     return prov
 
 
-def _set_attrs(obj, attrs: dict[str, Any]) -> None:
-    _h5.write_dict_attrs(obj, {k: v for k, v in attrs.items() if v is not None})
-
-
 def write_run(path: str | Path, res: RunResult) -> Path:
     """Write a RunResult atomically; returns the path."""
+    import h5py
+
+    from ..control.base import STATUS_LEGEND
+
     path = Path(path)
     with _h5.atomic_h5(path, "run") as f:
         f.attrs["name"] = res.name
-        _set_attrs(f, res.provenance)
-        tr = f.create_group("trajectory")
+        _h5.write_dict_attrs(f, {k: v for k, v in res.provenance.items() if v is not None})
+        tr = _h5.write_group(f, "trajectory", {k: getattr(res.trajectory, k) for k in UNITS})
         for key, unit in UNITS.items():
-            d = tr.create_dataset(key, data=np.asarray(getattr(res.trajectory, key)))
-            d.attrs["units"] = unit
-        sv = f.create_group("solver")
-        for key in ("solve_time", "status", "solver_ok", "iterations", "cost"):
-            sv.create_dataset(key, data=np.asarray(getattr(res.solver, key)))
+            tr[key].attrs["units"] = unit
+        sv = _h5.write_group(f, "solver", {k: getattr(res.solver, k) for k in SOLVER_FIELDS})
+        msg = np.asarray(res.solver.message, dtype=object)
+        if msg.size == 0:
+            msg = np.full(res.solver.status.shape, "", dtype=object)
+        sv.create_dataset("message", data=msg, dtype=h5py.string_dtype())
         sv["solve_time"].attrs["units"] = "s"
-        sv.attrs["status_legend"] = "0 ok; 1 fallback: shifted previous plan; " \
-                                    "2 fallback: gravity compensation"
-        m = f.create_group("metrics")
-        _set_attrs(m, {k: v for k, v in res.metrics.items()})
+        sv.attrs["status_legend"] = STATUS_LEGEND
+        for name, used in res.solver.jit_used.items():
+            sv.attrs[f"jit_used_{name}"] = bool(used)
+        sv.attrs["jit_error"] = res.solver.jit_error
+        _h5.write_group(f, "metrics", {k: v for k, v in res.metrics.items() if v is not None})
         if res.learning:
-            lg = f.create_group("learning")
-            for k, v in res.learning.items():
-                if isinstance(v, (str, int, float, bool, np.integer, np.floating)):
-                    lg.attrs[k] = v
-                else:
-                    lg.create_dataset(k, data=np.asarray(v))
+            _h5.write_group(f, "learning", res.learning)
         for gname, content in res.extra.items():
-            g = f.create_group(gname)
-            for k, v in content.items():
-                if isinstance(v, (str, int, float, bool, np.integer, np.floating)):
-                    g.attrs[k] = v
-                else:
-                    g.create_dataset(k, data=np.asarray(v))
+            _h5.write_group(f, gname, content)
     return path
 
 
@@ -142,21 +144,19 @@ def read_run(path: str | Path) -> RunResult:
     """Read a run file written by write_run (kind and schema checked)."""
     with _h5.open_checked(path, "run") as f:
         tr = Trajectory(**{k: np.asarray(f["trajectory"][k]) for k in UNITS})
-        sv = SolverLog(**{k: np.asarray(f["solver"][k]) for k in
-                          ("solve_time", "status", "solver_ok", "iterations", "cost")})
+        g = f["solver"]
+        attrs = _h5.read_dict_attrs(g)
+        msg = np.array([m.decode() if isinstance(m, bytes) else str(m) for m in g["message"][()]],
+                       dtype=object)
+        sv = SolverLog(**{k: np.asarray(g[k]) for k in SOLVER_FIELDS}, message=msg,
+                       jit_used={k[len("jit_used_"):]: bool(v) for k, v in attrs.items()
+                                 if k.startswith("jit_used_")},
+                       jit_error=str(attrs.get("jit_error", "")))
         metrics = _h5.read_dict_attrs(f["metrics"])
         prov = _h5.read_dict_attrs(f)
-        learning = {}
-        if "learning" in f:
-            learning.update(_h5.read_dict_attrs(f["learning"]))
-            for k in f["learning"]:
-                learning[k] = np.asarray(f["learning"][k])
-        extra = {}
-        for gname in f:
-            if gname in ("trajectory", "solver", "metrics", "learning"):
-                continue
-            g = f[gname]
-            extra[gname] = {**_h5.read_dict_attrs(g), **{k: np.asarray(g[k]) for k in g}}
+        learning = _h5.read_group(f["learning"]) if "learning" in f else {}
+        extra = {k: _h5.read_group(f[k]) for k in f
+                 if k not in ("trajectory", "solver", "metrics", "learning")}
     return RunResult(name=str(prov.get("name", Path(path).stem)), trajectory=tr, solver=sv,
                      metrics=metrics, provenance=prov, learning=learning, extra=extra)
 

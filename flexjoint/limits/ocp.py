@@ -13,13 +13,8 @@ Torque convention (as in the MPC): the applied torque is tau = u + g(q_d) with t
 bounded, |u_i| <= u_max_i (``bound_on='mpc'``), or the total torque bounded, |tau_i| <= u_max_i
 (``bound_on='total'``). Without gravity compensation the offset is zero and both coincide.
 
-Each solution is checked by re-simulation: the optimal input, held piecewise constant on the
-OCP's intervals (and, secondarily, sampled and held on a Ts = 1 ms control grid), drives a fine
-RK4 simulation of the plant from the start state; the result reports the final-state error
-against the target rest state (and, for settling, the settling time seen by the simulation).
-
-Results are stored with :func:`write_limits` / read with :func:`read_limits` (HDF5, schema 1,
-``kind='limits'``). :func:`limits_command` is the body of ``flexjoint limits CONFIG``.
+Each solution is checked by re-simulation (:mod:`.verify`); results are stored by
+:mod:`.store`; :mod:`.command` is the ``flexjoint limits`` command and the study stage.
 
 Units: time [s], angles [rad], velocities [rad/s], torques [Nm]. State x = (q, theta, qdot,
 thetadot), shape (4n,).
@@ -27,28 +22,18 @@ thetadot), shape (4n,).
 
 from __future__ import annotations
 
-import json
 import math
 import time
-from dataclasses import dataclass, field, fields
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from .integrators import rk4_step
+from ..model.integrators import substep_states
+from ..model.layout import joint_vector
+from .verify import BAND_SLACK, CONTROL_TS, VERIFY_DT, law_params, verify_min_time, verify_settling
 
-SCHEMA_VERSION = 1
-KIND = "limits"
-
-#: default fine step of the verification simulation [s]
-VERIFY_DT = 1.0e-4
-#: default control period for the secondary verification on a sampled grid [s]
-CONTROL_TS = 1.0e-3
 EXPAND = False  # MX with map builds in well under a second; expanding to SX is slower
-#: relative slack of the band when measuring settling on a re-simulation
-BAND_SLACK = 1.0e-2
 
 
 class LimitsError(RuntimeError):
@@ -185,25 +170,17 @@ class SettlingResult:
 # ---------------------------------------------------------------------------------------------
 
 
-def _law_params(robot) -> np.ndarray:
-    return np.asarray(robot.law.params(), dtype=float).reshape(-1)
-
-
 def _interval_function(robot, substeps: int) -> ca.Function:
     """F(x (4n,), tau (n,), h) -> (x(t+h) (4n,), sub-step states (4n, substeps)): RK4 with
     ``substeps`` equal sub-steps over a (symbolic) interval h [s], tau held."""
     f = robot.dynamics()
-    p = ca.DM(_law_params(robot))
+    p = ca.DM(law_params(robot))
     nx, nu = 4 * robot.n, robot.n
     x = ca.SX.sym("x", nx)
     tau = ca.SX.sym("tau", nu)
     h = ca.SX.sym("h")
-    xs = []
-    xn = x
-    for _ in range(substeps):
-        xn = rk4_step(f, xn, tau, p, h / substeps)
-        xs.append(xn)
-    return ca.Function("Fint", [x, tau, h], [xn, ca.horzcat(*xs)], ["x", "tau", "h"],
+    xs = substep_states(f, x, tau, p, h, "rk4", substeps)
+    return ca.Function("Fint", [x, tau, h], [xs[-1], ca.horzcat(*xs)], ["x", "tau", "h"],
                        ["xnext", "xsub"])
 
 
@@ -222,86 +199,6 @@ def _u_bounds(u_max: np.ndarray, offset: np.ndarray, bound_on: str):
                               f"gravity {offset} [Nm]")
         return lo, hi
     raise ValueError(f"bound_on must be 'mpc' or 'total', got {bound_on!r}")
-
-
-def _vec(v, n: int, name: str) -> np.ndarray:
-    a = np.asarray(v, dtype=float).reshape(-1)
-    if a.size == 1:
-        a = np.full(n, float(a[0]))
-    if a.size != n:
-        raise ValueError(f"{name} must have 1 or {n} entries, got {a.size}")
-    return a
-
-
-def simulate_piecewise(robot, x0, tau, h, dt: float = VERIFY_DT, sample: float | None = None):
-    """Re-simulate a piecewise-constant input with fine RK4.
-
-    Parameters
-    ----------
-    x0: start state (4n,).
-    tau: applied torque per interval (K, n) [Nm].
-    h: interval lengths (K,) or a scalar [s].
-    dt: largest RK4 step [s]; each interval is split into ceil(h / dt) equal steps.
-    sample: if given, also return the trajectory at the sub-step points (all of them).
-
-    Returns
-    -------
-    x_end (4n,) and, with ``sample``, (t (M,), x (M, 4n)) of every sub-step point.
-    """
-    tau = np.atleast_2d(np.asarray(tau, dtype=float))
-    K = tau.shape[0]
-    hs = np.broadcast_to(np.asarray(h, dtype=float), (K,))
-    f = robot.dynamics()
-    p = ca.DM(_law_params(robot))
-    xs_ = ca.SX.sym("x", 4 * robot.n)
-    us_ = ca.SX.sym("u", robot.n)
-    hh = ca.SX.sym("h")
-    step = ca.Function("step", [xs_, us_, hh], [rk4_step(f, xs_, us_, p, hh)])
-    cache: dict[int, ca.Function] = {}
-    x = np.asarray(x0, dtype=float).reshape(-1)
-    ts, xs = [0.0], [x.copy()]
-    t = 0.0
-    for k in range(K):
-        m = max(1, int(math.ceil(hs[k] / dt - 1e-9)))
-        if m not in cache:
-            cache[m] = step.mapaccum(m)
-        traj = np.asarray(cache[m](x, np.tile(tau[k][:, None], (1, m)),
-                                   np.full((1, m), hs[k] / m)))
-        if sample is not None:
-            ts.extend(t + hs[k] / m * np.arange(1, m + 1))
-            xs.extend(traj.T)
-        x = traj[:, -1].copy()
-        t += hs[k]
-    if sample is not None:
-        return x, (np.asarray(ts), np.asarray(xs))
-    return x
-
-
-def _resample_zoh(t_nodes: np.ndarray, tau: np.ndarray, Ts: float, t_final: float,
-                  tau_rest: np.ndarray):
-    """Resample a piecewise-constant input (knots t_nodes (K+1,), values tau (K, n)) onto
-    slots [j Ts, (j+1) Ts), j = 0 .. ceil(t_final / Ts) - 1: each slot takes the time average
-    of the input over it (which keeps the impulse of every slot), with tau_rest after
-    t_nodes[-1]. Returns (J, n) values and J Ts."""
-    J = int(math.ceil(t_final / Ts - 1e-9))
-    K = tau.shape[0]
-    # integral of the input from 0 to t, piecewise linear with knots t_nodes, then tau_rest
-    cum = np.vstack([np.zeros((1, tau.shape[1])),
-                     np.cumsum(tau * np.diff(t_nodes)[:, None], axis=0)])
-
-    def integral(t):
-        t = np.asarray(t, dtype=float)
-        out = np.empty((t.size, tau.shape[1]))
-        for i, ti in enumerate(t):
-            if ti >= t_nodes[-1]:
-                out[i] = cum[-1] + (ti - t_nodes[-1]) * tau_rest
-            else:
-                k = min(max(int(np.searchsorted(t_nodes, ti, side="right") - 1), 0), K - 1)
-                out[i] = cum[k] + (ti - t_nodes[k]) * tau[k]
-        return out
-
-    edges = Ts * np.arange(J + 1)
-    return np.diff(integral(edges), axis=0) / Ts, J * Ts
 
 
 def _ipopt_opts(tol: float, max_iter: int, verbose: bool) -> dict:
@@ -415,8 +312,8 @@ def min_time(robot, q_start, q_goal, u_max=100.0, bound_on: str = "mpc",
     :class:`MinTimeResult` with the verification filled in.
     """
     n = robot.n
-    q_start, q_goal = _vec(q_start, n, "q_start"), _vec(q_goal, n, "q_goal")
-    u_max = _vec(u_max, n, "u_max")
+    q_start, q_goal = joint_vector(q_start, n, "q_start"), joint_vector(q_goal, n, "q_goal")
+    u_max = joint_vector(u_max, n, "u_max")
     x0, xg = robot.rest_state(q_start), robot.rest_state(q_goal)
     offset = _tau_offset(robot, q_goal, gravity_compensation)
     lo, hi = _u_bounds(u_max, offset, bound_on)
@@ -455,23 +352,8 @@ def min_time(robot, q_start, q_goal, u_max=100.0, bound_on: str = "mpc",
         bound_on=bound_on, n_intervals=N, substeps=m, status=str(st.get("return_status")),
         success=bool(st.get("success")), iterations=int(st.get("total_iter", -1)),
         solve_time=solve_time, verify_dt=verify_dt, control_ts=control_ts)
-    _verify_min_time(robot, res, lo, hi)
+    verify_min_time(robot, res, lo, hi)
     return res
-
-
-def _verify_min_time(robot, res: MinTimeResult, lo, hi) -> None:
-    n = robot.n
-    N = res.n_intervals
-    x_end, (ts, xs) = simulate_piecewise(robot, res.x_start, res.tau, res.T / N,
-                                         dt=res.verify_dt, sample=True)
-    res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
-    res.verify_q_error = float(np.linalg.norm(x_end[:n] - res.q_goal))
-    res.sim_t, res.sim_x = ts, xs
-    res.max_tau_violation = float(max(np.max(res.u - hi[None, :]), np.max(lo[None, :] - res.u)))
-    # a 1 ms controller replaying the plan: slot averages; the rest input after T
-    tau_ts, t_fin = _resample_zoh(res.t, res.tau, res.control_ts, res.T, res.tau_offset)
-    x_ts = simulate_piecewise(robot, res.x_start, tau_ts, res.control_ts, dt=res.verify_dt)
-    res.verify_error_ts = float(np.max(np.abs(x_ts - res.x_goal)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -512,8 +394,8 @@ def min_settling(robot, q_start, q_goal, u_max=100.0, tol: float = 1e-3,
     :class:`SettlingResult`, checked by a fine re-simulation (``sim_settling_time``).
     """
     n = robot.n
-    q_start, q_goal = _vec(q_start, n, "q_start"), _vec(q_goal, n, "q_goal")
-    u_max = _vec(u_max, n, "u_max")
+    q_start, q_goal = joint_vector(q_start, n, "q_start"), joint_vector(q_goal, n, "q_goal")
+    u_max = joint_vector(u_max, n, "u_max")
     t_start = time.perf_counter()
     if init is None:
         init = min_time(robot, q_start, q_goal, u_max, bound_on, n_intervals=n1,
@@ -596,223 +478,9 @@ def min_settling(robot, q_start, q_goal, u_max=100.0, tol: float = 1e-3,
         bound_on=bound_on, n1=n1, n2=n2, substeps=m, status=str(st.get("return_status")),
         success=bool(st.get("success")), iterations=iters,
         solve_time=solve_time, verify_dt=verify_dt, band_slack=band_slack)
-    _verify_settling(robot, res, lo, hi)
+    verify_settling(robot, res, lo, hi)
     return res
 
 
-def settling_time(t: np.ndarray, q: np.ndarray, q_goal: np.ndarray, tol: float) -> float:
-    """Last time at which ||q - q_goal||_2 > tol (0 if never): t (M,) [s], q (M, n) [rad].
-    The sample after the last violation is returned (the first time it stays inside)."""
-    err = np.linalg.norm(q - q_goal[None, :], axis=1)
-    out = np.nonzero(err > tol)[0]
-    if out.size == 0:
-        return 0.0
-    k = out[-1]
-    return float(t[min(k + 1, t.size - 1)])
 
-
-def _verify_settling(robot, res: SettlingResult, lo, hi) -> None:
-    n = robot.n
-    h = np.diff(res.t)
-    x_end, (ts, xs) = simulate_piecewise(robot, res.x_start, res.tau, h, dt=res.verify_dt,
-                                         sample=True)
-    res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
-    res.sim_t, res.sim_x = ts, xs
-    res.sim_settling_time = settling_time(ts, xs[:, :n], res.q_goal,
-                                          res.tol * (1 + res.band_slack))
-    err = np.linalg.norm(xs[:, :n] - res.q_goal[None, :], axis=1)
-    inside = ts >= res.t1 - 1e-12
-    res.max_band_excess = float(np.max(err[inside]) - res.tol)
-    res.max_tau_violation = float(max(np.max(res.u - hi[None, :]), np.max(lo[None, :] - res.u)))
-
-
-# ---------------------------------------------------------------------------------------------
-# storage
-# ---------------------------------------------------------------------------------------------
-
-_RESULT_TYPES = {"min_time": MinTimeResult, "settling": SettlingResult}
-
-
-def _result_name(r) -> str:
-    if isinstance(r, MinTimeResult):
-        return "min_time"
-    return f"settling_tol_{r.tol:.0e}"
-
-
-def write_limits(path: str | Path, results, provenance: Mapping[str, Any] | None = None) -> Path:
-    """Write limit results to an HDF5 file atomically (flexjoint.h5.atomic_h5: temp file, then
-    os.replace).
-
-    Parameters
-    ----------
-    results: a mapping name -> MinTimeResult | SettlingResult, or a sequence of them (named
-        ``min_time`` and ``settling_tol_1e-03`` ...).
-    provenance: JSON-serialisable mapping (config digest, versions, command ...), stored as the
-        ``provenance`` attribute (JSON text).
-
-    Layout: root attrs schema_version=1, kind='limits', provenance; one group per result under
-    ``/results/<name>`` with attr ``type`` ('min_time' | 'settling'), scalar fields as attrs
-    and arrays as datasets.
-    """
-    import h5py
-
-    path = Path(path)
-    if not isinstance(results, Mapping):
-        items = {}
-        for r in results:
-            name = _result_name(r)
-            if name in items:
-                raise ValueError(f"two results would be named {name}; pass a mapping")
-            items[name] = r
-        results = items
-    from .h5 import atomic_h5
-
-    for name, r in results.items():
-        if not isinstance(r, (MinTimeResult, SettlingResult)):
-            raise TypeError(f"result {name}: expected MinTimeResult or SettlingResult")
-    with atomic_h5(path, KIND) as fh:
-        fh.attrs["provenance"] = json.dumps(dict(provenance or {}), default=_json_default,
-                                            sort_keys=True)
-        grp = fh.create_group("results")
-        for name, r in results.items():
-            g = grp.create_group(name)
-            g.attrs["type"] = "min_time" if isinstance(r, MinTimeResult) else "settling"
-            for f in fields(r):
-                v = getattr(r, f.name)
-                if isinstance(v, np.ndarray):
-                    g.create_dataset(f.name, data=v)
-                else:
-                    g.attrs[f.name] = v
-    return path
-
-
-def read_limits(path: str | Path) -> dict:
-    """Read a limits file -> {'provenance': dict, 'results': {name: result}, 'summary': dict}.
-
-    Raises :class:`LimitsError` (one line) if the file is not a limits file or has another
-    schema version.
-    """
-    from .h5 import FileFormatError, open_checked
-
-    try:
-        with open_checked(path, KIND) as fh:
-            prov = json.loads(_attr_str(fh.attrs.get("provenance", "{}")))
-            out = {}
-            for name, g in fh["results"].items():
-                cls = _RESULT_TYPES[_attr_str(g.attrs["type"])]
-                kw = {}
-                for f in fields(cls):
-                    if f.name in g:
-                        kw[f.name] = np.asarray(g[f.name][()])
-                    elif f.name in g.attrs:
-                        kw[f.name] = _from_attr(g.attrs[f.name])
-                out[name] = cls(**kw)
-    except FileFormatError as e:
-        raise LimitsError(str(e)) from None
-    return {"provenance": prov, "results": out, "summary": summarize(out)}
-
-
-def _attr_str(v) -> str | None:
-    if isinstance(v, bytes):
-        return v.decode()
-    return None if v is None else str(v)
-
-
-def _from_attr(v):
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.bool_):
-        return bool(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.floating):
-        return float(v)
-    return v
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    return str(o)
-
-
-# ---------------------------------------------------------------------------------------------
-# summary and command
-# ---------------------------------------------------------------------------------------------
-
-
-def summarize(results: Mapping[str, Any]) -> dict:
-    """Plain (JSON-friendly) summary of results: T*, settling per tol, checks, solve times."""
-    s: dict[str, Any] = {"settling": {}}
-    for name, r in results.items():
-        if isinstance(r, MinTimeResult):
-            s.update(T_star=r.T, T_star_resolution=r.resolution, T_star_status=r.status,
-                     T_star_success=r.success, T_star_verify_error=r.verify_error,
-                     T_star_verify_q_error=r.verify_q_error,
-                     T_star_verify_error_ts=r.verify_error_ts,
-                     T_star_solve_time=r.solve_time, bound_on=r.bound_on,
-                     u_max=r.u_max.tolist(), n_intervals=r.n_intervals,
-                     max_tau_violation=r.max_tau_violation)
-        else:
-            s["settling"][f"{r.tol:g}"] = dict(
-                tol=r.tol, t1=r.t1, sim_settling_time=r.sim_settling_time,
-                resolution=r.resolution, T_end=r.T_end, status=r.status, success=r.success,
-                verify_error=r.verify_error, max_band_excess=r.max_band_excess,
-                solve_time=r.solve_time, max_tau_violation=r.max_tau_violation)
-    return s
-
-
-def limits_command(config, tol_list: Sequence[float] = (1e-2, 1e-3), *, out=None,
-                   n_intervals: int = 60, substeps: int = 4, T_end: float | None = None,
-                   verbose: bool = False) -> dict:
-    """Compute T* and the minimum settling times for the case in an experiment config.
-
-    Parameters
-    ----------
-    config: a loaded :class:`flexjoint.config.Config` (robot, case.q_start/q_goal, mpc.u_max,
-        mpc.bound_on, mpc.gravity_compensation are used).
-    tol_list: settling bands [rad].
-    out: optional path of an HDF5 file to write (see :func:`write_limits`).
-    n_intervals: grid of both OCPs (phase 1 for settling); substeps: RK4 sub-steps.
-
-    Returns
-    -------
-    dict with case, T_star [s], settling {tol: {...}} [s], verification errors, solve times
-    [s], and ``file`` if written.
-    """
-    from .model import build_robot
-
-    robot = build_robot(config.robot)
-    case = config.case
-    mpc = config.mpc
-    gc = bool(getattr(mpc, "gravity_compensation", True))
-    mt = min_time(robot, case.q_start, case.q_goal, mpc.u_max, mpc.bound_on,
-                  n_intervals=n_intervals, substeps=substeps, gravity_compensation=gc,
-                  verbose=verbose)
-    results: dict[str, Any] = {"min_time": mt}
-    for tol in tol_list:
-        sr = min_settling(robot, case.q_start, case.q_goal, mpc.u_max, tol=float(tol),
-                          bound_on=mpc.bound_on, T_end=T_end, n1=n_intervals,
-                          substeps=substeps, gravity_compensation=gc, init=mt,
-                          verbose=verbose)
-        results[_result_name(sr)] = sr
-    summary = summarize(results)
-    summary.update(case=getattr(case, "name", ""), q_start=list(case.q_start),
-                   q_goal=list(case.q_goal), config=getattr(config, "source", ""))
-    if out is not None:
-        from . import __version__
-
-        prov = dict(config_digest=getattr(config, "digest", ""), config_text=config.text,
-                    config_source=config.source, flexjoint_version=__version__,
-                    casadi_version=ca.__version__, created=time.strftime("%Y-%m-%dT%H:%M:%S"),
-                    n_intervals=n_intervals, substeps=substeps, tol_list=list(tol_list))
-        write_limits(out, results, prov)
-        summary["file"] = str(out)
-    return summary
-
-
-__all__ = ["MinTimeResult", "SettlingResult", "LimitsError", "min_time", "min_settling",
-           "simulate_piecewise", "settling_time", "write_limits", "read_limits", "summarize",
-           "limits_command", "SCHEMA_VERSION"]
+__all__ = ["MinTimeResult", "SettlingResult", "LimitsError", "min_time", "min_settling"]

@@ -19,7 +19,7 @@ Laws are pluggable: the plant uses the true law, the NMPC's predictor may use an
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -93,3 +93,11 @@ class CubicLaw:
             real = roots[np.abs(roots.imag) < 1e-9 * max(1.0, np.abs(roots).max())].real
             out[i] = real[np.argmin(np.abs(real))] if real.size else t / a
         return out
+
+
+def law_from_config(e: Any) -> CubicLaw:
+    """The analytic law of an ``ElasticConfig`` (the plant, or an analytic predictor); learned
+    laws (gp, nn) are loaded by :func:`flexjoint.learning.models.load_law`."""
+    if e.law == "cubic":
+        return CubicLaw(tuple(e.k1), tuple(e.k2))
+    raise ValueError(f"law {e.law} is not analytic; load it with flexjoint.learning")

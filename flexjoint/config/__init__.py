@@ -1,0 +1,17 @@
+"""Validated, frozen configuration (the boundary: everything is checked once, here).
+
+* :mod:`.schema`: the field/validation framework (``spec``, ``parse_section``, ``ConfigError``).
+* :mod:`.experiment`: one closed-loop experiment (robot, mpc, case, scenario, sim).
+* :mod:`.learning`: ``collect`` and ``train`` configs.
+* :mod:`.study`: the study file of ``flexjoint reproduce``.
+"""
+
+from .experiment import (SECTIONS, CaseConfig, Config, ElasticConfig, MPCConfig, OnlineConfig,
+                         RobotConfig, ScenarioConfig, SimConfig, StateWeights, from_text,
+                         input_weight, load, state_weight, validate_robot)
+from .schema import ConfigError, Context, read_yaml
+
+__all__ = ["Config", "ConfigError", "Context", "load", "from_text", "read_yaml",
+           "validate_robot", "state_weight", "input_weight", "SECTIONS", "RobotConfig",
+           "ElasticConfig", "MPCConfig", "CaseConfig", "ScenarioConfig", "OnlineConfig",
+           "SimConfig", "StateWeights"]

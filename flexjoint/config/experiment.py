@@ -1,0 +1,328 @@
+"""The experiment config: robot, NMPC, case, scenario and simulation, validated and frozen.
+
+A run is described by one experiment YAML file whose sections (``robot``, ``mpc``, ``case``,
+``scenario``, ``sim``) are either inline mappings or paths to section files (relative to the
+file that names them). :func:`load` reads the files, applies ``--set`` overrides
+(``key.path=value``, values parsed as YAML), validates everything once and returns a frozen
+:class:`Config`; :meth:`Config.with_overrides` derives a changed config through the same
+validation. Every problem raises :class:`~flexjoint.config.schema.ConfigError` (one line
+naming the file, the field path and what is allowed). Unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+import numpy as np
+import yaml
+
+from .schema import (ConfigError, Context, Vec, apply_overrides, broadcast, describe,
+                     parse_section, plain, read_sections, spec, weight_matrix)
+
+
+@dataclass(frozen=True)
+class ElasticConfig:
+    """An elastic-torque law. ``cubic``: psi = k1 z + k2 z^3 per joint; ``gp`` / ``nn``: a
+    learned model stored in an HDF5 model file (``flexjoint train``)."""
+
+    law: Literal["cubic", "gp", "nn"] = "cubic"
+    k1: Vec = spec(1.0e3, gt=0, per_joint=True, unit="Nm/rad", doc="linear stiffness")
+    k2: Vec = spec(1.0e2, ge=0, per_joint=True, unit="Nm/rad^3", doc="cubic stiffness")
+    model: Optional[str] = spec(None, doc="model file for law gp/nn (relative to the config)")
+    n_points: Optional[int] = spec(None, ge=1, doc="use the first n training points (gp)")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Planar nR arm with elastic joints under gravity (report Table 1)."""
+
+    n_links: int = spec(2, ge=1, le=12, doc="number of links n")
+    mass: Vec = spec(1.0, gt=0, per_joint=True, unit="kg")
+    length: Vec = spec(1.0, gt=0, per_joint=True, unit="m")
+    com: Vec = spec(0.4, ge=0, per_joint=True, unit="m", doc="CoM distance from the joint")
+    inertia: Vec = spec(1.0, ge=0, per_joint=True, unit="kg m^2", doc="link Izz about the CoM")
+    motor_inertia: Vec = spec(1.0, gt=0, per_joint=True, unit="kg m^2", doc="B, rotor Izz")
+    motor_mass: Vec = spec(0.0, ge=0, per_joint=True, unit="kg", doc="rotor mass at joint i")
+    damping_link: Vec = spec(10.0, ge=0, per_joint=True, unit="Nm s/rad")
+    damping_motor: Vec = spec(10.0, ge=0, per_joint=True, unit="Nm s/rad")
+    gravity: float = spec(9.81, ge=0, unit="m/s^2", doc="along -y")
+    elastic: ElasticConfig = spec(factory=ElasticConfig)
+
+
+@dataclass(frozen=True)
+class WeightsConfig:
+    """Stage-cost weights (report eq. 19 plus optional link terms)."""
+
+    theta: float = spec(1.0e3, ge=0, doc="alpha1, regulation |theta_d - theta|^2")
+    thetadot: float = spec(1.0, ge=0, doc="alpha2, motor velocity |thetadot|^2")
+    smooth: float = spec(1.0e-3, ge=0, doc="alpha3, input change |u_i - u_{i-1}|^2")
+    link: float = spec(0.0, ge=0, doc="link error |q - q_d|^2 (not in the report)")
+    linkdot: float = spec(0.0, ge=0, doc="link velocity |qdot|^2 (not in the report)")
+    lqr_stage: bool = spec(False, doc="add the LQR stage cost dx' Q dx + u' R u (then the "
+                                      "NMPC near the set point is the LQR)")
+
+
+@dataclass(frozen=True)
+class StateWeights:
+    """A diagonal state weight given per block of the state x = (q, theta, qdot, thetadot):
+    each block a scalar (every joint) or a list of n values, so one file serves any n."""
+
+    q: Vec = spec(10.0, ge=0, per_joint=True, unit="1/rad^2")
+    theta: Vec = spec(1.0, ge=0, per_joint=True, unit="1/rad^2")
+    qdot: Vec = spec(0.0, ge=0, per_joint=True, unit="s^2/rad^2")
+    thetadot: Vec = spec(0.0, ge=0, per_joint=True, unit="s^2/rad^2")
+
+    def diagonal(self) -> np.ndarray:
+        """(4n,) in state order."""
+        return np.concatenate([np.asarray(v, dtype=float) for v in
+                               (self.q, self.theta, self.qdot, self.thetadot)])
+
+
+@dataclass(frozen=True)
+class LQRConfig:
+    """Terminal cost (x_N - x_d)' S (x_N - x_d), S from the discrete Riccati equation."""
+
+    enabled: bool = True
+    Q: Union[StateWeights, tuple] = spec(
+        factory=StateWeights, doc="state weight: per block {q, theta, qdot, thetadot} (each a "
+                                  "scalar or n values), or a diagonal of 4n, or a 4n x 4n matrix")
+    R: Vec = spec(1.0, per_joint=True, matrix=True,
+                  doc="input weight: a scalar, a diagonal of n, or an n x n matrix")
+    scale: float = spec(1.0, ge=0, doc="multiplies S in the NMPC cost")
+
+
+@dataclass(frozen=True)
+class TerminalBoxConfig:
+    """|theta_k - theta_d| <= eps on the last ``steps`` prediction steps (report eq. 23)."""
+
+    steps: int = spec(5, ge=0, doc="K; 0 disables the box")
+    eps: float = spec(0.05, gt=0, unit="rad")
+    mode: Literal["soft", "hard"] = "soft"
+    penalty_l1: float = spec(1.0e4, ge=0, doc="soft box: weight of sum(slack)")
+    penalty_l2: float = spec(1.0e4, ge=0, doc="soft box: weight of sum(slack^2)")
+
+
+@dataclass(frozen=True)
+class IpoptConfig:
+    tol: float = spec(1.0e-8, gt=0)
+    max_iter: int = spec(200, ge=1)
+    hessian: Literal["exact", "limited-memory"] = spec("exact", doc="limited-memory: IPOPT's L-BFGS")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """NMPC set-point regulator (report sec. 3 and Table 2)."""
+
+    design: str = spec("report", doc="label of this NMPC design in reports (report, "
+                                     "near_limit, ...)")
+    solver: Literal["rti", "ipopt"] = spec("rti", doc="rti: one Gauss-Newton QP per step (daqp)"
+                                           "; ipopt: converged multiple shooting")
+    horizon: int = spec(30, ge=1, le=500, doc="prediction steps p")
+    dt_pred: Optional[float] = spec(None, gt=0, unit="s",
+                                    doc="prediction interval; default the control period")
+    integrator: Literal["euler", "rk4"] = "euler"
+    u_max: Vec = spec(100.0, gt=0, per_joint=True, unit="Nm")
+    bound_on: Literal["mpc", "total"] = spec("mpc", doc="bound tau_MPC or tau = tau_MPC + g(q_d)")
+    gravity_compensation: bool = True
+    weights: WeightsConfig = spec(factory=WeightsConfig)
+    lqr: LQRConfig = spec(factory=LQRConfig)
+    terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
+    ipopt: IpoptConfig = spec(factory=IpoptConfig)
+    qp_solver: Literal["daqp", "qpoases", "osqp"] = spec(
+        "daqp", doc="daqp: DAQP, its working set kept from the previous step; qpoases/osqp: "
+                    "CasADi plugins (cold-started, slower; need hessian_refresh 1)")
+    qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
+    hessian_refresh: int = spec(10, ge=1, le=1000,
+                                doc="rti: rebuild the QP Hessian and constraint Jacobian every "
+                                    "k steps; in between, only the gradient and bounds change")
+    jit: bool = spec(True, doc="compile the rti rollout and Jacobians to C (cached; falls "
+                               "back to CasADi's virtual machine without a compiler)")
+
+
+@dataclass(frozen=True)
+class CaseConfig:
+    """Rest-to-rest set point: start at rest at the static equilibrium of q_start."""
+
+    name: str = "case"
+    q_start: Vec = spec(0.0, per_joint=True, unit="rad")
+    q_goal: Vec = spec(0.0, per_joint=True, unit="rad")
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Online GP refinement while the robot moves (issue 6)."""
+
+    enabled: bool = False
+    retrains: int = spec(10, ge=1)
+    points_per_retrain: int = spec(10, ge=1)
+    start: float = spec(0.0, ge=0, unit="s", doc="first retrain time")
+    period: float = spec(0.05, gt=0, unit="s", doc="time between retrains")
+    selection: Literal["spread", "recent", "random"] = "spread"
+    optimize_hyperparameters: bool = False
+    max_points: int = spec(200, ge=1, doc="solver slots for GP training points")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """What the NMPC's prediction model knows: the plant's law, another one, or a learned one."""
+
+    name: str = "nominal"
+    predictor: Optional[ElasticConfig] = spec(None, doc="elastic law of the predictor; "
+                                              "default: the plant's")
+    online: OnlineConfig = spec(factory=OnlineConfig)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    duration: float = spec(1.0, gt=0, le=600, unit="s")
+    dt: float = spec(1.0e-3, gt=0, le=0.1, unit="s", doc="control period Ts")
+    plant_integrator: Literal["euler", "rk4"] = "euler"
+    plant_substeps: int = spec(1, ge=1, le=1000)
+    seed: int = spec(0, ge=0)
+    settle_tol: float = spec(1.0e-3, gt=0, unit="rad")
+
+
+SECTIONS = {"robot": RobotConfig, "mpc": MPCConfig, "case": CaseConfig,
+            "scenario": ScenarioConfig, "sim": SimConfig}
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole, validated experiment. ``text`` is the resolved YAML (includes inlined,
+    overrides applied); ``digest`` its SHA-256, used to recognise an identical run."""
+
+    name: str
+    robot: RobotConfig
+    mpc: MPCConfig
+    case: CaseConfig
+    scenario: ScenarioConfig
+    sim: SimConfig
+    source: str
+    text: str
+    base_dir: str
+    overrides: tuple[str, ...] = ()
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def resolve_path(self, p: str) -> Path:
+        path = Path(p)
+        return path if path.is_absolute() else Path(self.base_dir) / path
+
+    def with_overrides(self, *sets: str) -> "Config":
+        """This config with ``--set`` items applied, validated again (text and digest
+        follow). Use it instead of ``dataclasses.replace``, which skips both."""
+        data = yaml.safe_load(self.text)
+        origins: dict[str, str] = {}
+        apply_overrides(data, origins, sets, TOP_KEYS)
+        return _build(data, Context(origins, self.source), self.name, self.source,
+                      self.base_dir, (*self.overrides, *sets))
+
+
+TOP_KEYS = ["name", *SECTIONS]
+
+
+def validate_robot(robot: RobotConfig, ctx: Context, path: str = "robot") -> RobotConfig:
+    """The checks every robot passes, whatever the entry point (experiment, learning config,
+    ``build_robot``): per-joint lengths, an analytic plant law, CoM within its link."""
+    robot = broadcast(robot, robot.n_links, ctx, path)
+    if robot.elastic.law != "cubic":
+        raise ctx.error(f"{path}.elastic.law", "the plant needs an analytic law: allowed: "
+                                               "cubic")
+    for i, (length, d) in enumerate(zip(robot.length, robot.com)):
+        if d > length:
+            raise ctx.error(f"{path}.com", f"CoM distance {d:g} m of link {i + 1} exceeds its "
+                                           f"length {length:g} m", other=f"{path}.length")
+    return robot
+
+
+def state_weight(Q: Any, n: int, ctx: Context | None = None, path: str = "") -> np.ndarray:
+    """The 4n x 4n state weight of a ``StateWeights`` block form, a diagonal or a matrix."""
+    if isinstance(Q, StateWeights):
+        return np.diag(Q.diagonal())
+    return weight_matrix(Q, 4 * n, ctx, path)
+
+
+def input_weight(R: Any, n: int, ctx: Context | None = None, path: str = "") -> np.ndarray:
+    """The n x n (positive definite) input weight of a diagonal or a matrix."""
+    return weight_matrix(R, n, ctx, path, definite=True)
+
+
+def _validate(cfg: Config, ctx: Context) -> Config:
+    n = cfg.robot.n_links
+    robot = validate_robot(cfg.robot, ctx)
+    mpc = broadcast(cfg.mpc, n, ctx, "mpc")
+    case = broadcast(cfg.case, n, ctx, "case")
+    scenario = broadcast(cfg.scenario, n, ctx, "scenario")
+    state_weight(mpc.lqr.Q, n, ctx, "mpc.lqr.Q")
+    input_weight(mpc.lqr.R, n, ctx, "mpc.lqr.R")
+    pred = scenario.predictor
+    if pred is not None and pred.law in ("gp", "nn"):
+        if not pred.model:
+            raise ctx.error("scenario.predictor.model", f"law {pred.law} needs a model file")
+    elif pred is not None and pred.model is not None:
+        raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
+    if scenario.online.enabled and (pred is None or pred.law != "gp"):
+        raise ctx.error("scenario.online.enabled", "online learning needs predictor law gp")
+    if mpc.solver == "rti" and mpc.qp_solver != "daqp" and mpc.hessian_refresh > 1:
+        raise ctx.error("mpc.hessian_refresh", f"must be 1 with qp_solver {mpc.qp_solver} (the "
+                                               f"fixed-Hessian steps need daqp)",
+                        other="mpc.qp_solver")
+    sim = cfg.sim
+    dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
+    if dt_pred < sim.dt * (1 - 1e-9):
+        raise ctx.error("mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s",
+                        other="sim.dt")
+    if mpc.horizon * dt_pred > sim.duration + 1e-12:
+        raise ctx.error("mpc.horizon", f"horizon {mpc.horizon} x {dt_pred:g} s is longer than "
+                                       f"the run (sim.duration = {sim.duration:g} s)",
+                        other="sim.duration")
+    if mpc.terminal_box.steps > mpc.horizon:
+        raise ctx.error("mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}",
+                        other="mpc.horizon")
+    steps = sim.duration / sim.dt
+    if abs(steps - round(steps)) > 1e-6 * steps:
+        raise ctx.error("sim.duration", f"must be a whole number of control periods "
+                                        f"sim.dt = {sim.dt:g} s")
+    return dataclasses.replace(cfg, robot=robot, mpc=mpc, case=case, scenario=scenario)
+
+
+
+def _build(data: dict, ctx: Context, default_name: str, source: str, base_dir: str,
+           overrides: tuple[str, ...]) -> Config:
+    name = data.get("name", default_name)
+    if not isinstance(name, str):
+        raise ctx.error("name", f"expected a string, got {describe(name)}")
+    sections = {key: parse_section(cls, data.get(key) or {}, ctx, key)
+                for key, cls in SECTIONS.items()}
+    cfg = Config(name=name, **sections, source=source, text="", base_dir=base_dir,
+                 overrides=tuple(overrides))
+    cfg = _validate(cfg, ctx)
+    resolved = {"name": name, **{k: plain(getattr(cfg, k)) for k in SECTIONS}}
+    text = yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None, width=100)
+    return dataclasses.replace(cfg, text=text)
+
+
+def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Read, resolve and validate an experiment config. Raises ConfigError."""
+    path = Path(path)
+    data, ctx = read_sections(path, TOP_KEYS, list(SECTIONS), overrides)
+    return _build(data, ctx, path.stem, str(path), str(path.parent), tuple(overrides))
+
+
+def from_text(text: str, base_dir: str = ".", label: str = "<stored config>") -> Config:
+    """Re-load a resolved config text (as stored in a result file)."""
+    data = yaml.safe_load(text)
+    if not isinstance(data, dict):
+        raise ConfigError(label, "", "expected a mapping at the top level")
+    return _build(data, Context({}, label), "config", label, base_dir, ())
+
+
+__all__ = ["Config", "load", "from_text", "validate_robot", "state_weight", "input_weight",
+           "SECTIONS", "RobotConfig", "ElasticConfig", "MPCConfig", "CaseConfig",
+           "ScenarioConfig", "OnlineConfig", "SimConfig", "StateWeights", "ConfigError"]

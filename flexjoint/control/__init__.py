@@ -1,0 +1,40 @@
+"""The NMPC (report sec. 3 and 5): one problem, one cost, two solvers, a safe fallback.
+
+* :mod:`.problem`: :class:`Problem` and its :class:`Cost` (the one cost definition).
+* :mod:`.base`: :class:`Controller` (fallback logic), :class:`StepInfo`, :class:`SolveResult`.
+* :mod:`.rti`: the fast real-time iteration (condensed Gauss-Newton QP, DAQP).
+* :mod:`.ipopt`: the converged multiple-shooting reference.
+* :mod:`.condense`, :mod:`.qp`, :mod:`.functions`: the RTI's numpy condensing, QP backends and
+  compiled CasADi functions.
+
+:func:`build_controller` returns a ready controller for an MPC config section.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..config import MPCConfig
+from .base import (FALLBACK_GRAVITY, FALLBACK_PLAN, OK, STATUS_LEGEND, STATUS_NAMES, Controller,
+                   SolveResult, StepInfo)
+from .problem import Cost, Problem, SetPointError, build_problem
+
+
+def build_controller(robot: Any, law: Any, cfg: MPCConfig, dt: float, q_d: Any,
+                     p: Any = None) -> Controller:
+    """A ready NMPC for the prediction model (robot's rigid part + ``law``, parameters p)."""
+    prob = build_problem(robot, law, cfg, dt, q_d, p)
+    if cfg.solver == "rti":
+        from .rti import RTIController
+
+        return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter,
+                             jit=cfg.jit, hessian_refresh=cfg.hessian_refresh)
+    from .ipopt import IpoptController
+
+    return IpoptController(prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter,
+                           hessian=cfg.ipopt.hessian)
+
+
+__all__ = ["build_controller", "build_problem", "Controller", "Problem", "Cost", "StepInfo",
+           "SolveResult", "SetPointError", "OK", "FALLBACK_PLAN", "FALLBACK_GRAVITY",
+           "STATUS_NAMES", "STATUS_LEGEND"]

@@ -1,0 +1,142 @@
+"""What every controller shares: the step record, the solve result and the safe fallback.
+
+A controller maps the measured state x (4n,) to the motor torque tau (n,) [Nm] once per control
+period. :meth:`Controller.step` calls the solver's :meth:`Controller.solve`, which returns a
+:class:`SolveResult` (never a bare tuple); a failed solve (the solver says so, non-finite
+numbers, or a numerical exception from :data:`NUMERICAL_FAILURES`) falls back to the shifted
+previous plan, and after a horizon of failures to pure gravity compensation. The applied torque
+is always finite and within the bounds. Any other exception is a programming error and raises.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import Problem
+
+# status codes recorded per step
+OK, FALLBACK_PLAN, FALLBACK_GRAVITY = 0, 1, 2
+STATUS_NAMES = {OK: "ok", FALLBACK_PLAN: "fallback: shifted previous plan",
+                FALLBACK_GRAVITY: "fallback: gravity compensation"}
+STATUS_LEGEND = "; ".join(f"{k} {v}" for k, v in STATUS_NAMES.items())
+
+NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (ArithmeticError,
+                                                       np.linalg.LinAlgError, RuntimeError)
+"""Exceptions of a solve that mean bad numbers, not bad code: CasADi reports evaluation
+errors as RuntimeError, numpy and scipy raise LinAlgError / FloatingPointError."""
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One solve. U: the new plan (N, n) of tau_MPC [Nm], or None; ok: the solver reports
+    success; iterations: QP or NLP iterations; cost: the solver's cost; message: why it
+    failed (empty on success)."""
+
+    U: np.ndarray | None
+    ok: bool
+    iterations: int = 0
+    cost: float = float("nan")
+    message: str = ""
+
+
+@dataclass
+class StepInfo:
+    """One control step. u_mpc, tau: (n,) [Nm]; solve_time [s]; status: see STATUS_NAMES;
+    solver_ok: the solver itself reported success; iterations: QP or NLP iterations;
+    message: the solver's message on a failed step."""
+
+    u_mpc: np.ndarray
+    tau: np.ndarray
+    status: int
+    solver_ok: bool
+    iterations: int
+    solve_time: float
+    cost: float
+    message: str = ""
+
+
+class Controller:
+    """Common closed-loop logic: warm start, fallback, torque assembly. Subclasses implement
+    :meth:`solve` (and may override :meth:`on_failure`, :meth:`reset`)."""
+
+    def __init__(self, prob: Problem):
+        self.prob = prob
+        n, N = prob.n, prob.N
+        self.U = np.zeros((N, n))             # current plan of tau_MPC, (N, n)
+        self.u_prev = np.zeros(n)
+        self.fallback_steps = 0
+        self._shift = prob.dt / prob.dt_pred  # plan shift per control step, in intervals
+        self.jit_used: dict[str, bool] = {}   # compiled function -> native code in use
+        self.jit_error = ""
+
+    def shifted(self, U: np.ndarray) -> np.ndarray:
+        """The plan advanced by one control period (interpolated when dt_pred != Ts)."""
+        N = U.shape[0]
+        if abs(self._shift - 1.0) < 1e-12:
+            return np.vstack([U[1:], U[-1:]])
+        s = np.arange(N) + self._shift
+        idx = np.arange(N)
+        return np.column_stack([np.interp(s, idx, U[:, j]) for j in range(U.shape[1])])
+
+    def clip(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(u, self.prob.u_lb, self.prob.u_ub)
+
+    def clip_plan(self, U: np.ndarray) -> np.ndarray:
+        return np.clip(U, self.prob.u_lb, self.prob.u_ub)
+
+    def set_params(self, p: np.ndarray) -> None:
+        """New model parameters (e.g. a retrained GP): numbers change, the solver does not;
+        the set point theta_d is re-solved with the new model."""
+        self.prob.update_params(p)
+
+    def reset(self, x0: np.ndarray) -> None:
+        self.U[:] = 0.0
+        self.u_prev[:] = 0.0
+        self.fallback_steps = 0
+
+    def step(self, x: np.ndarray) -> StepInfo:
+        t0 = time.perf_counter()
+        try:
+            res = self.solve(np.asarray(x, dtype=float))
+        except NUMERICAL_FAILURES as e:  # bad numbers must never stop the robot
+            res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
+        elapsed = time.perf_counter() - t0
+        ok, message = res.ok, res.message
+        if ok and res.U is not None and np.all(np.isfinite(res.U)):
+            self.U = self.clip_plan(res.U)
+            self.fallback_steps = 0
+            status = OK
+        else:
+            if ok:  # the solver said yes, its numbers say no
+                message = "non-finite plan"
+            ok = False
+            self.fallback_steps += 1
+            plan = self.shifted(self.U)
+            if np.all(np.isfinite(plan)) and self.fallback_steps < self.prob.N:
+                self.U = self.clip_plan(plan)
+                status = FALLBACK_PLAN
+            else:
+                self.U = np.zeros_like(self.U)
+                status = FALLBACK_GRAVITY
+            self.on_failure()
+        u = self.clip(self.U[0])
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(self.prob.n)
+            status = FALLBACK_GRAVITY
+        self.u_prev = u
+        return StepInfo(u_mpc=u, tau=u + self.prob.tau_g, status=status, solver_ok=bool(ok),
+                        iterations=int(res.iterations), solve_time=elapsed,
+                        cost=float(res.cost), message=message)
+
+    def on_failure(self) -> None:
+        """Called after a failed step (before the fallback torque is applied)."""
+
+    def solve(self, x: np.ndarray) -> SolveResult:
+        raise NotImplementedError
+
+
+__all__ = ["Controller", "SolveResult", "StepInfo", "OK", "FALLBACK_PLAN", "FALLBACK_GRAVITY",
+           "STATUS_NAMES", "STATUS_LEGEND", "NUMERICAL_FAILURES"]

@@ -1,0 +1,188 @@
+"""The condensed Gauss-Newton QP of one RTI step, in numpy (no CasADi here).
+
+Around a plan Ubar (N, n) with rollout x_1 .. x_N, the QP in the decision vector
+v = (dU (nN,), s (nK,), the soft box's slacks) is
+
+    min 1/2 v' H v + g' v   s.t.  lbx <= v <= ubx,   lba <= A v <= uba,
+
+with dU the change of the plan. The state residuals r(U) = (C (x_k - x_d), L (x_N - x_d))
+are linearised through the sensitivities G_k = d x_{k+1} / dU (block-lower-triangular,
+G_k[:, block j] = A_k ... A_{j+1} B_j), so H = 2 Y'Y + smoothing + input weight and
+g = 2 Y'r + input gradient (Y = dr/dU). :class:`CondensedQP` owns every buffer (allocated once)
+and fills them in place: :meth:`CondensedQP.linearised` after a rollout with Jacobians (a
+"refresh"), :meth:`CondensedQP.gradient_only` with an exact gradient and unchanged H, A.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .problem import Problem
+
+
+def smooth_matrices(n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """D (nN, nN): (D U)_k = u_k - u_{k-1} with u_{-1} taken out; E (nN, n) adds -u_{-1}."""
+    D = np.eye(n * N)
+    D[n:, :-n] -= np.eye(n * (N - 1))
+    E = np.zeros((n * N, n))
+    E[:n] = np.eye(n)
+    return D, E
+
+
+class CondensedQP:
+    """Buffers and fill rules of the condensed QP of ``prob`` (module docstring).
+
+    Attributes (filled in place): H (nv, nv), g (nv,), A (ncon, nv), lba, uba (ncon,),
+    lbx, ubx (nv,); nv = nN + slacks, ncon = nK (hard box) or 2 nK (soft box)."""
+
+    REG = 1e-9  # added to the Hessian's diagonal: dU-directions the cost does not see
+
+    def __init__(self, prob: Problem):
+        self.prob = prob
+        n, N, nx = prob.n, prob.N, 4 * prob.n
+        cost = prob.cost
+        self.nU = n * N
+        self.K = K = prob.box_rows
+        self.nslack = 0 if (prob.box_hard or K == 0) else n * K
+        self.nv = nv = n * N + self.nslack
+        self.ncon = ncon = (n * K if prob.box_hard else 2 * n * K)
+        self._D, self._E = smooth_matrices(n, N)
+        self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
+        self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
+        self._Hconst = self._Hs + self.REG * np.eye(n * N)
+        if self._Ru is not None:
+            self._Hconst += 2.0 * self._Ru
+        self._ulb_tiled = np.tile(prob.u_lb, N)
+        self._uub_tiled = np.tile(prob.u_ub, N)
+        self.lbx = np.empty(nv)
+        self.ubx = np.empty(nv)
+        if self.nslack:
+            self.lbx[n * N:] = 0.0
+            self.ubx[n * N:] = np.inf
+        self.H = np.zeros((nv, nv))
+        self._G = np.zeros((N, nx, n * N))
+        kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
+        self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
+        # stage cost rows: a diagonal selection (the report's design) or a general C
+        C = cost.C
+        self._diag_stage = bool(C.shape[0] > 0 and np.all(np.count_nonzero(C, axis=1) == 1))
+        if self._diag_stage:
+            self._stage_rows = np.argmax(C != 0, axis=1)
+            self._stage_w = C[np.arange(C.shape[0]), self._stage_rows]
+        self.g = np.zeros(nv)
+        self.A = np.zeros((ncon, nv))
+        self.lba = np.zeros(ncon)
+        self.uba = np.zeros(ncon)
+        if self.nslack:
+            m = n * K
+            self.H[n * N:, n * N:] = 2.0 * cost.rho2 * np.eye(m)
+            self.g[n * N:] = cost.rho1
+            self.A[:m, n * N:] = -np.eye(m)
+            self.A[m:, n * N:] = np.eye(m)
+            self.lba[:m] = -np.inf
+            self.uba[m:] = np.inf
+
+    def linearised(self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray,
+                   u_prev: np.ndarray) -> float:
+        """Fill H, g, A and the bounds from the rollout X (4n, N) = x_1 .. x_N and the stage
+        Jacobians A (N, 4n, 4n), B (N, 4n, n) of Ubar (N, n); returns the cost at Ubar."""
+        pr = self.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
+        nU = self.nU
+        G = self._G                # G[k] = d x_{k+1} / dU, causal: columns > k zero
+        G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # G[k][:, block k] = B_k
+        for k in range(1, N):
+            c = k * n
+            np.matmul(A[k], G[k - 1, :, :c], out=G[k, :, :c])
+        dX = X - pr.x_d[:, None]
+        cost = pr.cost
+        Lt = cost.L
+        if cost.has_stage and N > 1:
+            if self._diag_stage:  # selection of state rows: fancy indexing, no products
+                Ys = (G[:-1, self._stage_rows, :] * self._stage_w[None, :, None])
+                rs = (dX[self._stage_rows, :-1] * self._stage_w[:, None]).T.reshape(-1)
+            else:
+                Ys = cost.C @ G[:-1]
+                rs = (cost.stage_residual(dX[:, :-1])).T.reshape(-1)
+            Y = np.concatenate([Ys.reshape(-1, nU), Lt @ G[-1]])
+            r = np.concatenate([rs, cost.terminal_residual(dX[:, -1])])
+        else:
+            Y, r = Lt @ G[-1], cost.terminal_residual(dX[:, -1])
+        u_flat = Ubar.reshape(-1)
+        H, g = self.H, self.g
+        Hu = H[:nU, :nU]
+        np.matmul(Y.T, Y, out=Hu)
+        Hu *= 2.0
+        Hu += self._Hconst       # smoothness, input weight and the regularisation
+        np.matmul(Y.T, r, out=g[:nU])
+        g[:nU] *= 2.0
+        cost0 = float(r @ r) + self._input_terms(u_flat, u_prev)
+        K = self.K
+        if K:
+            th = pr.layout.theta
+            Gth = G[N - K:, th, :].reshape(n * K, nU)   # rows (k, joint), k = N-K+1 .. N
+            e = (dX[th, N - K:]).T.reshape(-1)          # theta_k - theta_d
+            if pr.box_hard:
+                self.A[:, :nU] = Gth
+            else:
+                m = n * K
+                self.A[:m, :nU] = Gth
+                self.A[m:, :nU] = Gth
+            self._box_bounds(e)
+        return cost0
+
+    def gradient_only(self, gs: np.ndarray, e: np.ndarray, Vs: float, Ubar: np.ndarray,
+                      u_prev: np.ndarray) -> float:
+        """Between Hessian refreshes: the exact state-cost gradient gs (nN,), the box values
+        e (nK,) = theta_k - theta_d and the state cost Vs of Ubar; H and A stay. Returns the
+        cost at Ubar.
+
+        A fixed point (dU = 0) is a KKT point of the exact problem whenever no terminal-box
+        row is active (with active rows, stationarity holds with the box Jacobian of the last
+        refresh, at most hessian_refresh - 1 steps old)."""
+        u_flat = Ubar.reshape(-1)
+        self.g[:self.nU] = gs
+        cost0 = float(Vs) + self._input_terms(u_flat, u_prev)
+        if self.K:
+            self._box_bounds(e)
+        return cost0
+
+    def _box_bounds(self, e: np.ndarray) -> None:
+        eps = self.prob.box_eps
+        if self.prob.box_hard:
+            self.lba[:] = -eps - e
+            self.uba[:] = eps - e
+        else:
+            m = self.prob.n * self.K
+            self.uba[:m] = eps - e
+            self.lba[m:] = -eps - e
+
+    def _input_terms(self, u_flat: np.ndarray, u_prev: np.ndarray) -> float:
+        """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns
+        their cost at the linearisation point. g[:nU] holds the state-cost gradient."""
+        smooth = self.prob.cost.smooth
+        nU = u_flat.size
+        srow = self._D @ u_flat - self._E @ u_prev
+        g = self.g
+        g[:nU] += 2.0 * smooth * (self._D.T @ srow)
+        cost = smooth * float(srow @ srow)
+        if self._Ru is not None:
+            Ru = self._Ru @ u_flat
+            g[:nU] += 2.0 * Ru
+            cost += float(u_flat @ Ru)
+        np.subtract(self._ulb_tiled, u_flat, out=self.lbx[:nU])
+        np.subtract(self._uub_tiled, u_flat, out=self.ubx[:nU])
+        return cost
+
+    def violation(self, v: np.ndarray) -> float:
+        """Largest violation of the QP's bounds and rows by the solution v (nv,)."""
+        viol = max(float(np.max(self.lbx - v, initial=0.0)),
+                   float(np.max(v - self.ubx, initial=0.0)))
+        if self.ncon:
+            a = self.A @ v
+            viol = max(viol, float(np.max(self.lba - a, initial=0.0)),
+                       float(np.max(a - self.uba, initial=0.0)))
+        return viol
+
+
+__all__ = ["CondensedQP", "smooth_matrices"]

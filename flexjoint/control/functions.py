@@ -1,0 +1,160 @@
+"""CasADi building blocks of the RTI solver: compiled functions and zero-copy calls.
+
+* :func:`rti_functions`: the two functions one RTI step needs, built from a :class:`Problem`:
+  ``rti_lin`` (x0, U, p, tau_g) -> (X, A, B), the rollout of the plan and the stage Jacobians
+  (a ``mapaccum`` over the horizon), and ``rti_grad`` (x0, U, p, tau_g, x_d, L) -> (g, e, V),
+  the exact gradient of the state cost by an adjoint sweep (lam_k = A_k' lam_{k+1} + w_k,
+  g_k = B_k' lam_{k+1}, vector-Jacobian products, no Jacobian matrices), the terminal-box
+  values and the state cost.
+* :func:`compiled`: C code of a Function, compiled once with the system compiler into a cache
+  folder (``$FLEXJOINT_CACHE``, else ``$XDG_CACHE_HOME/flexjoint``, else
+  ``~/.cache/flexjoint``) keyed by the generated source; identical sources reuse the library.
+  Nothing is written into the working directory. Without a compiler (or if compilation
+  fails) the Function stays on CasADi's virtual machine (about 10x slower on these functions)
+  and the reason is returned.
+* :class:`Buffered`: evaluation on preallocated numpy arrays (a CasADi FunctionBuffer):
+  converting numpy arrays to CasADi matrices costs tens of microseconds per argument, more
+  than the work itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .problem import Problem
+
+FLAGS = ["-fPIC", "-shared", "-w"]
+BIG_SOURCE = 400_000  # bytes of C: above this, -O1 (half the compile time, same speed here)
+
+
+class Buffered:
+    """Zero-copy evaluation of a CasADi Function: ``args`` and ``res`` are numpy arrays
+    (flat, column-major) that the Function reads and writes in place."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._buf, self._trigger = fn.buffer()
+        self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        for i, a in enumerate(self.args):
+            if a.size:
+                self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self.res):
+            if a.size:
+                self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, src in zip(self.args, args):
+            if dst.size:
+                dst[:] = np.ravel(src, order="F")
+        self._trigger()
+        return self.res
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("FLEXJOINT_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "flexjoint"
+
+
+def _compiler() -> str | None:
+    for cc in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
+    """(native version of ``fn``, "") or (``fn`` itself, the reason it stays on the VM)."""
+    cc = _compiler()
+    if cc is None:
+        return fn, "no C compiler found (gcc, cc or clang)"
+    with tempfile.TemporaryDirectory(prefix="flexjoint-jit-") as tmp:
+        cname = f"{fn.name()}.c"
+        try:
+            cg = ca.CodeGenerator(cname, {"with_header": False})
+            cg.add(fn)
+            cg.generate(tmp + os.sep)
+            src = Path(tmp, cname).read_text()
+        except RuntimeError as e:  # codegen unsupported for some node: keep the VM
+            return fn, f"code generation failed: {e}"
+        flags = ["-O1" if len(src) > BIG_SOURCE else "-O2", *FLAGS]
+        key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:20]
+        cache = cache_dir()
+        lib = cache / f"{fn.name()}_{key}.so"
+        if not lib.exists():
+            try:
+                cache.mkdir(parents=True, exist_ok=True)
+                part = cache / f".{lib.name}.{os.getpid()}.tmp"
+                r = subprocess.run([cc, *flags, str(Path(tmp, cname)), "-o", str(part), "-lm"],
+                                   capture_output=True, text=True, timeout=300)
+                if r.returncode != 0:
+                    part.unlink(missing_ok=True)
+                    return fn, f"{cc} failed: {r.stderr.strip()[:200]}"
+                os.replace(part, lib)
+            except (OSError, subprocess.SubprocessError) as e:
+                return fn, f"compilation failed: {e}"
+    try:
+        return ca.external(fn.name(), str(lib)), ""
+    except RuntimeError as e:  # a stale or foreign library: rebuild next time
+        try:
+            lib.unlink()
+        except OSError:
+            pass
+        return fn, f"loading {lib} failed: {e}"
+
+
+def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
+    """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM)."""
+    n, N, nx = prob.n, prob.N, 4 * prob.n
+    xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
+    xn = prob.F(xs, us, ps)
+    stage = ca.Function("stage", [xs, us, ps],
+                        [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    acc = stage.mapaccum("rollout", N)
+    x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
+    tgm = ca.MX.sym("tau_g", n)
+    X, A, B = acc(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
+    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm],
+                      [ca.densify(X), ca.densify(A), ca.densify(B)])
+    tgs = ca.SX.sym("tg", n)
+    Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
+    lam, ws = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)
+    xn2 = prob.F(xs, us + tgs, ps)
+    adj = ca.Function("adj", [lam, xs, us, ps, tgs, ws],
+                      [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)])
+    xdm, Ltm = ca.MX.sym("x_d", nx), ca.MX.sym("L", nx, nx)
+    Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), ca.repmat(tgm, 1, N))
+    dXr = Xr - ca.repmat(xdm, 1, N)
+    cost = prob.cost
+    LtL = ca.mtimes(Ltm.T, Ltm)
+    Vs = ca.sumsqr(cost.terminal_residual(dXr[:, N - 1], L=Ltm))
+    W = ca.MX.zeros(nx, N)  # w_k = 2 C'C (x_k - x_d) for k = 1 .. N-1 (x_k = Xr[:, k-1])
+    if cost.has_stage and N > 1:
+        Cs = ca.DM(cost.C)
+        Vs += ca.sumsqr(cost.stage_residual(dXr[:, : N - 1]))
+        W = ca.horzcat(ca.MX.zeros(nx, 1), 2 * ca.mtimes(ca.mtimes(Cs.T, Cs), dXr[:, : N - 1]))
+    Xprev = ca.horzcat(x0m, Xr[:, : N - 1])  # x_0 .. x_{N-1}
+    rev = list(range(N - 1, -1, -1))
+    _, Grev = adj.mapaccum("adjoint", N)(2 * ca.mtimes(LtL, dXr[:, N - 1]), Xprev[:, rev],
+                                         Um[:, rev], ca.repmat(pm, 1, N),
+                                         ca.repmat(tgm, 1, N), W[:, rev])
+    Gq = Grev[:, rev]
+    K = prob.box_rows
+    th = prob.layout.theta
+    ebox = ca.vec(dXr[th, N - K:]) if K else ca.MX(0, 1)
+    grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm], [ca.vec(Gq), ebox, Vs])
+    return lin, grad
+
+
+__all__ = ["Buffered", "compiled", "cache_dir", "rti_functions"]

@@ -1,0 +1,221 @@
+"""The NMPC's optimal control problem: prediction model, set point, bounds and ONE cost.
+
+Over N prediction intervals of length dt_pred (default Ts):
+
+    min   V = sum_{k=1}^{N-1} |C (x_k - x_d)|^2 + |L (x_N - x_d)|^2
+              + sum_{k=0}^{N-1} [a |u_k - u_{k-1}|^2 + u_k' R u_k] + rho1 sum(s) + rho2 sum(s^2)
+    s.t.  x_{k+1} = F(x_k, u_k + tau_g)         (prediction model, Euler or RK4; report eq. 29)
+          u_min <= u_k <= u_max                  (eq. 20; on tau_MPC or on the total torque)
+          |theta_k - theta_d| <= eps (+ s_k)     on the last K steps (eq. 23; soft or hard)
+
+C stacks the square roots of the stage weights (report eq. 19: a1 |theta - theta_d|^2 +
+a2 |thetadot|^2, optional link terms and the LQR stage cost), L'L = S from the discrete Riccati
+equation at (q_d, theta_d) (eq. 25; the report's eq. 26 x_d' S x_d is a constant, we use the
+error), u_{-1} the previously applied tau_MPC, tau = tau_MPC + tau_g with tau_g = g(q_d)
+(eqs. 27-28). :class:`Cost` is that definition; every solver evaluates it through its methods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..config import MPCConfig, input_weight, state_weight
+from ..model.equilibrium import EquilibriumError, dlqr_terminal, linearize
+from ..model.integrators import discretize
+from ..model.layout import StateLayout
+
+
+class SetPointError(ValueError):
+    """The set point cannot be held within the torque bound (g(q_d) beyond it)."""
+
+
+def _symbolic(v: Any) -> bool:
+    return isinstance(v, (ca.SX, ca.MX, ca.DM))
+
+
+@dataclass(frozen=True)
+class Cost:
+    """The NMPC cost in least-squares form (module docstring). Shapes: C (r, 4n) stage
+    residual rows, L (4n, 4n) terminal rows with L'L = S, R (n, n) [1/Nm^2], smooth a
+    [1/Nm^2], rho1 [1/rad], rho2 [1/rad^2] the soft box's slack penalties.
+
+    The state terms are quadratic in x, so their Gauss-Newton Hessian is exact; the methods
+    take numpy arrays or CasADi expressions alike."""
+
+    C: np.ndarray
+    L: np.ndarray
+    smooth: float
+    R: np.ndarray
+    rho1: float
+    rho2: float
+
+    @property
+    def has_stage(self) -> bool:
+        return self.C.shape[0] > 0
+
+    @property
+    def has_input_weight(self) -> bool:
+        return bool(np.any(self.R))
+
+    def stage_residual(self, dx: Any) -> Any:
+        """C dx for dx = x - x_d: (4n,) or columns (4n, K)."""
+        return ca.mtimes(ca.DM(self.C), dx) if _symbolic(dx) else self.C @ dx
+
+    def terminal_residual(self, dx: Any, L: Any = None) -> Any:
+        """L dx for dx = x_N - x_d (L may be a symbolic stand-in of the same matrix)."""
+        L = self.L if L is None else L
+        if _symbolic(dx) or _symbolic(L):
+            return ca.mtimes(ca.DM(L) if isinstance(L, np.ndarray) else L, dx)
+        return L @ dx
+
+    def input_cost(self, u: Any, u_prev: Any) -> Any:
+        """a |u - u_prev|^2 + u' R u for one input u (n,)."""
+        du = u - u_prev
+        if _symbolic(u):
+            return self.smooth * ca.dot(du, du) + ca.bilin(ca.DM(self.R), u, u)
+        return self.smooth * float(du @ du) + float(u @ self.R @ u)
+
+    def slack_cost(self, s: Any) -> Any:
+        """rho1 sum(s) + rho2 sum(s^2) of the soft box's slacks s (>= 0)."""
+        if _symbolic(s):
+            return self.rho1 * ca.sum1(ca.vec(s)) + self.rho2 * ca.sumsqr(s)
+        s = np.asarray(s, dtype=float)
+        return self.rho1 * float(s.sum()) + self.rho2 * float(np.sum(s**2))
+
+    def value(self, X: np.ndarray, U: np.ndarray, u_prev: np.ndarray, x_d: np.ndarray,
+              s: np.ndarray | None = None) -> float:
+        """V of a plan in numpy: X (N, 4n) = x_1 .. x_N, U (N, n), u_prev (n,) [Nm], x_d
+        (4n,), slacks s (optional)."""
+        dX = np.asarray(X, dtype=float) - x_d[None, :]
+        v = 0.0
+        if self.has_stage:
+            r = self.stage_residual(dX[:-1].T)
+            v += float(np.sum(r**2))
+        rt = self.terminal_residual(dX[-1])
+        v += float(rt @ rt)
+        prev = np.asarray(u_prev, dtype=float)
+        for u in np.asarray(U, dtype=float):
+            v += self.input_cost(u, prev)
+            prev = u
+        if s is not None:
+            v += self.slack_cost(s)
+        return v
+
+
+@dataclass
+class Problem:
+    """Everything the solvers share: model, set point, bounds and the cost."""
+
+    n: int
+    N: int
+    dt_pred: float
+    dt: float
+    F: ca.Function                  # step (x, u, p) -> x+ over dt_pred
+    p: np.ndarray                   # model parameters (learned laws)
+    x_d: np.ndarray                 # (4n,)
+    q_d: np.ndarray
+    theta_d: np.ndarray
+    tau_g: np.ndarray               # (n,)
+    u_lb: np.ndarray                # bounds on tau_MPC (n,)
+    u_ub: np.ndarray
+    cost: Cost
+    S: np.ndarray
+    K_lqr: np.ndarray
+    box_steps: int
+    box_eps: float
+    box_hard: bool
+    robot: Any = None               # the prediction model's rigid part and law, to re-solve
+    law: Any = None                 # the set point when the law's parameters change
+
+    @property
+    def layout(self) -> StateLayout:
+        return StateLayout(self.n)
+
+    @property
+    def box_rows(self) -> int:
+        """K: prediction steps under the terminal box (0 without a box)."""
+        return self.box_steps if self.box_eps > 0 else 0
+
+    def update_params(self, p: np.ndarray) -> None:
+        """New law parameters (a retrained GP): the set point theta_d follows the new model.
+        x_d is updated in place, so every solver sees it; S and K stay those of the initial
+        model (a terminal weight, not a model)."""
+        self.p = np.asarray(p, dtype=float)
+        if self.robot is not None and self.law is not None:
+            try:
+                self.theta_d[:] = self.robot.theta_d(self.q_d, self.law, self.p)
+            except EquilibriumError:
+                return  # keep the previous set point rather than stop the robot
+            self.x_d[self.layout.theta] = self.theta_d
+
+
+def psd_sqrt(S: np.ndarray, square: bool = False) -> np.ndarray:
+    """L with L'L = S for a symmetric PSD S (eigen-decomposition; tolerates singular S).
+    rank(S) rows, or with ``square`` as many rows as S (zero rows for the null space)."""
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    w = np.clip(w, 0.0, None)
+    keep = w > 1e-14 * max(1.0, w.max(initial=0.0))
+    if square:
+        return np.where(keep[:, None], np.sqrt(w)[:, None] * V.T, 0.0)
+    return (np.sqrt(w[keep])[:, None] * V[:, keep].T)
+
+
+def build_cost(cfg: MPCConfig, n: int, S: np.ndarray) -> Cost:
+    """The cost of an MPC section for n joints and terminal weight S."""
+    w = cfg.weights
+    lay = StateLayout(n)
+    rows = []
+    eye = np.eye(4 * n)
+    for a, sl in ((w.theta, lay.theta), (w.thetadot, lay.thetadot), (w.link, lay.q),
+                  (w.linkdot, lay.qdot)):
+        if a > 0:
+            rows.append(np.sqrt(a) * eye[sl])
+    R_stage = np.zeros((n, n))
+    if w.lqr_stage:
+        rows.append(psd_sqrt(state_weight(cfg.lqr.Q, n)))
+        R_stage = input_weight(cfg.lqr.R, n)
+    C = np.vstack(rows) if rows else np.zeros((0, 4 * n))
+    tb = cfg.terminal_box
+    return Cost(C=C, L=psd_sqrt(S, square=True), smooth=w.smooth, R=R_stage,
+                rho1=tb.penalty_l1, rho2=tb.penalty_l2)
+
+
+def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem:
+    """Assemble the OCP for the prediction model (robot rigid part + ``law`` with parameters
+    ``p``, default the law's own): the set point, LQR terminal weight and linearisation all
+    use the same parameters."""
+    n = robot.n
+    q_d = np.asarray(q_d, dtype=float).reshape(-1)
+    p_arg = None if p is None else np.asarray(p, dtype=float)
+    p = law.params() if p_arg is None else p_arg
+    dt_pred = cfg.dt_pred if cfg.dt_pred is not None else dt
+    F = discretize(robot.dynamics(law), dt_pred, cfg.integrator, 1, name="F_pred")
+    theta_d = robot.theta_d(q_d, law, p_arg)
+    x_d = np.concatenate([q_d, theta_d, np.zeros(2 * n)])
+    tau_g = robot.gravity(q_d) if cfg.gravity_compensation else np.zeros(n)
+    u_max = np.asarray(cfg.u_max, dtype=float)
+    if cfg.bound_on == "total":
+        u_lb, u_ub = -u_max - tau_g, u_max - tau_g
+    else:
+        u_lb, u_ub = -u_max.copy(), u_max.copy()
+    if np.any(u_lb > 0) or np.any(u_ub < 0):
+        raise SetPointError("gravity compensation g(q_d) exceeds the torque bound: the set point "
+                            "cannot be held")
+    A, B = linearize(F, x_d, tau_g, p)
+    if cfg.lqr.enabled:
+        S, K = dlqr_terminal(A, B, state_weight(cfg.lqr.Q, n), input_weight(cfg.lqr.R, n))
+        S = cfg.lqr.scale * S
+    else:
+        S, K = np.zeros((4 * n, 4 * n)), np.zeros((n, 4 * n))
+    tb = cfg.terminal_box
+    return Problem(n=n, N=cfg.horizon, dt_pred=dt_pred, dt=dt, F=F, p=p, x_d=x_d, q_d=q_d,
+                   theta_d=theta_d, tau_g=tau_g, u_lb=u_lb, u_ub=u_ub,
+                   cost=build_cost(cfg, n, S), S=S, K_lqr=K, box_steps=tb.steps,
+                   box_eps=tb.eps, box_hard=(tb.mode == "hard"), robot=robot, law=law)
+
+
+__all__ = ["Cost", "Problem", "SetPointError", "build_problem", "build_cost", "psd_sqrt"]

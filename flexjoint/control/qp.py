@@ -1,0 +1,124 @@
+"""QP backends of the RTI solver behind one ``solve(qp, refresh) -> QPResult``.
+
+* :class:`DAQPBackend` (default): the DAQP C library through the ``daqp`` package with its
+  workspace kept across steps, so its working set warm-starts the next solve, and without a
+  refresh (only g and the bounds changed) the factorisation of H is reused. CasADi's own
+  daqp plugin neither warm-starts nor exposes that workspace (3x slower here).
+* :class:`ConicBackend`: a CasADi ``conic`` plugin (qpoases, osqp), cold-started each call;
+  it needs the Hessian every step (``hessian_refresh: 1``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .condense import CondensedQP
+
+BIG = 1e30  # DAQP's stand-in for an infinite bound
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """x (nv,): the solution (NaN when unusable); cost: 1/2 x'Hx + g'x; ok: the solver
+    reports success; iterations; message: why it failed (empty on success)."""
+
+    x: np.ndarray
+    cost: float
+    ok: bool
+    iterations: int
+    message: str = ""
+
+
+class DAQPBackend:
+    """DAQP with a persistent workspace (module docstring)."""
+
+    name = "daqp"
+
+    def __init__(self, qp: CondensedQP, max_iter: int = 1000):
+        import daqp  # the DAQP C library
+
+        self._daqp = daqp
+        self.max_iter = int(max_iter)
+        nv, ncon = qp.nv, qp.ncon
+        self._model = None
+        self._bu = np.empty(nv + ncon)
+        self._bl = np.empty(nv + ncon)
+        self._A1 = np.zeros((1, nv))           # DAQP wants at least one general row:
+        self._bu1 = np.full(nv + 1, BIG)       # a free dummy row when the QP has none
+        self._bl1 = np.full(nv + 1, -BIG)
+
+    def reset(self) -> None:
+        """Forget the workspace: the next solve starts cold."""
+        self._model = None
+
+    def solve(self, qp: CondensedQP, refresh: bool = True) -> QPResult:
+        """Solve the QP in ``qp``'s buffers. With ``refresh`` False only g and the bounds
+        changed since the last solve."""
+        nv = qp.nv
+        np.minimum(qp.ubx, BIG, out=self._bu[:nv])
+        np.maximum(qp.lbx, -BIG, out=self._bl[:nv])
+        if qp.ncon:
+            np.minimum(qp.uba, BIG, out=self._bu[nv:])
+            np.maximum(qp.lba, -BIG, out=self._bl[nv:])
+        A, bu, bl = qp.A, self._bu, self._bl
+        if not qp.ncon:
+            A, bu, bl = self._A1, self._bu1, self._bl1
+            bu[:nv], bl[:nv] = self._bu[:nv], self._bl[:nv]
+        if self._model is None:
+            self._model = self._daqp.Model()
+            self._model.settings = {"iter_limit": self.max_iter}
+            flag = self._model.setup(qp.H, qp.g, A, bu, bl)
+        elif refresh:
+            flag = self._model.update(H=qp.H, f=qp.g, A=A, bupper=bu, blower=bl)
+        else:
+            flag = self._model.update(f=qp.g, bupper=bu, blower=bl)
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag is not None and flag < 0:
+            self._model = None
+            return QPResult(np.full(nv, np.nan), float("nan"), False, 0,
+                            f"daqp setup failed ({flag})")
+        x, f, flag, info = self._model.solve()
+        ok = flag >= 1
+        if not ok:
+            self._model = None  # start the next solve from a clean workspace
+        return QPResult(np.asarray(x), float(f), ok, int(info["iterations"]),
+                        "" if ok else f"daqp exit flag {flag}")
+
+
+class ConicBackend:
+    """A CasADi conic plugin (``qpoases``, ``osqp``), dense, cold-started."""
+
+    def __init__(self, qp: CondensedQP, name: str):
+        import casadi as ca
+
+        from .functions import Buffered
+
+        self.name = name
+        opts: dict = {"error_on_fail": False}
+        if name == "qpoases":
+            opts["printLevel"] = "none"
+        elif name == "osqp":
+            opts["osqp"] = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
+                            "max_iter": 50000, "polish": True}
+        solver = ca.conic("rti_qp", name, {"h": ca.Sparsity.dense(qp.nv, qp.nv),
+                                           "a": ca.Sparsity.dense(qp.ncon, qp.nv)}, opts)
+        self._qp = Buffered(solver)
+
+    def reset(self) -> None:
+        pass
+
+    def solve(self, qp: CondensedQP, refresh: bool = True) -> QPResult:
+        sol, cost, _, _ = self._qp(qp.H, qp.g, qp.A, qp.lba, qp.uba, qp.lbx, qp.ubx)
+        return QPResult(sol, float(cost[0]), True, 1)
+
+
+def make_backend(name: str, qp: CondensedQP, max_iter: int = 1000) -> DAQPBackend | ConicBackend:
+    """The backend ``name`` (daqp | qpoases | osqp) for the QP layout of ``qp``."""
+    if name == "daqp":
+        return DAQPBackend(qp, max_iter)
+    return ConicBackend(qp, name)
+
+
+__all__ = ["QPResult", "DAQPBackend", "ConicBackend", "make_backend"]

@@ -1,0 +1,138 @@
+"""Real-time iteration: one condensed Gauss-Newton QP per control step.
+
+The state machine of :class:`RTIController`:
+
+* **arming** (first step, after :meth:`reset`, or while the first convergence keeps failing):
+  iterate the Gauss-Newton QP from the current plan until the plan moves less than
+  ``INIT_TOL`` (at most ``init_iterations`` QPs), as a controller in standby would;
+* **refresh** steps (every ``hessian_refresh`` steps, after a failure and after new model
+  parameters): roll the shifted plan out with stage Jacobians (``rti_lin``), condense, solve;
+* **gradient** steps in between: one compiled call gives the rollout, the exact gradient of
+  the cost (adjoint sweep, ``rti_grad``) and the box values; only g and the bounds of the QP
+  change, H and the box rows stay (a fixed-Hessian SQP step whose fixed point is the exact KKT
+  point while no box row is active).
+
+The QP lives in :class:`~flexjoint.control.condense.CondensedQP` and is solved by a backend
+of :mod:`flexjoint.control.qp`; every solution is checked for feasibility here (solvers
+differ in what they report).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Controller, SolveResult
+from .condense import CondensedQP
+from .functions import Buffered, compiled, rti_functions
+from .problem import Problem
+from .qp import make_backend
+
+
+class RTIController(Controller):
+    """Real-time iteration NMPC on a :class:`Problem` (module docstring)."""
+
+    FEAS_TOL = 1e-6  # accepted QP constraint violation, relative to max |u_max| (1e-4 at 100 Nm;
+    # the same absolute number is applied to the box rows, in rad)
+    INIT_TOL = 1e-6  # [Nm] the arming iterations stop when the plan moves less than this
+
+    def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
+                 qp_max_iter: int = 1000, jit: bool = False, hessian_refresh: int = 1):
+        super().__init__(prob)
+        self.hessian_refresh = max(1, int(hessian_refresh))
+        if qp_solver != "daqp" and self.hessian_refresh > 1:
+            raise ValueError("hessian_refresh > 1 needs qp_solver daqp")
+        self.init_iterations = init_iterations
+        self._since_refresh = 0
+        lin, grad = rti_functions(prob)
+        errors = []
+        for name in ("rti_lin", "rti_grad"):
+            fn = lin if name == "rti_lin" else grad
+            native, err = compiled(fn) if jit else (fn, "jit off")
+            self.jit_used[name] = native is not fn
+            if err:
+                errors.append(f"{name}: {err}")
+            if name == "rti_lin":
+                lin = native
+            else:
+                grad = native
+        self.jit_error = "; ".join(errors)
+        self._rollout = Buffered(lin)
+        self._grad = Buffered(grad)
+        self.qp = CondensedQP(prob)
+        self.backend = make_backend(qp_solver, self.qp, qp_max_iter)
+        self.qp_solver = qp_solver
+        self._need_init = True
+
+    def reset(self, x0: np.ndarray) -> None:
+        super().reset(x0)
+        self._need_init = True
+
+    def linearise(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
+        """Refresh: rollout of Ubar (N, n) from x0 with Jacobians, the whole QP rebuilt;
+        returns the cost at Ubar."""
+        pr = self.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
+        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.tau_g)
+        X = Xf.reshape(N, nx).T                      # (nx, N): x_1 .. x_N
+        A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
+        B = Bf.reshape(N, n, nx).transpose(0, 2, 1)   # B[k] = d x_{k+1} / d u_k
+        return self.qp.linearised(X, A, B, Ubar, self.u_prev)
+
+    def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
+        """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
+        pr = self.prob
+        gs, e, Vs = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.cost.L)
+        return self.qp.gradient_only(gs, e, float(Vs[0]), Ubar, self.u_prev)
+
+    def qp_step(self, x0: np.ndarray, Ubar: np.ndarray, refresh: bool = True) -> SolveResult:
+        """One QP around Ubar: the new plan Ubar + dU, with the QP's predicted cost."""
+        cost0 = self.linearise(x0, Ubar) if refresh else self.gradient(x0, Ubar)
+        res = self.backend.solve(self.qp, refresh)
+        ok, msg, sol = res.ok, res.message, res.x
+        pr = self.prob
+        if ok and not np.all(np.isfinite(sol)):
+            ok, msg = False, "QP returned non-finite numbers"
+        if ok:
+            viol = self.qp.violation(sol)
+            if viol > self.FEAS_TOL * max(1.0, float(np.abs(pr.u_ub).max())):
+                ok, msg = False, f"QP solution violates constraints by {viol:.2e}"
+        U = Ubar + sol[:self.qp.nU].reshape(pr.N, pr.n)
+        return SolveResult(U, ok, res.iterations, cost0 + res.cost, msg)
+
+    def arm(self, x: np.ndarray) -> SolveResult:
+        """Iterate the Gauss-Newton QP to convergence from the current plan."""
+        U = self.U.copy()
+        res = SolveResult(U, False, message="no arming iteration")
+        iters = 0
+        for _ in range(self.init_iterations):
+            res = self.qp_step(x, U)
+            iters += res.iterations
+            if not res.ok:
+                break
+            assert res.U is not None
+            converged = np.max(np.abs(res.U - U)) < self.INIT_TOL
+            U = self.clip_plan(res.U)
+            if converged:
+                break
+        self._since_refresh = 0
+        self._need_init = not res.ok  # a failed first convergence is tried again next step
+        return SolveResult(U, res.ok, iters, res.cost, res.message)
+
+    def solve(self, x: np.ndarray) -> SolveResult:
+        if self._need_init:
+            return self.arm(x)
+        self._since_refresh += 1
+        refresh = self._since_refresh >= self.hessian_refresh
+        if refresh:
+            self._since_refresh = 0
+        return self.qp_step(x, self.shifted(self.U), refresh)
+
+    def set_params(self, p: np.ndarray) -> None:
+        super().set_params(p)
+        self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
+
+    def on_failure(self) -> None:
+        self._since_refresh = self.hessian_refresh  # refresh at the next step
+
+
+__all__ = ["RTIController"]

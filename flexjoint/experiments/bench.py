@@ -1,0 +1,145 @@
+"""Benchmark: the fast RTI solver against the converged IPOPT reference, same closed loop.
+
+Every row runs in one process, one after the other, so their timings compare on the same
+machine state. Prints per-step solve-time statistics, their ratio, the real-time factor and
+the largest link-position difference between the two closed loops; then more rows of the fast
+solver (exact RTI, the near-limit design, the GP predictor). The default configs ship with the
+package (:func:`packaged_configs`), so ``flexjoint bench`` works from any installation.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..config import Config
+
+Echo = Callable[[str], None]
+
+
+def packaged_configs() -> Path:
+    """The ``configs/`` folder shipped with the package."""
+    return Path(str(resources.files("flexjoint") / "configs"))
+
+
+def _timed(cfg: Config, duration: float | None) -> Config:
+    return cfg if duration is None else cfg.with_overrides(f"sim.duration={duration!r}")
+
+
+def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) -> dict:
+    """Fast (rti) vs reference (ipopt) on cfg; returns the numbers as a JSON-friendly dict."""
+    from .simulate import run
+
+    cfg = _timed(cfg, duration)
+    fast = run(cfg.with_overrides("mpc.solver=rti"))
+    ref = run(cfg.with_overrides("mpc.solver=ipopt"))
+    f_st = fast.solver.solve_time[1:] * 1e3  # the first step iterates to convergence
+    r_st = ref.solver.solve_time[1:] * 1e3
+    max_dq = float(np.abs(fast.trajectory.q - ref.trajectory.q).max())
+    out = {
+        "config": cfg.name,
+        "steps": int(fast.solver.solve_time.size),
+        "fast_p50_ms": float(np.percentile(f_st, 50)),
+        "fast_p99_ms": float(np.percentile(f_st, 99)),
+        "fast_max_ms": float(f_st.max()),
+        "ref_p50_ms": float(np.percentile(r_st, 50)),
+        "ref_p99_ms": float(np.percentile(r_st, 99)),
+        "ratio": float(np.percentile(r_st, 50) / np.percentile(f_st, 50)),
+        "max_dq": max_dq,
+        "fast_rtf": float(fast.metrics["real_time_factor"]),
+        "ref_rtf": float(ref.metrics["real_time_factor"]),
+        "fast_failures": int(fast.metrics["n_solver_fail"]),
+        "ref_failures": int(ref.metrics["n_solver_fail"]),
+        "jit_used": bool(all(fast.solver.jit_used.values())),
+    }
+    echo(f"benchmark: {cfg.name}, {out['steps']} steps of {cfg.sim.dt * 1e3:g} ms, "
+         f"horizon {cfg.mpc.horizon}")
+    echo(f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
+         f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
+         f"{out['fast_rtf']:.2f}")
+    echo(f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"
+         f"  real-time factor {out['ref_rtf']:.2f}")
+    echo(f"  ratio (ref p50 / fast p50): {out['ratio']:.1f}")
+    echo(f"  max |q_fast - q_ref|: {max_dq:.2e} rad; solver failures fast/ref: "
+         f"{out['fast_failures']}/{out['ref_failures']}")
+    if not out["jit_used"]:
+        echo(f"  note: the fast solver ran on CasADi's virtual machine ({fast.solver.jit_error})")
+    return out
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    """JSON has no NaN: 'not settled' becomes null."""
+    return None if v is None or v != v else float(v)
+
+
+def fast_row(cfg: Config, label: str, echo: Echo = print,
+             duration: float | None = None) -> dict:
+    """Solve-time statistics of one more configuration (fast solver only)."""
+    from .simulate import run
+
+    cfg = _timed(cfg, duration)
+    res = run(cfg)
+    st = res.solver.solve_time[1:] * 1e3
+    row = {"label": label, "config": cfg.name, "p50_ms": float(np.percentile(st, 50)),
+           "p99_ms": float(np.percentile(st, 99)), "max_ms": float(st.max()),
+           "rtf": float(res.metrics["real_time_factor"]),
+           "failures": int(res.metrics["n_solver_fail"]),
+           "settling_time": _finite_or_none(res.metrics["settling_time"])}
+    st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
+    echo(f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
+         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}")
+    return row
+
+
+def gp_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path:
+    """The rich GP model (100 points): ``results_dir``/models/rich.h5, or trained now in
+    ``tmp`` (which the caller removes)."""
+    from ..learning.commands import collect, train
+
+    p = Path(results_dir) / "models" / "rich.h5"
+    if p.exists():
+        return p
+    root = packaged_configs() / "learning"
+    echo(f"  (no {p}: collecting and training the rich GP in a temporary folder)")
+    collect(root / "collect_rich.yaml", tmp / "rich_data.h5", quiet=True)
+    train(root / "train.yaml", tmp / "rich_data.h5", tmp / "rich.h5", quiet=True)
+    return tmp / "rich.h5"
+
+
+def bench_command(cfg: Config, duration: float | None = None, extra: bool = True,
+                  echo: Echo = print, results_dir: Path = Path("results")) -> dict[str, Any]:
+    """The body of ``flexjoint bench``: the fast-vs-reference rows of ``cfg``, then (with
+    ``extra``) exact RTI, the near-limit design and the 100-point GP. Leaves no files."""
+    from ..config import ConfigError, load
+    from ..io.h5 import FileFormatError
+
+    summary = run_bench(cfg, duration=duration, echo=echo)
+    if not extra:
+        return summary
+    echo("more rows (fast solver only):")
+    rows = []
+    root = packaged_configs() / "experiments"
+    tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
+    try:
+        rows.append(fast_row(cfg.with_overrides("mpc.hessian_refresh=1"),
+                             "exact RTI (Hessian every step)", echo, duration))
+        rows.append(fast_row(load(root / "case1_nominal_near_limit.yaml"),
+                             "near-limit design (30 x 10 ms, RK4)", echo))
+        model = gp_model_for_bench(results_dir, tmp, echo=echo)
+        gp_cfg = load(root / "case1_offline_gp_rich.yaml",
+                      [f"scenario.predictor.model={model.resolve()}"])
+        rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
+    except (ConfigError, FileFormatError) as e:
+        echo(f"  (extra rows skipped: {e})")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    summary["rows"] = rows
+    return summary
+
+
+__all__ = ["run_bench", "fast_row", "bench_command", "packaged_configs", "gp_model_for_bench"]

@@ -1,0 +1,75 @@
+"""What ``flexjoint simulate`` and ``flexjoint check-config`` do besides the closed loop: the
+output check, the summary table, the config report (the CLI only wires options, progress and
+errors)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable
+
+from ..config import Config, load
+from .results import RunResult
+
+
+class OutputExistsError(ValueError):
+    """An output file holds a result of another config (and --force was not given)."""
+
+
+def _fmt(v: Any, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "not settled" if unit == "s" else "n/a"
+    return f"{v * scale:.{digits}g} {unit}".strip()
+
+
+def print_summary(res: RunResult, console: Any = None) -> None:
+    """The run's headline numbers as a rich table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    m = res.metrics
+    tab = Table(title=f"{res.name}  ({res.provenance.get('scenario')}, "
+                      f"{res.provenance.get('case')}, solver {res.provenance.get('solver')})",
+                show_header=False)
+    tab.add_column("metric")
+    tab.add_column("value", justify="right")
+    rows = [
+        ("final ||q - q_d||", _fmt(m["final_error"], "rad")),
+        (f"settling time ({m['settle_tol']:g} rad)", _fmt(m["settling_time"], "s")),
+        ("settling time (2 % band)", _fmt(m["settling_time_2pct"], "s")),
+        ("max |tau|", _fmt(m["max_abs_tau"], "Nm")),
+        ("max |tau_MPC|", _fmt(m["max_abs_tau_mpc"], "Nm")),
+        ("solve time p50 / p99", f"{m['solve_time_p50'] * 1e3:.3f} / "
+                                 f"{m['solve_time_p99'] * 1e3:.3f} ms"),
+        ("real-time factor", f"{m['real_time_factor']:.2f} x"),
+        ("solver failures / fallbacks", f"{m['n_solver_fail']} / {m['n_fallback']}"),
+    ]
+    if "psi_rmse" in m:
+        rows.append(("psi prediction RMSE", _fmt(m["psi_rmse"], "Nm")))
+    for r in rows:
+        tab.add_row(*r)
+    console.print(tab)
+
+
+def check_overwrite(out: Path, digest: str, force: bool) -> None:
+    """Refuse to replace a result of another config (or a file that is not a run)."""
+    from .results import stored_digest
+
+    if out.exists() and not force and stored_digest(out) != digest:
+        raise OutputExistsError(f"{out}: exists and holds a run of a different config "
+                                f"(or is not a run file); use --force to overwrite")
+
+
+def check_config_command(config: Path, overrides: list[str], show: bool,
+                         echo: Callable[[str], None] = print) -> Config:
+    cfg = load(config, overrides)
+    if show:
+        echo(cfg.text)
+    echo(f"ok: {config} ({cfg.name}: {cfg.robot.n_links} links, scenario {cfg.scenario.name}, "
+         f"case {cfg.case.name}, solver {cfg.mpc.solver})")
+    return cfg
+
+
+__all__ = ["check_config_command", "print_summary", "check_overwrite",
+           "OutputExistsError"]

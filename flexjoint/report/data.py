@@ -1,0 +1,115 @@
+"""What the report reads: run files, limits files and the model files' GP-vs-NN evaluation.
+
+Everything comes from HDF5 files; nothing is re-run. A file that is not of the expected kind
+is skipped (said through ``echo`` for run files), so one foreign file never stops a report.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..experiments.results import ResultFileError, RunResult, read_run
+from ..io.h5 import FileFormatError
+
+def _run_files(results_dir: Path) -> list[Path]:
+    files = sorted(p for p in results_dir.glob("*.h5") if not p.name.startswith("."))
+    return files
+
+
+def load_runs(results_dir: Path, echo: Callable[[str], None] = print) -> list[RunResult]:
+    runs = []
+    for p in _run_files(results_dir):
+        try:
+            r = read_run(p)
+        except ResultFileError as e:
+            echo(f"skip    {e}")
+            continue
+        r.extra["_file"] = str(p)
+        runs.append(r)
+    return runs
+
+
+def load_limits(results_dir: Path) -> dict[str, dict]:
+    """case name -> limits summary (from limits/*.h5), if any."""
+    out: dict[str, dict] = {}
+    d = results_dir / "limits"
+    if not d.is_dir():
+        return out
+    from ..limits.ocp import LimitsError
+    from ..limits.store import read_limits
+
+    for p in sorted(d.glob("*.h5")):
+        try:
+            lim = read_limits(p)
+        except LimitsError:  # a foreign file must not stop the report
+            continue
+        out[p.stem] = lim.get("summary", {})
+    return out
+
+
+def min_settling(limits: dict, case: str, tol: float) -> float | None:
+    """Minimum settling time [s] of ``case`` at ``tol`` from the limits summaries, if any."""
+    from ..limits.command import min_settling_at
+
+    s = limits.get(case)
+    if not s:
+        return None
+    v = min_settling_at(s, tol)
+    return None if math.isnan(v) else v
+
+
+def read_evaluation(path: Path) -> dict:
+    """GP-vs-NN evaluation stored in a model file (flexjoint train): the learning curve of the
+    primary structure and the per-sample test errors along the exciting test trajectory."""
+    from ..learning.models import read_model
+
+    models, info = read_model(path)
+    ev = info.get("evaluation", {})
+    prim = info.get("primary_structure", "full")
+    struct = np.array([s.decode() if isinstance(s, bytes) else str(s)
+                       for s in np.atleast_1d(ev.get("curve_structure", []))])
+    out: dict[str, Any] = {"structure": prim, "curve": []}
+    sizes = np.atleast_1d(ev.get("curve_size", []))
+    for i, n in enumerate(sizes):
+        out["curve"].append({"n": int(n), "structure": str(struct[i]) if struct.size else prim,
+                             "gp_rmse": float(np.atleast_1d(ev["curve_gp_rmse_norm"])[i]),
+                             "nn_rmse": float(np.atleast_1d(ev["curve_nn_rmse_norm"])[i])})
+    sel = [c for c in out["curve"] if c["structure"] == prim]
+    out["sizes"] = np.array([c["n"] for c in sel])
+    out["gp_rmse"] = np.array([c["gp_rmse"] for c in sel])
+    out["nn_rmse"] = np.array([c["nn_rmse"] for c in sel])
+    for k in ("gp", "nn"):
+        key = f"err_{k}_{prim}"
+        if key in ev:
+            out[f"{k}_err"] = np.asarray(ev[key])
+            out[f"{k}_err_rmse"] = np.asarray(ev[f"rmse_{k}_{prim}"])
+    t = np.asarray(ev.get("test_t", []), dtype=float)
+    if "gp_err" in out:
+        m = out["gp_err"].shape[0]
+        out["t"] = t if t.size == m else np.arange(m, dtype=float)
+    gp = models.get(f"gp_{prim}")
+    out["n_train"] = int(getattr(gp, "n_points", 0) or 0) if gp is not None else 0
+    return out
+
+
+def load_model_evals(results_dir: Path) -> list[dict]:
+    d = results_dir / "models"
+    if not d.is_dir():
+        return []
+    out = []
+    for p in sorted(d.glob("*.h5")):
+        try:
+            ev = read_evaluation(p)
+        except (FileFormatError, KeyError, IndexError):  # not a model file: the report goes on
+            continue
+        ev["name"] = p.stem
+        out.append(ev)
+    return out
+
+
+
+__all__ = ["load_runs", "load_limits", "load_model_evals", "read_evaluation", "min_settling"]

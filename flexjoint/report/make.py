@@ -1,0 +1,117 @@
+"""``flexjoint report``: figures and tables from result files only (never re-runs anything).
+
+Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files under
+``models/`` (GP vs NN evaluation) and limit files under ``limits/``, and writes into REPORT_DIR:
+
+* ``errors_<run>.{png,pdf}``: link position errors (report figs. 7, 9-12a), one per run file
+* ``torques_<run>.{png,pdf}``: MPC and applied torques (fig. 8)
+* ``overlay_<case>.{png,pdf}``: ||q - q_d|| of every scenario and design on one log axis
+* ``gp_vs_nn.{png,pdf}``: prediction error along the exciting test trajectory (figs. 5-6)
+* ``online_error.{png,pdf}``: test prediction error after each online retrain (fig. 12b)
+* ``summary.md`` / ``summary.csv``: one row per run (scenario x case x design)
+* ``designs.md`` / ``.csv``: the report's design beside the others and the physical limit
+* ``claims.md`` / ``claims.csv``: each claim of the report, the measured numbers and a verdict
+  computed from them (:mod:`.claims`); ``learning_curve.md`` / ``.csv``: GP vs NN by size.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..experiments.results import ResultFileError, RunResult
+from .catalog import REPORT_DESIGN
+from .claims import claims
+from .data import load_limits, load_model_evals, load_runs
+from .tables import SUMMARY_COLUMNS, design_rows, summary_rows, write_table
+
+
+def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> list[str]:
+    """Every figure of the report into out_dir; returns the files written."""
+    from . import figures as P
+
+    written: list[str] = []
+    for r in runs:
+        design = r.provenance.get("design", REPORT_DESIGN)
+        fig, ax = P.new_figure()
+        P.plot_link_errors(r, ax=ax[0, 0], extra_label="" if design == REPORT_DESIGN else design)
+        written += P.save(fig, out_dir / f"errors_{r.name}")
+        fig, ax = P.new_figure()
+        P.plot_torques(r, ax=ax[0, 0])
+        written += P.save(fig, out_dir / f"torques_{r.name}")
+    for case in sorted({r.provenance.get("case") for r in runs}):
+        sel = [(r, "" if r.provenance.get("design", REPORT_DESIGN) == REPORT_DESIGN
+                else r.provenance.get("design")) for r in runs
+               if r.provenance.get("case") == case]
+        fig, ax = P.new_figure(figsize=(6.5, 3.8))
+        P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=f"{case}: all scenarios")
+        written += P.save(fig, out_dir / f"overlay_{case}")
+    if evals:
+        ev = evals[-1]
+        curves = [k for k in ("gp", "nn") if f"{k}_err" in ev]
+        if curves:
+            fig, ax = P.new_figure(len(curves), 1, figsize=(6, 2.8 * len(curves)))
+            for i, k in enumerate(curves):
+                P.plot_prediction_error(np.asarray(ev["t"]), np.asarray(ev[f"{k}_err"]),
+                                        np.asarray(ev[f"{k}_err_rmse"]),
+                                        f"{k.upper()} trained on {int(ev.get('n_train', 0))}"
+                                        f" points ({ev['name']})", ax=ax[i, 0],
+                                        colour="#7570b3" if k == "gp" else "#d95f02")
+            written += P.save(fig, out_dir / "gp_vs_nn")
+    online = [r for r in runs if r.learning.get("test_rmse") is not None]
+    if online:
+        fig, ax = P.new_figure()
+        P.plot_online_error(online, ax=ax[0, 0])
+        written += P.save(fig, out_dir / "online_error")
+    return written
+
+
+def write_tables(runs: list[RunResult], evals: list[dict], limits: dict,
+                 out_dir: Path) -> dict[str, Any]:
+    """summary, designs, claims and learning-curve tables (Markdown + CSV) into out_dir."""
+    rows = summary_rows(runs, limits)
+    write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
+    drows, designs = design_rows(runs, limits)
+    cols = [("scenario", "scenario"), ("case", "case"), ("T_star", "T* [s]"),
+            ("min_settling", "min settling 1e-3 [s]"), ("report_settling", "report design [s]"),
+            ("report_T", "(run T [s])"), ("report_ratio", "ratio"),
+            ("report_p50_ms", "p50 [ms]")]
+    for d in designs:
+        cols += [(f"{d}_settling", f"{d} [s]"), (f"{d}_T", "(run T [s])"),
+                 (f"{d}_ratio", "ratio"), (f"{d}_p50_ms", "p50 [ms]")]
+    write_table(drows, cols, out_dir / "designs")
+    cl = claims(runs, evals)
+    write_table([vars(c) for c in cl], [("claim", "claim of the report"), ("section", "sec."),
+                                        ("measured", "measured"), ("verdict", "verdict")],
+                out_dir / "claims")
+    if evals:
+        lc_rows = [{"model": ev["name"], **c} for ev in evals for c in ev["curve"]]
+        write_table(lc_rows, [("model", "model file"), ("structure", "structure"),
+                              ("n", "training points"), ("gp_rmse", "GP RMSE [Nm]"),
+                              ("nn_rmse", "NN RMSE [Nm]")], out_dir / "learning_curve")
+    return {"rows": rows, "claims": cl}
+
+
+def make_report(results_dir: str | Path, out_dir: str | Path,
+                echo: Callable[[str], None] = print) -> dict[str, Any]:
+    """Write all figures and tables; returns the rows, claims and figure files."""
+    results_dir, out_dir = Path(results_dir), Path(out_dir)
+    if not results_dir.is_dir():
+        raise ResultFileError(results_dir, "no such results folder")
+    runs = load_runs(results_dir, echo=echo)
+    if not runs:
+        raise ResultFileError(results_dir, "no run files (*.h5 of kind run) found")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    limits = load_limits(results_dir)
+    evals = load_model_evals(results_dir)
+    written = write_figures(runs, evals, out_dir)
+    out = write_tables(runs, evals, limits, out_dir)
+    echo(f"report: {len(runs)} runs, {len(written)} figure files, tables in {out_dir}")
+    for c in out["claims"]:
+        echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")
+    return {**out, "figures": written}
+
+
+__all__ = ["make_report", "write_figures", "write_tables"]
