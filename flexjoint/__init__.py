@@ -15,7 +15,8 @@ Packages, lowest first: ``config`` <- ``model`` <- ``control`` / ``learning`` <-
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.2.0"
 SCHEMA_VERSION = 2
@@ -25,22 +26,21 @@ if TYPE_CHECKING:  # pragma: no cover
     from .experiments.results import RunResult
 
 
-def load(path: Any, set: Sequence[str] = ()) -> "Config":  # noqa: A002 - the CLI's name
+def load(path: Any, set: Sequence[str] = ()) -> Config:  # noqa: A002 - the CLI's name
     """Read and validate an experiment config, with ``--set``-style overrides."""
     from .config import load as _load
 
     return _load(path, list(set))
 
 
-def simulate(cfg: "Config", out: Any = None, progress: Any = None,
-             force: bool = False) -> "RunResult":
+def simulate(cfg: Config, out: Any = None, progress: Any = None, force: bool = False) -> RunResult:
     """Run the closed loop of ``cfg``; write the result file only if ``out`` is given."""
     from .experiments.simulate import simulate as _simulate
 
     return _simulate(cfg, out=out, progress=progress, force=force)
 
 
-def read_run(path: Any) -> "RunResult":
+def read_run(path: Any) -> RunResult:
     """Read a run file (kind and schema checked)."""
     from .experiments.results import read_run as _read_run
 

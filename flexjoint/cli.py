@@ -10,15 +10,18 @@ from __future__ import annotations
 import json
 import os
 import sys
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, Iterator, List, Optional
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Learning-based NMPC experiments for robots with nonlinear elastic "
-                       "joints.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Learning-based NMPC experiments for robots with nonlinear elastic joints.",
+)
 
 EXIT_USER_ERROR = 2
 SET_HELP = "override: key.path=value (repeatable)"
@@ -29,7 +32,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from .config import ConfigError
     from .experiments.commands import OutputExistsError
     from .io.h5 import FileFormatError
-    from .limits.ocp import LimitsError
+    from .limits.results import LimitsError
 
     return (ConfigError, FileFormatError, LimitsError, OutputExistsError)
 
@@ -51,12 +54,23 @@ def _cli_errors(what: str = "result", out: Path | None = None) -> Iterator[None]
 @contextmanager
 def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar (done / total, elapsed, remaining); yields the callback."""
-    from rich.progress import (BarColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                  TextColumn("{task.completed}/{task.total} steps"), TimeElapsedColumn(),
-                  TimeRemainingColumn(), disable=quiet, transient=True) as prog:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        disable=quiet,
+        transient=True,
+    ) as prog:
         task = prog.add_task(label, total=1)
         yield lambda k, total: prog.update(task, completed=k, total=total)
 
@@ -64,9 +78,10 @@ def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
 @app.command()
 def simulate(
     config: Path = typer.Argument(..., help="experiment YAML"),
-    out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                       help="result file (default results/<name>.h5)"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="result file (default results/<name>.h5)"
+    ),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
     force: bool = typer.Option(False, "--force", help="overwrite a result of another config"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
 ) -> None:
@@ -92,7 +107,7 @@ def simulate(
 @app.command("check-config")
 def check_config(
     config: Path = typer.Argument(..., help="experiment YAML"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
     show: bool = typer.Option(False, "--show", help="print the resolved config"),
 ) -> None:
     """Validate a config (and overrides) without running anything."""
@@ -104,12 +119,14 @@ def check_config(
 
 @app.command()
 def bench(
-    config: Optional[Path] = typer.Argument(None, help="experiment YAML (default: case 1 "
-                                                       "nominal, shipped with the package)"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
-    duration: Optional[float] = typer.Option(None, help="simulated time [s] (default config)"),
-    extra: bool = typer.Option(True, "--extra/--no-extra",
-                               help="also time exact RTI, the near-limit design and the GP"),
+    config: Path | None = typer.Argument(
+        None, help="experiment YAML (default: case 1 nominal, shipped with the package)"
+    ),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
+    duration: float | None = typer.Option(None, help="simulated time [s] (default config)"),
+    extra: bool = typer.Option(
+        True, "--extra/--no-extra", help="also time exact RTI, the near-limit design and the GP"
+    ),
 ) -> None:
     """Fast solver vs converged reference on the same closed loop, in one process."""
     from .config import load
@@ -122,22 +139,23 @@ def bench(
     typer.echo(json.dumps(summary))
 
 
-def _refuse_foreign(out: Path, config: Path, kind: str, force: bool, set_: List[str],
-                    data: Path | None = None) -> None:
+def _refuse_foreign(
+    out: Path, config: Path, kind: str, force: bool, set_: list[str], data: Path | None = None
+) -> None:
     from .experiments.commands import OutputExistsError
     from .learning.commands import is_current
 
-    if out.exists() and not force and not is_current(out, config, kind, data=data,
-                                                      overrides=set_):
-        raise OutputExistsError(f"{out}: exists and is not a {kind} of this config; use "
-                                f"--force to overwrite")
+    if out.exists() and not force and not is_current(out, config, kind, data=data, overrides=set_):
+        raise OutputExistsError(
+            f"{out}: exists and is not a {kind} of this config; use --force to overwrite"
+        )
 
 
 @app.command()
 def collect(
     config: Path = typer.Argument(..., help="collect YAML (configs/learning/collect_*.yaml)"),
     out: Path = typer.Option(..., "--out", "-o", help="dataset file to write (HDF5)"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
     force: bool = typer.Option(False, "--force", help="overwrite a dataset of another config"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -154,7 +172,7 @@ def train(
     config: Path = typer.Argument(..., help="train YAML (configs/learning/train.yaml)"),
     data: Path = typer.Option(..., "--data", "-d", help="dataset file (flexjoint collect)"),
     out: Path = typer.Option(..., "--out", "-o", help="model file to write (HDF5)"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
     force: bool = typer.Option(False, "--force", help="overwrite a model of another config"),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
@@ -169,10 +187,11 @@ def train(
 @app.command()
 def limits(
     config: Path = typer.Argument(..., help="experiment YAML (robot, case, torque bound)"),
-    out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                       help="limits file (default results/limits/<case>.h5)"),
-    tol: List[float] = typer.Option([1e-2, 1e-3], "--tol", help="settling tolerances [rad]"),
-    set_: List[str] = typer.Option([], "--set", help=SET_HELP),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="limits file (default results/limits/<case>.h5)"
+    ),
+    tol: list[float] = typer.Option([1e-2, 1e-3], "--tol", help="settling tolerances [rad]"),
+    set_: list[str] = typer.Option([], "--set", help=SET_HELP),
     n_intervals: int = typer.Option(60, "--n-intervals", min=4, help="OCP grid intervals"),
     force: bool = typer.Option(False, "--force", help="overwrite limits of another setting"),
 ) -> None:
@@ -180,8 +199,9 @@ def limits(
     from .limits.command import limits_main
 
     with _cli_errors("limits file", out):
-        limits_main(config, set_, out, tuple(tol), echo=typer.echo, force=force,
-                    n_intervals=n_intervals)
+        limits_main(
+            config, set_, out, tuple(tol), echo=typer.echo, force=force, n_intervals=n_intervals
+        )
 
 
 @app.command()

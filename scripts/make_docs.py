@@ -43,13 +43,24 @@ def main(report_dir: Path) -> None:
     claims = (report_dir / "claims.md").read_text()
     lc = report_dir / "learning_curve.md"
     designs = report_dir / "designs.md"
-    parts = [START, "", "Produced by `make reproduce-all` and `make docs`, numbers as measured. "
-             "Solve times in the summary come from two runs in parallel on 2 cores, sometimes "
-             "beside a compiler building a GP model; `make bench` times one run at a time.",
-             "", "### Claims of the report", "", claims]
+    parts = [
+        START,
+        "",
+        "Produced by `make reproduce-all` and `make docs`, numbers as measured. "
+        "Solve times in the summary come from two runs in parallel on 2 cores, sometimes "
+        "beside a compiler building a GP model; `make bench` times one run at a time.",
+        "",
+        "### Claims of the report",
+        "",
+        claims,
+    ]
     if designs.exists():
-        parts += ["### Settling to 1e-3 rad: the report's design, the near-limit design and the "
-                  "physical limit", "", designs.read_text()]
+        parts += [
+            "### Settling to 1e-3 rad: the report's design, the near-limit design and the "
+            "physical limit",
+            "",
+            designs.read_text(),
+        ]
     parts += ["### Summary (one row per run)", "", summary]
     if lc.exists():
         parts += ["### GP vs NN prediction RMSE by training-set size", "", lc.read_text()]

@@ -30,11 +30,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 MIN_SETTLING = {"case1": 0.422, "case2": 0.909}  # [s], 1e-3 rad, |u| <= 100 Nm (issue 5)
 
+
 def w(link, linkdot, thetadot, smooth, theta=0.0) -> list[str]:
     """Stage-cost overrides (weights.*)."""
-    return [f"mpc.weights.link={link}", f"mpc.weights.linkdot={linkdot}",
-            f"mpc.weights.thetadot={thetadot}", f"mpc.weights.smooth={smooth}",
-            f"mpc.weights.theta={theta}"]
+    return [
+        f"mpc.weights.link={link}",
+        f"mpc.weights.linkdot={linkdot}",
+        f"mpc.weights.thetadot={thetadot}",
+        f"mpc.weights.smooth={smooth}",
+        f"mpc.weights.theta={theta}",
+    ]
 
 
 REPORT_LQR = ["mpc.lqr.Q=[10,10,1,1,0,0,0,0]", "mpc.lqr.R=[1,1]"]
@@ -54,38 +59,43 @@ REPORT_LQR = ["mpc.lqr.Q=[10,10,1,1,0,0,0,0]", "mpc.lqr.R=[1,1]"]
 #    the soft terminal box change the settling by < 1 ms. 5 ms intervals help case 1 (0.469)
 #    but not case 2 (1.059) and are more sensitive to linkdot; 10 ms is kept.
 CANDIDATES: dict[str, list[str]] = {
-    "chosen": [],                                                        # 0.501 / 1.041
+    "chosen": [],  # 0.501 / 1.041
     # link-error cost on the report's grid (30 x 1 ms Euler): a 30 ms horizon leaves the set
     # point lightly damped (pole -1.1+16.3j): not settled in 1.0 / 1.5 s. (The colleague's
     # 0.65 / 1.32 s for "link cost alone, 30 x 1 ms" used weights not recorded here.)
-    "link_only_30x1ms": ["mpc.horizon=30", "mpc.dt_pred=0.001", "mpc.integrator=euler",
-                         "mpc.terminal_box.steps=5", *REPORT_LQR,
-                         *w(1000, 0, 1, 0.001)],
+    "link_only_30x1ms": [
+        "mpc.horizon=30",
+        "mpc.dt_pred=0.001",
+        "mpc.integrator=euler",
+        "mpc.terminal_box.steps=5",
+        *REPORT_LQR,
+        *w(1000, 0, 1, 0.001),
+    ],
     # the chosen design on 30 x 1 ms RK4: 0.601 / not settled in 2 s -- the grid matters too
     "chosen_weights_30x1ms": ["mpc.dt_pred=0.001"],
     # the same cost on 30 x 10 ms RK4
-    "link1e3_report_weights": [*REPORT_LQR, *w(1000, 0, 1, 0.001)],      # 0.763 (case 1)
-    "link1e4_report_weights": [*REPORT_LQR, *w(1e4, 0, 1, 0.001)],       # 0.674
-    "link1e6_smooth1e-5": [*REPORT_LQR, *w(1e6, 0, 1, 1e-5)],            # 0.531
-    "linkdot100": w(1e6, 100, 1, 1e-5),                                  # 0.523
-    "linkdot1000": w(1e6, 1000, 1, 1e-5),                                # 0.515
-    "linkdot2000": w(1e6, 2000, 0, 1e-5),                                # 0.581
-    "thetadot10": w(1e6, 500, 10, 1e-5),                                 # 0.528
-    "scaled_down_1e5": w(1e5, 50, 0, 1e-5),                              # 0.502 / 1.042
-    "smooth0": w(1e6, 500, 0, 0.0),                                      # 0.501 / 1.041
-    "dt_pred_5ms": ["mpc.dt_pred=0.005"],                                # 0.469 / 1.059
-    "dt_pred_20ms": ["mpc.dt_pred=0.02"],                                # 0.500 / 1.072
-    "horizon20": ["mpc.horizon=20"],                                     # 0.501 / 1.043
-    "soft_box_5": ["mpc.terminal_box.steps=5"],                          # 0.501 / 1.041
+    "link1e3_report_weights": [*REPORT_LQR, *w(1000, 0, 1, 0.001)],  # 0.763 (case 1)
+    "link1e4_report_weights": [*REPORT_LQR, *w(1e4, 0, 1, 0.001)],  # 0.674
+    "link1e6_smooth1e-5": [*REPORT_LQR, *w(1e6, 0, 1, 1e-5)],  # 0.531
+    "linkdot100": w(1e6, 100, 1, 1e-5),  # 0.523
+    "linkdot1000": w(1e6, 1000, 1, 1e-5),  # 0.515
+    "linkdot2000": w(1e6, 2000, 0, 1e-5),  # 0.581
+    "thetadot10": w(1e6, 500, 10, 1e-5),  # 0.528
+    "scaled_down_1e5": w(1e5, 50, 0, 1e-5),  # 0.502 / 1.042
+    "smooth0": w(1e6, 500, 0, 0.0),  # 0.501 / 1.041
+    "dt_pred_5ms": ["mpc.dt_pred=0.005"],  # 0.469 / 1.059
+    "dt_pred_20ms": ["mpc.dt_pred=0.02"],  # 0.500 / 1.072
+    "horizon20": ["mpc.horizon=20"],  # 0.501 / 1.043
+    "soft_box_5": ["mpc.terminal_box.steps=5"],  # 0.501 / 1.041
 }
 
 
 def slowest_pole(cfg) -> complex:
     """Slowest pole [1/s] of the closed loop linearised at the set point."""
+    from flexjoint.control import build_controller
+    from flexjoint.model import build_robot
     from flexjoint.model.equilibrium import linearize
     from flexjoint.model.integrators import discretize
-    from flexjoint.model import build_robot
-    from flexjoint.control import build_controller
 
     robot = build_robot(cfg.robot)
     n = robot.n
@@ -100,11 +110,11 @@ def slowest_pole(cfg) -> complex:
         return U[0]
 
     u0 = first_move(xd, np.zeros(n))
-    Kx = np.column_stack([(first_move(xd + eps * e, np.zeros(n)) - u0) / eps
-                          for e in np.eye(4 * n)])
+    Kx = np.column_stack(
+        [(first_move(xd + eps * e, np.zeros(n)) - u0) / eps for e in np.eye(4 * n)]
+    )
     Ku = np.column_stack([(first_move(xd, eps * e) - u0) / eps for e in np.eye(n)])
-    F = discretize(robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator,
-                   cfg.sim.plant_substeps)
+    F = discretize(robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator, cfg.sim.plant_substeps)
     A, B = linearize(F, xd, ctrl.prob.tau_g)
     Acl = np.block([[A + B @ Kx, B @ Ku], [Kx, Ku]])
     ev = np.linalg.eigvals(Acl).astype(complex)
@@ -121,20 +131,29 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default="case1,case2")
     ap.add_argument("--scenario", default="nominal", help="nominal or wrong_stiffness")
     ap.add_argument("--only", default="", help="comma-separated candidate names")
-    ap.add_argument("--set", action="append", default=[], dest="extra",
-                    help="an extra override for every candidate (repeatable)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="extra",
+        help="an extra override for every candidate (repeatable)",
+    )
     ap.add_argument("--duration", type=float, default=None, help="sim.duration [s]")
     ap.add_argument("--poles", action="store_true")
     a = ap.parse_args(argv)
     names = [s for s in a.only.split(",") if s] or list(CANDIDATES)
-    print(f"{'candidate':34} {'case':6} {'settle':>7} {'ratio':>6} {'max|u|':>7} "
-          f"{'p50':>6} {'p99':>6} {'fail':>4} {'pole':>16} {'wall':>5}")
+    print(
+        f"{'candidate':34} {'case':6} {'settle':>7} {'ratio':>6} {'max|u|':>7} "
+        f"{'p50':>6} {'p99':>6} {'fail':>4} {'pole':>16} {'wall':>5}"
+    )
     for name in names:
         sets = CANDIDATES[name] + a.extra
         for case in a.cases.split(","):
             dur = a.duration if a.duration else (1.0 if case == "case1" else 1.5)
-            cfg = load(ROOT / "configs" / "experiments" / f"{case}_{a.scenario}_near_limit.yaml",
-                       sets + [f"sim.duration={dur}"])
+            cfg = load(
+                ROOT / "configs" / "experiments" / f"{case}_{a.scenario}_near_limit.yaml",
+                sets + [f"sim.duration={dur}"],
+            )
             t0 = time.perf_counter()
             m = run(cfg).metrics
             wall = time.perf_counter() - t0
@@ -144,9 +163,12 @@ def main(argv=None) -> int:
             if a.poles:
                 p = slowest_pole(cfg)
                 pole = f"{p.real:.1f}{p.imag:+.1f}j"
-            print(f"{name:34} {case:6} {st:7.3f} {ratio:6.3f} {m['max_abs_tau_mpc']:7.2f} "
-                  f"{m['solve_time_p50'] * 1e3:6.2f} {m['solve_time_p99'] * 1e3:6.2f} "
-                  f"{m['n_solver_fail']:4d} {pole:>16} {wall:5.1f}", flush=True)
+            print(
+                f"{name:34} {case:6} {st:7.3f} {ratio:6.3f} {m['max_abs_tau_mpc']:7.2f} "
+                f"{m['solve_time_p50'] * 1e3:6.2f} {m['solve_time_p99'] * 1e3:6.2f} "
+                f"{m['n_solver_fail']:4d} {pole:>16} {wall:5.1f}",
+                flush=True,
+            )
     return 0
 
 

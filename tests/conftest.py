@@ -1,5 +1,4 @@
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -29,7 +28,8 @@ def tiny_experiment(tmp_path):
             f"mpc: {CONFIGS / 'mpc/report.yaml'}\n"
             f"case: {CONFIGS / 'cases' / (case + '.yaml')}\n"
             f"scenario: {CONFIGS / 'scenarios' / (scenario + '.yaml')}\n"
-            f"sim: {{duration: {duration}, dt: 0.001, seed: 0}}\n" + extra)
+            f"sim: {{duration: {duration}, dt: 0.001, seed: 0}}\n" + extra
+        )
         return p
 
     return make

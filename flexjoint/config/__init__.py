@@ -6,12 +6,42 @@
 * :mod:`.study`: the study file of ``flexjoint reproduce``.
 """
 
-from .experiment import (SECTIONS, CaseConfig, Config, ElasticConfig, MPCConfig, OnlineConfig,
-                         RobotConfig, ScenarioConfig, SimConfig, StateWeights, from_text,
-                         input_weight, load, state_weight, validate_robot)
+from .experiment import (
+    SECTIONS,
+    CaseConfig,
+    Config,
+    ElasticConfig,
+    MPCConfig,
+    OnlineConfig,
+    RobotConfig,
+    ScenarioConfig,
+    SimConfig,
+    StateWeights,
+    from_text,
+    input_weight,
+    load,
+    state_weight,
+    validate_robot,
+)
 from .schema import ConfigError, Context, read_yaml
 
-__all__ = ["Config", "ConfigError", "Context", "load", "from_text", "read_yaml",
-           "validate_robot", "state_weight", "input_weight", "SECTIONS", "RobotConfig",
-           "ElasticConfig", "MPCConfig", "CaseConfig", "ScenarioConfig", "OnlineConfig",
-           "SimConfig", "StateWeights"]
+__all__ = [
+    "Config",
+    "ConfigError",
+    "Context",
+    "load",
+    "from_text",
+    "read_yaml",
+    "validate_robot",
+    "state_weight",
+    "input_weight",
+    "SECTIONS",
+    "RobotConfig",
+    "ElasticConfig",
+    "MPCConfig",
+    "CaseConfig",
+    "ScenarioConfig",
+    "OnlineConfig",
+    "SimConfig",
+    "StateWeights",
+]

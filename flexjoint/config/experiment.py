@@ -15,13 +15,24 @@ import dataclasses
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Any, Literal
 
 import numpy as np
 import yaml
 
-from .schema import (ConfigError, Context, Vec, apply_overrides, broadcast, describe,
-                     parse_section, plain, read_sections, spec, weight_matrix)
+from .schema import (
+    ConfigError,
+    Context,
+    Vec,
+    apply_overrides,
+    broadcast,
+    describe,
+    parse_section,
+    plain,
+    read_sections,
+    spec,
+    weight_matrix,
+)
 
 
 @dataclass(frozen=True)
@@ -32,8 +43,8 @@ class ElasticConfig:
     law: Literal["cubic", "gp", "nn"] = "cubic"
     k1: Vec = spec(1.0e3, gt=0, per_joint=True, unit="Nm/rad", doc="linear stiffness")
     k2: Vec = spec(1.0e2, ge=0, per_joint=True, unit="Nm/rad^3", doc="cubic stiffness")
-    model: Optional[str] = spec(None, doc="model file for law gp/nn (relative to the config)")
-    n_points: Optional[int] = spec(None, ge=1, doc="use the first n training points (gp)")
+    model: str | None = spec(None, doc="model file for law gp/nn (relative to the config)")
+    n_points: int | None = spec(None, ge=1, doc="use the first n training points (gp)")
 
 
 @dataclass(frozen=True)
@@ -62,8 +73,11 @@ class WeightsConfig:
     smooth: float = spec(1.0e-3, ge=0, doc="alpha3, input change |u_i - u_{i-1}|^2")
     link: float = spec(0.0, ge=0, doc="link error |q - q_d|^2 (not in the report)")
     linkdot: float = spec(0.0, ge=0, doc="link velocity |qdot|^2 (not in the report)")
-    lqr_stage: bool = spec(False, doc="add the LQR stage cost dx' Q dx + u' R u (then the "
-                                      "NMPC near the set point is the LQR)")
+    lqr_stage: bool = spec(
+        False,
+        doc="add the LQR stage cost dx' Q dx + u' R u (then the "
+        "NMPC near the set point is the LQR)",
+    )
 
 
 @dataclass(frozen=True)
@@ -78,8 +92,9 @@ class StateWeights:
 
     def diagonal(self) -> np.ndarray:
         """(4n,) in state order."""
-        return np.concatenate([np.asarray(v, dtype=float) for v in
-                               (self.q, self.theta, self.qdot, self.thetadot)])
+        return np.concatenate(
+            [np.asarray(v, dtype=float) for v in (self.q, self.theta, self.qdot, self.thetadot)]
+        )
 
 
 @dataclass(frozen=True)
@@ -87,11 +102,17 @@ class LQRConfig:
     """Terminal cost (x_N - x_d)' S (x_N - x_d), S from the discrete Riccati equation."""
 
     enabled: bool = True
-    Q: Union[StateWeights, tuple] = spec(
-        factory=StateWeights, doc="state weight: per block {q, theta, qdot, thetadot} (each a "
-                                  "scalar or n values), or a diagonal of 4n, or a 4n x 4n matrix")
-    R: Vec = spec(1.0, per_joint=True, matrix=True,
-                  doc="input weight: a scalar, a diagonal of n, or an n x n matrix")
+    Q: StateWeights | tuple = spec(
+        factory=StateWeights,
+        doc="state weight: per block {q, theta, qdot, thetadot} (each a "
+        "scalar or n values), or a diagonal of 4n, or a 4n x 4n matrix",
+    )
+    R: Vec = spec(
+        1.0,
+        per_joint=True,
+        matrix=True,
+        doc="input weight: a scalar, a diagonal of n, or an n x n matrix",
+    )
     scale: float = spec(1.0, ge=0, doc="multiplies S in the NMPC cost")
 
 
@@ -110,20 +131,25 @@ class TerminalBoxConfig:
 class IpoptConfig:
     tol: float = spec(1.0e-8, gt=0)
     max_iter: int = spec(200, ge=1)
-    hessian: Literal["exact", "limited-memory"] = spec("exact", doc="limited-memory: IPOPT's L-BFGS")
+    hessian: Literal["exact", "limited-memory"] = spec(
+        "exact", doc="limited-memory: IPOPT's L-BFGS"
+    )
 
 
 @dataclass(frozen=True)
 class MPCConfig:
     """NMPC set-point regulator (report sec. 3 and Table 2)."""
 
-    design: str = spec("report", doc="label of this NMPC design in reports (report, "
-                                     "near_limit, ...)")
-    solver: Literal["rti", "ipopt"] = spec("rti", doc="rti: one Gauss-Newton QP per step (daqp)"
-                                           "; ipopt: converged multiple shooting")
+    design: str = spec(
+        "report", doc="label of this NMPC design in reports (report, near_limit, ...)"
+    )
+    solver: Literal["rti", "ipopt"] = spec(
+        "rti", doc="rti: one Gauss-Newton QP per step (daqp); ipopt: converged multiple shooting"
+    )
     horizon: int = spec(30, ge=1, le=500, doc="prediction steps p")
-    dt_pred: Optional[float] = spec(None, gt=0, unit="s",
-                                    doc="prediction interval; default the control period")
+    dt_pred: float | None = spec(
+        None, gt=0, unit="s", doc="prediction interval; default the control period"
+    )
     integrator: Literal["euler", "rk4"] = "euler"
     u_max: Vec = spec(100.0, gt=0, per_joint=True, unit="Nm")
     bound_on: Literal["mpc", "total"] = spec("mpc", doc="bound tau_MPC or tau = tau_MPC + g(q_d)")
@@ -133,14 +159,23 @@ class MPCConfig:
     terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
     ipopt: IpoptConfig = spec(factory=IpoptConfig)
     qp_solver: Literal["daqp", "qpoases", "osqp"] = spec(
-        "daqp", doc="daqp: DAQP, its working set kept from the previous step; qpoases/osqp: "
-                    "CasADi plugins (cold-started, slower; need hessian_refresh 1)")
+        "daqp",
+        doc="daqp: DAQP, its working set kept from the previous step; qpoases/osqp: "
+        "CasADi plugins (cold-started, slower; need hessian_refresh 1)",
+    )
     qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
-    hessian_refresh: int = spec(10, ge=1, le=1000,
-                                doc="rti: rebuild the QP Hessian and constraint Jacobian every "
-                                    "k steps; in between, only the gradient and bounds change")
-    jit: bool = spec(True, doc="compile the rti rollout and Jacobians to C (cached; falls "
-                               "back to CasADi's virtual machine without a compiler)")
+    hessian_refresh: int = spec(
+        10,
+        ge=1,
+        le=1000,
+        doc="rti: rebuild the QP Hessian and constraint Jacobian every "
+        "k steps; in between, only the gradient and bounds change",
+    )
+    jit: bool = spec(
+        True,
+        doc="compile the rti rollout and Jacobians to C (cached; falls "
+        "back to CasADi's virtual machine without a compiler)",
+    )
 
 
 @dataclass(frozen=True)
@@ -171,8 +206,9 @@ class ScenarioConfig:
     """What the NMPC's prediction model knows: the plant's law, another one, or a learned one."""
 
     name: str = "nominal"
-    predictor: Optional[ElasticConfig] = spec(None, doc="elastic law of the predictor; "
-                                              "default: the plant's")
+    predictor: ElasticConfig | None = spec(
+        None, doc="elastic law of the predictor; default: the plant's"
+    )
     online: OnlineConfig = spec(factory=OnlineConfig)
 
 
@@ -186,8 +222,13 @@ class SimConfig:
     settle_tol: float = spec(1.0e-3, gt=0, unit="rad")
 
 
-SECTIONS = {"robot": RobotConfig, "mpc": MPCConfig, "case": CaseConfig,
-            "scenario": ScenarioConfig, "sim": SimConfig}
+SECTIONS = {
+    "robot": RobotConfig,
+    "mpc": MPCConfig,
+    "case": CaseConfig,
+    "scenario": ScenarioConfig,
+    "sim": SimConfig,
+}
 
 
 @dataclass(frozen=True)
@@ -214,14 +255,20 @@ class Config:
         path = Path(p)
         return path if path.is_absolute() else Path(self.base_dir) / path
 
-    def with_overrides(self, *sets: str) -> "Config":
+    def with_overrides(self, *sets: str) -> Config:
         """This config with ``--set`` items applied, validated again (text and digest
         follow). Use it instead of ``dataclasses.replace``, which skips both."""
         data = yaml.safe_load(self.text)
         origins: dict[str, str] = {}
         apply_overrides(data, origins, sets, TOP_KEYS)
-        return _build(data, Context(origins, self.source), self.name, self.source,
-                      self.base_dir, (*self.overrides, *sets))
+        return _build(
+            data,
+            Context(origins, self.source),
+            self.name,
+            self.source,
+            self.base_dir,
+            (*self.overrides, *sets),
+        )
 
 
 TOP_KEYS = ["name", *SECTIONS]
@@ -232,12 +279,14 @@ def validate_robot(robot: RobotConfig, ctx: Context, path: str = "robot") -> Rob
     ``build_robot``): per-joint lengths, an analytic plant law, CoM within its link."""
     robot = broadcast(robot, robot.n_links, ctx, path)
     if robot.elastic.law != "cubic":
-        raise ctx.error(f"{path}.elastic.law", "the plant needs an analytic law: allowed: "
-                                               "cubic")
+        raise ctx.error(f"{path}.elastic.law", "the plant needs an analytic law: allowed: cubic")
     for i, (length, d) in enumerate(zip(robot.length, robot.com)):
         if d > length:
-            raise ctx.error(f"{path}.com", f"CoM distance {d:g} m of link {i + 1} exceeds its "
-                                           f"length {length:g} m", other=f"{path}.length")
+            raise ctx.error(
+                f"{path}.com",
+                f"CoM distance {d:g} m of link {i + 1} exceeds its length {length:g} m",
+                other=f"{path}.length",
+            )
     return robot
 
 
@@ -270,38 +319,53 @@ def _validate(cfg: Config, ctx: Context) -> Config:
     if scenario.online.enabled and (pred is None or pred.law != "gp"):
         raise ctx.error("scenario.online.enabled", "online learning needs predictor law gp")
     if mpc.solver == "rti" and mpc.qp_solver != "daqp" and mpc.hessian_refresh > 1:
-        raise ctx.error("mpc.hessian_refresh", f"must be 1 with qp_solver {mpc.qp_solver} (the "
-                                               f"fixed-Hessian steps need daqp)",
-                        other="mpc.qp_solver")
+        raise ctx.error(
+            "mpc.hessian_refresh",
+            f"must be 1 with qp_solver {mpc.qp_solver} (the fixed-Hessian steps need daqp)",
+            other="mpc.qp_solver",
+        )
     sim = cfg.sim
     dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
     if dt_pred < sim.dt * (1 - 1e-9):
-        raise ctx.error("mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s",
-                        other="sim.dt")
+        raise ctx.error(
+            "mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s", other="sim.dt"
+        )
     if mpc.horizon * dt_pred > sim.duration + 1e-12:
-        raise ctx.error("mpc.horizon", f"horizon {mpc.horizon} x {dt_pred:g} s is longer than "
-                                       f"the run (sim.duration = {sim.duration:g} s)",
-                        other="sim.duration")
+        raise ctx.error(
+            "mpc.horizon",
+            f"horizon {mpc.horizon} x {dt_pred:g} s is longer than "
+            f"the run (sim.duration = {sim.duration:g} s)",
+            other="sim.duration",
+        )
     if mpc.terminal_box.steps > mpc.horizon:
-        raise ctx.error("mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}",
-                        other="mpc.horizon")
+        raise ctx.error(
+            "mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}", other="mpc.horizon"
+        )
     steps = sim.duration / sim.dt
     if abs(steps - round(steps)) > 1e-6 * steps:
-        raise ctx.error("sim.duration", f"must be a whole number of control periods "
-                                        f"sim.dt = {sim.dt:g} s")
+        raise ctx.error(
+            "sim.duration", f"must be a whole number of control periods sim.dt = {sim.dt:g} s"
+        )
     return dataclasses.replace(cfg, robot=robot, mpc=mpc, case=case, scenario=scenario)
 
 
-
-def _build(data: dict, ctx: Context, default_name: str, source: str, base_dir: str,
-           overrides: tuple[str, ...]) -> Config:
+def _build(
+    data: dict,
+    ctx: Context,
+    default_name: str,
+    source: str,
+    base_dir: str,
+    overrides: tuple[str, ...],
+) -> Config:
     name = data.get("name", default_name)
     if not isinstance(name, str):
         raise ctx.error("name", f"expected a string, got {describe(name)}")
-    sections = {key: parse_section(cls, data.get(key) or {}, ctx, key)
-                for key, cls in SECTIONS.items()}
-    cfg = Config(name=name, **sections, source=source, text="", base_dir=base_dir,
-                 overrides=tuple(overrides))
+    sections = {
+        key: parse_section(cls, data.get(key) or {}, ctx, key) for key, cls in SECTIONS.items()
+    }
+    cfg = Config(
+        name=name, **sections, source=source, text="", base_dir=base_dir, overrides=tuple(overrides)
+    )
     cfg = _validate(cfg, ctx)
     resolved = {"name": name, **{k: plain(getattr(cfg, k)) for k in SECTIONS}}
     text = yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None, width=100)
@@ -323,6 +387,21 @@ def from_text(text: str, base_dir: str = ".", label: str = "<stored config>") ->
     return _build(data, Context({}, label), "config", label, base_dir, ())
 
 
-__all__ = ["Config", "load", "from_text", "validate_robot", "state_weight", "input_weight",
-           "SECTIONS", "RobotConfig", "ElasticConfig", "MPCConfig", "CaseConfig",
-           "ScenarioConfig", "OnlineConfig", "SimConfig", "StateWeights", "ConfigError"]
+__all__ = [
+    "Config",
+    "load",
+    "from_text",
+    "validate_robot",
+    "state_weight",
+    "input_weight",
+    "SECTIONS",
+    "RobotConfig",
+    "ElasticConfig",
+    "MPCConfig",
+    "CaseConfig",
+    "ScenarioConfig",
+    "OnlineConfig",
+    "SimConfig",
+    "StateWeights",
+    "ConfigError",
+]

@@ -31,9 +31,7 @@ from typing import Any, Literal
 import yaml
 
 from .experiment import RobotConfig, validate_robot
-from .schema import (ConfigError, Context, Vec, broadcast, parse_section, plain, read_sections,
-                     spec)
-
+from .schema import ConfigError, Context, Vec, broadcast, parse_section, plain, read_sections, spec
 
 # ---------------------------------------------------------------------------------------------
 # collect
@@ -65,10 +63,16 @@ class OpenLoopSource:
     n_points: int = spec(0, ge=0, doc="points sampled from this source")
     n_trajectories: int = spec(2, ge=1, le=1000)
     duration: float = spec(1.0, gt=0, le=600, unit="s", doc="per trajectory")
-    amplitude: Vec = spec(0.5, ge=0, per_joint=True, unit="rad",
-                          doc="bound on |q_ref - q0| (sum of the sine amplitudes)")
-    f_max: float = spec(1.0, gt=0, unit="Hz", doc="frequencies of the sin^4 terms uniform in "
-                        "[f_max/4, f_max]")
+    amplitude: Vec = spec(
+        0.5,
+        ge=0,
+        per_joint=True,
+        unit="rad",
+        doc="bound on |q_ref - q0| (sum of the sine amplitudes)",
+    )
+    f_max: float = spec(
+        1.0, gt=0, unit="Hz", doc="frequencies of the sin^4 terms uniform in [f_max/4, f_max]"
+    )
     n_sines: int = spec(3, ge=1, le=50)
     kp: float = spec(0.0, ge=0, unit="Nm/rad", doc="motor PD on q_ref - theta; 0: open loop")
     kd: float = spec(0.0, ge=0, unit="Nm s/rad", doc="motor PD on qd_ref - thetadot")
@@ -81,8 +85,13 @@ class ExcitingSource:
     n_points: int = spec(0, ge=0, doc="points sampled from this source")
     n_trajectories: int = spec(2, ge=1, le=1000)
     duration: float = spec(1.0, gt=0, le=600, unit="s", doc="per trajectory")
-    amplitude: Vec = spec(30.0, ge=0, per_joint=True, unit="Nm",
-                          doc="bound on |tau - g(q0)| (sum of the sine amplitudes)")
+    amplitude: Vec = spec(
+        30.0,
+        ge=0,
+        per_joint=True,
+        unit="Nm",
+        doc="bound on |tau - g(q0)| (sum of the sine amplitudes)",
+    )
     f_min: float = spec(0.5, gt=0, unit="Hz")
     f_max: float = spec(5.0, gt=0, unit="Hz")
     n_sines: int = spec(4, ge=1, le=50)
@@ -109,8 +118,13 @@ class HoldoutSource:
     n_trajectories: int = spec(1, ge=0, le=1000, doc="0: no test set")
     duration: float = spec(1.0, gt=0, le=600, unit="s")
     stride: int = spec(5, ge=1, doc="keep every stride-th step")
-    amplitude: Vec = spec(30.0, ge=0, per_joint=True, unit="Nm",
-                          doc="bound on |tau - g(q0)| (sum of the sine amplitudes)")
+    amplitude: Vec = spec(
+        30.0,
+        ge=0,
+        per_joint=True,
+        unit="Nm",
+        doc="bound on |tau - g(q0)| (sum of the sine amplitudes)",
+    )
     f_min: float = spec(0.5, gt=0, unit="Hz")
     f_max: float = spec(5.0, gt=0, unit="Hz")
     n_sines: int = spec(4, ge=1, le=50)
@@ -126,8 +140,12 @@ class CollectConfig:
     plant_integrator: Literal["euler", "rk4"] = "euler"
     plant_substeps: int = spec(1, ge=1, le=1000)
     sampling: Literal["spread", "random"] = spec("spread", doc="spread: evenly in time")
-    q0_low: Vec = spec(-1.5707963267948966, per_joint=True, unit="rad",
-                       doc="start configurations uniform in [q0_low, q0_high], at rest")
+    q0_low: Vec = spec(
+        -1.5707963267948966,
+        per_joint=True,
+        unit="rad",
+        doc="start configurations uniform in [q0_low, q0_high], at rest",
+    )
     q0_high: Vec = spec(1.5707963267948966, per_joint=True, unit="rad")
     noise: NoiseConfig = spec(factory=NoiseConfig)
     filter: FilterConfig = spec(factory=FilterConfig)
@@ -139,8 +157,7 @@ class CollectConfig:
     @property
     def sources(self) -> dict[str, Any]:
         """The training sources by tag: open_loop, exciting, extreme."""
-        return {"open_loop": self.open_loop, "exciting": self.exciting,
-                "extreme": self.extreme}
+        return {"open_loop": self.open_loop, "exciting": self.exciting, "extreme": self.extreme}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,8 +178,11 @@ class GPConfig:
     signal_variance: float = spec(1.0, gt=0, doc="initial signal variance")
     signal_variance_bounds: tuple = spec((1.0e-3, 1.0e4), gt=0)
     noise: float = spec(1.0e-4, gt=0, doc="initial white-noise variance")
-    noise_bounds: tuple = spec((1.0e-6, 1.0), gt=0, doc="the lower bound keeps duplicates "
-                               "fittable and the dual weights moderate")
+    noise_bounds: tuple = spec(
+        (1.0e-6, 1.0),
+        gt=0,
+        doc="the lower bound keeps duplicates fittable and the dual weights moderate",
+    )
     jitter: float = spec(1.0e-10, ge=0, doc="added to the kernel diagonal (sklearn alpha)")
     n_restarts: int = spec(2, ge=0, le=100, doc="optimizer restarts")
     normalize_y: bool = True
@@ -183,14 +203,18 @@ class NNConfig:
 class TrainConfig:
     """The ``train`` section."""
 
-    structure: Literal["full", "per_joint"] = spec("full", doc="primary models: full = psi(z) "
-                                                   "in R^n from R^n (report); per_joint = "
-                                                   "psi_i(z_i)")
+    structure: Literal["full", "per_joint"] = spec(
+        "full", doc="primary models: full = psi(z) in R^n from R^n (report); per_joint = psi_i(z_i)"
+    )
     compare_structures: bool = spec(True, doc="also fit and evaluate the other structure")
     sizes: tuple = spec((10.0, 20.0, 50.0, 100.0), ge=1, doc="training-set sizes to evaluate")
     seed: int = spec(0, ge=0)
-    max_points: int = spec(200, ge=1, doc="largest training set accepted (the stored GP has "
-                           "one slot per training point; load_law(max_points=...) resizes)")
+    max_points: int = spec(
+        200,
+        ge=1,
+        doc="largest training set accepted (the stored GP has "
+        "one slot per training point; load_law(max_points=...) resizes)",
+    )
     gp: GPConfig = spec(factory=GPConfig)
     nn: NNConfig = spec(factory=NNConfig)
 
@@ -226,8 +250,13 @@ class Loaded:
 
 def _read_raw(path: Path, overrides) -> tuple[dict, Context]:
     """The top-level mapping with section files read in (shared with flexjoint.config)."""
-    return read_sections(Path(path), list(TOP_KEYS), ["robot", "collect", "train"], overrides,
-                         unwrap={"robot": "robot"})
+    return read_sections(
+        Path(path),
+        list(TOP_KEYS),
+        ["robot", "collect", "train"],
+        overrides,
+        unwrap={"robot": "robot"},
+    )
 
 
 def _robot(data: dict, ctx: Context) -> RobotConfig:
@@ -250,49 +279,59 @@ def _validate_collect(c: CollectConfig, n: int, ctx: Context) -> CollectConfig:
     c = broadcast(c, n, ctx, "collect")
     for i, (lo, hi) in enumerate(zip(c.q0_low, c.q0_high)):
         if lo > hi:
-            raise ctx.error("collect.q0_low", f"joint {i + 1}: q0_low {lo:g} rad is above "
-                                              f"q0_high {hi:g} rad")
+            raise ctx.error(
+                "collect.q0_low", f"joint {i + 1}: q0_low {lo:g} rad is above q0_high {hi:g} rad"
+            )
     f = c.filter
     if f.method == "savgol":
         if f.window % 2 == 0:
             raise ctx.error("collect.filter.window", f"must be odd for savgol, got {f.window}")
         if f.order >= f.window:
-            raise ctx.error("collect.filter.order", f"must be < window = {f.window}, got "
-                                                    f"{f.order}")
+            raise ctx.error("collect.filter.order", f"must be < window = {f.window}, got {f.order}")
     if f.method == "moving_average" and f.window % 2 == 0:
-        raise ctx.error("collect.filter.window", f"must be odd (centred average), got "
-                                                 f"{f.window}")
+        raise ctx.error("collect.filter.window", f"must be odd (centred average), got {f.window}")
     for key, s in (("exciting", c.exciting), ("test", c.test)):
         if s.f_min > s.f_max:
-            raise ctx.error(f"collect.{key}.f_min", f"must be <= f_max = {s.f_max:g} Hz, got "
-                                                    f"{s.f_min:g}")
+            raise ctx.error(
+                f"collect.{key}.f_min", f"must be <= f_max = {s.f_max:g} Hz, got {s.f_min:g}"
+            )
     if c.extreme.pulse_min > c.extreme.pulse_max:
-        raise ctx.error("collect.extreme.pulse_min", f"must be <= pulse_max = "
-                                                     f"{c.extreme.pulse_max:g} s, got "
-                                                     f"{c.extreme.pulse_min:g}")
+        raise ctx.error(
+            "collect.extreme.pulse_min",
+            f"must be <= pulse_max = {c.extreme.pulse_max:g} s, got {c.extreme.pulse_min:g}",
+        )
     nyquist = 0.5 / c.dt
-    for key, fmax in (("open_loop", c.open_loop.f_max), ("exciting", c.exciting.f_max),
-                      ("test", c.test.f_max)):
+    for key, fmax in (
+        ("open_loop", c.open_loop.f_max),
+        ("exciting", c.exciting.f_max),
+        ("test", c.test.f_max),
+    ):
         if fmax >= nyquist:
-            raise ctx.error(f"collect.{key}.f_max", f"must be below the Nyquist frequency "
-                                                    f"{nyquist:g} Hz of dt = {c.dt:g} s")
+            raise ctx.error(
+                f"collect.{key}.f_max",
+                f"must be below the Nyquist frequency {nyquist:g} Hz of dt = {c.dt:g} s",
+            )
     total = 0
     for key, s in c.sources.items():
         steps = int(round(s.duration / c.dt))
         if steps < 2:
-            raise ctx.error(f"collect.{key}.duration", f"must span at least 2 steps of dt = "
-                                                       f"{c.dt:g} s")
+            raise ctx.error(
+                f"collect.{key}.duration", f"must span at least 2 steps of dt = {c.dt:g} s"
+            )
         avail = steps * s.n_trajectories
         if s.n_points > avail:
-            raise ctx.error(f"collect.{key}.n_points", f"{s.n_points} points requested but "
-                                                       f"the source has only {avail} samples")
+            raise ctx.error(
+                f"collect.{key}.n_points",
+                f"{s.n_points} points requested but the source has only {avail} samples",
+            )
         total += s.n_points
     if total == 0:
-        raise ctx.error("collect", "no training points: set n_points > 0 for at least one of "
-                                   "open_loop, exciting, extreme")
+        raise ctx.error(
+            "collect",
+            "no training points: set n_points > 0 for at least one of open_loop, exciting, extreme",
+        )
     if c.test.n_trajectories and int(round(c.test.duration / c.dt)) < 2:
-        raise ctx.error("collect.test.duration", f"must span at least 2 steps of dt = "
-                                                 f"{c.dt:g} s")
+        raise ctx.error("collect.test.duration", f"must span at least 2 steps of dt = {c.dt:g} s")
     return c
 
 
@@ -303,16 +342,25 @@ def _bounds(value: tuple, init: float, ctx: Context, path: str, init_path: str) 
     if lo > hi:
         raise ctx.error(path, f"low {lo:g} is above high {hi:g}")
     if not lo <= init <= hi:
-        raise ctx.error(init_path, f"initial value {init:g} is outside the bounds "
-                                   f"[{lo:g}, {hi:g}]")
+        raise ctx.error(init_path, f"initial value {init:g} is outside the bounds [{lo:g}, {hi:g}]")
 
 
 def _validate_train(t: TrainConfig, ctx: Context) -> TrainConfig:
     g = t.gp
-    _bounds(g.lengthscale_bounds, g.lengthscale, ctx, "train.gp.lengthscale_bounds",
-            "train.gp.lengthscale")
-    _bounds(g.signal_variance_bounds, g.signal_variance, ctx, "train.gp.signal_variance_bounds",
-            "train.gp.signal_variance")
+    _bounds(
+        g.lengthscale_bounds,
+        g.lengthscale,
+        ctx,
+        "train.gp.lengthscale_bounds",
+        "train.gp.lengthscale",
+    )
+    _bounds(
+        g.signal_variance_bounds,
+        g.signal_variance,
+        ctx,
+        "train.gp.signal_variance_bounds",
+        "train.gp.signal_variance",
+    )
     _bounds(g.noise_bounds, g.noise, ctx, "train.gp.noise_bounds", "train.gp.noise")
     if any(isinstance(s, tuple) for s in t.sizes):
         raise ctx.error("train.sizes", "expected a list of integers")
@@ -337,8 +385,7 @@ def load_collect_config(path: str | Path, overrides=()) -> Loaded:
     c = parse_section(CollectConfig, data["collect"] or {}, ctx, "collect")
     c = _validate_collect(c, robot.n_links, ctx)
     name = _name(data, ctx, path)
-    return Loaded(name, c, robot, _text(name, robot, "collect", c), str(path),
-                  str(path.parent))
+    return Loaded(name, c, robot, _text(name, robot, "collect", c), str(path), str(path.parent))
 
 
 def load_train_config(path: str | Path, overrides=()) -> Loaded:
@@ -361,8 +408,20 @@ def default_collect(**changes) -> CollectConfig:
     return _validate_collect(c, 2, Context({}, "<python>"))
 
 
-__all__ = ["CollectConfig", "TrainConfig", "GPConfig", "NNConfig", "NoiseConfig",
-           "FilterConfig", "OpenLoopSource", "ExcitingSource", "ExtremeSource", "HoldoutSource",
-           "Loaded", "load_collect_config", "load_train_config", "default_collect",
-           "ConfigError"]
-
+__all__ = [
+    "CollectConfig",
+    "TrainConfig",
+    "GPConfig",
+    "NNConfig",
+    "NoiseConfig",
+    "FilterConfig",
+    "OpenLoopSource",
+    "ExcitingSource",
+    "ExtremeSource",
+    "HoldoutSource",
+    "Loaded",
+    "load_collect_config",
+    "load_train_config",
+    "default_collect",
+    "ConfigError",
+]

@@ -18,6 +18,7 @@ import ast
 import dataclasses
 import math
 import operator
+import types
 import typing
 from dataclasses import field
 from pathlib import Path
@@ -41,8 +42,19 @@ class ConfigError(Exception):
         return f"{where}: {self.message}".replace("\n", " ")
 
 
-def spec(default: Any = dataclasses.MISSING, *, ge=None, gt=None, le=None, lt=None, doc="",
-         unit="", per_joint=False, matrix=False, factory=None) -> Any:
+def spec(
+    default: Any = dataclasses.MISSING,
+    *,
+    ge=None,
+    gt=None,
+    le=None,
+    lt=None,
+    doc="",
+    unit="",
+    per_joint=False,
+    matrix=False,
+    factory=None,
+) -> Any:
     """A dataclass field with validation metadata: bounds (ge, gt, le, lt), unit and doc for
     messages, ``per_joint`` (a scalar or a list of n values, broadcast to n) and ``matrix``
     (a per-joint field that may also be written as a full n x n matrix)."""
@@ -52,8 +64,12 @@ def spec(default: Any = dataclasses.MISSING, *, ge=None, gt=None, le=None, lt=No
     return field(default=default, metadata=md)
 
 
-_BINOPS = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-           ast.Div: operator.truediv}
+_BINOPS = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+}
 
 
 def _eval_expr(s: str) -> float:
@@ -62,8 +78,11 @@ def _eval_expr(s: str) -> float:
     def ev(node):
         if isinstance(node, ast.Expression):
             return ev(node.body)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
-                and not isinstance(node.value, bool):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, (int, float))
+            and not isinstance(node.value, bool)
+        ):
             return float(node.value)
         if isinstance(node, ast.Name) and node.id == "pi":
             return math.pi
@@ -110,8 +129,9 @@ def _as_float(v: Any, ctx: Context, path: str) -> float:
         try:
             x = _eval_expr(v)
         except (ValueError, SyntaxError, ZeroDivisionError, TypeError):
-            raise ctx.error(path, f"expected a number (or an expression of pi such as pi/4),"
-                                  f" got {describe(v)}") from None
+            raise ctx.error(
+                path, f"expected a number (or an expression of pi such as pi/4), got {describe(v)}"
+            ) from None
     else:
         raise ctx.error(path, f"expected a number, got {describe(v)}")
     if not math.isfinite(x):
@@ -121,8 +141,12 @@ def _as_float(v: Any, ctx: Context, path: str) -> float:
 
 def _check_bounds(x: float, md: dict, ctx: Context, path: str, unit: str = "") -> None:
     u = f" {unit}" if unit else ""
-    for key, op, word in (("ge", operator.ge, ">="), ("gt", operator.gt, ">"),
-                          ("le", operator.le, "<="), ("lt", operator.lt, "<")):
+    for key, op, word in (
+        ("ge", operator.ge, ">="),
+        ("gt", operator.gt, ">"),
+        ("le", operator.le, "<="),
+        ("lt", operator.lt, "<"),
+    ):
         b = md.get(key)
         if b is not None and not op(x, b):
             raise ctx.error(path, f"must be {word} {b:g}{u}, got {x:g}")
@@ -130,7 +154,7 @@ def _check_bounds(x: float, md: dict, ctx: Context, path: str, unit: str = "") -
 
 def _parse_value(tp: Any, v: Any, md: dict, ctx: Context, path: str) -> Any:
     origin = typing.get_origin(tp)
-    if origin is Union:  # Optional[X], or a section-or-value such as Union[Section, tuple]
+    if origin is Union or origin is types.UnionType:  # X | None, or a section-or-value
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         if v is None and len(args) < len(typing.get_args(tp)):
             return None
@@ -142,13 +166,14 @@ def _parse_value(tp: Any, v: Any, md: dict, ctx: Context, path: str) -> Any:
     if origin is Literal:
         allowed = typing.get_args(tp)
         if v not in allowed:
-            raise ctx.error(path, f"must be one of {', '.join(map(str, allowed))}; "
-                                  f"got {describe(v)}")
+            raise ctx.error(
+                path, f"must be one of {', '.join(map(str, allowed))}; got {describe(v)}"
+            )
         return v
     if dataclasses.is_dataclass(tp):
         if v is None:
             v = {}
-        return parse_section(tp, v, ctx, path)
+        return parse_section(typing.cast(type, tp), v, ctx, path)
     if tp is bool:
         if not isinstance(v, bool):
             raise ctx.error(path, f"expected true or false, got {describe(v)}")
@@ -180,8 +205,10 @@ def _parse_array(v: Any, md: dict, ctx: Context, path: str) -> tuple:
         if len(v) == 0:
             raise ctx.error(path, "expected a number or a non-empty list of numbers, got []")
         if all(isinstance(r, (list, tuple)) for r in v):
-            rows = tuple(tuple(_as_float(x, ctx, f"{path}[{i}][{j}]") for j, x in enumerate(r))
-                         for i, r in enumerate(v))
+            rows = tuple(
+                tuple(_as_float(x, ctx, f"{path}[{i}][{j}]") for j, x in enumerate(r))
+                for i, r in enumerate(v)
+            )
             if len({len(r) for r in rows}) != 1:
                 raise ctx.error(path, "matrix rows must all have the same length")
             for r in rows:
@@ -198,8 +225,9 @@ def _parse_array(v: Any, md: dict, ctx: Context, path: str) -> tuple:
 
 def parse_section(cls: type, data: Any, ctx: Context, path: str) -> Any:
     if not isinstance(data, dict):
-        raise ctx.error(path or "(top level)", f"expected a mapping of keys to values, got "
-                                               f"{describe(data)}")
+        raise ctx.error(
+            path or "(top level)", f"expected a mapping of keys to values, got {describe(data)}"
+        )
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in data:
@@ -213,8 +241,11 @@ def parse_section(cls: type, data: Any, ctx: Context, path: str) -> Any:
         sub = f"{path}.{name}" if path else name
         if name in data:
             kwargs[name] = _parse_value(hints[name], data[name], dict(f.metadata), ctx, sub)
-        elif dataclasses.is_dataclass(hints[name]) and f.default is dataclasses.MISSING \
-                and f.default_factory is dataclasses.MISSING:
+        elif (
+            dataclasses.is_dataclass(hints[name])
+            and f.default is dataclasses.MISSING
+            and f.default_factory is dataclasses.MISSING
+        ):
             raise ctx.error(sub, "missing required section")
     return cls(**kwargs)
 
@@ -249,9 +280,11 @@ def broadcast(cfg_obj: Any, n: int, ctx: Context, path: str) -> Any:
     return dataclasses.replace(cfg_obj, **changes) if changes else cfg_obj
 
 
-def weight_matrix(value: tuple, dim: int, ctx: Context | None = None, path: str = "",
-                  definite: bool = False) -> np.ndarray:
+def weight_matrix(
+    value: tuple, dim: int, ctx: Context | None = None, path: str = "", definite: bool = False
+) -> np.ndarray:
     """Diagonal (dim,) or full (dim, dim) weight -> symmetric PSD (PD if definite) matrix."""
+
     def err(msg):
         if ctx is None:
             raise ValueError(f"{path}: {msg}")
@@ -260,14 +293,18 @@ def weight_matrix(value: tuple, dim: int, ctx: Context | None = None, path: str 
     if len(value) and isinstance(value[0], tuple):
         W = np.array(value, dtype=float)
         if W.shape != (dim, dim):
-            err(f"expected a {dim} x {dim} matrix or a diagonal of {dim}, got shape "
-                f"{W.shape[0]} x {W.shape[1]}")
+            err(
+                f"expected a {dim} x {dim} matrix or a diagonal of {dim}, got shape "
+                f"{W.shape[0]} x {W.shape[1]}"
+            )
         if not np.allclose(W, W.T, rtol=0, atol=1e-12 * max(1.0, np.abs(W).max())):
             err("matrix must be symmetric")
     else:
         if len(value) != dim:
-            err(f"expected a diagonal of {dim} values or a {dim} x {dim} matrix, "
-                f"got {len(value)} values")
+            err(
+                f"expected a diagonal of {dim} values or a {dim} x {dim} matrix, "
+                f"got {len(value)} values"
+            )
         W = np.diag(np.array(value, dtype=float))
     eig = np.linalg.eigvalsh(W)
     scale = max(1.0, float(np.abs(eig).max()))
@@ -325,8 +362,13 @@ def _set_path(data: dict, key: str, value: Any, label: str) -> None:
     node[parts[-1]] = value
 
 
-def read_sections(path: Path, allowed: list[str], sections: list[str], overrides=(),
-                  unwrap: dict[str, str] | None = None) -> tuple[dict, Context]:
+def read_sections(
+    path: Path,
+    allowed: list[str],
+    sections: list[str],
+    overrides=(),
+    unwrap: dict[str, str] | None = None,
+) -> tuple[dict, Context]:
     """Read a top-level YAML mapping whose ``sections`` may be paths to section files
     (relative to ``path``), apply ``--set`` overrides and remember where each value came
     from. ``unwrap``: section -> key, for section files that hold ``{key: {...}}``."""
@@ -345,9 +387,12 @@ def read_sections(path: Path, allowed: list[str], sections: list[str], overrides
             raise ConfigError(label, str(key), f"unknown key{hint}; allowed: {', '.join(allowed)}")
         if key in sections and isinstance(value, str):
             if not value.strip() or (path.parent / value).is_dir():
-                raise ConfigError(label, key, f"expected a mapping or the path of a section "
-                                              f"file, got {describe(value)}")
-            inc = (path.parent / value)
+                raise ConfigError(
+                    label,
+                    key,
+                    f"expected a mapping or the path of a section file, got {describe(value)}",
+                )
+            inc = path.parent / value
             try:
                 sub = read_yaml(inc, str(inc))
             except ConfigError as e:
@@ -355,8 +400,12 @@ def read_sections(path: Path, allowed: list[str], sections: list[str], overrides
             if sub is not None and not isinstance(sub, dict):
                 raise ConfigError(str(inc), key, "expected a mapping of keys to values")
             inner = (unwrap or {}).get(key)
-            if inner and isinstance(sub, dict) and set(sub) == {inner} \
-                    and isinstance(sub[inner], dict):
+            if (
+                inner
+                and isinstance(sub, dict)
+                and set(sub) == {inner}
+                and isinstance(sub[inner], dict)
+            ):
                 sub = sub[inner]
             origins[key] = str(inc)
             value = sub or {}
@@ -372,8 +421,9 @@ def apply_overrides(data: dict, origins: dict[str, str], overrides, allowed: lis
         key, value = parse_override(item)
         top = key.split(".")[0]
         if top not in allowed or (top == "name" and "." in key):
-            raise ConfigError(f"--set {item}", key, f"unknown section; allowed: "
-                                                    f"{', '.join(allowed)}")
+            raise ConfigError(
+                f"--set {item}", key, f"unknown section; allowed: {', '.join(allowed)}"
+            )
         _set_path(data, key, value, f"--set {item}")
         origins[key] = f"--set {item}"
 
@@ -385,5 +435,3 @@ def plain(obj: Any) -> Any:
     if isinstance(obj, tuple):
         return [plain(x) for x in obj]
     return obj
-
-

@@ -55,8 +55,9 @@ def load_study(path: str | Path) -> Study:
         out = []
         for i, it in enumerate(items):
             if not isinstance(it, dict) or any(r not in it for r in required):
-                raise ConfigError(str(path), f"{key}[{i}]",
-                                  f"expected a mapping with keys {', '.join(required)}")
+                raise ConfigError(
+                    str(path), f"{key}[{i}]", f"expected a mapping with keys {', '.join(required)}"
+                )
             out.append(it)
         return out
 
@@ -66,11 +67,15 @@ def load_study(path: str | Path) -> Study:
     rep = data.get("report")
     if rep is not None and not isinstance(rep, dict):
         raise ConfigError(str(path), "report", "expected a mapping such as {out: report}")
-    return Study(source=path, results=results, collect=entries("collect", ("config", "out")),
-                 train=entries("train", ("config", "data", "out")),
-                 experiments=[Path(os.path.normpath(base / e)) for e in exps],
-                 limits=entries("limits", ("config",)), report=rep)
-
+    return Study(
+        source=path,
+        results=results,
+        collect=entries("collect", ("config", "out")),
+        train=entries("train", ("config", "data", "out")),
+        experiments=[Path(os.path.normpath(base / e)) for e in exps],
+        limits=entries("limits", ("config",)),
+        report=rep,
+    )
 
 
 __all__ = ["Study", "load_study", "STUDY_KEYS"]

@@ -15,26 +15,53 @@ from __future__ import annotations
 from typing import Any
 
 from ..config import MPCConfig
-from .base import (FALLBACK_GRAVITY, FALLBACK_PLAN, OK, STATUS_LEGEND, STATUS_NAMES, Controller,
-                   SolveResult, StepInfo)
+from .base import (
+    FALLBACK_GRAVITY,
+    FALLBACK_PLAN,
+    OK,
+    STATUS_LEGEND,
+    STATUS_NAMES,
+    Controller,
+    SolveResult,
+    StepInfo,
+)
 from .problem import Cost, Problem, SetPointError, build_problem
 
 
-def build_controller(robot: Any, law: Any, cfg: MPCConfig, dt: float, q_d: Any,
-                     p: Any = None) -> Controller:
+def build_controller(
+    robot: Any, law: Any, cfg: MPCConfig, dt: float, q_d: Any, p: Any = None
+) -> Controller:
     """A ready NMPC for the prediction model (robot's rigid part + ``law``, parameters p)."""
     prob = build_problem(robot, law, cfg, dt, q_d, p)
     if cfg.solver == "rti":
         from .rti import RTIController
 
-        return RTIController(prob, qp_solver=cfg.qp_solver, qp_max_iter=cfg.qp_max_iter,
-                             jit=cfg.jit, hessian_refresh=cfg.hessian_refresh)
+        return RTIController(
+            prob,
+            qp_solver=cfg.qp_solver,
+            qp_max_iter=cfg.qp_max_iter,
+            jit=cfg.jit,
+            hessian_refresh=cfg.hessian_refresh,
+        )
     from .ipopt import IpoptController
 
-    return IpoptController(prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter,
-                           hessian=cfg.ipopt.hessian)
+    return IpoptController(
+        prob, tol=cfg.ipopt.tol, max_iter=cfg.ipopt.max_iter, hessian=cfg.ipopt.hessian
+    )
 
 
-__all__ = ["build_controller", "build_problem", "Controller", "Problem", "Cost", "StepInfo",
-           "SolveResult", "SetPointError", "OK", "FALLBACK_PLAN", "FALLBACK_GRAVITY",
-           "STATUS_NAMES", "STATUS_LEGEND"]
+__all__ = [
+    "build_controller",
+    "build_problem",
+    "Controller",
+    "Problem",
+    "Cost",
+    "StepInfo",
+    "SolveResult",
+    "SetPointError",
+    "OK",
+    "FALLBACK_PLAN",
+    "FALLBACK_GRAVITY",
+    "STATUS_NAMES",
+    "STATUS_LEGEND",
+]

@@ -19,12 +19,18 @@ from .problem import Problem
 
 # status codes recorded per step
 OK, FALLBACK_PLAN, FALLBACK_GRAVITY = 0, 1, 2
-STATUS_NAMES = {OK: "ok", FALLBACK_PLAN: "fallback: shifted previous plan",
-                FALLBACK_GRAVITY: "fallback: gravity compensation"}
+STATUS_NAMES = {
+    OK: "ok",
+    FALLBACK_PLAN: "fallback: shifted previous plan",
+    FALLBACK_GRAVITY: "fallback: gravity compensation",
+}
 STATUS_LEGEND = "; ".join(f"{k} {v}" for k, v in STATUS_NAMES.items())
 
-NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (ArithmeticError,
-                                                       np.linalg.LinAlgError, RuntimeError)
+NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (
+    ArithmeticError,
+    np.linalg.LinAlgError,
+    RuntimeError,
+)
 """Exceptions of a solve that mean bad numbers, not bad code: CasADi reports evaluation
 errors as RuntimeError, numpy and scipy raise LinAlgError / FloatingPointError."""
 
@@ -65,11 +71,11 @@ class Controller:
     def __init__(self, prob: Problem):
         self.prob = prob
         n, N = prob.n, prob.N
-        self.U = np.zeros((N, n))             # current plan of tau_MPC, (N, n)
+        self.U = np.zeros((N, n))  # current plan of tau_MPC, (N, n)
         self.u_prev = np.zeros(n)
         self.fallback_steps = 0
         self._shift = prob.dt / prob.dt_pred  # plan shift per control step, in intervals
-        self.jit_used: dict[str, bool] = {}   # compiled function -> native code in use
+        self.jit_used: dict[str, bool] = {}  # compiled function -> native code in use
         self.jit_error = ""
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
@@ -127,9 +133,16 @@ class Controller:
             u = np.zeros(self.prob.n)
             status = FALLBACK_GRAVITY
         self.u_prev = u
-        return StepInfo(u_mpc=u, tau=u + self.prob.tau_g, status=status, solver_ok=bool(ok),
-                        iterations=int(res.iterations), solve_time=elapsed,
-                        cost=float(res.cost), message=message)
+        return StepInfo(
+            u_mpc=u,
+            tau=u + self.prob.tau_g,
+            status=status,
+            solver_ok=bool(ok),
+            iterations=int(res.iterations),
+            solve_time=elapsed,
+            cost=float(res.cost),
+            message=message,
+        )
 
     def on_failure(self) -> None:
         """Called after a failed step (before the fallback torque is applied)."""
@@ -138,5 +151,14 @@ class Controller:
         raise NotImplementedError
 
 
-__all__ = ["Controller", "SolveResult", "StepInfo", "OK", "FALLBACK_PLAN", "FALLBACK_GRAVITY",
-           "STATUS_NAMES", "STATUS_LEGEND", "NUMERICAL_FAILURES"]
+__all__ = [
+    "Controller",
+    "SolveResult",
+    "StepInfo",
+    "OK",
+    "FALLBACK_PLAN",
+    "FALLBACK_GRAVITY",
+    "STATUS_NAMES",
+    "STATUS_LEGEND",
+    "NUMERICAL_FAILURES",
+]

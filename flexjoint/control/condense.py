@@ -45,7 +45,7 @@ class CondensedQP:
         self.K = K = prob.box_rows
         self.nslack = 0 if (prob.box_hard or K == 0) else n * K
         self.nv = nv = n * N + self.nslack
-        self.ncon = ncon = (n * K if prob.box_hard else 2 * n * K)
+        self.ncon = ncon = n * K if prob.box_hard else 2 * n * K
         self._D, self._E = smooth_matrices(n, N)
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
@@ -57,8 +57,8 @@ class CondensedQP:
         self.lbx = np.empty(nv)
         self.ubx = np.empty(nv)
         if self.nslack:
-            self.lbx[n * N:] = 0.0
-            self.ubx[n * N:] = np.inf
+            self.lbx[n * N :] = 0.0
+            self.ubx[n * N :] = np.inf
         self.H = np.zeros((nv, nv))
         self._G = np.zeros((N, nx, n * N))
         kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
@@ -75,21 +75,22 @@ class CondensedQP:
         self.uba = np.zeros(ncon)
         if self.nslack:
             m = n * K
-            self.H[n * N:, n * N:] = 2.0 * cost.rho2 * np.eye(m)
-            self.g[n * N:] = cost.rho1
-            self.A[:m, n * N:] = -np.eye(m)
-            self.A[m:, n * N:] = np.eye(m)
+            self.H[n * N :, n * N :] = 2.0 * cost.rho2 * np.eye(m)
+            self.g[n * N :] = cost.rho1
+            self.A[:m, n * N :] = -np.eye(m)
+            self.A[m:, n * N :] = np.eye(m)
             self.lba[:m] = -np.inf
             self.uba[m:] = np.inf
 
-    def linearised(self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray,
-                   u_prev: np.ndarray) -> float:
+    def linearised(
+        self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray, u_prev: np.ndarray
+    ) -> float:
         """Fill H, g, A and the bounds from the rollout X (4n, N) = x_1 .. x_N and the stage
         Jacobians A (N, 4n, 4n), B (N, 4n, n) of Ubar (N, n); returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         nU = self.nU
-        G = self._G                # G[k] = d x_{k+1} / dU, causal: columns > k zero
+        G = self._G  # G[k] = d x_{k+1} / dU, causal: columns > k zero
         G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # G[k][:, block k] = B_k
         for k in range(1, N):
             c = k * n
@@ -99,7 +100,7 @@ class CondensedQP:
         Lt = cost.L
         if cost.has_stage and N > 1:
             if self._diag_stage:  # selection of state rows: fancy indexing, no products
-                Ys = (G[:-1, self._stage_rows, :] * self._stage_w[None, :, None])
+                Ys = G[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
                 rs = (dX[self._stage_rows, :-1] * self._stage_w[:, None]).T.reshape(-1)
             else:
                 Ys = cost.C @ G[:-1]
@@ -113,15 +114,15 @@ class CondensedQP:
         Hu = H[:nU, :nU]
         np.matmul(Y.T, Y, out=Hu)
         Hu *= 2.0
-        Hu += self._Hconst       # smoothness, input weight and the regularisation
+        Hu += self._Hconst  # smoothness, input weight and the regularisation
         np.matmul(Y.T, r, out=g[:nU])
         g[:nU] *= 2.0
         cost0 = float(r @ r) + self._input_terms(u_flat, u_prev)
         K = self.K
         if K:
             th = pr.layout.theta
-            Gth = G[N - K:, th, :].reshape(n * K, nU)   # rows (k, joint), k = N-K+1 .. N
-            e = (dX[th, N - K:]).T.reshape(-1)          # theta_k - theta_d
+            Gth = G[N - K :, th, :].reshape(n * K, nU)  # rows (k, joint), k = N-K+1 .. N
+            e = (dX[th, N - K :]).T.reshape(-1)  # theta_k - theta_d
             if pr.box_hard:
                 self.A[:, :nU] = Gth
             else:
@@ -131,8 +132,9 @@ class CondensedQP:
             self._box_bounds(e)
         return cost0
 
-    def gradient_only(self, gs: np.ndarray, e: np.ndarray, Vs: float, Ubar: np.ndarray,
-                      u_prev: np.ndarray) -> float:
+    def gradient_only(
+        self, gs: np.ndarray, e: np.ndarray, Vs: float, Ubar: np.ndarray, u_prev: np.ndarray
+    ) -> float:
         """Between Hessian refreshes: the exact state-cost gradient gs (nN,), the box values
         e (nK,) = theta_k - theta_d and the state cost Vs of Ubar; H and A stay. Returns the
         cost at Ubar.
@@ -141,7 +143,7 @@ class CondensedQP:
         row is active (with active rows, stationarity holds with the box Jacobian of the last
         refresh, at most hessian_refresh - 1 steps old)."""
         u_flat = Ubar.reshape(-1)
-        self.g[:self.nU] = gs
+        self.g[: self.nU] = gs
         cost0 = float(Vs) + self._input_terms(u_flat, u_prev)
         if self.K:
             self._box_bounds(e)
@@ -176,12 +178,16 @@ class CondensedQP:
 
     def violation(self, v: np.ndarray) -> float:
         """Largest violation of the QP's bounds and rows by the solution v (nv,)."""
-        viol = max(float(np.max(self.lbx - v, initial=0.0)),
-                   float(np.max(v - self.ubx, initial=0.0)))
+        viol = max(
+            float(np.max(self.lbx - v, initial=0.0)), float(np.max(v - self.ubx, initial=0.0))
+        )
         if self.ncon:
             a = self.A @ v
-            viol = max(viol, float(np.max(self.lba - a, initial=0.0)),
-                       float(np.max(a - self.uba, initial=0.0)))
+            viol = max(
+                viol,
+                float(np.max(self.lba - a, initial=0.0)),
+                float(np.max(a - self.uba, initial=0.0)),
+            )
         return viol
 
 

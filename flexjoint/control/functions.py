@@ -46,10 +46,10 @@ class Buffered:
         self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         for i, a in enumerate(self.args):
             if a.size:
-                self._buf.set_arg(i, memoryview(a))
+                self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
         for i, a in enumerate(self.res):
             if a.size:
-                self._buf.set_res(i, memoryview(a))
+                self._buf.set_res(i, memoryview(a))  # type: ignore[arg-type, call-arg]
 
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self.args, args):
@@ -89,15 +89,20 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
         except RuntimeError as e:  # codegen unsupported for some node: keep the VM
             return fn, f"code generation failed: {e}"
         flags = ["-O1" if len(src) > BIG_SOURCE else "-O2", *FLAGS]
-        key = hashlib.sha256((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:20]
+        version = str(getattr(ca, "__version__", ""))
+        key = hashlib.sha256((src + " ".join(flags) + version).encode()).hexdigest()[:20]
         cache = cache_dir()
         lib = cache / f"{fn.name()}_{key}.so"
         if not lib.exists():
             try:
                 cache.mkdir(parents=True, exist_ok=True)
                 part = cache / f".{lib.name}.{os.getpid()}.tmp"
-                r = subprocess.run([cc, *flags, str(Path(tmp, cname)), "-o", str(part), "-lm"],
-                                   capture_output=True, text=True, timeout=300)
+                r = subprocess.run(
+                    [cc, *flags, str(Path(tmp, cname)), "-o", str(part), "-lm"],
+                    capture_output=True,
+                    text=True,
+                    timeout=300,
+                )
                 if r.returncode != 0:
                     part.unlink(missing_ok=True)
                     return fn, f"{cc} failed: {r.stderr.strip()[:200]}"
@@ -119,20 +124,21 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
     n, N, nx = prob.n, prob.N, 4 * prob.n
     xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
     xn = prob.F(xs, us, ps)
-    stage = ca.Function("stage", [xs, us, ps],
-                        [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    stage = ca.Function("stage", [xs, us, ps], [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
     acc = stage.mapaccum("rollout", N)
     x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
     tgm = ca.MX.sym("tau_g", n)
     X, A, B = acc(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
-    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm],
-                      [ca.densify(X), ca.densify(A), ca.densify(B)])
+    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm], [ca.densify(X), ca.densify(A), ca.densify(B)])
     tgs = ca.SX.sym("tg", n)
     Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
     lam, ws = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)
     xn2 = prob.F(xs, us + tgs, ps)
-    adj = ca.Function("adj", [lam, xs, us, ps, tgs, ws],
-                      [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)])
+    adj = ca.Function(
+        "adj",
+        [lam, xs, us, ps, tgs, ws],
+        [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)],
+    )
     xdm, Ltm = ca.MX.sym("x_d", nx), ca.MX.sym("L", nx, nx)
     Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), ca.repmat(tgm, 1, N))
     dXr = Xr - ca.repmat(xdm, 1, N)
@@ -146,13 +152,18 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
         W = ca.horzcat(ca.MX.zeros(nx, 1), 2 * ca.mtimes(ca.mtimes(Cs.T, Cs), dXr[:, : N - 1]))
     Xprev = ca.horzcat(x0m, Xr[:, : N - 1])  # x_0 .. x_{N-1}
     rev = list(range(N - 1, -1, -1))
-    _, Grev = adj.mapaccum("adjoint", N)(2 * ca.mtimes(LtL, dXr[:, N - 1]), Xprev[:, rev],
-                                         Um[:, rev], ca.repmat(pm, 1, N),
-                                         ca.repmat(tgm, 1, N), W[:, rev])
+    _, Grev = adj.mapaccum("adjoint", N)(
+        2 * ca.mtimes(LtL, dXr[:, N - 1]),
+        Xprev[:, rev],
+        Um[:, rev],
+        ca.repmat(pm, 1, N),
+        ca.repmat(tgm, 1, N),
+        W[:, rev],
+    )
     Gq = Grev[:, rev]
     K = prob.box_rows
     th = prob.layout.theta
-    ebox = ca.vec(dXr[th, N - K:]) if K else ca.MX(0, 1)
+    ebox = ca.vec(dXr[th, N - K :]) if K else ca.MX(0, 1)
     grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm], [ca.vec(Gq), ebox, Vs])
     return lin, grad
 

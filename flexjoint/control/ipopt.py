@@ -8,6 +8,8 @@ rollout of the shifted previous inputs and the previous multipliers.
 
 from __future__ import annotations
 
+from typing import Any
+
 import casadi as ca
 import numpy as np
 
@@ -18,8 +20,9 @@ from .problem import Problem
 class IpoptController(Controller):
     """Multiple-shooting NMPC solved to convergence by IPOPT (exact Hessian by default)."""
 
-    def __init__(self, prob: Problem, tol: float = 1e-8, max_iter: int = 200,
-                 hessian: str = "exact"):
+    def __init__(
+        self, prob: Problem, tol: float = 1e-8, max_iter: int = 200, hessian: str = "exact"
+    ):
         super().__init__(prob)
         n, N, nx = prob.n, prob.N, 4 * prob.n
         lay = prob.layout
@@ -62,21 +65,30 @@ class IpoptController(Controller):
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(Sl))
         par = ca.vertcat(x0, up, pp, xd)
         self._nX, self._nU, self._nS = nx * (N + 1), n * N, Sl.numel()
-        opts = {"ipopt.tol": tol, "ipopt.max_iter": max_iter, "ipopt.print_level": 0,
-                "print_time": False, "ipopt.sb": "yes", "error_on_fail": False,
-                "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-3,
-                "ipopt.warm_start_bound_push": 1e-8, "ipopt.warm_start_mult_bound_push": 1e-8}
+        opts: dict[str, Any] = {
+            "ipopt.tol": tol,
+            "ipopt.max_iter": max_iter,
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "error_on_fail": False,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-3,
+            "ipopt.warm_start_bound_push": 1e-8,
+            "ipopt.warm_start_mult_bound_push": 1e-8,
+        }
         if hessian == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
-        self._nlp = ca.nlpsol("ref", "ipopt", {"x": w, "f": J, "g": ca.vertcat(*g), "p": par},
-                              opts)
+        self._nlp = ca.nlpsol("ref", "ipopt", {"x": w, "f": J, "g": ca.vertcat(*g), "p": par}, opts)
         self.objective = ca.Function("V", [w, par], [J])
         """The NLP's cost V(w, (x0, u_prev, p, x_d)), for checks."""
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
-        self._lbw = np.concatenate([np.full(self._nX, -np.inf), np.tile(prob.u_lb, N),
-                                    np.zeros(self._nS)])
-        self._ubw = np.concatenate([np.full(self._nX, np.inf), np.tile(prob.u_ub, N),
-                                    np.full(self._nS, np.inf)])
+        self._lbw = np.concatenate(
+            [np.full(self._nX, -np.inf), np.tile(prob.u_lb, N), np.zeros(self._nS)]
+        )
+        self._ubw = np.concatenate(
+            [np.full(self._nX, np.inf), np.tile(prob.u_ub, N), np.full(self._nS, np.inf)]
+        )
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
@@ -101,9 +113,15 @@ class IpoptController(Controller):
     def solve(self, x: np.ndarray) -> SolveResult:
         pr = self.prob
         Ug = self.shifted(self.U) if self._w is not None else self.U
-        args = dict(x0=self.guess(x, Ug), lbx=self._lbw, ubx=self._ubw, lbg=self._lbg,
-                    ubg=self._ubg, p=self.parameters(x))
-        if self._lam_g is not None:
+        args = dict(
+            x0=self.guess(x, Ug),
+            lbx=self._lbw,
+            ubx=self._ubw,
+            lbg=self._lbg,
+            ubg=self._ubg,
+            p=self.parameters(x),
+        )
+        if self._lam_g is not None and self._lam_x is not None:
             args["lam_g0"] = self._lam_g
             args["lam_x0"] = self._lam_x
         sol = self._nlp(**args)
@@ -114,9 +132,14 @@ class IpoptController(Controller):
         if ok:
             self._lam_g = np.asarray(sol["lam_g"]).reshape(-1)
             self._lam_x = np.asarray(sol["lam_x"]).reshape(-1)
-        U = w[self._nX:self._nX + self._nU].reshape(pr.N, pr.n)
-        return SolveResult(U, ok, int(st.get("iter_count", 0)), float(sol["f"]),
-                           "" if ok else f"ipopt: {st.get('return_status', 'failed')}")
+        U = w[self._nX : self._nX + self._nU].reshape(pr.N, pr.n)
+        return SolveResult(
+            U,
+            ok,
+            int(st.get("iter_count", 0)),
+            float(sol["f"]),
+            "" if ok else f"ipopt: {st.get('return_status', 'failed')}",
+        )
 
     def on_failure(self) -> None:
         self._lam_g = None

@@ -86,8 +86,14 @@ class Cost:
         s = np.asarray(s, dtype=float)
         return self.rho1 * float(s.sum()) + self.rho2 * float(np.sum(s**2))
 
-    def value(self, X: np.ndarray, U: np.ndarray, u_prev: np.ndarray, x_d: np.ndarray,
-              s: np.ndarray | None = None) -> float:
+    def value(
+        self,
+        X: np.ndarray,
+        U: np.ndarray,
+        u_prev: np.ndarray,
+        x_d: np.ndarray,
+        s: np.ndarray | None = None,
+    ) -> float:
         """V of a plan in numpy: X (N, 4n) = x_1 .. x_N, U (N, n), u_prev (n,) [Nm], x_d
         (4n,), slacks s (optional)."""
         dX = np.asarray(X, dtype=float) - x_d[None, :]
@@ -114,13 +120,13 @@ class Problem:
     N: int
     dt_pred: float
     dt: float
-    F: ca.Function                  # step (x, u, p) -> x+ over dt_pred
-    p: np.ndarray                   # model parameters (learned laws)
-    x_d: np.ndarray                 # (4n,)
+    F: ca.Function  # step (x, u, p) -> x+ over dt_pred
+    p: np.ndarray  # model parameters (learned laws)
+    x_d: np.ndarray  # (4n,)
     q_d: np.ndarray
     theta_d: np.ndarray
-    tau_g: np.ndarray               # (n,)
-    u_lb: np.ndarray                # bounds on tau_MPC (n,)
+    tau_g: np.ndarray  # (n,)
+    u_lb: np.ndarray  # bounds on tau_MPC (n,)
     u_ub: np.ndarray
     cost: Cost
     S: np.ndarray
@@ -128,8 +134,8 @@ class Problem:
     box_steps: int
     box_eps: float
     box_hard: bool
-    robot: Any = None               # the prediction model's rigid part and law, to re-solve
-    law: Any = None                 # the set point when the law's parameters change
+    robot: Any = None  # the prediction model's rigid part and law, to re-solve
+    law: Any = None  # the set point when the law's parameters change
 
     @property
     def layout(self) -> StateLayout:
@@ -161,7 +167,7 @@ def psd_sqrt(S: np.ndarray, square: bool = False) -> np.ndarray:
     keep = w > 1e-14 * max(1.0, w.max(initial=0.0))
     if square:
         return np.where(keep[:, None], np.sqrt(w)[:, None] * V.T, 0.0)
-    return (np.sqrt(w[keep])[:, None] * V[:, keep].T)
+    return np.sqrt(w[keep])[:, None] * V[:, keep].T
 
 
 def build_cost(cfg: MPCConfig, n: int, S: np.ndarray) -> Cost:
@@ -170,8 +176,12 @@ def build_cost(cfg: MPCConfig, n: int, S: np.ndarray) -> Cost:
     lay = StateLayout(n)
     rows = []
     eye = np.eye(4 * n)
-    for a, sl in ((w.theta, lay.theta), (w.thetadot, lay.thetadot), (w.link, lay.q),
-                  (w.linkdot, lay.qdot)):
+    for a, sl in (
+        (w.theta, lay.theta),
+        (w.thetadot, lay.thetadot),
+        (w.link, lay.q),
+        (w.linkdot, lay.qdot),
+    ):
         if a > 0:
             rows.append(np.sqrt(a) * eye[sl])
     R_stage = np.zeros((n, n))
@@ -180,8 +190,14 @@ def build_cost(cfg: MPCConfig, n: int, S: np.ndarray) -> Cost:
         R_stage = input_weight(cfg.lqr.R, n)
     C = np.vstack(rows) if rows else np.zeros((0, 4 * n))
     tb = cfg.terminal_box
-    return Cost(C=C, L=psd_sqrt(S, square=True), smooth=w.smooth, R=R_stage,
-                rho1=tb.penalty_l1, rho2=tb.penalty_l2)
+    return Cost(
+        C=C,
+        L=psd_sqrt(S, square=True),
+        smooth=w.smooth,
+        R=R_stage,
+        rho1=tb.penalty_l1,
+        rho2=tb.penalty_l2,
+    )
 
 
 def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem:
@@ -203,8 +219,9 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     else:
         u_lb, u_ub = -u_max.copy(), u_max.copy()
     if np.any(u_lb > 0) or np.any(u_ub < 0):
-        raise SetPointError("gravity compensation g(q_d) exceeds the torque bound: the set point "
-                            "cannot be held")
+        raise SetPointError(
+            "gravity compensation g(q_d) exceeds the torque bound: the set point cannot be held"
+        )
     A, B = linearize(F, x_d, tau_g, p)
     if cfg.lqr.enabled:
         S, K = dlqr_terminal(A, B, state_weight(cfg.lqr.Q, n), input_weight(cfg.lqr.R, n))
@@ -212,10 +229,28 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     else:
         S, K = np.zeros((4 * n, 4 * n)), np.zeros((n, 4 * n))
     tb = cfg.terminal_box
-    return Problem(n=n, N=cfg.horizon, dt_pred=dt_pred, dt=dt, F=F, p=p, x_d=x_d, q_d=q_d,
-                   theta_d=theta_d, tau_g=tau_g, u_lb=u_lb, u_ub=u_ub,
-                   cost=build_cost(cfg, n, S), S=S, K_lqr=K, box_steps=tb.steps,
-                   box_eps=tb.eps, box_hard=(tb.mode == "hard"), robot=robot, law=law)
+    return Problem(
+        n=n,
+        N=cfg.horizon,
+        dt_pred=dt_pred,
+        dt=dt,
+        F=F,
+        p=p,
+        x_d=x_d,
+        q_d=q_d,
+        theta_d=theta_d,
+        tau_g=tau_g,
+        u_lb=u_lb,
+        u_ub=u_ub,
+        cost=build_cost(cfg, n, S),
+        S=S,
+        K_lqr=K,
+        box_steps=tb.steps,
+        box_eps=tb.eps,
+        box_hard=(tb.mode == "hard"),
+        robot=robot,
+        law=law,
+    )
 
 
 __all__ = ["Cost", "Problem", "SetPointError", "build_problem", "build_cost", "psd_sqrt"]

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,11 +43,11 @@ class DAQPBackend:
         self._daqp = daqp
         self.max_iter = int(max_iter)
         nv, ncon = qp.nv, qp.ncon
-        self._model = None
+        self._model: Any = None
         self._bu = np.empty(nv + ncon)
         self._bl = np.empty(nv + ncon)
-        self._A1 = np.zeros((1, nv))           # DAQP wants at least one general row:
-        self._bu1 = np.full(nv + 1, BIG)       # a free dummy row when the QP has none
+        self._A1 = np.zeros((1, nv))  # DAQP wants at least one general row:
+        self._bu1 = np.full(nv + 1, BIG)  # a free dummy row when the QP has none
         self._bl1 = np.full(nv + 1, -BIG)
 
     def reset(self) -> None:
@@ -77,14 +78,20 @@ class DAQPBackend:
         flag = flag[0] if isinstance(flag, tuple) else flag
         if flag is not None and flag < 0:
             self._model = None
-            return QPResult(np.full(nv, np.nan), float("nan"), False, 0,
-                            f"daqp setup failed ({flag})")
+            return QPResult(
+                np.full(nv, np.nan), float("nan"), False, 0, f"daqp setup failed ({flag})"
+            )
         x, f, flag, info = self._model.solve()
         ok = flag >= 1
         if not ok:
             self._model = None  # start the next solve from a clean workspace
-        return QPResult(np.asarray(x), float(f), ok, int(info["iterations"]),
-                        "" if ok else f"daqp exit flag {flag}")
+        return QPResult(
+            np.asarray(x),
+            float(f),
+            ok,
+            int(info["iterations"]),
+            "" if ok else f"daqp exit flag {flag}",
+        )
 
 
 class ConicBackend:
@@ -100,10 +107,19 @@ class ConicBackend:
         if name == "qpoases":
             opts["printLevel"] = "none"
         elif name == "osqp":
-            opts["osqp"] = {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
-                            "max_iter": 50000, "polish": True}
-        solver = ca.conic("rti_qp", name, {"h": ca.Sparsity.dense(qp.nv, qp.nv),
-                                           "a": ca.Sparsity.dense(qp.ncon, qp.nv)}, opts)
+            opts["osqp"] = {
+                "verbose": False,
+                "eps_abs": 1e-9,
+                "eps_rel": 1e-9,
+                "max_iter": 50000,
+                "polish": True,
+            }
+        solver = ca.conic(
+            "rti_qp",
+            name,
+            {"h": ca.Sparsity.dense(qp.nv, qp.nv), "a": ca.Sparsity.dense(qp.ncon, qp.nv)},
+            opts,
+        )
         self._qp = Buffered(solver)
 
     def reset(self) -> None:

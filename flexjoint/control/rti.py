@@ -35,8 +35,15 @@ class RTIController(Controller):
     # the same absolute number is applied to the box rows, in rad)
     INIT_TOL = 1e-6  # [Nm] the arming iterations stop when the plan moves less than this
 
-    def __init__(self, prob: Problem, qp_solver: str = "daqp", init_iterations: int = 20,
-                 qp_max_iter: int = 1000, jit: bool = False, hessian_refresh: int = 1):
+    def __init__(
+        self,
+        prob: Problem,
+        qp_solver: str = "daqp",
+        init_iterations: int = 20,
+        qp_max_iter: int = 1000,
+        jit: bool = False,
+        hessian_refresh: int = 1,
+    ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
         if qp_solver != "daqp" and self.hessian_refresh > 1:
@@ -73,9 +80,9 @@ class RTIController(Controller):
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.tau_g)
-        X = Xf.reshape(N, nx).T                      # (nx, N): x_1 .. x_N
+        X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
-        B = Bf.reshape(N, n, nx).transpose(0, 2, 1)   # B[k] = d x_{k+1} / d u_k
+        B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
         return self.qp.linearised(X, A, B, Ubar, self.u_prev)
 
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
@@ -96,7 +103,7 @@ class RTIController(Controller):
             viol = self.qp.violation(sol)
             if viol > self.FEAS_TOL * max(1.0, float(np.abs(pr.u_ub).max())):
                 ok, msg = False, f"QP solution violates constraints by {viol:.2e}"
-        U = Ubar + sol[:self.qp.nU].reshape(pr.N, pr.n)
+        U = Ubar + sol[: self.qp.nU].reshape(pr.N, pr.n)
         return SolveResult(U, ok, res.iterations, cost0 + res.cost, msg)
 
     def arm(self, x: np.ndarray) -> SolveResult:

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -57,16 +58,24 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "ref_failures": int(ref.metrics["n_solver_fail"]),
         "jit_used": bool(all(fast.solver.jit_used.values())),
     }
-    echo(f"benchmark: {cfg.name}, {out['steps']} steps of {cfg.sim.dt * 1e3:g} ms, "
-         f"horizon {cfg.mpc.horizon}")
-    echo(f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
-         f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
-         f"{out['fast_rtf']:.2f}")
-    echo(f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"
-         f"  real-time factor {out['ref_rtf']:.2f}")
+    echo(
+        f"benchmark: {cfg.name}, {out['steps']} steps of {cfg.sim.dt * 1e3:g} ms, "
+        f"horizon {cfg.mpc.horizon}"
+    )
+    echo(
+        f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
+        f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
+        f"{out['fast_rtf']:.2f}"
+    )
+    echo(
+        f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"
+        f"  real-time factor {out['ref_rtf']:.2f}"
+    )
     echo(f"  ratio (ref p50 / fast p50): {out['ratio']:.1f}")
-    echo(f"  max |q_fast - q_ref|: {max_dq:.2e} rad; solver failures fast/ref: "
-         f"{out['fast_failures']}/{out['ref_failures']}")
+    echo(
+        f"  max |q_fast - q_ref|: {max_dq:.2e} rad; solver failures fast/ref: "
+        f"{out['fast_failures']}/{out['ref_failures']}"
+    )
     if not out["jit_used"]:
         echo(f"  note: the fast solver ran on CasADi's virtual machine ({fast.solver.jit_error})")
     return out
@@ -77,22 +86,28 @@ def _finite_or_none(v: float | None) -> float | None:
     return None if v is None or v != v else float(v)
 
 
-def fast_row(cfg: Config, label: str, echo: Echo = print,
-             duration: float | None = None) -> dict:
+def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None = None) -> dict:
     """Solve-time statistics of one more configuration (fast solver only)."""
     from .simulate import run
 
     cfg = _timed(cfg, duration)
     res = run(cfg)
     st = res.solver.solve_time[1:] * 1e3
-    row = {"label": label, "config": cfg.name, "p50_ms": float(np.percentile(st, 50)),
-           "p99_ms": float(np.percentile(st, 99)), "max_ms": float(st.max()),
-           "rtf": float(res.metrics["real_time_factor"]),
-           "failures": int(res.metrics["n_solver_fail"]),
-           "settling_time": _finite_or_none(res.metrics["settling_time"])}
+    row = {
+        "label": label,
+        "config": cfg.name,
+        "p50_ms": float(np.percentile(st, 50)),
+        "p99_ms": float(np.percentile(st, 99)),
+        "max_ms": float(st.max()),
+        "rtf": float(res.metrics["real_time_factor"]),
+        "failures": int(res.metrics["n_solver_fail"]),
+        "settling_time": _finite_or_none(res.metrics["settling_time"]),
+    }
     st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
-    echo(f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
-         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}")
+    echo(
+        f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
+        f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}"
+    )
     return row
 
 
@@ -111,8 +126,13 @@ def gp_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path
     return tmp / "rich.h5"
 
 
-def bench_command(cfg: Config, duration: float | None = None, extra: bool = True,
-                  echo: Echo = print, results_dir: Path = Path("results")) -> dict[str, Any]:
+def bench_command(
+    cfg: Config,
+    duration: float | None = None,
+    extra: bool = True,
+    echo: Echo = print,
+    results_dir: Path = Path("results"),
+) -> dict[str, Any]:
     """The body of ``flexjoint bench``: the fast-vs-reference rows of ``cfg``, then (with
     ``extra``) exact RTI, the near-limit design and the 100-point GP. Leaves no files."""
     from ..config import ConfigError, load
@@ -126,13 +146,25 @@ def bench_command(cfg: Config, duration: float | None = None, extra: bool = True
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
-        rows.append(fast_row(cfg.with_overrides("mpc.hessian_refresh=1"),
-                             "exact RTI (Hessian every step)", echo, duration))
-        rows.append(fast_row(load(root / "case1_nominal_near_limit.yaml"),
-                             "near-limit design (30 x 10 ms, RK4)", echo))
+        rows.append(
+            fast_row(
+                cfg.with_overrides("mpc.hessian_refresh=1"),
+                "exact RTI (Hessian every step)",
+                echo,
+                duration,
+            )
+        )
+        rows.append(
+            fast_row(
+                load(root / "case1_nominal_near_limit.yaml"),
+                "near-limit design (30 x 10 ms, RK4)",
+                echo,
+            )
+        )
         model = gp_model_for_bench(results_dir, tmp, echo=echo)
-        gp_cfg = load(root / "case1_offline_gp_rich.yaml",
-                      [f"scenario.predictor.model={model.resolve()}"])
+        gp_cfg = load(
+            root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
+        )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")

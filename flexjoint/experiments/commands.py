@@ -5,8 +5,9 @@ errors)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ..config import Config, load
 from .results import RunResult
@@ -29,9 +30,11 @@ def print_summary(res: RunResult, console: Any = None) -> None:
 
     console = console or Console()
     m = res.metrics
-    tab = Table(title=f"{res.name}  ({res.provenance.get('scenario')}, "
-                      f"{res.provenance.get('case')}, solver {res.provenance.get('solver')})",
-                show_header=False)
+    tab = Table(
+        title=f"{res.name}  ({res.provenance.get('scenario')}, "
+        f"{res.provenance.get('case')}, solver {res.provenance.get('solver')})",
+        show_header=False,
+    )
     tab.add_column("metric")
     tab.add_column("value", justify="right")
     rows = [
@@ -40,8 +43,10 @@ def print_summary(res: RunResult, console: Any = None) -> None:
         ("settling time (2 % band)", _fmt(m["settling_time_2pct"], "s")),
         ("max |tau|", _fmt(m["max_abs_tau"], "Nm")),
         ("max |tau_MPC|", _fmt(m["max_abs_tau_mpc"], "Nm")),
-        ("solve time p50 / p99", f"{m['solve_time_p50'] * 1e3:.3f} / "
-                                 f"{m['solve_time_p99'] * 1e3:.3f} ms"),
+        (
+            "solve time p50 / p99",
+            f"{m['solve_time_p50'] * 1e3:.3f} / {m['solve_time_p99'] * 1e3:.3f} ms",
+        ),
         ("real-time factor", f"{m['real_time_factor']:.2f} x"),
         ("solver failures / fallbacks", f"{m['n_solver_fail']} / {m['n_fallback']}"),
     ]
@@ -57,19 +62,23 @@ def check_overwrite(out: Path, digest: str, force: bool) -> None:
     from .results import stored_digest
 
     if out.exists() and not force and stored_digest(out) != digest:
-        raise OutputExistsError(f"{out}: exists and holds a run of a different config "
-                                f"(or is not a run file); use --force to overwrite")
+        raise OutputExistsError(
+            f"{out}: exists and holds a run of a different config "
+            f"(or is not a run file); use --force to overwrite"
+        )
 
 
-def check_config_command(config: Path, overrides: list[str], show: bool,
-                         echo: Callable[[str], None] = print) -> Config:
+def check_config_command(
+    config: Path, overrides: list[str], show: bool, echo: Callable[[str], None] = print
+) -> Config:
     cfg = load(config, overrides)
     if show:
         echo(cfg.text)
-    echo(f"ok: {config} ({cfg.name}: {cfg.robot.n_links} links, scenario {cfg.scenario.name}, "
-         f"case {cfg.case.name}, solver {cfg.mpc.solver})")
+    echo(
+        f"ok: {config} ({cfg.name}: {cfg.robot.n_links} links, scenario {cfg.scenario.name}, "
+        f"case {cfg.case.name}, solver {cfg.mpc.solver})"
+    )
     return cfg
 
 
-__all__ = ["check_config_command", "print_summary", "check_overwrite",
-           "OutputExistsError"]
+__all__ = ["check_config_command", "print_summary", "check_overwrite", "OutputExistsError"]

@@ -24,8 +24,21 @@ def percentile(x: np.ndarray, p: float) -> float:
     return float(np.percentile(x, p)) if x.size else float("nan")
 
 
-def run_metrics(t, q, q_d, q_start, tau, tau_mpc, solve_time, status, solver_ok, wall_time,
-                settle_tol: float, psi_pred=None, psi_true=None) -> dict[str, float]:
+def run_metrics(
+    t,
+    q,
+    q_d,
+    q_start,
+    tau,
+    tau_mpc,
+    solve_time,
+    status,
+    solver_ok,
+    wall_time,
+    settle_tol: float,
+    psi_pred=None,
+    psi_true=None,
+) -> dict[str, float]:
     """Summary numbers of one closed-loop run (units in the key names' docs below).
 
     final_error [rad], settling_time (tol settle_tol) and settling_time_2pct (2 % of the
@@ -41,7 +54,7 @@ def run_metrics(t, q, q_d, q_start, tau, tau_mpc, solve_time, status, solver_ok,
         "settling_time": settling_time(t, err, settle_tol),
         "settle_tol": float(settle_tol),
         "settling_time_2pct": settling_time(t, err, 0.02 * e0) if e0 > 0 else 0.0,
-        "max_error_last_10pct": float(err[int(0.9 * err.size):].max()),
+        "max_error_last_10pct": float(err[int(0.9 * err.size) :].max()),
         "rms_error": float(np.sqrt(np.mean(err**2))),
         "max_abs_tau": float(np.abs(tau).max()),
         "max_abs_tau_mpc": float(np.abs(tau_mpc).max()),

@@ -9,11 +9,13 @@ model re-runs. Every stage says what it ran and what it reused.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ..config.study import load_study
+
 
 def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
     """Worker: run one experiment and write its result (in a separate process)."""
@@ -25,12 +27,17 @@ def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     res = run(cfg)
     write_run(out_path, res)
-    return {"name": cfg.name, "out": out_path, "wall": time.perf_counter() - t0,
-            "metrics": res.metrics}
+    return {
+        "name": cfg.name,
+        "out": out_path,
+        "wall": time.perf_counter() - t0,
+        "metrics": res.metrics,
+    }
 
 
-def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = print,
-              force: bool = False) -> dict[str, Any]:
+def run_study(
+    path: str | Path, jobs: int = 1, echo: Callable[[str], None] = print, force: bool = False
+) -> dict[str, Any]:
     """Run every stage of the study; returns what ran and what was reused."""
     from ..config import load
     from .results import stored_digest
@@ -68,26 +75,25 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
             summary["ran"].append(str(out))
 
     # 3. experiments, in parallel
-    todo = []
+    todo: list[tuple[str, str]] = []
     for exp in study.experiments:
         cfg = load(exp)
         out = study.results / f"{cfg.name}.h5"
-        if not force and out.exists() and \
-                stored_digest(out, "inputs_digest") == inputs_digest(cfg):
+        if not force and out.exists() and stored_digest(out, "inputs_digest") == inputs_digest(cfg):
             echo(f"reuse   simulate {cfg.name} -> {out}")
             summary["reused"].append(str(out))
         else:
-            todo.append((str(exp), str(out), cfg.name))
+            todo.append((str(exp), str(out)))
     if todo:
         echo(f"running {len(todo)} experiment(s) on {max(1, jobs)} worker(s)")
         if jobs <= 1:
-            for exp, out, name in todo:
-                r = _simulate_one(exp, out)
+            for exp_s, out_s in todo:
+                r = _simulate_one(exp_s, out_s)
                 _echo_run(echo, r)
-                summary["ran"].append(out)
+                summary["ran"].append(out_s)
         else:
             with ProcessPoolExecutor(max_workers=jobs) as pool:
-                futs = {pool.submit(_simulate_one, exp, out): name for exp, out, name in todo}
+                futs = [pool.submit(_simulate_one, e, o) for e, o in todo]
                 for fut in as_completed(futs):
                     r = fut.result()
                     _echo_run(echo, r)
@@ -107,8 +113,10 @@ def run_study(path: str | Path, jobs: int = 1, echo: Callable[[str], None] = pri
         make_report(study.results, out_dir, echo=echo)
         summary["report"] = str(out_dir)
     summary["wall_time"] = time.perf_counter() - t_start
-    echo(f"study done in {summary['wall_time']:.1f} s: {len(summary['ran'])} ran, "
-         f"{len(summary['reused'])} reused")
+    echo(
+        f"study done in {summary['wall_time']:.1f} s: {len(summary['ran'])} ran, "
+        f"{len(summary['reused'])} reused"
+    )
     return summary
 
 
@@ -116,6 +124,8 @@ def _echo_run(echo, r):
     m = r["metrics"]
     st = m["settling_time"]
     st_s = "not settled" if st != st else f"{st:.3f} s"
-    echo(f"done    simulate {r['name']}: final ||q - q_d|| {m['final_error']:.2e} rad, "
-         f"settling {st_s}, max |tau| {m['max_abs_tau']:.1f} Nm, solve p50 "
-         f"{m['solve_time_p50'] * 1e3:.3f} ms, {r['wall']:.1f} s wall -> {r['out']}")
+    echo(
+        f"done    simulate {r['name']}: final ||q - q_d|| {m['final_error']:.2e} rad, "
+        f"settling {st_s}, max |tau| {m['max_abs_tau']:.1f} Nm, solve p50 "
+        f"{m['solve_time_p50'] * 1e3:.3f} ms, {r['wall']:.1f} s wall -> {r['out']}"
+    )

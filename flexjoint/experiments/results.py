@@ -25,8 +25,17 @@ import numpy as np
 from ..io import h5 as _h5
 from ..io.h5 import FileFormatError
 
-UNITS = {"t": "s", "q": "rad", "theta": "rad", "qdot": "rad/s", "thetadot": "rad/s",
-         "tau": "Nm", "tau_mpc": "Nm", "q_d": "rad", "theta_d": "rad"}
+UNITS = {
+    "t": "s",
+    "q": "rad",
+    "theta": "rad",
+    "qdot": "rad/s",
+    "thetadot": "rad/s",
+    "tau": "Nm",
+    "tau_mpc": "Nm",
+    "q_d": "rad",
+    "theta_d": "rad",
+}
 
 
 ResultFileError = FileFormatError  # a run file that is missing, corrupt or of another schema
@@ -101,8 +110,9 @@ def provenance(config_text: str = "", seed: int | None = None, **extra: Any) -> 
     """Provenance of a run: versions, git revision, time, the resolved config and its digest."""
     import hashlib
 
-    prov = _h5.provenance({"config": config_text,
-                           "config_digest": hashlib.sha256(config_text.encode()).hexdigest()})
+    prov = _h5.provenance(
+        {"config": config_text, "config_digest": hashlib.sha256(config_text.encode()).hexdigest()}
+    )
     if seed is not None:
         prov["seed"] = int(seed)
     prov.update(extra)
@@ -146,19 +156,36 @@ def read_run(path: str | Path) -> RunResult:
         tr = Trajectory(**{k: np.asarray(f["trajectory"][k]) for k in UNITS})
         g = f["solver"]
         attrs = _h5.read_dict_attrs(g)
-        msg = np.array([m.decode() if isinstance(m, bytes) else str(m) for m in g["message"][()]],
-                       dtype=object)
-        sv = SolverLog(**{k: np.asarray(g[k]) for k in SOLVER_FIELDS}, message=msg,
-                       jit_used={k[len("jit_used_"):]: bool(v) for k, v in attrs.items()
-                                 if k.startswith("jit_used_")},
-                       jit_error=str(attrs.get("jit_error", "")))
+        msg = np.array(
+            [m.decode() if isinstance(m, bytes) else str(m) for m in g["message"][()]], dtype=object
+        )
+        sv = SolverLog(
+            **{k: np.asarray(g[k]) for k in SOLVER_FIELDS},
+            message=msg,
+            jit_used={
+                k[len("jit_used_") :]: bool(v)
+                for k, v in attrs.items()
+                if k.startswith("jit_used_")
+            },
+            jit_error=str(attrs.get("jit_error", "")),
+        )
         metrics = _h5.read_dict_attrs(f["metrics"])
         prov = _h5.read_dict_attrs(f)
         learning = _h5.read_group(f["learning"]) if "learning" in f else {}
-        extra = {k: _h5.read_group(f[k]) for k in f
-                 if k not in ("trajectory", "solver", "metrics", "learning")}
-    return RunResult(name=str(prov.get("name", Path(path).stem)), trajectory=tr, solver=sv,
-                     metrics=metrics, provenance=prov, learning=learning, extra=extra)
+        extra = {
+            k: _h5.read_group(f[k])
+            for k in f
+            if k not in ("trajectory", "solver", "metrics", "learning")
+        }
+    return RunResult(
+        name=str(prov.get("name", Path(path).stem)),
+        trajectory=tr,
+        solver=sv,
+        metrics=metrics,
+        provenance=prov,
+        learning=learning,
+        extra=extra,
+    )
 
 
 def stored_digest(path: str | Path, key: str = "config_digest") -> str | None:

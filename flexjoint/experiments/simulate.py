@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -34,9 +35,13 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
         return law_from_config(pred)
     from ..learning.loading import load_law  # learned laws live with the learning code
 
-    return load_law(cfg.resolve_path(pred.model), pred.law, n_points=pred.n_points,
-                    max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled
-                    else None)
+    assert pred.model is not None  # validated: learned laws name a model file
+    return load_law(
+        cfg.resolve_path(pred.model),
+        pred.law,
+        n_points=pred.n_points,
+        max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled else None,
+    )
 
 
 def inputs_digest(cfg: Config) -> str:
@@ -50,8 +55,10 @@ def inputs_digest(cfg: Config) -> str:
 
         try:
             prov = read_provenance(cfg.resolve_path(pred.model), "model")
-            parts += [str(prov.get("config_digest", "")),
-                      str(prov.get("dataset_config_digest", ""))]
+            parts += [
+                str(prov.get("config_digest", "")),
+                str(prov.get("dataset_config_digest", "")),
+            ]
         except FileFormatError:
             parts.append("missing model")
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
@@ -62,8 +69,9 @@ def plant_step(robot: Any, cfg: Config) -> Callable[[np.ndarray, np.ndarray], np
     from ..control.functions import Buffered
     from ..model.integrators import discretize
 
-    F = discretize(robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator,
-                   cfg.sim.plant_substeps, name="plant")
+    F = discretize(
+        robot.dynamics(), cfg.sim.dt, cfg.sim.plant_integrator, cfg.sim.plant_substeps, name="plant"
+    )
     buf = Buffered(F)
 
     def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -72,8 +80,12 @@ def plant_step(robot: Any, cfg: Config) -> Callable[[np.ndarray, np.ndarray], np
     return step
 
 
-def run(cfg: Config, progress: Callable[[int, int], None] | None = None,
-        law: Any = None, learner: Any = None) -> RunResult:
+def run(
+    cfg: Config,
+    progress: Callable[[int, int], None] | None = None,
+    law: Any = None,
+    learner: Any = None,
+) -> RunResult:
     """Simulate the closed loop described by cfg (BLAS on one thread).
 
     progress(k, total) is called every few steps. ``law`` overrides the predictor law (tests,
@@ -150,9 +162,13 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
                 p_history.append((k + 1, np.array(p)))
         X[k + 1] = x_next
         TAU[k], TAU_MPC[k] = tau, info.u_mpc
-        st[k], status[k], ok[k], iters[k], cost[k] = (info.solve_time, info.status,
-                                                      info.solver_ok, info.iterations,
-                                                      info.cost)
+        st[k], status[k], ok[k], iters[k], cost[k] = (
+            info.solve_time,
+            info.status,
+            info.solver_ok,
+            info.iterations,
+            info.cost,
+        )
         if info.message:
             messages[k] = info.message
         x = x_next
@@ -161,8 +177,17 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     wall = time.perf_counter() - t_wall
     t = np.arange(steps + 1) * dt
     q, theta, qdot, thetadot = lay.split_rows(X)
-    traj = Trajectory(t=t, q=q, theta=theta, qdot=qdot, thetadot=thetadot, tau=TAU,
-                      tau_mpc=TAU_MPC, q_d=q_d, theta_d=robot.theta_d(q_d))
+    traj = Trajectory(
+        t=t,
+        q=q,
+        theta=theta,
+        qdot=qdot,
+        thetadot=thetadot,
+        tau=TAU,
+        tau_mpc=TAU_MPC,
+        q_d=q_d,
+        theta_d=robot.theta_d(q_d),
+    )
     from .metrics import run_metrics
 
     z = traj.q - traj.theta
@@ -171,24 +196,67 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     bounds = [k0 for k0, _ in p_history[1:]] + [z.shape[0]]
     for (k0, pk), k1 in zip(p_history, bounds):
         psi_pred[k0:k1] = _law_numpy(law, z[k0:k1], pk)
-    metrics = run_metrics(t, traj.q, q_d, q_s, TAU, TAU_MPC, st, status, ok, wall,
-                          cfg.sim.settle_tol, psi_pred=psi_pred, psi_true=robot.law.numpy(z))
+    metrics = run_metrics(
+        t,
+        traj.q,
+        q_d,
+        q_s,
+        TAU,
+        TAU_MPC,
+        st,
+        status,
+        ok,
+        wall,
+        cfg.sim.settle_tol,
+        psi_pred=psi_pred,
+        psi_true=robot.law.numpy(z),
+    )
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
-    prov = provenance(cfg.text, seed=cfg.sim.seed, scenario=cfg.scenario.name,
-                      case=cfg.case.name, solver=cfg.mpc.solver, design=cfg.mpc.design,
-                      source=cfg.source, predictor_law=getattr(law, "name", type(law).__name__),
-                      inputs_digest=inputs_digest(cfg))
+    prov = provenance(
+        cfg.text,
+        seed=cfg.sim.seed,
+        scenario=cfg.scenario.name,
+        case=cfg.case.name,
+        solver=cfg.mpc.solver,
+        design=cfg.mpc.design,
+        source=cfg.source,
+        predictor_law=getattr(law, "name", type(law).__name__),
+        inputs_digest=inputs_digest(cfg),
+    )
     if getattr(law, "n_points", None) is not None:  # learned law: its initial training set
-        prov["predictor_points"] = int(law.n_points) if learner is None else \
-            int(learner.log().get("dataset_size", [law.n_points])[0])
+        prov["predictor_points"] = (
+            int(law.n_points)
+            if learner is None
+            else int(learner.log().get("dataset_size", [law.n_points])[0])
+        )
     learning = learner.log() if learner is not None else {}
-    extra = {"controller": {"theta_d_predictor": ctrl.prob.theta_d, "tau_g": ctrl.prob.tau_g,
-                            "S": ctrl.prob.S, "K_lqr": ctrl.prob.K_lqr}}
-    solver = SolverLog(solve_time=st, status=status, solver_ok=ok, iterations=iters, cost=cost,
-                       message=messages, jit_used=dict(ctrl.jit_used),
-                       jit_error=ctrl.jit_error)
-    return RunResult(name=cfg.name, trajectory=traj, solver=solver, metrics=metrics,
-                     provenance=prov, learning=learning, extra=extra)
+    extra = {
+        "controller": {
+            "theta_d_predictor": ctrl.prob.theta_d,
+            "tau_g": ctrl.prob.tau_g,
+            "S": ctrl.prob.S,
+            "K_lqr": ctrl.prob.K_lqr,
+        }
+    }
+    solver = SolverLog(
+        solve_time=st,
+        status=status,
+        solver_ok=ok,
+        iterations=iters,
+        cost=cost,
+        message=messages,
+        jit_used=dict(ctrl.jit_used),
+        jit_error=ctrl.jit_error,
+    )
+    return RunResult(
+        name=cfg.name,
+        trajectory=traj,
+        solver=solver,
+        metrics=metrics,
+        provenance=prov,
+        learning=learning,
+        extra=extra,
+    )
 
 
 def _law_numpy(law: Any, z: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -203,8 +271,12 @@ def _law_numpy(law: Any, z: np.ndarray, p: np.ndarray) -> np.ndarray:
         return np.full_like(z, np.nan)
 
 
-def simulate(cfg: Config, out: Any = None, progress: Callable[[int, int], None] | None = None,
-             force: bool = False) -> RunResult:
+def simulate(
+    cfg: Config,
+    out: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+    force: bool = False,
+) -> RunResult:
     """The Python API's closed loop: run ``cfg`` and, only if ``out`` is given, write the
     result file there (atomically; a file of another config is refused unless ``force``)."""
     res = run(cfg, progress=progress)
@@ -215,11 +287,11 @@ def simulate(cfg: Config, out: Any = None, progress: Callable[[int, int], None] 
 
         out = Path(out)
         if out.exists() and not force and stored_digest(out) != cfg.digest:
-            raise FileExistsError(f"{out}: exists and holds a run of another config; pass "
-                                  f"force=True to overwrite")
+            raise FileExistsError(
+                f"{out}: exists and holds a run of another config; pass force=True to overwrite"
+            )
         write_run(out, res)
     return res
 
 
-__all__ = ["run", "simulate", "predictor_law", "inputs_digest", "plant_step",
-           "SimulationError"]
+__all__ = ["run", "simulate", "predictor_law", "inputs_digest", "plant_step", "SimulationError"]

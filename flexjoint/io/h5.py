@@ -18,11 +18,11 @@ import datetime as _dt
 import os
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
-
 
 from .. import SCHEMA_VERSION
 
@@ -80,8 +80,9 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
     try:
         f = h5py.File(path, "r")
     except OSError:
-        raise FileFormatError(path, f"not a readable HDF5 file (corrupt or truncated?); "
-                                    f"expected a {kind} file") from None
+        raise FileFormatError(
+            path, f"not a readable HDF5 file (corrupt or truncated?); expected a {kind} file"
+        ) from None
     try:
         found_kind = attr_str(f.attrs.get("kind"))
         if found_kind != kind:
@@ -96,8 +97,9 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
         except (TypeError, ValueError):
             version_i = None
         if version_i != SCHEMA_VERSION:
-            raise FileFormatError(path, f"found schema_version {version!r}, expected "
-                                        f"{SCHEMA_VERSION}")
+            raise FileFormatError(
+                path, f"found schema_version {version!r}, expected {SCHEMA_VERSION}"
+            )
         try:
             yield f
         except (KeyError, OSError, ValueError, TypeError) as e:
@@ -179,8 +181,9 @@ def str_array(values) -> np.ndarray:
 
 
 def from_str_array(a) -> np.ndarray:
-    return np.array([v.decode() if isinstance(v, bytes) else str(v) for v in np.asarray(a)],
-                    dtype=object)
+    return np.array(
+        [v.decode() if isinstance(v, bytes) else str(v) for v in np.asarray(a)], dtype=object
+    )
 
 
 def package_versions() -> dict[str, str]:
@@ -189,8 +192,18 @@ def package_versions() -> dict[str, str]:
     import platform
 
     out = {}
-    for pkg in ("flexjoint", "casadi", "daqp", "numpy", "scipy", "scikit-learn", "h5py",
-                "pyyaml", "typer", "matplotlib"):
+    for pkg in (
+        "flexjoint",
+        "casadi",
+        "daqp",
+        "numpy",
+        "scipy",
+        "scikit-learn",
+        "h5py",
+        "pyyaml",
+        "typer",
+        "matplotlib",
+    ):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
@@ -203,10 +216,11 @@ def provenance(extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Package versions, git revision (or 'unknown') and a UTC time stamp, plus ``extra``."""
     import flexjoint
 
-    out: dict[str, Any] = {"flexjoint_version": flexjoint.__version__,
-                           "schema_version": SCHEMA_VERSION,
-                           "created": _dt.datetime.now(_dt.timezone.utc).isoformat(
-                               timespec="seconds")}
+    out: dict[str, Any] = {
+        "flexjoint_version": flexjoint.__version__,
+        "schema_version": SCHEMA_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
     for pkg, v in package_versions().items():
         out[f"version_{pkg}"] = v
     out["git_revision"] = git_revision()
@@ -219,12 +233,18 @@ def git_revision() -> str:
     """The git revision of the flexjoint checkout ('-dirty' if modified), or 'unknown'."""
     here = Path(__file__).resolve().parent
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                           text=True, timeout=5)
+        r = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
         if r.returncode != 0 or not r.stdout.strip():
             return "unknown"
-        d = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                           capture_output=True, text=True, timeout=5)
+        d = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return r.stdout.strip() + ("-dirty" if d.stdout.strip() else "")

@@ -41,16 +41,17 @@ def _listify(v: Any) -> Any:
     return v
 
 
-def collect(config_path: str | Path, out_path: str | Path, overrides=(), quiet: bool = False,
-            console=None) -> dict[str, Any]:
+def collect(
+    config_path: str | Path, out_path: str | Path, overrides=(), quiet: bool = False, console=None
+) -> dict[str, Any]:
     """Run the collect config on the true plant and write the dataset file ``out_path``.
 
     Returns {out, name, seed, n_train, n_test, counts, label_check (per source: relative,
     rms_error, relative_misaligned), max_abs_z (per source, (n,) rad), elapsed_s}."""
-    from ..model import build_robot
     from ..config.learning import load_collect_config
-    from .dataset import collect_dataset, write_dataset
     from ..io.h5 import provenance
+    from ..model import build_robot
+    from .dataset import collect_dataset, write_dataset
 
     t0 = time.perf_counter()
     loaded = load_collect_config(config_path, overrides)
@@ -58,54 +59,84 @@ def collect(config_path: str | Path, out_path: str | Path, overrides=(), quiet: 
     con = _console(quiet, console)
     robot = build_robot(loaded.robot)
     if con:
-        con.print(f"[bold]collect[/bold] {loaded.name}: seed {cfg.seed}, dt {cfg.dt:g} s, "
-                  f"plant {cfg.plant_integrator} x{cfg.plant_substeps}")
+        con.print(
+            f"[bold]collect[/bold] {loaded.name}: seed {cfg.seed}, dt {cfg.dt:g} s, "
+            f"plant {cfg.plant_integrator} x{cfg.plant_substeps}"
+        )
     ds = collect_dataset(cfg, robot)
-    prov = provenance({"config": loaded.text, "config_source": loaded.source,
-                       "config_digest": hashlib.sha256(loaded.text.encode()).hexdigest(),
-                       "name": loaded.name, "seed": cfg.seed, "command": "collect"})
+    prov = provenance(
+        {
+            "config": loaded.text,
+            "config_source": loaded.source,
+            "config_digest": hashlib.sha256(loaded.text.encode()).hexdigest(),
+            "name": loaded.name,
+            "seed": cfg.seed,
+            "command": "collect",
+        }
+    )
     write_dataset(out_path, ds, prov)
     n = robot.n
     max_z = {}
     for tag in ds.counts():
         sub = ds.select(tag)
         max_z[tag] = np.abs(sub.X).max(axis=0) if len(sub) else np.zeros(n)
-    checks = {k: {"relative": v["relative"], "rms_error": v["rms_error"],
-                  "relative_misaligned": v["relative_misaligned"]}
-              for k, v in ds.label_check.items()}
-    summary = {"out": str(out_path), "name": loaded.name, "seed": cfg.seed,
-               "n_train": len(ds.train()), "n_test": len(ds.test()), "counts": ds.counts(),
-               "label_check": checks, "max_abs_z": max_z,
-               "elapsed_s": time.perf_counter() - t0}
+    checks = {
+        k: {
+            "relative": v["relative"],
+            "rms_error": v["rms_error"],
+            "relative_misaligned": v["relative_misaligned"],
+        }
+        for k, v in ds.label_check.items()
+    }
+    summary = {
+        "out": str(out_path),
+        "name": loaded.name,
+        "seed": cfg.seed,
+        "n_train": len(ds.train()),
+        "n_test": len(ds.test()),
+        "counts": ds.counts(),
+        "label_check": checks,
+        "max_abs_z": max_z,
+        "elapsed_s": time.perf_counter() - t0,
+    }
     if con:
         from rich.table import Table
 
         tab = Table(title="dataset")
-        for c in ("source", "points", "max |z| [rad]", "label err (rel. RMS)",
-                  "misaligned (rel.)"):
+        for c in ("source", "points", "max |z| [rad]", "label err (rel. RMS)", "misaligned (rel.)"):
             tab.add_column(c)
         for tag, cnt in ds.counts().items():
             lc = ds.label_check.get(tag, {})
-            tab.add_row(tag, str(cnt), " ".join(f"{v:.3f}" for v in max_z[tag]),
-                        f"{lc.get('relative', float('nan')):.2e}",
-                        f"{lc.get('relative_misaligned', float('nan')):.3f}")
+            tab.add_row(
+                tag,
+                str(cnt),
+                " ".join(f"{v:.3f}" for v in max_z[tag]),
+                f"{lc.get('relative', float('nan')):.2e}",
+                f"{lc.get('relative_misaligned', float('nan')):.3f}",
+            )
         con.print(tab)
         con.print(f"wrote {out_path} in {summary['elapsed_s']:.1f} s")
     return _listify(summary)
 
 
-def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, overrides=(),
-          quiet: bool = False, console=None) -> dict[str, Any]:
+def train(
+    config_path: str | Path,
+    data_path: str | Path,
+    out_path: str | Path,
+    overrides=(),
+    quiet: bool = False,
+    console=None,
+) -> dict[str, Any]:
     """Fit GP and NN for each structure on the dataset's training points, evaluate them on
     its held-out test points, run the learning curve and write the model file ``out_path``.
 
     Returns {out, name, primary_structure, n_train, n_test, models: {name: {rmse (n,),
     rmse_norm, relative, max_abs}}, table: learning-curve rows, elapsed_s}."""
     from ..config.learning import load_train_config
+    from ..io.h5 import FileFormatError, provenance
     from .dataset import read_dataset
     from .evaluate import curve_arrays, evaluate, learning_curve
-    from .gp import fit_gp
-    from ..io.h5 import FileFormatError, provenance
+    from .gp_law import fit_gp
     from .models import write_model
     from .nn import fit_nn
 
@@ -117,15 +148,19 @@ def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, 
     if len(train_ds) == 0:
         raise FileFormatError(data_path, "the dataset has no training points")
     if len(test_ds) == 0:
-        raise FileFormatError(data_path, "the dataset has no test points (set "
-                                         "collect.test.n_trajectories >= 1)")
+        raise FileFormatError(
+            data_path, "the dataset has no test points (set collect.test.n_trajectories >= 1)"
+        )
     if len(train_ds) > cfg.max_points:
-        raise FileFormatError(data_path, f"{len(train_ds)} training points exceed "
-                                         f"train.max_points = {cfg.max_points}")
+        raise FileFormatError(
+            data_path, f"{len(train_ds)} training points exceed train.max_points = {cfg.max_points}"
+        )
     con = _console(quiet, console)
     if con:
-        con.print(f"[bold]train[/bold] {loaded.name}: {len(train_ds)} training points, "
-                  f"{len(test_ds)} test points, structures {', '.join(cfg.structures)}")
+        con.print(
+            f"[bold]train[/bold] {loaded.name}: {len(train_ds)} training points, "
+            f"{len(test_ds)} test points, structures {', '.join(cfg.structures)}"
+        )
     models: dict[str, Any] = {}
     fit_s = {}
     for st in cfg.structures:
@@ -137,28 +172,57 @@ def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, 
         models[f"nn_{st}"] = fit_nn(train_ds.X, train_ds.Y, cfg.nn, st, seed=cfg.seed)
         fit_s[f"gp_{st}"], fit_s[f"nn_{st}"] = t2 - t1, time.perf_counter() - t2
     ev = evaluate(models, test_ds)
-    rows = learning_curve(train_ds, test_ds, cfg.size_list, cfg,
-                          progress=(lambda s: con.print("  " + s)) if con else None)
-    evaluation: dict[str, Any] = {"test_X": test_ds.X, "test_psi_true": test_ds.psi_true,
-                                  "test_t": test_ds.t, "test_traj": test_ds.traj}
+    rows = learning_curve(
+        train_ds,
+        test_ds,
+        cfg.size_list,
+        cfg,
+        progress=(lambda s: con.print("  " + s)) if con else None,
+    )
+    evaluation: dict[str, Any] = {
+        "test_X": test_ds.X,
+        "test_psi_true": test_ds.psi_true,
+        "test_t": test_ds.t,
+        "test_traj": test_ds.traj,
+    }
     for name, e in ev.items():
         evaluation[f"err_{name}"] = e.err
         evaluation[f"rmse_{name}"] = e.rmse
     for k, v in curve_arrays(rows).items():
         evaluation[f"curve_{k}"] = v
-    prov = provenance({"config": loaded.text, "config_source": loaded.source,
-                       "config_digest": hashlib.sha256(loaded.text.encode()).hexdigest(),
-                       "name": loaded.name, "seed": cfg.seed, "command": "train",
-                       "dataset": str(data_path),
-                       "dataset_config_digest": str(dprov.get("config_digest", "")),
-                       "dataset_seed": dprov.get("seed", "")})
+    prov = provenance(
+        {
+            "config": loaded.text,
+            "config_source": loaded.source,
+            "config_digest": hashlib.sha256(loaded.text.encode()).hexdigest(),
+            "name": loaded.name,
+            "seed": cfg.seed,
+            "command": "train",
+            "dataset": str(data_path),
+            "dataset_config_digest": str(dprov.get("config_digest", "")),
+            "dataset_seed": dprov.get("seed", ""),
+        }
+    )
     write_model(out_path, models, prov, evaluation, primary_structure=cfg.structure)
-    summary = {"out": str(out_path), "name": loaded.name, "primary_structure": cfg.structure,
-               "n_train": len(train_ds), "n_test": len(test_ds),
-               "models": {k: {"rmse": e.rmse, "rmse_norm": e.rmse_norm,
-                              "relative": e.relative, "max_abs": e.max_abs,
-                              "fit_s": fit_s[k]} for k, e in ev.items()},
-               "table": rows, "elapsed_s": time.perf_counter() - t0}
+    summary = {
+        "out": str(out_path),
+        "name": loaded.name,
+        "primary_structure": cfg.structure,
+        "n_train": len(train_ds),
+        "n_test": len(test_ds),
+        "models": {
+            k: {
+                "rmse": e.rmse,
+                "rmse_norm": e.rmse_norm,
+                "relative": e.relative,
+                "max_abs": e.max_abs,
+                "fit_s": fit_s[k],
+            }
+            for k, e in ev.items()
+        },
+        "table": rows,
+        "elapsed_s": time.perf_counter() - t0,
+    }
     if con:
         from rich.table import Table
 
@@ -166,13 +230,20 @@ def train(config_path: str | Path, data_path: str | Path, out_path: str | Path, 
         for c in ("points", "structure", "GP RMSE", "NN RMSE", "GP rel.", "NN rel."):
             tab.add_column(c, justify="right")
         for r in rows:
-            tab.add_row(str(r["size"]), r["structure"], f"{r['gp_rmse_norm']:.3g}",
-                        f"{r['nn_rmse_norm']:.3g}", f"{r['gp_relative']:.2e}",
-                        f"{r['nn_relative']:.2e}")
+            tab.add_row(
+                str(r["size"]),
+                r["structure"],
+                f"{r['gp_rmse_norm']:.3g}",
+                f"{r['nn_rmse_norm']:.3g}",
+                f"{r['gp_relative']:.2e}",
+                f"{r['nn_relative']:.2e}",
+            )
         con.print(tab)
         for k, e in ev.items():
-            con.print(f"  {k:13s} (all {len(train_ds)} points): RMSE per joint "
-                      f"{' '.join(f'{v:.3g}' for v in e.rmse)} Nm, relative {e.relative:.2e}")
+            con.print(
+                f"  {k:13s} (all {len(train_ds)} points): RMSE per joint "
+                f"{' '.join(f'{v:.3g}' for v in e.rmse)} Nm, relative {e.relative:.2e}"
+            )
         con.print(f"wrote {out_path} in {summary['elapsed_s']:.1f} s")
     return _listify(summary)
 
@@ -186,14 +257,18 @@ def config_digest(config_path: str | Path, kind: str, overrides=()) -> str:
     return hashlib.sha256(load(config_path, overrides).text.encode()).hexdigest()
 
 
-def is_current(out: str | Path, config_path: str | Path, kind: str,
-               data: str | Path | None = None, overrides=()) -> bool:
+def is_current(
+    out: str | Path,
+    config_path: str | Path,
+    kind: str,
+    data: str | Path | None = None,
+    overrides=(),
+) -> bool:
     """True when ``out`` is a readable file of ``kind`` ('dataset' | 'model') written from
     the same resolved config (and, for a model, from a dataset of the same config as ``data``
     now holds). Any problem (missing, corrupt, other schema, bad config) means False."""
     from ..config import ConfigError
-    from ..io.h5 import FileFormatError
-    from ..io.h5 import read_provenance
+    from ..io.h5 import FileFormatError, read_provenance
 
     if kind not in ("dataset", "model"):
         raise ValueError(f"kind must be 'dataset' or 'model', got {kind!r}")

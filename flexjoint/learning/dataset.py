@@ -29,11 +29,27 @@ from typing import Any
 
 import numpy as np
 
-from ..config.learning import (CollectConfig, ExcitingSource, ExtremeSource, HoldoutSource,
-                               OpenLoopSource)
-from ..model.layout import joint_vector
-from ..io.h5 import (FileFormatError, atomic_h5, from_str_array, open_checked, read_dict_attrs,
-                     read_group, str_array, write_group)
+from ..config.learning import CollectConfig, HoldoutSource
+from ..io.h5 import (
+    FileFormatError,
+    atomic_h5,
+    from_str_array,
+    open_checked,
+    read_dict_attrs,
+    read_group,
+    str_array,
+    write_group,
+)
+from ..model.layout import StateLayout
+from .excitation import (
+    measure,
+    open_loop_excitation,
+    pulses_excitation,
+    random_start,
+    rollout,
+    sines_excitation,
+    smooth_velocity,
+)
 
 SOURCE_TAGS = ("open_loop", "exciting", "extreme", "test")
 _STREAM = {tag: i for i, tag in enumerate(SOURCE_TAGS)}  # fixed child index per source
@@ -89,190 +105,34 @@ class Dataset:
     def n(self) -> int:
         return int(self.X.shape[1])
 
-    def subset(self, idx) -> "Dataset":
+    def subset(self, idx) -> Dataset:
         """Points idx (an index array or boolean mask), trajectories and checks kept."""
         idx = np.asarray(idx)
-        return dataclasses.replace(self, X=self.X[idx], Y=self.Y[idx],
-                                   psi_true=self.psi_true[idx], source=self.source[idx],
-                                   traj=self.traj[idx], step=self.step[idx], t=self.t[idx])
+        return dataclasses.replace(
+            self,
+            X=self.X[idx],
+            Y=self.Y[idx],
+            psi_true=self.psi_true[idx],
+            source=self.source[idx],
+            traj=self.traj[idx],
+            step=self.step[idx],
+            t=self.t[idx],
+        )
 
-    def select(self, *sources: str) -> "Dataset":
+    def select(self, *sources: str) -> Dataset:
         return self.subset(np.isin(self.source.astype(str), list(sources)))
 
-    def train(self) -> "Dataset":
+    def train(self) -> Dataset:
         """The training points (every source but ``test``)."""
         return self.subset(self.source.astype(str) != "test")
 
-    def test(self) -> "Dataset":
+    def test(self) -> Dataset:
         """The held-out exciting points (source ``test``)."""
         return self.subset(self.source.astype(str) == "test")
 
     def counts(self) -> dict[str, int]:
         tags, c = np.unique(self.source.astype(str), return_counts=True)
         return {str(k): int(v) for k, v in zip(tags, c)}
-
-
-# ---------------------------------------------------------------------------------------------
-# plant roll-out
-# ---------------------------------------------------------------------------------------------
-
-
-def plant_rollout_function(robot, dt: float, n_steps: int, integrator: str = "euler",
-                           substeps: int = 1, kp: float = 0.0, kd: float = 0.0):
-    """CasADi Function (x0 (4n,), W (3n, N)) -> (X (4n, N), TAU (n, N)) rolling the TRUE plant
-    over N steps of dt with torque tau_k = tau_ff_k + kp (q_ref_k - theta_k) + kd (qd_ref_k -
-    thd_k), W's columns (tau_ff, q_ref, qd_ref), held constant over each step (ZOH)."""
-    import casadi as ca
-
-    from ..model.integrators import discretize
-
-    n = robot.n
-    F = discretize(robot.dynamics(), dt, integrator, substeps)
-    x = ca.SX.sym("x", 4 * n)
-    w = ca.SX.sym("w", 3 * n)
-    th, thd = x[n: 2 * n], x[3 * n:]
-    tau = w[:n] + kp * (w[n: 2 * n] - th) + kd * (w[2 * n:] - thd)
-    step = ca.Function("cl_step", [x, w], [F(x, tau, ca.DM.zeros(0)), tau])
-    return step.mapaccum("rollout", n_steps)
-
-
-def rollout(robot, x0, tau_ff, dt: float, integrator: str = "euler", substeps: int = 1,
-            kp: float = 0.0, kd: float = 0.0, q_ref=None, qd_ref=None):
-    """Run the true plant open loop (optionally with the motor PD) from x0 (4n,).
-
-    tau_ff (N, n) [Nm]; q_ref, qd_ref (N, n) only needed with kp, kd. Returns x (N+1, 4n) and
-    the applied tau (N, n)."""
-    tau_ff = np.atleast_2d(np.asarray(tau_ff, dtype=float))
-    N, n = tau_ff.shape
-    q_ref = np.zeros((N, n)) if q_ref is None else np.asarray(q_ref, dtype=float)
-    qd_ref = np.zeros((N, n)) if qd_ref is None else np.asarray(qd_ref, dtype=float)
-    G = plant_rollout_function(robot, dt, N, integrator, substeps, kp, kd)
-    W = np.hstack([tau_ff, q_ref, qd_ref]).T
-    Xs, TAU = G(np.asarray(x0, dtype=float), W)
-    x = np.vstack([np.asarray(x0, dtype=float)[None, :], np.asarray(Xs).T])
-    return x, np.asarray(TAU).T
-
-
-# ---------------------------------------------------------------------------------------------
-# excitations (pure functions of explicit arguments and a Generator)
-# ---------------------------------------------------------------------------------------------
-
-
-def _weights(rng: np.random.Generator, k: int, n: int) -> np.ndarray:
-    """(k, n) positive weights summing to 1 along k."""
-    w = rng.uniform(0.2, 1.0, size=(k, n))
-    return w / w.sum(axis=0, keepdims=True)
-
-
-def random_start(robot, q0_low, q0_high, rng: np.random.Generator) -> np.ndarray:
-    """A rest state x0 (4n,) at the static equilibrium of q0 ~ U[q0_low, q0_high]."""
-    n = robot.n
-    q0 = rng.uniform(joint_vector(q0_low, n), joint_vector(q0_high, n))
-    return robot.rest_state(q0)
-
-
-def open_loop_excitation(robot, src: OpenLoopSource, x0, dt: float, n_steps: int,
-                         rng: np.random.Generator):
-    """(a) Random smooth reference q_ref(t) = q0 + sum_h a_h s_h sin^4(pi f_h t) (random signs
-    s_h, frequencies f_h in [f_max/4, f_max]; it starts at rest with zero velocity,
-    acceleration and jerk) and the rigid-arm inverse-dynamics feed-forward
-    tau_ff = (M + B) qdd + c + g + (D_l + D_m) qd.
-
-    Returns tau_ff, q_ref, qd_ref, each (N, n)."""
-    n = robot.n
-    t = np.arange(n_steps) * dt
-    q0 = np.asarray(x0, dtype=float)[:n]
-    amp = joint_vector(src.amplitude, n) * _weights(rng, src.n_sines, n)  # (h, n)
-    amp = amp * rng.choice((-1.0, 1.0), size=amp.shape)
-    f = rng.uniform(src.f_max / 4, src.f_max, size=(src.n_sines, n))
-    w = np.pi * f[None]  # (1, h, n)
-    u = w * t[:, None, None]  # (N, h, n)
-    s, c = np.sin(u), np.cos(u)
-    q = q0 + np.sum(amp * s**4, axis=1)
-    qd = np.sum(amp * 4 * s**3 * c * w, axis=1)
-    qdd = np.sum(amp * (12 * s**2 * c**2 - 4 * s**4) * w**2, axis=1)
-    tau = rigid_inverse_dynamics(robot, q, qd, qdd)
-    return tau, q, qd
-
-
-def rigid_inverse_dynamics(robot, q, qd, qdd) -> np.ndarray:
-    """tau (N, n) = (M(q) + B) qdd + c(q, qd) + g(q) + (D_l + D_m) qd: the torque that moves
-    the stiff-limit arm (theta = q) along q (N, n)."""
-    N, n = q.shape
-    # map() stacks the N matrices side by side: A[i, k n + j] = M_k[i, j]
-    M = np.asarray(robot.M_fn.map(N)(q.T)).reshape(n, N, n).transpose(1, 0, 2)  # (N, n, n)
-    c = np.asarray(robot.c_fn.map(N)(q.T, qd.T)).T
-    g = np.asarray(robot.g_fn.map(N)(q.T)).T
-    B = np.asarray(robot.params.motor_inertia, dtype=float)
-    D = np.asarray(robot.params.damping_link) + np.asarray(robot.params.damping_motor)
-    return np.einsum("kij,kj->ki", M, qdd) + B * qdd + c + g + D * qd
-
-
-def sines_excitation(robot, src: ExcitingSource | HoldoutSource, x0, dt: float, n_steps: int,
-                     rng: np.random.Generator) -> np.ndarray:
-    """(b) tau (N, n) = g(q0) [if gravity_compensation] + sum_h a_h sin(2 pi f_h t + phi_h)."""
-    n = robot.n
-    t = np.arange(n_steps) * dt
-    amp = joint_vector(src.amplitude, n) * _weights(rng, src.n_sines, n)
-    f = rng.uniform(src.f_min, src.f_max, size=(src.n_sines, n))
-    ph = rng.uniform(0, 2 * np.pi, size=(src.n_sines, n))
-    tau = np.sum(amp * np.sin(2 * np.pi * f[None] * t[:, None, None] + ph[None]), axis=1)
-    if src.gravity_compensation:
-        tau = tau + robot.gravity(np.asarray(x0)[:n])
-    return tau
-
-
-def pulses_excitation(robot, src: ExtremeSource, x0, dt: float, n_steps: int,
-                      rng: np.random.Generator) -> np.ndarray:
-    """(c) tau (N, n) = g(q0) + A s_j(t): per joint, pulses of random sign s in {-1, +1} and
-    random length in [pulse_min, pulse_max] (bang-bang)."""
-    n = robot.n
-    amp = joint_vector(src.amplitude, n)
-    tau = np.zeros((n_steps, n))
-    for i in range(n):
-        k = 0
-        while k < n_steps:
-            length = max(1, int(round(rng.uniform(src.pulse_min, src.pulse_max) / dt)))
-            tau[k: k + length, i] = amp[i] * rng.choice((-1.0, 1.0))
-            k += length
-    if src.gravity_compensation:
-        tau = tau + robot.gravity(np.asarray(x0)[:n])
-    return tau
-
-
-# ---------------------------------------------------------------------------------------------
-# measurement and labels
-# ---------------------------------------------------------------------------------------------
-
-
-def measure(x: np.ndarray, noise, rng: np.random.Generator, n: int) -> np.ndarray | None:
-    """x (N+1, 4n) plus Gaussian noise on q, theta, thetadot (stds in ``noise``); None when all
-    stds are 0 (no random numbers are drawn then)."""
-    stds = (noise.q, noise.theta, noise.thetadot)
-    if not any(stds):
-        return None
-    xm = np.array(x, dtype=float, copy=True)
-    for s, sl in zip(stds, (slice(0, n), slice(n, 2 * n), slice(3 * n, 4 * n))):
-        if s:
-            xm[:, sl] += rng.normal(0.0, s, size=xm[:, sl].shape)
-    return xm
-
-
-def smooth_velocity(thd: np.ndarray, filt) -> np.ndarray:
-    """Zero-phase smoothing of thetadot (N+1, n) along time: ``none``, centred
-    ``moving_average`` or ``savgol`` (Savitzky-Golay) with ``filt.window`` samples."""
-    if filt.method == "none" or filt.window <= 1:
-        return thd
-    if filt.method == "moving_average":
-        from scipy.ndimage import uniform_filter1d
-
-        return uniform_filter1d(thd, size=filt.window, axis=0, mode="nearest")
-    from scipy.signal import savgol_filter
-
-    window = min(filt.window, thd.shape[0] - (1 - thd.shape[0] % 2))
-    if window <= filt.order:
-        return thd
-    return savgol_filter(thd, window, filt.order, axis=0, mode="interp")
 
 
 def motor_labels(x: np.ndarray, tau: np.ndarray, dt: float, motor_inertia, damping_motor):
@@ -287,8 +147,9 @@ def motor_labels(x: np.ndarray, tau: np.ndarray, dt: float, motor_inertia, dampi
     n = x.shape[1] // 4
     B = np.asarray(motor_inertia, dtype=float)
     D = np.asarray(damping_motor, dtype=float)
-    thd = x[:, 3 * n:]
-    Z = x[:-1, :n] - x[:-1, n: 2 * n]
+    lay = StateLayout(n)
+    thd = x[:, lay.thetadot]
+    Z = x[:-1, lay.q] - x[:-1, lay.theta]
     Y = B * (thd[1:] - thd[:-1]) / dt + D * thd[:-1] - np.asarray(tau, dtype=float)
     return Z, Y
 
@@ -300,8 +161,9 @@ def misaligned_labels(x, tau, dt, motor_inertia, damping_motor):
     n = x.shape[1] // 4
     B = np.asarray(motor_inertia, dtype=float)
     D = np.asarray(damping_motor, dtype=float)
-    thd = x[:, 3 * n:]
-    Z = x[1:-1, :n] - x[1:-1, n: 2 * n]
+    lay = StateLayout(n)
+    thd = x[:, lay.thetadot]
+    Z = x[1:-1, lay.q] - x[1:-1, lay.theta]
     Y = B * (thd[1:-1] - thd[:-2]) / dt + D * thd[1:-1] - np.asarray(tau, dtype=float)[1:]
     return Z, Y
 
@@ -318,7 +180,7 @@ def label_check(robot, trajectories, dt: float) -> dict[str, dict[str, Any]]:
     groups: dict[str, list] = {}
     for tr in trajectories:
         _, Y = motor_labels(tr.measured, tr.tau, dt, B, D)
-        Zt = tr.x[:-1, : robot.n] - tr.x[:-1, robot.n: 2 * robot.n]
+        Zt = tr.x[:-1, robot.layout.q] - tr.x[:-1, robot.layout.theta]
         P = robot.law.numpy(Zt)
         _, Ym = misaligned_labels(tr.measured, tr.tau, dt, B, D)
         Pm = P[1:]
@@ -331,12 +193,17 @@ def label_check(robot, trajectories, dt: float) -> dict[str, dict[str, Any]]:
         em = np.vstack([p[2] for p in parts])
         Pm = np.vstack([p[3] for p in parts])
         re, rp, rem = _rms(e), _rms(P), _rms(em)
-        out[key] = {"n_samples": int(e.shape[0]), "rms_error": re, "rms_psi": rp,
-                    "relative": float(np.linalg.norm(re) / max(np.linalg.norm(rp), 1e-300)),
-                    "max_abs_error": float(np.abs(e).max()),
-                    "rms_error_misaligned": rem,
-                    "relative_misaligned": float(np.linalg.norm(rem)
-                                                 / max(np.linalg.norm(_rms(Pm)), 1e-300))}
+        out[key] = {
+            "n_samples": int(e.shape[0]),
+            "rms_error": re,
+            "rms_psi": rp,
+            "relative": float(np.linalg.norm(re) / max(float(np.linalg.norm(rp)), 1e-300)),
+            "max_abs_error": float(np.abs(e).max()),
+            "rms_error_misaligned": rem,
+            "relative_misaligned": float(
+                np.linalg.norm(rem) / max(float(np.linalg.norm(_rms(Pm))), 1e-300)
+            ),
+        }
     return out
 
 
@@ -364,16 +231,28 @@ def _run_source(robot, cfg: CollectConfig, tag: str, src, ss: np.random.SeedSequ
             tau_ff = pulses_excitation(robot, src, x0, cfg.dt, n_steps, rng)
         else:  # pragma: no cover - programming error
             raise ValueError(tag)
-        x, tau = rollout(robot, x0, tau_ff, cfg.dt, cfg.plant_integrator, cfg.plant_substeps,
-                         kp, kd, q_ref, qd_ref)
+        x, tau = rollout(
+            robot,
+            x0,
+            tau_ff,
+            cfg.dt,
+            cfg.plant_integrator,
+            cfg.plant_substeps,
+            kp,
+            kd,
+            q_ref,
+            qd_ref,
+        )
         if not np.all(np.isfinite(x)):
-            raise FloatingPointError(f"source {tag}: the plant diverged (non-finite state); "
-                                     f"lower the amplitude or dt")
+            raise FloatingPointError(
+                f"source {tag}: the plant diverged (non-finite state); lower the amplitude or dt"
+            )
         xm = measure(x, cfg.noise, rng, n)
         if cfg.filter.method != "none":
             base = x if xm is None else xm
             xm = np.array(base, copy=True)
-            xm[:, 3 * n:] = smooth_velocity(base[:, 3 * n:], cfg.filter)
+            thd = robot.layout.thetadot
+            xm[:, thd] = smooth_velocity(base[:, thd], cfg.filter)
         out.append(RawTrajectory(tag, np.arange(n_steps + 1) * cfg.dt, x, tau, xm))
     return out
 
@@ -414,13 +293,12 @@ def collect_dataset(cfg: CollectConfig, robot) -> Dataset:
 
 
 def _assemble(robot, rows, trajectories, dt: float) -> Dataset:
-    n = robot.n
     B, D = robot.params.motor_inertia, robot.params.damping_motor
     Xs, Ys, Ps, tags, tix, steps = [], [], [], [], [], []
     for tag, ti, sel in rows:
         tr = trajectories[ti]
         Z, Y = motor_labels(tr.measured, tr.tau, dt, B, D)
-        Zt = tr.x[:-1, :n] - tr.x[:-1, n: 2 * n]
+        Zt = tr.x[:-1, robot.layout.q] - tr.x[:-1, robot.layout.theta]
         Xs.append(Z[sel])
         Ys.append(Y[sel])
         Ps.append(robot.law.numpy(Zt[sel]))
@@ -428,14 +306,23 @@ def _assemble(robot, rows, trajectories, dt: float) -> Dataset:
         tix.append(np.full(len(sel), ti))
         steps.append(sel)
     step = np.concatenate(steps).astype(int)
-    return Dataset(X=np.vstack(Xs), Y=np.vstack(Ys), psi_true=np.vstack(Ps),
-                   source=np.array(tags, dtype=object), traj=np.concatenate(tix).astype(int),
-                   step=step, t=step * dt, dt=dt, trajectories=tuple(trajectories),
-                   label_check=label_check(robot, trajectories, dt))
+    return Dataset(
+        X=np.vstack(Xs),
+        Y=np.vstack(Ys),
+        psi_true=np.vstack(Ps),
+        source=np.array(tags, dtype=object),
+        traj=np.concatenate(tix).astype(int),
+        step=step,
+        t=step * dt,
+        dt=dt,
+        trajectories=tuple(trajectories),
+        label_check=label_check(robot, trajectories, dt),
+    )
 
 
-def exciting_test_set(robot, test: HoldoutSource | None = None, dt: float = 1.0e-3,
-                      seed: int = 0) -> Dataset:
+def exciting_test_set(
+    robot, test: HoldoutSource | None = None, dt: float = 1.0e-3, seed: int = 0
+) -> Dataset:
     """The held-out exciting test set alone (noise-free, Euler plant at dt): the same points
     as the ``test`` source of a collect config with this seed and HoldoutSource."""
     test = HoldoutSource() if test is None else test
@@ -466,8 +353,12 @@ def write_dataset(path: str | Path, ds: Dataset, provenance: dict[str, Any] | No
         f.attrs["dt"] = ds.dt
         f.attrs["n_points"] = len(ds)
         g = f.create_group("points")
-        for name, arr, unit in (("X", ds.X, "rad"), ("Y", ds.Y, "Nm"),
-                                ("psi_true", ds.psi_true, "Nm"), ("t", ds.t, "s")):
+        for name, arr, unit in (
+            ("X", ds.X, "rad"),
+            ("Y", ds.Y, "Nm"),
+            ("psi_true", ds.psi_true, "Nm"),
+            ("t", ds.t, "s"),
+        ):
             d = g.create_dataset(name, data=np.asarray(arr, dtype=float))
             d.attrs["unit"] = unit
         g.create_dataset("source", data=str_array(ds.source))
@@ -496,20 +387,43 @@ def read_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
         trs = []
         for key in sorted(f["trajectories"].keys()):
             h = f["trajectories"][key]
-            trs.append(RawTrajectory(str(read_dict_attrs(h)["source"]), h["t"][()],
-                                     h["x"][()], h["tau"][()],
-                                     h["x_measured"][()] if "x_measured" in h else None))
+            trs.append(
+                RawTrajectory(
+                    str(read_dict_attrs(h)["source"]),
+                    h["t"][()],
+                    h["x"][()],
+                    h["tau"][()],
+                    h["x_measured"][()] if "x_measured" in h else None,
+                )
+            )
         checks = read_group(f["label_check"])
-        ds = Dataset(X=g["X"][()], Y=g["Y"][()], psi_true=g["psi_true"][()],
-                     source=from_str_array(g["source"][()]), traj=g["traj"][()],
-                     step=g["step"][()], t=g["t"][()], dt=float(f.attrs["dt"]),
-                     trajectories=tuple(trs), label_check=checks)
+        ds = Dataset(
+            X=g["X"][()],
+            Y=g["Y"][()],
+            psi_true=g["psi_true"][()],
+            source=from_str_array(g["source"][()]),
+            traj=g["traj"][()],
+            step=g["step"][()],
+            t=g["t"][()],
+            dt=float(f.attrs["dt"]),
+            trajectories=tuple(trs),
+            label_check=checks,
+        )
         prov = read_dict_attrs(f["provenance"])
     if ds.X.ndim != 2 or ds.X.shape != ds.Y.shape or ds.X.shape != ds.psi_true.shape:
         raise FileFormatError(path, f"inconsistent shapes X {ds.X.shape}, Y {ds.Y.shape}")
     return ds, prov
 
 
-__all__ = ["Dataset", "RawTrajectory", "collect_dataset", "motor_labels", "misaligned_labels",
-           "label_check", "rollout", "write_dataset", "read_dataset", "exciting_test_set",
-           "rigid_inverse_dynamics", "FileFormatError"]
+__all__ = [
+    "Dataset",
+    "RawTrajectory",
+    "collect_dataset",
+    "motor_labels",
+    "misaligned_labels",
+    "label_check",
+    "write_dataset",
+    "read_dataset",
+    "exciting_test_set",
+    "FileFormatError",
+]

@@ -36,16 +36,21 @@ def make_online_learner(cfg, robot, law) -> OnlineLearner:
     (so the solver built on ``law`` accepts the learner's parameter vectors). Raises
     ConfigError when the slot budget is too small."""
     from ..config import ConfigError
-    from .gp import GPLaw
+    from .gp_law import GPLaw
 
     on = cfg.scenario.online
     if not isinstance(law, GPLaw):
-        raise ConfigError(cfg.source, "scenario.online.enabled",
-                          f"online learning needs predictor law gp, got {law.name}")
+        raise ConfigError(
+            cfg.source,
+            "scenario.online.enabled",
+            f"online learning needs predictor law gp, got {law.name}",
+        )
     if law.max_points != on.max_points:
-        raise ValueError(f"the predictor GP has {law.max_points} slots but "
-                         f"scenario.online.max_points = {on.max_points}: load it with "
-                         f"max_points={on.max_points}")
+        raise ValueError(
+            f"the predictor GP has {law.max_points} slots but "
+            f"scenario.online.max_points = {on.max_points}: load it with "
+            f"max_points={on.max_points}"
+        )
     rng = np.random.default_rng(np.random.SeedSequence([int(cfg.sim.seed), 6]))
     try:
         return OnlineLearner(law, on, robot, cfg.sim.dt, rng, test=online_test_set(cfg, robot))
@@ -54,4 +59,3 @@ def make_online_learner(cfg, robot, law) -> OnlineLearner:
 
 
 __all__ = ["load_law", "make_online_learner", "online_test_set"]
-

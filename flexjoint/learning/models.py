@@ -16,17 +16,27 @@ from typing import Any
 
 import numpy as np
 
-from .gp import GPLaw, gp_from_h5, gp_to_h5
-from ..io.h5 import (FileFormatError, atomic_h5, open_checked, read_dict_attrs, read_group,
-                     write_group)
+from ..io.h5 import (
+    FileFormatError,
+    atomic_h5,
+    open_checked,
+    read_dict_attrs,
+    read_group,
+    write_group,
+)
+from .gp_law import GPLaw, gp_from_h5, gp_to_h5
 from .nn import NNLaw, nn_from_h5, nn_to_h5
 
 KIND = "model"
 
 
-def write_model(path: str | Path, models: dict[str, Any], provenance: dict[str, Any] | None = None,
-                evaluation: dict[str, np.ndarray] | None = None,
-                primary_structure: str = "full") -> None:
+def write_model(
+    path: str | Path,
+    models: dict[str, Any],
+    provenance: dict[str, Any] | None = None,
+    evaluation: dict[str, np.ndarray] | None = None,
+    primary_structure: str = "full",
+) -> None:
     """Write laws (name -> GPLaw | NNLaw) atomically. ``evaluation``: name -> array (or str)
     stored under /evaluation."""
     with atomic_h5(path, KIND) as f:
@@ -60,20 +70,22 @@ def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
             elif kind == "nn":
                 models[name] = nn_from_h5(h)
             else:
-                raise FileFormatError(path, f"model {name}: found model type {kind!r}, "
-                                            f"expected 'gp' or 'nn'")
+                raise FileFormatError(
+                    path, f"model {name}: found model type {kind!r}, expected 'gp' or 'nn'"
+                )
         ps = f.attrs.get("primary_structure", "full")
-        info: dict[str, Any] = {"primary_structure": ps.decode() if isinstance(ps, bytes)
-                                else str(ps),
-                                "provenance": read_dict_attrs(f["provenance"])
-                                if "provenance" in f else {}}
+        info: dict[str, Any] = {
+            "primary_structure": ps.decode() if isinstance(ps, bytes) else str(ps),
+            "provenance": read_dict_attrs(f["provenance"]) if "provenance" in f else {},
+        }
         if "evaluation" in f:
             info["evaluation"] = read_group(f["evaluation"])
     return models, info
 
 
-def load_law(path: str | Path, name: str = "gp", n_points: int | None = None,
-             max_points: int | None = None):
+def load_law(
+    path: str | Path, name: str = "gp", n_points: int | None = None, max_points: int | None = None
+):
     """One law from a model file, ready for a predictor.
 
     name: a stored name (``gp_full`` ...) or ``gp`` / ``nn`` for the primary structure;
@@ -87,17 +99,21 @@ def load_law(path: str | Path, name: str = "gp", n_points: int | None = None,
     if isinstance(law, GPLaw):
         if n_points is not None:
             if not 1 <= n_points <= law.n_points:
-                raise FileFormatError(path, f"n_points must be in 1..{law.n_points} (the "
-                                            f"model's training points), got {n_points}")
+                raise FileFormatError(
+                    path,
+                    f"n_points must be in 1..{law.n_points} (the "
+                    f"model's training points), got {n_points}",
+                )
             law = law.first(n_points)
         if max_points is not None:
             if max_points < law.n_points:
-                raise FileFormatError(path, f"max_points {max_points} is below the model's "
-                                            f"{law.n_points} training points")
+                raise FileFormatError(
+                    path,
+                    f"max_points {max_points} is below the model's {law.n_points} training points",
+                )
             law = law.resized(max_points)
     elif n_points is not None or max_points is not None:
-        raise FileFormatError(path, f"model {key}: n_points / max_points apply to GP models "
-                                    f"only")
+        raise FileFormatError(path, f"model {key}: n_points / max_points apply to GP models only")
     return law
 
 

@@ -47,8 +47,9 @@ class Net:
         return out * self.y_scale + self.y_mean
 
     def flat(self) -> np.ndarray:
-        return np.concatenate([np.asarray(getattr(self, f), dtype=float).reshape(-1)
-                               for f in self.FIELDS])
+        return np.concatenate(
+            [np.asarray(getattr(self, f), dtype=float).reshape(-1) for f in self.FIELDS]
+        )
 
     @property
     def shapes(self) -> list[tuple[int, ...]]:
@@ -62,8 +63,13 @@ class NNData:
     n: int
 
 
-def fit_sklearn(X: np.ndarray, Y: np.ndarray, cfg: NNConfig | None = None,
-                structure: str = "full", seed: int = 0):
+def fit_sklearn(
+    X: np.ndarray,
+    Y: np.ndarray,
+    cfg: NNConfig | None = None,
+    structure: str = "full",
+    seed: int = 0,
+):
     """Fit; returns a list of (x_scaler, MLPRegressor, y_scaler) per network."""
     from sklearn.neural_network import MLPRegressor
     from sklearn.preprocessing import StandardScaler
@@ -74,14 +80,20 @@ def fit_sklearn(X: np.ndarray, Y: np.ndarray, cfg: NNConfig | None = None,
     X = np.atleast_2d(np.asarray(X, dtype=float))
     Y = np.atleast_2d(np.asarray(Y, dtype=float))
     rng = np.random.default_rng(seed)
-    blocks = [(X, Y)] if structure == "full" else [(X[:, [j]], Y[:, [j]]) for j in
-                                                  range(X.shape[1])]
+    blocks = (
+        [(X, Y)] if structure == "full" else [(X[:, [j]], Y[:, [j]]) for j in range(X.shape[1])]
+    )
     out = []
     for Xi, Yi in blocks:
         sx, sy = StandardScaler().fit(Xi), StandardScaler().fit(Yi)
-        mlp = MLPRegressor(hidden_layer_sizes=(cfg.hidden,), activation=cfg.activation,
-                           solver=cfg.solver, alpha=cfg.alpha, max_iter=cfg.max_iter,
-                           random_state=int(rng.integers(2**31 - 1)))
+        mlp = MLPRegressor(
+            hidden_layer_sizes=(cfg.hidden,),
+            activation=cfg.activation,
+            solver=cfg.solver,
+            alpha=cfg.alpha,
+            max_iter=cfg.max_iter,
+            random_state=int(rng.integers(2**31 - 1)),
+        )
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # ConvergenceWarning on tiny sets is expected
             ys = sy.transform(Yi)
@@ -104,17 +116,28 @@ def sklearn_predict(models, structure: str, Z: np.ndarray) -> np.ndarray:
 def export_sklearn(models, structure: str, n: int) -> NNData:
     nets = []
     for sx, mlp, sy in models:
-        nets.append(Net(x_mean=np.asarray(sx.mean_, float), x_scale=np.asarray(sx.scale_, float),
-                        W1=np.asarray(mlp.coefs_[0], float), b1=np.asarray(mlp.intercepts_[0],
-                                                                            float),
-                        W2=np.asarray(mlp.coefs_[1], float), b2=np.asarray(mlp.intercepts_[1],
-                                                                            float),
-                        y_mean=np.asarray(sy.mean_, float), y_scale=np.asarray(sy.scale_, float)))
+        nets.append(
+            Net(
+                x_mean=np.asarray(sx.mean_, float),
+                x_scale=np.asarray(sx.scale_, float),
+                W1=np.asarray(mlp.coefs_[0], float),
+                b1=np.asarray(mlp.intercepts_[0], float),
+                W2=np.asarray(mlp.coefs_[1], float),
+                b2=np.asarray(mlp.intercepts_[1], float),
+                y_mean=np.asarray(sy.mean_, float),
+                y_scale=np.asarray(sy.scale_, float),
+            )
+        )
     return NNData(structure=structure, nets=tuple(nets), n=n)
 
 
-def fit_nn(X: np.ndarray, Y: np.ndarray, cfg: NNConfig | None = None, structure: str = "full",
-           seed: int = 0) -> "NNLaw":
+def fit_nn(
+    X: np.ndarray,
+    Y: np.ndarray,
+    cfg: NNConfig | None = None,
+    structure: str = "full",
+    seed: int = 0,
+) -> NNLaw:
     """Fit and export: X, Y (m, n) -> NNLaw."""
     X = np.atleast_2d(np.asarray(X, dtype=float))
     return NNLaw(export_sklearn(fit_sklearn(X, Y, cfg, structure, seed), structure, X.shape[1]))
@@ -175,7 +198,7 @@ class NNLaw:
             parts = {}
             for f, shp in zip(Net.FIELDS, net.shapes):
                 size = int(np.prod(shp)) if len(shp) else 1
-                v = p[off: off + size]
+                v = p[off : off + size]
                 off += size
                 if len(shp) == 2:  # row-major (r, c) -> CasADi (r, c)
                     v = ca.reshape(v, shp[1], shp[0]).T
@@ -185,8 +208,9 @@ class NNLaw:
             h = ca.tanh(ca.mtimes(parts["W1"].T, xs) + parts["b1"])
             o = ca.mtimes(parts["W2"].T, h) + parts["b2"]
             outs.append(o * parts["y_scale"] + parts["y_mean"])
-        return ca.Function(f"nn_{self.data.structure}", [z, p], [ca.vertcat(*outs)],
-                           ["z", "p"], ["psi"])
+        return ca.Function(
+            f"nn_{self.data.structure}", [z, p], [ca.vertcat(*outs)], ["z", "p"], ["psi"]
+        )
 
     def __repr__(self) -> str:
         return f"NNLaw(structure={self.data.structure!r}, hidden={self.hidden})"
@@ -206,10 +230,10 @@ def nn_to_h5(group: Any, law: NNLaw) -> None:
 def nn_from_h5(group: Any) -> NNLaw:
     a = group.attrs
     s = lambda v: v.decode() if isinstance(v, bytes) else str(v)  # noqa: E731
-    nets = tuple(Net(**{f: group[f"net{i}"][f][()] for f in Net.FIELDS})
-                 for i in range(int(a["n_nets"])))
+    nets = tuple(
+        Net(**{f: group[f"net{i}"][f][()] for f in Net.FIELDS}) for i in range(int(a["n_nets"]))
+    )
     return NNLaw(NNData(structure=s(a["structure"]), nets=nets, n=int(a["n"])))
 
 
-__all__ = ["Net", "NNData", "NNLaw", "fit_nn", "fit_sklearn", "export_sklearn",
-           "sklearn_predict"]
+__all__ = ["Net", "NNData", "NNLaw", "fit_nn", "fit_sklearn", "export_sklearn", "sklearn_predict"]

@@ -29,7 +29,7 @@ import numpy as np
 
 from .dataset import motor_labels
 from .evaluate import prediction_error
-from .gp import GPLaw
+from .gp_law import GPLaw
 
 
 class OnlineLearner:
@@ -45,22 +45,24 @@ class OnlineLearner:
     recorded after each retrain; None records no test error.
     """
 
-    def __init__(self, gp_law: GPLaw, cfg, robot, dt: float, rng: np.random.Generator,
-                 test: Any = None):
+    def __init__(
+        self, gp_law: GPLaw, cfg, robot, dt: float, rng: np.random.Generator, test: Any = None
+    ):
         if not isinstance(gp_law, GPLaw):
             raise TypeError(f"online learning needs a GPLaw, got {type(gp_law).__name__}")
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         need = gp_law.n_points + cfg.retrains * cfg.points_per_retrain
         if need > cfg.max_points:
-            raise ValueError(f"online learning needs {need} GP slots ({gp_law.n_points} initial"
-                             f" + {cfg.retrains} x {cfg.points_per_retrain}) but max_points = "
-                             f"{cfg.max_points}")
+            raise ValueError(
+                f"online learning needs {need} GP slots ({gp_law.n_points} initial"
+                f" + {cfg.retrains} x {cfg.points_per_retrain}) but max_points = "
+                f"{cfg.max_points}"
+            )
         self.cfg = cfg
         self.dt = float(dt)
         self.rng = rng
-        self.law = gp_law if gp_law.max_points == cfg.max_points else \
-            gp_law.resized(cfg.max_points)
+        self.law = gp_law if gp_law.max_points == cfg.max_points else gp_law.resized(cfg.max_points)
         self._B = np.asarray(robot.params.motor_inertia, dtype=float)
         self._D = np.asarray(robot.params.damping_motor, dtype=float)
         self.n = robot.n
@@ -76,8 +78,12 @@ class OnlineLearner:
             self._test = (np.asarray(test.X, float), np.asarray(test.psi_true, float))
         else:
             self._test = (np.asarray(test[0], float), np.asarray(test[1], float))
-        self._rec: dict[str, list] = {"t_retrain": [], "retrain_time_s": [],
-                                      "candidates": [], "dataset_size": [self.law.n_points]}
+        self._rec: dict[str, list] = {
+            "t_retrain": [],
+            "retrain_time_s": [],
+            "candidates": [],
+            "dataset_size": [self.law.n_points],
+        }
         self._errs: list[tuple[np.ndarray, float, float]] = []
         self._record_error()
 
@@ -88,8 +94,9 @@ class OnlineLearner:
         x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
         x_now = np.asarray(x_now, dtype=float).reshape(-1)
         tau_prev = np.asarray(tau_prev, dtype=float).reshape(-1)
-        Z, Y = motor_labels(np.vstack([x_prev, x_now]), tau_prev[None, :], self.dt, self._B,
-                            self._D)
+        Z, Y = motor_labels(
+            np.vstack([x_prev, x_now]), tau_prev[None, :], self.dt, self._B, self._D
+        )
         return Z[0], Y[0]
 
     def observe(self, x_prev, tau_prev, x_now, t: float | None = None) -> None:
@@ -145,8 +152,12 @@ class OnlineLearner:
         X_new = np.vstack([self._X, Z])
         Y_new = np.vstack([self._Yd, Y])
         t0 = time.perf_counter()
-        law = self.law.refit(X_new, Y_new, optimize=self.cfg.optimize_hyperparameters,
-                             seed=int(self.rng.integers(2**31 - 1)))
+        law = self.law.refit(
+            X_new,
+            Y_new,
+            optimize=self.cfg.optimize_hyperparameters,
+            seed=int(self.rng.integers(2**31 - 1)),
+        )
         p = law.params()
         wall = time.perf_counter() - t0
         self.law, self._X, self._Yd = law, X_new, Y_new
@@ -170,8 +181,10 @@ class OnlineLearner:
         included, test evaluation excluded); candidates (R,) points available at each
         retrain; dataset_size (R+1,) GP training points, [0] = initial; test_rmse (R+1, n)
         [Nm], test_rmse_norm (R+1,) [Nm], test_relative (R+1,) (only with a test set)."""
-        out = {k: np.asarray(v, dtype=float if k != "dataset_size" else np.int64)
-               for k, v in self._rec.items()}
+        out = {
+            k: np.asarray(v, dtype=float if k != "dataset_size" else np.int64)
+            for k, v in self._rec.items()
+        }
         out["candidates"] = out["candidates"].astype(np.int64)
         if self._errs:
             out["test_rmse"] = np.vstack([e[0] for e in self._errs])
@@ -184,13 +197,21 @@ class OnlineLearner:
         datasets, scalars as attributes) and the final GP's training set (X, Y)."""
         out: dict[str, Any] = dict(self.history())
         c = self.cfg
-        out.update({"retrains_planned": int(c.retrains), "retrains_done": self.retrains_done,
-                    "points_per_retrain": int(c.points_per_retrain), "start": float(c.start),
-                    "period": float(c.period), "selection": str(c.selection),
-                    "optimize_hyperparameters": bool(c.optimize_hyperparameters),
-                    "max_points": int(c.max_points), "n_test": 0 if self._test is None
-                    else int(self._test[0].shape[0]),
-                    "final_X": self.law.data.X, "final_Y": self.law.data.Y})
+        out.update(
+            {
+                "retrains_planned": int(c.retrains),
+                "retrains_done": self.retrains_done,
+                "points_per_retrain": int(c.points_per_retrain),
+                "start": float(c.start),
+                "period": float(c.period),
+                "selection": str(c.selection),
+                "optimize_hyperparameters": bool(c.optimize_hyperparameters),
+                "max_points": int(c.max_points),
+                "n_test": 0 if self._test is None else int(self._test[0].shape[0]),
+                "final_X": self.law.data.X,
+                "final_Y": self.law.data.Y,
+            }
+        )
         return out
 
 

@@ -6,6 +6,8 @@
 * :mod:`.command`: ``flexjoint limits``, the study stage and the report's ratios.
 """
 
-from .ocp import LimitsError, MinTimeResult, SettlingResult, min_settling, min_time
+from .ocp import min_time
+from .results import LimitsError, MinTimeResult, SettlingResult
+from .settling import min_settling
 
 __all__ = ["LimitsError", "MinTimeResult", "SettlingResult", "min_time", "min_settling"]

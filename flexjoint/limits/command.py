@@ -17,13 +17,23 @@ Units: seconds, radians, Nm.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 from ..config import Config, ConfigError, load
-from .ocp import LimitsError, min_settling, min_time
-from .store import (is_limits_file, read_limits, result_name, same_tol, stored_is_current,
-                    summarize, write_limits)
+from .ocp import min_time
+from .results import LimitsError
+from .settling import min_settling
+from .store import (
+    is_limits_file,
+    read_limits,
+    result_name,
+    same_tol,
+    stored_is_current,
+    summarize,
+    write_limits,
+)
 
 DEFAULT_TOLS = (1e-2, 1e-3)
 DEFAULT_N_INTERVALS = 60
@@ -36,9 +46,16 @@ ENTRY_KEYS = ("config", "tol", "n_intervals", "substeps")
 # ---------------------------------------------------------------------------------------------
 
 
-def limits_command(config: Config, tol_list: Sequence[float] = (1e-2, 1e-3), *,
-                   out: str | Path | None = None, n_intervals: int = 60, substeps: int = 4,
-                   T_end: float | None = None, verbose: bool = False) -> dict:
+def limits_command(
+    config: Config,
+    tol_list: Sequence[float] = (1e-2, 1e-3),
+    *,
+    out: str | Path | None = None,
+    n_intervals: int = 60,
+    substeps: int = 4,
+    T_end: float | None = None,
+    verbose: bool = False,
+) -> dict:
     """Compute T* and the minimum settling times for the case in an experiment config.
 
     Parameters
@@ -60,32 +77,65 @@ def limits_command(config: Config, tol_list: Sequence[float] = (1e-2, 1e-3), *,
     case = config.case
     mpc = config.mpc
     gc = bool(getattr(mpc, "gravity_compensation", True))
-    mt = min_time(robot, case.q_start, case.q_goal, mpc.u_max, mpc.bound_on,
-                  n_intervals=n_intervals, substeps=substeps, gravity_compensation=gc,
-                  verbose=verbose)
+    mt = min_time(
+        robot,
+        case.q_start,
+        case.q_goal,
+        mpc.u_max,
+        mpc.bound_on,
+        n_intervals=n_intervals,
+        substeps=substeps,
+        gravity_compensation=gc,
+        verbose=verbose,
+    )
     results: dict[str, Any] = {"min_time": mt}
     for tol in tol_list:
-        sr = min_settling(robot, case.q_start, case.q_goal, mpc.u_max, tol=float(tol),
-                          bound_on=mpc.bound_on, T_end=T_end, n1=n_intervals,
-                          substeps=substeps, gravity_compensation=gc, init=mt,
-                          verbose=verbose)
+        sr = min_settling(
+            robot,
+            case.q_start,
+            case.q_goal,
+            mpc.u_max,
+            tol=float(tol),
+            bound_on=mpc.bound_on,
+            T_end=T_end,
+            n1=n_intervals,
+            substeps=substeps,
+            gravity_compensation=gc,
+            init=mt,
+            verbose=verbose,
+        )
         results[result_name(sr)] = sr
     summary = summarize(results)
-    summary.update(case=getattr(case, "name", ""), q_start=list(case.q_start),
-                   q_goal=list(case.q_goal), config=getattr(config, "source", ""))
+    summary.update(
+        case=getattr(case, "name", ""),
+        q_start=list(case.q_start),
+        q_goal=list(case.q_goal),
+        config=getattr(config, "source", ""),
+    )
     if out is not None:
-        prov = dict(config_digest=config.digest, config_text=config.text,
-                    config_source=config.source, command="limits",
-                    n_intervals=n_intervals, substeps=substeps,
-                    tol_list=[float(t) for t in tol_list])
+        prov = dict(
+            config_digest=config.digest,
+            config_text=config.text,
+            config_source=config.source,
+            command="limits",
+            n_intervals=n_intervals,
+            substeps=substeps,
+            tol_list=[float(t) for t in tol_list],
+        )
         write_limits(out, results, prov)
         summary["file"] = str(out)
     return summary
 
 
-def compute_or_reuse(cfg: Config, out: Path, tol_list: Sequence[float] = DEFAULT_TOLS, *,
-                     n_intervals: int = DEFAULT_N_INTERVALS, substeps: int = DEFAULT_SUBSTEPS,
-                     force: bool = False) -> tuple[dict, bool]:
+def compute_or_reuse(
+    cfg: Config,
+    out: Path,
+    tol_list: Sequence[float] = DEFAULT_TOLS,
+    *,
+    n_intervals: int = DEFAULT_N_INTERVALS,
+    substeps: int = DEFAULT_SUBSTEPS,
+    force: bool = False,
+) -> tuple[dict, bool]:
     """Summary of the limits for cfg's case, stored in ``out``; (summary, reused)."""
     out = Path(out)
     if not force:
@@ -94,8 +144,13 @@ def compute_or_reuse(cfg: Config, out: Path, tol_list: Sequence[float] = DEFAULT
             summary = read_limits(out)["summary"]
             summary.update(case=cfg.case.name, file=str(out), reused=True)
             return summary, True
-    summary = limits_command(cfg, tuple(float(t) for t in tol_list), out=out,
-                             n_intervals=int(n_intervals), substeps=int(substeps))
+    summary = limits_command(
+        cfg,
+        tuple(float(t) for t in tol_list),
+        out=out,
+        n_intervals=int(n_intervals),
+        substeps=int(substeps),
+    )
     summary.update(file=str(out), reused=False)
     return summary, False
 
@@ -106,16 +161,20 @@ def format_summary(summary: Mapping[str, Any]) -> list[str]:
     T = summary.get("T_star", math.nan)
     res = summary.get("T_star_resolution", math.nan)
     flag = "" if summary.get("T_star_success", True) else f"  [{summary.get('T_star_status')}]"
-    lines.append(f"{summary.get('case', '')}: T* = {T:.4f} s (bound |{_bound(summary)}| <= "
-                 f"{_umax(summary)} Nm, grid {1e3 * res:.1f} ms, re-simulation error "
-                 f"{summary.get('T_star_verify_error', math.nan):.1e}){flag}")
+    lines.append(
+        f"{summary.get('case', '')}: T* = {T:.4f} s (bound |{_bound(summary)}| <= "
+        f"{_umax(summary)} Nm, grid {1e3 * res:.1f} ms, re-simulation error "
+        f"{summary.get('T_star_verify_error', math.nan):.1e}){flag}"
+    )
     settle = summary.get("settling", {}) or {}
     for key in sorted(settle, key=lambda k: -float(k)):
         s = settle[key]
         flag = "" if s.get("success", True) else f"  [{s.get('status')}]"
-        lines.append(f"  minimum settling to {float(s['tol']):g} rad: {s['t1']:.4f} s "
-                     f"(re-simulated {s.get('sim_settling_time', math.nan):.4f} s, grid "
-                     f"{1e3 * s.get('resolution', math.nan):.1f} ms){flag}")
+        lines.append(
+            f"  minimum settling to {float(s['tol']):g} rad: {s['t1']:.4f} s "
+            f"(re-simulated {s.get('sim_settling_time', math.nan):.4f} s, grid "
+            f"{1e3 * s.get('resolution', math.nan):.1f} ms){flag}"
+        )
     return lines
 
 
@@ -130,11 +189,17 @@ def _umax(summary) -> str:
     return "?"
 
 
-def limits_main(config_path: str | Path, overrides: Sequence[str] = (),
-                out: str | Path | None = None, tol_list: Sequence[float] = DEFAULT_TOLS,
-                echo: Callable[[str], None] = print, *, force: bool = False,
-                n_intervals: int = DEFAULT_N_INTERVALS,
-                substeps: int = DEFAULT_SUBSTEPS) -> dict:
+def limits_main(
+    config_path: str | Path,
+    overrides: Sequence[str] = (),
+    out: str | Path | None = None,
+    tol_list: Sequence[float] = DEFAULT_TOLS,
+    echo: Callable[[str], None] = print,
+    *,
+    force: bool = False,
+    n_intervals: int = DEFAULT_N_INTERVALS,
+    substeps: int = DEFAULT_SUBSTEPS,
+) -> dict:
     """``flexjoint limits CONFIG``: compute (or reuse) T* and the minimum settling times.
 
     out defaults to ``results/limits/<case>.h5``. An existing file that is not a limits file,
@@ -150,15 +215,17 @@ def limits_main(config_path: str | Path, overrides: Sequence[str] = (),
     out = Path(out) if out is not None else Path("results") / "limits" / f"{cfg.case.name}.h5"
     if out.exists() and not force:
         if not is_limits_file(out):
-            raise LimitsError(f"{out}: exists and is not a limits file; use --force to "
-                              f"overwrite")
+            raise LimitsError(f"{out}: exists and is not a limits file; use --force to overwrite")
         ok, why = stored_is_current(out, cfg, tols, n_intervals, substeps)
         # a limits file of other inputs is kept: only the grid or tolerances may differ
         if not ok and why.startswith("computed for another"):
-            raise LimitsError(f"{out}: exists and holds the limits of another robot, case or "
-                              f"torque bound; use --force to overwrite")
-    summary, reused = compute_or_reuse(cfg, out, tols, n_intervals=n_intervals,
-                                       substeps=substeps, force=force)
+            raise LimitsError(
+                f"{out}: exists and holds the limits of another robot, case or "
+                f"torque bound; use --force to overwrite"
+            )
+    summary, reused = compute_or_reuse(
+        cfg, out, tols, n_intervals=n_intervals, substeps=substeps, force=force
+    )
     for line in format_summary(summary):
         echo(line)
     echo(f"{'reused' if reused else 'wrote'} {out}")
@@ -170,20 +237,24 @@ def _entry_options(study, item: Mapping[str, Any]) -> tuple[tuple[float, ...], i
     name = f"limits[{item.get('config')}]"
     for k in item:
         if k not in ENTRY_KEYS:
-            raise ConfigError(where, f"{name}.{k}", f"unknown key; allowed: "
-                                                    f"{', '.join(ENTRY_KEYS)}")
+            raise ConfigError(
+                where, f"{name}.{k}", f"unknown key; allowed: {', '.join(ENTRY_KEYS)}"
+            )
     tol = item.get("tol", DEFAULT_TOLS)
     tol = [tol] if isinstance(tol, (int, float)) and not isinstance(tol, bool) else tol
     try:
         tols = tuple(float(t) for t in tol)
     except (TypeError, ValueError):
-        raise ConfigError(where, f"{name}.tol", "expected a number or a list of numbers "
-                                                "[rad]") from None
+        raise ConfigError(
+            where, f"{name}.tol", "expected a number or a list of numbers [rad]"
+        ) from None
     if not tols or any(not (t > 0 and math.isfinite(t)) for t in tols):
         raise ConfigError(where, f"{name}.tol", "tolerances must be > 0 rad")
     ints = []
-    for key, default, lo in (("n_intervals", DEFAULT_N_INTERVALS, 4), ("substeps",
-                                                                      DEFAULT_SUBSTEPS, 1)):
+    for key, default, lo in (
+        ("n_intervals", DEFAULT_N_INTERVALS, 4),
+        ("substeps", DEFAULT_SUBSTEPS, 1),
+    ):
         v = item.get(key, default)
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ConfigError(where, f"{name}.{key}", f"expected an integer >= {lo}, got {v!r}")
@@ -191,8 +262,9 @@ def _entry_options(study, item: Mapping[str, Any]) -> tuple[tuple[float, ...], i
     return tols, ints[0], ints[1]
 
 
-def run_limits_entry(study, item: Mapping[str, Any], echo: Callable[[str], None] = print,
-                     force: bool = False) -> Path:
+def run_limits_entry(
+    study, item: Mapping[str, Any], echo: Callable[[str], None] = print, force: bool = False
+) -> Path:
     """One entry of a study's ``limits:`` list -> ``<results>/limits/<case>.h5``.
 
     ``item``: ``config`` (experiment YAML, relative to the study file; required), ``tol``
@@ -249,8 +321,7 @@ def limit_ratios(run_metrics: Mapping[str, Any], limits_summary: Mapping[str, An
     settle_over_min_settling = settling_time / min_settling, settle_over_T_star =
     settling_time / T*.
     """
-    s = limits_summary.get("summary", limits_summary) if isinstance(limits_summary, Mapping) \
-        else {}
+    s = limits_summary.get("summary", limits_summary) if isinstance(limits_summary, Mapping) else {}
     tol = float(run_metrics.get("settle_tol", math.nan))
     st = run_metrics.get("settling_time")
     st = math.nan if st is None else float(st)
@@ -261,9 +332,22 @@ def limit_ratios(run_metrics: Mapping[str, Any], limits_summary: Mapping[str, An
     def ratio(a, b):
         return a / b if (a == a and b == b and b > 0) else math.nan
 
-    return {"tol": tol, "settling_time": st, "min_settling": ms, "T_star": T,
-            "settle_over_min_settling": ratio(st, ms), "settle_over_T_star": ratio(st, T)}
+    return {
+        "tol": tol,
+        "settling_time": st,
+        "min_settling": ms,
+        "T_star": T,
+        "settle_over_min_settling": ratio(st, ms),
+        "settle_over_T_star": ratio(st, T),
+    }
 
 
-__all__ = ["limits_command", "limits_main", "run_limits_entry", "limit_ratios",
-           "compute_or_reuse", "format_summary", "min_settling_at"]
+__all__ = [
+    "limits_command",
+    "limits_main",
+    "run_limits_entry",
+    "limit_ratios",
+    "compute_or_reuse",
+    "format_summary",
+    "min_settling_at",
+]

@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import yaml
 
 from ..config import Config
 from ..io import h5 as _h5
-from .ocp import LimitsError, MinTimeResult, SettlingResult
+from .results import LimitsError, MinTimeResult, SettlingResult
 
 KIND = "limits"
 _RESULT_TYPES = {"min_time": MinTimeResult, "settling": SettlingResult}
@@ -36,8 +37,9 @@ def result_name(r: MinTimeResult | SettlingResult) -> str:
     return f"settling_tol_{r.tol:.0e}"
 
 
-def write_limits(path: str | Path, results: Any,
-                 provenance: Mapping[str, Any] | None = None) -> Path:
+def write_limits(
+    path: str | Path, results: Any, provenance: Mapping[str, Any] | None = None
+) -> Path:
     """Write limit results (a mapping name -> MinTimeResult | SettlingResult, or a sequence
     of them) atomically, with the common provenance plus ``provenance``."""
     path = Path(path)
@@ -52,9 +54,13 @@ def write_limits(path: str | Path, results: Any,
     for name, r in results.items():
         if not isinstance(r, (MinTimeResult, SettlingResult)):
             raise TypeError(f"result {name}: expected MinTimeResult or SettlingResult")
-    content = {name: {"type": "min_time" if isinstance(r, MinTimeResult) else "settling",
-                      **{f.name: getattr(r, f.name) for f in fields(r)}}
-               for name, r in results.items()}
+    content = {
+        name: {
+            "type": "min_time" if isinstance(r, MinTimeResult) else "settling",
+            **{f.name: getattr(r, f.name) for f in fields(r)},
+        }
+        for name, r in results.items()
+    }
     with _h5.atomic_h5(path, KIND) as fh:
         _h5.write_group(fh, "provenance", _h5.provenance(dict(provenance or {})))
         _h5.write_group(fh, "results", content)
@@ -83,21 +89,36 @@ def read_limits(path: str | Path) -> dict:
 def summarize(results: Mapping[str, Any]) -> dict:
     """Plain (JSON-friendly) summary of results: T*, settling per tol, checks, solve times."""
     s: dict[str, Any] = {"settling": {}}
-    for name, r in results.items():
+    for r in results.values():
         if isinstance(r, MinTimeResult):
-            s.update(T_star=r.T, T_star_resolution=r.resolution, T_star_status=r.status,
-                     T_star_success=r.success, T_star_verify_error=r.verify_error,
-                     T_star_verify_q_error=r.verify_q_error,
-                     T_star_verify_error_ts=r.verify_error_ts,
-                     T_star_solve_time=r.solve_time, bound_on=r.bound_on,
-                     u_max=r.u_max.tolist(), n_intervals=r.n_intervals,
-                     max_tau_violation=r.max_tau_violation)
+            s.update(
+                T_star=r.T,
+                T_star_resolution=r.resolution,
+                T_star_status=r.status,
+                T_star_success=r.success,
+                T_star_verify_error=r.verify_error,
+                T_star_verify_q_error=r.verify_q_error,
+                T_star_verify_error_ts=r.verify_error_ts,
+                T_star_solve_time=r.solve_time,
+                bound_on=r.bound_on,
+                u_max=r.u_max.tolist(),
+                n_intervals=r.n_intervals,
+                max_tau_violation=r.max_tau_violation,
+            )
         else:
             s["settling"][f"{r.tol:g}"] = dict(
-                tol=r.tol, t1=r.t1, sim_settling_time=r.sim_settling_time,
-                resolution=r.resolution, T_end=r.T_end, status=r.status, success=r.success,
-                verify_error=r.verify_error, max_band_excess=r.max_band_excess,
-                solve_time=r.solve_time, max_tau_violation=r.max_tau_violation)
+                tol=r.tol,
+                t1=r.t1,
+                sim_settling_time=r.sim_settling_time,
+                resolution=r.resolution,
+                T_end=r.T_end,
+                status=r.status,
+                success=r.success,
+                verify_error=r.verify_error,
+                max_band_excess=r.max_band_excess,
+                solve_time=r.solve_time,
+                max_tau_violation=r.max_tau_violation,
+            )
     return s
 
 
@@ -106,9 +127,11 @@ def limits_inputs(config_text: str) -> dict[str, Any]:
     d = yaml.safe_load(config_text) or {}
     mpc = d.get("mpc") or {}
     case = d.get("case") or {}
-    return {"robot": d.get("robot"),
-            "case": {"q_start": case.get("q_start"), "q_goal": case.get("q_goal")},
-            "mpc": {k: mpc.get(k) for k in ("u_max", "bound_on", "gravity_compensation")}}
+    return {
+        "robot": d.get("robot"),
+        "case": {"q_start": case.get("q_start"), "q_goal": case.get("q_goal")},
+        "mpc": {k: mpc.get(k) for k in ("u_max", "bound_on", "gravity_compensation")},
+    }
 
 
 def limits_digest(config_text: str) -> str:
@@ -121,8 +144,9 @@ def same_tol(a: float, b: float) -> bool:
     return abs(float(a) - float(b)) <= 1e-9 * max(abs(float(a)), abs(float(b)))
 
 
-def stored_is_current(path: Path, cfg: Config, tol_list: Sequence[float],
-                      n_intervals: int, substeps: int) -> tuple[bool, str]:
+def stored_is_current(
+    path: Path, cfg: Config, tol_list: Sequence[float], n_intervals: int, substeps: int
+) -> tuple[bool, str]:
     """(True, why) if the limits file at ``path`` can be reused for cfg; else (False, why)."""
     if not path.exists():
         return False, "no file"
@@ -135,8 +159,9 @@ def stored_is_current(path: Path, cfg: Config, tol_list: Sequence[float],
         text = prov.get("config_text")
         if not text or limits_digest(text) != limits_digest(cfg.text):
             return False, "computed for another robot, case or torque bound"
-    if int(prov.get("n_intervals", -1)) != int(n_intervals) \
-            or int(prov.get("substeps", -1)) != int(substeps):
+    if int(prov.get("n_intervals", -1)) != int(n_intervals) or int(prov.get("substeps", -1)) != int(
+        substeps
+    ):
         return False, "computed on another grid"
     have = [float(t) for t in prov.get("tol_list", [])]
     if not all(any(same_tol(t, h) for h in have) for t in tol_list):
@@ -155,5 +180,14 @@ def is_limits_file(path: Path) -> bool:
         return False
 
 
-__all__ = ["write_limits", "read_limits", "summarize", "stored_is_current", "limits_inputs",
-           "limits_digest", "is_limits_file", "result_name", "KIND"]
+__all__ = [
+    "write_limits",
+    "read_limits",
+    "summarize",
+    "stored_is_current",
+    "limits_inputs",
+    "limits_digest",
+    "is_limits_file",
+    "result_name",
+    "KIND",
+]

@@ -62,8 +62,7 @@ def simulate_piecewise(robot, x0, tau, h, dt: float = VERIFY_DT, sample: float |
         m = max(1, int(math.ceil(hs[k] / dt - 1e-9)))
         if m not in cache:
             cache[m] = step.mapaccum(m)
-        traj = np.asarray(cache[m](x, np.tile(tau[k][:, None], (1, m)),
-                                   np.full((1, m), hs[k] / m)))
+        traj = np.asarray(cache[m](x, np.tile(tau[k][:, None], (1, m)), np.full((1, m), hs[k] / m)))
         if sample is not None:
             ts.extend(t + hs[k] / m * np.arange(1, m + 1))
             xs.extend(traj.T)
@@ -74,8 +73,9 @@ def simulate_piecewise(robot, x0, tau, h, dt: float = VERIFY_DT, sample: float |
     return x
 
 
-def resample_zoh(t_nodes: np.ndarray, tau: np.ndarray, Ts: float, t_final: float,
-                  tau_rest: np.ndarray):
+def resample_zoh(
+    t_nodes: np.ndarray, tau: np.ndarray, Ts: float, t_final: float, tau_rest: np.ndarray
+):
     """Resample a piecewise-constant input (knots t_nodes (K+1,), values tau (K, n)) onto
     slots [j Ts, (j+1) Ts), j = 0 .. ceil(t_final / Ts) - 1: each slot takes the time average
     of the input over it (which keeps the impulse of every slot), with tau_rest after
@@ -83,8 +83,9 @@ def resample_zoh(t_nodes: np.ndarray, tau: np.ndarray, Ts: float, t_final: float
     J = int(math.ceil(t_final / Ts - 1e-9))
     K = tau.shape[0]
     # integral of the input from 0 to t, piecewise linear with knots t_nodes, then tau_rest
-    cum = np.vstack([np.zeros((1, tau.shape[1])),
-                     np.cumsum(tau * np.diff(t_nodes)[:, None], axis=0)])
+    cum = np.vstack(
+        [np.zeros((1, tau.shape[1])), np.cumsum(tau * np.diff(t_nodes)[:, None], axis=0)]
+    )
 
     def integral(t):
         t = np.asarray(t, dtype=float)
@@ -105,8 +106,9 @@ def verify_min_time(robot: Any, res: Any, lo: np.ndarray, hi: np.ndarray) -> Non
     """Fill the verification fields of a MinTimeResult in place."""
     n = robot.n
     N = res.n_intervals
-    x_end, (ts, xs) = simulate_piecewise(robot, res.x_start, res.tau, res.T / N,
-                                         dt=res.verify_dt, sample=True)
+    x_end, (ts, xs) = simulate_piecewise(
+        robot, res.x_start, res.tau, res.T / N, dt=res.verify_dt, sample=True
+    )
     res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
     res.verify_q_error = float(np.linalg.norm(x_end[:n] - res.q_goal))
     res.sim_t, res.sim_x = ts, xs
@@ -123,8 +125,9 @@ def verify_settling(robot: Any, res: Any, lo: np.ndarray, hi: np.ndarray) -> Non
     settling_time`) with the band widened by ``band_slack``."""
     n = robot.n
     h = np.diff(res.t)
-    x_end, (ts, xs) = simulate_piecewise(robot, res.x_start, res.tau, h, dt=res.verify_dt,
-                                         sample=True)
+    x_end, (ts, xs) = simulate_piecewise(
+        robot, res.x_start, res.tau, h, dt=res.verify_dt, sample=True
+    )
     res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
     res.sim_t, res.sim_x = ts, xs
     err = np.linalg.norm(xs[:, :n] - res.q_goal[None, :], axis=1)
@@ -134,5 +137,13 @@ def verify_settling(robot: Any, res: Any, lo: np.ndarray, hi: np.ndarray) -> Non
     res.max_tau_violation = float(max(np.max(res.u - hi[None, :]), np.max(lo[None, :] - res.u)))
 
 
-__all__ = ["simulate_piecewise", "resample_zoh", "verify_min_time", "verify_settling",
-           "law_params", "VERIFY_DT", "CONTROL_TS", "BAND_SLACK"]
+__all__ = [
+    "simulate_piecewise",
+    "resample_zoh",
+    "verify_min_time",
+    "verify_settling",
+    "law_params",
+    "VERIFY_DT",
+    "CONTROL_TS",
+    "BAND_SLACK",
+]

@@ -26,8 +26,13 @@ import numpy as np
 
 @runtime_checkable
 class ElasticLaw(Protocol):
-    n: int
-    name: str
+    """What the model and the NMPC need of any law, analytic or learned."""
+
+    @property
+    def n(self) -> int: ...
+
+    @property
+    def name(self) -> str: ...
 
     @property
     def n_params(self) -> int: ...
@@ -37,6 +42,15 @@ class ElasticLaw(Protocol):
     def casadi(self, z, p=None): ...
 
     def numpy(self, z: np.ndarray) -> np.ndarray: ...
+
+
+@runtime_checkable
+class AnalyticLaw(ElasticLaw, Protocol):
+    """A law the plant can have: also its elastic energy and inverse (for the equilibrium)."""
+
+    def potential(self, z: Any) -> Any: ...
+
+    def invert(self, tau: np.ndarray) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -77,7 +91,8 @@ class CubicLaw:
         import casadi as ca
 
         if isinstance(z, (ca.SX, ca.MX, ca.DM)):
-            return ca.sum1(ca.DM(self.k1) * z**2 / 2 + ca.DM(self.k2) * z**4 / 4)
+            zs: Any = z
+            return ca.sum1(ca.DM(self.k1) * zs**2 / 2 + ca.DM(self.k2) * zs**4 / 4)
         z = np.asarray(z, dtype=float)
         return float(np.sum(np.asarray(self.k1) * z**2 / 2 + np.asarray(self.k2) * z**4 / 4))
 

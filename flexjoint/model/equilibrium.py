@@ -60,8 +60,9 @@ def _solve_psi(law, target: np.ndarray, n: int, p=None) -> np.ndarray:
     sol = scipy.optimize.root(fun, z0, jac=True, method="hybr")
     res = np.abs(fun(sol.x)[0]).max()
     if res > tol:  # judged on the residual, not on the solver's own success flag
-        raise EquilibriumError(f"no deflection z found with psi(z) = {target} "
-                               f"(residual {res:.2e} Nm)")
+        raise EquilibriumError(
+            f"no deflection z found with psi(z) = {target} (residual {res:.2e} Nm)"
+        )
     return sol.x
 
 

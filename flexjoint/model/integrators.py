@@ -46,8 +46,9 @@ def substep_states(f, x, u, p, h, method: str = "euler", substeps: int = 1) -> l
     return out
 
 
-def discretize(f: ca.Function, h: float, method: str = "euler", substeps: int = 1,
-               name: str = "F") -> ca.Function:
+def discretize(
+    f: ca.Function, h: float, method: str = "euler", substeps: int = 1, name: str = "F"
+) -> ca.Function:
     """Step Function F(x, u, p) -> x+ over an interval h [s]."""
     x = ca.SX.sym("x", f.size1_in(0))
     u = ca.SX.sym("u", f.size1_in(1))

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..config import Context, RobotConfig, read_yaml, validate_robot
 from ..config.schema import parse_section
-from .elastic import ElasticLaw, law_from_config
+from .elastic import AnalyticLaw, ElasticLaw, law_from_config
 from .layout import StateLayout
 
 
@@ -39,9 +39,9 @@ def rigid_terms(p: RobotConfig):
     n = p.n_links
     q = ca.SX.sym("q", n)
     qd = ca.SX.sym("qd", n)
-    T = 0
-    U = 0
-    phi = 0
+    T: Any = 0
+    U: Any = 0
+    phi: Any = 0
     joint = ca.SX.zeros(2)  # position of joint i (start of link i)
     for i in range(n):
         # rotor i at joint i (carried by link i-1; fixed for i = 0)
@@ -77,7 +77,7 @@ class Robot:
     """
 
     params: RobotConfig
-    law: ElasticLaw
+    law: AnalyticLaw
     n: int
     M_fn: ca.Function = field(repr=False)
     c_fn: ca.Function = field(repr=False)
@@ -113,8 +113,9 @@ class Robot:
         x = ca.SX.sym("x", 4 * self.n)
         u = ca.SX.sym("u", self.n)
         p = ca.SX.sym("p", law.n_params)
-        return ca.Function("f", [x, u, p], [self.xdot_expr(x, u, law, p)],
-                           ["x", "u", "p"], ["xdot"])
+        return ca.Function(
+            "f", [x, u, p], [self.xdot_expr(x, u, law, p)], ["x", "u", "p"], ["xdot"]
+        )
 
     # --- numeric API ------------------------------------------------------------------------
     def xdot(self, x, u) -> np.ndarray:
@@ -122,8 +123,9 @@ class Robot:
         x = np.asarray(x, dtype=float).reshape(-1)
         u = np.asarray(u, dtype=float).reshape(-1)
         if x.size != 4 * self.n or u.size != self.n:
-            raise ValueError(f"expected x of size {4 * self.n} and u of size {self.n}, "
-                             f"got {x.size} and {u.size}")
+            raise ValueError(
+                f"expected x of size {4 * self.n} and u of size {self.n}, got {x.size} and {u.size}"
+            )
         return np.asarray(self._f_true(x, u, np.zeros(0))).reshape(-1)
 
     def gravity(self, q) -> np.ndarray:
@@ -150,8 +152,9 @@ class Robot:
         """Total energy with the plant's law [J]: links + rotors kinetic, gravity, elastic."""
         x = np.asarray(x, dtype=float).reshape(-1)
         q, th, qd, thd = self.layout.split(x)
-        T = float(self.T_fn(q, qd)) + 0.5 * float(np.sum(np.asarray(self.params.motor_inertia)
-                                                          * thd**2))
+        T = float(self.T_fn(q, qd)) + 0.5 * float(
+            np.sum(np.asarray(self.params.motor_inertia) * thd**2)
+        )
         return T + float(self.U_fn(q)) + self.law.potential(q - th)
 
 

@@ -7,13 +7,15 @@ is skipped (said through ``echo`` for run files), so one foreign file never stop
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from ..experiments.results import ResultFileError, RunResult, read_run
 from ..io.h5 import FileFormatError
+
 
 def _run_files(results_dir: Path) -> list[Path]:
     files = sorted(p for p in results_dir.glob("*.h5") if not p.name.startswith("."))
@@ -39,7 +41,7 @@ def load_limits(results_dir: Path) -> dict[str, dict]:
     d = results_dir / "limits"
     if not d.is_dir():
         return out
-    from ..limits.ocp import LimitsError
+    from ..limits.results import LimitsError
     from ..limits.store import read_limits
 
     for p in sorted(d.glob("*.h5")):
@@ -70,14 +72,23 @@ def read_evaluation(path: Path) -> dict:
     models, info = read_model(path)
     ev = info.get("evaluation", {})
     prim = info.get("primary_structure", "full")
-    struct = np.array([s.decode() if isinstance(s, bytes) else str(s)
-                       for s in np.atleast_1d(ev.get("curve_structure", []))])
+    struct = np.array(
+        [
+            s.decode() if isinstance(s, bytes) else str(s)
+            for s in np.atleast_1d(ev.get("curve_structure", []))
+        ]
+    )
     out: dict[str, Any] = {"structure": prim, "curve": []}
     sizes = np.atleast_1d(ev.get("curve_size", []))
     for i, n in enumerate(sizes):
-        out["curve"].append({"n": int(n), "structure": str(struct[i]) if struct.size else prim,
-                             "gp_rmse": float(np.atleast_1d(ev["curve_gp_rmse_norm"])[i]),
-                             "nn_rmse": float(np.atleast_1d(ev["curve_nn_rmse_norm"])[i])})
+        out["curve"].append(
+            {
+                "n": int(n),
+                "structure": str(struct[i]) if struct.size else prim,
+                "gp_rmse": float(np.atleast_1d(ev["curve_gp_rmse_norm"])[i]),
+                "nn_rmse": float(np.atleast_1d(ev["curve_nn_rmse_norm"])[i]),
+            }
+        )
     sel = [c for c in out["curve"] if c["structure"] == prim]
     out["sizes"] = np.array([c["n"] for c in sel])
     out["gp_rmse"] = np.array([c["gp_rmse"] for c in sel])
@@ -109,7 +120,6 @@ def load_model_evals(results_dir: Path) -> list[dict]:
         ev["name"] = p.stem
         out.append(ev)
     return out
-
 
 
 __all__ = ["load_runs", "load_limits", "load_model_evals", "read_evaluation", "min_settling"]

@@ -8,18 +8,26 @@ only) through ``MPLBACKEND``; a notebook keeps its own.
 
 from __future__ import annotations
 
-from typing import Any
-
 import matplotlib.pyplot as plt
 import numpy as np
 
 from .catalog import JOINT_STYLES, REPORT_DESIGN, color, label
 
+
 def style() -> None:
-    plt.rcParams.update({"figure.dpi": 110, "savefig.dpi": 150, "font.size": 9,
-                         "axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False,
-                         "axes.spines.right": False, "legend.frameon": False,
-                         "figure.constrained_layout.use": True})
+    plt.rcParams.update(
+        {
+            "figure.dpi": 110,
+            "savefig.dpi": 150,
+            "font.size": 9,
+            "axes.grid": True,
+            "grid.alpha": 0.3,
+            "axes.spines.top": False,
+            "axes.spines.right": False,
+            "legend.frameon": False,
+            "figure.constrained_layout.use": True,
+        }
+    )
 
 
 def _scenario(res) -> str:
@@ -44,8 +52,14 @@ def plot_link_errors(res, ax=None, title: str | None = None, extra_label: str = 
     tr = res.trajectory
     c = color(_scenario(res))
     for i in range(tr.q.shape[1]):
-        ax.plot(tr.t, tr.q[:, i] - tr.q_d[i], JOINT_STYLES[i % 4], color=c, lw=1.2,
-                label=f"joint {i + 1}")
+        ax.plot(
+            tr.t,
+            tr.q[:, i] - tr.q_d[i],
+            JOINT_STYLES[i % 4],
+            color=c,
+            lw=1.2,
+            label=f"joint {i + 1}",
+        )
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(r"link error $q_i - q_{d,i}$ [rad]")
@@ -61,10 +75,22 @@ def plot_torques(res, ax=None, title: str | None = None):
     t = tr.t[:-1]
     c = color(_scenario(res))
     for i in range(tr.tau.shape[1]):
-        ax.plot(t, tr.tau_mpc[:, i], JOINT_STYLES[i % 4], color=c, lw=1.2,
-                label=rf"$\tau_{{MPC,{i + 1}}}$")
-        ax.plot(t, tr.tau[:, i], JOINT_STYLES[i % 4], color="0.5", lw=0.7,
-                label=rf"$\tau_{i + 1}$ (with $g(q_d)$)")
+        ax.plot(
+            t,
+            tr.tau_mpc[:, i],
+            JOINT_STYLES[i % 4],
+            color=c,
+            lw=1.2,
+            label=rf"$\tau_{{MPC,{i + 1}}}$",
+        )
+        ax.plot(
+            t,
+            tr.tau[:, i],
+            JOINT_STYLES[i % 4],
+            color="0.5",
+            lw=0.7,
+            label=rf"$\tau_{i + 1}$ (with $g(q_d)$)",
+        )
     ax.set_xlabel("time t [s]")
     ax.set_ylabel("motor torque [Nm]")
     ax.set_title(title or f"torques: {label(_scenario(res))}, {res.provenance.get('case')}")
@@ -83,8 +109,9 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
         err = np.maximum(np.linalg.norm(tr.q - tr.q_d, axis=1), 1e-12)
         ls = "--" if res.provenance.get("design", REPORT_DESIGN) != "report" else "-"
         extra = ", ".join(x for x in (extra, data_label(res)) if x)
-        ax.semilogy(tr.t, err, ls, color=color(_scenario(res)), lw=1.2,
-                    label=label(_scenario(res), extra))
+        ax.semilogy(
+            tr.t, err, ls, color=color(_scenario(res)), lw=1.2, label=label(_scenario(res), extra)
+        )
     if tol:
         ax.axhline(tol, color="k", lw=0.6, ls=":", label=f"{tol:g} rad")
     ax.set_xlabel("time t [s]")
@@ -105,8 +132,14 @@ def plot_prediction_error(t, err, rmse, name: str, ax=None, colour=None):
         t = np.insert(t, cut, np.nan)
         err = np.insert(err, cut, np.nan, axis=0)
     for i in range(err.shape[1]):
-        ax.plot(t, err[:, i], JOINT_STYLES[i % 4], color=colour, lw=1.0,
-                label=f"component {i + 1} (RMSE {rmse[i]:.3g} Nm)")
+        ax.plot(
+            t,
+            err[:, i],
+            JOINT_STYLES[i % 4],
+            color=colour,
+            lw=1.0,
+            label=f"component {i + 1} (RMSE {rmse[i]:.3g} Nm)",
+        )
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("time along the test trajectory [s]")
     ax.set_ylabel(r"$\hat\psi - \psi$ [Nm]")
@@ -127,10 +160,15 @@ def plot_online_error(results, ax=None):
         e = err if err.ndim == 1 else np.linalg.norm(err, axis=1)
         case = str(res.provenance.get("case"))
         design = str(res.provenance.get("design", REPORT_DESIGN))
-        ax.plot(np.arange(e.size), e, "-" if design == "report" else "--",
-                marker="o" if case.endswith("1") else "s", color=color(_scenario(res)), ms=3,
-                label=f"{case}, {design} design (dataset {int(sizes[0])} -> "
-                      f"{int(sizes[-1])} points)")
+        ax.plot(
+            np.arange(e.size),
+            e,
+            "-" if design == "report" else "--",
+            marker="o" if case.endswith("1") else "s",
+            color=color(_scenario(res)),
+            ms=3,
+            label=f"{case}, {design} design (dataset {int(sizes[0])} -> {int(sizes[-1])} points)",
+        )
     ax.set_xlabel("retrain (0 = initial GP)")
     ax.set_ylabel("test prediction RMSE [Nm]")
     ax.set_title("online GP: prediction error after each retrain")

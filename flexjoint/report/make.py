@@ -16,8 +16,9 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -41,10 +42,17 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         fig, ax = P.new_figure()
         P.plot_torques(r, ax=ax[0, 0])
         written += P.save(fig, out_dir / f"torques_{r.name}")
-    for case in sorted({r.provenance.get("case") for r in runs}):
-        sel = [(r, "" if r.provenance.get("design", REPORT_DESIGN) == REPORT_DESIGN
-                else r.provenance.get("design")) for r in runs
-               if r.provenance.get("case") == case]
+    for case in sorted({str(r.provenance.get("case")) for r in runs}):
+        sel = [
+            (
+                r,
+                ""
+                if r.provenance.get("design", REPORT_DESIGN) == REPORT_DESIGN
+                else r.provenance.get("design"),
+            )
+            for r in runs
+            if r.provenance.get("case") == case
+        ]
         fig, ax = P.new_figure(figsize=(6.5, 3.8))
         P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=f"{case}: all scenarios")
         written += P.save(fig, out_dir / f"overlay_{case}")
@@ -54,11 +62,14 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         if curves:
             fig, ax = P.new_figure(len(curves), 1, figsize=(6, 2.8 * len(curves)))
             for i, k in enumerate(curves):
-                P.plot_prediction_error(np.asarray(ev["t"]), np.asarray(ev[f"{k}_err"]),
-                                        np.asarray(ev[f"{k}_err_rmse"]),
-                                        f"{k.upper()} trained on {int(ev.get('n_train', 0))}"
-                                        f" points ({ev['name']})", ax=ax[i, 0],
-                                        colour="#7570b3" if k == "gp" else "#d95f02")
+                P.plot_prediction_error(
+                    np.asarray(ev["t"]),
+                    np.asarray(ev[f"{k}_err"]),
+                    np.asarray(ev[f"{k}_err_rmse"]),
+                    f"{k.upper()} trained on {int(ev.get('n_train', 0))} points ({ev['name']})",
+                    ax=ax[i, 0],
+                    colour="#7570b3" if k == "gp" else "#d95f02",
+                )
             written += P.save(fig, out_dir / "gp_vs_nn")
     online = [r for r in runs if r.learning.get("test_rmse") is not None]
     if online:
@@ -68,34 +79,61 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
     return written
 
 
-def write_tables(runs: list[RunResult], evals: list[dict], limits: dict,
-                 out_dir: Path) -> dict[str, Any]:
+def write_tables(
+    runs: list[RunResult], evals: list[dict], limits: dict, out_dir: Path
+) -> dict[str, Any]:
     """summary, designs, claims and learning-curve tables (Markdown + CSV) into out_dir."""
     rows = summary_rows(runs, limits)
     write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
     drows, designs = design_rows(runs, limits)
-    cols = [("scenario", "scenario"), ("case", "case"), ("T_star", "T* [s]"),
-            ("min_settling", "min settling 1e-3 [s]"), ("report_settling", "report design [s]"),
-            ("report_T", "(run T [s])"), ("report_ratio", "ratio"),
-            ("report_p50_ms", "p50 [ms]")]
+    cols = [
+        ("scenario", "scenario"),
+        ("case", "case"),
+        ("T_star", "T* [s]"),
+        ("min_settling", "min settling 1e-3 [s]"),
+        ("report_settling", "report design [s]"),
+        ("report_T", "(run T [s])"),
+        ("report_ratio", "ratio"),
+        ("report_p50_ms", "p50 [ms]"),
+    ]
     for d in designs:
-        cols += [(f"{d}_settling", f"{d} [s]"), (f"{d}_T", "(run T [s])"),
-                 (f"{d}_ratio", "ratio"), (f"{d}_p50_ms", "p50 [ms]")]
+        cols += [
+            (f"{d}_settling", f"{d} [s]"),
+            (f"{d}_T", "(run T [s])"),
+            (f"{d}_ratio", "ratio"),
+            (f"{d}_p50_ms", "p50 [ms]"),
+        ]
     write_table(drows, cols, out_dir / "designs")
     cl = claims(runs, evals)
-    write_table([vars(c) for c in cl], [("claim", "claim of the report"), ("section", "sec."),
-                                        ("measured", "measured"), ("verdict", "verdict")],
-                out_dir / "claims")
+    write_table(
+        [vars(c) for c in cl],
+        [
+            ("claim", "claim of the report"),
+            ("section", "sec."),
+            ("measured", "measured"),
+            ("verdict", "verdict"),
+        ],
+        out_dir / "claims",
+    )
     if evals:
         lc_rows = [{"model": ev["name"], **c} for ev in evals for c in ev["curve"]]
-        write_table(lc_rows, [("model", "model file"), ("structure", "structure"),
-                              ("n", "training points"), ("gp_rmse", "GP RMSE [Nm]"),
-                              ("nn_rmse", "NN RMSE [Nm]")], out_dir / "learning_curve")
+        write_table(
+            lc_rows,
+            [
+                ("model", "model file"),
+                ("structure", "structure"),
+                ("n", "training points"),
+                ("gp_rmse", "GP RMSE [Nm]"),
+                ("nn_rmse", "NN RMSE [Nm]"),
+            ],
+            out_dir / "learning_curve",
+        )
     return {"rows": rows, "claims": cl}
 
 
-def make_report(results_dir: str | Path, out_dir: str | Path,
-                echo: Callable[[str], None] = print) -> dict[str, Any]:
+def make_report(
+    results_dir: str | Path, out_dir: str | Path, echo: Callable[[str], None] = print
+) -> dict[str, Any]:
     """Write all figures and tables; returns the rows, claims and figure files."""
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     if not results_dir.is_dir():

@@ -12,13 +12,20 @@ from .catalog import REPORT_DESIGN, order
 from .data import min_settling
 
 SUMMARY_COLUMNS = [
-    ("scenario", "scenario"), ("case", "case"), ("design", "design"),
+    ("scenario", "scenario"),
+    ("case", "case"),
+    ("design", "design"),
     ("final_error", "final ‖q − q_d‖ [rad]"),
-    ("settling_time", "settling 1e-3 [s]"), ("settling_time_2pct", "settling 2 % [s]"),
-    ("max_abs_tau", "max abs τ [Nm]"), ("psi_rmse", "psi RMSE [Nm]"),
-    ("solve_p50_ms", "solve p50 [ms]"), ("solve_p99_ms", "solve p99 [ms]"),
-    ("real_time_factor", "real-time factor"), ("n_solver_fail", "solver failures"),
-    ("settle_over_limit", "settling / min settling"), ("duration", "T [s]"),
+    ("settling_time", "settling 1e-3 [s]"),
+    ("settling_time_2pct", "settling 2 % [s]"),
+    ("max_abs_tau", "max abs τ [Nm]"),
+    ("psi_rmse", "psi RMSE [Nm]"),
+    ("solve_p50_ms", "solve p50 [ms]"),
+    ("solve_p99_ms", "solve p99 [ms]"),
+    ("real_time_factor", "real-time factor"),
+    ("n_solver_fail", "solver failures"),
+    ("settle_over_limit", "settling / min settling"),
+    ("duration", "T [s]"),
     ("file", "file"),
 ]
 
@@ -50,13 +57,21 @@ def summary_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict
             if ms and st is not None and not math.isnan(st):
                 row["settle_over_limit"] = st / ms
         rows.append(row)
-    rows.sort(key=lambda r: (r["design"] != REPORT_DESIGN, r["design"], r["case"],
-                             order(r["scenario"]), r["scenario"]))
+    rows.sort(
+        key=lambda r: (
+            r["design"] != REPORT_DESIGN,
+            r["design"],
+            r["case"],
+            order(r["scenario"]),
+            r["scenario"],
+        )
+    )
     return rows
 
 
-def design_rows(runs: list[RunResult], limits: dict | None = None) \
-        -> tuple[list[dict[str, Any]], list[str]]:
+def design_rows(
+    runs: list[RunResult], limits: dict | None = None
+) -> tuple[list[dict[str, Any]], list[str]]:
     """One row per scenario x case: the report's design beside every other design (the
     longest run of each), with the minimum settling time where limits were computed."""
     table: dict[tuple, dict[str, Any]] = {}
@@ -71,15 +86,14 @@ def design_rows(runs: list[RunResult], limits: dict | None = None) \
             row[f"{d}_T"] = T
             row[f"{d}_settling"] = r.metrics.get("settling_time")
             row[f"{d}_p50_ms"] = r.metrics.get("solve_time_p50", float("nan")) * 1e3
-    for (sc, case), row in table.items():
+    for (_, case), row in table.items():
         ms = min_settling(limits or {}, case, row.get("settle_tol", 1e-3))
         row["min_settling"] = ms
         if limits and case in limits:
             row["T_star"] = limits[case].get("T_star")
         for d in ["report", *designs]:
             st = row.get(f"{d}_settling")
-            row[f"{d}_ratio"] = st / ms if (ms and st is not None and not math.isnan(st)) \
-                else None
+            row[f"{d}_ratio"] = st / ms if (ms and st is not None and not math.isnan(st)) else None
     rows = sorted(table.values(), key=lambda r: (r["case"], order(r["scenario"])))
     return rows, designs
 
@@ -101,13 +115,10 @@ def write_table(rows: list[dict], columns: list[tuple[str, str]], stem: Path) ->
         w.writerow(keys)
         for r in rows:
             w.writerow(["" if r.get(k) is None else r.get(k) for k in keys])
-    lines = ["| " + " | ".join(h for _, h in columns) + " |",
-             "|" + "---|" * len(columns)]
+    lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        lines.append("| " + " | ".join(_fmt(r.get(k)).replace("|", "\\|") for k in keys)
-                     + " |")
+        lines.append("| " + " | ".join(_fmt(r.get(k)).replace("|", "\\|") for k in keys) + " |")
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")
-
 
 
 __all__ = ["SUMMARY_COLUMNS", "summary_rows", "design_rows", "write_table"]

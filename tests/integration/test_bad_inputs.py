@@ -9,8 +9,13 @@ GOOD = None  # filled per test from the tiny_experiment fixture
 
 
 def _run(args, cwd):
-    return subprocess.run([sys.executable, "-m", "flexjoint.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "flexjoint.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=120,
+    )
 
 
 # (name, extra YAML appended to a valid experiment or None, --set items, words expected)
@@ -22,31 +27,53 @@ CASES = [
     ("non-finite value", None, ["sim.dt=.inf"], ["sim.dt", "finite"]),
     ("NaN weight", None, ["mpc.weights.theta=.nan"], ["mpc.weights.theta", "finite"]),
     ("wrong dimension", None, ["robot.mass=[1, 1, 1]"], ["robot.mass", "1 or 2 values"]),
-    ("non-symmetric Q", None, ["mpc.lqr.Q=[[1,2,0,0,0,0,0,0],[0,1,0,0,0,0,0,0],"
-                               "[0,0,1,0,0,0,0,0],[0,0,0,1,0,0,0,0],[0,0,0,0,1,0,0,0],"
-                               "[0,0,0,0,0,1,0,0],[0,0,0,0,0,0,1,0],[0,0,0,0,0,0,0,1]]"],
-     ["mpc.lqr.Q", "symmetric"]),
+    (
+        "non-symmetric Q",
+        None,
+        [
+            "mpc.lqr.Q=[[1,2,0,0,0,0,0,0],[0,1,0,0,0,0,0,0],"
+            "[0,0,1,0,0,0,0,0],[0,0,0,1,0,0,0,0],[0,0,0,0,1,0,0,0],"
+            "[0,0,0,0,0,1,0,0],[0,0,0,0,0,0,1,0],[0,0,0,0,0,0,0,1]]"
+        ],
+        ["mpc.lqr.Q", "symmetric"],
+    ),
     ("indefinite R", None, ["mpc.lqr.R=[[1, 2], [2, 1]]"], ["mpc.lqr.R", "positive"]),
     ("Q of wrong size", None, ["mpc.lqr.Q=[1, 1, 1]"], ["mpc.lqr.Q", "8"]),
     ("CoM beyond link", None, ["robot.com=1.5"], ["robot.com", "exceeds"]),
     ("horizon longer than run", None, ["sim.duration=0.02"], ["mpc.horizon", "longer"]),
-    ("box longer than horizon", None, ["mpc.terminal_box.steps=40"],
-     ["mpc.terminal_box.steps", "<= mpc.horizon"]),
+    (
+        "box longer than horizon",
+        None,
+        ["mpc.terminal_box.steps=40"],
+        ["mpc.terminal_box.steps", "<= mpc.horizon"],
+    ),
     ("prediction step below Ts", None, ["mpc.dt_pred=0.0001"], ["mpc.dt_pred", ">="]),
     ("duration not whole periods", None, ["sim.duration=0.0505"], ["sim.duration", "whole"]),
     ("bad choice", None, ["mpc.solver=acados"], ["mpc.solver", "one of"]),
-    ("bool as string", None, ["mpc.gravity_compensation=maybe"],
-     ["mpc.gravity_compensation", "true or false"]),
+    (
+        "bool as string",
+        None,
+        ["mpc.gravity_compensation=maybe"],
+        ["mpc.gravity_compensation", "true or false"],
+    ),
     ("override without =", None, ["mpc.horizon"], ["--set mpc.horizon", "key.path=value"]),
     ("override of unknown section", None, ["solver.x=1"], ["solver.x", "unknown section"]),
-    ("learned law without model", None, ["scenario.predictor.law=gp"],
-     ["scenario.predictor.model", "needs a model"]),
+    (
+        "learned law without model",
+        None,
+        ["scenario.predictor.law=gp"],
+        ["scenario.predictor.model", "needs a model"],
+    ),
     ("analytic plant only", None, ["robot.elastic.law=nn"], ["robot.elastic.law", "cubic"]),
     ("no links", None, ["robot.n_links=0"], ["robot.n_links", ">= 1"]),
     ("bad pi expression", None, ["case.q_goal=[pi/4, 2*pie]"], ["case.q_goal", "pi"]),
     ("section not a mapping", "", ["sim=[1, 2]"], ["sim", "mapping"]),
-    ("online without GP", None, ["scenario.online.enabled=true"],
-     ["scenario.online.enabled", "gp"]),
+    (
+        "online without GP",
+        None,
+        ["scenario.online.enabled=true"],
+        ["scenario.online.enabled", "gp"],
+    ),
 ]
 
 

@@ -8,8 +8,13 @@ import numpy as np
 
 
 def flexjoint(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "flexjoint.cli", *args], capture_output=True,
-                          text=True, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "flexjoint.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 def test_simulate_writes_result_with_provenance(tmp_path, tiny_experiment):
@@ -24,8 +29,14 @@ def test_simulate_writes_result_with_provenance(tmp_path, tiny_experiment):
         assert f["trajectory/q"].attrs["units"] == "rad"
         assert f["trajectory/q"].shape == (51, 2) and f["trajectory/tau"].shape == (50, 2)
         assert f["solver/solve_time"].shape == (50,)
-        for key in ("config", "seed", "git_revision", "schema_version", "version_casadi",
-                    "config_digest"):
+        for key in (
+            "config",
+            "seed",
+            "git_revision",
+            "schema_version",
+            "version_casadi",
+            "config_digest",
+        ):
             assert key in f.attrs
         assert "horizon: 30" in f.attrs["config"]
         assert np.isfinite(f["metrics"].attrs["final_error"])
@@ -49,8 +60,7 @@ def test_refuses_to_overwrite_other_config(tmp_path, tiny_experiment):
     r = flexjoint("simulate", str(cfg), "--out", str(out), "-q", "--set", "sim.seed=5")
     assert r.returncode == 2 and "--force" in r.stderr
     assert out.read_bytes() == before
-    r = flexjoint("simulate", str(cfg), "--out", str(out), "-q", "--set", "sim.seed=5",
-                  "--force")
+    r = flexjoint("simulate", str(cfg), "--out", str(out), "-q", "--set", "sim.seed=5", "--force")
     assert r.returncode == 0
 
 

@@ -1,6 +1,5 @@
 """Files: atomic writes, interrupted runs, schema checks; reproducibility."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -61,13 +60,38 @@ def test_killed_run_leaves_no_partial_file(tiny_experiment, tmp_path, sig):
     out = tmp_path / "long.h5"
     # an earlier, finished result of a short run sits under the final name
     short = tiny_experiment(name="short", duration=0.03)
-    r = subprocess.run([sys.executable, "-m", "flexjoint.cli", "simulate", str(short), "--out",
-                        str(out), "--quiet"], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "flexjoint.cli",
+            "simulate",
+            str(short),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     before = out.read_bytes()
-    proc = subprocess.Popen([sys.executable, "-m", "flexjoint.cli", "simulate", str(cfg),
-                             "--out", str(out), "--quiet", "--force"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "flexjoint.cli",
+            "simulate",
+            str(cfg),
+            "--out",
+            str(out),
+            "--quiet",
+            "--force",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(6.0)  # well into the closed loop (building takes ~2 s)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(sig)

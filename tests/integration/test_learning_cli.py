@@ -13,20 +13,42 @@ RETRAIN_TARGET_S = 0.05  # issue 6: <= 50 ms per retrain (100 points, no hyperpa
 
 
 def fj(*args):
-    return subprocess.run([sys.executable, "-m", "flexjoint.cli", *args], capture_output=True,
-                          text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "flexjoint.cli", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     d = tmp_path_factory.mktemp("learn")
     data, model = d / "data.h5", d / "model.h5"
-    r = fj("collect", str(CONFIGS / "learning/collect_small.yaml"), "--out", str(data), "-q",
-           "--set", "collect.open_loop.n_points=12", "--set", "collect.test.n_trajectories=1")
+    r = fj(
+        "collect",
+        str(CONFIGS / "learning/collect_small.yaml"),
+        "--out",
+        str(data),
+        "-q",
+        "--set",
+        "collect.open_loop.n_points=12",
+        "--set",
+        "collect.test.n_trajectories=1",
+    )
     assert r.returncode == 0, r.stderr
-    r = fj("train", str(CONFIGS / "learning/train.yaml"), "--data", str(data), "--out",
-           str(model), "-q", "--set", "train.sizes=[6, 12]", "--set", "train.gp.n_restarts=0",
-           "--set", "train.compare_structures=false")
+    r = fj(
+        "train",
+        str(CONFIGS / "learning/train.yaml"),
+        "--data",
+        str(data),
+        "--out",
+        str(model),
+        "-q",
+        "--set",
+        "train.sizes=[6, 12]",
+        "--set",
+        "train.gp.n_restarts=0",
+        "--set",
+        "train.compare_structures=false",
+    )
     assert r.returncode == 0, r.stderr
     return model
 
@@ -39,14 +61,22 @@ def _exp(tmp_path, model, scenario, extra=""):
         f"mpc: {CONFIGS / 'mpc/report.yaml'}\n"
         f"case: {CONFIGS / 'cases/case1.yaml'}\n"
         f"scenario:\n  name: {scenario}\n  predictor: {{law: gp, model: {model}}}\n{extra}"
-        f"sim: {{duration: 0.15, dt: 0.001, seed: 0}}\n")
+        f"sim: {{duration: 0.15, dt: 0.001, seed: 0}}\n"
+    )
     return p
 
 
 def test_offline_gp_in_the_nmpc(tmp_path, model):
     out = tmp_path / "off.h5"
-    r = fj("simulate", str(_exp(tmp_path, model, "offline_gp_small")), "--out", str(out), "-q",
-           "--set", "mpc.jit=false")
+    r = fj(
+        "simulate",
+        str(_exp(tmp_path, model, "offline_gp_small")),
+        "--out",
+        str(out),
+        "-q",
+        "--set",
+        "mpc.jit=false",
+    )
     assert r.returncode == 0, r.stderr
     with h5py.File(out) as f:
         m = f["metrics"].attrs
@@ -57,11 +87,20 @@ def test_offline_gp_in_the_nmpc(tmp_path, model):
 
 
 def test_online_gp_retrains_without_rebuild(tmp_path, model):
-    online = ("  online: {enabled: true, retrains: 3, points_per_retrain: 5, start: 0.03, "
-              "period: 0.03, max_points: 30}\n")
+    online = (
+        "  online: {enabled: true, retrains: 3, points_per_retrain: 5, start: 0.03, "
+        "period: 0.03, max_points: 30}\n"
+    )
     out = tmp_path / "on.h5"
-    r = fj("simulate", str(_exp(tmp_path, model, "online_gp", online)), "--out", str(out),
-           "-q", "--set", "mpc.jit=false")
+    r = fj(
+        "simulate",
+        str(_exp(tmp_path, model, "online_gp", online)),
+        "--out",
+        str(out),
+        "-q",
+        "--set",
+        "mpc.jit=false",
+    )
     assert r.returncode == 0, r.stderr
     with h5py.File(out) as f:
         lg = f["learning"]
@@ -76,19 +115,69 @@ def test_learning_file_errors(tmp_path, model):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"garbage")
     cases = [
-        (["train", str(CONFIGS / "learning/train.yaml"), "--data", str(tmp_path / "none.h5"),
-          "--out", str(tmp_path / "m.h5")], "file not found"),
-        (["train", str(CONFIGS / "learning/train.yaml"), "--data", str(junk), "--out",
-          str(tmp_path / "m.h5")], "not a readable HDF5"),
+        (
+            [
+                "train",
+                str(CONFIGS / "learning/train.yaml"),
+                "--data",
+                str(tmp_path / "none.h5"),
+                "--out",
+                str(tmp_path / "m.h5"),
+            ],
+            "file not found",
+        ),
+        (
+            [
+                "train",
+                str(CONFIGS / "learning/train.yaml"),
+                "--data",
+                str(junk),
+                "--out",
+                str(tmp_path / "m.h5"),
+            ],
+            "not a readable HDF5",
+        ),
         # a model file where a dataset is expected: the kind is checked
-        (["train", str(CONFIGS / "learning/train.yaml"), "--data", str(model), "--out",
-          str(tmp_path / "m.h5")], "expected 'dataset'"),
-        (["simulate", str(_exp(tmp_path, tmp_path / "missing.h5", "offline_gp_small")),
-          "--out", str(tmp_path / "s.h5")], "file not found"),
-        (["simulate", str(_exp(tmp_path, junk, "offline_gp_rich")), "--out",
-          str(tmp_path / "s.h5")], "not a readable HDF5"),
-        (["collect", str(CONFIGS / "learning/collect_small.yaml"), "--out",
-          str(tmp_path / "d.h5"), "--set", "collect.open_loop.n_points=-1"], "n_points"),
+        (
+            [
+                "train",
+                str(CONFIGS / "learning/train.yaml"),
+                "--data",
+                str(model),
+                "--out",
+                str(tmp_path / "m.h5"),
+            ],
+            "expected 'dataset'",
+        ),
+        (
+            [
+                "simulate",
+                str(_exp(tmp_path, tmp_path / "missing.h5", "offline_gp_small")),
+                "--out",
+                str(tmp_path / "s.h5"),
+            ],
+            "file not found",
+        ),
+        (
+            [
+                "simulate",
+                str(_exp(tmp_path, junk, "offline_gp_rich")),
+                "--out",
+                str(tmp_path / "s.h5"),
+            ],
+            "not a readable HDF5",
+        ),
+        (
+            [
+                "collect",
+                str(CONFIGS / "learning/collect_small.yaml"),
+                "--out",
+                str(tmp_path / "d.h5"),
+                "--set",
+                "collect.open_loop.n_points=-1",
+            ],
+            "n_points",
+        ),
     ]
     for args, words in cases:
         r = fj(*args)
@@ -111,11 +200,35 @@ def test_retrained_model_changes_the_run_digest(tmp_path, model):
     before = inputs_digest(cfg)
     assert inputs_digest(cfg) == before  # deterministic
     data = tmp_path / "d.h5"
-    assert fj("collect", str(CONFIGS / "learning/collect_small.yaml"), "--out", str(data), "-q",
-              "--set", "collect.open_loop.n_points=8",
-              "--set", "collect.test.n_trajectories=1").returncode == 0
-    r = fj("train", str(CONFIGS / "learning/train.yaml"), "--data", str(data), "--out",
-           str(mine), "-q", "--force", "--set", "train.sizes=[8]", "--set",
-           "train.gp.n_restarts=0", "--set", "train.compare_structures=false")
+    assert (
+        fj(
+            "collect",
+            str(CONFIGS / "learning/collect_small.yaml"),
+            "--out",
+            str(data),
+            "-q",
+            "--set",
+            "collect.open_loop.n_points=8",
+            "--set",
+            "collect.test.n_trajectories=1",
+        ).returncode
+        == 0
+    )
+    r = fj(
+        "train",
+        str(CONFIGS / "learning/train.yaml"),
+        "--data",
+        str(data),
+        "--out",
+        str(mine),
+        "-q",
+        "--force",
+        "--set",
+        "train.sizes=[8]",
+        "--set",
+        "train.gp.n_restarts=0",
+        "--set",
+        "train.compare_structures=false",
+    )
     assert r.returncode == 0, r.stderr
     assert inputs_digest(cfg) != before  # same config text, new model: the run is redone

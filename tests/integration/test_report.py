@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from flexjoint.config import load
-from flexjoint.report import make_report
 from flexjoint.experiments.results import write_run
 from flexjoint.experiments.simulate import run
+from flexjoint.report import make_report
 
 
 @pytest.fixture(scope="module")
@@ -37,8 +37,7 @@ def test_tables_match_the_files(results_dir, tmp_path):
             m = f["metrics"].attrs
             assert float(row["final_error"]) == pytest.approx(m["final_error"], rel=1e-12)
             assert float(row["max_abs_tau"]) == pytest.approx(m["max_abs_tau"], rel=1e-12)
-            assert float(row["solve_p50_ms"]) == pytest.approx(1e3 * m["solve_time_p50"],
-                                                               rel=1e-12)
+            assert float(row["solve_p50_ms"]) == pytest.approx(1e3 * m["solve_time_p50"], rel=1e-12)
             assert row["scenario"] == f.attrs["scenario"]
             # and the metric itself is the trajectory's
             q, qd = f["trajectory/q"][()], f["trajectory/q_d"][()]
@@ -47,8 +46,7 @@ def test_tables_match_the_files(results_dir, tmp_path):
     assert md.count("\n") == 2 + len(rows)
     claims = list(csv.DictReader(open(out / "claims.csv")))
     assert claims[0]["claim"].startswith("Nominal MPC converges")
-    assert all(c["verdict"] in ("holds", "partly", "does not hold", "not measured")
-               for c in claims)
+    assert all(c["verdict"] in ("holds", "partly", "does not hold", "not measured") for c in claims)
     for stem in ("errors_case1_nominal", "torques_case1_wrong_stiffness", "overlay_case1"):
         assert (out / f"{stem}.png").stat().st_size > 10_000
         assert (out / f"{stem}.pdf").exists()
@@ -56,11 +54,33 @@ def test_tables_match_the_files(results_dir, tmp_path):
 
 
 def test_report_cli_errors(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "flexjoint.cli", "report", str(tmp_path / "none"),
-                        "--out", str(tmp_path / "rep")], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "flexjoint.cli",
+            "report",
+            str(tmp_path / "none"),
+            "--out",
+            str(tmp_path / "rep"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "no such results folder" in r.stderr
     (tmp_path / "empty").mkdir()
-    r = subprocess.run([sys.executable, "-m", "flexjoint.cli", "report", str(tmp_path / "empty"),
-                        "--out", str(tmp_path / "rep")], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "flexjoint.cli",
+            "report",
+            str(tmp_path / "empty"),
+            "--out",
+            str(tmp_path / "rep"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "no run files" in r.stderr
     assert not (tmp_path / "rep").exists()

@@ -19,25 +19,27 @@ def test_default_experiment_loads(configs_dir):
 
 def test_override_changes_value_and_digest(configs_dir):
     base = load(configs_dir / "experiments/case1_nominal.yaml")
-    cfg = load(configs_dir / "experiments/case1_nominal.yaml", ["mpc.horizon=20",
-                                                                 "sim.seed=3"])
+    cfg = load(configs_dir / "experiments/case1_nominal.yaml", ["mpc.horizon=20", "sim.seed=3"])
     assert cfg.mpc.horizon == 20 and cfg.sim.seed == 3
     assert cfg.digest != base.digest
 
 
-@pytest.mark.parametrize("override, field, words", [
-    ("mpc.horizon=abc", "mpc.horizon", "integer"),
-    ("mpc.horizn=3", "mpc.horizn", "did you mean horizon"),
-    ("mpc.horizon=0", "mpc.horizon", ">= 1"),
-    ("robot.mass=[1, 2, 3]", "robot.mass", "1 or 2 values"),
-    ("mpc.lqr.Q=[1, 2]", "mpc.lqr.Q", "8"),
-    ("mpc.lqr.R=[[1, 2], [3, 4]]", "mpc.lqr.R", "symmetric"),
-    ("mpc.lqr.R=[0, 1]", "mpc.lqr.R", "positive definite"),
-    ("sim.dt=.nan", "sim.dt", "finite"),
-    ("mpc.solver=acados", "mpc.solver", "one of rti, ipopt"),
-    ("mpc.horizon=2000", "mpc.horizon", "<= 500"),
-    ("case.q_goal=pi/", "case.q_goal", "expression of pi"),
-])
+@pytest.mark.parametrize(
+    "override, field, words",
+    [
+        ("mpc.horizon=abc", "mpc.horizon", "integer"),
+        ("mpc.horizn=3", "mpc.horizn", "did you mean horizon"),
+        ("mpc.horizon=0", "mpc.horizon", ">= 1"),
+        ("robot.mass=[1, 2, 3]", "robot.mass", "1 or 2 values"),
+        ("mpc.lqr.Q=[1, 2]", "mpc.lqr.Q", "8"),
+        ("mpc.lqr.R=[[1, 2], [3, 4]]", "mpc.lqr.R", "symmetric"),
+        ("mpc.lqr.R=[0, 1]", "mpc.lqr.R", "positive definite"),
+        ("sim.dt=.nan", "sim.dt", "finite"),
+        ("mpc.solver=acados", "mpc.solver", "one of rti, ipopt"),
+        ("mpc.horizon=2000", "mpc.horizon", "<= 500"),
+        ("case.q_goal=pi/", "case.q_goal", "expression of pi"),
+    ],
+)
 def test_override_errors_are_one_line(configs_dir, override, field, words):
     with pytest.raises(ConfigError) as e:
         load(configs_dir / "experiments/case1_nominal.yaml", [override])

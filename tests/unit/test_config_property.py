@@ -9,8 +9,11 @@ from hypothesis import strategies as st
 from flexjoint.config import ConfigError, load
 
 VALUES = st.one_of(
-    st.none(), st.booleans(), st.integers(-10**6, 10**6),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=12),
     st.lists(st.floats(-1e3, 1e3), max_size=10),
     st.lists(st.lists(st.integers(-3, 3), max_size=4), max_size=4),
     st.dictionaries(st.text(max_size=6), st.integers(), max_size=3),
@@ -24,8 +27,9 @@ def _paths(d, prefix=()):
             yield from _paths(v, prefix + (k,))
 
 
-@settings(max_examples=100, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_mutated_config_loads_or_fails_cleanly(tmp_path, configs_dir, data):
     base = load(configs_dir / "experiments/case1_nominal.yaml")

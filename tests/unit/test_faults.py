@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 
 from flexjoint.config import load
-from flexjoint.model.elastic import CubicLaw
 from flexjoint.control import FALLBACK_GRAVITY, FALLBACK_PLAN
 from flexjoint.experiments.simulate import run
+from flexjoint.model.elastic import CubicLaw
 
 U_MAX = 100.0
 
@@ -67,8 +67,7 @@ def test_iteration_cap_of_one_rti(configs_dir):
 
 
 def test_iteration_cap_of_one_ipopt(configs_dir):
-    res = run(_cfg(configs_dir, "mpc.solver=ipopt", "mpc.ipopt.max_iter=1",
-                   "sim.duration=0.05"))
+    res = run(_cfg(configs_dir, "mpc.solver=ipopt", "mpc.ipopt.max_iter=1", "sim.duration=0.05"))
     _check_safe(res)
     assert res.metrics["n_solver_fail"] > 0
 

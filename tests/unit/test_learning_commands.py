@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from flexjoint.config import ConfigError
+from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.commands import collect, train
 from flexjoint.learning.dataset import read_dataset
-from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.models import load_law, read_model
 
 TINY = """
@@ -56,15 +56,20 @@ def test_train_summary_and_model_file(job):
     assert set(s["models"]) == {"gp_full", "nn_full", "gp_per_joint", "nn_per_joint"}
     # the table: sizes 4 and 16 for both structures; 500 > 16 points is skipped
     assert [(r["size"], r["structure"]) for r in s["table"]] == [
-        (4, "full"), (4, "per_joint"), (16, "full"), (16, "per_joint")]
+        (4, "full"),
+        (4, "per_joint"),
+        (16, "full"),
+        (16, "per_joint"),
+    ]
     models, info = read_model(d / "model.h5")
     ev = info["evaluation"]
     assert ev["err_gp_full"].shape == (20, 2) and list(ev["curve_size"]) == [4, 4, 16, 16]
     assert info["provenance"]["dataset"] == str(d / "data.h5")
     # the stored errors are what the loaded model predicts
     gp = load_law(d / "model.h5", "gp")
-    np.testing.assert_allclose(gp.numpy(ev["test_X"]) - ev["test_psi_true"], ev["err_gp_full"],
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        gp.numpy(ev["test_X"]) - ev["test_psi_true"], ev["err_gp_full"], rtol=0, atol=1e-12
+    )
     assert gp.max_points == gp.n_points == 16  # tight slots; load_law(max_points=) resizes
     assert load_law(d / "model.h5", "gp", max_points=40).n_params > gp.n_params
     assert s["models"]["gp_full"]["relative"] < 0.05
@@ -90,8 +95,13 @@ def test_errors_write_nothing(job, tmp_path):
     with pytest.raises(FileFormatError, match="found kind 'model', expected 'dataset'"):
         train(cfg, d / "model.h5", tmp_path / "m.h5", quiet=True)
     with pytest.raises(FileFormatError, match="exceed train.max_points = 8"):
-        train(cfg, d / "data.h5", tmp_path / "m.h5", ["train.max_points=8", "train.sizes=[4]"],
-              quiet=True)
+        train(
+            cfg,
+            d / "data.h5",
+            tmp_path / "m.h5",
+            ["train.max_points=8", "train.sizes=[4]"],
+            quiet=True,
+        )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.h5"]
 
 
@@ -100,8 +110,13 @@ def test_prints_a_table(job, tmp_path):
 
     d, cfg, _, _ = job
     con = Console(record=True, width=120)
-    train(cfg, d / "data.h5", tmp_path / "m.h5",
-          ["train.sizes=[4]", "train.compare_structures=false"], console=con)
+    train(
+        cfg,
+        d / "data.h5",
+        tmp_path / "m.h5",
+        ["train.sizes=[4]", "train.compare_structures=false"],
+        console=con,
+    )
     text = con.export_text()
     assert "GP vs NN" in text and "GP RMSE" in text and "wrote" in text
 

@@ -47,34 +47,72 @@ train:
 """
 
 
-@pytest.mark.parametrize("text, field, words", [
-    ("collect:\n  open_loop: {n_point: 5}\n", "collect.open_loop.n_point", "did you mean n_points"),
-    ("colect: {}\n", "colect", "unknown key"),
-    ("collect:\n  dt: -1\n  open_loop: {n_points: 5}\n", "collect.dt", "must be >"),
-    ("collect:\n  dt: abc\n  open_loop: {n_points: 5}\n", "collect.dt", "expected a number"),
-    ("collect:\n  open_loop: {n_points: 5, amplitude: [1, 2, 3]}\n",
-     "collect.open_loop.amplitude", "expected 1 or 2 values"),
-    ("collect:\n  sampling: evenly\n  open_loop: {n_points: 5}\n", "collect.sampling",
-     "must be one of spread, random"),
-    ("collect:\n  open_loop: {n_points: 0}\n", "collect", "no training points"),
-    ("collect:\n  open_loop: {n_points: 5000, n_trajectories: 1, duration: 1.0}\n",
-     "collect.open_loop.n_points", "only 1000 samples"),
-    ("collect:\n  filter: {method: savgol, window: 6}\n  open_loop: {n_points: 5}\n",
-     "collect.filter.window", "must be odd"),
-    ("collect:\n  filter: {method: savgol, window: 5, order: 5}\n  open_loop: {n_points: 5}\n",
-     "collect.filter.order", "must be < window"),
-    ("collect:\n  exciting: {n_points: 5, f_min: 6, f_max: 5}\n", "collect.exciting.f_min",
-     "must be <= f_max"),
-    ("collect:\n  q0_low: 1\n  q0_high: 0\n  open_loop: {n_points: 5}\n", "collect.q0_low",
-     "above"),
-    ("collect:\n  noise: {thetadot: -0.1}\n  open_loop: {n_points: 5}\n",
-     "collect.noise.thetadot", "must be >="),
-    ("robot: {n_links: 2, mass: [1, 1, 1]}\ncollect:\n  open_loop: {n_points: 5}\n",
-     "robot.mass", "expected 1 or 2 values"),
-    ("robot: {elastic: {law: gp}}\ncollect:\n  open_loop: {n_points: 5}\n",
-     "robot.elastic.law", "analytic"),
-    ("train: {}\n", "collect", "missing required section"),
-])
+@pytest.mark.parametrize(
+    "text, field, words",
+    [
+        (
+            "collect:\n  open_loop: {n_point: 5}\n",
+            "collect.open_loop.n_point",
+            "did you mean n_points",
+        ),
+        ("colect: {}\n", "colect", "unknown key"),
+        ("collect:\n  dt: -1\n  open_loop: {n_points: 5}\n", "collect.dt", "must be >"),
+        ("collect:\n  dt: abc\n  open_loop: {n_points: 5}\n", "collect.dt", "expected a number"),
+        (
+            "collect:\n  open_loop: {n_points: 5, amplitude: [1, 2, 3]}\n",
+            "collect.open_loop.amplitude",
+            "expected 1 or 2 values",
+        ),
+        (
+            "collect:\n  sampling: evenly\n  open_loop: {n_points: 5}\n",
+            "collect.sampling",
+            "must be one of spread, random",
+        ),
+        ("collect:\n  open_loop: {n_points: 0}\n", "collect", "no training points"),
+        (
+            "collect:\n  open_loop: {n_points: 5000, n_trajectories: 1, duration: 1.0}\n",
+            "collect.open_loop.n_points",
+            "only 1000 samples",
+        ),
+        (
+            "collect:\n  filter: {method: savgol, window: 6}\n  open_loop: {n_points: 5}\n",
+            "collect.filter.window",
+            "must be odd",
+        ),
+        (
+            "collect:\n  filter: {method: savgol, window: 5, order: 5}\n"
+            "  open_loop: {n_points: 5}\n",
+            "collect.filter.order",
+            "must be < window",
+        ),
+        (
+            "collect:\n  exciting: {n_points: 5, f_min: 6, f_max: 5}\n",
+            "collect.exciting.f_min",
+            "must be <= f_max",
+        ),
+        (
+            "collect:\n  q0_low: 1\n  q0_high: 0\n  open_loop: {n_points: 5}\n",
+            "collect.q0_low",
+            "above",
+        ),
+        (
+            "collect:\n  noise: {thetadot: -0.1}\n  open_loop: {n_points: 5}\n",
+            "collect.noise.thetadot",
+            "must be >=",
+        ),
+        (
+            "robot: {n_links: 2, mass: [1, 1, 1]}\ncollect:\n  open_loop: {n_points: 5}\n",
+            "robot.mass",
+            "expected 1 or 2 values",
+        ),
+        (
+            "robot: {elastic: {law: gp}}\ncollect:\n  open_loop: {n_points: 5}\n",
+            "robot.elastic.law",
+            "analytic",
+        ),
+        ("train: {}\n", "collect", "missing required section"),
+    ],
+)
 def test_bad_collect_configs(tmp_path, text, field, words):
     p = _write(tmp_path, text)
     with pytest.raises(ConfigError) as e:
@@ -84,17 +122,24 @@ def test_bad_collect_configs(tmp_path, text, field, words):
     assert msg.startswith(str(p)) and f": {field}:" in msg and words in msg, msg
 
 
-@pytest.mark.parametrize("text, field, words", [
-    ("train: {sizes: [5.5]}\n", "train.sizes", "integers"),
-    ("train: {sizes: [500], max_points: 200}\n", "train.sizes", "max_points"),
-    ("train: {gp: {noise_bounds: [1.0, 1.0e-3]}}\n", "train.gp.noise_bounds", "above"),
-    ("train: {gp: {noise_bounds: [1.0e-6]}}\n", "train.gp.noise_bounds", "expected [low, high]"),
-    ("train: {gp: {lengthscale: 1.0e5}}\n", "train.gp.lengthscale", "outside the bounds"),
-    ("train: {gp: {kernel: linear}}\n", "train.gp.kernel", "rbf, matern32, matern52"),
-    ("train: {nn: {activation: relu}}\n", "train.nn.activation", "tanh"),
-    ("train: {structure: both}\n", "train.structure", "full, per_joint"),
-    ("train: {nn: {hidden: 0}}\n", "train.nn.hidden", "must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "text, field, words",
+    [
+        ("train: {sizes: [5.5]}\n", "train.sizes", "integers"),
+        ("train: {sizes: [500], max_points: 200}\n", "train.sizes", "max_points"),
+        ("train: {gp: {noise_bounds: [1.0, 1.0e-3]}}\n", "train.gp.noise_bounds", "above"),
+        (
+            "train: {gp: {noise_bounds: [1.0e-6]}}\n",
+            "train.gp.noise_bounds",
+            "expected [low, high]",
+        ),
+        ("train: {gp: {lengthscale: 1.0e5}}\n", "train.gp.lengthscale", "outside the bounds"),
+        ("train: {gp: {kernel: linear}}\n", "train.gp.kernel", "rbf, matern32, matern52"),
+        ("train: {nn: {activation: relu}}\n", "train.nn.activation", "tanh"),
+        ("train: {structure: both}\n", "train.structure", "full, per_joint"),
+        ("train: {nn: {hidden: 0}}\n", "train.nn.hidden", "must be >= 1"),
+    ],
+)
 def test_bad_train_configs(tmp_path, text, field, words):
     p = _write(tmp_path, text)
     with pytest.raises(ConfigError) as e:

@@ -9,13 +9,26 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.config.learning import (CollectConfig, ExcitingSource, ExtremeSource,
-                                       FilterConfig, NoiseConfig, OpenLoopSource, HoldoutSource,
-                                       default_collect)
-from flexjoint.learning.dataset import (collect_dataset, exciting_test_set, misaligned_labels,
-                                        motor_labels, read_dataset, rigid_inverse_dynamics,
-                                        rollout, write_dataset)
+from flexjoint.config.learning import (
+    CollectConfig,
+    ExcitingSource,
+    ExtremeSource,
+    FilterConfig,
+    HoldoutSource,
+    NoiseConfig,
+    OpenLoopSource,
+    default_collect,
+)
 from flexjoint.io.h5 import FileFormatError
+from flexjoint.learning.dataset import (
+    collect_dataset,
+    exciting_test_set,
+    misaligned_labels,
+    motor_labels,
+    read_dataset,
+    write_dataset,
+)
+from flexjoint.learning.excitation import rigid_inverse_dynamics, rollout
 from flexjoint.model import build_robot
 
 # On an explicit-Euler plant the backward-difference label paired with sample k-1 is exact up
@@ -33,11 +46,12 @@ def robot():
 
 
 def small_cfg(**changes) -> CollectConfig:
-    base = dict(open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.3),
-                exciting=ExcitingSource(n_points=10, n_trajectories=1, duration=0.3,
-                                        amplitude=60.0),
-                extreme=ExtremeSource(n_points=10, n_trajectories=1, duration=0.3),
-                test=HoldoutSource(n_trajectories=1, duration=0.3, stride=10))
+    base = dict(
+        open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.3),
+        exciting=ExcitingSource(n_points=10, n_trajectories=1, duration=0.3, amplitude=60.0),
+        extreme=ExtremeSource(n_points=10, n_trajectories=1, duration=0.3),
+        test=HoldoutSource(n_trajectories=1, duration=0.3, stride=10),
+    )
     base.update(changes)
     return default_collect(**base)
 
@@ -50,8 +64,12 @@ def ds(robot):
 def test_motor_label_known_answer():
     """Hand-made samples: B = 2, D = 3, thd goes 1 -> 1.5 over dt = 0.1 with tau = 4:
     psi = B (1.5 - 1) / 0.1 + D * 1 - 4 = 10 + 3 - 4 = 9, paired with z of the first sample."""
-    x = np.array([[0.3, 0.1, 0.0, 1.0],    # q, theta, qdot, thetadot (n = 1)
-                  [0.4, 0.25, 0.0, 1.5]])
+    x = np.array(
+        [
+            [0.3, 0.1, 0.0, 1.0],  # q, theta, qdot, thetadot (n = 1)
+            [0.4, 0.25, 0.0, 1.5],
+        ]
+    )
     Z, Y = motor_labels(x, np.array([[4.0]]), 0.1, [2.0], [3.0])
     assert Z.shape == Y.shape == (1, 1)
     assert Z[0, 0] == pytest.approx(0.2, abs=1e-15)  # z_{k-1} = q_0 - theta_0
@@ -69,8 +87,9 @@ def test_labels_exact_on_euler_plant_and_misalignment_is_not(robot, ds):
         assert ds.label_check[tag]["relative_misaligned"] > 1e-3
     # and on a raw trajectory
     tr = ds.trajectories[0]
-    Zm, Ym = misaligned_labels(tr.x, tr.tau, ds.dt, robot.params.motor_inertia,
-                               robot.params.damping_motor)
+    Zm, Ym = misaligned_labels(
+        tr.x, tr.tau, ds.dt, robot.params.motor_inertia, robot.params.damping_motor
+    )
     assert np.abs(Ym - robot.law.numpy(Zm)).max() > 1e3 * TOL_LABEL_REL * np.abs(Ym).max()
 
 
@@ -96,8 +115,12 @@ def test_deterministic_and_streams_independent(robot, ds):
     for f in ("X", "Y", "psi_true", "t"):
         np.testing.assert_array_equal(getattr(ds, f), getattr(again, f))
     # changing one source leaves the others' data untouched
-    other = collect_dataset(small_cfg(extreme=ExtremeSource(n_points=4, n_trajectories=1,
-                                                            duration=0.3, amplitude=50.0)), robot)
+    other = collect_dataset(
+        small_cfg(
+            extreme=ExtremeSource(n_points=4, n_trajectories=1, duration=0.3, amplitude=50.0)
+        ),
+        robot,
+    )
     for tag in ("open_loop", "exciting", "test"):
         np.testing.assert_array_equal(ds.select(tag).X, other.select(tag).X)
     assert not np.array_equal(ds.select("extreme").X[:4], other.select("extreme").X)
@@ -111,15 +134,19 @@ def test_deterministic_and_streams_independent(robot, ds):
 
 
 def test_exciting_test_set_matches_collect_test_source(robot, ds):
-    te = exciting_test_set(robot, HoldoutSource(n_trajectories=1, duration=0.3, stride=10),
-                           dt=1e-3, seed=0)
+    te = exciting_test_set(
+        robot, HoldoutSource(n_trajectories=1, duration=0.3, stride=10), dt=1e-3, seed=0
+    )
     np.testing.assert_array_equal(te.X, ds.test().X)
 
 
 def test_velocity_noise_gives_the_predicted_label_error(robot):
     s = 1e-4  # rad/s
-    cfg = default_collect(exciting=ExcitingSource(n_points=5, n_trajectories=1, duration=2.0),
-                          test=HoldoutSource(n_trajectories=0), noise=NoiseConfig(thetadot=s))
+    cfg = default_collect(
+        exciting=ExcitingSource(n_points=5, n_trajectories=1, duration=2.0),
+        test=HoldoutSource(n_trajectories=0),
+        noise=NoiseConfig(thetadot=s),
+    )
     d = collect_dataset(cfg, robot)
     chk = d.label_check["exciting"]
     B, Dm, dt = 1.0, 10.0, cfg.dt
@@ -136,8 +163,11 @@ def test_velocity_noise_gives_the_predicted_label_error(robot):
 
 
 def test_rk4_plant_labels_are_approximate(robot):
-    cfg = default_collect(exciting=ExcitingSource(n_points=5, n_trajectories=1, duration=0.5),
-                          test=HoldoutSource(n_trajectories=0), plant_integrator="rk4")
+    cfg = default_collect(
+        exciting=ExcitingSource(n_points=5, n_trajectories=1, duration=0.5),
+        test=HoldoutSource(n_trajectories=0),
+        plant_integrator="rk4",
+    )
     chk = collect_dataset(cfg, robot).label_check["exciting"]
     assert TOL_LABEL_REL < chk["relative"] < 0.05
 
@@ -146,15 +176,16 @@ def test_rigid_inverse_dynamics_known_answers(robot):
     q = np.array([[0.3, -0.4], [1.0, 0.2]])
     zero = np.zeros_like(q)
     # at rest the torque is the gravity torque
-    np.testing.assert_allclose(rigid_inverse_dynamics(robot, q, zero, zero),
-                               np.vstack([robot.gravity(r) for r in q]), atol=1e-12)
+    np.testing.assert_allclose(
+        rigid_inverse_dynamics(robot, q, zero, zero),
+        np.vstack([robot.gravity(r) for r in q]),
+        atol=1e-12,
+    )
     # pure acceleration: (M(q) + B) qdd
     qdd = np.array([[1.0, 2.0], [-0.5, 0.3]])
-    tau = rigid_inverse_dynamics(robot, q, zero, qdd) - rigid_inverse_dynamics(robot, q, zero,
-                                                                              zero)
+    tau = rigid_inverse_dynamics(robot, q, zero, qdd) - rigid_inverse_dynamics(robot, q, zero, zero)
     for k in range(2):
-        np.testing.assert_allclose(tau[k], (robot.inertia(q[k]) + np.eye(2)) @ qdd[k],
-                                   atol=1e-12)
+        np.testing.assert_allclose(tau[k], (robot.inertia(q[k]) + np.eye(2)) @ qdd[k], atol=1e-12)
 
 
 def test_rollout_holds_the_equilibrium(robot):

@@ -11,17 +11,29 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.model.elastic import ElasticLaw
-from flexjoint.config.learning import (ExcitingSource, ExtremeSource, GPConfig, HoldoutSource,
-                                       NNConfig, OpenLoopSource, default_collect)
-from flexjoint.learning.dataset import collect_dataset
-from flexjoint.learning.gp import (GPLaw, export_sklearn, fit_gp, fit_sklearn,
-                                   log_marginal_likelihood, mean_rounding_bound,
-                                   sklearn_predict, time_refit)
+from flexjoint.config.learning import (
+    ExcitingSource,
+    ExtremeSource,
+    GPConfig,
+    HoldoutSource,
+    NNConfig,
+    OpenLoopSource,
+    default_collect,
+)
 from flexjoint.io.h5 import FileFormatError
+from flexjoint.learning.dataset import collect_dataset
+from flexjoint.learning.gp import (
+    export_sklearn,
+    fit_sklearn,
+    log_marginal_likelihood,
+    mean_rounding_bound,
+    sklearn_predict,
+)
+from flexjoint.learning.gp_law import GPLaw, fit_gp, time_refit
 from flexjoint.learning.models import load_law, read_model, write_model
 from flexjoint.learning.nn import fit_nn
 from flexjoint.model import build_robot
+from flexjoint.model.elastic import ElasticLaw
 
 # CasADi and scikit-learn evaluate the same sum in a different order; on well-conditioned
 # data (dual weights of moderate size) they agree to rounding, far inside 1e-10 Nm.
@@ -54,8 +66,9 @@ def smooth_data(m=40, noise=0.5, seed=0):
     (so the fitted noise sits above its bound and the problem is well conditioned)."""
     rng = np.random.default_rng(seed)
     X = rng.uniform(-0.3, 0.3, (m, 2))
-    f = np.column_stack([100 * np.sin(8 * X[:, 0]) * np.cos(5 * X[:, 1]),
-                         50 * np.sin(6 * X[:, 1] + 4 * X[:, 0])])
+    f = np.column_stack(
+        [100 * np.sin(8 * X[:, 0]) * np.cos(5 * X[:, 1]), 50 * np.sin(6 * X[:, 1] + 4 * X[:, 0])]
+    )
     return X, f + rng.normal(0, noise, f.shape), rng.uniform(-0.3, 0.3, (60, 2))
 
 
@@ -71,11 +84,12 @@ def robot():
 
 @pytest.fixture(scope="module")
 def elastic_data(robot):
-    cfg = default_collect(open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.5),
-                          exciting=ExcitingSource(n_points=20, n_trajectories=1, duration=0.5,
-                                                  amplitude=60.0),
-                          extreme=ExtremeSource(n_points=20, n_trajectories=1, duration=0.3),
-                          test=HoldoutSource(n_trajectories=1, duration=0.5, stride=5))
+    cfg = default_collect(
+        open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.5),
+        exciting=ExcitingSource(n_points=20, n_trajectories=1, duration=0.5, amplitude=60.0),
+        extreme=ExtremeSource(n_points=20, n_trajectories=1, duration=0.3),
+        test=HoldoutSource(n_trajectories=1, duration=0.5, stride=5),
+    )
     return collect_dataset(cfg, robot)
 
 
@@ -122,8 +136,12 @@ def test_jacobian_matches_finite_differences(kernel):
     for z0 in [*Z[:5], X[3], np.zeros(2)]:
         Jc = np.asarray(J(z0))
         assert np.all(np.isfinite(Jc))
-        Jfd = np.column_stack([(law.numpy(z0 + FD_STEP * e) - law.numpy(z0 - FD_STEP * e))
-                               / (2 * FD_STEP) for e in np.eye(2)])
+        Jfd = np.column_stack(
+            [
+                (law.numpy(z0 + FD_STEP * e) - law.numpy(z0 - FD_STEP * e)) / (2 * FD_STEP)
+                for e in np.eye(2)
+            ]
+        )
         np.testing.assert_allclose(Jc, Jfd, rtol=0, atol=TOL_FD_REL * np.abs(Jc).max())
 
 
@@ -142,7 +160,7 @@ def test_retrain_changes_numbers_not_the_expression(elastic_data):
     got = np.vstack([np.asarray(solver_like(zz, bigger.params())).ravel() for zz in Z])
     assert np.all(np.abs(got - bigger.numpy(Z)) <= rounding_bound(bigger, Z))
     # masked slots are zero and change nothing
-    assert np.all(law.params()[10 * 2: 60 * 2] == 0.0)
+    assert np.all(law.params()[10 * 2 : 60 * 2] == 0.0)
     np.testing.assert_array_equal(law.numpy(Z), GPLaw(law.data).numpy(Z))
     with pytest.raises(ValueError, match="max_points"):
         law.with_data(np.zeros((61, 2)), np.zeros((61, 2)))
@@ -157,8 +175,7 @@ def test_fast_refit_equals_sklearn_on_the_same_data(elastic_data):
     ref = sklearn_predict(models, "full", Z)
     # the dual weights come from another (equivalent) Cholesky call: same rounding scale
     assert np.all(np.abs(again.numpy(Z) - ref) <= 1e3 * rounding_bound(law, Z))
-    np.testing.assert_allclose(again.numpy(Z), ref, rtol=0,
-                               atol=1e-6 * np.abs(ref).max())
+    np.testing.assert_allclose(again.numpy(Z), ref, rtol=0, atol=1e-6 * np.abs(ref).max())
 
 
 def test_retrain_time_for_100_points(elastic_data, robot):
@@ -188,21 +205,22 @@ def test_duplicated_and_collinear_points_still_fit():
 
 def test_refit_with_hyperparameter_optimisation(elastic_data):
     tr = elastic_data.train()
-    law = fit_gp(tr.X[:10], tr.Y[:10], GPConfig(n_restarts=0, lengthscale=0.5), "per_joint",
-                 max_points=80)
+    law = fit_gp(
+        tr.X[:10], tr.Y[:10], GPConfig(n_restarts=0, lengthscale=0.5), "per_joint", max_points=80
+    )
     new = law.refit(tr.X, tr.Y, optimize=True, seed=3)
     assert new.n_params == law.n_params and new.function() is law.function()
     assert not np.allclose(new.data.lengthscales, law.data.lengthscales)
     # known answer: the search raises the marginal likelihood on the new data above that of
     # the old hyperparameters (it starts from them)
     fixed = law.with_data(tr.X, tr.Y)
-    assert np.all(log_marginal_likelihood(new.data) >= log_marginal_likelihood(fixed.data)
-                  - 1e-8)
+    assert np.all(log_marginal_likelihood(new.data) >= log_marginal_likelihood(fixed.data) - 1e-8)
     # and our likelihood is scikit-learn's
     models = fit_sklearn(tr.X, tr.Y, FAST, "per_joint", seed=0)
     exp = export_sklearn(models, tr.X, tr.Y, FAST, "per_joint")
-    np.testing.assert_allclose(log_marginal_likelihood(exp),
-                               [m.log_marginal_likelihood_value_ for m in models], rtol=1e-8)
+    np.testing.assert_allclose(
+        log_marginal_likelihood(exp), [m.log_marginal_likelihood_value_ for m in models], rtol=1e-8
+    )
     te = elastic_data.test()
     assert np.linalg.norm(new.numpy(te.X) - te.psi_true) < 1e-3 * np.linalg.norm(te.psi_true)
 
@@ -213,18 +231,22 @@ def test_model_file_round_trip(tmp_path, elastic_data):
     gpj = fit_gp(tr.X, tr.Y, FAST, "per_joint", max_points=120)
     nn = fit_nn(tr.X, tr.Y, NNConfig(hidden=6, max_iter=300), "full")
     path = tmp_path / "m.h5"
-    write_model(path, {"gp_full": gp, "gp_per_joint": gpj, "nn_full": nn}, {"seed": 0},
-                evaluation={"rmse": np.array([1.0, 2.0]), "note": "x"})
+    write_model(
+        path,
+        {"gp_full": gp, "gp_per_joint": gpj, "nn_full": nn},
+        {"seed": 0},
+        evaluation={"rmse": np.array([1.0, 2.0]), "note": "x"},
+    )
     models, info = read_model(path)
     assert info["primary_structure"] == "full" and info["provenance"]["seed"] == 0
     assert info["evaluation"]["note"] == "x"
     for name, law in (("gp_full", gp), ("gp_per_joint", gpj), ("nn_full", nn)):
         back = models[name]
-        np.testing.assert_allclose(back.numpy(te.X), law.numpy(te.X), rtol=0,
-                                   atol=TOL_ROUND_TRIP)
+        np.testing.assert_allclose(back.numpy(te.X), law.numpy(te.X), rtol=0, atol=TOL_ROUND_TRIP)
         np.testing.assert_array_equal(back.params(), law.params())
-        np.testing.assert_allclose(casadi_eval(back, te.X[:10]), casadi_eval(law, te.X[:10]),
-                                   rtol=0, atol=TOL_ROUND_TRIP)
+        np.testing.assert_allclose(
+            casadi_eval(back, te.X[:10]), casadi_eval(law, te.X[:10]), rtol=0, atol=TOL_ROUND_TRIP
+        )
     # the short names, truncation and slot resizing
     assert load_law(path, "gp").data.structure == "full"
     small = load_law(path, "gp", n_points=10, max_points=200)
@@ -273,8 +295,9 @@ def test_casadi_gp_evaluation_is_fast_enough_to_report():
 def test_numpy_with_parameters_matches_the_expression(elastic_data):
     tr, te = elastic_data.train(), elastic_data.test()
     for kernel in ("rbf", "matern32"):
-        law = fit_gp(tr.X[:12], tr.Y[:12], GPConfig(kernel=kernel, n_restarts=0), "full",
-                     max_points=60)
+        law = fit_gp(
+            tr.X[:12], tr.Y[:12], GPConfig(kernel=kernel, n_restarts=0), "full", max_points=60
+        )
         new = law.with_data(tr.X, tr.Y)
         # the initial law evaluated with the retrained parameters is the retrained GP
         got = law.numpy_with(te.X, new.params())

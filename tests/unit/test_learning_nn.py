@@ -6,10 +6,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flexjoint.model.elastic import ElasticLaw
 from flexjoint.config.learning import NNConfig
 from flexjoint.learning.models import read_model, write_model
 from flexjoint.learning.nn import NNLaw, export_sklearn, fit_nn, fit_sklearn, sklearn_predict
+from flexjoint.model.elastic import ElasticLaw
 
 # A 10-unit tanh layer: sums of 10 terms of size ~1 in standardised units, times y_scale
 # ~100 Nm: rounding ~1e-13 Nm between CasADi and numpy.
@@ -38,8 +38,7 @@ def test_casadi_network_equals_sklearn_predict(structure):
     z = ca.SX.sym("z", 2)
     p = ca.SX.sym("p", law.n_params)
     G = ca.Function("G", [z, p], [law.casadi(z, p)])
-    np.testing.assert_allclose(np.asarray(G(Z[1], law.params())).ravel(), ref[1],
-                               atol=TOL_CASADI)
+    np.testing.assert_allclose(np.asarray(G(Z[1], law.params())).ravel(), ref[1], atol=TOL_CASADI)
     assert isinstance(law, ElasticLaw) and law.n == 2
     # architecture: one hidden layer of 10 tanh units per network
     n_nets = 1 if structure == "full" else 2

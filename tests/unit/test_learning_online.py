@@ -9,10 +9,16 @@ import numpy as np
 import pytest
 
 from flexjoint.config import OnlineConfig
-from flexjoint.config.learning import (ExcitingSource, GPConfig, HoldoutSource, OpenLoopSource,
-                                       default_collect)
+from flexjoint.config.learning import (
+    ExcitingSource,
+    GPConfig,
+    HoldoutSource,
+    OpenLoopSource,
+    default_collect,
+)
 from flexjoint.learning.dataset import collect_dataset, exciting_test_set, motor_labels
-from flexjoint.learning.gp import fit_gp, mean_rounding_bound
+from flexjoint.learning.gp import mean_rounding_bound
+from flexjoint.learning.gp_law import fit_gp
 from flexjoint.learning.online import OnlineLearner
 from flexjoint.model import build_robot
 
@@ -29,18 +35,19 @@ def robot():
 def setting(robot):
     """An initial GP on 10 open-loop points, a moving robot (exciting trajectory) and a fixed
     held-out test set."""
-    cfg = default_collect(open_loop=OpenLoopSource(n_points=10, n_trajectories=1,
-                                                   duration=0.5),
-                          exciting=ExcitingSource(n_points=1, n_trajectories=1, duration=0.6,
-                                                  amplitude=80.0),
-                          test=HoldoutSource(n_trajectories=0))
+    cfg = default_collect(
+        open_loop=OpenLoopSource(n_points=10, n_trajectories=1, duration=0.5),
+        exciting=ExcitingSource(n_points=1, n_trajectories=1, duration=0.6, amplitude=80.0),
+        test=HoldoutSource(n_trajectories=0),
+    )
     ds = collect_dataset(cfg, robot)
     init = ds.select("open_loop")
     gp = fit_gp(init.X, init.Y, GPConfig(n_restarts=0), "full", seed=0)
     motion = ds.trajectories[1]
     assert motion.source == "exciting"
-    test = exciting_test_set(robot, HoldoutSource(n_trajectories=1, duration=0.6, stride=6,
-                                                  amplitude=80.0), seed=5)
+    test = exciting_test_set(
+        robot, HoldoutSource(n_trajectories=1, duration=0.6, stride=6, amplitude=80.0), seed=5
+    )
     return gp, motion, test, cfg.dt
 
 
@@ -57,8 +64,15 @@ def run(learner, motion, dt, solver=None):
 
 def test_small_online_run(robot, setting):
     gp, motion, test, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=5, points_per_retrain=10, start=0.1, period=0.1,
-                       selection="spread", max_points=80)
+    cfg = OnlineConfig(
+        enabled=True,
+        retrains=5,
+        points_per_retrain=10,
+        start=0.1,
+        period=0.1,
+        selection="spread",
+        max_points=80,
+    )
     learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0), test=test)
     law0 = learner.law
     assert law0.max_points == 80 and law0.n_points == 10
@@ -84,8 +98,9 @@ def test_small_online_run(robot, setting):
     assert learner.law.function() is law0.function()
     # the points added are labelled like the dataset (previous-sample pairing) and lie on the
     # motion
-    Zm, Ym = motor_labels(motion.x, motion.tau, dt, robot.params.motor_inertia,
-                          robot.params.damping_motor)
+    Zm, Ym = motor_labels(
+        motion.x, motion.tau, dt, robot.params.motor_inertia, robot.params.damping_motor
+    )
     added_X, added_Y = learner.law.data.X[10:], learner.law.data.Y[10:]
     rows = [np.flatnonzero(np.all(Zm == x, axis=1))[0] for x in added_X]
     np.testing.assert_allclose(added_Y, Ym[rows], rtol=0, atol=TOL_LABEL)
@@ -95,8 +110,15 @@ def test_small_online_run(robot, setting):
 @pytest.mark.parametrize("selection", ["recent", "random"])
 def test_selection_rules(robot, setting, selection):
     gp, motion, _, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=1, points_per_retrain=5, start=0.2, period=0.1,
-                       selection=selection, max_points=40)
+    cfg = OnlineConfig(
+        enabled=True,
+        retrains=1,
+        points_per_retrain=5,
+        start=0.2,
+        period=0.1,
+        selection=selection,
+        max_points=40,
+    )
     learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(1))
     n_obs = 200
     for k in range(n_obs):
@@ -120,8 +142,9 @@ def test_selection_rules(robot, setting, selection):
 
 def test_waits_for_candidates_and_checks_its_budget(robot, setting):
     gp, motion, _, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=10, start=0.0, period=0.01,
-                       max_points=40)
+    cfg = OnlineConfig(
+        enabled=True, retrains=2, points_per_retrain=10, start=0.0, period=0.01, max_points=40
+    )
     learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
     assert learner.maybe_retrain(0.0) is None  # due, but nothing observed yet
     for k in range(9):
@@ -133,14 +156,26 @@ def test_waits_for_candidates_and_checks_its_budget(robot, setting):
     learner.observe(bad, np.zeros(2), bad)  # non-finite samples are dropped
     assert learner.n_candidates == 0
     with pytest.raises(ValueError, match="needs 210 GP slots"):
-        OnlineLearner(gp, dataclasses.replace(cfg, retrains=20, max_points=200), robot, dt,
-                      np.random.default_rng(0))
+        OnlineLearner(
+            gp,
+            dataclasses.replace(cfg, retrains=20, max_points=200),
+            robot,
+            dt,
+            np.random.default_rng(0),
+        )
 
 
 def test_hyperparameter_reoptimisation_online(robot, setting):
     gp, motion, test, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=10, start=0.2, period=0.2,
-                       optimize_hyperparameters=True, max_points=40)
+    cfg = OnlineConfig(
+        enabled=True,
+        retrains=2,
+        points_per_retrain=10,
+        start=0.2,
+        period=0.2,
+        optimize_hyperparameters=True,
+        max_points=40,
+    )
     learner = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0), test=test)
     ps = run(learner, motion, dt)
     assert len(ps) == 2 and all(q.size == learner.law.n_params for q in ps)
@@ -153,8 +188,11 @@ def test_make_online_learner_from_an_experiment_config(tmp_path, robot, setting)
     from flexjoint.learning.models import write_model
 
     gp, motion, test, dt = setting
-    write_model(tmp_path / "m.h5", {"gp_full": gp},
-                evaluation={"test_X": test.X, "test_psi_true": test.psi_true})
+    write_model(
+        tmp_path / "m.h5",
+        {"gp_full": gp},
+        evaluation={"test_X": test.X, "test_psi_true": test.psi_true},
+    )
     exp = tmp_path / "online.yaml"
     exp.write_text("""
 name: online_tiny
@@ -178,8 +216,12 @@ sim: {duration: 0.05}
     assert log["final_X"].shape == (20, 2)
     # the initial law evaluated with the learner's parameters is the learner's GP
     p = learner.law.params()
-    np.testing.assert_allclose(law.numpy_with(test.X, p), learner.law.numpy(test.X), rtol=0,
-                               atol=1e-9 * np.abs(test.psi_true).max())
+    np.testing.assert_allclose(
+        law.numpy_with(test.X, p),
+        learner.law.numpy(test.X),
+        rtol=0,
+        atol=1e-9 * np.abs(test.psi_true).max(),
+    )
     with pytest.raises(ValueError, match="max_points"):
         make_online_learner(cfg, robot, load_law(cfg.resolve_path("m.h5"), "gp"))
     small = load(exp, ["scenario.online.retrains=5"])

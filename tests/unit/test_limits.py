@@ -13,13 +13,13 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.model.integrators import discretize
 from flexjoint import SCHEMA_VERSION
 from flexjoint.experiments.metrics import settling_time
 from flexjoint.limits import LimitsError, MinTimeResult, SettlingResult, min_settling, min_time
 from flexjoint.limits.command import limits_command
 from flexjoint.limits.store import read_limits, write_limits
 from flexjoint.model import build_robot
+from flexjoint.model.integrators import discretize
 
 Q_START = (0.0, 0.0)
 Q_GOAL = (math.pi / 4, math.pi / 4)
@@ -160,8 +160,10 @@ def test_limits_command(tmp_path):
     from flexjoint.config import load
 
     cfg_path = tmp_path / "exp.yaml"
-    cfg_path.write_text("name: lim\ncase: {name: case1, q_start: [0, 0], "
-                        "q_goal: [pi/4, pi/4]}\nmpc: {u_max: 100, bound_on: mpc}\n")
+    cfg_path.write_text(
+        "name: lim\ncase: {name: case1, q_start: [0, 0], "
+        "q_goal: [pi/4, pi/4]}\nmpc: {u_max: 100, bound_on: mpc}\n"
+    )
     cfg = load(cfg_path)
     out = tmp_path / "lim.h5"
     s = limits_command(cfg, tol_list=(1e-2,), out=out, n_intervals=N)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from flexjoint.config import RobotConfig
-from flexjoint.model.integrators import discretize
 from flexjoint.model import build_robot
+from flexjoint.model.integrators import discretize
 
 # RK4 with h = 1e-4 s over 1 s: local error ~ h^5 * |f^(5)|; the stiff elastic mode (~40 rad/s)
 # gives a relative energy drift well below 1e-7. We allow 1e-6 of the initial energy scale.
@@ -16,7 +16,15 @@ ENERGY_RTOL = 1e-6
 EXACT_TOL = 1e-10
 
 
-def closed_form_2r(q, qd, m=(1.0, 1.0), l=(1.0, 1.0), d=(0.4, 0.4), I=(1.0, 1.0), g0=9.81):
+def closed_form_2r(
+    q,
+    qd,
+    m=(1.0, 1.0),
+    l=(1.0, 1.0),  # noqa: E741
+    d=(0.4, 0.4),
+    I=(1.0, 1.0),  # noqa: E741
+    g0=9.81,
+):
     """Standard planar 2R rigid dynamics (Siciliano et al., sec. 7.3.2): M, c, g."""
     c2, s2 = np.cos(q[1]), np.sin(q[1])
     M11 = I[0] + m[0] * d[0] ** 2 + I[1] + m[1] * (l[0] ** 2 + d[1] ** 2 + 2 * l[0] * d[1] * c2)
@@ -24,8 +32,12 @@ def closed_form_2r(q, qd, m=(1.0, 1.0), l=(1.0, 1.0), d=(0.4, 0.4), I=(1.0, 1.0)
     M22 = I[1] + m[1] * d[1] ** 2
     h = -m[1] * l[0] * d[1] * s2
     c = np.array([h * (2 * qd[0] * qd[1] + qd[1] ** 2), -h * qd[0] ** 2])
-    g = g0 * np.array([(m[0] * d[0] + m[1] * l[0]) * np.cos(q[0]) + m[1] * d[1] * np.cos(q[0] + q[1]),
-                       m[1] * d[1] * np.cos(q[0] + q[1])])
+    g = g0 * np.array(
+        [
+            (m[0] * d[0] + m[1] * l[0]) * np.cos(q[0]) + m[1] * d[1] * np.cos(q[0] + q[1]),
+            m[1] * d[1] * np.cos(q[0] + q[1]),
+        ]
+    )
     return np.array([[M11, M12], [M12, M22]]), c, g
 
 
@@ -52,8 +64,9 @@ def test_xdot_matches_spong_equations():
     psi = 1e3 * z + 1e2 * z**3
     qdd = np.linalg.solve(M, -c - g - psi - 10 * qd)
     thdd = u + psi - 10 * thd  # B = I
-    np.testing.assert_allclose(robot.xdot(x, u), np.concatenate([qd, thd, qdd, thdd]),
-                               rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(
+        robot.xdot(x, u), np.concatenate([qd, thd, qdd, thdd]), rtol=1e-12, atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("q_d", [[np.pi / 4, np.pi / 4], [np.pi / 2, 0.0], [-1.0, 2.0]])
@@ -100,8 +113,7 @@ def test_3r_builds_and_conserves_energy(configs_dir):
     assert drift < ENERGY_RTOL * max(1.0, scale)
     # and the 3R equilibrium holds too
     q_d = np.array([0.3, 0.4, -0.2])
-    np.testing.assert_allclose(robot.xdot(robot.rest_state(q_d), robot.gravity(q_d)), 0,
-                               atol=1e-10)
+    np.testing.assert_allclose(robot.xdot(robot.rest_state(q_d), robot.gravity(q_d)), 0, atol=1e-10)
 
 
 def test_damping_dissipates_energy():
@@ -135,10 +147,12 @@ def test_stiff_limit_approaches_rigid_arm():
         for _ in range(int(T / h)):
             x = np.asarray(F(x, u, np.zeros(0))).ravel()
         qr, qdr = q0.copy(), np.zeros(2)
+
+        def fr(q, qd, u=u):
+            M, c, g = closed_form_2r(q, qd)
+            return qd, np.linalg.solve(M + np.eye(2), u - c - g - 20 * qd)
+
         for _ in range(int(T / h)):  # rigid arm by RK4 on the same grid
-            def fr(q, qd):
-                M, c, g = closed_form_2r(q, qd)
-                return qd, np.linalg.solve(M + np.eye(2), u - c - g - 20 * qd)
             k1q, k1v = fr(qr, qdr)
             k2q, k2v = fr(qr + h / 2 * k1q, qdr + h / 2 * k1v)
             k3q, k3v = fr(qr + h / 2 * k2q, qdr + h / 2 * k2v)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from flexjoint.config import load
-from flexjoint.model import build_robot
 from flexjoint.control import OK, build_controller
 from flexjoint.experiments.simulate import run
+from flexjoint.model import build_robot
 
 # RTI tracks the converged solution within a few 1e-6 rad on this problem (measured 2e-6 on
 # 100 steps of case 1); 1e-4 rad leaves margin for other BLAS / platforms.
@@ -33,9 +33,15 @@ def test_rti_matches_ipopt_closed_loop(configs_dir, refresh):
 
 @pytest.mark.parametrize("solver", ["rti", "ipopt"])
 def test_first_move_matches_lqr_near_set_point(configs_dir, solver):
-    cfg = _cfg(configs_dir, f"mpc.solver={solver}", "mpc.weights.theta=0",
-               "mpc.weights.thetadot=0", "mpc.weights.smooth=0", "mpc.weights.lqr_stage=true",
-               "mpc.terminal_box.steps=0")
+    cfg = _cfg(
+        configs_dir,
+        f"mpc.solver={solver}",
+        "mpc.weights.theta=0",
+        "mpc.weights.thetadot=0",
+        "mpc.weights.smooth=0",
+        "mpc.weights.lqr_stage=true",
+        "mpc.terminal_box.steps=0",
+    )
     robot = build_robot(cfg.robot)
     q_d = np.array(cfg.case.q_goal)
     ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
@@ -45,14 +51,20 @@ def test_first_move_matches_lqr_near_set_point(configs_dir, solver):
     info = ctrl.step(x)
     u_lqr = -ctrl.prob.K_lqr @ dx
     assert info.status == OK
-    np.testing.assert_allclose(info.u_mpc, u_lqr, rtol=LQR_REL_TOL,
-                               atol=LQR_REL_TOL * np.abs(u_lqr).max())
+    np.testing.assert_allclose(
+        info.u_mpc, u_lqr, rtol=LQR_REL_TOL, atol=LQR_REL_TOL * np.abs(u_lqr).max()
+    )
 
 
 @pytest.mark.parametrize("bound_on", ["mpc", "total"])
 def test_torque_bounds_respected(configs_dir, bound_on):
-    cfg = _cfg(configs_dir, "sim.duration=0.1", f"mpc.bound_on={bound_on}", "mpc.u_max=60",
-               exp="case2_nominal")
+    cfg = _cfg(
+        configs_dir,
+        "sim.duration=0.1",
+        f"mpc.bound_on={bound_on}",
+        "mpc.u_max=60",
+        exp="case2_nominal",
+    )
     res = run(cfg)
     tr = res.trajectory
     if bound_on == "mpc":
@@ -96,8 +108,9 @@ def test_adjoint_gradient_equals_condensed_gradient(configs_dir, exp):
 SAME_COST_RTOL = 1e-10
 
 
-@pytest.mark.parametrize("sets", [[], ["mpc.weights.lqr_stage=true"],
-                                  ["mpc.weights.link=5", "mpc.weights.linkdot=0.5"]])
+@pytest.mark.parametrize(
+    "sets", [[], ["mpc.weights.lqr_stage=true"], ["mpc.weights.link=5", "mpc.weights.linkdot=0.5"]]
+)
 def test_every_solver_sees_the_same_cost(configs_dir, sets):
     """One cost object: the RTI's refresh and gradient paths, IPOPT's NLP objective and
     Cost.value (numpy) give the same number for the same plan. Fails if a solver drops or
@@ -108,8 +121,9 @@ def test_every_solver_sees_the_same_cost(configs_dir, sets):
     robot = build_robot(cfg.robot)
     q_d = np.array(cfg.case.q_goal)
     rti = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
-    ref = build_controller(robot, robot.law, cfg.with_overrides("mpc.solver=ipopt").mpc,
-                           cfg.sim.dt, q_d)
+    ref = build_controller(
+        robot, robot.law, cfg.with_overrides("mpc.solver=ipopt").mpc, cfg.sim.dt, q_d
+    )
     assert isinstance(ref, IpoptController)
     rng = np.random.default_rng(1)
     x = robot.rest_state(cfg.case.q_start) + 1e-2 * rng.standard_normal(8)
@@ -120,15 +134,16 @@ def test_every_solver_sees_the_same_cost(configs_dir, sets):
     c_gradient = rti.gradient(x, U)
     w = ref.guess(x, U)  # the rollout of U, slacks 0: feasible for the dynamics
     c_ipopt = float(ref.objective(w, ref.parameters(x)))
-    X = w[:ref._nX].reshape(-1, 8)[1:]  # x_1 .. x_N
+    X = w[: ref._nX].reshape(-1, 8)[1:]  # x_1 .. x_N
     c_numpy = rti.prob.cost.value(X, U, u_prev, rti.prob.x_d)
     assert c_refresh == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
     assert c_gradient == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
     assert c_ipopt == pytest.approx(c_numpy, rel=SAME_COST_RTOL)
 
 
-@pytest.mark.parametrize("sets", [["mpc.lqr.enabled=false"], ["mpc.lqr.scale=0"],
-                                  ["mpc.lqr.Q=[0, 0, 0, 0, 0, 0, 0, 0]"]])
+@pytest.mark.parametrize(
+    "sets", [["mpc.lqr.enabled=false"], ["mpc.lqr.scale=0"], ["mpc.lqr.Q=[0, 0, 0, 0, 0, 0, 0, 0]"]]
+)
 def test_rank_deficient_terminal_weight(configs_dir, sets):
     """A singular (or zero) terminal weight works on the fixed-Hessian steps too (found in
     review: a rank-sized L broke the gradient path and every other step fell back)."""

@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 
 from flexjoint.config import load
-from flexjoint.model.equilibrium import dlqr_terminal, linearize
-from flexjoint.model.integrators import discretize
-from flexjoint.model import build_robot
 from flexjoint.control import OK, build_controller
 from flexjoint.experiments.simulate import run
+from flexjoint.model import build_robot
+from flexjoint.model.equilibrium import dlqr_terminal, linearize
+from flexjoint.model.integrators import discretize
 
 # First move vs -K dx for a 1e-5 perturbation of every state: the model's nonlinearity makes
 # the difference second order in dx (measured 1e-7 relative, RTI and IPOPT alike); the QP's
@@ -53,10 +53,19 @@ def test_design_uses_coarse_grid_and_link_cost(configs_dir):
 @pytest.mark.parametrize("solver", ["rti", "ipopt"])
 def test_first_move_matches_lqr_of_prediction_grid(configs_dir, solver):
     # the design's own LQR weights (its terminal cost) as the whole stage cost
-    cfg = _cfg(configs_dir, "case1", "nominal", f"mpc.solver={solver}",
-               "mpc.weights.theta=0", "mpc.weights.thetadot=0", "mpc.weights.smooth=0",
-               "mpc.weights.link=0", "mpc.weights.linkdot=0", "mpc.weights.lqr_stage=true",
-               "mpc.terminal_box.steps=0")
+    cfg = _cfg(
+        configs_dir,
+        "case1",
+        "nominal",
+        f"mpc.solver={solver}",
+        "mpc.weights.theta=0",
+        "mpc.weights.thetadot=0",
+        "mpc.weights.smooth=0",
+        "mpc.weights.link=0",
+        "mpc.weights.linkdot=0",
+        "mpc.weights.lqr_stage=true",
+        "mpc.terminal_box.steps=0",
+    )
     robot = build_robot(cfg.robot)
     q_d = np.array(cfg.case.q_goal)
     ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d)
@@ -75,8 +84,9 @@ def test_first_move_matches_lqr_of_prediction_grid(configs_dir, solver):
     info = ctrl.step(x)
     u_lqr = -K_pred @ dx
     assert info.status == OK
-    np.testing.assert_allclose(info.u_mpc, u_lqr, rtol=LQR_REL_TOL,
-                               atol=LQR_REL_TOL * np.abs(u_lqr).max())
+    np.testing.assert_allclose(
+        info.u_mpc, u_lqr, rtol=LQR_REL_TOL, atol=LQR_REL_TOL * np.abs(u_lqr).max()
+    )
     # the test discriminates: the gain of the 1 ms model is a different controller
     F1 = discretize(robot.dynamics(robot.law), cfg.sim.dt, cfg.mpc.integrator, 1)
     A1, B1 = linearize(F1, pr.x_d, pr.tau_g)
@@ -108,15 +118,16 @@ N_COARSE = 12  # 12 intervals: about 4 s for T* and one settling OCP; T*/N ~ 39 
 def tiny_study(tmp_path, tiny_experiment):
     exp = tiny_experiment(name="c1", duration=0.05)
     study = tmp_path / "study.yaml"
-    study.write_text(f"results: out\nlimits:\n  - {{config: {exp.name}, tol: [0.01], "
-                     f"n_intervals: {N_COARSE}}}\n")
+    study.write_text(
+        f"results: out\nlimits:\n  - {{config: {exp.name}, tol: [0.01], n_intervals: {N_COARSE}}}\n"
+    )
     return study
 
 
 def test_study_limits_round_trip(tiny_study, tmp_path):
-    from flexjoint.limits.store import read_limits
-    from flexjoint.limits.command import limit_ratios
     from flexjoint.experiments.reproduce import run_study
+    from flexjoint.limits.command import limit_ratios
+    from flexjoint.limits.store import read_limits
 
     said: list[str] = []
     s1 = run_study(tiny_study, echo=said.append)
@@ -144,9 +155,9 @@ def test_study_limits_round_trip(tiny_study, tmp_path):
 
 
 def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_experiment):
+    from flexjoint.experiments.reproduce import run_study
     from flexjoint.limits import LimitsError
     from flexjoint.limits.command import limits_main
-    from flexjoint.experiments.reproduce import run_study
 
     run_study(tiny_study, echo=lambda s: None)
     stored = tmp_path / "out" / "limits" / "case1.h5"
@@ -159,8 +170,9 @@ def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_exper
     assert any("minimum settling to 0.01 rad" in ln for ln in lines)
     # another torque bound: not the same limits, never overwritten silently
     with pytest.raises(LimitsError, match="another robot, case or torque bound"):
-        limits_main(other, ["mpc.u_max=90"], stored, (0.01,), echo=lines.append,
-                    n_intervals=N_COARSE)
+        limits_main(
+            other, ["mpc.u_max=90"], stored, (0.01,), echo=lines.append, n_intervals=N_COARSE
+        )
     foreign = tmp_path / "foreign.h5"
     foreign.write_bytes(b"not hdf5")
     with pytest.raises(LimitsError, match="not a limits file"):
@@ -171,14 +183,19 @@ def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_exper
 def test_limit_ratios_pure():
     from flexjoint.limits.command import limit_ratios
 
-    summ = {"T_star": 0.5, "settling": {"0.01": {"tol": 0.01, "t1": 0.4},
-                                        "0.001": {"tol": 0.001, "t1": 0.42}}}
+    summ = {
+        "T_star": 0.5,
+        "settling": {"0.01": {"tol": 0.01, "t1": 0.4}, "0.001": {"tol": 0.001, "t1": 0.42}},
+    }
     r = limit_ratios({"settling_time": 0.504, "settle_tol": 1e-3}, summ)
     assert r["min_settling"] == 0.42 and r["T_star"] == 0.5
     assert r["settle_over_min_settling"] == pytest.approx(1.2)
     assert r["settle_over_T_star"] == pytest.approx(1.008)
     # unsettled run, or a tolerance the limits file lacks: NaN, no exception
-    assert math.isnan(limit_ratios({"settling_time": float("nan"), "settle_tol": 1e-3},
-                                   summ)["settle_over_min_settling"])
+    assert math.isnan(
+        limit_ratios({"settling_time": float("nan"), "settle_tol": 1e-3}, summ)[
+            "settle_over_min_settling"
+        ]
+    )
     r = limit_ratios({"settling_time": 0.5, "settle_tol": 5e-3}, summ)
     assert math.isnan(r["settle_over_min_settling"]) and r["settle_over_T_star"] == 1.0
