@@ -21,8 +21,8 @@ weights:
   linkdot: 500.0         # |qdot|^2          [s^2/rad^2]
 lqr:                     # terminal cost: the LQR cost-to-go of the same link weights
   enabled: true          # (S, K on the prediction model's own 10 ms RK4 discretisation)
-  Q: [1.0e+6, 1.0e+6, 0, 0, 500, 500, 0, 0]   # diag, state order (q, theta, qdot, thetadot)
-  R: [1.0e-4, 1.0e-4]
+  Q: {q: 1.0e+6, theta: 0, qdot: 500, thetadot: 0}   # per state block (any n links)
+  R: 1.0e-4                                         # per joint
 terminal_box:
   steps: 0               # no box: the report's box is on theta, and the link is regulated
   eps: 0.05

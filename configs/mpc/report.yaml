@@ -13,8 +13,8 @@ weights:
   linkdot: 0.0
 lqr:                     # terminal cost from the discrete Riccati equation (eq. 25)
   enabled: true
-  Q: [10, 10, 1, 1, 0, 0, 0, 0]    # diag, state order (q, theta, qdot, thetadot)
-  R: [1, 1]
+  Q: {q: 10, theta: 1, qdot: 0, thetadot: 0}   # Table 2 per state block (any n links)
+  R: 1                                          # per joint
 terminal_box:            # |theta - theta_d| <= eps on the last K steps (eq. 23)
   steps: 5
   eps: 0.05              # [rad]
