@@ -1,4 +1,4 @@
-# flexjoint: set-up, tests, benchmarks and the whole study.
+# flexjoint: set-up, checks, tests, benchmarks and the whole study.
 # `make reproduce-all` and `make test` each work from a fresh clone with nothing installed.
 PYTHON ?= python3
 VENV   := .venv
@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 JOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 
-.PHONY: install test bench reproduce-all docs clean
+.PHONY: install check test bench reproduce-all docs clean
 
 install: $(STAMP)
 
@@ -16,17 +16,23 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@touch $(STAMP)
 
-test: install
+# lint, format and types of the package (CI runs these through `make test`)
+check: install
+	$(BIN)/ruff check flexjoint tests scripts
+	$(BIN)/ruff format --check flexjoint tests scripts
+	$(BIN)/mypy
+
+test: check
 	$(BIN)/python -m pytest -q
 
 bench: install
-	$(BIN)/flexjoint bench configs/experiments/case1_nominal.yaml
+	$(BIN)/flexjoint bench
 
 reproduce-all: install
 	$(BIN)/flexjoint reproduce configs/study.yaml --jobs $(JOBS)
 
 clean:
-	rm -rf results/*.h5 results/data results/models results/report
+	rm -rf results/*.h5 results/data results/models results/limits results/report
 
 docs: install
 	$(BIN)/python scripts/make_docs.py results/report

@@ -33,6 +33,7 @@ experiments:                               # sec. 6: 5 scenarios x 2 cases, repo
   - experiments/case2_offline_gp_rich_near_limit.yaml
   - experiments/case1_online_gp_near_limit.yaml
   - experiments/case2_online_gp_near_limit.yaml
+  - experiments/3r_nominal.yaml            # the same MPC file on a 3R arm
 
 limits:                                    # minimum time / minimum settling per case
   - {config: experiments/case1_nominal.yaml}

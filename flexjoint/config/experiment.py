@@ -189,7 +189,7 @@ class CaseConfig:
 
 @dataclass(frozen=True)
 class OnlineConfig:
-    """Online GP refinement while the robot moves (issue 6)."""
+    """Online GP refinement while the robot moves (report sec. 6.4)."""
 
     enabled: bool = False
     retrains: int = spec(10, ge=1)

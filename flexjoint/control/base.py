@@ -52,7 +52,8 @@ class SolveResult:
 class StepInfo:
     """One control step. u_mpc, tau: (n,) [Nm]; solve_time [s]; status: see STATUS_NAMES;
     solver_ok: the solver itself reported success; iterations: QP or NLP iterations;
-    message: the solver's message on a failed step."""
+    message: the solver's message on a failed step; bound_violation: how far the solver's
+    own plan left the torque bounds before it was clipped [Nm] (<= 0: inside)."""
 
     u_mpc: np.ndarray
     tau: np.ndarray
@@ -62,6 +63,7 @@ class StepInfo:
     solve_time: float
     cost: float
     message: str = ""
+    bound_violation: float = 0.0
 
 
 class Controller:
@@ -93,6 +95,10 @@ class Controller:
     def clip_plan(self, U: np.ndarray) -> np.ndarray:
         return np.clip(U, self.prob.u_lb, self.prob.u_ub)
 
+    def bound_violation(self, U: np.ndarray) -> float:
+        """Largest excursion of a plan U (N, n) beyond the torque bounds [Nm] (<= 0: inside)."""
+        return float(max(np.max(U - self.prob.u_ub), np.max(self.prob.u_lb - U)))
+
     def set_params(self, p: np.ndarray) -> None:
         """New model parameters (e.g. a retrained GP): numbers change, the solver does not;
         the set point theta_d is re-solved with the new model."""
@@ -111,7 +117,9 @@ class Controller:
             res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
         elapsed = time.perf_counter() - t0
         ok, message = res.ok, res.message
+        violation = float("nan")
         if ok and res.U is not None and np.all(np.isfinite(res.U)):
+            violation = self.bound_violation(res.U)
             self.U = self.clip_plan(res.U)
             self.fallback_steps = 0
             status = OK
@@ -142,6 +150,7 @@ class Controller:
             solve_time=elapsed,
             cost=float(res.cost),
             message=message,
+            bound_violation=violation,
         )
 
     def on_failure(self) -> None:

@@ -18,7 +18,10 @@ from .problem import Problem
 
 
 class IpoptController(Controller):
-    """Multiple-shooting NMPC solved to convergence by IPOPT (exact Hessian by default)."""
+    """Multiple-shooting NMPC solved to convergence by IPOPT (exact Hessian by default).
+
+    ``__init__`` writes the whole NLP (variables, dynamics, cost, box, bounds) in one place,
+    as it reads in the module docstring of :mod:`flexjoint.control.problem`."""
 
     def __init__(
         self, prob: Problem, tol: float = 1e-8, max_iter: int = 200, hessian: str = "exact"

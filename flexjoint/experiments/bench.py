@@ -126,6 +126,19 @@ def gp_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path
     return tmp / "rich.h5"
 
 
+def refit_row(model: Path, echo: Echo = print, repeats: int = 21) -> dict:
+    """Wall time of an online retrain: the fast Cholesky refit of the model's GP on its own
+    training points (hyperparameters kept), median of ``repeats``."""
+    from ..learning.gp_law import time_refit
+    from ..learning.models import load_law
+
+    law = load_law(model, "gp", max_points=200)
+    t = time_refit(law, law.data.X, law.data.Y, repeats=repeats)
+    label = f"online retrain ({law.n_points} points)"
+    echo(f"  {label:34s} median {t * 1e3:.3f} ms (Cholesky refit, hyperparameters kept)")
+    return {"label": label, "median_ms": t * 1e3}
+
+
 def bench_command(
     cfg: Config,
     duration: float | None = None,
@@ -166,6 +179,7 @@ def bench_command(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
         )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
+        rows.append(refit_row(model, echo))
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

@@ -38,7 +38,8 @@ def _simulate_one(config_path: str, out_path: str) -> dict[str, Any]:
 def run_study(
     path: str | Path, jobs: int = 1, echo: Callable[[str], None] = print, force: bool = False
 ) -> dict[str, Any]:
-    """Run every stage of the study; returns what ran and what was reused."""
+    """Run every stage of the study; returns what ran and what was reused. (Long: the stages
+    in their order, each a few lines.)"""
     from ..config import load
     from .results import stored_digest
     from .simulate import inputs_digest

@@ -1,6 +1,6 @@
 """Run results as data, and their HDF5 files.
 
-One file per run (layout in ``shared/DESIGN.md``)::
+One file per run (also in docs/architecture.md)::
 
     /                attrs: kind="run", schema_version, flexjoint_version, git_revision, created,
                      seed, config (resolved YAML), config_digest, name, scenario, case, versions
@@ -63,21 +63,23 @@ class Trajectory:
         return np.linalg.norm(self.q - self.q_d, axis=1)
 
 
-SOLVER_FIELDS = ("solve_time", "status", "solver_ok", "iterations", "cost")
+SOLVER_FIELDS = ("solve_time", "status", "solver_ok", "iterations", "cost", "bound_violation")
 
 
 @dataclass
 class SolverLog:
     """Per control step (T,): solve_time [s], status (0 ok, 1 plan fallback, 2 gravity
     fallback), solver_ok, iterations, cost, message (the solver's message on a failed step,
-    '' otherwise). jit_used: compiled function name -> native code was used (False: CasADi's
-    virtual machine, about 10x slower); jit_error: why not."""
+    '' otherwise), bound_violation (the solver's plan beyond the torque bound before clipping
+    [Nm], <= 0 inside, NaN on failed steps). jit_used: compiled function name -> native
+    code was used (False: CasADi's virtual machine, about 10x slower); jit_error: why not."""
 
     solve_time: np.ndarray
     status: np.ndarray
     solver_ok: np.ndarray
     iterations: np.ndarray
     cost: np.ndarray
+    bound_violation: np.ndarray = field(default_factory=lambda: np.zeros(0))
     message: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     jit_used: dict[str, bool] = field(default_factory=dict)
     jit_error: str = ""
@@ -102,7 +104,7 @@ class RunResult:
 
 
 # ---------------------------------------------------------------------------------------------
-# provenance and files (shared helpers in flexjoint.h5)
+# provenance and files (shared helpers in flexjoint.io.h5)
 # ---------------------------------------------------------------------------------------------
 
 

@@ -122,28 +122,56 @@ def _build(cfg: Config, law: Any, learner: Any):
     return robot, law, ctrl, learner
 
 
-def _run(cfg: Config, progress, law, learner) -> RunResult:
-    robot, law, ctrl, learner = _build(cfg, law, learner)
-    n = robot.n
-    lay = robot.layout
-    q_d = np.asarray(cfg.case.q_goal, dtype=float)
-    q_s = np.asarray(cfg.case.q_start, dtype=float)
-    step = plant_step(robot, cfg)
-    dt = cfg.sim.dt
-    steps = int(round(cfg.sim.duration / dt))
-    x = robot.rest_state(q_s)
-    X = np.empty((steps + 1, 4 * n))
-    TAU = np.empty((steps, n))
-    TAU_MPC = np.empty((steps, n))
-    st = np.empty(steps)
-    status = np.empty(steps, dtype=np.int8)
-    ok = np.empty(steps, dtype=bool)
-    iters = np.empty(steps, dtype=np.int32)
-    cost = np.empty(steps)
-    messages = np.full(steps, "", dtype=object)
+class _Log:
+    """Per-step buffers of a closed loop of ``steps`` steps for n joints (allocated once)."""
+
+    def __init__(self, steps: int, n: int):
+        self.tau = np.empty((steps, n))
+        self.tau_mpc = np.empty((steps, n))
+        self.solve_time = np.empty(steps)
+        self.status = np.empty(steps, dtype=np.int8)
+        self.ok = np.empty(steps, dtype=bool)
+        self.iterations = np.empty(steps, dtype=np.int32)
+        self.cost = np.empty(steps)
+        self.message = np.full(steps, "", dtype=object)
+        self.bound_violation = np.empty(steps)
+
+    def record(self, k: int, info: Any) -> None:
+        self.tau[k], self.tau_mpc[k] = info.tau, info.u_mpc
+        self.solve_time[k], self.status[k], self.ok[k] = (
+            info.solve_time,
+            info.status,
+            info.solver_ok,
+        )
+        self.iterations[k], self.cost[k] = info.iterations, info.cost
+        self.bound_violation[k] = info.bound_violation
+        if info.message:
+            self.message[k] = info.message
+
+    def solver_log(self, ctrl: Any) -> SolverLog:
+        return SolverLog(
+            solve_time=self.solve_time,
+            status=self.status,
+            solver_ok=self.ok,
+            iterations=self.iterations,
+            cost=self.cost,
+            message=self.message,
+            bound_violation=self.bound_violation,
+            jit_used=dict(ctrl.jit_used),
+            jit_error=ctrl.jit_error,
+        )
+
+
+def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress):
+    """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
+    the per-step log, the predictor's parameter history [(first sample, p)] and the wall
+    time [s]."""
+    x = x0
+    X = np.empty((steps + 1, x0.size))
+    log = _Log(steps, ctrl.prob.n)
     X[0] = x
     ctrl.reset(x)
-    p_history = [(0, np.array(ctrl.prob.p))]  # (first sample, parameters) of the predictor
+    p_history = [(0, np.array(ctrl.prob.p))]
     every = max(1, steps // 100)
     t_wall = time.perf_counter()
     for k in range(steps):
@@ -161,30 +189,32 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
                 ctrl.set_params(p)
                 p_history.append((k + 1, np.array(p)))
         X[k + 1] = x_next
-        TAU[k], TAU_MPC[k] = tau, info.u_mpc
-        st[k], status[k], ok[k], iters[k], cost[k] = (
-            info.solve_time,
-            info.status,
-            info.solver_ok,
-            info.iterations,
-            info.cost,
-        )
-        if info.message:
-            messages[k] = info.message
+        log.record(k, info)
         x = x_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
-    wall = time.perf_counter() - t_wall
+    return X, log, p_history, time.perf_counter() - t_wall
+
+
+def _run(cfg: Config, progress, law, learner) -> RunResult:
+    robot, law, ctrl, learner = _build(cfg, law, learner)
+    q_d = np.asarray(cfg.case.q_goal, dtype=float)
+    q_s = np.asarray(cfg.case.q_start, dtype=float)
+    dt = cfg.sim.dt
+    steps = int(round(cfg.sim.duration / dt))
+    X, log, p_history, wall = _closed_loop(
+        ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress
+    )
     t = np.arange(steps + 1) * dt
-    q, theta, qdot, thetadot = lay.split_rows(X)
+    q, theta, qdot, thetadot = robot.layout.split_rows(X)
     traj = Trajectory(
         t=t,
         q=q,
         theta=theta,
         qdot=qdot,
         thetadot=thetadot,
-        tau=TAU,
-        tau_mpc=TAU_MPC,
+        tau=log.tau,
+        tau_mpc=log.tau_mpc,
         q_d=q_d,
         theta_d=robot.theta_d(q_d),
     )
@@ -201,17 +231,38 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         traj.q,
         q_d,
         q_s,
-        TAU,
-        TAU_MPC,
-        st,
-        status,
-        ok,
+        log.tau,
+        log.tau_mpc,
+        log.solve_time,
+        log.status,
+        log.ok,
         wall,
         cfg.sim.settle_tol,
         psi_pred=psi_pred,
         psi_true=robot.law.numpy(z),
     )
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
+    # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
+    metrics["max_bound_violation"] = float(np.nanmax(log.bound_violation, initial=-np.inf))
+    return RunResult(
+        name=cfg.name,
+        trajectory=traj,
+        solver=log.solver_log(ctrl),
+        metrics=metrics,
+        provenance=_provenance(cfg, law, learner),
+        learning=learner.log() if learner is not None else {},
+        extra={
+            "controller": {
+                "theta_d_predictor": ctrl.prob.theta_d,
+                "tau_g": ctrl.prob.tau_g,
+                "S": ctrl.prob.S,
+                "K_lqr": ctrl.prob.K_lqr,
+            }
+        },
+    )
+
+
+def _provenance(cfg: Config, law: Any, learner: Any) -> dict[str, Any]:
     prov = provenance(
         cfg.text,
         seed=cfg.sim.seed,
@@ -229,34 +280,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             if learner is None
             else int(learner.log().get("dataset_size", [law.n_points])[0])
         )
-    learning = learner.log() if learner is not None else {}
-    extra = {
-        "controller": {
-            "theta_d_predictor": ctrl.prob.theta_d,
-            "tau_g": ctrl.prob.tau_g,
-            "S": ctrl.prob.S,
-            "K_lqr": ctrl.prob.K_lqr,
-        }
-    }
-    solver = SolverLog(
-        solve_time=st,
-        status=status,
-        solver_ok=ok,
-        iterations=iters,
-        cost=cost,
-        message=messages,
-        jit_used=dict(ctrl.jit_used),
-        jit_error=ctrl.jit_error,
-    )
-    return RunResult(
-        name=cfg.name,
-        trajectory=traj,
-        solver=solver,
-        metrics=metrics,
-        provenance=prov,
-        learning=learning,
-        extra=extra,
-    )
+    return prov
 
 
 def _law_numpy(law: Any, z: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@
 
 Both return a JSON-friendly summary dict and print a short report with rich unless ``quiet``.
 Config problems raise :class:`~flexjoint.config.ConfigError`; bad dataset files raise
-:class:`~flexjoint.learning.h5io.FileFormatError` (a ValueError); nothing is written then.
+:class:`~flexjoint.io.h5.FileFormatError` (a ValueError); nothing is written then.
 """
 
 from __future__ import annotations
@@ -39,6 +39,51 @@ def _listify(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [_listify(x) for x in v]
     return v
+
+
+def _print_collect(con: Any, ds: Any, max_z: dict, out_path: Any, elapsed: float) -> None:
+    from rich.table import Table
+
+    tab = Table(title="dataset")
+    for c in ("source", "points", "max |z| [rad]", "label err (rel. RMS)", "misaligned (rel.)"):
+        tab.add_column(c)
+    for tag, cnt in ds.counts().items():
+        lc = ds.label_check.get(tag, {})
+        tab.add_row(
+            tag,
+            str(cnt),
+            " ".join(f"{v:.3f}" for v in max_z[tag]),
+            f"{lc.get('relative', float('nan')):.2e}",
+            f"{lc.get('relative_misaligned', float('nan')):.3f}",
+        )
+    con.print(tab)
+    con.print(f"wrote {out_path} in {elapsed:.1f} s")
+
+
+def _print_train(
+    con: Any, rows: list, ev: dict, n_train: int, out_path: Any, elapsed: float
+) -> None:
+    from rich.table import Table
+
+    tab = Table(title="test-set RMSE of psi [Nm]: GP vs NN")
+    for c in ("points", "structure", "GP RMSE", "NN RMSE", "GP rel.", "NN rel."):
+        tab.add_column(c, justify="right")
+    for r in rows:
+        tab.add_row(
+            str(r["size"]),
+            r["structure"],
+            f"{r['gp_rmse_norm']:.3g}",
+            f"{r['nn_rmse_norm']:.3g}",
+            f"{r['gp_relative']:.2e}",
+            f"{r['nn_relative']:.2e}",
+        )
+    con.print(tab)
+    for k, e in ev.items():
+        con.print(
+            f"  {k:13s} (all {n_train} points): RMSE per joint "
+            f"{' '.join(f'{v:.3g}' for v in e.rmse)} Nm, relative {e.relative:.2e}"
+        )
+    con.print(f"wrote {out_path} in {elapsed:.1f} s")
 
 
 def collect(
@@ -100,22 +145,7 @@ def collect(
         "elapsed_s": time.perf_counter() - t0,
     }
     if con:
-        from rich.table import Table
-
-        tab = Table(title="dataset")
-        for c in ("source", "points", "max |z| [rad]", "label err (rel. RMS)", "misaligned (rel.)"):
-            tab.add_column(c)
-        for tag, cnt in ds.counts().items():
-            lc = ds.label_check.get(tag, {})
-            tab.add_row(
-                tag,
-                str(cnt),
-                " ".join(f"{v:.3f}" for v in max_z[tag]),
-                f"{lc.get('relative', float('nan')):.2e}",
-                f"{lc.get('relative_misaligned', float('nan')):.3f}",
-            )
-        con.print(tab)
-        con.print(f"wrote {out_path} in {summary['elapsed_s']:.1f} s")
+        _print_collect(con, ds, max_z, out_path, summary["elapsed_s"])
     return _listify(summary)
 
 
@@ -127,7 +157,8 @@ def train(
     quiet: bool = False,
     console=None,
 ) -> dict[str, Any]:
-    """Fit GP and NN for each structure on the dataset's training points, evaluate them on
+    """(Long: the whole job, checks to file, in order.) Fit GP and NN for each structure on
+    the dataset's training points, evaluate them on
     its held-out test points, run the learning curve and write the model file ``out_path``.
 
     Returns {out, name, primary_structure, n_train, n_test, models: {name: {rmse (n,),
@@ -224,27 +255,7 @@ def train(
         "elapsed_s": time.perf_counter() - t0,
     }
     if con:
-        from rich.table import Table
-
-        tab = Table(title="test-set RMSE of psi [Nm]: GP vs NN")
-        for c in ("points", "structure", "GP RMSE", "NN RMSE", "GP rel.", "NN rel."):
-            tab.add_column(c, justify="right")
-        for r in rows:
-            tab.add_row(
-                str(r["size"]),
-                r["structure"],
-                f"{r['gp_rmse_norm']:.3g}",
-                f"{r['nn_rmse_norm']:.3g}",
-                f"{r['gp_relative']:.2e}",
-                f"{r['nn_relative']:.2e}",
-            )
-        con.print(tab)
-        for k, e in ev.items():
-            con.print(
-                f"  {k:13s} (all {len(train_ds)} points): RMSE per joint "
-                f"{' '.join(f'{v:.3g}' for v in e.rmse)} Nm, relative {e.relative:.2e}"
-            )
-        con.print(f"wrote {out_path} in {summary['elapsed_s']:.1f} s")
+        _print_train(con, rows, ev, len(train_ds), out_path, summary["elapsed_s"])
     return _listify(summary)
 
 

@@ -11,9 +11,10 @@ this label equals psi(z_{k-1}) up to rounding. :func:`motor_labels` implements t
 ``label_check`` in every dataset compares it (and the misaligned pairing with sample k) with
 the true psi.
 
-Excitation (sources of :mod:`flexjoint.learning.config`) runs open loop on the true plant; each
-source and each trajectory draws from its own child of ``numpy.random.SeedSequence(seed)``, so
-changing one source never changes another's data. No global random state is used.
+Excitation (:mod:`flexjoint.learning.excitation`, sources of :mod:`flexjoint.config.learning`)
+runs open loop on the true plant; each source and each trajectory draws from its own child of
+``numpy.random.SeedSequence(seed)``, so changing one source never changes another's data. No
+global random state is used.
 
 Shapes: n joints; a trajectory of N steps has t (N+1,) [s], x (N+1, 4n) with x = (q, theta,
 qdot, thetadot) [rad, rad/s], tau (N, n) [Nm] held over [t_k, t_k+1). A dataset of m points has

@@ -1,6 +1,6 @@
 """The GP posterior mean as an elastic law inside the NMPC (report sec. 4.1, 6.3-6.4).
 
-:class:`GPLaw` implements :class:`flexjoint.elastic.ElasticLaw`. ALL data (training inputs,
+:class:`GPLaw` implements :class:`flexjoint.model.elastic.ElasticLaw`. ALL data (training inputs,
 dual weights, lengthscales, signal variance, y normalisation) enter ``casadi(z, p)`` through
 the parameter vector p of fixed size set by ``max_points`` slots; unused slots have weight 0
 (and inputs 0), so a retrain (:meth:`GPLaw.with_data`, :meth:`GPLaw.refit`) changes only p,
@@ -122,7 +122,7 @@ def _unpack(p: np.ndarray, structure: str, n: int, M: int):
 
 
 class GPLaw:
-    """The GP posterior mean as an elastic law (protocol of :mod:`flexjoint.elastic`).
+    """The GP posterior mean as an elastic law (protocol of :mod:`flexjoint.model.elastic`).
 
     Immutable: retrains return a new GPLaw sharing the same CasADi Function (same n_params,
     same expression); only :meth:`params` changes."""

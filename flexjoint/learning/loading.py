@@ -1,4 +1,4 @@
-"""What the closed loop needs from the learning code (used by :mod:`flexjoint.simulate`).
+"""What the closed loop needs from the learning code (:mod:`flexjoint.experiments.simulate`).
 
 * :func:`load_law`: a learned law from a model file (see :func:`flexjoint.learning.models.
   load_law`).
@@ -34,7 +34,8 @@ def make_online_learner(cfg, robot, law) -> OnlineLearner:
     """The online learner for ``cfg`` (a :class:`flexjoint.config.Config`) starting from
     ``law``, the predictor's GP loaded with ``max_points = cfg.scenario.online.max_points``
     (so the solver built on ``law`` accepts the learner's parameter vectors). Raises
-    ConfigError when the slot budget is too small."""
+    ConfigError when the schedule needs more slots than max_points or the law is not a GP,
+    ValueError when ``law`` was loaded with another number of slots (a caller's mistake)."""
     from ..config import ConfigError
     from .gp_law import GPLaw
 

@@ -6,8 +6,8 @@ inputs and targets (``StandardScaler`` means and scales stored as numbers):
     psi(z) = y_scale * (W2' tanh(W1' (z - x_mean) / x_scale + b1) + b2) + y_mean.
 
 Structures as for the GP: ``full`` (one network R^n -> R^n) or ``per_joint`` (one network
-R -> R per joint). :class:`NNLaw` implements :class:`flexjoint.elastic.ElasticLaw`; its weights
-enter ``casadi(z, p)`` through p (size fixed by the architecture).
+R -> R per joint). :class:`NNLaw` implements :class:`flexjoint.model.elastic.ElasticLaw`; its
+weights enter ``casadi(z, p)`` through p (size fixed by the architecture).
 """
 
 from __future__ import annotations
@@ -144,7 +144,7 @@ def fit_nn(
 
 
 class NNLaw:
-    """The network as an elastic law (protocol of :mod:`flexjoint.elastic`)."""
+    """The network as an elastic law (protocol of :mod:`flexjoint.model.elastic`)."""
 
     name = "nn"
 

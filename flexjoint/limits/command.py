@@ -56,7 +56,8 @@ def limits_command(
     T_end: float | None = None,
     verbose: bool = False,
 ) -> dict:
-    """Compute T* and the minimum settling times for the case in an experiment config.
+    """Compute T* and the minimum settling times for the case in an experiment config (most
+    of its length is this docstring).
 
     Parameters
     ----------
@@ -204,8 +205,8 @@ def limits_main(
 
     out defaults to ``results/limits/<case>.h5``. An existing file that is not a limits file,
     or holds the limits of other inputs, is not overwritten unless ``force`` (raises
-    :class:`flexjoint.limits.LimitsError`). Returns the summary (``flexjoint.limits.summarize``
-    plus case, file, reused).
+    :class:`flexjoint.limits.LimitsError`). Returns the summary
+    (``flexjoint.limits.store.summarize`` plus case, file, reused).
     """
     cfg = load(config_path, list(overrides or []))
     tols = tuple(float(t) for t in (tol_list or DEFAULT_TOLS))
@@ -312,8 +313,8 @@ def limit_ratios(run_metrics: Mapping[str, Any], limits_summary: Mapping[str, An
     Parameters
     ----------
     run_metrics: a run's metrics (``settling_time`` [s] at ``settle_tol`` [rad]).
-    limits_summary: :func:`flexjoint.limits.summarize` output (``T_star``, ``settling``
-        {tol: {t1, ...}}), or a whole :func:`flexjoint.limits.read_limits` result.
+    limits_summary: :func:`flexjoint.limits.store.summarize` output (``T_star``, ``settling``
+        {tol: {t1, ...}}), or a whole :func:`flexjoint.limits.store.read_limits` result.
 
     Returns
     -------

@@ -75,6 +75,12 @@ def _u_bounds(u_max: np.ndarray, offset: np.ndarray, bound_on: str):
     raise ValueError(f"bound_on must be 'mpc' or 'total', got {bound_on!r}")
 
 
+def bound_violation(U: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Largest violation of lo <= U <= hi by the solver's own solution U (K, n), before any
+    clipping [Nm]; <= 0 when the bounds hold."""
+    return float(max(np.max(U - hi[None, :]), np.max(lo[None, :] - U)))
+
+
 def _ipopt_opts(tol: float, max_iter: int, verbose: bool) -> dict:
     return {
         "expand": EXPAND,
@@ -190,7 +196,8 @@ def min_time(
     T_bounds=(0.02, 10.0),
     verbose: bool = False,
 ) -> MinTimeResult:
-    """Minimum rest-to-rest time under the MPC's torque bound (free final time).
+    """Minimum rest-to-rest time under the MPC's torque bound (free final time). (Long: the
+    staged solve, coarse to fine, reads best as one procedure.)
 
     Direct multiple shooting with N = ``n_intervals`` equal intervals of length T/N, the input
     piecewise constant, RK4 with ``substeps`` sub-steps per interval. Solved in stages for
@@ -260,6 +267,7 @@ def min_time(
     solve_time = time.perf_counter() - t_start
     # IPOPT may relax bounds by ~1e-8 relative; clip so the reported plan obeys them exactly
     # (the verification below simulates the clipped input)
+    raw_violation = bound_violation(U_cur, lo, hi)
     U_cur = np.clip(U_cur, lo[None, :], hi[None, :])
     tau = U_cur + offset[None, :]
     res = MinTimeResult(
@@ -284,7 +292,8 @@ def min_time(
         verify_dt=verify_dt,
         control_ts=control_ts,
     )
-    verify_min_time(robot, res, lo, hi)
+    res.max_tau_violation = raw_violation
+    verify_min_time(robot, res)
     return res
 
 

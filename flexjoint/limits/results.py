@@ -48,7 +48,8 @@ class MinTimeResult:
         re-simulation where the plan is replayed on a Ts = ``control_ts`` control grid: each
         slot [j Ts, (j+1) Ts) holds the plan's average input over the slot (rest input after
         T). It measures what a 1 ms zero-order hold costs the plan, not the OCP's accuracy.
-    max_tau_violation: max over intervals of the bound violation (<= 0 when respected) [Nm].
+    max_tau_violation: the largest bound violation of IPOPT's own solution, before the plan
+        is clipped to the bounds (<= 0 when respected; IPOPT relaxes bounds by ~1e-8) [Nm].
     sim_t, sim_x: the OCP-grid verification trajectory sampled every ``verify_dt`` (M,), (M, 4n).
     """
 

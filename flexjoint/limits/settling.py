@@ -20,6 +20,7 @@ from .ocp import (
     _tau_offset,
     _u_bounds,
     _zoh_rows,
+    bound_violation,
     min_time,
 )
 from .results import MinTimeResult, SettlingResult
@@ -49,7 +50,10 @@ def min_settling(
     band_slack: float = BAND_SLACK,
     verbose: bool = False,
 ) -> SettlingResult:
-    """Minimum settling time: least t1 with ||q(t) - q_d||_2 <= tol on [t1, T_end], at rest
+    """(Long: the whole two-phase NLP is written out in one place so its constraints can be
+    read and checked against each other.)
+
+    Minimum settling time: least t1 with ||q(t) - q_d||_2 <= tol on [t1, T_end], at rest
     at (q_d, theta_d) at T_end.
 
     Formulation: one shooting grid in two phases. Phase 1 has ``n1`` intervals of length t1/n1
@@ -170,6 +174,7 @@ def min_settling(
     t1v = float(wopt[0])
     Xo = wopt[1 : 1 + nx * (n1 + n2 + 1)].reshape(n1 + n2 + 1, nx)
     Uo = wopt[1 + nx * (n1 + n2 + 1) :].reshape(n1 + n2, nu) * scale
+    raw_violation = bound_violation(Uo, lo, hi)
     Uo = np.clip(Uo, lo[None, :], hi[None, :])  # as in min_time
     tgrid = np.concatenate([np.linspace(0, t1v, n1 + 1), np.linspace(t1v, T_end, n2 + 1)[1:]])
     res = SettlingResult(
@@ -197,7 +202,8 @@ def min_settling(
         verify_dt=verify_dt,
         band_slack=band_slack,
     )
-    verify_settling(robot, res, lo, hi)
+    res.max_tau_violation = raw_violation
+    verify_settling(robot, res)
     return res
 
 

@@ -102,39 +102,36 @@ def resample_zoh(
     return np.diff(integral(edges), axis=0) / Ts, J * Ts
 
 
-def verify_min_time(robot: Any, res: Any, lo: np.ndarray, hi: np.ndarray) -> None:
+def verify_min_time(robot: Any, res: Any) -> None:
     """Fill the verification fields of a MinTimeResult in place."""
-    n = robot.n
+    q = robot.layout.q
     N = res.n_intervals
     x_end, (ts, xs) = simulate_piecewise(
         robot, res.x_start, res.tau, res.T / N, dt=res.verify_dt, sample=True
     )
     res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
-    res.verify_q_error = float(np.linalg.norm(x_end[:n] - res.q_goal))
+    res.verify_q_error = float(np.linalg.norm(x_end[q] - res.q_goal))
     res.sim_t, res.sim_x = ts, xs
-    res.max_tau_violation = float(max(np.max(res.u - hi[None, :]), np.max(lo[None, :] - res.u)))
     # a 1 ms controller replaying the plan: slot averages; the rest input after T
     tau_ts, t_fin = resample_zoh(res.t, res.tau, res.control_ts, res.T, res.tau_offset)
     x_ts = simulate_piecewise(robot, res.x_start, tau_ts, res.control_ts, dt=res.verify_dt)
     res.verify_error_ts = float(np.max(np.abs(x_ts - res.x_goal)))
 
 
-def verify_settling(robot: Any, res: Any, lo: np.ndarray, hi: np.ndarray) -> None:
+def verify_settling(robot: Any, res: Any) -> None:
     """Fill the verification fields of a SettlingResult in place; the settling time of the
     re-simulation uses the closed loop's own rule (:func:`flexjoint.experiments.metrics.
     settling_time`) with the band widened by ``band_slack``."""
-    n = robot.n
     h = np.diff(res.t)
     x_end, (ts, xs) = simulate_piecewise(
         robot, res.x_start, res.tau, h, dt=res.verify_dt, sample=True
     )
     res.verify_error = float(np.max(np.abs(x_end - res.x_goal)))
     res.sim_t, res.sim_x = ts, xs
-    err = np.linalg.norm(xs[:, :n] - res.q_goal[None, :], axis=1)
+    err = np.linalg.norm(xs[:, robot.layout.q] - res.q_goal[None, :], axis=1)
     res.sim_settling_time = settling_time(ts, err, res.tol * (1 + res.band_slack))
     inside = ts >= res.t1 - 1e-12
     res.max_band_excess = float(np.max(err[inside]) - res.tol)
-    res.max_tau_violation = float(max(np.max(res.u - hi[None, :]), np.max(lo[None, :] - res.u)))
 
 
 __all__ = [

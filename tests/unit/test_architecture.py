@@ -1,0 +1,229 @@
+"""The review items of the architecture issue, each with a test that fails if it comes back."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import flexjoint
+from flexjoint.config import ConfigError, load
+from flexjoint.control import FALLBACK_PLAN, OK, build_controller, build_problem
+from flexjoint.control.base import SolveResult
+from flexjoint.experiments.results import read_run, write_run
+from flexjoint.experiments.simulate import run
+from flexjoint.model import StateLayout, build_robot
+from flexjoint.model.elastic import CubicLaw
+
+
+def _cfg(configs_dir, *sets, exp="case1_nominal"):
+    return load(configs_dir / "experiments" / f"{exp}.yaml", list(sets))
+
+
+def test_failed_step_messages_reach_the_file(configs_dir, tmp_path):
+    """A QP capped at one iteration fails; the solver's message is stored per step."""
+    res = run(_cfg(configs_dir, "sim.duration=0.03", "mpc.qp_max_iter=1"))
+    failed = ~res.solver.solver_ok
+    assert failed.any()
+    back = read_run(write_run(tmp_path / "r.h5", res))
+    assert back.solver.message.shape == res.solver.status.shape
+    assert all("daqp exit flag" in m for m in back.solver.message[failed])
+    assert all(m == "" for m in back.solver.message[~failed])
+
+
+def test_programming_errors_raise_numerical_failures_are_recorded(configs_dir):
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    assert ctrl.step(x).status == OK
+
+    def singular(*args):
+        raise np.linalg.LinAlgError("singular matrix")
+
+    ctrl.solve = singular
+    info = ctrl.step(x)  # bad numbers: a recorded failure, the shifted plan is applied
+    assert info.status == FALLBACK_PLAN and "LinAlgError: singular matrix" in info.message
+    assert np.all(np.isfinite(info.tau))
+
+    def bug(*args):
+        raise TypeError("a bug, not a bad number")
+
+    ctrl.solve = bug
+    with pytest.raises(TypeError, match="a bug"):
+        ctrl.step(x)
+
+
+@pytest.mark.parametrize("jit", [False, True])
+def test_jit_use_is_recorded_per_function(configs_dir, tmp_path, jit):
+    res = run(_cfg(configs_dir, "sim.duration=0.03", f"mpc.jit={str(jit).lower()}"))
+    back = read_run(write_run(tmp_path / "r.h5", res))
+    assert set(back.solver.jit_used) == {"rti_lin", "rti_grad"}
+    if jit and back.solver.jit_error == "":  # a machine with a C compiler
+        assert all(back.solver.jit_used.values())
+    if not jit:
+        assert not any(back.solver.jit_used.values()) and "jit off" in back.solver.jit_error
+
+
+def test_failed_first_convergence_is_tried_again(configs_dir):
+    """The arming iterations of the first step fail once: the next step arms again (it used
+    to skip to a plain RTI step on an unconverged plan)."""
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    real = ctrl.qp_step
+    calls = []
+
+    def flaky(x0, Ubar, refresh=True):
+        calls.append(refresh)
+        if len(calls) == 1:
+            return SolveResult(None, False, message="injected failure")
+        return real(x0, Ubar, refresh)
+
+    ctrl.qp_step = flaky
+    assert ctrl.step(x).status != OK
+    n_first = len(calls)
+    info = ctrl.step(x)
+    assert info.status == OK
+    assert len(calls) - n_first >= 2  # Gauss-Newton iterations to convergence, not one RTI step
+
+
+class ScaledCubic(CubicLaw):
+    """psi = p[0] (k1 z + k2 z^3): a law whose parameter changes the set point."""
+
+    @property
+    def n_params(self):
+        return 1
+
+    def params(self):
+        return np.array([1.0])
+
+    def casadi(self, z, p=None):
+        return (1.0 if p is None else p[0]) * super().casadi(z)
+
+
+def test_set_point_uses_the_given_parameters(configs_dir):
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    law = ScaledCubic((1e3, 1e3), (1e2, 1e2))
+    q_d = np.array(cfg.case.q_goal)
+    own = build_problem(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+    soft = build_problem(robot, law, cfg.mpc, cfg.sim.dt, q_d, p=np.array([0.5]))
+    # half the stiffness: about twice the deflection g(q_d) / K
+    z_own, z_soft = q_d - own.theta_d, q_d - soft.theta_d
+    np.testing.assert_allclose(z_soft, 2 * z_own, rtol=1e-3)
+    np.testing.assert_allclose(soft.x_d[StateLayout(2).theta], soft.theta_d)
+
+
+def test_with_overrides_revalidates_and_updates_text(configs_dir):
+    path = configs_dir / "experiments" / "case1_nominal.yaml"
+    cfg = load(path)
+    ref = cfg.with_overrides("mpc.solver=ipopt")
+    assert ref.mpc.solver == "ipopt" and "solver: ipopt" in ref.text
+    assert ref.digest != cfg.digest
+    assert ref.text == load(path, ["mpc.solver=ipopt"]).text
+    with pytest.raises(ConfigError) as e:
+        cfg.with_overrides("mpc.horizon=0")
+    assert str(e.value).startswith("--set mpc.horizon=0: mpc.horizon: must be >= 1")
+
+
+def test_every_robot_entry_point_validates(tmp_path):
+    bad = tmp_path / "robot.yaml"
+    bad.write_text("n_links: 2\ncom: 1.5\n")  # CoM beyond a 1 m link
+    with pytest.raises(ConfigError, match="CoM distance 1.5 m of link 1 exceeds"):
+        build_robot(bad)
+    from flexjoint.config import RobotConfig
+
+    with pytest.raises(ConfigError, match="exceeds its length"):
+        build_robot(RobotConfig(com=(1.5,)))
+
+
+def test_import_loads_nothing_heavy_and_keeps_the_backend(tmp_path):
+    code = textwrap.dedent("""
+        import sys, matplotlib
+        matplotlib.use("template")
+        import flexjoint
+        heavy = [m for m in ("casadi", "matplotlib.pyplot", "sklearn", "daqp", "h5py")
+                 if m in sys.modules]
+        assert not heavy, heavy
+        import flexjoint.report.figures
+        assert matplotlib.get_backend() == "template", matplotlib.get_backend()
+        print("ok")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+def test_python_api(configs_dir, tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    monkeypatch.chdir(tmp_path)
+    cfg = flexjoint.load(configs_dir / "experiments/case1_nominal.yaml", set=["sim.duration=0.05"])
+    threads = []
+
+    def progress(k, total):
+        from threadpoolctl import threadpool_info
+
+        threads.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    res = flexjoint.simulate(cfg, progress=progress)
+    assert res.metrics["final_error"] > 0 and res.trajectory.q.shape == (51, 2)
+    assert threads and set(threads) == {1}  # single-threaded BLAS on the API path too
+    ax = res.plot()
+    assert len(ax.get_lines()) >= 2
+    assert list(tmp_path.iterdir()) == []  # nothing written unless asked
+    out = tmp_path / "r.h5"
+    flexjoint.simulate(cfg, out=out)
+    np.testing.assert_array_equal(flexjoint.read_run(out).trajectory.q, res.trajectory.q)
+    with pytest.raises(FileExistsError):
+        flexjoint.simulate(cfg.with_overrides("sim.duration=0.04"), out=out)
+
+
+def test_one_mpc_file_serves_any_number_of_links(configs_dir):
+    cfg = load(configs_dir / "experiments/3r_nominal.yaml", ["sim.duration=0.03"])
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    assert ctrl.prob.S.shape == (12, 12) and ctrl.prob.K_lqr.shape == (3, 12)
+    res = run(cfg)
+    assert res.metrics["n_solver_fail"] == 0 and res.trajectory.tau.shape == (30, 3)
+
+
+def test_state_layout_names_the_blocks():
+    lay = StateLayout(3)
+    x = np.arange(12.0)
+    q, th, qd, thd = lay.split(x)
+    np.testing.assert_array_equal(q, [0, 1, 2])
+    np.testing.assert_array_equal(thd, [9, 10, 11])
+    np.testing.assert_array_equal(lay.deflection(x), q - th)
+    np.testing.assert_array_equal(lay.split_rows(np.vstack([x, x]))[2], [qd, qd])
+
+
+def test_bench_leaves_no_temporary_folder(configs_dir, monkeypatch, tmp_path):
+    import tempfile
+
+    from flexjoint.experiments import bench
+
+    made = []
+    real = tempfile.mkdtemp
+
+    def mkdtemp(**kw):
+        made.append(real(dir=tmp_path, **kw))
+        return made[-1]
+
+    monkeypatch.setattr(bench.tempfile, "mkdtemp", mkdtemp)
+
+    def no_rows(*a, **k):
+        raise ConfigError("x.yaml", "mpc", "injected")
+
+    monkeypatch.setattr(bench, "run_bench", lambda cfg, **k: {})
+    monkeypatch.setattr(bench, "fast_row", no_rows)
+    lines = []
+    bench.bench_command(_cfg(configs_dir), echo=lines.append)
+    assert made and not any(p.exists() for p in map(__import__("pathlib").Path, made))
+    assert any("extra rows skipped" in s for s in lines)
+    assert (bench.packaged_configs() / "experiments" / "case1_nominal.yaml").is_file()
