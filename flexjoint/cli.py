@@ -30,11 +30,10 @@ SET_HELP = "override: key.path=value (repeatable)"
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exception types that are the user's input, reported in one line."""
     from .config import ConfigError
-    from .experiments.commands import OutputExistsError
-    from .io.h5 import FileFormatError
+    from .io.h5 import FileFormatError, OutputError
     from .limits.results import LimitsError
 
-    return (ConfigError, FileFormatError, LimitsError, OutputExistsError)
+    return (ConfigError, FileFormatError, LimitsError, OutputError)
 
 
 @contextmanager
@@ -87,7 +86,7 @@ def simulate(
 ) -> None:
     """Run one closed-loop experiment and write one HDF5 result file."""
     from .config import load
-    from .experiments.commands import check_overwrite, print_summary
+    from .experiments.commands import check_overwrite, print_summary, run_replace_ok
 
     with _cli_errors("result"):
         cfg = load(config, set_)
@@ -99,7 +98,7 @@ def simulate(
 
         with _progress(f"simulate {cfg.name}", quiet) as cb:
             res = run(cfg, progress=cb)
-        write_run(out, res)
+        write_run(out, res, replace_ok=run_replace_ok(cfg.digest, force))
     print_summary(res)
     typer.echo(f"wrote {out}")
 
@@ -135,6 +134,13 @@ def bench(
     path = config or packaged_configs() / "experiments" / "case1_nominal.yaml"
     with _cli_errors("file"):
         cfg = load(path, set_)
+        if duration is not None:  # validated like the config field it sets
+            from .config import ConfigError
+
+            try:
+                cfg = cfg.with_overrides(f"sim.duration={duration!r}")
+            except ConfigError as e:
+                raise ConfigError("--duration", e.field, e.message) from None
     summary = bench_command(cfg, duration=duration, extra=extra, echo=typer.echo)
     typer.echo(json.dumps(summary))
 
@@ -143,12 +149,22 @@ def _refuse_foreign(
     out: Path, config: Path, kind: str, force: bool, set_: list[str], data: Path | None = None
 ) -> None:
     from .experiments.commands import OutputExistsError
+    from .io.h5 import check_output_file
     from .learning.commands import is_current
 
+    check_output_file(out)
     if out.exists() and not force and not is_current(out, config, kind, data=data, overrides=set_):
         raise OutputExistsError(
-            f"{out}: exists and is not a {kind} of this config; use --force to overwrite"
+            out, f"exists and is not a {kind} of this config; use --force to overwrite"
         )
+
+
+def _replace_ok(
+    config: Path, kind: str, force: bool, set_: list[str], data: Path | None = None
+) -> Callable[[Path], bool]:
+    from .learning.commands import is_current
+
+    return lambda p: force or is_current(p, config, kind, data=data, overrides=set_)
 
 
 @app.command()
@@ -164,7 +180,9 @@ def collect(
 
     with _cli_errors("dataset", out):
         _refuse_foreign(out, config, "dataset", force, set_)
-        _collect(config, out, set_, quiet=quiet)
+        _collect(
+            config, out, set_, quiet=quiet, replace_ok=_replace_ok(config, "dataset", force, set_)
+        )
 
 
 @app.command()
@@ -181,7 +199,14 @@ def train(
 
     with _cli_errors("model", out):
         _refuse_foreign(out, config, "model", force, set_, data=data)
-        _train(config, data, out, set_, quiet=quiet)
+        _train(
+            config,
+            data,
+            out,
+            set_,
+            quiet=quiet,
+            replace_ok=_replace_ok(config, "model", force, set_, data),
+        )
 
 
 @app.command()
@@ -219,7 +244,7 @@ def report(
 @app.command()
 def reproduce(
     study: Path = typer.Argument(Path("configs/study.yaml"), help="study YAML"),
-    jobs: int = typer.Option(0, "--jobs", "-j", help="parallel runs (default: CPU count)"),
+    jobs: int = typer.Option(0, "--jobs", "-j", min=0, help="parallel runs (default: CPU count)"),
     force: bool = typer.Option(False, "--force", help="re-run everything"),
 ) -> None:
     """Collect, train, run every experiment and report: the whole study, resumable."""

@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -6,6 +8,10 @@ import pytest
 # as the CLI does: single-threaded BLAS for the small NMPC matrices
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# as flexjoint.cli.main() does: figures go to files (in-process CLI tests call `app` directly)
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from typer.testing import CliRunner, Result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -33,3 +39,62 @@ def tiny_experiment(tmp_path):
         return p
 
     return make
+
+
+@pytest.fixture(scope="session")
+def cli():
+    """Run the flexjoint CLI in this process: ``cli("simulate", cfg, "--out", out, cwd=tmp)``.
+
+    Arguments may be paths; returns typer's ``Result`` (``exit_code``, ``stdout``, ``stderr``,
+    ``exception``). ``cwd`` is the working directory during the call (default: unchanged).
+    """
+    from flexjoint.cli import app
+
+    runner = CliRunner()
+
+    def invoke(*args: object, cwd: Path | None = None) -> Result:
+        before = os.getcwd()
+        if cwd is not None:
+            os.chdir(cwd)
+        try:
+            return runner.invoke(app, [str(a) for a in args])
+        finally:
+            os.chdir(before)
+
+    return invoke
+
+
+@pytest.fixture(scope="session")
+def error_line():
+    """Check a CLI ``Result`` is a user error and return its message.
+
+    A user error exits with 2, prints one line ``error: ...`` on stderr and no traceback (the
+    command ended by ``SystemExit``, not by an escaped exception).
+    """
+
+    def check(r: Result) -> str:
+        assert r.exit_code == 2, (r.exit_code, r.stdout, r.stderr, r.exception)
+        assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+        assert "Traceback" not in r.output
+        line = r.stderr.strip()
+        assert line.startswith("error: ") and "\n" not in line, line
+        return line
+
+    return check
+
+
+@pytest.fixture(scope="session")
+def flexjoint_process():
+    """Run the installed ``flexjoint`` console script (flexjoint.cli:main) as a separate process.
+
+    For the few smoke tests of the real entry point; everything else uses ``cli``.
+    """
+    script = Path(sys.executable).with_name("flexjoint")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "flexjoint.cli"]
+
+    def run(*args: object, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*cmd, *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=300
+        )
+
+    return run

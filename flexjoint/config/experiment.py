@@ -26,7 +26,7 @@ from .schema import (
     Vec,
     apply_overrides,
     broadcast,
-    describe,
+    check_name,
     parse_section,
     plain,
     read_sections,
@@ -141,7 +141,7 @@ class MPCConfig:
     """NMPC set-point regulator (report sec. 3 and Table 2)."""
 
     design: str = spec(
-        "report", doc="label of this NMPC design in reports (report, near_limit, ...)"
+        "report", name=True, doc="label of this NMPC design in reports (report, near_limit, ...)"
     )
     solver: Literal["rti", "ipopt"] = spec(
         "rti", doc="rti: one Gauss-Newton QP per step (daqp); ipopt: converged multiple shooting"
@@ -182,7 +182,7 @@ class MPCConfig:
 class CaseConfig:
     """Rest-to-rest set point: start at rest at the static equilibrium of q_start."""
 
-    name: str = "case"
+    name: str = spec("case", name=True, doc="names the case in tables and file names")
     q_start: Vec = spec(0.0, per_joint=True, unit="rad")
     q_goal: Vec = spec(0.0, per_joint=True, unit="rad")
 
@@ -205,7 +205,7 @@ class OnlineConfig:
 class ScenarioConfig:
     """What the NMPC's prediction model knows: the plant's law, another one, or a learned one."""
 
-    name: str = "nominal"
+    name: str = spec("nominal", name=True, doc="names the scenario in tables and file names")
     predictor: ElasticConfig | None = spec(
         None, doc="elastic law of the predictor; default: the plant's"
     )
@@ -246,10 +246,16 @@ class Config:
     text: str
     base_dir: str
     overrides: tuple[str, ...] = ()
+    origins: tuple[tuple[str, str], ...] = ()  # (field path prefix, file or --set item)
 
     @property
     def digest(self) -> str:
         return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def error(self, field: str, message: str) -> ConfigError:
+        """A ConfigError about ``field`` naming the file (or --set item) it came from: for
+        problems found after loading (a set point the torque cannot hold, ...)."""
+        return Context(dict(self.origins), self.source).error(field, message)
 
     def resolve_path(self, p: str) -> Path:
         path = Path(p)
@@ -259,7 +265,7 @@ class Config:
         """This config with ``--set`` items applied, validated again (text and digest
         follow). Use it instead of ``dataclasses.replace``, which skips both."""
         data = yaml.safe_load(self.text)
-        origins: dict[str, str] = {}
+        origins = dict(self.origins)
         apply_overrides(data, origins, sets, TOP_KEYS)
         return _build(
             data,
@@ -272,6 +278,8 @@ class Config:
 
 
 TOP_KEYS = ["name", *SECTIONS]
+MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
+BYTES_PER_STEP_AND_LINK = 80  # states, torques and the per-step solver log, per link
 
 
 def validate_robot(robot: RobotConfig, ctx: Context, path: str = "robot") -> RobotConfig:
@@ -342,6 +350,14 @@ def _validate(cfg: Config, ctx: Context) -> Config:
             "mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}", other="mpc.horizon"
         )
     steps = sim.duration / sim.dt
+    if steps > MAX_STEPS:
+        raise ctx.error(
+            "sim.dt",
+            f"{steps:.3g} control steps (sim.duration / sim.dt) exceed {MAX_STEPS:.0e}: about "
+            f"{steps * BYTES_PER_STEP_AND_LINK * n / 2**30:.3g} GiB of trajectory; use a "
+            f"larger sim.dt or a shorter run",
+            other="sim.duration",
+        )
     if abs(steps - round(steps)) > 1e-6 * steps:
         raise ctx.error(
             "sim.duration", f"must be a whole number of control periods sim.dt = {sim.dt:g} s"
@@ -357,14 +373,24 @@ def _build(
     base_dir: str,
     overrides: tuple[str, ...],
 ) -> Config:
-    name = data.get("name", default_name)
-    if not isinstance(name, str):
-        raise ctx.error("name", f"expected a string, got {describe(name)}")
+    name = check_name(data.get("name", default_name), ctx, "name")
     sections = {
         key: parse_section(cls, data.get(key) or {}, ctx, key) for key, cls in SECTIONS.items()
     }
+    if not data.get("case"):
+        raise ctx.error(
+            "case",
+            "missing required section: the set point (name, q_start, "
+            "q_goal), inline or the path of a case file",
+        )
     cfg = Config(
-        name=name, **sections, source=source, text="", base_dir=base_dir, overrides=tuple(overrides)
+        name=name,
+        **sections,
+        source=source,
+        text="",
+        base_dir=base_dir,
+        overrides=tuple(overrides),
+        origins=tuple(ctx.origins.items()),
     )
     cfg = _validate(cfg, ctx)
     resolved = {"name": name, **{k: plain(getattr(cfg, k)) for k in SECTIONS}}

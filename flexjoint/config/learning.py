@@ -31,7 +31,17 @@ from typing import Any, Literal
 import yaml
 
 from .experiment import RobotConfig, validate_robot
-from .schema import ConfigError, Context, Vec, broadcast, parse_section, plain, read_sections, spec
+from .schema import (
+    ConfigError,
+    Context,
+    Vec,
+    broadcast,
+    check_name,
+    parse_section,
+    plain,
+    read_sections,
+    spec,
+)
 
 # ---------------------------------------------------------------------------------------------
 # collect
@@ -264,10 +274,7 @@ def _robot(data: dict, ctx: Context) -> RobotConfig:
 
 
 def _name(data: dict, ctx: Context, path: Path) -> str:
-    name = data.get("name", path.stem)
-    if not isinstance(name, str):
-        raise ctx.error("name", f"expected a string, got {name!r}")
-    return name
+    return check_name(data.get("name", path.stem), ctx, "name")
 
 
 def _text(name: str, robot: RobotConfig, key: str, section: Any) -> str:

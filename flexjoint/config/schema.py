@@ -18,6 +18,8 @@ import ast
 import dataclasses
 import math
 import operator
+import re
+import reprlib
 import types
 import typing
 from dataclasses import field
@@ -42,6 +44,24 @@ class ConfigError(Exception):
         return f"{where}: {self.message}".replace("\n", " ")
 
 
+# bounds on what is parsed and printed (resource bombs fail fast, with one line)
+MAX_YAML_BYTES = 1_000_000  # a config file or --set value larger than this is refused
+MAX_YAML_NODES = 100_000  # values after YAML aliases are expanded
+MAX_EXPRESSION_CHARS = 200  # an angle expression such as "-pi/2 + 0.1"
+INT_LIMIT = 2**63 - 1  # integers must fit a 64-bit signed integer (HDF5 attributes, numpy)
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+NAME_RULE = "1-100 characters: letters, digits, '_', '-', '.', starting with a letter or digit"
+
+
+def check_name(value: Any, ctx: Context, path: str) -> str:
+    """A name that becomes part of a file name: an identifier (NAME_RULE), never a path."""
+    if not isinstance(value, str):
+        raise ctx.error(path, f"expected a name, got {describe(value)}")
+    if not NAME_PATTERN.fullmatch(value) or ".." in value:
+        raise ctx.error(path, f"{describe(value)} is not a valid name: {NAME_RULE}")
+    return value
+
+
 def spec(
     default: Any = dataclasses.MISSING,
     *,
@@ -53,12 +73,24 @@ def spec(
     unit="",
     per_joint=False,
     matrix=False,
+    name=False,
     factory=None,
 ) -> Any:
     """A dataclass field with validation metadata: bounds (ge, gt, le, lt), unit and doc for
     messages, ``per_joint`` (a scalar or a list of n values, broadcast to n) and ``matrix``
-    (a per-joint field that may also be written as a full n x n matrix)."""
-    md = dict(ge=ge, gt=gt, le=le, lt=lt, doc=doc, unit=unit, per_joint=per_joint, matrix=matrix)
+    (a per-joint field that may also be written as a full n x n matrix), ``name`` (a string
+    that becomes part of a file name: :func:`check_name`)."""
+    md = dict(
+        ge=ge,
+        gt=gt,
+        le=le,
+        lt=lt,
+        doc=doc,
+        unit=unit,
+        per_joint=per_joint,
+        matrix=matrix,
+        name=name,
+    )
     if factory is not None:
         return field(default_factory=factory, metadata=md)
     return field(default=default, metadata=md)
@@ -93,7 +125,12 @@ def _eval_expr(s: str) -> float:
             return _BINOPS[type(node.op)](ev(node.left), ev(node.right))
         raise ValueError(s)
 
-    return ev(ast.parse(s.strip(), mode="eval"))
+    if len(s) > MAX_EXPRESSION_CHARS:
+        raise ValueError(s)
+    try:
+        return ev(ast.parse(s.strip(), mode="eval"))
+    except (RecursionError, MemoryError):
+        raise ValueError(s) from None
 
 
 class Context:
@@ -103,7 +140,8 @@ class Context:
     def file_for(self, path: str) -> str:
         best, best_len = self.default_file, -1
         for prefix, f in self.origins.items():
-            if (path == prefix or path.startswith(prefix + ".")) and len(prefix) > best_len:
+            inside = path == prefix or path.startswith((prefix + ".", prefix + "["))
+            if inside and len(prefix) > best_len:
                 best, best_len = f, len(prefix)
         return best
 
@@ -115,8 +153,14 @@ class Context:
         return ConfigError(self.file_for(path), path, msg)
 
 
+_short = reprlib.Repr()
+_short.maxstring, _short.maxother, _short.maxlevel = 60, 60, 3
+_short.maxlist = _short.maxtuple = _short.maxdict = 6
+
+
 def describe(v: Any) -> str:
-    r = repr(v)
+    """A short repr of a value for a message: bounded in time and length, whatever v is."""
+    r = _short.repr(v)
     return r if len(r) <= 60 else r[:57] + "..."
 
 
@@ -124,7 +168,10 @@ def _as_float(v: Any, ctx: Context, path: str) -> float:
     if isinstance(v, bool):
         raise ctx.error(path, f"expected a number, got {describe(v)}")
     if isinstance(v, (int, float)):
-        x = float(v)
+        try:
+            x = float(v)
+        except OverflowError:
+            raise ctx.error(path, f"number out of range, got {describe(v)}") from None
     elif isinstance(v, str):
         try:
             x = _eval_expr(v)
@@ -180,10 +227,12 @@ def _parse_value(tp: Any, v: Any, md: dict, ctx: Context, path: str) -> Any:
         return v
     if tp is int:
         if isinstance(v, bool) or not isinstance(v, int):
-            if isinstance(v, float) and v.is_integer():
+            if isinstance(v, float) and v.is_integer() and abs(v) <= INT_LIMIT:
                 v = int(v)
             else:
                 raise ctx.error(path, f"expected an integer, got {describe(v)}")
+        if abs(v) > INT_LIMIT:
+            raise ctx.error(path, f"integer out of range (|value| <= 2^63 - 1), got {describe(v)}")
         _check_bounds(v, md, ctx, path, md.get("unit", ""))
         return v
     if tp is float:
@@ -191,8 +240,12 @@ def _parse_value(tp: Any, v: Any, md: dict, ctx: Context, path: str) -> Any:
         _check_bounds(x, md, ctx, path, md.get("unit", ""))
         return x
     if tp is str:
+        if md.get("name"):
+            return check_name(v, ctx, path)
         if not isinstance(v, str):
             raise ctx.error(path, f"expected a string, got {describe(v)}")
+        if "\x00" in v:
+            raise ctx.error(path, "a string may not contain a NUL character")
         return v
     if tp is Vec or tp is tuple or origin is tuple:
         return _parse_array(v, md, ctx, path)
@@ -315,9 +368,73 @@ def weight_matrix(
     return W
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """PyYAML's safe loader that refuses duplicate keys (the later one would silently win)."""
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    hash(key)
+                except TypeError:
+                    continue  # the base class reports unhashable keys
+                if key in first:
+                    raise yaml.constructor.ConstructorError(
+                        None,
+                        None,
+                        f"duplicate key {describe(key)} (first at line {first[key] + 1})",
+                        key_node.start_mark,
+                    )
+                first[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
+
+
+def _count_nodes(data: Any, limit: int) -> int:
+    """Values in data with every alias expanded, stopping at limit + 1 (fast on bombs)."""
+    count, stack = 0, [data]
+    while stack:
+        v = stack.pop()
+        count += 1
+        if count > limit:
+            return count
+        if isinstance(v, dict):
+            stack.extend(v.keys())
+            stack.extend(v.values())
+        elif isinstance(v, (list, tuple)):
+            stack.extend(v)
+    return count
+
+
+def parse_yaml(text: str, label: str, field: str = "") -> Any:
+    """YAML text -> data, strictly: no duplicate keys, bounded size and alias expansion.
+    Every problem is a one-line ConfigError naming ``label`` (a file or a --set item)."""
+    if len(text) > MAX_YAML_BYTES:
+        raise ConfigError(label, field, f"larger than {MAX_YAML_BYTES} bytes; refused")
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or "syntax error"
+        raise ConfigError(label, field, f"unreadable YAML{where}: {problem}") from None
+    except RecursionError:
+        raise ConfigError(label, field, "unreadable YAML: nested too deeply") from None
+    if _count_nodes(data, MAX_YAML_NODES) > MAX_YAML_NODES:
+        raise ConfigError(
+            label, field, f"expands to more than {MAX_YAML_NODES} values (YAML aliases?); refused"
+        )
+    return data
+
+
 def read_yaml(path: Path, label: str | None = None) -> Any:
     label = label or str(path)
     try:
+        if Path(path).stat().st_size > MAX_YAML_BYTES:
+            raise ConfigError(label, "", f"larger than {MAX_YAML_BYTES} bytes; refused")
         text = Path(path).read_text()
     except FileNotFoundError:
         raise ConfigError(label, "", "file not found") from None
@@ -325,27 +442,23 @@ def read_yaml(path: Path, label: str | None = None) -> Any:
         raise ConfigError(label, "", "is a directory, expected a YAML file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(label, "", f"cannot read: {e.__class__.__name__}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(e, "problem", None) or "syntax error"
-        raise ConfigError(label, "", f"unreadable YAML{where}: {problem}") from None
+    return parse_yaml(text, label)
+
+
+def set_label(item: str) -> str:
+    """How errors name a --set item (shortened: it may be huge)."""
+    return f"--set {item if len(item) <= 80 else item[:77] + '...'}"
 
 
 def parse_override(item: str) -> tuple[str, Any]:
     """``a.b.c=value`` -> ("a.b.c", parsed YAML value)."""
     if "=" not in item:
-        raise ConfigError(f"--set {item}", "", "expected key.path=value")
+        raise ConfigError(set_label(item), "", "expected key.path=value")
     key, _, raw = item.partition("=")
     key = key.strip()
-    if not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"--set {item}", "", "expected key.path=value")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError(f"--set {item}", key, "value is not valid YAML") from None
+    if not key or len(key) > 200 or any(not part for part in key.split(".")):
+        raise ConfigError(set_label(item), "", "expected key.path=value")
+    value = parse_yaml(raw, set_label(item), key) if raw.strip() else None
     return key, value
 
 
@@ -422,10 +535,10 @@ def apply_overrides(data: dict, origins: dict[str, str], overrides, allowed: lis
         top = key.split(".")[0]
         if top not in allowed or (top == "name" and "." in key):
             raise ConfigError(
-                f"--set {item}", key, f"unknown section; allowed: {', '.join(allowed)}"
+                set_label(item), key, f"unknown section; allowed: {', '.join(allowed)}"
             )
-        _set_path(data, key, value, f"--set {item}")
-        origins[key] = f"--set {item}"
+        _set_path(data, key, value, set_label(item))
+        origins[key] = set_label(item)
 
 
 def plain(obj: Any) -> Any:

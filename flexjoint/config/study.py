@@ -37,6 +37,24 @@ class Study:
     report: dict | None = None
 
 
+def inside_results(out: object, file: str, where: str) -> str:
+    """An output path of a study entry: relative paths stay inside the study's ``results:``
+    folder (no ``..`` out of it); an absolute path is taken as written, on purpose."""
+    if not isinstance(out, str) or not out.strip() or "\x00" in out:
+        raise ConfigError(file, where, f"expected a path, got {out!r:.60}")
+    if os.path.isabs(out):
+        return os.path.normpath(out)
+    norm = os.path.normpath(out)
+    if norm == ".." or norm.startswith(".." + os.sep) or norm == ".":
+        raise ConfigError(
+            file,
+            where,
+            f"{out!r} leaves the study's results folder; write an "
+            f"absolute path to put an output elsewhere on purpose",
+        )
+    return norm
+
+
 def load_study(path: str | Path) -> Study:
     path = Path(path)
     data = read_yaml(path) or {}
@@ -67,6 +85,20 @@ def load_study(path: str | Path) -> Study:
     rep = data.get("report")
     if rep is not None and not isinstance(rep, dict):
         raise ConfigError(str(path), "report", "expected a mapping such as {out: report}")
+    seen: dict[str, str] = {}
+    for key in ("collect", "train"):
+        for i, it in enumerate(data.get(key) or []):
+            where = f"{key}[{i}].out"
+            out = inside_results(it["out"], str(path), where)
+            if out in seen:
+                raise ConfigError(
+                    str(path),
+                    where,
+                    f"writes {out} as {seen[out]} does: every output of a study must be its own",
+                )
+            seen[out] = where
+    if rep is not None:
+        inside_results(rep.get("out", "report"), str(path), "report.out")
     return Study(
         source=path,
         results=results,

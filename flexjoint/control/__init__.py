@@ -25,7 +25,7 @@ from .base import (
     SolveResult,
     StepInfo,
 )
-from .problem import Cost, Problem, SetPointError, build_problem
+from .problem import Cost, Problem, ProblemError, SetPointError, build_problem
 
 
 def build_controller(
@@ -59,6 +59,7 @@ __all__ = [
     "StepInfo",
     "SolveResult",
     "SetPointError",
+    "ProblemError",
     "OK",
     "FALLBACK_PLAN",
     "FALLBACK_GRAVITY",

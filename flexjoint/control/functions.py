@@ -19,11 +19,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import re
 import shutil
 import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -74,48 +75,97 @@ def _compiler() -> str | None:
     return None
 
 
+_PID_TAGGED = re.compile(r"^\.(\d+)-")
+
+
+def _clean_stale(cache: Path) -> None:
+    """Remove what compilations killed midway left behind (their pid is gone)."""
+    for p in cache.glob(".*-*"):
+        m = _PID_TAGGED.match(p.name)
+        if not m or int(m.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+        except ProcessLookupError:
+            with contextlib.suppress(OSError):
+                p.unlink()
+        except PermissionError:
+            pass
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _verified(lib: Path) -> bool:
+    """The cached library is complete: its checksum, written after it, matches."""
+    check = lib.with_name(lib.name + ".sha256")
+    try:
+        return lib.is_file() and check.read_text().strip() == _sha256(lib)
+    except OSError:
+        return False
+
+
 def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
-    """(native version of ``fn``, "") or (``fn`` itself, the reason it stays on the VM)."""
+    """(native version of ``fn``, "") or (``fn`` itself, the reason it stays on the VM).
+
+    The cache holds ``<name>_<key>.so`` and its SHA-256 in ``<name>_<key>.so.sha256``,
+    written after the library is complete; a library whose checksum is missing or differs
+    (a kill mid-write, a truncated file) is compiled again, never loaded. Every temporary file
+    is tagged with the pid of its writer and removed by the next compilation if that process
+    is gone."""
     cc = _compiler()
     if cc is None:
         return fn, "no C compiler found (gcc, cc or clang)"
-    with tempfile.TemporaryDirectory(prefix="flexjoint-jit-") as tmp:
-        cname = f"{fn.name()}.c"
-        try:
-            cg = ca.CodeGenerator(cname, {"with_header": False})
-            cg.add(fn)
-            cg.generate(tmp + os.sep)
-            src = Path(tmp, cname).read_text()
-        except RuntimeError as e:  # codegen unsupported for some node: keep the VM
-            return fn, f"code generation failed: {e}"
-        flags = ["-O1" if len(src) > BIG_SOURCE else "-O2", *FLAGS]
-        version = str(getattr(ca, "__version__", ""))
-        key = hashlib.sha256((src + " ".join(flags) + version).encode()).hexdigest()[:20]
-        cache = cache_dir()
-        lib = cache / f"{fn.name()}_{key}.so"
-        if not lib.exists():
-            try:
-                cache.mkdir(parents=True, exist_ok=True)
-                part = cache / f".{lib.name}.{os.getpid()}.tmp"
-                r = subprocess.run(
-                    [cc, *flags, str(Path(tmp, cname)), "-o", str(part), "-lm"],
-                    capture_output=True,
-                    text=True,
-                    timeout=300,
-                )
-                if r.returncode != 0:
-                    part.unlink(missing_ok=True)
-                    return fn, f"{cc} failed: {r.stderr.strip()[:200]}"
-                os.replace(part, lib)
-            except (OSError, subprocess.SubprocessError) as e:
-                return fn, f"compilation failed: {e}"
+    cache = cache_dir()
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        _clean_stale(cache)
+    except OSError as e:
+        return fn, f"cache folder {cache}: {e}"
+    tag = f".{os.getpid()}-"
+    src_path = cache / f"{tag}{fn.name()}.c"
+    try:
+        cg = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+        cg.add(fn)
+        cg.generate(str(cache / tag))
+        src = src_path.read_text()
+    except (RuntimeError, OSError) as e:  # codegen unsupported for some node: keep the VM
+        src_path.unlink(missing_ok=True)
+        return fn, f"code generation failed: {e}"
+    flags = ["-O1" if len(src) > BIG_SOURCE else "-O2", *FLAGS]
+    version = str(getattr(ca, "__version__", ""))
+    key = hashlib.sha256((src + " ".join(flags) + version).encode()).hexdigest()[:20]
+    lib = cache / f"{fn.name()}_{key}.so"
+    check = lib.with_name(lib.name + ".sha256")
+    part = cache / f"{tag}{lib.name}.tmp"
+    try:
+        if not _verified(lib):
+            lib.unlink(missing_ok=True)
+            check.unlink(missing_ok=True)
+            r = subprocess.run(
+                [cc, *flags, str(src_path), "-o", str(part), "-lm"],
+                capture_output=True,
+                text=True,
+                timeout=300,
+            )
+            if r.returncode != 0:
+                return fn, f"{cc} failed: {r.stderr.strip()[:200]}"
+            digest = _sha256(part)
+            os.replace(part, lib)
+            check_part = cache / f"{tag}{check.name}.tmp"
+            check_part.write_text(digest + "\n")
+            os.replace(check_part, check)  # the checksum exists only beside a whole library
+    except (OSError, subprocess.SubprocessError) as e:
+        return fn, f"compilation failed: {e}"
+    finally:
+        src_path.unlink(missing_ok=True)
+        part.unlink(missing_ok=True)
     try:
         return ca.external(fn.name(), str(lib)), ""
-    except RuntimeError as e:  # a stale or foreign library: rebuild next time
-        try:
-            lib.unlink()
-        except OSError:
-            pass
+    except RuntimeError as e:  # a foreign library: rebuild next time
+        lib.unlink(missing_ok=True)
+        check.unlink(missing_ok=True)
         return fn, f"loading {lib} failed: {e}"
 
 

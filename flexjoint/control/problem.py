@@ -29,8 +29,19 @@ from ..model.integrators import discretize
 from ..model.layout import StateLayout
 
 
-class SetPointError(ValueError):
+class ProblemError(ValueError):
+    """The OCP cannot be built for this config; ``field`` is the config field to blame."""
+
+    def __init__(self, field: str, message: str):
+        self.field, self.message = field, message
+        super().__init__(message)
+
+
+class SetPointError(ProblemError):
     """The set point cannot be held within the torque bound (g(q_d) beyond it)."""
+
+    def __init__(self, message: str):
+        super().__init__("mpc.u_max", message)
 
 
 def _symbolic(v: Any) -> bool:
@@ -210,7 +221,10 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     p = law.params() if p_arg is None else p_arg
     dt_pred = cfg.dt_pred if cfg.dt_pred is not None else dt
     F = discretize(robot.dynamics(law), dt_pred, cfg.integrator, 1, name="F_pred")
-    theta_d = robot.theta_d(q_d, law, p_arg)
+    try:
+        theta_d = robot.theta_d(q_d, law, p_arg)
+    except EquilibriumError as e:
+        raise ProblemError("case.q_goal", f"no motor position holds the link there: {e}") from None
     x_d = np.concatenate([q_d, theta_d, np.zeros(2 * n)])
     tau_g = robot.gravity(q_d) if cfg.gravity_compensation else np.zeros(n)
     u_max = np.asarray(cfg.u_max, dtype=float)
@@ -223,8 +237,21 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
             "gravity compensation g(q_d) exceeds the torque bound: the set point cannot be held"
         )
     A, B = linearize(F, x_d, tau_g, p)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        raise ProblemError(
+            "robot",
+            "the prediction model's linearisation at the set point is "
+            "not finite (check the robot parameters)",
+        )
     if cfg.lqr.enabled:
-        S, K = dlqr_terminal(A, B, state_weight(cfg.lqr.Q, n), input_weight(cfg.lqr.R, n))
+        try:
+            S, K = dlqr_terminal(A, B, state_weight(cfg.lqr.Q, n), input_weight(cfg.lqr.R, n))
+        except (np.linalg.LinAlgError, ValueError) as e:
+            raise ProblemError(
+                "mpc.lqr",
+                f"the LQR terminal weight cannot be computed (discrete Riccati equation: {e}); "
+                f"check the robot's inertia and mass, or set mpc.lqr.enabled: false",
+            ) from None
         S = cfg.lqr.scale * S
     else:
         S, K = np.zeros((4 * n, 4 * n)), np.zeros((n, 4 * n))
@@ -253,4 +280,12 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     )
 
 
-__all__ = ["Cost", "Problem", "SetPointError", "build_problem", "build_cost", "psd_sqrt"]
+__all__ = [
+    "Cost",
+    "Problem",
+    "ProblemError",
+    "SetPointError",
+    "build_problem",
+    "build_cost",
+    "psd_sqrt",
+]

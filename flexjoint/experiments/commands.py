@@ -10,10 +10,11 @@ from pathlib import Path
 from typing import Any
 
 from ..config import Config, load
+from ..io.h5 import OutputError
 from .results import RunResult
 
 
-class OutputExistsError(ValueError):
+class OutputExistsError(OutputError):
     """An output file holds a result of another config (and --force was not given)."""
 
 
@@ -52,26 +53,48 @@ def print_summary(res: RunResult, console: Any = None) -> None:
     ]
     if "psi_rmse" in m:
         rows.append(("psi prediction RMSE", _fmt(m["psi_rmse"], "Nm")))
+    if m.get("status", "completed") != "completed":
+        rows.append(("status", f"{m['status']} at t = {m.get('diverged_at', float('nan')):.3f} s"))
     for r in rows:
         tab.add_row(*r)
     console.print(tab)
+    if m.get("status", "completed") == "diverged":
+        console.print(
+            f"[bold red]warning:[/bold red] the plant diverged at t = {m['diverged_at']:.3f} s "
+            f"(its state left any physical range); the run ends there and the file records "
+            f"it (metrics status 'diverged')"
+        )
 
 
-def check_overwrite(out: Path, digest: str, force: bool) -> None:
-    """Refuse to replace a result of another config (or a file that is not a run)."""
+def run_replace_ok(digest: str, force: bool) -> Callable[[Path], bool]:
+    """May a run of config ``digest`` replace the file at a path? (--force: always.)"""
     from .results import stored_digest
 
+    return lambda p: force or stored_digest(p) == digest
+
+
+def check_overwrite(out: str | Path, digest: str, force: bool) -> None:
+    """Before any work: the output can take a result file, and it does not hold a result of
+    another config (or a file that is not a run)."""
+    from ..io.h5 import check_output_file
+    from .results import stored_digest
+
+    out = check_output_file(out)
     if out.exists() and not force and stored_digest(out) != digest:
         raise OutputExistsError(
-            f"{out}: exists and holds a run of a different config "
-            f"(or is not a run file); use --force to overwrite"
+            out,
+            "exists and holds a run of a different config (or is not a run file); use "
+            "--force to overwrite",
         )
 
 
 def check_config_command(
     config: Path, overrides: list[str], show: bool, echo: Callable[[str], None] = print
 ) -> Config:
+    from .simulate import preflight
+
     cfg = load(config, overrides)
+    preflight(cfg)  # all that simulate would refuse before its first step
     if show:
         echo(cfg.text)
     echo(

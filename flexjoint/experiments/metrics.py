@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -38,7 +40,7 @@ def run_metrics(
     settle_tol: float,
     psi_pred=None,
     psi_true=None,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Summary numbers of one closed-loop run (units in the key names' docs below).
 
     final_error [rad], settling_time (tol settle_tol) and settling_time_2pct (2 % of the
@@ -56,11 +58,11 @@ def run_metrics(
         "settling_time_2pct": settling_time(t, err, 0.02 * e0) if e0 > 0 else 0.0,
         "max_error_last_10pct": float(err[int(0.9 * err.size) :].max()),
         "rms_error": float(np.sqrt(np.mean(err**2))),
-        "max_abs_tau": float(np.abs(tau).max()),
-        "max_abs_tau_mpc": float(np.abs(tau_mpc).max()),
+        "max_abs_tau": float(np.abs(tau).max(initial=0.0)),
+        "max_abs_tau_mpc": float(np.abs(tau_mpc).max(initial=0.0)),
         "solve_time_p50": percentile(solve_time, 50),
         "solve_time_p99": percentile(solve_time, 99),
-        "solve_time_max": float(np.max(solve_time)),
+        "solve_time_max": float(np.max(solve_time, initial=float("nan"))),
         "real_time_factor": duration / wall_time if wall_time > 0 else float("inf"),
         "wall_time": float(wall_time),
         "n_fallback": int(np.count_nonzero(status != 0)),

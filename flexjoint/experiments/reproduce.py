@@ -40,11 +40,28 @@ def run_study(
 ) -> dict[str, Any]:
     """Run every stage of the study; returns what ran and what was reused. (Long: the stages
     in their order, each a few lines.)"""
-    from ..config import load
+    from ..config import ConfigError, load
+    from ..io.h5 import check_output_dir
     from .results import stored_digest
     from .simulate import inputs_digest
 
     study = load_study(path)
+    check_output_dir(study.results)
+    # every experiment is loaded and checked before any work; each run file is its own
+    configs: list = []
+    names: dict[str, int] = {}
+    for i, exp in enumerate(study.experiments):
+        cfg = load(exp)
+        if cfg.name in names:
+            raise ConfigError(
+                str(study.source),
+                f"experiments[{i}]",
+                f"{exp} and {study.experiments[names[cfg.name]]} (experiments"
+                f"[{names[cfg.name]}]) are both named {cfg.name!r}: both would "
+                f"write {study.results / (cfg.name + '.h5')}",
+            )
+        names[cfg.name] = i
+        configs.append(cfg)
     study.results.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"ran": [], "reused": []}
     t_start = time.perf_counter()
@@ -77,8 +94,7 @@ def run_study(
 
     # 3. experiments, in parallel
     todo: list[tuple[str, str]] = []
-    for exp in study.experiments:
-        cfg = load(exp)
+    for exp, cfg in zip(study.experiments, configs):
         out = study.results / f"{cfg.name}.h5"
         if not force and out.exists() and stored_digest(out, "inputs_digest") == inputs_digest(cfg):
             echo(f"reuse   simulate {cfg.name} -> {out}")

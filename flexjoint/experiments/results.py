@@ -16,6 +16,7 @@ over the final name, so an interrupted run never leaves a file that looks finish
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,14 +122,17 @@ def provenance(config_text: str = "", seed: int | None = None, **extra: Any) -> 
     return prov
 
 
-def write_run(path: str | Path, res: RunResult) -> Path:
-    """Write a RunResult atomically; returns the path."""
+def write_run(
+    path: str | Path, res: RunResult, replace_ok: Callable[[Path], bool] | None = None
+) -> Path:
+    """Write a RunResult atomically; returns the path. ``replace_ok``: see
+    :func:`flexjoint.io.h5.atomic_h5` (may a file found there at the end be replaced?)."""
     import h5py
 
     from ..control.base import STATUS_LEGEND
 
     path = Path(path)
-    with _h5.atomic_h5(path, "run") as f:
+    with _h5.atomic_h5(path, "run", replace_ok) as f:
         f.attrs["name"] = res.name
         _h5.write_dict_attrs(f, {k: v for k, v in res.provenance.items() if v is not None})
         tr = _h5.write_group(f, "trajectory", {k: getattr(res.trajectory, k) for k in UNITS})

@@ -17,13 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Config, ConfigError
+from ..config import Config
 from ..model.elastic import law_from_config
 from .results import RunResult, SolverLog, Trajectory, provenance
 
 
 class SimulationError(RuntimeError):
     pass
+
+
+DIVERGED = 1e6  # |x_i| beyond this (rad, rad/s) or non-finite: the plant left any physical range
 
 
 def predictor_law(cfg: Config, robot: Any) -> Any:
@@ -36,12 +39,20 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
     from ..learning.loading import load_law  # learned laws live with the learning code
 
     assert pred.model is not None  # validated: learned laws name a model file
-    return load_law(
-        cfg.resolve_path(pred.model),
+    path = cfg.resolve_path(pred.model)
+    law = load_law(
+        path,
         pred.law,
         n_points=pred.n_points,
         max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled else None,
     )
+    if law.n != robot.n:
+        from ..io.h5 import FileFormatError
+
+        raise FileFormatError(
+            path, f"the model is for {law.n} joints, the robot (robot.n_links) has {robot.n}"
+        )
+    return law
 
 
 def inputs_digest(cfg: Config) -> str:
@@ -97,18 +108,24 @@ def run(
         return _run(cfg, progress, law, learner)
 
 
-def _build(cfg: Config, law: Any, learner: Any):
-    """Robot, predictor law, controller and learner of cfg; config faults as ConfigError."""
-    from ..control import SetPointError, build_controller
+def _build(cfg: Config, law: Any, learner: Any, solver: bool = True):
+    """Robot, predictor law, controller (or, without ``solver``, only its problem: no
+    compilation) and learner of cfg; every config fault as a one-line ConfigError naming the
+    file of the field to blame, every model-file fault as a FileFormatError."""
+    from ..control import ProblemError, build_controller, build_problem
     from ..model import build_robot
 
     robot = build_robot(cfg.robot)
     law = predictor_law(cfg, robot) if law is None else law
     q_d = np.asarray(cfg.case.q_goal, dtype=float)
+    ctrl: Any
     try:
-        ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
-    except SetPointError as e:  # g(q_d) beyond the torque bound: the config's fault
-        raise ConfigError(cfg.source, "mpc.u_max", str(e)) from None
+        if solver:
+            ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+        else:
+            ctrl = build_problem(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+    except ProblemError as e:  # the set point, the LQR weight: the config's fault
+        raise cfg.error(e.field, e.message) from None
     if learner is None and cfg.scenario.online.enabled:
         from ..io.h5 import FileFormatError
         from ..learning.loading import make_online_learner
@@ -118,8 +135,15 @@ def _build(cfg: Config, law: Any, learner: Any):
         except FileFormatError:
             raise
         except ValueError as e:  # slot budget and initial GP disagree
-            raise ConfigError(cfg.source, "scenario.online.max_points", str(e)) from None
+            raise cfg.error("scenario.online.max_points", str(e)) from None
     return robot, law, ctrl, learner
+
+
+def preflight(cfg: Config) -> None:
+    """Everything ``run`` checks before its first step, without compiling or running: the
+    robot, the predictor's model file, the set point, the LQR terminal weight, the online
+    learner's slot budget. ``check-config`` calls it; raises ConfigError / FileFormatError."""
+    _build(cfg, None, None, solver=False)
 
 
 class _Log:
@@ -148,6 +172,12 @@ class _Log:
         if info.message:
             self.message[k] = info.message
 
+    def head(self, k: int) -> _Log:
+        """The first k steps only (a run that ended early)."""
+        for name, v in vars(self).items():
+            setattr(self, name, v[:k])
+        return self
+
     def solver_log(self, ctrl: Any) -> SolverLog:
         return SolverLog(
             solve_time=self.solve_time,
@@ -164,8 +194,8 @@ class _Log:
 
 def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
-    the per-step log, the predictor's parameter history [(first sample, p)] and the wall
-    time [s]."""
+    the per-step log, the predictor's parameter history [(first sample, p)], the wall time
+    [s] and, if the plant diverged, the time it did (the arrays then end before it) [s]."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     log = _Log(steps, ctrl.prob.n)
@@ -180,8 +210,9 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
         if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
             raise SimulationError(f"non-finite torque at step {k}")
         x_next = step(x, tau)
-        if not np.all(np.isfinite(x_next)):
-            raise SimulationError(f"plant state became non-finite at t = {(k + 1) * dt:.3f} s")
+        if not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) <= DIVERGED):
+            # the plant left any physical range: the run ends here, recorded, not lost
+            return X[: k + 1], log.head(k), p_history, time.perf_counter() - t_wall, (k + 1) * dt
         if learner is not None:
             learner.observe(x, tau, x_next)
             p = learner.maybe_retrain((k + 1) * dt)
@@ -193,7 +224,7 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
         x = x_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
-    return X, log, p_history, time.perf_counter() - t_wall
+    return X, log, p_history, time.perf_counter() - t_wall, None
 
 
 def _run(cfg: Config, progress, law, learner) -> RunResult:
@@ -202,10 +233,10 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     q_s = np.asarray(cfg.case.q_start, dtype=float)
     dt = cfg.sim.dt
     steps = int(round(cfg.sim.duration / dt))
-    X, log, p_history, wall = _closed_loop(
+    X, log, p_history, wall, diverged = _closed_loop(
         ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress
     )
-    t = np.arange(steps + 1) * dt
+    t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
     traj = Trajectory(
         t=t,
@@ -242,6 +273,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         psi_true=robot.law.numpy(z),
     )
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
+    metrics["status"] = "completed" if diverged is None else "diverged"
+    metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
     metrics["max_bound_violation"] = float(np.nanmax(log.bound_violation, initial=-np.inf))
     return RunResult(
@@ -302,19 +335,16 @@ def simulate(
     force: bool = False,
 ) -> RunResult:
     """The Python API's closed loop: run ``cfg`` and, only if ``out`` is given, write the
-    result file there (atomically; a file of another config is refused unless ``force``)."""
+    result file there (atomically). A file of another config there is refused unless
+    ``force`` (:class:`flexjoint.experiments.commands.OutputExistsError`, before any work)."""
+    from .commands import check_overwrite, run_replace_ok
+    from .results import write_run
+
+    if out is not None:
+        check_overwrite(out, cfg.digest, force)
     res = run(cfg, progress=progress)
     if out is not None:
-        from pathlib import Path
-
-        from .results import stored_digest, write_run
-
-        out = Path(out)
-        if out.exists() and not force and stored_digest(out) != cfg.digest:
-            raise FileExistsError(
-                f"{out}: exists and holds a run of another config; pass force=True to overwrite"
-            )
-        write_run(out, res)
+        write_run(out, res, replace_ok=run_replace_ok(cfg.digest, force))
     return res
 
 

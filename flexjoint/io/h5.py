@@ -7,6 +7,8 @@
   ``schema_version`` attributes; every problem (missing, not HDF5, other kind, other version)
   raises :class:`FileFormatError`, a ``ValueError`` whose ``str`` is one line.
 * :func:`provenance` collects package versions, the git revision and a time stamp.
+* :func:`check_output_file` / :func:`check_output_dir`: before any work, is the output
+  writable (:class:`OutputError` otherwise)?
 
 No pickles: everything is stored as numeric arrays, strings and attributes.
 """
@@ -16,9 +18,10 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import os
+import re
 import subprocess
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -40,17 +43,117 @@ class FileFormatError(ValueError):
         return f"{self.path}: {self.message}".replace("\n", " ")
 
 
+class OutputError(ValueError):
+    """An output path that cannot take a result (a directory, an unwritable place, a file
+    that holds something else): ``path: why`` on one line, raised before any work is done
+    or, for a file that appeared meanwhile, instead of replacing it."""
+
+    def __init__(self, path: str | Path, message: str):
+        self.path, self.message = str(path), message
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}".replace("\n", " ")
+
+
+def _existing_ancestor(folder: Path) -> Path:
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def _probe(folder: Path, path: Path) -> None:
+    """Create and remove a file in folder (or its nearest existing ancestor)."""
+    anc = _existing_ancestor(folder)
+    if not anc.is_dir():
+        raise OutputError(path, f"{anc} is not a directory")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".flexjoint-probe.", dir=anc)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise OutputError(path, f"cannot write into {anc}: {e.strerror or e}") from None
+
+
+def check_output_file(path: str | Path) -> Path:
+    """Before any work: ``path`` can take a result file (not a directory; its folder is, or
+    can be made, a directory where new files can be written). Writes nothing; raises
+    OutputError."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(path, "is a directory; expected the path of a result file")
+    _probe(path.parent if str(path.parent) else Path("."), path)
+    return path
+
+
+def check_output_dir(path: str | Path) -> Path:
+    """Before any work: ``path`` is, or can be made, a writable directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(path, "exists and is not a directory; expected an output folder")
+    _probe(path, path)
+    return path
+
+
+_TMP = re.compile(r"\.(\d+)-[^/]*\.tmp\.h5$")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_temporaries(folder: Path) -> list[Path]:
+    """Remove the temporary files that killed writers left in folder (their pid is gone)."""
+    removed = []
+    for p in folder.glob(".*.tmp.h5"):
+        m = _TMP.search(p.name)
+        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
-def atomic_h5(path: str | Path, kind: str) -> Iterator[Any]:
+def _folder_lock(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on a folder (all flexjoint writers into it take it for the
+    final check-and-rename)."""
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_h5(
+    path: str | Path, kind: str, replace_ok: Callable[[Path], bool] | None = None
+) -> Iterator[Any]:
     """Context manager yielding an open, writable ``h5py.File`` whose content appears under
     ``path`` only if the block completes. Root attributes ``kind`` and ``schema_version`` are
-    set here."""
+    set here.
+
+    The temporary file (``.<name>.<pid>-<random>.tmp.h5`` in the same folder) takes the final
+    name by ``os.replace`` under the folder's lock, after ``replace_ok(path)`` agreed if a file
+    is there by then (another run may have written it meanwhile): otherwise OutputError and
+    that file stays. Temporary files of writers that were killed are removed on the way."""
     import h5py
 
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.h5", dir=folder)
+    clean_stale_temporaries(folder)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp.h5", dir=folder)
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
@@ -59,7 +162,15 @@ def atomic_h5(path: str | Path, kind: str) -> Iterator[Any]:
             yield f
         with open(tmp, "rb") as fh:  # on disk before it takes the final name
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        with _folder_lock(folder):
+            if path.exists() and replace_ok is not None and not replace_ok(path):
+                raise OutputError(
+                    path,
+                    "was written by another run while this one was computing and holds "
+                    "something else; it is kept and this result was not written (use --force "
+                    "to replace)",
+                )
+            os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

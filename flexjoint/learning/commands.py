@@ -87,7 +87,12 @@ def _print_train(
 
 
 def collect(
-    config_path: str | Path, out_path: str | Path, overrides=(), quiet: bool = False, console=None
+    config_path: str | Path,
+    out_path: str | Path,
+    overrides=(),
+    quiet: bool = False,
+    console=None,
+    replace_ok=None,
 ) -> dict[str, Any]:
     """Run the collect config on the true plant and write the dataset file ``out_path``.
 
@@ -119,7 +124,7 @@ def collect(
             "command": "collect",
         }
     )
-    write_dataset(out_path, ds, prov)
+    write_dataset(out_path, ds, prov, replace_ok=replace_ok)
     n = robot.n
     max_z = {}
     for tag in ds.counts():
@@ -156,6 +161,7 @@ def train(
     overrides=(),
     quiet: bool = False,
     console=None,
+    replace_ok=None,
 ) -> dict[str, Any]:
     """(Long: the whole job, checks to file, in order.) Fit GP and NN for each structure on
     the dataset's training points, evaluate them on
@@ -234,7 +240,9 @@ def train(
             "dataset_seed": dprov.get("seed", ""),
         }
     )
-    write_model(out_path, models, prov, evaluation, primary_structure=cfg.structure)
+    write_model(
+        out_path, models, prov, evaluation, primary_structure=cfg.structure, replace_ok=replace_ok
+    )
     summary = {
         "out": str(out_path),
         "name": loaded.name,

@@ -342,14 +342,16 @@ def exciting_test_set(
 KIND = "dataset"
 
 
-def write_dataset(path: str | Path, ds: Dataset, provenance: dict[str, Any] | None = None) -> None:
+def write_dataset(
+    path: str | Path, ds: Dataset, provenance: dict[str, Any] | None = None, replace_ok=None
+) -> None:
     """Write ``ds`` to an HDF5 file atomically (temp file in the same folder + rename).
 
     Layout: root attrs kind='dataset', schema_version=1, n, dt; /points: X, Y, psi_true,
     source, traj, step, t (attrs: units); /trajectories/NNNN: t, x, tau, [x_measured] (attr
     source); /label_check/<source>: rms_error, rms_psi, rms_error_misaligned (+ attrs
     relative, relative_misaligned, max_abs_error, n_samples); /provenance attrs."""
-    with atomic_h5(path, KIND) as f:
+    with atomic_h5(path, KIND, replace_ok) as f:
         f.attrs["n"] = ds.n
         f.attrs["dt"] = ds.dt
         f.attrs["n_points"] = len(ds)
@@ -413,6 +415,15 @@ def read_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
         prov = read_dict_attrs(f["provenance"])
     if ds.X.ndim != 2 or ds.X.shape != ds.Y.shape or ds.X.shape != ds.psi_true.shape:
         raise FileFormatError(path, f"inconsistent shapes X {ds.X.shape}, Y {ds.Y.shape}")
+    for name in ("X", "Y", "psi_true"):
+        bad = np.nonzero(~np.all(np.isfinite(getattr(ds, name)), axis=1))[0]
+        if bad.size:
+            k = int(bad[0])
+            raise FileFormatError(
+                path,
+                f"/points/{name} row {k} (source {ds.source[k]}, t = {ds.t[k]:.4g} s) holds a "
+                f"non-finite value; {bad.size} rows in all. A dataset must be finite",
+            )
     return ds, prov
 
 

@@ -74,6 +74,42 @@ class GPData:
     def d(self) -> int:
         return self.n if self.structure == "full" else 1
 
+    def check(self) -> GPData:
+        """Shapes that fit together and finite, positive numbers; ValueError (one line) if
+        not. A model file is checked with this before anything uses it."""
+        m, n = np.shape(self.X) if np.ndim(self.X) == 2 else (-1, -1)
+        if m < 0 or np.shape(self.Y) != (m, n) or np.shape(self.alpha) != (m, n):
+            raise ValueError(
+                f"X {np.shape(self.X)}, Y {np.shape(self.Y)} and alpha "
+                f"{np.shape(self.alpha)} must all be (points, joints)"
+            )
+        if self.structure not in STRUCTURES or self.kernel not in KERNELS:
+            raise ValueError(f"unknown structure {self.structure!r} or kernel {self.kernel!r}")
+        d = n if self.structure == "full" else 1
+        if np.shape(self.lengthscales) != (n, d):
+            raise ValueError(f"lengthscales {np.shape(self.lengthscales)}, expected ({n}, {d})")
+        for name in ("signal_variance", "noise", "y_mean", "y_std"):
+            if np.shape(getattr(self, name)) != (n,):
+                raise ValueError(f"{name} {np.shape(getattr(self, name))}, expected ({n},)")
+        for name in (
+            "X",
+            "Y",
+            "alpha",
+            "lengthscales",
+            "signal_variance",
+            "noise",
+            "y_mean",
+            "y_std",
+        ):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} holds non-finite numbers (NaN or inf)")
+        for name in ("lengthscales", "signal_variance", "y_std"):
+            if np.any(np.asarray(getattr(self, name)) <= 0):
+                raise ValueError(f"{name} must be > 0")
+        if m and not np.any(self.alpha):
+            raise ValueError("all dual weights are zero (an untrained or corrupt GP)")
+        return self
+
     def inputs(self, j: int, Z: np.ndarray) -> np.ndarray:
         """The input columns of output j: Z (k, n) -> (k, d)."""
         return Z if self.structure == "full" else Z[:, [j]]

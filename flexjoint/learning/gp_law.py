@@ -337,7 +337,7 @@ def gp_from_h5(group: Any) -> GPLaw:
         noise_bounds=tuple(float(v) for v in a["noise_bounds"]),
         ard=bool(a["ard"]),
     )
-    return GPLaw(data, int(a["max_points"]))
+    return GPLaw(data.check(), int(a["max_points"]))
 
 
 __all__ = ["GPLaw", "fit_gp", "param_size", "time_refit", "gp_to_h5", "gp_from_h5"]

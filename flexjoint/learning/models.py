@@ -36,10 +36,11 @@ def write_model(
     provenance: dict[str, Any] | None = None,
     evaluation: dict[str, np.ndarray] | None = None,
     primary_structure: str = "full",
+    replace_ok=None,
 ) -> None:
     """Write laws (name -> GPLaw | NNLaw) atomically. ``evaluation``: name -> array (or str)
-    stored under /evaluation."""
-    with atomic_h5(path, KIND) as f:
+    stored under /evaluation. ``replace_ok``: see :func:`flexjoint.io.h5.atomic_h5`."""
+    with atomic_h5(path, KIND, replace_ok) as f:
         f.attrs["primary_structure"] = primary_structure
         g = f.create_group("models")
         for name, law in models.items():
@@ -65,10 +66,11 @@ def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
             h = f["models"][name]
             kind = h.attrs["model"]
             kind = kind.decode() if isinstance(kind, bytes) else str(kind)
-            if kind == "gp":
-                models[name] = gp_from_h5(h)
-            elif kind == "nn":
-                models[name] = nn_from_h5(h)
+            if kind in ("gp", "nn"):
+                try:
+                    models[name] = gp_from_h5(h) if kind == "gp" else nn_from_h5(h)
+                except ValueError as e:
+                    raise FileFormatError(path, f"model {name}: {e}") from None
             else:
                 raise FileFormatError(
                     path, f"model {name}: found model type {kind!r}, expected 'gp' or 'nn'"

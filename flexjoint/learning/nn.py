@@ -233,7 +233,26 @@ def nn_from_h5(group: Any) -> NNLaw:
     nets = tuple(
         Net(**{f: group[f"net{i}"][f][()] for f in Net.FIELDS}) for i in range(int(a["n_nets"]))
     )
-    return NNLaw(NNData(structure=s(a["structure"]), nets=nets, n=int(a["n"])))
+    data = NNData(structure=s(a["structure"]), nets=nets, n=int(a["n"]))
+    check_nn(data)
+    return NNLaw(data)
+
+
+def check_nn(data: NNData) -> None:
+    """Shapes that chain (x -> W1 -> W2 -> y) and finite numbers; ValueError if not."""
+    if data.structure not in STRUCTURES:
+        raise ValueError(f"unknown structure {data.structure!r}")
+    want = 1 if data.structure == "full" else data.n
+    if len(data.nets) != want:
+        raise ValueError(f"{len(data.nets)} networks, expected {want} for {data.structure}")
+    d = data.n if data.structure == "full" else 1
+    for i, net in enumerate(data.nets):
+        h = np.shape(net.W1)[1] if np.ndim(net.W1) == 2 else -1
+        shapes = [np.shape(getattr(net, f)) for f in Net.FIELDS]
+        if shapes != [(d,), (d,), (d, h), (h,), (h, d), (d,), (d,), (d,)]:
+            raise ValueError(f"network {i}: shapes {shapes} do not chain for {d} inputs")
+        if not all(np.all(np.isfinite(getattr(net, f))) for f in Net.FIELDS):
+            raise ValueError(f"network {i} holds non-finite numbers (NaN or inf)")
 
 
 __all__ = ["Net", "NNData", "NNLaw", "fit_nn", "fit_sklearn", "export_sklearn", "sklearn_predict"]

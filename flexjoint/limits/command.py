@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import Config, ConfigError, load
+from ..io.h5 import check_output_file
 from .ocp import min_time
 from .results import LimitsError
 from .settling import min_settling
@@ -214,6 +215,7 @@ def limits_main(
         if not (t > 0 and math.isfinite(t)):
             raise ConfigError("--tol", "", f"tolerances must be > 0 rad, got {t:g}")
     out = Path(out) if out is not None else Path("results") / "limits" / f"{cfg.case.name}.h5"
+    check_output_file(out)
     if out.exists() and not force:
         if not is_limits_file(out):
             raise LimitsError(f"{out}: exists and is not a limits file; use --force to overwrite")

@@ -38,7 +38,7 @@ def result_name(r: MinTimeResult | SettlingResult) -> str:
 
 
 def write_limits(
-    path: str | Path, results: Any, provenance: Mapping[str, Any] | None = None
+    path: str | Path, results: Any, provenance: Mapping[str, Any] | None = None, replace_ok=None
 ) -> Path:
     """Write limit results (a mapping name -> MinTimeResult | SettlingResult, or a sequence
     of them) atomically, with the common provenance plus ``provenance``."""
@@ -61,7 +61,7 @@ def write_limits(
         }
         for name, r in results.items()
     }
-    with _h5.atomic_h5(path, KIND) as fh:
+    with _h5.atomic_h5(path, KIND, replace_ok) as fh:
         _h5.write_group(fh, "provenance", _h5.provenance(dict(provenance or {})))
         _h5.write_group(fh, "results", content)
     return path

@@ -16,6 +16,7 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -23,10 +24,17 @@ from typing import Any
 import numpy as np
 
 from ..experiments.results import ResultFileError, RunResult
+from ..io.h5 import check_output_dir
 from .catalog import REPORT_DESIGN
 from .claims import claims
 from .data import load_limits, load_model_evals, load_runs
 from .tables import SUMMARY_COLUMNS, design_rows, summary_rows, write_table
+
+
+def _safe(name: str) -> str:
+    """A run or case name as part of a file name (names are checked when configs load; a
+    file written elsewhere may still hold anything)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", str(name)).lstrip(".")[:100] or "unnamed"
 
 
 def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> list[str]:
@@ -38,10 +46,10 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         design = r.provenance.get("design", REPORT_DESIGN)
         fig, ax = P.new_figure()
         P.plot_link_errors(r, ax=ax[0, 0], extra_label="" if design == REPORT_DESIGN else design)
-        written += P.save(fig, out_dir / f"errors_{r.name}")
+        written += P.save(fig, out_dir / f"errors_{_safe(r.name)}")
         fig, ax = P.new_figure()
         P.plot_torques(r, ax=ax[0, 0])
-        written += P.save(fig, out_dir / f"torques_{r.name}")
+        written += P.save(fig, out_dir / f"torques_{_safe(r.name)}")
     for case in sorted({str(r.provenance.get("case")) for r in runs}):
         sel = [
             (
@@ -55,7 +63,7 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         ]
         fig, ax = P.new_figure(figsize=(6.5, 3.8))
         P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=f"{case}: all scenarios")
-        written += P.save(fig, out_dir / f"overlay_{case}")
+        written += P.save(fig, out_dir / f"overlay_{_safe(case)}")
     if evals:
         ev = evals[-1]
         curves = [k for k in ("gp", "nn") if f"{k}_err" in ev]
@@ -138,6 +146,7 @@ def make_report(
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     if not results_dir.is_dir():
         raise ResultFileError(results_dir, "no such results folder")
+    check_output_dir(out_dir)  # before reading anything
     runs = load_runs(results_dir, echo=echo)
     if not runs:
         raise ResultFileError(results_dir, "no run files (*.h5 of kind run) found")

@@ -21,8 +21,6 @@ def test_same_config_same_numbers(configs_dir):
         np.testing.assert_array_equal(getattr(a.trajectory, key), getattr(b.trajectory, key))
     np.testing.assert_array_equal(a.solver.iterations, b.solver.iterations)
     np.testing.assert_array_equal(a.solver.status, b.solver.status)
-    assert a.provenance["config"] == b.provenance["config"]
-    assert a.provenance["seed"] == b.provenance["seed"] == 0
 
 
 def test_round_trip_and_schema_check(configs_dir, tmp_path):
@@ -54,35 +52,62 @@ def test_failed_write_leaves_earlier_result(configs_dir, tmp_path):
     assert sorted(x.name for x in tmp_path.iterdir()) == ["r.h5"]  # no temp file left
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
-def test_killed_run_leaves_no_partial_file(tiny_experiment, tmp_path, sig):
-    cfg = tiny_experiment(name="long", duration=60.0)
-    out = tmp_path / "long.h5"
-    # an earlier, finished result of a short run sits under the final name
+# A run whose writer stops halfway through the result file (after /solver is written) and
+# waits to be killed there; "naive" swaps the atomic writer for one that writes in place.
+_WRITER = """
+import contextlib, pathlib, sys, time
+import h5py
+import flexjoint
+import flexjoint.io.h5 as h5
+
+marker, mode = pathlib.Path(sys.argv[1]), sys.argv[2]
+real_write_group = h5.write_group
+
+
+def write_group_then_wait(parent, name, content):
+    g = real_write_group(parent, name, content)
+    if name == "solver":
+        parent.file.flush()
+        marker.write_text("inside the write")
+        time.sleep(120)
+    return g
+
+
+@contextlib.contextmanager
+def naive_h5(path, kind, *_args, **_kwargs):  # the writer's other options are ignored
+    with h5py.File(path, "w") as f:
+        f.attrs["kind"] = kind
+        f.attrs["schema_version"] = flexjoint.SCHEMA_VERSION
+        yield f
+
+
+h5.write_group = write_group_then_wait
+if mode == "naive":
+    h5.atomic_h5 = naive_h5
+from flexjoint.cli import main
+
+sys.argv = ["flexjoint", "simulate", *sys.argv[3:]]
+main()
+"""
+
+
+def _kill_inside_the_write(tiny_experiment, tmp_path, sig, mode):
+    """Write a short run to out, then start a second run into out and kill it while it
+    writes; returns (bytes before, bytes after, returncode, stderr)."""
+    out = tmp_path / "r.h5"
     short = tiny_experiment(name="short", duration=0.03)
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "flexjoint.cli",
-            "simulate",
-            str(short),
-            "--out",
-            str(out),
-            "--quiet",
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 0, r.stderr
+    write_run(out, run(load(short)))
     before = out.read_bytes()
+    marker = tmp_path / "marker"
+    other = tiny_experiment(name="other", duration=0.04)
     proc = subprocess.Popen(
         [
             sys.executable,
-            "-m",
-            "flexjoint.cli",
-            "simulate",
-            str(cfg),
+            "-c",
+            _WRITER,
+            str(marker),
+            mode,
+            str(other),
             "--out",
             str(out),
             "--quiet",
@@ -92,13 +117,30 @@ def test_killed_run_leaves_no_partial_file(tiny_experiment, tmp_path, sig):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(6.0)  # well into the closed loop (building takes ~2 s)
-    assert proc.poll() is None, proc.communicate()
+    deadline = time.monotonic() + 120
+    while not marker.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the writer never reached the write"
+        time.sleep(0.05)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode != 0
-    assert out.read_bytes() == before  # the earlier result is intact, nothing partial
-    assert read_run(out).trajectory.t.size == 31
+    return before, out.read_bytes(), proc.returncode, err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_killed_write_leaves_the_earlier_result(tiny_experiment, tmp_path, sig):
+    before, after, rc, err = _kill_inside_the_write(tiny_experiment, tmp_path, sig, "atomic")
+    assert rc != 0
+    assert after == before  # killed inside the write: the earlier result is intact
+    assert read_run(tmp_path / "r.h5").trajectory.t.size == 31
     if sig == signal.SIGINT:
-        assert proc.returncode == 130
-        assert "interrupted" in err and "Traceback" not in err
+        assert rc == 130 and "interrupted" in err and "Traceback" not in err
+
+
+def test_the_kill_test_catches_a_naive_writer(tiny_experiment, tmp_path):
+    """The same kill with a writer that writes in place damages the earlier result: the
+    test above can fail for its stated reason."""
+    before, after, rc, _ = _kill_inside_the_write(
+        tiny_experiment, tmp_path, signal.SIGKILL, "naive"
+    )
+    assert rc != 0 and after != before

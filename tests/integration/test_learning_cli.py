@@ -1,7 +1,9 @@
-"""collect -> train -> simulate with the GP inside the NMPC, offline and online, via the CLI."""
+"""collect -> train -> simulate with the GP inside the NMPC, offline and online, via the CLI.
 
-import subprocess
-import sys
+The CLI runs in process (the ``cli`` fixture).
+"""
+
+import shutil
 from pathlib import Path
 
 import h5py
@@ -9,47 +11,35 @@ import numpy as np
 import pytest
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-RETRAIN_TARGET_S = 0.05  # issue 6: <= 50 ms per retrain (100 points, no hyperparameter search)
+COLLECT = CONFIGS / "learning/collect_small.yaml"
+TRAIN = CONFIGS / "learning/train.yaml"
 
 
-def fj(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "flexjoint.cli", *args], capture_output=True, text=True, timeout=600
-    )
+def ok(r):
+    """A CLI result that succeeded: exit 0 and no exception escaped."""
+    assert r.exit_code == 0 and r.exception is None, (r.stderr, r.exception)
+    return r
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
+def model(tmp_path_factory, cli):
     d = tmp_path_factory.mktemp("learn")
     data, model = d / "data.h5", d / "model.h5"
-    r = fj(
-        "collect",
-        str(CONFIGS / "learning/collect_small.yaml"),
-        "--out",
-        str(data),
-        "-q",
-        "--set",
-        "collect.open_loop.n_points=12",
-        "--set",
-        "collect.test.n_trajectories=1",
-    )
-    assert r.returncode == 0, r.stderr
-    r = fj(
-        "train",
-        str(CONFIGS / "learning/train.yaml"),
-        "--data",
-        str(data),
-        "--out",
-        str(model),
-        "-q",
-        "--set",
-        "train.sizes=[6, 12]",
-        "--set",
-        "train.gp.n_restarts=0",
-        "--set",
-        "train.compare_structures=false",
-    )
-    assert r.returncode == 0, r.stderr
+    ok(
+        cli(
+            "collect", COLLECT, "--out", data, "-q",
+            "--set", "collect.open_loop.n_points=12",
+            "--set", "collect.test.n_trajectories=1",
+        )
+    )  # fmt: skip
+    ok(
+        cli(
+            "train", TRAIN, "--data", data, "--out", model, "-q",
+            "--set", "train.sizes=[6, 12]",
+            "--set", "train.gp.n_restarts=0",
+            "--set", "train.compare_structures=false",
+        )
+    )  # fmt: skip
     return model
 
 
@@ -66,18 +56,10 @@ def _exp(tmp_path, model, scenario, extra=""):
     return p
 
 
-def test_offline_gp_in_the_nmpc(tmp_path, model):
+def test_offline_gp_in_the_nmpc(tmp_path, model, cli):
     out = tmp_path / "off.h5"
-    r = fj(
-        "simulate",
-        str(_exp(tmp_path, model, "offline_gp_small")),
-        "--out",
-        str(out),
-        "-q",
-        "--set",
-        "mpc.jit=false",
-    )
-    assert r.returncode == 0, r.stderr
+    exp = _exp(tmp_path, model, "offline_gp_small")
+    ok(cli("simulate", exp, "--out", out, "-q", "--set", "mpc.jit=false"))
     with h5py.File(out) as f:
         m = f["metrics"].attrs
         assert m["n_solver_fail"] == 0
@@ -86,111 +68,73 @@ def test_offline_gp_in_the_nmpc(tmp_path, model):
         assert f.attrs["scenario"] == "offline_gp_small"
 
 
-def test_online_gp_retrains_without_rebuild(tmp_path, model):
+def test_online_gp_retrains_without_rebuild(tmp_path, model, cli, monkeypatch):
+    import flexjoint.control
+    from flexjoint.control.base import Controller
+    from flexjoint.learning.models import load_law
+
+    # the CLI runs in this process: watch the controller being built and given new parameters
+    built, updates = [], []
+    real_build, real_set = flexjoint.control.build_controller, Controller.set_params
+
+    def build_and_keep(*args, **kwargs):
+        built.append(real_build(*args, **kwargs))
+        return built[-1]
+
+    def record_set_params(self, p):
+        updates.append((self, np.size(p)))
+        real_set(self, p)
+
+    monkeypatch.setattr(flexjoint.control, "build_controller", build_and_keep)
+    monkeypatch.setattr(Controller, "set_params", record_set_params)
     online = (
         "  online: {enabled: true, retrains: 3, points_per_retrain: 5, start: 0.03, "
         "period: 0.03, max_points: 30}\n"
     )
     out = tmp_path / "on.h5"
-    r = fj(
-        "simulate",
-        str(_exp(tmp_path, model, "online_gp", online)),
-        "--out",
-        str(out),
-        "-q",
-        "--set",
-        "mpc.jit=false",
-    )
-    assert r.returncode == 0, r.stderr
+    exp = _exp(tmp_path, model, "online_gp", online)
+    ok(cli("simulate", exp, "--out", out, "-q", "--set", "mpc.jit=false"))
+    # no rebuild: one controller for the whole run; each retrain hands it a parameter vector
+    # of the size of the slots its CasADi model was built with (30 GP points)
+    assert len(built) == 1
+    ctrl = built[0]
+    slots = ctrl.prob.F.size1_in(2)
+    assert slots == load_law(model, "gp", max_points=30).n_params
+    assert len(updates) == 3
+    assert all(c is ctrl and n == slots for c, n in updates), (slots, updates)
     with h5py.File(out) as f:
         lg = f["learning"]
         sizes = lg["dataset_size"][()]
         np.testing.assert_array_equal(sizes, [12, 17, 22, 27])
         assert lg["test_rmse"].shape == (4, 2)
-        assert np.all(lg["retrain_time_s"][()] < RETRAIN_TARGET_S)
+        assert lg["retrain_time_s"].shape == (3,)  # recorded; its speed is in `make bench`
         assert f["metrics"].attrs["n_solver_fail"] == 0
 
 
-def test_learning_file_errors(tmp_path, model):
+def test_learning_file_errors(tmp_path, model, cli, error_line):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"garbage")
+    m, s, d = tmp_path / "m.h5", tmp_path / "s.h5", tmp_path / "d.h5"
     cases = [
-        (
-            [
-                "train",
-                str(CONFIGS / "learning/train.yaml"),
-                "--data",
-                str(tmp_path / "none.h5"),
-                "--out",
-                str(tmp_path / "m.h5"),
-            ],
-            "file not found",
-        ),
-        (
-            [
-                "train",
-                str(CONFIGS / "learning/train.yaml"),
-                "--data",
-                str(junk),
-                "--out",
-                str(tmp_path / "m.h5"),
-            ],
-            "not a readable HDF5",
-        ),
+        (["train", TRAIN, "--data", tmp_path / "none.h5", "--out", m], "file not found"),
+        (["train", TRAIN, "--data", junk, "--out", m], "not a readable HDF5"),
         # a model file where a dataset is expected: the kind is checked
+        (["train", TRAIN, "--data", model, "--out", m], "expected 'dataset'"),
         (
-            [
-                "train",
-                str(CONFIGS / "learning/train.yaml"),
-                "--data",
-                str(model),
-                "--out",
-                str(tmp_path / "m.h5"),
-            ],
-            "expected 'dataset'",
-        ),
-        (
-            [
-                "simulate",
-                str(_exp(tmp_path, tmp_path / "missing.h5", "offline_gp_small")),
-                "--out",
-                str(tmp_path / "s.h5"),
-            ],
+            ["simulate", _exp(tmp_path, tmp_path / "missing.h5", "offline_gp_small"), "--out", s],
             "file not found",
         ),
-        (
-            [
-                "simulate",
-                str(_exp(tmp_path, junk, "offline_gp_rich")),
-                "--out",
-                str(tmp_path / "s.h5"),
-            ],
-            "not a readable HDF5",
-        ),
-        (
-            [
-                "collect",
-                str(CONFIGS / "learning/collect_small.yaml"),
-                "--out",
-                str(tmp_path / "d.h5"),
-                "--set",
-                "collect.open_loop.n_points=-1",
-            ],
-            "n_points",
-        ),
+        (["simulate", _exp(tmp_path, junk, "offline_gp_rich"), "--out", s], "not a readable HDF5"),
+        (["collect", COLLECT, "--out", d, "--set", "collect.open_loop.n_points=-1"], "n_points"),
     ]
     for args, words in cases:
-        r = fj(*args)
-        assert r.returncode == 2, (args, r.stderr)
-        line = r.stderr.strip()
-        assert line.startswith("error: ") and "\n" not in line and words in line, line
+        line = error_line(cli(*args))
+        assert words in line, (args, line)
     assert sorted(p.name for p in tmp_path.glob("*.h5")) == ["junk.h5"]
 
 
-def test_retrained_model_changes_the_run_digest(tmp_path, model):
+def test_retrained_model_changes_the_run_digest(tmp_path, model, cli):
     """reproduce reuses a run only if its inputs are unchanged, the model file included."""
-    import shutil
-
     from flexjoint.config import load
     from flexjoint.experiments.simulate import inputs_digest
 
@@ -200,35 +144,19 @@ def test_retrained_model_changes_the_run_digest(tmp_path, model):
     before = inputs_digest(cfg)
     assert inputs_digest(cfg) == before  # deterministic
     data = tmp_path / "d.h5"
-    assert (
-        fj(
-            "collect",
-            str(CONFIGS / "learning/collect_small.yaml"),
-            "--out",
-            str(data),
-            "-q",
-            "--set",
-            "collect.open_loop.n_points=8",
-            "--set",
-            "collect.test.n_trajectories=1",
-        ).returncode
-        == 0
-    )
-    r = fj(
-        "train",
-        str(CONFIGS / "learning/train.yaml"),
-        "--data",
-        str(data),
-        "--out",
-        str(mine),
-        "-q",
-        "--force",
-        "--set",
-        "train.sizes=[8]",
-        "--set",
-        "train.gp.n_restarts=0",
-        "--set",
-        "train.compare_structures=false",
-    )
-    assert r.returncode == 0, r.stderr
+    ok(
+        cli(
+            "collect", COLLECT, "--out", data, "-q",
+            "--set", "collect.open_loop.n_points=8",
+            "--set", "collect.test.n_trajectories=1",
+        )
+    )  # fmt: skip
+    ok(
+        cli(
+            "train", TRAIN, "--data", data, "--out", mine, "-q", "--force",
+            "--set", "train.sizes=[8]",
+            "--set", "train.gp.n_restarts=0",
+            "--set", "train.compare_structures=false",
+        )
+    )  # fmt: skip
     assert inputs_digest(cfg) != before  # same config text, new model: the run is redone

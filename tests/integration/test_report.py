@@ -1,8 +1,6 @@
 """The report reads result files only, and its tables match the numbers in them."""
 
 import csv
-import subprocess
-import sys
 
 import h5py
 import numpy as np
@@ -46,41 +44,28 @@ def test_tables_match_the_files(results_dir, tmp_path):
     assert md.count("\n") == 2 + len(rows)
     claims = list(csv.DictReader(open(out / "claims.csv")))
     assert claims[0]["claim"].startswith("Nominal MPC converges")
-    assert all(c["verdict"] in ("holds", "partly", "does not hold", "not measured") for c in claims)
+    # known answer: a 0.12 s run ends far from the set point, so the claim does not hold
+    from flexjoint.report.claims import CONVERGED_TOL
+
+    with h5py.File(results_dir / "case1_nominal.h5") as f:
+        assert f["metrics"].attrs["final_error"] > CONVERGED_TOL
+    assert claims[0]["verdict"] == "does not hold"
     for stem in ("errors_case1_nominal", "torques_case1_wrong_stiffness", "overlay_case1"):
         assert (out / f"{stem}.png").stat().st_size > 10_000
         assert (out / f"{stem}.pdf").exists()
     assert rep["rows"][0]["scenario"] == "nominal"
 
 
-def test_report_cli_errors(tmp_path):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "flexjoint.cli",
-            "report",
-            str(tmp_path / "none"),
-            "--out",
-            str(tmp_path / "rep"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 2 and "no such results folder" in r.stderr
+def test_report_cli_errors(tmp_path, cli, error_line):
+    rep = tmp_path / "rep"
+    assert "no such results folder" in error_line(cli("report", tmp_path / "none", "--out", rep))
     (tmp_path / "empty").mkdir()
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "flexjoint.cli",
-            "report",
-            str(tmp_path / "empty"),
-            "--out",
-            str(tmp_path / "rep"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 2 and "no run files" in r.stderr
+    assert "no run files" in error_line(cli("report", tmp_path / "empty", "--out", rep))
+    assert not rep.exists()
+
+
+def test_report_error_from_the_console_script(tmp_path, flexjoint_process):
+    r = flexjoint_process("report", tmp_path / "none", "--out", tmp_path / "rep", cwd=tmp_path)
+    assert r.returncode == 2 and "no such results folder" in r.stderr
+    assert r.stderr.startswith("error: ") and "Traceback" not in r.stderr
     assert not (tmp_path / "rep").exists()

@@ -180,7 +180,9 @@ def test_python_api(configs_dir, tmp_path, monkeypatch):
     out = tmp_path / "r.h5"
     flexjoint.simulate(cfg, out=out)
     np.testing.assert_array_equal(flexjoint.read_run(out).trajectory.q, res.trajectory.q)
-    with pytest.raises(FileExistsError):
+    from flexjoint.io.h5 import OutputError
+
+    with pytest.raises(OutputError, match="holds a run of a different config"):
         flexjoint.simulate(cfg.with_overrides("sim.duration=0.04"), out=out)
 
 

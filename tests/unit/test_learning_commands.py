@@ -12,6 +12,7 @@ from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.commands import collect, train
 from flexjoint.learning.dataset import read_dataset
 from flexjoint.learning.models import load_law, read_model
+from flexjoint.model import build_robot
 
 TINY = """
 name: tiny
@@ -27,6 +28,9 @@ train:
   gp: {n_restarts: 0}
   nn: {hidden: 5, max_iter: 200}
 """
+# the true law at the stored deflections vs the stored psi_true: the same law at the same
+# points (no measurement noise in TINY, so z_measured = z_true), round-off only (measured 0)
+PSI_TRUE_RTOL = 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +69,11 @@ def test_train_summary_and_model_file(job):
     ev = info["evaluation"]
     assert ev["err_gp_full"].shape == (20, 2) and list(ev["curve_size"]) == [4, 4, 16, 16]
     assert info["provenance"]["dataset"] == str(d / "data.h5")
+    # the stored test set is the dataset's held-out test set, labelled by the true law
+    np.testing.assert_array_equal(ev["test_X"], read_dataset(d / "data.h5")[0].test().X)
+    np.testing.assert_allclose(
+        ev["test_psi_true"], build_robot().law.numpy(ev["test_X"]), rtol=PSI_TRUE_RTOL, atol=0
+    )
     # the stored errors are what the loaded model predicts
     gp = load_law(d / "model.h5", "gp")
     np.testing.assert_allclose(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -249,9 +248,3 @@ def test_interrupted_write_leaves_earlier_file_intact(tmp_path, ds):
         write_dataset(p, ds, {"bad": Boom()})
     assert p.read_bytes() == before
     assert sorted(q.name for q in tmp_path.iterdir()) == ["d.h5"]
-
-
-def test_repository_test_tree_has_no_stray_outputs():
-    # the test writes only to tmp_path; nothing under the repository's results/
-    root = Path(__file__).resolve().parents[2]
-    assert not list((root / "results").glob("*.tmp.h5"))

@@ -58,6 +58,9 @@ def test_deterministic_in_seed():
     a = fit_nn(X, Y, FAST, "full", seed=4).params()
     b = fit_nn(X, Y, FAST, "full", seed=4).params()
     np.testing.assert_array_equal(a, b)
+    # the seed is used: another one starts from other weights and ends elsewhere
+    c = fit_nn(X, Y, FAST, "full", seed=5).params()
+    assert c.shape == a.shape and not np.allclose(c, a)
 
 
 def test_weights_round_trip(tmp_path):

@@ -16,14 +16,15 @@ from flexjoint.config.learning import (
     OpenLoopSource,
     default_collect,
 )
-from flexjoint.learning.dataset import collect_dataset, exciting_test_set, motor_labels
+from flexjoint.learning.dataset import collect_dataset, exciting_test_set
 from flexjoint.learning.gp import mean_rounding_bound
 from flexjoint.learning.gp_law import fit_gp
 from flexjoint.learning.online import OnlineLearner
 from flexjoint.model import build_robot
 
-RETRAIN_BUDGET_S = 0.050  # issue 6: <= 50 ms per retrain (100 points, no search)
-TOL_LABEL = 1e-9  # the same arithmetic as motor_labels, element by element [Nm]
+# On the explicit-Euler plant the previous-sample motor labels are the true psi(z) up to
+# round-off (measured 1.5e-15 of the largest |psi|): relative to max |psi| [-]
+LABEL_RTOL = 1e-10
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +88,7 @@ def test_small_online_run(robot, setting):
     np.testing.assert_array_equal(h["dataset_size"], [10, 20, 30, 40, 50, 60])
     np.testing.assert_allclose(h["t_retrain"], [0.1, 0.2, 0.3, 0.4, 0.5], atol=1e-12)
     assert h["test_rmse"].shape == (6, 2) and h["test_rmse_norm"].shape == (6,)
-    assert np.all(h["retrain_time_s"] < RETRAIN_BUDGET_S)
+    assert h["retrain_time_s"].shape == (5,)  # recorded; the time itself is in `make bench`
     # known answer: the exciting motion teaches what the open-loop data could not
     assert h["test_rmse_norm"][-1] < 0.5 * h["test_rmse_norm"][0]
     # the once-built expression evaluated with the last parameters is the new GP
@@ -96,14 +97,14 @@ def test_small_online_run(robot, setting):
     # (equal up to the rounding of the GP's sums, see mean_rounding_bound)
     assert np.all(np.abs(got - learner.law.numpy(Z)) <= mean_rounding_bound(learner.law.data, Z))
     assert learner.law.function() is law0.function()
-    # the points added are labelled like the dataset (previous-sample pairing) and lie on the
-    # motion
-    Zm, Ym = motor_labels(
-        motion.x, motion.tau, dt, robot.params.motor_inertia, robot.params.damping_motor
-    )
+    # the points added lie on the motion (deflections z = q - theta of observed samples) ...
     added_X, added_Y = learner.law.data.X[10:], learner.law.data.Y[10:]
-    rows = [np.flatnonzero(np.all(Zm == x, axis=1))[0] for x in added_X]
-    np.testing.assert_allclose(added_Y, Ym[rows], rtol=0, atol=TOL_LABEL)
+    Zm = motion.x[:, :2] - motion.x[:, 2:4]
+    assert all(np.any(np.all(Zm == x, axis=1)) for x in added_X)
+    # ... and their labels are the true elastic torque there (exact on the Euler plant)
+    psi = robot.law.numpy(added_X)
+    tol = LABEL_RTOL * np.abs(psi).max()
+    np.testing.assert_allclose(added_Y, psi, rtol=0, atol=tol)
     assert learner.next_time() is None and learner.maybe_retrain(10.0) is None
 
 
@@ -128,15 +129,24 @@ def test_selection_rules(robot, setting, selection):
     Zm = motion.x[:n_obs, :2] - motion.x[:n_obs, 2:4]
     rows = sorted(int(np.flatnonzero(np.all(Zm == x, axis=1))[0]) for x in added)
     assert learner.retrains_done == 1
+    most_recent = list(range(n_obs - 5, n_obs))
     if selection == "recent":
         # due at t = 0.2 s, i.e. after 200 observations: the last five of them
-        assert rows == list(range(n_obs - 5, n_obs))
+        assert rows == most_recent
     else:
-        again = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(1))
-        for k in range(n_obs):
-            again.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
-            again.maybe_retrain((k + 1) * dt)
-        np.testing.assert_array_equal(again.law.data.X, learner.law.data.X)  # seeded
+        assert rows != most_recent  # drawn from all candidates, not the latest ones
+
+        def replay(seed):
+            other = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(seed))
+            for k in range(n_obs):
+                other.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+                other.maybe_retrain((k + 1) * dt)
+            return other.law.data.X
+
+        np.testing.assert_array_equal(replay(1), learner.law.data.X)  # seeded
+        # another seed draws other rows (the draw depends on the rng, not fixed)
+        rows2 = sorted(int(np.flatnonzero(np.all(Zm == x, axis=1))[0]) for x in replay(2)[10:])
+        assert rows2 != rows
         assert "test_rmse" not in learner.history()  # no test set given
 
 

@@ -31,8 +31,15 @@ N = 20  # coarse grid: T*/N ~ 24 ms
 # inf-norm of (q, theta, qdot, thetadot) leaves margin while catching any wrong plan (an
 # input off by one interval misses by ~1e-1).
 RESIM_TOL = 2e-3
-# IPOPT relaxes bounds by ~1e-8; the plan is clipped to them, so this is exact up to round-off.
-BOUND_TOL = 1e-9
+# IPOPT's default bound_relax_factor 1e-8 widens each bound by 1e-8 * max(1, |bound|) and its
+# iterates stay inside the widened box; the OCP's input is scaled to |V| <= 1 (u = U_MAX V), so
+# the solver's own, unclipped u may leave |u| <= U_MAX by at most 1e-8 * U_MAX (1e-6 Nm).
+IPOPT_BOUND_RELAX = 1e-8 * U_MAX
+# The end state is a linear equality constraint of the NLP, met to IPOPT's tol (1e-9) or better
+# (measured 1e-27): 1e-9 in the inf-norm of the state.
+TERMINAL_TOL = 1e-9
+# interval lengths from node times: round-off of sums of ~0.5 s (measured 2e-17 s)
+GRID_TOL = 1e-12
 
 T_STAR_ANCHOR = 0.471
 SETTLE_ANCHOR_1E2 = 0.400
@@ -57,7 +64,8 @@ def st(robot, mt) -> SettlingResult:
 def test_min_time_converges_near_anchor(mt):
     assert mt.success, mt.status
     assert mt.x.shape == (N + 1, 8) and mt.u.shape == (N, 2) and mt.t.shape == (N + 1,)
-    assert mt.t[-1] == pytest.approx(mt.T)
+    # N equal intervals of T / N
+    np.testing.assert_allclose(np.diff(mt.t), mt.T / N, rtol=0, atol=GRID_TOL)
     # within the grid's resolution (one interval) of the fine-grid anchor
     assert abs(mt.T - T_STAR_ANCHOR) <= mt.resolution
 
@@ -73,22 +81,39 @@ def test_min_time_resimulation_reaches_target(robot, mt):
     assert np.max(np.abs(x - x_goal)) <= RESIM_TOL
     assert mt.verify_error <= RESIM_TOL
     assert mt.verify_error_ts <= RESIM_TOL  # replayed on a 1 ms zero-order hold
-    # the OCP's shooting nodes agree with the simulation at the end, too
-    assert np.max(np.abs(mt.sim_x[-1] - x_goal)) == pytest.approx(mt.verify_error)
+    # the OCP's shooting nodes agree with the package's re-simulation at every interval
+    # boundary (the samples at multiples of T / N), not only at the end
+    idx = np.array([np.argmin(np.abs(mt.sim_t - tk)) for tk in mt.t])
+    np.testing.assert_allclose(mt.sim_t[idx], mt.resolution * np.arange(N + 1), atol=GRID_TOL)
+    assert np.max(np.abs(mt.x - mt.sim_x[idx])) <= RESIM_TOL
+    # and the last node is the target rest state (the OCP's terminal constraint)
+    assert np.max(np.abs(mt.x[-1] - x_goal)) <= TERMINAL_TOL
 
 
 def test_min_time_respects_input_bound(robot, mt):
-    assert np.max(np.abs(mt.u)) <= U_MAX + BOUND_TOL
-    assert mt.max_tau_violation <= BOUND_TOL
+    # IPOPT's own solution, before the plan is clipped to the bound
+    assert mt.max_tau_violation <= IPOPT_BOUND_RELAX
     np.testing.assert_allclose(mt.tau - mt.u, np.tile(robot.gravity(Q_GOAL), (N, 1)), atol=1e-12)
     # minimum time is bang-bang: the bound is active on a good share of the intervals
     assert np.mean(np.abs(mt.u) > 0.99 * U_MAX) > 0.3
 
 
+def test_min_time_without_gravity_compensation(robot):
+    """gravity_compensation=False: the applied torque is the bounded input itself."""
+    ng = min_time(robot, Q_START, Q_GOAL, U_MAX, "mpc", n_intervals=N, gravity_compensation=False)
+    assert ng.success, ng.status
+    np.testing.assert_array_equal(ng.tau_offset, 0.0)
+    np.testing.assert_array_equal(ng.tau, ng.u)
+    assert ng.max_tau_violation <= IPOPT_BOUND_RELAX
+
+
 def test_total_torque_bound_is_slower(robot, mt):
     tot = min_time(robot, Q_START, Q_GOAL, U_MAX, "total", n_intervals=N)
     assert tot.success, tot.status
-    assert np.max(np.abs(tot.tau)) <= U_MAX + BOUND_TOL
+    # bound_on total: u in [-U_MAX - g, U_MAX - g], scaled by max |bound| = U_MAX + |g|, so
+    # IPOPT's relaxation is 1e-8 of that (measured 1.05e-6 Nm, above 1e-8 * U_MAX)
+    relax_total = 1e-8 * (U_MAX + np.abs(robot.gravity(Q_GOAL)).max())
+    assert tot.max_tau_violation <= relax_total
     assert abs(tot.T - T_STAR_TOTAL_ANCHOR) <= tot.resolution
     assert tot.T > mt.T
 
@@ -101,8 +126,12 @@ def test_min_settling_below_min_time(mt, st):
     assert st.max_band_excess <= st.band_slack * st.tol
     assert st.sim_settling_time <= st.t1 + 1e-9
     assert st.verify_error <= RESIM_TOL
-    assert np.max(np.abs(st.u)) <= U_MAX + BOUND_TOL
-    assert st.t[st.n1] == pytest.approx(st.t1) and st.t[-1] == pytest.approx(st.T_end)
+    assert st.max_tau_violation <= IPOPT_BOUND_RELAX
+    # phase 1: n1 intervals of t1 / n1; phase 2: n2 intervals of (T_end - t1) / n2
+    np.testing.assert_allclose(np.diff(st.t[: st.n1 + 1]), st.t1 / st.n1, rtol=0, atol=GRID_TOL)
+    h2 = (st.T_end - st.t1) / st.n2
+    np.testing.assert_allclose(np.diff(st.t[st.n1 :]), h2, rtol=0, atol=GRID_TOL)
+    assert st.t.shape == (st.n1 + st.n2 + 1,)
 
 
 def test_settling_time_rule():

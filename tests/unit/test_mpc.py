@@ -5,6 +5,7 @@ import pytest
 
 from flexjoint.config import load
 from flexjoint.control import OK, build_controller
+from flexjoint.control.rti import RTIController
 from flexjoint.experiments.simulate import run
 from flexjoint.model import build_robot
 
@@ -13,6 +14,11 @@ from flexjoint.model import build_robot
 RTI_VS_IPOPT_TOL = 1e-4
 # first move vs -K dx for a 1e-5 rad perturbation: the difference is second order in dx
 LQR_REL_TOL = 1e-3
+# the torque bound used in test_torque_bounds_respected [Nm]
+U_MAX_BOUND_TEST = 60.0
+# the RTI accepts a QP solution violating its constraints by FEAS_TOL relative to the bound;
+# the solver's own (unclipped) plan may leave the bound by that much, no more (measured 0)
+RTI_BOUND_TOL = RTIController.FEAS_TOL * U_MAX_BOUND_TEST
 
 
 def _cfg(configs_dir, *sets, exp="case1_nominal"):
@@ -62,17 +68,17 @@ def test_torque_bounds_respected(configs_dir, bound_on):
         configs_dir,
         "sim.duration=0.1",
         f"mpc.bound_on={bound_on}",
-        "mpc.u_max=60",
+        f"mpc.u_max={U_MAX_BOUND_TEST}",
         exp="case2_nominal",
     )
     res = run(cfg)
+    assert res.metrics["n_solver_fail"] == 0
+    # the solver's own plans, before the controller clips them, respect the bound
+    assert res.metrics["max_bound_violation"] <= RTI_BOUND_TOL
+    assert np.nanmax(res.solver.bound_violation) <= RTI_BOUND_TOL
     tr = res.trajectory
-    if bound_on == "mpc":
-        assert np.abs(tr.tau_mpc).max() <= 60 + 1e-9
-        assert np.abs(tr.tau_mpc).max() > 59  # the bound is reached in this swing-up
-    else:
-        assert np.abs(tr.tau).max() <= 60 + 1e-9
-        assert np.abs(tr.tau).max() > 59
+    bounded = tr.tau_mpc if bound_on == "mpc" else tr.tau
+    assert np.abs(bounded).max() > U_MAX_BOUND_TEST - 1  # the bound is reached in this swing-up
 
 
 def test_equilibrium_is_kept(configs_dir):

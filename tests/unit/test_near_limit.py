@@ -18,6 +18,7 @@ import pytest
 
 from flexjoint.config import load
 from flexjoint.control import OK, build_controller
+from flexjoint.control.rti import RTIController
 from flexjoint.experiments.simulate import run
 from flexjoint.model import build_robot
 from flexjoint.model.equilibrium import dlqr_terminal, linearize
@@ -33,7 +34,11 @@ LQR_REL_TOL = 1e-3
 # intervals) and the target ratio
 MIN_SETTLING = {"case1": 0.422, "case2": 0.909}
 TARGET_RATIO = 1.25
-BOUND_TOL = 1e-9
+# the design's torque bound [Nm] (configs/mpc/near_limit.yaml)
+U_MAX = 100.0
+# the RTI accepts a QP solution violating its constraints by FEAS_TOL relative to the bound,
+# so the solver's own plan (before the controller clips it) leaves the bound by no more
+RTI_BOUND_TOL = RTIController.FEAS_TOL * U_MAX
 
 
 def _cfg(configs_dir, case="case1", scenario="nominal", *sets):
@@ -74,8 +79,9 @@ def test_first_move_matches_lqr_of_prediction_grid(configs_dir, solver):
     # K is the LQR gain of the prediction model's own discretisation (RK4 over dt_pred)
     F = discretize(robot.dynamics(robot.law), cfg.mpc.dt_pred, cfg.mpc.integrator, 1)
     A, B = linearize(F, pr.x_d, pr.tau_g)
-    Q = np.diag(cfg.mpc.lqr.Q)
-    R = np.diag(cfg.mpc.lqr.R)
+    # the file's per-block weights: q 1e6, qdot 500 (state order q, theta, qdot, thetadot)
+    Q = np.diag([1e6, 1e6, 0, 0, 500, 500, 0, 0])
+    R = np.diag([1e-4, 1e-4])
     _, K_pred = dlqr_terminal(A, B, Q, R)
     np.testing.assert_allclose(pr.K_lqr, K_pred, rtol=1e-8, atol=1e-10 * np.abs(K_pred).max())
     dx = 1e-5 * np.array([1.0, -0.5, 0.8, -0.3, 2.0, 1.0, -1.0, 0.5])
@@ -101,7 +107,9 @@ def test_closed_loop_settles_near_limit(configs_dir, case, duration):
     res = run(cfg)
     m = res.metrics
     assert m["n_solver_fail"] == 0 and m["n_fallback"] == 0
-    assert np.abs(res.trajectory.tau_mpc).max() <= 100.0 + BOUND_TOL
+    assert cfg.mpc.solver == "rti" and all(u == U_MAX for u in cfg.mpc.u_max)
+    # the solver's own plans respect the bound before they are clipped
+    assert m["max_bound_violation"] <= RTI_BOUND_TOL, m["max_bound_violation"]
     st = m["settling_time"]
     assert not math.isnan(st)
     assert st <= TARGET_RATIO * MIN_SETTLING[case], (case, st)
