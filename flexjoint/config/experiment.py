@@ -36,15 +36,110 @@ from .schema import (
 
 
 @dataclass(frozen=True)
-class ElasticConfig:
-    """An elastic-torque law. ``cubic``: psi = k1 z + k2 z^3 per joint; ``gp`` / ``nn``: a
-    learned model stored in an HDF5 model file (``flexjoint train``)."""
+class _LawParameters:
+    """The parameters of the analytic laws (flexjoint.model.elastic); each law takes its own
+    (the others must be left out) and the missing ones get the law's defaults."""
 
-    law: Literal["cubic", "gp", "nn"] = "cubic"
-    k1: Vec = spec(1.0e3, gt=0, per_joint=True, unit="Nm/rad", doc="linear stiffness")
-    k2: Vec = spec(1.0e2, ge=0, per_joint=True, unit="Nm/rad^3", doc="cubic stiffness")
-    model: str | None = spec(None, doc="model file for law gp/nn (relative to the config)")
-    n_points: int | None = spec(None, ge=1, doc="use the first n training points (gp)")
+    law: str = "cubic"
+    k1: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="Nm/rad",
+        doc="cubic, hardening: "
+        "linear stiffness; harmonic_drive: slope below t1; backlash: slope "
+        "outside the dead zone",
+    )
+    k2: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        ge=0,
+        per_joint=True,
+        doc="cubic, hardening: cubic stiffness "
+        "[Nm/rad^3]; harmonic_drive: slope between t1 and t2 [Nm/rad]",
+    )
+    k3: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="Nm/rad",
+        doc="harmonic_drive: slope above t2 (the rated stiffness)",
+    )
+    t1: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="Nm",
+        doc="harmonic_drive: first break torque",
+    )
+    t2: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="Nm",
+        doc="harmonic_drive: second break torque",
+    )
+    b: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="rad",
+        doc="backlash: half width of the dead zone",
+    )
+    k_in: Vec | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        per_joint=True,
+        unit="Nm/rad",
+        doc="backlash: slope inside the dead zone",
+    )
+    smooth: float | None = spec(
+        None,
+        omit_if_none=True,
+        gt=0,
+        le=1,
+        doc="harmonic_drive, backlash: width of the "
+        "smoothed breaks, a fraction of the first break deflection",
+    )
+
+
+@dataclass(frozen=True)
+class PriorConfig(_LawParameters):
+    """An analytic law that a residual GP corrects: prediction = prior(z) + GP(z)."""
+
+    law: Literal["cubic", "hardening", "harmonic_drive", "backlash"] = "cubic"
+
+
+@dataclass(frozen=True)
+class ElasticConfig(_LawParameters):
+    """An elastic-torque law: analytic (``cubic``: psi = k1 z + k2 z^3 per joint, report eq.
+    38; ``hardening``; ``harmonic_drive``; ``backlash``: see flexjoint.model.elastic) or
+    learned (``gp`` / ``nn``: a model file written by ``flexjoint train``; with ``prior``, the
+    GP learns the residual of an analytic law)."""
+
+    law: Literal["cubic", "hardening", "harmonic_drive", "backlash", "gp", "nn"] = "cubic"
+    model: str | None = spec(
+        None, omit_if_none=True, doc="model file for law gp/nn (relative to the config)"
+    )
+    n_points: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=0,
+        doc="use the first n training points (gp); 0: "
+        "the prior alone (with the model's hyperparameters)",
+    )
+    prior: PriorConfig | None = spec(
+        None,
+        omit_if_none=True,
+        doc="gp: the analytic law the GP's residual is "
+        "added to (must be the one the model was trained with)",
+    )
 
 
 @dataclass(frozen=True)
@@ -282,12 +377,49 @@ MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the traject
 BYTES_PER_STEP_AND_LINK = 80  # states, torques and the per-step solver log, per link
 
 
+_PARAMETER_FIELDS = ("k1", "k2", "k3", "t1", "t2", "b", "k_in", "smooth")
+
+
+def resolve_law(e: Any, n: int, ctx: Context, path: str) -> Any:
+    """An ElasticConfig / PriorConfig with its law's parameters only, the missing ones set to
+    the law's defaults (so the resolved text shows what runs), broadcast to n joints."""
+    from ..model.elastic import LAW_PARAMETERS
+
+    allowed = LAW_PARAMETERS[e.law]
+    changes = {}
+    for name in _PARAMETER_FIELDS:
+        v = getattr(e, name)
+        if v is not None and name not in allowed:
+            takes = ", ".join(allowed) or "no parameters (its numbers are in the model file)"
+            raise ctx.error(f"{path}.{name}", f"not a parameter of law {e.law}; it takes {takes}")
+        if v is None and name in allowed:
+            changes[name] = allowed[name]
+    e = broadcast(dataclasses.replace(e, **changes) if changes else e, n, ctx, path)
+    if e.law == "harmonic_drive":
+        for i, (t1, t2) in enumerate(zip(e.t1, e.t2)):
+            if t1 >= t2:
+                raise ctx.error(
+                    f"{path}.t1",
+                    f"joint {i + 1}: t1 = {t1:g} Nm must be below t2 = {t2:g} Nm",
+                    other=f"{path}.t2",
+                )
+    return e
+
+
 def validate_robot(robot: RobotConfig, ctx: Context, path: str = "robot") -> RobotConfig:
     """The checks every robot passes, whatever the entry point (experiment, learning config,
     ``build_robot``): per-joint lengths, an analytic plant law, CoM within its link."""
+    from ..model.elastic import ANALYTIC_LAWS
+
     robot = broadcast(robot, robot.n_links, ctx, path)
-    if robot.elastic.law != "cubic":
-        raise ctx.error(f"{path}.elastic.law", "the plant needs an analytic law: allowed: cubic")
+    if robot.elastic.law not in ANALYTIC_LAWS:
+        raise ctx.error(
+            f"{path}.elastic.law",
+            f"the plant needs an analytic law: allowed: {', '.join(ANALYTIC_LAWS)}",
+        )
+    robot = dataclasses.replace(
+        robot, elastic=resolve_law(robot.elastic, robot.n_links, ctx, f"{path}.elastic")
+    )
     for i, (length, d) in enumerate(zip(robot.length, robot.com)):
         if d > length:
             raise ctx.error(
@@ -319,9 +451,26 @@ def _validate(cfg: Config, ctx: Context) -> Config:
     state_weight(mpc.lqr.Q, n, ctx, "mpc.lqr.Q")
     input_weight(mpc.lqr.R, n, ctx, "mpc.lqr.R")
     pred = scenario.predictor
+    if pred is not None:
+        pred = resolve_law(pred, n, ctx, "scenario.predictor")
+        if pred.prior is not None:
+            if pred.law != "gp":
+                raise ctx.error(
+                    "scenario.predictor.prior",
+                    "only law gp takes a prior (its residual is learned)",
+                )
+            pred = dataclasses.replace(
+                pred, prior=resolve_law(pred.prior, n, ctx, "scenario.predictor.prior")
+            )
+        scenario = dataclasses.replace(scenario, predictor=pred)
     if pred is not None and pred.law in ("gp", "nn"):
         if not pred.model:
             raise ctx.error("scenario.predictor.model", f"law {pred.law} needs a model file")
+        if pred.n_points == 0 and pred.prior is None:
+            raise ctx.error(
+                "scenario.predictor.n_points",
+                "0 points needs a prior (the GP alone would predict zero)",
+            )
     elif pred is not None and pred.model is not None:
         raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
     if scenario.online.enabled and (pred is None or pred.law != "gp"):

@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 import yaml
 
-from .experiment import RobotConfig, validate_robot
+from .experiment import PriorConfig, RobotConfig, resolve_law, validate_robot
 from .schema import (
     ConfigError,
     Context,
@@ -227,6 +227,12 @@ class TrainConfig:
     )
     gp: GPConfig = spec(factory=GPConfig)
     nn: NNConfig = spec(factory=NNConfig)
+    prior: PriorConfig | None = spec(
+        None,
+        omit_if_none=True,
+        doc="an analytic law: the GP and the NN learn the residual psi - prior(z) and "
+        "predict prior(z) + model(z) (stored with the models)",
+    )
 
     @property
     def size_list(self) -> list[int]:
@@ -405,6 +411,8 @@ def load_train_config(path: str | Path, overrides=()) -> Loaded:
     robot = _robot(data, ctx)
     t = parse_section(TrainConfig, data["train"] or {}, ctx, "train")
     t = _validate_train(t, ctx)
+    if t.prior is not None:
+        t = dataclasses.replace(t, prior=resolve_law(t.prior, robot.n_links, ctx, "train.prior"))
     name = _name(data, ctx, path)
     return Loaded(name, t, robot, _text(name, robot, "train", t), str(path), str(path.parent))
 

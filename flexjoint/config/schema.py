@@ -74,6 +74,7 @@ def spec(
     per_joint=False,
     matrix=False,
     name=False,
+    omit_if_none=False,
     factory=None,
 ) -> Any:
     """A dataclass field with validation metadata: bounds (ge, gt, le, lt), unit and doc for
@@ -90,6 +91,7 @@ def spec(
         per_joint=per_joint,
         matrix=matrix,
         name=name,
+        omit_if_none=omit_if_none,
     )
     if factory is not None:
         return field(default_factory=factory, metadata=md)
@@ -542,9 +544,14 @@ def apply_overrides(data: dict, origins: dict[str, str], overrides, allowed: lis
 
 
 def plain(obj: Any) -> Any:
-    """Dataclass -> plain dict/list structure for YAML."""
+    """Dataclass -> plain dict/list structure for YAML (fields marked ``omit_if_none`` are
+    left out while None: parameters another law would take)."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {
+            f.name: plain(getattr(obj, f.name))
+            for f in dataclasses.fields(obj)
+            if not (f.metadata.get("omit_if_none") and getattr(obj, f.name) is None)
+        }
     if isinstance(obj, tuple):
         return [plain(x) for x in obj]
     return obj

@@ -46,6 +46,15 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
         n_points=pred.n_points,
         max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled else None,
     )
+    if pred.prior is not None:  # the config's prior must be the one the model learned on
+        want = law_from_config(pred.prior)
+        if getattr(law, "prior", None) != want:
+            raise cfg.error(
+                "scenario.predictor.prior",
+                f"{want!r} is not the prior the model in {path} was trained with "
+                f"({getattr(law, 'prior', None)!r}); set train.prior to it and train again, "
+                f"or drop this prior",
+            )
     if law.n != robot.n:
         from ..io.h5 import FileFormatError
 

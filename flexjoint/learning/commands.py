@@ -198,15 +198,18 @@ def train(
             f"[bold]train[/bold] {loaded.name}: {len(train_ds)} training points, "
             f"{len(test_ds)} test points, structures {', '.join(cfg.structures)}"
         )
+    from ..model.elastic import law_from_config
+
+    prior = law_from_config(cfg.prior) if cfg.prior is not None else None
     models: dict[str, Any] = {}
     fit_s = {}
     for st in cfg.structures:
         t1 = time.perf_counter()
         # tight slots (one per training point): the cheapest expression for offline use;
         # load_law(..., max_points=M) gives the online learner its room to grow
-        models[f"gp_{st}"] = fit_gp(train_ds.X, train_ds.Y, cfg.gp, st, seed=cfg.seed)
+        models[f"gp_{st}"] = fit_gp(train_ds.X, train_ds.Y, cfg.gp, st, seed=cfg.seed, prior=prior)
         t2 = time.perf_counter()
-        models[f"nn_{st}"] = fit_nn(train_ds.X, train_ds.Y, cfg.nn, st, seed=cfg.seed)
+        models[f"nn_{st}"] = fit_nn(train_ds.X, train_ds.Y, cfg.nn, st, seed=cfg.seed, prior=prior)
         fit_s[f"gp_{st}"], fit_s[f"nn_{st}"] = t2 - t1, time.perf_counter() - t2
     ev = evaluate(models, test_ds)
     rows = learning_curve(

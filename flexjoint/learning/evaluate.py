@@ -60,9 +60,11 @@ def learning_curve(
     nn_relative, gp_fit_s, nn_fit_s} for each size (<= len(train); larger ones are skipped)
     and structure. Subsets are the first ``size`` points of one seeded permutation (nested).
     ``progress``: optional callable(str) for status lines."""
+    from ..model.elastic import law_from_config
     from .gp_law import fit_gp
     from .nn import fit_nn
 
+    prior = law_from_config(cfg.prior) if cfg.prior is not None else None
     structures = cfg.structures if structures is None else list(structures)
     perm = np.random.default_rng(cfg.seed).permutation(len(train))
     rows = []
@@ -74,9 +76,9 @@ def learning_curve(
         sub = train.subset(perm[:size])
         for st in structures:
             t0 = time.perf_counter()
-            gp = fit_gp(sub.X, sub.Y, cfg.gp, st, seed=cfg.seed)
+            gp = fit_gp(sub.X, sub.Y, cfg.gp, st, seed=cfg.seed, prior=prior)
             t1 = time.perf_counter()
-            nn = fit_nn(sub.X, sub.Y, cfg.nn, st, seed=cfg.seed)
+            nn = fit_nn(sub.X, sub.Y, cfg.nn, st, seed=cfg.seed, prior=prior)
             t2 = time.perf_counter()
             ev = evaluate({"gp": gp, "nn": nn}, test)
             rows.append(

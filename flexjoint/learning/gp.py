@@ -170,8 +170,16 @@ def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
     Y = np.atleast_2d(np.asarray(Y, dtype=float))
     if X.shape != Y.shape or X.shape[1] != data.n:
         raise ValueError(f"X and Y must both be (m, {data.n}), got {X.shape} and {Y.shape}")
-    if X.shape[0] == 0:
-        raise ValueError("no training points")
+    if X.shape[0] == 0:  # no data: the posterior is the prior (mean 0)
+        n = data.n
+        return dataclasses.replace(
+            data,
+            X=np.zeros((0, n)),
+            Y=np.zeros((0, n)),
+            alpha=np.zeros((0, n)),
+            y_mean=np.zeros(n),
+            y_std=np.ones(n),
+        )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
         raise ValueError("training points must be finite")
     mean, std = _normalisation(Y, data.normalize_y)

@@ -52,13 +52,24 @@ def fit_gp(
     structure: str = "full",
     seed: int = 0,
     max_points: int | None = None,
+    prior: Any = None,
 ) -> GPLaw:
     """Fit (marginal likelihood) and export: X, Y (m, n) -> GPLaw with max(max_points, m)
-    slots."""
+    slots. With an analytic ``prior`` the GP is fitted to the residual Y - prior(X) and the
+    law predicts prior(z) + GP(z)."""
     cfg = GPConfig() if cfg is None else cfg
-    models = fit_sklearn(X, Y, cfg, structure, seed)
-    data = export_sklearn(models, X, Y, cfg, structure)
-    return GPLaw(data, max_points)
+    R = residual(prior, X, Y)
+    models = fit_sklearn(X, R, cfg, structure, seed)
+    data = export_sklearn(models, X, R, cfg, structure)
+    return GPLaw(data, max_points, prior=prior)
+
+
+def residual(prior: Any, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Y - prior(X) (m, n), or Y without a prior."""
+    Y = np.atleast_2d(np.asarray(Y, dtype=float))
+    if prior is None or Y.shape[0] == 0:
+        return Y
+    return Y - prior.numpy(np.atleast_2d(np.asarray(X, dtype=float)))
 
 
 _SCALE = {"rbf": 1.0 / np.sqrt(2.0), "matern32": np.sqrt(3.0), "matern52": np.sqrt(5.0)}
@@ -125,11 +136,16 @@ class GPLaw:
     """The GP posterior mean as an elastic law (protocol of :mod:`flexjoint.model.elastic`).
 
     Immutable: retrains return a new GPLaw sharing the same CasADi Function (same n_params,
-    same expression); only :meth:`params` changes."""
+    same expression); only :meth:`params` changes.
+
+    With a ``prior`` (an analytic law of :mod:`flexjoint.model.elastic`) the law is
+    prior(z) + GP(z): ``data`` holds the residual labels; :attr:`X`, :attr:`Y`, the data
+    methods (:meth:`with_data`, :meth:`refit`) and :meth:`first` take and give the labels
+    themselves (psi), the prior is subtracted inside. Without data it is the prior exactly."""
 
     name = "gp"
 
-    def __init__(self, data: GPData, max_points: int | None = None, _fn=None):
+    def __init__(self, data: GPData, max_points: int | None = None, _fn=None, prior=None):
         if data.structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {', '.join(STRUCTURES)}")
         if data.kernel not in KERNELS:
@@ -139,8 +155,21 @@ class GPLaw:
             raise ValueError(f"{data.m} training points do not fit into max_points = {M} slots")
         self.data = data
         self.max_points = M
+        self.prior = prior
         self._fn = _fn
         self._p = self._pack()
+
+    @property
+    def X(self) -> np.ndarray:
+        """Training inputs (m, n) [rad]."""
+        return self.data.X
+
+    @property
+    def Y(self) -> np.ndarray:
+        """Training labels psi (m, n) [Nm] (the residual plus the prior, with a prior)."""
+        if self.prior is None or self.data.m == 0:
+            return self.data.Y
+        return self.data.Y + self.prior.numpy(self.data.X)
 
     # --- protocol ---------------------------------------------------------------------------
     @property
@@ -174,12 +203,16 @@ class GPLaw:
 
         if p is None:
             p = ca.DM(self._p)
-        return self.function()(z, p)
+        out = self.function()(z, p)
+        return out if self.prior is None else self.prior.casadi(z) + out
 
     def numpy(self, z: np.ndarray) -> np.ndarray:
         """Batch posterior mean: z (k, n) -> (k, n) [Nm]; z (n,) -> (n,)."""
         z = np.asarray(z, dtype=float)
-        out = gp_mean_numpy(self.data, np.atleast_2d(z))
+        Z = np.atleast_2d(z)
+        out = gp_mean_numpy(self.data, Z)
+        if self.prior is not None:
+            out = self.prior.numpy(Z) + out
         return out[0] if z.ndim == 1 else out
 
     def numpy_with(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -208,13 +241,16 @@ class GPLaw:
                     else (1 + a + a**2 / 3) * np.exp(-a)
                 )
             out[:, j] = k @ beta[j] + ym[j]
+        if self.prior is not None:
+            out = self.prior.numpy(Z) + out
         return out[0] if z.ndim == 1 else out
 
     # --- retraining ---------------------------------------------------------------------------
     def with_data(self, X: np.ndarray, Y: np.ndarray) -> GPLaw:
         """Fast refit on new data X, Y (m, n), m <= max_points, hyperparameters fixed
         (Cholesky solve, no search). Same structure and n_params."""
-        return GPLaw(solve_alpha(self.data, X, Y), self.max_points, self.function())
+        R = residual(self.prior, X, Y)
+        return GPLaw(solve_alpha(self.data, X, R), self.max_points, self.function(), self.prior)
 
     def refit(
         self,
@@ -234,11 +270,15 @@ class GPLaw:
                 f"{X.shape[0]} training points do not fit into max_points = {self.max_points} slots"
             )
         cfg = self.fit_config()
+        R = residual(self.prior, X, Y)
         models = fit_sklearn(
-            X, Y, cfg, self.data.structure, seed, init=self.data, n_restarts=n_restarts
+            X, R, cfg, self.data.structure, seed, init=self.data, n_restarts=n_restarts
         )
         return GPLaw(
-            export_sklearn(models, X, Y, cfg, self.data.structure), self.max_points, self.function()
+            export_sklearn(models, X, R, cfg, self.data.structure),
+            self.max_points,
+            self.function(),
+            self.prior,
         )
 
     def fit_config(self) -> GPConfig:
@@ -256,13 +296,15 @@ class GPLaw:
 
     def resized(self, max_points: int) -> GPLaw:
         """The same GP with another number of slots (a NEW expression: build solvers after)."""
-        return GPLaw(self.data, max_points)
+        return GPLaw(self.data, max_points, prior=self.prior)
 
     def first(self, n_points: int) -> GPLaw:
-        """The GP on its first n_points training points (fast refit, hyperparameters kept)."""
-        if not 1 <= n_points <= self.data.m:
-            raise ValueError(f"n_points must be in 1..{self.data.m}, got {n_points}")
-        return self.with_data(self.data.X[:n_points], self.data.Y[:n_points])
+        """The GP on its first n_points training points (fast refit, hyperparameters kept);
+        0 points (with a prior): the prior alone."""
+        low = 0 if self.prior is not None else 1
+        if not low <= n_points <= self.data.m:
+            raise ValueError(f"n_points must be in {low}..{self.data.m}, got {n_points}")
+        return self.with_data(self.X[:n_points], self.Y[:n_points])
 
     # --- internals ----------------------------------------------------------------------------
     def _pack(self) -> np.ndarray:
@@ -279,9 +321,10 @@ class GPLaw:
 
     def __repr__(self) -> str:
         d = self.data
+        prior = "" if self.prior is None else f", prior={self.prior!r}"
         return (
             f"GPLaw(structure={d.structure!r}, kernel={d.kernel!r}, n_points={d.m}, "
-            f"max_points={self.max_points})"
+            f"max_points={self.max_points}{prior})"
         )
 
 
@@ -309,6 +352,11 @@ def gp_to_h5(group: Any, law: GPLaw) -> None:
         group.attrs[name] = np.asarray(getattr(d, name), dtype=float)
     for name in ("X", "Y", "alpha", "lengthscales", "signal_variance", "noise", "y_mean", "y_std"):
         group.create_dataset(name, data=np.asarray(getattr(d, name), dtype=float))
+    if law.prior is not None:  # Y above are the residual labels then
+        from ..io.h5 import write_group
+        from ..model.elastic import law_parameters
+
+        write_group(group, "prior", law_parameters(law.prior))
 
 
 def gp_from_h5(group: Any) -> GPLaw:
@@ -337,7 +385,13 @@ def gp_from_h5(group: Any) -> GPLaw:
         noise_bounds=tuple(float(v) for v in a["noise_bounds"]),
         ard=bool(a["ard"]),
     )
-    return GPLaw(data.check(), int(a["max_points"]))
+    prior = None
+    if "prior" in group:
+        from ..io.h5 import read_group
+        from ..model.elastic import law_from_parameters
+
+        prior = law_from_parameters(read_group(group["prior"]))
+    return GPLaw(data.check(), int(a["max_points"]), prior=prior)
 
 
 __all__ = ["GPLaw", "fit_gp", "param_size", "time_refit", "gp_to_h5", "gp_from_h5"]

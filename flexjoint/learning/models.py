@@ -100,10 +100,11 @@ def load_law(
     law = models[key]
     if isinstance(law, GPLaw):
         if n_points is not None:
-            if not 1 <= n_points <= law.n_points:
+            low = 0 if law.prior is not None else 1
+            if not low <= n_points <= law.n_points:
                 raise FileFormatError(
                     path,
-                    f"n_points must be in 1..{law.n_points} (the "
+                    f"n_points must be in {low}..{law.n_points} (the "
                     f"model's training points), got {n_points}",
                 )
             law = law.first(n_points)

@@ -137,10 +137,17 @@ def fit_nn(
     cfg: NNConfig | None = None,
     structure: str = "full",
     seed: int = 0,
+    prior: Any = None,
 ) -> NNLaw:
-    """Fit and export: X, Y (m, n) -> NNLaw."""
+    """Fit and export: X, Y (m, n) -> NNLaw (with a ``prior``: on the residual Y - prior(X),
+    predicting prior(z) + NN(z))."""
+    from .gp_law import residual
+
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    return NNLaw(export_sklearn(fit_sklearn(X, Y, cfg, structure, seed), structure, X.shape[1]))
+    R = residual(prior, X, Y)
+    return NNLaw(
+        export_sklearn(fit_sklearn(X, R, cfg, structure, seed), structure, X.shape[1]), prior=prior
+    )
 
 
 class NNLaw:
@@ -148,8 +155,9 @@ class NNLaw:
 
     name = "nn"
 
-    def __init__(self, data: NNData):
+    def __init__(self, data: NNData, prior: Any = None):
         self.data = data
+        self.prior = prior
         self._p = np.concatenate([net.flat() for net in data.nets])
         self._fn = None
 
@@ -176,7 +184,8 @@ class NNLaw:
     def casadi(self, z, p=None):
         import casadi as ca
 
-        return self.function()(z, ca.DM(self._p) if p is None else p)
+        out = self.function()(z, ca.DM(self._p) if p is None else p)
+        return out if self.prior is None else self.prior.casadi(z) + out
 
     def numpy(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=float)
@@ -185,6 +194,8 @@ class NNLaw:
             out = self.data.nets[0].predict(Z)
         else:
             out = np.hstack([net.predict(Z[:, [j]]) for j, net in enumerate(self.data.nets)])
+        if self.prior is not None:
+            out = self.prior.numpy(Z) + out
         return out[0] if z.ndim == 1 else out
 
     def _build(self):
@@ -225,6 +236,11 @@ def nn_to_h5(group: Any, law: NNLaw) -> None:
         g = group.create_group(f"net{i}")
         for f in Net.FIELDS:
             g.create_dataset(f, data=np.asarray(getattr(net, f), dtype=float))
+    if law.prior is not None:
+        from ..io.h5 import write_group
+        from ..model.elastic import law_parameters
+
+        write_group(group, "prior", law_parameters(law.prior))
 
 
 def nn_from_h5(group: Any) -> NNLaw:
@@ -235,7 +251,13 @@ def nn_from_h5(group: Any) -> NNLaw:
     )
     data = NNData(structure=s(a["structure"]), nets=nets, n=int(a["n"]))
     check_nn(data)
-    return NNLaw(data)
+    prior = None
+    if "prior" in group:
+        from ..io.h5 import read_group
+        from ..model.elastic import law_from_parameters
+
+        prior = law_from_parameters(read_group(group["prior"]))
+    return NNLaw(data, prior=prior)
 
 
 def check_nn(data: NNData) -> None:
