@@ -1,42 +1,60 @@
-# The whole study of the report, run by `make reproduce-all` (flexjoint reproduce).
-# Paths are relative to this file; outputs land under `results`.
+# The studies run by `make reproduce-all` (flexjoint reproduce): the report's study and the
+# harmonic-drive study, as matrices of scenarios x cases x designs. Paths are relative to this
+# file; every run writes <results>/<name>.h5.
 results: ../results
 
 collect:                                   # sec. 4: datasets from the true plant
-  - {config: learning/collect_small.yaml, out: data/small.h5}   # 20 open-loop points
-  - {config: learning/collect_rich.yaml, out: data/rich.h5}     # 100 incl. exciting/extreme
+  - {config: learning/collect_small.yaml, out: data/small.h5}       # 20 open-loop points
+  - {config: learning/collect_rich.yaml, out: data/rich.h5}         # 100 incl. exciting/extreme
+  - {config: learning/collect_hd_small.yaml, out: data/hd_small.h5} # the same, harmonic drive
+  - {config: learning/collect_hd_rich.yaml, out: data/hd_rich.h5}
 
 train:                                     # sec. 4.3: GP vs NN, stored as data
   - {config: learning/train.yaml, data: data/small.h5, out: models/small.h5}
   - {config: learning/train.yaml, data: data/rich.h5, out: models/rich.h5}
+  - {config: learning/train_hd.yaml, data: data/hd_small.h5, out: models/hd_small.h5}
+  - {config: learning/train_hd.yaml, data: data/hd_rich.h5, out: models/hd_rich.h5}
 
-experiments:                               # sec. 6: 5 scenarios x 2 cases, report design
-  - experiments/case1_nominal.yaml
-  - experiments/case2_nominal.yaml
-  - experiments/case1_wrong_stiffness.yaml
-  - experiments/case2_wrong_stiffness.yaml
-  - experiments/case1_offline_gp_small.yaml
-  - experiments/case2_offline_gp_small.yaml
-  - experiments/case1_offline_gp_rich.yaml
-  - experiments/case2_offline_gp_rich.yaml
-  - experiments/case1_online_gp.yaml
-  - experiments/case2_online_gp.yaml
-  - experiments/case1_nominal_3s.yaml      # the report's design, run until it settles
-  - experiments/case2_nominal_3s.yaml
-  - experiments/case1_nominal_near_limit.yaml          # issue 5: a design near the limit
-  - experiments/case2_nominal_near_limit.yaml
-  - experiments/case1_wrong_stiffness_near_limit.yaml
-  - experiments/case2_wrong_stiffness_near_limit.yaml
-  - experiments/case1_offline_gp_small_near_limit.yaml
-  - experiments/case2_offline_gp_small_near_limit.yaml
-  - experiments/case1_offline_gp_rich_near_limit.yaml
-  - experiments/case2_offline_gp_rich_near_limit.yaml
-  - experiments/case1_online_gp_near_limit.yaml
-  - experiments/case2_online_gp_near_limit.yaml
+matrices:
+  - name: report                           # sec. 6: 5 scenarios x 2 cases, the report's design
+    base: experiments/case1_nominal.yaml
+    run_name: "{case}_{scenario}"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml]
+      scenario: [scenarios/nominal.yaml, scenarios/wrong_stiffness.yaml,
+                 scenarios/offline_gp_small.yaml, scenarios/offline_gp_rich.yaml,
+                 scenarios/online_gp.yaml]
+  - name: report_3s                        # the report's design, run until it settles
+    base: experiments/case1_nominal.yaml
+    set: [sim.duration=3]
+    run_name: "{case}_nominal_3s"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml]
+  - name: near_limit                       # issue 5: a design near the physical limit
+    base: experiments/case1_nominal_near_limit.yaml
+    run_name: "{case}_{scenario}_near_limit"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml]
+      scenario: [scenarios/nominal.yaml, scenarios/wrong_stiffness.yaml,
+                 scenarios/offline_gp_small.yaml, scenarios/offline_gp_rich.yaml,
+                 scenarios/online_gp.yaml]
+  - name: hd                               # the harmonic-drive arm, both designs, 3 cases
+    base: experiments/hd_base.yaml
+    run_name: "hd_{case}_{scenario}{mpc}"
+    axes:
+      - mpc: {values: [mpc/report.yaml, mpc/near_limit.yaml], labels: ["", _near_limit]}
+        sim.duration: {values: [3.0, 1.5], labels: ["", ""]}   # zipped with the design
+      - case: [cases/case1.yaml, cases/case2.yaml, cases/case3.yaml]
+      - scenario: {values: [scenarios/hd_prior.yaml, scenarios/hd_oracle.yaml,
+                            scenarios/hd_offline_gp_small.yaml, scenarios/hd_offline_gp_rich.yaml,
+                            scenarios/hd_online_gp_prior.yaml, scenarios/hd_online_gp_small.yaml],
+                   labels: [prior, oracle, gp_small, gp_rich, online_prior, online_small]}
+
+experiments:                               # single runs, by file
   - experiments/3r_nominal.yaml            # the same MPC file on a 3R arm
 
 limits:                                    # minimum time / minimum settling per case
   - {config: experiments/case1_nominal.yaml}
-  - {config: experiments/case2_nominal.yaml}
+  - {config: experiments/case1_nominal.yaml, set: [case=cases/case2.yaml]}
 
 report: {out: report}

@@ -241,17 +241,58 @@ def report(
         make_report(results_dir, out, echo=typer.echo)
 
 
+SCHEDULER_HELP = (
+    "an existing Dask scheduler, tcp://host:8786 (default: an embedded "
+    "LocalCluster of --jobs worker processes)"
+)
+
+
 @app.command()
 def reproduce(
     study: Path = typer.Argument(Path("configs/study.yaml"), help="study YAML"),
     jobs: int = typer.Option(0, "--jobs", "-j", min=0, help="parallel runs (default: CPU count)"),
     force: bool = typer.Option(False, "--force", help="re-run everything"),
+    scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
 ) -> None:
     """Collect, train, run every experiment and report: the whole study, resumable."""
     from .experiments.reproduce import run_study
 
     with _cli_errors("partial result (finished runs are kept)"):
-        run_study(study, jobs=jobs or (os.cpu_count() or 1), echo=typer.echo, force=force)
+        s = run_study(
+            study,
+            jobs=jobs or (os.cpu_count() or 1),
+            echo=typer.echo,
+            force=force,
+            scheduler=scheduler,
+            quiet=quiet,
+        )
+    if s["failed"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def sweep(
+    sweep_file: Path = typer.Argument(..., help="sweep YAML (configs/sweeps/*.yaml)"),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="folder (default results/sweeps/<name>)"
+    ),
+    jobs: int = typer.Option(
+        0, "--jobs", "-j", min=0, help="worker processes (default: CPU count)"
+    ),
+    scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    force: bool = typer.Option(False, "--force", help="re-run every point"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
+) -> None:
+    """Run a sweep (a base experiment and axes) on Dask: one file per point + a manifest."""
+    from .experiments.sweep import sweep_command
+
+    with _cli_errors("partial result (finished points and the manifest are kept)"):
+        s = sweep_command(
+            sweep_file, out, jobs, scheduler, force=force, echo=typer.echo, quiet=quiet
+        )
+    if s["failed"]:
+        raise typer.Exit(1)
 
 
 def main() -> None:  # console script entry point

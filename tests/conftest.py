@@ -22,6 +22,24 @@ def configs_dir() -> Path:
     return CONFIGS
 
 
+def experiment(case="case1", scenario="nominal", design="report", sets=()):
+    """A config of the study's matrices without a file of its own: the base experiment of a
+    design with the case and scenario set by file (as the study does)."""
+    from flexjoint.config import load
+
+    base = "case1_nominal.yaml" if design == "report" else "case1_nominal_near_limit.yaml"
+    name = f"{case}_{scenario}" + ("" if design == "report" else "_near_limit")
+    return load(
+        CONFIGS / "experiments" / base,
+        [
+            f"case={CONFIGS / 'cases' / (case + '.yaml')}",
+            f"scenario={CONFIGS / 'scenarios' / (scenario + '.yaml')}",
+            f"name={name}",
+            *sets,
+        ],
+    )
+
+
 @pytest.fixture
 def tiny_experiment(tmp_path):
     """Write a short experiment config (case 1, nominal) into tmp_path; returns a writer."""

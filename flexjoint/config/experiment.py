@@ -291,7 +291,11 @@ class OnlineConfig:
     points_per_retrain: int = spec(10, ge=1)
     start: float = spec(0.0, ge=0, unit="s", doc="first retrain time")
     period: float = spec(0.05, gt=0, unit="s", doc="time between retrains")
-    selection: Literal["spread", "recent", "random"] = "spread"
+    selection: Literal["spread", "recent", "random", "space"] = spec(
+        "spread",
+        doc="candidates since the last retrain: spread (evenly in time), recent, "
+        "random, space (farthest from the GP's data in its own metric: no near-duplicates)",
+    )
     optimize_hyperparameters: bool = False
     max_points: int = spec(200, ge=1, doc="solver slots for GP training points")
 
@@ -361,7 +365,7 @@ class Config:
         follow). Use it instead of ``dataclasses.replace``, which skips both."""
         data = yaml.safe_load(self.text)
         origins = dict(self.origins)
-        apply_overrides(data, origins, sets, TOP_KEYS)
+        apply_overrides(data, origins, sets, TOP_KEYS, list(SECTIONS))
         return _build(
             data,
             Context(origins, self.source),

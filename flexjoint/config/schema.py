@@ -501,37 +501,46 @@ def read_sections(
             hint = f" (did you mean {close}?)" if close else ""
             raise ConfigError(label, str(key), f"unknown key{hint}; allowed: {', '.join(allowed)}")
         if key in sections and isinstance(value, str):
-            if not value.strip() or (path.parent / value).is_dir():
-                raise ConfigError(
-                    label,
-                    key,
-                    f"expected a mapping or the path of a section file, got {describe(value)}",
-                )
-            inc = path.parent / value
-            try:
-                sub = read_yaml(inc, str(inc))
-            except ConfigError as e:
-                raise ConfigError(label, key, f"section file {e}") from None
-            if sub is not None and not isinstance(sub, dict):
-                raise ConfigError(str(inc), key, "expected a mapping of keys to values")
-            inner = (unwrap or {}).get(key)
-            if (
-                inner
-                and isinstance(sub, dict)
-                and set(sub) == {inner}
-                and isinstance(sub[inner], dict)
-            ):
-                sub = sub[inner]
-            origins[key] = str(inc)
-            value = sub or {}
+            value, origins[key] = include_section(path.parent, key, value, label, unwrap)
         data[key] = value
-    apply_overrides(data, origins, overrides, allowed)
+    apply_overrides(data, origins, overrides, allowed, sections, unwrap)
     return data, Context(origins, label)
 
 
-def apply_overrides(data: dict, origins: dict[str, str], overrides, allowed: list[str]) -> None:
+def include_section(
+    base: Path, key: str, value: str, label: str, unwrap: dict[str, str] | None = None
+) -> tuple[dict, str]:
+    """The mapping of section file ``value`` (relative to ``base``) for section ``key``, and
+    its origin; ``label`` names who asked (a file or a --set item) in errors."""
+    inc = base / value
+    if not value.strip() or inc.is_dir():
+        raise ConfigError(
+            label, key, f"expected a mapping or the path of a section file, got {describe(value)}"
+        )
+    try:
+        sub = read_yaml(inc, str(inc))
+    except ConfigError as e:
+        raise ConfigError(label, key, f"section file {e}") from None
+    if sub is not None and not isinstance(sub, dict):
+        raise ConfigError(str(inc), key, "expected a mapping of keys to values")
+    inner = (unwrap or {}).get(key)
+    if inner and isinstance(sub, dict) and set(sub) == {inner} and isinstance(sub[inner], dict):
+        sub = sub[inner]
+    return sub or {}, str(inc)
+
+
+def apply_overrides(
+    data: dict,
+    origins: dict[str, str],
+    overrides,
+    allowed: list[str],
+    sections=(),
+    unwrap: dict[str, str] | None = None,
+) -> None:
     """Apply ``--set key.path=value`` items to ``data`` in place and record each item as the
-    origin of its key path (so errors in its value name the ``--set`` item)."""
+    origin of its key path (so errors in its value name the ``--set`` item). A whole section
+    may be set to the path of a section file (``--set case=configs/cases/case2.yaml``,
+    relative to the working directory)."""
     for item in overrides:
         key, value = parse_override(item)
         top = key.split(".")[0]
@@ -539,6 +548,13 @@ def apply_overrides(data: dict, origins: dict[str, str], overrides, allowed: lis
             raise ConfigError(
                 set_label(item), key, f"unknown section; allowed: {', '.join(allowed)}"
             )
+        if key in sections and isinstance(value, str):
+            value, origin = include_section(Path("."), key, value, set_label(item), unwrap)
+            for k in [k for k in origins if k == key or k.startswith(key + ".")]:
+                del origins[k]
+            origins[key] = origin
+            data[key] = value
+            continue
         _set_path(data, key, value, set_label(item))
         origins[key] = set_label(item)
 

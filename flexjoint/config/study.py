@@ -8,11 +8,16 @@ outputs relative to ``results``::
       - {config: learning/collect_small.yaml, out: data/small.h5}
     train:                          # models (flexjoint train)
       - {config: learning/train.yaml, data: data/small.h5, out: models/small.h5}
-    experiments:                    # closed-loop runs (flexjoint simulate), in parallel
-      - experiments/case1_nominal.yaml
+    experiments:                    # single runs (flexjoint simulate), by file
+      - experiments/3r_nominal.yaml
+    matrices:                       # runs as matrices (flexjoint.config.sweep), inline or by file
+      - {name: report, base: experiments/case1_nominal.yaml, axes: {case: [...]}}
     limits:                         # minimum time / settling per case (flexjoint limits)
       - {config: experiments/case1_nominal.yaml}
     report: {out: report}           # figures and tables (flexjoint report)
+
+Every run writes ``<results>/<name>.h5``; two runs with the same name are refused, as are two
+datasets or models with the same output.
 """
 
 from __future__ import annotations
@@ -20,10 +25,12 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from .schema import ConfigError, read_yaml
+from .sweep import Point, Sweep, load_sweep, parse_sweep
 
-STUDY_KEYS = ("results", "collect", "train", "experiments", "report", "limits")
+STUDY_KEYS = ("results", "collect", "train", "experiments", "matrices", "report", "limits")
 
 
 @dataclass
@@ -33,8 +40,16 @@ class Study:
     collect: list[dict] = field(default_factory=list)
     train: list[dict] = field(default_factory=list)
     experiments: list[Path] = field(default_factory=list)
+    matrices: list[Sweep] = field(default_factory=list)
     limits: list[dict] = field(default_factory=list)
     report: dict | None = None
+
+    def points(self) -> list[tuple[str, Point]]:
+        """Every run: (where it comes from in the study file, point)."""
+        out = [(f"experiments[{i}]", Point("", p, ())) for i, p in enumerate(self.experiments)]
+        for i, m in enumerate(self.matrices):
+            out += [(f"matrices[{i}] ({m.name})", pt) for pt in m.points()]
+        return out
 
 
 def inside_results(out: object, file: str, where: str) -> str:
@@ -55,59 +70,92 @@ def inside_results(out: object, file: str, where: str) -> str:
     return norm
 
 
+def _entries(data: dict, key: str, required: tuple[str, ...], file: str) -> list[dict]:
+    items = data.get(key) or []
+    if not isinstance(items, list):
+        raise ConfigError(file, key, "expected a list")
+    for i, it in enumerate(items):
+        if not isinstance(it, dict) or any(r not in it for r in required):
+            raise ConfigError(
+                file, f"{key}[{i}]", f"expected a mapping with keys {', '.join(required)}"
+            )
+    return items
+
+
 def load_study(path: str | Path) -> Study:
     path = Path(path)
+    file = str(path)
     data = read_yaml(path) or {}
     if not isinstance(data, dict):
-        raise ConfigError(str(path), "", "expected a mapping at the top level")
+        raise ConfigError(file, "", "expected a mapping at the top level")
     for k in data:
         if k not in STUDY_KEYS:
-            raise ConfigError(str(path), str(k), f"unknown key; allowed: {', '.join(STUDY_KEYS)}")
+            raise ConfigError(file, str(k), f"unknown key; allowed: {', '.join(STUDY_KEYS)}")
     base = path.parent
     results = Path(os.path.normpath(base / str(data.get("results", "../results"))))
-
-    def entries(key, required):
-        items = data.get(key) or []
-        if not isinstance(items, list):
-            raise ConfigError(str(path), key, "expected a list")
-        out = []
-        for i, it in enumerate(items):
-            if not isinstance(it, dict) or any(r not in it for r in required):
-                raise ConfigError(
-                    str(path), f"{key}[{i}]", f"expected a mapping with keys {', '.join(required)}"
-                )
-            out.append(it)
-        return out
-
     exps = data.get("experiments") or []
     if not isinstance(exps, list) or not all(isinstance(e, str) for e in exps):
-        raise ConfigError(str(path), "experiments", "expected a list of config paths")
+        raise ConfigError(file, "experiments", "expected a list of config paths")
+    mats: list[Sweep] = []
+    for i, m in enumerate(data.get("matrices") or []):
+        if isinstance(m, str):
+            try:
+                mats.append(load_sweep(base / m))
+            except ConfigError as e:
+                raise ConfigError(file, f"matrices[{i}]", str(e)) from None
+        else:
+            mats.append(parse_sweep(m, file, base, f"matrix{i}"))
     rep = data.get("report")
     if rep is not None and not isinstance(rep, dict):
-        raise ConfigError(str(path), "report", "expected a mapping such as {out: report}")
+        raise ConfigError(file, "report", "expected a mapping such as {out: report}")
     seen: dict[str, str] = {}
     for key in ("collect", "train"):
-        for i, it in enumerate(data.get(key) or []):
+        for i, it in enumerate(_entries(data, key, ("config", "out"), file)):
             where = f"{key}[{i}].out"
-            out = inside_results(it["out"], str(path), where)
+            out = inside_results(it["out"], file, where)
             if out in seen:
                 raise ConfigError(
-                    str(path),
+                    file,
                     where,
                     f"writes {out} as {seen[out]} does: every output of a study must be its own",
                 )
             seen[out] = where
     if rep is not None:
-        inside_results(rep.get("out", "report"), str(path), "report.out")
+        inside_results(rep.get("out", "report"), file, "report.out")
     return Study(
         source=path,
         results=results,
-        collect=entries("collect", ("config", "out")),
-        train=entries("train", ("config", "data", "out")),
+        collect=_entries(data, "collect", ("config", "out"), file),
+        train=_entries(data, "train", ("config", "data", "out"), file),
         experiments=[Path(os.path.normpath(base / e)) for e in exps],
-        limits=entries("limits", ("config",)),
+        matrices=mats,
+        limits=_entries(data, "limits", ("config",), file),
         report=rep,
     )
 
 
-__all__ = ["Study", "load_study", "STUDY_KEYS"]
+def validate_study(study: Study) -> list[tuple[Point, Any]]:
+    """Every run of the study loaded and validated, names unique: [(point, Config)]."""
+    from .experiment import load
+
+    out: list[tuple[Point, Any]] = []
+    names: dict[str, str] = {}
+    for where, pt in study.points():
+        try:
+            sets = [*pt.overrides, f"name={pt.name}"] if pt.name else list(pt.overrides)
+            cfg = load(pt.base, sets)
+        except ConfigError as e:
+            raise ConfigError(str(study.source), where, str(e)) from None
+        if cfg.name in names:
+            raise ConfigError(
+                str(study.source),
+                where,
+                f"{pt.base} ({where}) and {names[cfg.name]} are both named {cfg.name!r}: "
+                f"both would write {study.results / (cfg.name + '.h5')}",
+            )
+        names[cfg.name] = f"{where}: {pt.base}"
+        out.append((Point(cfg.name, pt.base, pt.overrides, pt.axes, pt.labels), cfg))
+    return out
+
+
+__all__ = ["Study", "load_study", "validate_study", "inside_results", "STUDY_KEYS"]

@@ -286,13 +286,16 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
     metrics["max_bound_violation"] = float(np.nanmax(log.bound_violation, initial=-np.inf))
+    learning = learner.log() if learner is not None else {}
+    if learner is not None:
+        learning.update(trajectory_errors(law, z, robot.law.numpy(z), p_history))
     return RunResult(
         name=cfg.name,
         trajectory=traj,
         solver=log.solver_log(ctrl),
         metrics=metrics,
         provenance=_provenance(cfg, law, learner),
-        learning=learner.log() if learner is not None else {},
+        learning=learning,
         extra={
             "controller": {
                 "theta_d_predictor": ctrl.prob.theta_d,
@@ -302,6 +305,17 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             }
         },
     )
+
+
+def trajectory_errors(law: Any, z: np.ndarray, psi: np.ndarray, p_history: list) -> dict:
+    """The prediction error of each model the controller had (the initial one, then after
+    each retrain) on the run's whole trajectory: what the controller actually needed.
+    z, psi (T, n) deflections and true elastic torques along the run. Returns
+    trajectory_rmse (R+1, n) [Nm] and trajectory_rmse_norm (R+1,) [Nm]."""
+    rmse = np.vstack(
+        [np.sqrt(np.mean((_law_numpy(law, z, p) - psi) ** 2, axis=0)) for _, p in p_history]
+    )
+    return {"trajectory_rmse": rmse, "trajectory_rmse_norm": np.linalg.norm(rmse, axis=1)}
 
 
 def _provenance(cfg: Config, law: Any, learner: Any) -> dict[str, Any]:

@@ -70,8 +70,8 @@ class OnlineLearner:
         self._Y: list[np.ndarray] = []
         self._t: list[float] = []
         self._used_upto = 0  # candidates before this index belong to earlier retrains
-        self._X = self.law.data.X.copy()
-        self._Yd = self.law.data.Y.copy()
+        self._X = self.law.X.copy()
+        self._Yd = self.law.Y.copy()
         if test is None:
             self._test = None
         elif hasattr(test, "psi_true"):
@@ -134,7 +134,31 @@ class OnlineLearner:
             return idx[-k:]
         if how == "random":
             return np.sort(self.rng.choice(idx, size=k, replace=False))
+        if how == "space":
+            return self._farthest(idx, k)
         return idx[np.round(np.linspace(0, len(idx) - 1, k)).astype(int)]  # spread
+
+    def _farthest(self, idx: np.ndarray, k: int) -> np.ndarray:
+        """Greedy farthest points in the GP's own metric (inputs scaled by its
+        lengthscales): each pick maximises its distance to the training inputs and the
+        picks before it, so a robot at rest (or slow) adds no near-duplicates."""
+        ls = np.asarray(self.law.data.lengthscales, dtype=float)  # (n, d)
+        # one metric for all outputs: full -> the outputs' geometric-mean lengthscale per
+        # input; per_joint -> input i scaled by output i's lengthscale
+        w = 1.0 / (np.exp(np.log(ls).mean(axis=0)) if ls.shape[1] > 1 else ls[:, 0])
+        C = np.vstack([self._Z[i] for i in idx])
+        Cw = C * w
+        ref = self._X * w
+        d = np.full(len(idx), np.inf)
+        if ref.shape[0]:
+            d = np.min(((Cw[:, None, :] - ref[None, :, :]) ** 2).sum(-1), axis=1)
+        picks: list[int] = []
+        for _ in range(k):
+            j = int(np.argmax(d))
+            picks.append(j)
+            d = np.minimum(d, ((Cw - Cw[j]) ** 2).sum(-1))
+            d[j] = -np.inf
+        return np.sort(idx[picks])
 
     def maybe_retrain(self, t: float) -> np.ndarray | None:
         """Retrain when due at time t [s] and enough new candidates exist (at least
@@ -208,8 +232,8 @@ class OnlineLearner:
                 "optimize_hyperparameters": bool(c.optimize_hyperparameters),
                 "max_points": int(c.max_points),
                 "n_test": 0 if self._test is None else int(self._test[0].shape[0]),
-                "final_X": self.law.data.X,
-                "final_Y": self.law.data.Y,
+                "final_X": self.law.X,
+                "final_Y": self.law.Y,
             }
         )
         return out

@@ -39,7 +39,7 @@ from .store import (
 DEFAULT_TOLS = (1e-2, 1e-3)
 DEFAULT_N_INTERVALS = 60
 DEFAULT_SUBSTEPS = 4
-ENTRY_KEYS = ("config", "tol", "n_intervals", "substeps")
+ENTRY_KEYS = ("config", "set", "tol", "n_intervals", "substeps")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -278,7 +278,19 @@ def run_limits_entry(
     if "config" not in item:
         raise ConfigError(str(study.source), "limits", "each entry needs a config")
     tols, n_int, sub = _entry_options(study, item)
-    cfg = load(Path(study.source).parent / str(item["config"]))
+    base = Path(study.source).parent
+    sets = item.get("set") or []
+    if not isinstance(sets, list) or not all(isinstance(x, str) for x in sets):
+        raise ConfigError(
+            str(study.source),
+            f"limits[{item['config']}].set",
+            "expected a list of key.path=value items",
+        )
+    # section files in set are relative to the study file, as every path in it
+    from ..config.sweep import resolve_set
+
+    sets = [resolve_set(base, x) for x in sets]
+    cfg = load(base / str(item["config"]), sets)
     out = Path(study.results) / "limits" / f"{cfg.case.name}.h5"
     if not force:
         ok, _ = stored_is_current(out, cfg, tols, n_int, sub)

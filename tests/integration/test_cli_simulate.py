@@ -58,5 +58,12 @@ def test_refuses_to_overwrite_other_config(tmp_path, tiny_experiment, cli, error
 
 
 def test_check_config(configs_dir, cli):
-    r = cli("check-config", configs_dir / "experiments/case2_wrong_stiffness.yaml")
+    r = cli(
+        "check-config",
+        configs_dir / "experiments/case1_nominal.yaml",
+        "--set",
+        f"case={configs_dir / 'cases/case2.yaml'}",
+        "--set",
+        f"scenario={configs_dir / 'scenarios/wrong_stiffness.yaml'}",
+    )
     assert r.exit_code == 0 and r.stdout.startswith("ok:")

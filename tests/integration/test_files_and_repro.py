@@ -15,7 +15,9 @@ from flexjoint.experiments.simulate import run
 
 
 def test_same_config_same_numbers(configs_dir):
-    cfg = load(configs_dir / "experiments/case2_wrong_stiffness.yaml", ["sim.duration=0.08"])
+    from conftest import experiment
+
+    cfg = experiment("case2", "wrong_stiffness", sets=["sim.duration=0.08"])
     a, b = run(cfg), run(cfg)
     for key in ("q", "theta", "qdot", "thetadot", "tau", "tau_mpc"):
         np.testing.assert_array_equal(getattr(a.trajectory, key), getattr(b.trajectory, key))

@@ -6,7 +6,6 @@ import h5py
 import numpy as np
 import pytest
 
-from flexjoint.config import load
 from flexjoint.experiments.results import write_run
 from flexjoint.experiments.simulate import run
 from flexjoint.report import make_report
@@ -14,12 +13,12 @@ from flexjoint.report import make_report
 
 @pytest.fixture(scope="module")
 def results_dir(tmp_path_factory):
-    from pathlib import Path
+
+    from conftest import experiment
 
     d = tmp_path_factory.mktemp("results")
-    configs = Path(__file__).resolve().parents[2] / "configs" / "experiments"
-    for exp in ("case1_nominal", "case1_wrong_stiffness"):
-        cfg = load(configs / f"{exp}.yaml", ["sim.duration=0.12"])
+    for scenario in ("nominal", "wrong_stiffness"):
+        cfg = experiment("case1", scenario, sets=["sim.duration=0.12"])
         write_run(d / f"{cfg.name}.h5", run(cfg))
     (d / "notes.h5").write_bytes(b"not a result file")  # a foreign file is skipped
     return d

@@ -18,7 +18,10 @@ from flexjoint.model.elastic import CubicLaw
 
 
 def _cfg(configs_dir, *sets, exp="case1_nominal"):
-    return load(configs_dir / "experiments" / f"{exp}.yaml", list(sets))
+    from conftest import experiment
+
+    case, _, scenario = exp.partition("_")
+    return experiment(case, scenario, sets=sets)
 
 
 def test_failed_step_messages_reach_the_file(configs_dir, tmp_path):

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from flexjoint.config import load
 from flexjoint.control import OK, build_controller
 from flexjoint.control.rti import RTIController
 from flexjoint.experiments.simulate import run
@@ -22,7 +21,10 @@ RTI_BOUND_TOL = RTIController.FEAS_TOL * U_MAX_BOUND_TEST
 
 
 def _cfg(configs_dir, *sets, exp="case1_nominal"):
-    return load(configs_dir / "experiments" / f"{exp}.yaml", list(sets))
+    from conftest import experiment
+
+    case, _, scenario = exp.partition("_")
+    return experiment(case, scenario, sets=sets)
 
 
 @pytest.mark.parametrize("refresh", [1, 10])

@@ -16,7 +16,6 @@ import math
 import numpy as np
 import pytest
 
-from flexjoint.config import load
 from flexjoint.control import OK, build_controller
 from flexjoint.control.rti import RTIController
 from flexjoint.experiments.simulate import run
@@ -42,7 +41,9 @@ RTI_BOUND_TOL = RTIController.FEAS_TOL * U_MAX
 
 
 def _cfg(configs_dir, case="case1", scenario="nominal", *sets):
-    return load(configs_dir / "experiments" / f"{case}_{scenario}_near_limit.yaml", list(sets))
+    from conftest import experiment
+
+    return experiment(case, scenario, "near_limit", sets)
 
 
 def test_design_uses_coarse_grid_and_link_cost(configs_dir):
