@@ -134,6 +134,20 @@ class ElasticConfig(_LawParameters):
         doc="use the first n training points (gp); 0: "
         "the prior alone (with the model's hyperparameters)",
     )
+    subset_seed: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=0,
+        doc="gp with n_points: take a random subset of the model's training points (this "
+        "seed) instead of the first n",
+    )
+    max_points: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=1,
+        doc="gp: parameter slots of the solver (default: the points used); equal slots let "
+        "runs with different data share one compiled solver",
+    )
     prior: PriorConfig | None = spec(
         None,
         omit_if_none=True,
@@ -470,6 +484,8 @@ def _validate(cfg: Config, ctx: Context) -> Config:
     if pred is not None and pred.law in ("gp", "nn"):
         if not pred.model:
             raise ctx.error("scenario.predictor.model", f"law {pred.law} needs a model file")
+        if pred.subset_seed is not None and pred.n_points is None:
+            raise ctx.error("scenario.predictor.subset_seed", "needs n_points (how many to draw)")
         if pred.n_points == 0 and pred.prior is None:
             raise ctx.error(
                 "scenario.predictor.n_points",
@@ -477,6 +493,10 @@ def _validate(cfg: Config, ctx: Context) -> Config:
             )
     elif pred is not None and pred.model is not None:
         raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
+    if pred is not None and pred.law != "gp":
+        for key in ("n_points", "subset_seed", "max_points"):
+            if getattr(pred, key) is not None:
+                raise ctx.error(f"scenario.predictor.{key}", "only law gp takes it")
     if scenario.online.enabled and (pred is None or pred.law != "gp"):
         raise ctx.error("scenario.online.enabled", "online learning needs predictor law gp")
     if mpc.solver == "rti" and mpc.qp_solver != "daqp" and mpc.hessian_refresh > 1:

@@ -14,6 +14,8 @@ outputs relative to ``results``::
       - {name: report, base: experiments/case1_nominal.yaml, axes: {case: [...]}}
     limits:                         # minimum time / settling per case (flexjoint limits)
       - {config: experiments/case1_nominal.yaml}
+    sweeps:                         # sweep files (flexjoint sweep), into <results>/sweeps/<name>
+      - sweeps/stiffness.yaml
     report: {out: report}           # figures and tables (flexjoint report)
 
 Every run writes ``<results>/<name>.h5``; two runs with the same name are refused, as are two
@@ -30,7 +32,16 @@ from typing import Any
 from .schema import ConfigError, read_yaml
 from .sweep import Point, Sweep, load_sweep, parse_sweep
 
-STUDY_KEYS = ("results", "collect", "train", "experiments", "matrices", "report", "limits")
+STUDY_KEYS = (
+    "results",
+    "collect",
+    "train",
+    "experiments",
+    "matrices",
+    "sweeps",
+    "report",
+    "limits",
+)
 
 
 @dataclass
@@ -41,6 +52,7 @@ class Study:
     train: list[dict] = field(default_factory=list)
     experiments: list[Path] = field(default_factory=list)
     matrices: list[Sweep] = field(default_factory=list)
+    sweeps: list[Sweep] = field(default_factory=list)  # each into <results>/sweeps/<name>
     limits: list[dict] = field(default_factory=list)
     report: dict | None = None
 
@@ -105,6 +117,16 @@ def load_study(path: str | Path) -> Study:
                 raise ConfigError(file, f"matrices[{i}]", str(e)) from None
         else:
             mats.append(parse_sweep(m, file, base, f"matrix{i}"))
+    sweeps: list[Sweep] = []
+    for i, m in enumerate(data.get("sweeps") or []):
+        if not isinstance(m, str):
+            raise ConfigError(file, f"sweeps[{i}]", "expected the path of a sweep file")
+        try:
+            sweeps.append(load_sweep(base / m))
+        except ConfigError as e:
+            raise ConfigError(file, f"sweeps[{i}]", str(e)) from None
+    if len({s.name for s in sweeps}) != len(sweeps):
+        raise ConfigError(file, "sweeps", "two sweeps with the same name (one folder each)")
     rep = data.get("report")
     if rep is not None and not isinstance(rep, dict):
         raise ConfigError(file, "report", "expected a mapping such as {out: report}")
@@ -129,6 +151,7 @@ def load_study(path: str | Path) -> Study:
         train=_entries(data, "train", ("config", "data", "out"), file),
         experiments=[Path(os.path.normpath(base / e)) for e in exps],
         matrices=mats,
+        sweeps=sweeps,
         limits=_entries(data, "limits", ("config",), file),
         report=rep,
     )

@@ -54,12 +54,14 @@ def run_study(
     """Run every stage of the study; returns what ran and what was reused. Every run of the
     study is loaded and validated before any work; the runs go through the sweep engine
     (:mod:`flexjoint.experiments.sweep`: Dask, embedded or at ``scheduler``)."""
+    from ..config.sweep import validate
     from ..io.h5 import check_output_dir
     from .sweep import Engine, plan, run_points, write_manifest
 
     study = load_study(path)
     check_output_dir(study.results)
     points = validate_study(study)
+    sweep_points = [(s, list(validate(s))) for s in study.sweeps]  # all before any work
     study.results.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"ran": [], "reused": []}
     t_start = time.perf_counter()
@@ -67,18 +69,52 @@ def run_study(
     todo, secs, reused = plan(points, study.results, force, echo)
     summary["reused"] += [r["file"] for r in reused]
     rows = list(reused)
-    if todo:
-        with Engine(jobs, scheduler) as engine:
+    sweep_plans = []
+    for s, pts in sweep_points:
+        folder = study.results / "sweeps" / s.name
+        check_output_dir(folder)
+        sweep_plans.append((s, folder, *plan(pts, folder, force, lambda _: None)))
+    summary["failed"] = []
+    n_sweep = sum(len(t) for _, _, t, _, _ in sweep_plans)
+    engine = Engine(jobs, scheduler) if (todo or n_sweep) else None
+    try:
+        if todo and engine is not None:
             echo(f"running {len(todo)} experiment(s) on {engine.workers} worker(s)")
             done = run_points(
                 todo, secs, engine, echo=echo, quiet=quiet, manifest_dir=study.results, done=reused
             )
-        for r in done:
-            _echo_run(echo, r)
-            summary["ran"].append(r["file"])
-        rows += done
-    write_manifest(study.results, rows)
-    summary["failed"] = [r["name"] for r in rows if str(r["status"]).startswith("failed")]
+            for r in done:
+                _echo_run(echo, r)
+                summary["ran"].append(r["file"])
+            rows += done
+        write_manifest(study.results, rows)
+        summary["failed"] += [r["name"] for r in rows if str(r["status"]).startswith("failed")]
+        for s, folder, s_todo, s_secs, s_reused in sweep_plans:
+            echo(
+                f"{'run' if s_todo else 'reuse':7s} sweep {s.name}: {len(s_todo)} to run, "
+                f"{len(s_reused)} reused -> {folder}"
+            )
+            s_rows = list(s_reused)
+            if s_todo and engine is not None:
+                s_rows += run_points(
+                    s_todo,
+                    s_secs,
+                    engine,
+                    echo=echo,
+                    quiet=quiet,
+                    manifest_dir=folder,
+                    done=s_reused,
+                    sweep=s.name,
+                )
+            write_manifest(folder, s_rows, s.name)
+            summary["ran"] += [r["file"] for r in s_rows[len(s_reused) :]]
+            summary["reused"] += [r["file"] for r in s_reused]
+            summary["failed"] += [
+                r["name"] for r in s_rows if str(r["status"]).startswith("failed")
+            ]
+    finally:
+        if engine is not None:
+            engine.close()
     for it in study.limits:
         from ..limits.command import run_limits_entry
 

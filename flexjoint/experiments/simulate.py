@@ -44,7 +44,10 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
         path,
         pred.law,
         n_points=pred.n_points,
-        max_points=cfg.scenario.online.max_points if cfg.scenario.online.enabled else None,
+        max_points=cfg.scenario.online.max_points
+        if cfg.scenario.online.enabled
+        else pred.max_points,
+        subset_seed=pred.subset_seed,
     )
     if pred.prior is not None:  # the config's prior must be the one the model learned on
         want = law_from_config(pred.prior)
@@ -326,6 +329,7 @@ def _provenance(cfg: Config, law: Any, learner: Any) -> dict[str, Any]:
         case=cfg.case.name,
         solver=cfg.mpc.solver,
         design=cfg.mpc.design,
+        plant=cfg.robot.elastic.law,
         source=cfg.source,
         predictor_law=getattr(law, "name", type(law).__name__),
         inputs_digest=inputs_digest(cfg),

@@ -159,6 +159,7 @@ def run_points(
     quiet: bool = False,
     manifest_dir: Path | None = None,
     done: list[dict[str, Any]] | None = None,
+    sweep: str = "",
 ) -> list[dict[str, Any]]:
     """Run ``jobs`` (estimated wall seconds each) on the engine with a progress bar; returns
     the manifest rows (in the order of the jobs). With manifest_dir, the manifest (the rows
@@ -200,13 +201,14 @@ def run_points(
     finally:
         ordered = [rows[j.name] for j in jobs if j.name in rows]
         if manifest_dir is not None:
-            write_manifest(manifest_dir, [*(done or []), *ordered])
+            write_manifest(manifest_dir, [*(done or []), *ordered], sweep)
     return ordered
 
 
-def write_manifest(folder: Path, rows: list[dict[str, Any]]) -> None:
+def write_manifest(folder: Path, rows: list[dict[str, Any]], sweep: str = "") -> None:
     """manifest.csv and manifest.h5 in folder: one row per point (axes, status, metrics,
-    file), both written atomically."""
+    file), both written atomically; ``sweep`` names the sweep the folder holds ('' for a
+    study's results folder)."""
     from ..io.h5 import atomic_h5, str_array
 
     folder = Path(folder)
@@ -233,6 +235,7 @@ def write_manifest(folder: Path, rows: list[dict[str, Any]]) -> None:
             else:
                 g.create_dataset(k, data=str_array(["" if v is None else v for v in col]))
         f.attrs["n_points"] = len(rows)
+        f.attrs["sweep"] = sweep
 
 
 def estimate_seconds(cfg: Any) -> float:
@@ -313,11 +316,18 @@ def sweep_command(
                 + (f" at {scheduler}" if scheduler else "")
             )
             rows += run_points(
-                todo, secs, engine, echo=echo, quiet=quiet, manifest_dir=out_dir, done=reused
+                todo,
+                secs,
+                engine,
+                echo=echo,
+                quiet=quiet,
+                manifest_dir=out_dir,
+                done=reused,
+                sweep=sweep.name,
             )
     order = {pt.name: i for i, (pt, _) in enumerate(points)}
     rows.sort(key=lambda r: order.get(r["name"], math.inf))
-    write_manifest(out_dir, rows)
+    write_manifest(out_dir, rows, sweep.name)
     failed = [r for r in rows if str(r["status"]).startswith("failed")]
     wall = time.perf_counter() - t0
     echo(

@@ -86,12 +86,17 @@ def read_model(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
 
 
 def load_law(
-    path: str | Path, name: str = "gp", n_points: int | None = None, max_points: int | None = None
+    path: str | Path,
+    name: str = "gp",
+    n_points: int | None = None,
+    max_points: int | None = None,
+    subset_seed: int | None = None,
 ):
     """One law from a model file, ready for a predictor.
 
     name: a stored name (``gp_full`` ...) or ``gp`` / ``nn`` for the primary structure;
-    n_points (GP only): keep the first n training points (fast refit, hyperparameters kept);
+    n_points (GP only): keep the first n training points (fast refit, hyperparameters kept),
+    or, with subset_seed, n of them drawn at random (numpy Generator of that seed);
     max_points (GP only): number of parameter slots (e.g. OnlineConfig.max_points)."""
     models, info = read_model(path)
     key = name if name in models else f"{name}_{info['primary_structure']}"
@@ -107,7 +112,12 @@ def load_law(
                     f"n_points must be in {low}..{law.n_points} (the "
                     f"model's training points), got {n_points}",
                 )
-            law = law.first(n_points)
+            if subset_seed is None:
+                law = law.first(n_points)
+            else:
+                rng = np.random.default_rng(np.random.SeedSequence([int(subset_seed), 11]))
+                idx = np.sort(rng.choice(law.n_points, size=n_points, replace=False))
+                law = law.with_data(law.X[idx], law.Y[idx])
         if max_points is not None:
             if max_points < law.n_points:
                 raise FileFormatError(
@@ -115,7 +125,7 @@ def load_law(
                     f"max_points {max_points} is below the model's {law.n_points} training points",
                 )
             law = law.resized(max_points)
-    elif n_points is not None or max_points is not None:
+    elif n_points is not None or max_points is not None or subset_seed is not None:
         raise FileFormatError(path, f"model {key}: n_points / max_points apply to GP models only")
     return law
 

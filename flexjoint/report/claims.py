@@ -116,6 +116,8 @@ def wrong_stiffness_oscillates(runs: list[RunResult], evals: list[dict]) -> Clai
 def gp_beats_nn(runs: list[RunResult], evals: list[dict]) -> Claim:
     flags, parts = [], []
     for ev in evals:
+        if ev.get("plant", "cubic") != "cubic":
+            continue  # the report's claim is about its own arm (other laws: claim L4)
         sizes = np.asarray(ev.get("sizes", []))
         gp, nn = np.asarray(ev.get("gp_rmse", [])), np.asarray(ev.get("nn_rmse", []))
         if sizes.size and gp.size == sizes.size and nn.size == sizes.size:

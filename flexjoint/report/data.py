@@ -15,11 +15,16 @@ import numpy as np
 
 from ..experiments.results import ResultFileError, RunResult, read_run
 from ..io.h5 import FileFormatError
+from ..limits.store import limits_digest
 
 
 def _run_files(results_dir: Path) -> list[Path]:
-    files = sorted(p for p in results_dir.glob("*.h5") if not p.name.startswith("."))
-    return files
+    """The *.h5 files of a results folder but its manifest (and hidden temporaries)."""
+    return sorted(
+        p
+        for p in results_dir.glob("*.h5")
+        if not p.name.startswith(".") and p.name != "manifest.h5"
+    )
 
 
 def load_runs(results_dir: Path, echo: Callable[[str], None] = print) -> list[RunResult]:
@@ -36,7 +41,9 @@ def load_runs(results_dir: Path, echo: Callable[[str], None] = print) -> list[Ru
 
 
 def load_limits(results_dir: Path) -> dict[str, dict]:
-    """case name -> limits summary (from limits/*.h5), if any."""
+    """limits key -> limits summary (from limits/*.h5), if any. The key is the digest of what
+    the limits depend on (robot, case, torque bound: :func:`limits_key`), so a run is matched
+    with the limits of its own robot and case, never with another arm's."""
     out: dict[str, dict] = {}
     d = results_dir / "limits"
     if not d.is_dir():
@@ -49,12 +56,20 @@ def load_limits(results_dir: Path) -> dict[str, dict]:
             lim = read_limits(p)
         except LimitsError:  # a foreign file must not stop the report
             continue
-        out[p.stem] = lim.get("summary", {})
+        text = str(lim.get("provenance", {}).get("config_text", ""))
+        if text:
+            out[limits_digest(text)] = lim.get("summary", {})
     return out
 
 
+def limits_key(run: RunResult) -> str:
+    """The limits key of a run (see :func:`load_limits`)."""
+    return limits_digest(str(run.provenance.get("config", "")))
+
+
 def min_settling(limits: dict, case: str, tol: float) -> float | None:
-    """Minimum settling time [s] of ``case`` at ``tol`` from the limits summaries, if any."""
+    """Minimum settling time [s] at ``tol`` of the limits under key ``case`` (a
+    :func:`limits_key`), if any."""
     from ..limits.command import min_settling_at
 
     s = limits.get(case)
@@ -67,18 +82,26 @@ def min_settling(limits: dict, case: str, tol: float) -> float | None:
 def read_evaluation(path: Path) -> dict:
     """GP-vs-NN evaluation stored in a model file (flexjoint train): the learning curve of the
     primary structure and the per-sample test errors along the exciting test trajectory."""
+    import yaml
+
     from ..learning.models import read_model
 
     models, info = read_model(path)
     ev = info.get("evaluation", {})
     prim = info.get("primary_structure", "full")
+    try:  # the plant the data came from (the robot of the training config)
+        cfg_text = yaml.safe_load(str(info.get("provenance", {}).get("config", ""))) or {}
+        plant = str(((cfg_text.get("robot") or {}).get("elastic") or {}).get("law", "cubic"))
+        prior = "prior" in (cfg_text.get("train") or {})
+    except (yaml.YAMLError, AttributeError):
+        plant, prior = "cubic", False
     struct = np.array(
         [
             s.decode() if isinstance(s, bytes) else str(s)
             for s in np.atleast_1d(ev.get("curve_structure", []))
         ]
     )
-    out: dict[str, Any] = {"structure": prim, "curve": []}
+    out: dict[str, Any] = {"structure": prim, "curve": [], "plant": plant, "prior": prior}
     sizes = np.atleast_1d(ev.get("curve_size", []))
     for i, n in enumerate(sizes):
         out["curve"].append(

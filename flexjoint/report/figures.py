@@ -176,10 +176,88 @@ def plot_online_error(results, ax=None):
     return ax
 
 
-def save(fig, path_stem) -> list[str]:
-    """Save a figure as PNG and PDF; returns the paths."""
+def plot_metric_against_axis(
+    groups: dict,
+    line_keys: list[str],
+    x: str,
+    ylabel: str,
+    ax=None,
+    log: bool = False,
+    spread: bool = True,
+    title: str = "",
+):
+    """A sweep metric against one axis: one line per group of the other axes, the mean over
+    seeds with its min-max band. ``groups``: {labels: (xs, mean, lo, hi, unsettled share)}
+    (:func:`flexjoint.report.sweeps.aggregate`). Points where no run gave a number (never
+    settled) are marked on the bottom axis."""
+    ax = ax or plt.subplots(figsize=(6, 3.5))[1]
+    for i, (g, (xs, mean, lo, hi, missing)) in enumerate(sorted(groups.items())):
+        lab = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in zip(line_keys, g) if v) or "runs"
+        c = f"C{i % 10}"
+        ax.plot(xs, mean, "-o", color=c, ms=3, lw=1.2, label=lab)
+        if spread:
+            ax.fill_between(xs, lo, hi, color=c, alpha=0.2, lw=0)
+        gone = missing > 0
+        if np.any(gone):
+            ax.plot(
+                xs[gone],
+                np.zeros(int(gone.sum())),
+                "x",
+                color=c,
+                ms=6,
+                transform=ax.get_xaxis_transform(),
+                clip_on=False,
+            )
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7)
+    return ax
+
+
+def plot_heatmap(
+    rows: list[dict], x: str, y: str, metric: str, ax=None, log: bool = False, title: str = ""
+):
+    """A metric over two axes of a sweep (the mean where several runs share a cell)."""
+    ax = ax or plt.subplots(figsize=(5, 4))[1]
+    xs = sorted({r[x] for r in rows})
+    ys = sorted({r[y] for r in rows})
+    grid = np.full((len(ys), len(xs)), np.nan)
+    for j, yv in enumerate(ys):
+        for i, xv in enumerate(xs):
+            v = [
+                r[metric]
+                for r in rows
+                if r[x] == xv
+                and r[y] == yv
+                and isinstance(r[metric], float)
+                and np.isfinite(r[metric])
+            ]
+            if v:
+                grid[j, i] = np.mean(v)
+    data = np.log10(grid) if log else grid
+    im = ax.imshow(
+        data,
+        origin="lower",
+        aspect="auto",
+        cmap="viridis",
+        extent=(-0.5, len(xs) - 0.5, -0.5, len(ys) - 0.5),
+    )
+    ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45)
+    ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys])
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    ax.figure.colorbar(im, ax=ax, label=f"log10 {metric}" if log else metric)
+    ax.set_title(title, fontsize=8)
+    return ax
+
+
+def save(fig, path_stem, formats=("png", "pdf")) -> list[str]:
+    """Save a figure (PNG and PDF by default); returns the paths."""
     out = []
-    for ext in ("png", "pdf"):
+    for ext in formats:
         p = f"{path_stem}.{ext}"
         fig.savefig(p)
         out.append(p)
@@ -187,6 +265,12 @@ def save(fig, path_stem) -> list[str]:
     return out
 
 
-def new_figure(nrows=1, ncols=1, figsize=(5, 3)):
+def new_figure(nrows=1, ncols=1, figsize=(5, 3), quick: bool = False):
+    """A styled figure with an (nrows, ncols) array of Axes. ``quick``: fixed margins instead
+    of the constrained layout (for the many per-run figures: 5x faster to save)."""
     style()
+    if quick:
+        fig, ax = plt.subplots(nrows, ncols, figsize=figsize, squeeze=False, layout="none")
+        fig.subplots_adjust(left=0.08, right=0.98, bottom=0.16, top=0.88, wspace=0.28)
+        return fig, ax
     return plt.subplots(nrows, ncols, figsize=figsize, squeeze=False)

@@ -3,8 +3,8 @@
 Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files under
 ``models/`` (GP vs NN evaluation) and limit files under ``limits/``, and writes into REPORT_DIR:
 
-* ``errors_<run>.{png,pdf}``: link position errors (report figs. 7, 9-12a), one per run file
-* ``torques_<run>.{png,pdf}``: MPC and applied torques (fig. 8)
+* ``run_<run>.png``: link position errors (report figs. 7, 9-12a) and MPC and applied torques
+  (fig. 8), one per run file
 * ``overlay_<case>.{png,pdf}``: ||q - q_d|| of every scenario and design on one log axis
 * ``gp_vs_nn.{png,pdf}``: prediction error along the exciting test trajectory (figs. 5-6)
 * ``online_error.{png,pdf}``: test prediction error after each online retrain (fig. 12b)
@@ -42,15 +42,16 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
     from . import figures as P
 
     written: list[str] = []
-    for r in runs:
+    for r in runs:  # one figure per run (PNG: the overview figures below also come as PDF)
         design = r.provenance.get("design", REPORT_DESIGN)
-        fig, ax = P.new_figure()
+        fig, ax = P.new_figure(1, 2, figsize=(9.5, 3.2), quick=True)
         P.plot_link_errors(r, ax=ax[0, 0], extra_label="" if design == REPORT_DESIGN else design)
-        written += P.save(fig, out_dir / f"errors_{_safe(r.name)}")
-        fig, ax = P.new_figure()
-        P.plot_torques(r, ax=ax[0, 0])
-        written += P.save(fig, out_dir / f"torques_{_safe(r.name)}")
-    for case in sorted({str(r.provenance.get("case")) for r in runs}):
+        P.plot_torques(r, ax=ax[0, 1])
+        written += P.save(fig, out_dir / f"run_{_safe(r.name)}", formats=("png",))
+    groups = sorted(
+        {(str(r.provenance.get("plant", "cubic")), str(r.provenance.get("case"))) for r in runs}
+    )
+    for plant, case in groups:
         sel = [
             (
                 r,
@@ -59,13 +60,18 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
                 else r.provenance.get("design"),
             )
             for r in runs
-            if r.provenance.get("case") == case
+            if str(r.provenance.get("case")) == case
+            and str(r.provenance.get("plant", "cubic")) == plant
         ]
+        # the report's arm keeps its figure names; another plant's get its law in front
+        stem = case if plant == "cubic" else f"{plant}_{case}"
+        title = f"{case}: all scenarios" + ("" if plant == "cubic" else f" ({plant} joints)")
         fig, ax = P.new_figure(figsize=(6.5, 3.8))
-        P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=f"{case}: all scenarios")
-        written += P.save(fig, out_dir / f"overlay_{_safe(case)}")
+        P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=title)
+        written += P.save(fig, out_dir / f"overlay_{_safe(stem)}")
     if evals:
-        ev = evals[-1]
+        cubic = [e for e in evals if e.get("plant", "cubic") == "cubic"] or evals
+        ev = cubic[-1]
         curves = [k for k in ("gp", "nn") if f"{k}_err" in ev]
         if curves:
             fig, ax = P.new_figure(len(curves), 1, figsize=(6, 2.8 * len(curves)))
@@ -88,13 +94,19 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
 
 
 def write_tables(
-    runs: list[RunResult], evals: list[dict], limits: dict, out_dir: Path
+    runs: list[RunResult],
+    evals: list[dict],
+    limits: dict,
+    out_dir: Path,
+    sweeps: dict[str, list[dict[str, Any]]] | None = None,
 ) -> dict[str, Any]:
-    """summary, designs, claims and learning-curve tables (Markdown + CSV) into out_dir."""
+    """summary, designs, claims and learning-curve tables (Markdown + CSV) into out_dir;
+    ``sweeps``: name -> manifest rows, for the claims that read sweeps."""
     rows = summary_rows(runs, limits)
     write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
     drows, designs = design_rows(runs, limits)
     cols = [
+        ("plant", "plant law"),
         ("scenario", "scenario"),
         ("case", "case"),
         ("T_star", "T* [s]"),
@@ -112,7 +124,9 @@ def write_tables(
             (f"{d}_p50_ms", "p50 [ms]"),
         ]
     write_table(drows, cols, out_dir / "designs")
-    cl = claims(runs, evals)
+    from .learning_claims import learning_claims
+
+    cl = claims(runs, evals) + learning_claims(runs, evals, sweeps or {})
     write_table(
         [vars(c) for c in cl],
         [
@@ -147,14 +161,28 @@ def make_report(
     if not results_dir.is_dir():
         raise ResultFileError(results_dir, "no such results folder")
     check_output_dir(out_dir)  # before reading anything
+    from .sweeps import sweep_folders, sweep_report
+
+    sweeps = sweep_folders(results_dir)
     runs = load_runs(results_dir, echo=echo)
-    if not runs:
-        raise ResultFileError(results_dir, "no run files (*.h5 of kind run) found")
+    if not runs and not sweeps:
+        raise ResultFileError(
+            results_dir, "no run files (*.h5 of kind run) and no sweep manifest found"
+        )
+    if not runs or (sweeps and sweeps[0][1] == results_dir):  # a sweep folder on its own
+        out_dir.mkdir(parents=True, exist_ok=True)
+        written = [f for name, folder in sweeps for f in sweep_report(folder, name, out_dir)]
+        echo(f"report: {len(sweeps)} sweep(s), {len(written)} files in {out_dir}")
+        return {"rows": [], "claims": [], "figures": written}
     out_dir.mkdir(parents=True, exist_ok=True)
     limits = load_limits(results_dir)
     evals = load_model_evals(results_dir)
     written = write_figures(runs, evals, out_dir)
-    out = write_tables(runs, evals, limits, out_dir)
+    written += [f for name, folder in sweeps for f in sweep_report(folder, name, out_dir)]
+    from .sweeps import read_manifest
+
+    manifests = {name: read_manifest(folder) for name, folder in sweeps}
+    out = write_tables(runs, evals, limits, out_dir, manifests)
     echo(f"report: {len(runs)} runs, {len(written)} figure files, tables in {out_dir}")
     for c in out["claims"]:
         echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")

@@ -9,9 +9,10 @@ from typing import Any
 
 from ..experiments.results import RunResult
 from .catalog import REPORT_DESIGN, order
-from .data import min_settling
+from .data import limits_key, min_settling
 
 SUMMARY_COLUMNS = [
+    ("plant", "plant law"),
     ("scenario", "scenario"),
     ("case", "case"),
     ("design", "design"),
@@ -35,6 +36,7 @@ def summary_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict
     for r in runs:
         m = r.metrics
         row = {
+            "plant": r.provenance.get("plant", "cubic"),
             "scenario": r.provenance.get("scenario", ""),
             "case": r.provenance.get("case", ""),
             "design": r.provenance.get("design", "report"),
@@ -52,13 +54,15 @@ def summary_rows(runs: list[RunResult], limits: dict | None = None) -> list[dict
             "file": Path(r.extra.get("_file", r.name)).name,
         }
         if limits:
-            ms = min_settling(limits, row["case"], float(m.get("settle_tol", 1e-3)))
+            ms = min_settling(limits, limits_key(r), float(m.get("settle_tol", 1e-3)))
             st = m.get("settling_time")
             if ms and st is not None and not math.isnan(st):
                 row["settle_over_limit"] = st / ms
         rows.append(row)
     rows.sort(
         key=lambda r: (
+            r["plant"] != "cubic",
+            r["plant"],
             r["design"] != REPORT_DESIGN,
             r["design"],
             r["case"],
@@ -77,24 +81,34 @@ def design_rows(
     table: dict[tuple, dict[str, Any]] = {}
     designs = sorted({r.provenance.get("design", "report") for r in runs} - {"report"})
     for r in runs:
-        key = (r.provenance.get("scenario"), r.provenance.get("case"))
+        key = (
+            r.provenance.get("plant", "cubic"),
+            r.provenance.get("scenario"),
+            r.provenance.get("case"),
+        )
         d = r.provenance.get("design", "report")
-        row = table.setdefault(key, {"scenario": key[0], "case": key[1]})
+        row = table.setdefault(
+            key, {"plant": key[0], "scenario": key[1], "case": key[2], "_limits": limits_key(r)}
+        )
         T = float(r.trajectory.t[-1])
         if T >= row.get(f"{d}_T", -1.0):
             row["settle_tol"] = float(r.metrics.get("settle_tol", 1e-3))
             row[f"{d}_T"] = T
             row[f"{d}_settling"] = r.metrics.get("settling_time")
             row[f"{d}_p50_ms"] = r.metrics.get("solve_time_p50", float("nan")) * 1e3
-    for (_, case), row in table.items():
-        ms = min_settling(limits or {}, case, row.get("settle_tol", 1e-3))
+    for row in table.values():
+        lk = row.pop("_limits")
+        ms = min_settling(limits or {}, lk, row.get("settle_tol", 1e-3))
         row["min_settling"] = ms
-        if limits and case in limits:
-            row["T_star"] = limits[case].get("T_star")
+        if limits and lk in limits:
+            row["T_star"] = limits[lk].get("T_star")
         for d in ["report", *designs]:
             st = row.get(f"{d}_settling")
             row[f"{d}_ratio"] = st / ms if (ms and st is not None and not math.isnan(st)) else None
-    rows = sorted(table.values(), key=lambda r: (r["case"], order(r["scenario"])))
+    rows = sorted(
+        table.values(),
+        key=lambda r: (r["plant"] != "cubic", r["plant"], r["case"], order(r["scenario"])),
+    )
     return rows, designs
 
 

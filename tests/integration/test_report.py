@@ -49,9 +49,10 @@ def test_tables_match_the_files(results_dir, tmp_path):
     with h5py.File(results_dir / "case1_nominal.h5") as f:
         assert f["metrics"].attrs["final_error"] > CONVERGED_TOL
     assert claims[0]["verdict"] == "does not hold"
-    for stem in ("errors_case1_nominal", "torques_case1_wrong_stiffness", "overlay_case1"):
+    for stem in ("run_case1_nominal", "run_case1_wrong_stiffness"):
         assert (out / f"{stem}.png").stat().st_size > 10_000
-        assert (out / f"{stem}.pdf").exists()
+    assert (out / "overlay_case1.png").stat().st_size > 10_000
+    assert (out / "overlay_case1.pdf").exists()
     assert rep["rows"][0]["scenario"] == "nominal"
 
 
