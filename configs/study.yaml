@@ -8,12 +8,16 @@ collect:                                   # sec. 4: datasets from the true plan
   - {config: learning/collect_rich.yaml, out: data/rich.h5}         # 100 incl. exciting/extreme
   - {config: learning/collect_hd_small.yaml, out: data/hd_small.h5} # the same, harmonic drive
   - {config: learning/collect_hd_rich.yaml, out: data/hd_rich.h5}
+  - {config: learning/collect_hardening_rich.yaml, out: data/hardening_rich.h5}
 
 train:                                     # sec. 4.3: GP vs NN, stored as data
   - {config: learning/train.yaml, data: data/small.h5, out: models/small.h5}
   - {config: learning/train.yaml, data: data/rich.h5, out: models/rich.h5}
   - {config: learning/train_hd.yaml, data: data/hd_small.h5, out: models/hd_small.h5}
   - {config: learning/train_hd.yaml, data: data/hd_rich.h5, out: models/hd_rich.h5}
+  # L4: GP vs NN on the full psi of the harmonic-drive and hardening laws (no prior)
+  - {config: learning/train.yaml, data: data/hd_rich.h5, out: models/hd_rich_full.h5}
+  - {config: learning/train.yaml, data: data/hardening_rich.h5, out: models/hardening_rich.h5}
 
 matrices:
   - name: report                           # sec. 6: 5 scenarios x 2 cases, the report's design
@@ -49,6 +53,10 @@ matrices:
                             scenarios/hd_offline_gp_small.yaml, scenarios/hd_offline_gp_rich.yaml,
                             scenarios/hd_online_gp_prior.yaml, scenarios/hd_online_gp_small.yaml],
                    labels: [prior, oracle, gp_small, gp_rich, online_prior, online_small]}
+
+sweeps:                                    # each into <results>/sweeps/<name>
+  - sweeps/stiffness.yaml                  # settling against the stiffness error (44 runs)
+  - sweeps/hd_data_size.yaml               # L5: training-set size x 5 seeds (25 runs)
 
 experiments:                               # single runs, by file
   - experiments/3r_nominal.yaml            # the same MPC file on a 3R arm

@@ -241,6 +241,7 @@ def train(
             "dataset": str(data_path),
             "dataset_config_digest": str(dprov.get("config_digest", "")),
             "dataset_seed": dprov.get("seed", ""),
+            "plant": _plant_of(dprov),
         }
     )
     write_model(
@@ -268,6 +269,17 @@ def train(
     if con:
         _print_train(con, rows, ev, len(train_ds), out_path, summary["elapsed_s"])
     return _listify(summary)
+
+
+def _plant_of(prov: dict) -> str:
+    """The elastic law of the plant a dataset was collected on (from its resolved config)."""
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(str(prov.get("config", ""))) or {}
+        return str(((cfg.get("robot") or {}).get("elastic") or {}).get("law", "cubic"))
+    except (yaml.YAMLError, AttributeError):
+        return "unknown"
 
 
 def config_digest(config_path: str | Path, kind: str, overrides=()) -> str:

@@ -89,12 +89,13 @@ def read_evaluation(path: Path) -> dict:
     models, info = read_model(path)
     ev = info.get("evaluation", {})
     prim = info.get("primary_structure", "full")
-    try:  # the plant the data came from (the robot of the training config)
-        cfg_text = yaml.safe_load(str(info.get("provenance", {}).get("config", ""))) or {}
-        plant = str(((cfg_text.get("robot") or {}).get("elastic") or {}).get("law", "cubic"))
+    prov = info.get("provenance", {})
+    plant = str(prov.get("plant", "cubic"))  # the plant the data came from
+    try:
+        cfg_text = yaml.safe_load(str(prov.get("config", ""))) or {}
         prior = "prior" in (cfg_text.get("train") or {})
     except (yaml.YAMLError, AttributeError):
-        plant, prior = "cubic", False
+        prior = False
     struct = np.array(
         [
             s.decode() if isinstance(s, bytes) else str(s)
