@@ -34,6 +34,9 @@ from .schema import (
     weight_matrix,
 )
 
+MAX_GP_POINTS = 5000  # GP training points / solver slots: the dense m x m solve stays ~1 s
+MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
+
 
 @dataclass(frozen=True)
 class _LawParameters:
@@ -145,6 +148,7 @@ class ElasticConfig(_LawParameters):
         None,
         omit_if_none=True,
         ge=1,
+        le=MAX_GP_POINTS,
         doc="gp: parameter slots of the solver (default: the points used); equal slots let "
         "runs with different data share one compiled solver",
     )
@@ -311,7 +315,7 @@ class OnlineConfig:
         "random, space (farthest from the GP's data in its own metric: no near-duplicates)",
     )
     optimize_hyperparameters: bool = False
-    max_points: int = spec(200, ge=1, doc="solver slots for GP training points")
+    max_points: int = spec(200, ge=1, le=MAX_GP_POINTS, doc="solver slots for GP training points")
 
 
 @dataclass(frozen=True)
@@ -391,7 +395,6 @@ class Config:
 
 
 TOP_KEYS = ["name", *SECTIONS]
-MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
 BYTES_PER_STEP_AND_LINK = 80  # states, torques and the per-step solver log, per link
 
 

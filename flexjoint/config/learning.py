@@ -24,13 +24,20 @@ Collection sources (each on when its ``n_points`` > 0; combine freely, as in the
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
-from .experiment import PriorConfig, RobotConfig, resolve_law, validate_robot
+from .experiment import (
+    MAX_GP_POINTS,
+    MAX_STEPS,
+    PriorConfig,
+    RobotConfig,
+    resolve_law,
+    validate_robot,
+)
 from .schema import (
     ConfigError,
     Context,
@@ -57,6 +64,9 @@ class NoiseConfig:
     thetadot: float = spec(0.0, ge=0, unit="rad/s", doc="motor velocity noise std")
 
 
+MAX_TORQUE_AMPLITUDE = 1.0e4  # Nm: 1000x Table 1's gravity torques; above, only divergence
+
+
 @dataclass(frozen=True)
 class FilterConfig:
     """Optional zero-phase smoothing of the measured thetadot before the backward difference."""
@@ -76,6 +86,7 @@ class OpenLoopSource:
     amplitude: Vec = spec(
         0.5,
         ge=0,
+        le=6.283185307179586,  # 2 pi: a larger sum of sine amplitudes only winds the joint up
         per_joint=True,
         unit="rad",
         doc="bound on |q_ref - q0| (sum of the sine amplitudes)",
@@ -98,6 +109,7 @@ class ExcitingSource:
     amplitude: Vec = spec(
         30.0,
         ge=0,
+        le=MAX_TORQUE_AMPLITUDE,
         per_joint=True,
         unit="Nm",
         doc="bound on |tau - g(q0)| (sum of the sine amplitudes)",
@@ -115,7 +127,9 @@ class ExtremeSource:
     n_points: int = spec(0, ge=0, doc="points sampled from this source")
     n_trajectories: int = spec(2, ge=1, le=1000)
     duration: float = spec(0.5, gt=0, le=600, unit="s", doc="per trajectory")
-    amplitude: Vec = spec(100.0, ge=0, per_joint=True, unit="Nm", doc="pulse height")
+    amplitude: Vec = spec(
+        100.0, ge=0, le=MAX_TORQUE_AMPLITUDE, per_joint=True, unit="Nm", doc="pulse height"
+    )
     pulse_min: float = spec(0.02, gt=0, unit="s", doc="shortest pulse")
     pulse_max: float = spec(0.1, gt=0, unit="s", doc="longest pulse")
     gravity_compensation: bool = spec(True, doc="add g(q0)")
@@ -131,6 +145,7 @@ class HoldoutSource:
     amplitude: Vec = spec(
         30.0,
         ge=0,
+        le=MAX_TORQUE_AMPLITUDE,
         per_joint=True,
         unit="Nm",
         doc="bound on |tau - g(q0)| (sum of the sine amplitudes)",
@@ -222,6 +237,7 @@ class TrainConfig:
     max_points: int = spec(
         200,
         ge=1,
+        le=MAX_GP_POINTS,
         doc="largest training set accepted (the stored GP has "
         "one slot per training point; load_law(max_points=...) resizes)",
     )
@@ -262,6 +278,12 @@ class Loaded:
     text: str
     source: str
     base_dir: str
+    ctx: Context | None = field(default=None, compare=False, repr=False)
+
+    def error(self, field: str, message: str) -> ConfigError:
+        """A ConfigError about ``field`` naming the file (or --set item) it came from: for
+        problems found after loading (a plant that diverges under an excitation, ...)."""
+        return (self.ctx or Context({}, self.source)).error(field, message)
 
 
 def _read_raw(path: Path, overrides) -> tuple[dict, Context]:
@@ -345,6 +367,16 @@ def _validate_collect(c: CollectConfig, n: int, ctx: Context) -> CollectConfig:
         )
     if c.test.n_trajectories and int(round(c.test.duration / c.dt)) < 2:
         raise ctx.error("collect.test.duration", f"must span at least 2 steps of dt = {c.dt:g} s")
+    steps_all = sum(
+        int(round(s.duration / c.dt)) * s.n_trajectories for s in (*c.sources.values(), c.test)
+    )
+    if steps_all > MAX_STEPS:
+        raise ctx.error(
+            "collect.dt",
+            f"{steps_all:.3g} plant steps (durations x trajectories / dt) exceed {MAX_STEPS:.0e}: "
+            f"about {steps_all * 6 * n * 8 / 2**30:.1f} GiB of trajectories; use a larger dt or "
+            "shorter excitations",
+        )
     return c
 
 
@@ -398,7 +430,9 @@ def load_collect_config(path: str | Path, overrides=()) -> Loaded:
     c = parse_section(CollectConfig, data["collect"] or {}, ctx, "collect")
     c = _validate_collect(c, robot.n_links, ctx)
     name = _name(data, ctx, path)
-    return Loaded(name, c, robot, _text(name, robot, "collect", c), str(path), str(path.parent))
+    return Loaded(
+        name, c, robot, _text(name, robot, "collect", c), str(path), str(path.parent), ctx
+    )
 
 
 def load_train_config(path: str | Path, overrides=()) -> Loaded:
@@ -414,7 +448,7 @@ def load_train_config(path: str | Path, overrides=()) -> Loaded:
     if t.prior is not None:
         t = dataclasses.replace(t, prior=resolve_law(t.prior, robot.n_links, ctx, "train.prior"))
     name = _name(data, ctx, path)
-    return Loaded(name, t, robot, _text(name, robot, "train", t), str(path), str(path.parent))
+    return Loaded(name, t, robot, _text(name, robot, "train", t), str(path), str(path.parent), ctx)
 
 
 def default_collect(**changes) -> CollectConfig:

@@ -20,6 +20,7 @@ import math
 import operator
 import re
 import reprlib
+import stat
 import types
 import typing
 from dataclasses import field
@@ -371,7 +372,19 @@ def weight_matrix(
 
 
 class _StrictLoader(yaml.SafeLoader):
-    """PyYAML's safe loader that refuses duplicate keys (the later one would silently win)."""
+    """PyYAML's safe loader that refuses duplicate keys (the later one would silently win)
+    and reads YAML 1.1's base-60 numbers (``1:30`` = 90) as the strings they look like."""
+
+    def resolve(self, kind: Any, value: Any, implicit: Any) -> Any:
+        tag = super().resolve(kind, value, implicit)
+        if (
+            kind is yaml.ScalarNode
+            and implicit[0]
+            and ":" in value
+            and tag in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")
+        ):
+            return "tag:yaml.org,2002:str"
+        return tag
 
     def construct_mapping(self, node: Any, deep: bool = False) -> Any:
         if isinstance(node, yaml.MappingNode):
@@ -425,6 +438,8 @@ def parse_yaml(text: str, label: str, field: str = "") -> Any:
         raise ConfigError(label, field, f"unreadable YAML{where}: {problem}") from None
     except RecursionError:
         raise ConfigError(label, field, "unreadable YAML: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(label, field, f"unreadable YAML: {str(e).split(';')[0]}") from None
     if _count_nodes(data, MAX_YAML_NODES) > MAX_YAML_NODES:
         raise ConfigError(
             label, field, f"expands to more than {MAX_YAML_NODES} values (YAML aliases?); refused"
@@ -435,9 +450,16 @@ def parse_yaml(text: str, label: str, field: str = "") -> Any:
 def read_yaml(path: Path, label: str | None = None) -> Any:
     label = label or str(path)
     try:
-        if Path(path).stat().st_size > MAX_YAML_BYTES:
+        mode = Path(path).stat().st_mode
+        if stat.S_ISDIR(mode):
+            raise IsADirectoryError
+        if not stat.S_ISREG(mode):  # a device, FIFO or socket: it may never end
+            raise ConfigError(label, "", "is not a regular file, expected a YAML file")
+        with open(path, "rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)  # bounded even if the file grows meanwhile
+        if len(raw) > MAX_YAML_BYTES:
             raise ConfigError(label, "", f"larger than {MAX_YAML_BYTES} bytes; refused")
-        text = Path(path).read_text()
+        text = raw.decode("utf-8-sig")
     except FileNotFoundError:
         raise ConfigError(label, "", "file not found") from None
     except IsADirectoryError:

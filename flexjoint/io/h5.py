@@ -62,8 +62,16 @@ def _existing_ancestor(folder: Path) -> Path:
     return folder
 
 
+NAME_MAX = 255  # bytes in one path component on Linux, macOS and Windows file systems
+
+
 def _probe(folder: Path, path: Path) -> None:
     """Create and remove a file in folder (or its nearest existing ancestor)."""
+    for part in path.parts:
+        if len(part.encode("utf-8", "surrogateescape")) > NAME_MAX:
+            raise OutputError(
+                path, f"a name in this path is longer than {NAME_MAX} bytes; choose a shorter one"
+            )
     anc = _existing_ancestor(folder)
     if not anc.is_dir():
         raise OutputError(path, f"{anc} is not a directory")
@@ -153,7 +161,10 @@ def atomic_h5(
     folder = path.parent if str(path.parent) else Path(".")
     folder.mkdir(parents=True, exist_ok=True)
     clean_stale_temporaries(folder)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}-", suffix=".tmp.h5", dir=folder)
+    # the name is shortened in the prefix: a legal 250-character name must stay legal here
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name[:80]}.{os.getpid()}-", suffix=".tmp.h5", dir=folder
+    )
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
@@ -188,6 +199,8 @@ def open_checked(path: str | Path, kind: str) -> Iterator[Any]:
         raise FileFormatError(path, f"file not found (expected a {kind} file)")
     if path.is_dir():
         raise FileFormatError(path, f"is a directory (expected a {kind} file)")
+    if not path.is_file():  # a device or FIFO: reading it may never end
+        raise FileFormatError(path, f"is not a regular file (expected a {kind} file)")
     try:
         f = h5py.File(path, "r")
     except OSError:

@@ -101,7 +101,7 @@ def collect(
     from ..config.learning import load_collect_config
     from ..io.h5 import provenance
     from ..model import build_robot
-    from .dataset import collect_dataset, write_dataset
+    from .dataset import PlantDiverged, collect_dataset, write_dataset
 
     t0 = time.perf_counter()
     loaded = load_collect_config(config_path, overrides)
@@ -113,7 +113,14 @@ def collect(
             f"[bold]collect[/bold] {loaded.name}: seed {cfg.seed}, dt {cfg.dt:g} s, "
             f"plant {cfg.plant_integrator} x{cfg.plant_substeps}"
         )
-    ds = collect_dataset(cfg, robot)
+    try:
+        ds = collect_dataset(cfg, robot)
+    except PlantDiverged as e:
+        raise loaded.error(
+            f"collect.{e.source}.amplitude",
+            "the plant diverged (non-finite state) under this excitation; lower the "
+            "amplitude, or dt / raise plant_substeps",
+        ) from None
     prov = provenance(
         {
             "config": loaded.text,

@@ -245,9 +245,7 @@ def _run_source(robot, cfg: CollectConfig, tag: str, src, ss: np.random.SeedSequ
             qd_ref,
         )
         if not np.all(np.isfinite(x)):
-            raise FloatingPointError(
-                f"source {tag}: the plant diverged (non-finite state); lower the amplitude or dt"
-            )
+            raise PlantDiverged(tag)
         xm = measure(x, cfg.noise, rng, n)
         if cfg.filter.method != "none":
             base = x if xm is None else xm
@@ -264,6 +262,16 @@ def _sample(n_candidates: int, n_points: int, how: str, rng: np.random.Generator
     if how == "spread":
         return np.round(np.linspace(0, n_candidates - 1, n_points)).astype(int)
     return np.sort(rng.choice(n_candidates, size=n_points, replace=False))
+
+
+class PlantDiverged(FloatingPointError):
+    """The true plant's state became non-finite under one source's excitation."""
+
+    def __init__(self, source: str):
+        self.source = source
+        super().__init__(
+            f"source {source}: the plant diverged (non-finite state); lower the amplitude or dt"
+        )
 
 
 def collect_dataset(cfg: CollectConfig, robot) -> Dataset:

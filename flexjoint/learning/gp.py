@@ -23,12 +23,14 @@ The law that the NMPC evaluates, :class:`~flexjoint.learning.gp_law.GPLaw`, live
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ..config.experiment import MAX_GP_POINTS
 from ..config.learning import GPConfig
 
 KERNELS = ("rbf", "matern32", "matern52")
@@ -108,6 +110,16 @@ class GPData:
                 raise ValueError(f"{name} must be > 0")
         if m and not np.any(self.alpha):
             raise ValueError("all dual weights are zero (an untrained or corrupt GP)")
+        if m > MAX_GP_POINTS:
+            raise ValueError(f"{m} training points; at most {MAX_GP_POINTS} are supported")
+        if np.any(np.asarray(self.noise) < 0):
+            raise ValueError("noise must be >= 0")
+        if not (math.isfinite(self.jitter) and self.jitter >= 0):
+            raise ValueError(f"jitter must be a finite number >= 0, got {self.jitter}")
+        for name in ("lengthscale_bounds", "signal_variance_bounds", "noise_bounds"):
+            b = getattr(self, name)
+            if not (len(b) == 2 and all(math.isfinite(v) and v > 0 for v in b) and b[0] <= b[1]):
+                raise ValueError(f"{name} must be two finite numbers 0 < low <= high, got {b}")
         return self
 
     def inputs(self, j: int, Z: np.ndarray) -> np.ndarray:

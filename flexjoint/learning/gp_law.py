@@ -32,6 +32,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from ..config.experiment import MAX_GP_POINTS
 from ..config.learning import GPConfig
 from .gp import (
     EPS_R2,
@@ -391,7 +392,13 @@ def gp_from_h5(group: Any) -> GPLaw:
         from ..model.elastic import law_from_parameters
 
         prior = law_from_parameters(read_group(group["prior"]))
-    return GPLaw(data.check(), int(a["max_points"]), prior=prior)
+    data.check()
+    max_points = int(a["max_points"])
+    if not data.m <= max_points <= MAX_GP_POINTS:
+        raise ValueError(
+            f"max_points {max_points} must be in {data.m}..{MAX_GP_POINTS} (training points..limit)"
+        )
+    return GPLaw(data, max_points, prior=prior)
 
 
 __all__ = ["GPLaw", "fit_gp", "param_size", "time_refit", "gp_to_h5", "gp_from_h5"]

@@ -33,12 +33,18 @@ set: [sim.duration=0.03]
 
 
 def test_product_zip_and_value_forms(tmp_path):
-    s = load_sweep(_sweep(tmp_path, TINY + f"""axes:
+    s = load_sweep(
+        _sweep(
+            tmp_path,
+            TINY
+            + f"""axes:
   - case: [{CONFIGS / "cases/case1.yaml"}, {CONFIGS / "cases/case2.yaml"}]
   - scenario.predictor.k1: {{linspace: [900, 1100, 3]}}
     scenario.predictor.k2: {{geomspace: [10, 1000, 3]}}
   - sim.seed: {{seeds: 2}}
-"""))
+""",
+        )
+    )
     pts = s.points()
     assert len(s) == len(pts) == 2 * 3 * 2
     assert pts[0].axes["scenario.predictor.k1"] == 900.0
@@ -72,8 +78,9 @@ def test_bad_sweeps_are_refused_before_any_task(tmp_path, axes, field, words):
 
 def test_cli_errors_and_unreachable_scheduler(cli, error_line, tmp_path):
     p = _sweep(tmp_path, TINY + "axes: {sim.seed: [0, 1]}\n")
-    line = error_line(cli("sweep", p, "--out", tmp_path / "out", "--scheduler",
-                          "tcp://127.0.0.1:9", "-q"))
+    line = error_line(
+        cli("sweep", p, "--out", tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9", "-q")
+    )
     assert "tcp://127.0.0.1:9" in line and "no Dask scheduler reachable" in line
     assert not list((tmp_path / "out").glob("*.h5")) if (tmp_path / "out").exists() else True
     bad = _sweep(tmp_path, TINY + "axes: {sim.seed: [0, -1]}\n")
@@ -123,13 +130,19 @@ def test_a_killed_worker_does_not_lose_the_sweep(tmp_path):
 
 def test_an_external_scheduler_runs_the_same_sweep(cli, tmp_path):
     bin_dir = Path(sys.executable).parent
-    dask = [str(bin_dir / "dask")] if (bin_dir / "dask").exists() else \
-        [sys.executable, "-m", "distributed.cli.dask_spec"]
+    dask = (
+        [str(bin_dir / "dask")]
+        if (bin_dir / "dask").exists()
+        else [sys.executable, "-m", "distributed.cli.dask_spec"]
+    )
     sched_file = tmp_path / "scheduler.json"
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    sched = subprocess.Popen([*dask, "scheduler", "--scheduler-file", str(sched_file),
-                              "--port", "0", "--no-dashboard"], env=env,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sched = subprocess.Popen(
+        [*dask, "scheduler", "--scheduler-file", str(sched_file), "--port", "0", "--no-dashboard"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     worker = None
     try:
         deadline = time.monotonic() + 60
@@ -138,9 +151,20 @@ def test_an_external_scheduler_runs_the_same_sweep(cli, tmp_path):
             time.sleep(0.1)
         time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
-        worker = subprocess.Popen([*dask, "worker", "--scheduler-file", str(sched_file),
-                                   "--nthreads", "1", "--no-dashboard"], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        worker = subprocess.Popen(
+            [
+                *dask,
+                "worker",
+                "--scheduler-file",
+                str(sched_file),
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         p = _sweep(tmp_path, TINY + "axes: {sim.seed: [0, 1]}\n")
         out = tmp_path / "out"
         r = cli("sweep", p, "--out", out, "--scheduler", address, "-q")
@@ -159,8 +183,13 @@ def test_the_study_matrices_name_the_report_runs():
 
     study = load_study(CONFIGS / "study.yaml")
     names = [pt.name for m in study.matrices for pt in m.points()]
-    for expected in ("case1_nominal", "case2_online_gp", "case1_nominal_3s",
-                     "case2_wrong_stiffness_near_limit", "hd_case3_online_prior_near_limit"):
+    for expected in (
+        "case1_nominal",
+        "case2_online_gp",
+        "case1_nominal_3s",
+        "case2_wrong_stiffness_near_limit",
+        "hd_case3_online_prior_near_limit",
+    ):
         assert expected in names
     assert len(names) == len(set(names))
     assert parse_sweep({"base": "x.yaml", "axes": {"sim.seed": [1]}}, "f", Path("."), "d")

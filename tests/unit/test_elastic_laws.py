@@ -109,9 +109,20 @@ def test_law_config_defaults_and_errors(tmp_path, configs_dir):
         load(configs_dir / "experiments/case1_nominal.yaml", ["robot.elastic.t1=3"])
     with pytest.raises(ConfigError, match="t1 = 80 Nm must be below t2 = 70 Nm"):
         load(configs_dir / "experiments/hd_base.yaml", ["robot.elastic.t1=80"])
+    # a field the robot file sets keeps its value when the law changes (Table 1's k2 = 100)
     hard = load(configs_dir / "experiments/case1_nominal.yaml", ["robot.elastic.law=hardening"])
-    assert hard.robot.elastic.k2 == (1.5e5, 1.5e5)  # the law's default, in the resolved text
-    assert "150000.0" in hard.text
+    assert hard.robot.elastic.k2 == (100.0, 100.0)
+    # a field nobody sets takes the law's default, and the resolved text records it
+    hd = load(
+        configs_dir / "experiments/case1_nominal.yaml",
+        [
+            "robot.elastic.law=harmonic_drive",
+            "robot.elastic.k1=[550,550]",
+            "robot.elastic.k2=[880,880]",
+        ],
+    )
+    assert hd.robot.elastic.t2 == (70.0, 70.0)
+    assert "t2:" in hd.text
 
 
 def test_equilibrium_with_the_harmonic_drive(configs_dir):
