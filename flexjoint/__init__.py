@@ -26,17 +26,40 @@ if TYPE_CHECKING:  # pragma: no cover
     from .experiments.results import RunResult
 
 
-def load(path: Any, set: Sequence[str] = ()) -> Config:  # noqa: A002 - the CLI's name
-    """Read and validate an experiment config, with ``--set``-style overrides."""
+def _sets(set: str | Sequence[str] | None) -> list[str]:  # noqa: A002
+    """``--set`` items as a list: one string is one item (not its characters)."""
+    if set is None:
+        return []
+    items = [set] if isinstance(set, str) else list(set)
+    bad = [x for x in items if not isinstance(x, str)]
+    if bad:
+        raise TypeError(f"set: expected 'key.path=value' strings, got {bad[0]!r}")
+    return items
+
+
+def load(path: Any, set: str | Sequence[str] | None = ()) -> Config:  # noqa: A002 - the CLI's
+    """Read and validate an experiment config (a path), with ``--set``-style overrides (one
+    ``"key.path=value"`` string or a list of them)."""
     from .config import load as _load
 
-    return _load(path, list(set))
+    return _load(path, _sets(set))
 
 
-def simulate(cfg: Config, out: Any = None, progress: Any = None, force: bool = False) -> RunResult:
-    """Run the closed loop of ``cfg``; write the result file only if ``out`` is given."""
+def simulate(
+    cfg: Config | Any, out: Any = None, progress: Any = None, force: bool = False
+) -> RunResult:
+    """Run the closed loop of ``cfg`` (a loaded Config, or the path of an experiment YAML);
+    write the result file only if ``out`` is given."""
+    from .config import Config as _Config
     from .experiments.simulate import simulate as _simulate
 
+    if not isinstance(cfg, _Config):
+        if isinstance(cfg, str) or hasattr(cfg, "__fspath__"):
+            cfg = load(cfg)
+        else:
+            raise TypeError(
+                f"simulate: expected a Config or a config path, got {type(cfg).__name__}"
+            )
     return _simulate(cfg, out=out, progress=progress, force=force)
 
 

@@ -91,7 +91,7 @@ def simulate(
     with _cli_errors("result"):
         cfg = load(config, set_)
         out = out or Path("results") / f"{cfg.name}.h5"
-        check_overwrite(out, cfg.digest, force)
+        check_overwrite(out, cfg.digest, force, cfg.text)
     with _cli_errors("result", out):
         from .experiments.results import write_run
         from .experiments.simulate import run
@@ -217,7 +217,9 @@ def limits(
     ),
     tol: list[float] = typer.Option([1e-2, 1e-3], "--tol", help="settling tolerances [rad]"),
     set_: list[str] = typer.Option([], "--set", help=SET_HELP),
-    n_intervals: int = typer.Option(60, "--n-intervals", min=4, help="OCP grid intervals"),
+    n_intervals: int = typer.Option(
+        60, "--n-intervals", min=4, max=2000, help="OCP grid intervals"
+    ),
     force: bool = typer.Option(False, "--force", help="overwrite limits of another setting"),
 ) -> None:
     """Minimum rest-to-rest time T* and minimum settling times under the torque bound."""

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -34,6 +36,7 @@ from .schema import (
     weight_matrix,
 )
 
+MAX_ANGLE = 4 * math.pi  # rad: set points within two turns either way
 MAX_GP_POINTS = 5000  # GP training points / solver slots: the dense m x m solve stays ~1 s
 MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
 
@@ -296,8 +299,8 @@ class CaseConfig:
     """Rest-to-rest set point: start at rest at the static equilibrium of q_start."""
 
     name: str = spec("case", name=True, doc="names the case in tables and file names")
-    q_start: Vec = spec(0.0, per_joint=True, unit="rad")
-    q_goal: Vec = spec(0.0, per_joint=True, unit="rad")
+    q_start: Vec = spec(0.0, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
+    q_goal: Vec = spec(0.0, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
 
 
 @dataclass(frozen=True)
@@ -378,19 +381,25 @@ class Config:
         path = Path(p)
         return path if path.is_absolute() else Path(self.base_dir) / path
 
-    def with_overrides(self, *sets: str) -> Config:
-        """This config with ``--set`` items applied, validated again (text and digest
-        follow). Use it instead of ``dataclasses.replace``, which skips both."""
+    def with_overrides(self, *sets: str | Sequence[str]) -> Config:
+        """This config with ``--set`` items applied (strings, or lists of them), validated
+        again (text and digest follow). Use it instead of ``dataclasses.replace``, which
+        skips both."""
+        flat: list[str] = []
+        for s in sets:
+            flat.extend([s] if isinstance(s, str) else list(s))
+        if any(not isinstance(s, str) for s in flat):
+            raise TypeError("with_overrides: expected 'key.path=value' strings")
         data = yaml.safe_load(self.text)
         origins = dict(self.origins)
-        apply_overrides(data, origins, sets, TOP_KEYS, list(SECTIONS))
+        apply_overrides(data, origins, flat, TOP_KEYS, list(SECTIONS))
         return _build(
             data,
             Context(origins, self.source),
             self.name,
             self.source,
             self.base_dir,
-            (*self.overrides, *sets),
+            (*self.overrides, *flat),
         )
 
 

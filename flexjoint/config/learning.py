@@ -31,6 +31,7 @@ from typing import Any, Literal
 import yaml
 
 from .experiment import (
+    MAX_ANGLE,
     MAX_GP_POINTS,
     MAX_STEPS,
     PriorConfig,
@@ -167,11 +168,13 @@ class CollectConfig:
     sampling: Literal["spread", "random"] = spec("spread", doc="spread: evenly in time")
     q0_low: Vec = spec(
         -1.5707963267948966,
+        ge=-MAX_ANGLE,
+        le=MAX_ANGLE,
         per_joint=True,
         unit="rad",
         doc="start configurations uniform in [q0_low, q0_high], at rest",
     )
-    q0_high: Vec = spec(1.5707963267948966, per_joint=True, unit="rad")
+    q0_high: Vec = spec(1.5707963267948966, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
     noise: NoiseConfig = spec(factory=NoiseConfig)
     filter: FilterConfig = spec(factory=FilterConfig)
     open_loop: OpenLoopSource = spec(factory=OpenLoopSource)

@@ -332,7 +332,11 @@ def broadcast(cfg_obj: Any, n: int, ctx: Context, path: str) -> Any:
             if len(v) == 1:
                 changes[f.name] = v * n
             elif len(v) != n:
-                raise ctx.error(sub, f"expected 1 or {n} values (n_links = {n}), got {len(v)}")
+                raise ctx.error(
+                    sub,
+                    f"expected {'1 value' if n == 1 else f'1 or {n} values'} (n_links = {n}), "
+                    f"got {len(v)}",
+                )
     return dataclasses.replace(cfg_obj, **changes) if changes else cfg_obj
 
 
@@ -482,6 +486,9 @@ def parse_override(item: str) -> tuple[str, Any]:
     key = key.strip()
     if not key or len(key) > 200 or any(not part for part in key.split(".")):
         raise ConfigError(set_label(item), "", "expected key.path=value")
+    if key.split(".")[-1] == "name" and raw.strip() and raw.strip()[0] not in "'\"[{":
+        # names are text: --set name=007 is the name '007', not YAML's octal 7
+        return key, raw.strip()
     value = parse_yaml(raw, set_label(item), key) if raw.strip() else None
     return key, value
 

@@ -101,13 +101,31 @@ class Sweep:
 
     def _name(self, labels: dict[str, str]) -> str:
         if self.run_name:
-            raw = string.Formatter().vformat(self.run_name, (), labels)
+            raw = fill_template(self.run_name, labels)
         else:
             raw = "_".join([self.name, *[v for v in labels.values() if v]])
         return safe_name(raw)
 
     def __len__(self) -> int:
         return int(np.prod([len(g[0].values) for g in self.groups])) if self.groups else 1
+
+
+def fill_template(template: str, labels: dict[str, str]) -> str:
+    """``{key}`` placeholders replaced by labels (``{{`` / ``}}`` for braces). Only plain
+    keys: no format specs, conversions, attributes or indices (a run name is not code).
+    Raises KeyError (unknown key) or ValueError (anything else)."""
+    out = []
+    for literal, key, spec, conversion in string.Formatter().parse(template):
+        out.append(literal)
+        if key is None:
+            continue
+        if spec or conversion or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
+            raise ValueError(
+                f"{{{key}{'!' + conversion if conversion else ''}"
+                f"{':' + spec if spec else ''}}} is not a plain {{axis}} placeholder"
+            )
+        out.append(labels[key])
+    return "".join(out)
 
 
 def safe_name(raw: str) -> str:
@@ -296,11 +314,13 @@ def parse_sweep(data: Any, file: str, base_dir: Path, default_name: str) -> Swee
     if run_name is not None:
         keys = {a.key for g in groups for a in g}
         try:
-            string.Formatter().vformat(run_name, (), {k: "" for k in keys})
-        except (KeyError, IndexError, ValueError) as e:
+            fill_template(run_name, {k: "" for k in keys})
+        except KeyError as e:
             raise ConfigError(
                 file, "run_name", f"unknown placeholder {e}; the axes are {', '.join(sorted(keys))}"
             ) from None
+        except ValueError as e:
+            raise ConfigError(file, "run_name", str(e)) from None
     return sweep
 
 

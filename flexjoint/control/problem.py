@@ -232,9 +232,12 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
         u_lb, u_ub = -u_max - tau_g, u_max - tau_g
     else:
         u_lb, u_ub = -u_max.copy(), u_max.copy()
-    if np.any(u_lb > 0) or np.any(u_ub < 0):
+    u_hold = robot.gravity(q_d) - tau_g  # the input that holds the link at rest at q_d
+    if np.any(u_hold < u_lb - 1e-12) or np.any(u_hold > u_ub + 1e-12):
+        g = ", ".join(f"{v:.3g}" for v in robot.gravity(q_d))
         raise SetPointError(
-            "gravity compensation g(q_d) exceeds the torque bound: the set point cannot be held"
+            f"the gravity torque g(q_d) = [{g}] Nm exceeds the torque bound: the set point "
+            "cannot be held"
         )
     A, B = linearize(F, x_d, tau_g, p)
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):

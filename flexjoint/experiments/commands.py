@@ -73,9 +73,10 @@ def run_replace_ok(digest: str, force: bool) -> Callable[[Path], bool]:
     return lambda p: force or stored_digest(p) == digest
 
 
-def check_overwrite(out: str | Path, digest: str, force: bool) -> None:
+def check_overwrite(out: str | Path, digest: str, force: bool, text: str = "") -> None:
     """Before any work: the output can take a result file, and it does not hold a result of
-    another config (or a file that is not a run)."""
+    another config (or a file that is not a run). ``text``: this run's resolved config, to
+    name the first line where the stored one differs."""
     from ..io.h5 import check_output_file
     from .results import stored_digest
 
@@ -83,9 +84,36 @@ def check_overwrite(out: str | Path, digest: str, force: bool) -> None:
     if out.exists() and not force and stored_digest(out) != digest:
         raise OutputExistsError(
             out,
-            "exists and holds a run of a different config (or is not a run file); use "
-            "--force to overwrite",
+            f"exists and holds a run of a different config{_first_difference(out, text)}; "
+            "use --force to overwrite",
         )
+
+
+def _first_difference(out: Path, text: str) -> str:
+    """' (first difference: line k, stored ... / now ...)', or ' (or is not a run file)'."""
+    from ..io.h5 import FileFormatError, read_dict_attrs
+    from ..io.h5 import open_checked as _open
+
+    try:
+        with _open(out, "run") as f:
+            attrs = read_dict_attrs(f)
+    except FileFormatError:
+        return " (or is not a run file)"
+    old, new = str(attrs.get("config", "")).splitlines(), text.splitlines()
+    if not text:
+        return ""
+    for k in range(max(len(old), len(new))):
+        a = old[k].strip() if k < len(old) else "(end)"
+        b = new[k].strip() if k < len(new) else "(end)"
+        if a != b:
+            c = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+            lo = max(0, c - 25)
+            by = attrs.get("version_flexjoint", "?")
+            return (
+                f" (first difference at line {k + 1}: stored {a[lo : c + 30]!r}, now "
+                f"{b[lo : c + 30]!r}; stored by flexjoint {by})"
+            )
+    return ""
 
 
 def check_config_command(

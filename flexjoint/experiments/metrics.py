@@ -12,7 +12,9 @@ def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float:
 
     t: (T,) [s], err: (T,) error norm [rad].
     """
-    above = np.nonzero(err > tol)[0]
+    if not np.isfinite(tol):
+        return float("nan")
+    above = np.nonzero(~(err <= tol))[0]  # a NaN error is not within the band
     if above.size == 0:
         return float(t[0])
     last = above[-1]
@@ -55,14 +57,15 @@ def run_metrics(
         "final_error": float(err[-1]),
         "settling_time": settling_time(t, err, settle_tol),
         "settle_tol": float(settle_tol),
-        "settling_time_2pct": settling_time(t, err, 0.02 * e0) if e0 > 0 else 0.0,
+        "settling_time_2pct": settling_time(t, err, 0.02 * e0) if e0 > 0 else float(t[0]),
         "max_error_last_10pct": float(err[int(0.9 * err.size) :].max()),
         "rms_error": float(np.sqrt(np.mean(err**2))),
         "max_abs_tau": float(np.abs(tau).max(initial=0.0)),
         "max_abs_tau_mpc": float(np.abs(tau_mpc).max(initial=0.0)),
         "solve_time_p50": percentile(solve_time, 50),
         "solve_time_p99": percentile(solve_time, 99),
-        "solve_time_max": float(np.max(solve_time, initial=float("nan"))),
+        # (not np.max(..., initial=nan): that is always nan)
+        "solve_time_max": float(np.max(solve_time)) if np.size(solve_time) else float("nan"),
         "real_time_factor": duration / wall_time if wall_time > 0 else float("inf"),
         "wall_time": float(wall_time),
         "n_fallback": int(np.count_nonzero(status != 0)),

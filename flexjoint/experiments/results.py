@@ -183,7 +183,7 @@ def read_run(path: str | Path) -> RunResult:
             for k in f
             if k not in ("trajectory", "solver", "metrics", "learning")
         }
-    return RunResult(
+    res = RunResult(
         name=str(prov.get("name", Path(path).stem)),
         trajectory=tr,
         solver=sv,
@@ -192,6 +192,62 @@ def read_run(path: str | Path) -> RunResult:
         learning=learning,
         extra=extra,
     )
+    problem = check_run(res)
+    if problem:
+        raise FileFormatError(path, f"not a consistent run file: {problem}")
+    if "plant" not in prov:  # files written before the plant was recorded: its config says
+        prov["plant"] = stored_law(str(prov.get("config", "")))
+    return res
+
+
+def stored_law(config_text: str) -> str:
+    """The plant's elastic law named in a stored config text (robot.elastic.law; the
+    schema's default, cubic, when absent)."""
+    import yaml
+
+    try:
+        cfg = yaml.safe_load(config_text) or {}
+        law = ((cfg.get("robot") or {}).get("elastic") or {}).get("law", "cubic")
+    except (yaml.YAMLError, AttributeError):
+        return "cubic"
+    return str(law)
+
+
+def check_run(res: RunResult) -> str:
+    """'' if the run's arrays fit together (the shapes of :class:`Trajectory` and
+    :class:`SolverLog`), its metrics are numbers and its config is a YAML mapping; else what
+    is wrong (one line). Reports and plots rely on this."""
+    import yaml
+
+    tr, sv = res.trajectory, res.solver
+    T = tr.t.shape[0] if tr.t.ndim == 1 else -1
+    if T < 1:
+        return f"/trajectory/t has shape {tr.t.shape}, expected (T,) with T >= 1"
+    n = tr.q_d.shape[0] if tr.q_d.ndim == 1 else -1
+    if n < 1 or tr.theta_d.shape != (n,):
+        return f"/trajectory/q_d {tr.q_d.shape} and theta_d {tr.theta_d.shape} must be (n,)"
+    for k in ("q", "theta", "qdot", "thetadot"):
+        if getattr(tr, k).shape != (T, n):
+            return f"/trajectory/{k} has shape {getattr(tr, k).shape}, expected ({T}, {n})"
+    for k in ("tau", "tau_mpc"):
+        shape = getattr(tr, k).shape
+        if len(shape) != 2 or shape[1] != n or shape[0] not in (T - 1, T):
+            return f"/trajectory/{k} has shape {shape}, expected ({T - 1}, {n})"
+    steps = tr.tau.shape[0]
+    for k in SOLVER_FIELDS:
+        v = getattr(sv, k)
+        if v.shape != (steps,) and not (k == "bound_violation" and v.size == 0):
+            return f"/solver/{k} has shape {v.shape}, expected ({steps},)"
+    for k, v in res.metrics.items():
+        if k != "status" and (isinstance(v, str) or not np.isscalar(v)):
+            return f"metric {k} = {v!r} is not a number"
+    try:
+        cfg = yaml.safe_load(str(res.provenance.get("config", "")) or "{}")
+    except yaml.YAMLError:
+        return "the stored config is not readable YAML"
+    if not isinstance(cfg, dict):
+        return "the stored config is not a YAML mapping"
+    return ""
 
 
 def stored_digest(path: str | Path, key: str = "config_digest") -> str | None:

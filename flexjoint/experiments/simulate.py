@@ -368,7 +368,7 @@ def simulate(
     from .results import write_run
 
     if out is not None:
-        check_overwrite(out, cfg.digest, force)
+        check_overwrite(out, cfg.digest, force, cfg.text)
     res = run(cfg, progress=progress)
     if out is not None:
         write_run(out, res, replace_ok=run_replace_ok(cfg.digest, force))

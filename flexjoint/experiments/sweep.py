@@ -113,6 +113,14 @@ class Engine:
         if scheduler:
             try:
                 self.client = Client(scheduler, timeout="10s")
+            except ValueError as e:  # not an address at all
+                from ..config import ConfigError
+
+                raise ConfigError(
+                    "--scheduler",
+                    "",
+                    f"{scheduler!r} is not a scheduler address ({e}); expected tcp://host:port",
+                ) from None
             except (OSError, TimeoutError) as e:
                 from ..io.h5 import OutputError
 

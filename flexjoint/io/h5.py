@@ -65,13 +65,17 @@ def _existing_ancestor(folder: Path) -> Path:
 NAME_MAX = 255  # bytes in one path component on Linux, macOS and Windows file systems
 
 
-def _probe(folder: Path, path: Path) -> None:
-    """Create and remove a file in folder (or its nearest existing ancestor)."""
+def _check_names(path: Path) -> None:
     for part in path.parts:
         if len(part.encode("utf-8", "surrogateescape")) > NAME_MAX:
             raise OutputError(
-                path, f"a name in this path is longer than {NAME_MAX} bytes; choose a shorter one"
+                f"{str(path)[:60]}...",
+                f"a name in this path is longer than {NAME_MAX} bytes; choose a shorter one",
             )
+
+
+def _probe(folder: Path, path: Path) -> None:
+    """Create and remove a file in folder (or its nearest existing ancestor)."""
     anc = _existing_ancestor(folder)
     if not anc.is_dir():
         raise OutputError(path, f"{anc} is not a directory")
@@ -88,6 +92,7 @@ def check_output_file(path: str | Path) -> Path:
     can be made, a directory where new files can be written). Writes nothing; raises
     OutputError."""
     path = Path(path)
+    _check_names(path)
     if path.is_dir():
         raise OutputError(path, "is a directory; expected the path of a result file")
     _probe(path.parent if str(path.parent) else Path("."), path)
@@ -97,6 +102,7 @@ def check_output_file(path: str | Path) -> Path:
 def check_output_dir(path: str | Path) -> Path:
     """Before any work: ``path`` is, or can be made, a writable directory."""
     path = Path(path)
+    _check_names(path)
     if path.exists() and not path.is_dir():
         raise OutputError(path, "exists and is not a directory; expected an output folder")
     _probe(path, path)
@@ -106,7 +112,7 @@ def check_output_dir(path: str | Path) -> Path:
 _TMP = re.compile(r"\.(\d+)-[^/]*\.tmp\.h5$")
 
 
-def _alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -121,7 +127,7 @@ def clean_stale_temporaries(folder: Path) -> list[Path]:
     removed = []
     for p in folder.glob(".*.tmp.h5"):
         m = _TMP.search(p.name)
-        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+        if m and int(m.group(1)) != os.getpid() and not process_alive(int(m.group(1))):
             with contextlib.suppress(OSError):
                 p.unlink()
                 removed.append(p)

@@ -189,6 +189,12 @@ def train(
     cfg = loaded.section
     ds, dprov = read_dataset(data_path)
     train_ds, test_ds = ds.train(), ds.test()
+    if ds.X.shape[1] != loaded.robot.n_links:
+        raise FileFormatError(
+            data_path,
+            f"holds {ds.X.shape[1]}-joint data but the train config's robot has "
+            f"{loaded.robot.n_links} links",
+        )
     if len(train_ds) == 0:
         raise FileFormatError(data_path, "the dataset has no training points")
     if len(test_ds) == 0:

@@ -264,6 +264,10 @@ def _sample(n_candidates: int, n_points: int, how: str, rng: np.random.Generator
     return np.sort(rng.choice(n_candidates, size=n_points, replace=False))
 
 
+MAX_DEFLECTION = 10.0  # rad: |q - theta| in a dataset; above, the file is not a joint's data
+MAX_TORQUE = 1.0e6  # Nm: elastic torques in a dataset; above, they overflow the GP's algebra
+
+
 class PlantDiverged(FloatingPointError):
     """The true plant's state became non-finite under one source's excitation."""
 
@@ -421,8 +425,21 @@ def read_dataset(path: str | Path) -> tuple[Dataset, dict[str, Any]]:
             label_check=checks,
         )
         prov = read_dict_attrs(f["provenance"])
+        n_attr = f.attrs.get("n")
     if ds.X.ndim != 2 or ds.X.shape != ds.Y.shape or ds.X.shape != ds.psi_true.shape:
         raise FileFormatError(path, f"inconsistent shapes X {ds.X.shape}, Y {ds.Y.shape}")
+    if n_attr is not None and int(n_attr) != ds.X.shape[1]:
+        raise FileFormatError(
+            path, f"attribute n = {int(n_attr)} joints but /points/X has {ds.X.shape[1]} columns"
+        )
+    for name, limit in (("X", MAX_DEFLECTION), ("Y", MAX_TORQUE), ("psi_true", MAX_TORQUE)):
+        v = getattr(ds, name)
+        if v.size and np.all(np.isfinite(v)) and float(np.max(np.abs(v))) > limit:
+            raise FileFormatError(
+                path,
+                f"/points/{name} holds |values| up to {float(np.max(np.abs(v))):.3g}, beyond "
+                f"{limit:g} ({'rad' if name == 'X' else 'Nm'}): not a deflection / torque dataset",
+            )
     for name in ("X", "Y", "psi_true"):
         bad = np.nonzero(~np.all(np.isfinite(getattr(ds, name)), axis=1))[0]
         if bad.size:

@@ -40,6 +40,30 @@ DEFAULT_TOLS = (1e-2, 1e-3)
 DEFAULT_N_INTERVALS = 60
 DEFAULT_SUBSTEPS = 4
 ENTRY_KEYS = ("config", "set", "tol", "n_intervals", "substeps")
+MAX_N_INTERVALS = 2000  # OCP grid: IPOPT's KKT system stays < 1 GiB
+MAX_SUBSTEPS = 100
+MAX_TOL = 1.0  # rad: a settling band wider than a radian says nothing
+
+
+def check_tolerances(tols: Sequence[float], where: str, field: str) -> tuple[float, ...]:
+    """Settling tolerances in (0, MAX_TOL] rad, or a ConfigError naming ``where``/``field``."""
+    out = tuple(float(t) for t in tols)
+    if not out or any(not (0 < t <= MAX_TOL) for t in out):
+        bad = next((f"{t:g}" for t in out if not (0 < t <= MAX_TOL)), "nothing")
+        raise ConfigError(where, field, f"tolerances must be in (0, {MAX_TOL:g}] rad, got {bad}")
+    return out
+
+
+def check_grid(n_intervals: int, substeps: int, where: str, prefix: str = "") -> None:
+    """OCP grid sizes within their ranges, or a ConfigError."""
+    for key, v, lo, hi in (
+        ("n_intervals", n_intervals, 4, MAX_N_INTERVALS),
+        ("substeps", substeps, 1, MAX_SUBSTEPS),
+    ):
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ConfigError(
+                where, f"{prefix}{key}", f"expected an integer in {lo}..{hi}, got {v!r}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -210,10 +234,8 @@ def limits_main(
     (``flexjoint.limits.store.summarize`` plus case, file, reused).
     """
     cfg = load(config_path, list(overrides or []))
-    tols = tuple(float(t) for t in (tol_list or DEFAULT_TOLS))
-    for t in tols:
-        if not (t > 0 and math.isfinite(t)):
-            raise ConfigError("--tol", "", f"tolerances must be > 0 rad, got {t:g}")
+    tols = check_tolerances(tol_list or DEFAULT_TOLS, "--tol", "")
+    check_grid(n_intervals, substeps, "--n-intervals")
     out = Path(out) if out is not None else Path("results") / "limits" / f"{cfg.case.name}.h5"
     check_output_file(out)
     if out.exists() and not force:
@@ -251,18 +273,11 @@ def _entry_options(study, item: Mapping[str, Any]) -> tuple[tuple[float, ...], i
         raise ConfigError(
             where, f"{name}.tol", "expected a number or a list of numbers [rad]"
         ) from None
-    if not tols or any(not (t > 0 and math.isfinite(t)) for t in tols):
-        raise ConfigError(where, f"{name}.tol", "tolerances must be > 0 rad")
-    ints = []
-    for key, default, lo in (
-        ("n_intervals", DEFAULT_N_INTERVALS, 4),
-        ("substeps", DEFAULT_SUBSTEPS, 1),
-    ):
-        v = item.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise ConfigError(where, f"{name}.{key}", f"expected an integer >= {lo}, got {v!r}")
-        ints.append(v)
-    return tols, ints[0], ints[1]
+    tols = check_tolerances(tols, where, f"{name}.tol")
+    n_int = item.get("n_intervals", DEFAULT_N_INTERVALS)
+    sub = item.get("substeps", DEFAULT_SUBSTEPS)
+    check_grid(n_int, sub, where, f"{name}.")
+    return tols, n_int, sub
 
 
 def run_limits_entry(

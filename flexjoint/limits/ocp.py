@@ -81,8 +81,12 @@ def bound_violation(U: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     return float(max(np.max(U - hi[None, :]), np.max(lo[None, :] - U)))
 
 
+MAX_WALL_TIME = 120.0  # s per IPOPT solve: an infeasible or hopeless OCP stops and is recorded
+
+
 def _ipopt_opts(tol: float, max_iter: int, verbose: bool) -> dict:
     return {
+        "ipopt.max_wall_time": MAX_WALL_TIME,
         "expand": EXPAND,
         "print_time": False,
         "ipopt.print_level": 5 if verbose else 0,

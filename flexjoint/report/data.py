@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..experiments.results import ResultFileError, RunResult, read_run
+from ..experiments.results import ResultFileError, RunResult, read_run, stored_law
 from ..io.h5 import FileFormatError
 from ..limits.store import limits_digest
 
@@ -90,7 +90,8 @@ def read_evaluation(path: Path) -> dict:
     ev = info.get("evaluation", {})
     prim = info.get("primary_structure", "full")
     prov = info.get("provenance", {})
-    plant = str(prov.get("plant", "cubic"))  # the plant the data came from
+    # the plant the data came from (older files: the law in their stored config)
+    plant = str(prov.get("plant") or stored_law(str(prov.get("config", ""))))
     try:
         cfg_text = yaml.safe_load(str(prov.get("config", ""))) or {}
         prior = "prior" in (cfg_text.get("train") or {})

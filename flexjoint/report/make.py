@@ -16,7 +16,10 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -156,12 +159,53 @@ def write_tables(
 def make_report(
     results_dir: str | Path, out_dir: str | Path, echo: Callable[[str], None] = print
 ) -> dict[str, Any]:
-    """Write all figures and tables; returns the rows, claims and figure files."""
+    """Write all figures and tables; returns the rows, claims and figure files.
+
+    All-or-nothing: everything is written into a temporary folder beside ``out_dir`` and
+    moved in at the end, so a report that fails halfway leaves ``out_dir`` as it was."""
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     if not results_dir.is_dir():
         raise ResultFileError(results_dir, "no such results folder")
     check_output_dir(out_dir)  # before reading anything
-    from .sweeps import sweep_folders, sweep_report
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    _clean_stale(out_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name[:80]}.{os.getpid()}-", dir=out_dir.parent))
+    try:
+        out = _make_report(results_dir, tmp, echo)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out_dir / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out["figures"] = [str(out_dir / Path(f).name) for f in out["figures"]]
+    n_runs = len(out["rows"])
+    echo(
+        f"report: {n_runs} runs, {len(out['figures'])} figure files, tables in {out_dir}"
+        if n_runs
+        else f"report: {out['n_sweeps']} sweep(s), {len(out['figures'])} files in {out_dir}"
+    )
+    for c in out["claims"]:
+        echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")
+    return out
+
+
+def _clean_stale(out_dir: Path) -> None:
+    """Remove the temporary folders that killed reports left beside out_dir."""
+    from ..io.h5 import process_alive
+
+    for p in out_dir.parent.glob(f".{out_dir.name[:80]}.*-*"):
+        m = re.fullmatch(rf"\.{re.escape(out_dir.name[:80])}\.(\d+)-\w+", p.name)
+        if (
+            m
+            and p.is_dir()
+            and int(m.group(1)) != os.getpid()
+            and not process_alive(int(m.group(1)))
+        ):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _make_report(results_dir: Path, out_dir: Path, echo: Callable[[str], None]) -> dict[str, Any]:
+    from .sweeps import read_manifest, sweep_folders, sweep_report
 
     sweeps = sweep_folders(results_dir)
     runs = load_runs(results_dir, echo=echo)
@@ -170,23 +214,15 @@ def make_report(
             results_dir, "no run files (*.h5 of kind run) and no sweep manifest found"
         )
     if not runs or (sweeps and sweeps[0][1] == results_dir):  # a sweep folder on its own
-        out_dir.mkdir(parents=True, exist_ok=True)
         written = [f for name, folder in sweeps for f in sweep_report(folder, name, out_dir)]
-        echo(f"report: {len(sweeps)} sweep(s), {len(written)} files in {out_dir}")
-        return {"rows": [], "claims": [], "figures": written}
-    out_dir.mkdir(parents=True, exist_ok=True)
+        return {"rows": [], "claims": [], "figures": written, "n_sweeps": len(sweeps)}
     limits = load_limits(results_dir)
     evals = load_model_evals(results_dir)
     written = write_figures(runs, evals, out_dir)
     written += [f for name, folder in sweeps for f in sweep_report(folder, name, out_dir)]
-    from .sweeps import read_manifest
-
     manifests = {name: read_manifest(folder) for name, folder in sweeps}
     out = write_tables(runs, evals, limits, out_dir, manifests)
-    echo(f"report: {len(runs)} runs, {len(written)} figure files, tables in {out_dir}")
-    for c in out["claims"]:
-        echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")
-    return {**out, "figures": written}
+    return {**out, "figures": written, "n_sweeps": len(sweeps)}
 
 
 __all__ = ["make_report", "write_figures", "write_tables"]

@@ -230,26 +230,6 @@ def test_names_stay_inside_the_study_results(cli, error_line, tmp_path):
 # ---- 10-11. learned models that do not fit, datasets with NaN -------------------------------
 
 
-@pytest.fixture(scope="module")
-def model_and_data(tmp_path_factory):
-    from flexjoint.learning.commands import collect, train
-
-    d = tmp_path_factory.mktemp("learn")
-    cfg = d / "c.yaml"
-    cfg.write_text(
-        "collect:\n  open_loop: {n_points: 12, n_trajectories: 1, duration: 0.2}\n"
-        "  test: {n_trajectories: 1, duration: 0.1}\n"
-    )
-    tr = d / "t.yaml"
-    tr.write_text(
-        "train:\n  sizes: [12]\n  compare_structures: false\n"
-        "  gp: {n_restarts: 0}\n  nn: {max_iter: 50}\n"
-    )
-    collect(cfg, d / "data.h5", quiet=True)
-    train(tr, d / "data.h5", d / "model.h5", quiet=True)
-    return d / "model.h5", d / "data.h5", tr
-
-
 def test_a_model_of_another_robot_is_refused(
     cli, error_line, tiny_experiment, model_and_data, configs_dir
 ):
