@@ -590,6 +590,17 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Confi
     return _build(data, ctx, path.stem, str(path), str(path.parent), tuple(overrides))
 
 
+def stored_law(config_text: str) -> str:
+    """The plant's elastic law named in a stored config text (robot.elastic.law; the
+    schema's default, cubic, when absent)."""
+    try:
+        cfg = yaml.safe_load(config_text) or {}
+        law = ((cfg.get("robot") or {}).get("elastic") or {}).get("law", "cubic")
+    except (yaml.YAMLError, AttributeError):
+        return "cubic"
+    return str(law)
+
+
 def from_text(text: str, base_dir: str = ".", label: str = "<stored config>") -> Config:
     """Re-load a resolved config text (as stored in a result file)."""
     data = yaml.safe_load(text)

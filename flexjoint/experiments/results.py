@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..config.experiment import stored_law  # re-exported for the report
 from ..io import h5 as _h5
 from ..io.h5 import FileFormatError
 
@@ -198,19 +199,6 @@ def read_run(path: str | Path) -> RunResult:
     if "plant" not in prov:  # files written before the plant was recorded: its config says
         prov["plant"] = stored_law(str(prov.get("config", "")))
     return res
-
-
-def stored_law(config_text: str) -> str:
-    """The plant's elastic law named in a stored config text (robot.elastic.law; the
-    schema's default, cubic, when absent)."""
-    import yaml
-
-    try:
-        cfg = yaml.safe_load(config_text) or {}
-        law = ((cfg.get("robot") or {}).get("elastic") or {}).get("law", "cubic")
-    except (yaml.YAMLError, AttributeError):
-        return "cubic"
-    return str(law)
 
 
 def check_run(res: RunResult) -> str:

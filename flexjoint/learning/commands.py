@@ -41,18 +41,34 @@ def _listify(v: Any) -> Any:
     return v
 
 
+def _ranges(cov: dict, tag: str, key: str, fmt: str) -> str:
+    lo, hi = cov[f"{tag}_{key}_min"], cov[f"{tag}_{key}_max"]
+    return " ".join(f"[{a:{fmt}}, {b:{fmt}}]" for a, b in zip(lo, hi))
+
+
 def _print_collect(con: Any, ds: Any, max_z: dict, out_path: Any, elapsed: float) -> None:
     from rich.table import Table
 
-    tab = Table(title="dataset")
-    for c in ("source", "points", "max |z| [rad]", "label err (rel. RMS)", "misaligned (rel.)"):
+    from .dataset import coverage
+
+    cov = coverage(ds)
+    tab = Table(title="dataset (ranges per joint)")
+    for c in (
+        "source",
+        "points",
+        "z range [rad]",
+        "psi range [Nm]",
+        "label err (rel. RMS)",
+        "misaligned (rel.)",
+    ):
         tab.add_column(c)
     for tag, cnt in ds.counts().items():
         lc = ds.label_check.get(tag, {})
         tab.add_row(
             tag,
             str(cnt),
-            " ".join(f"{v:.3f}" for v in max_z[tag]),
+            _ranges(cov, tag, "z", ".3f"),
+            _ranges(cov, tag, "psi", ".1f"),
             f"{lc.get('relative', float('nan')):.2e}",
             f"{lc.get('relative_misaligned', float('nan')):.3f}",
         )
@@ -129,6 +145,7 @@ def collect(
             "name": loaded.name,
             "seed": cfg.seed,
             "command": "collect",
+            "plant": loaded.robot.elastic.law,
         }
     )
     write_dataset(out_path, ds, prov, replace_ok=replace_ok)
@@ -176,6 +193,7 @@ def train(
 
     Returns {out, name, primary_structure, n_train, n_test, models: {name: {rmse (n,),
     rmse_norm, relative, max_abs}}, table: learning-curve rows, elapsed_s}."""
+    from ..config.experiment import stored_law
     from ..config.learning import load_train_config
     from ..io.h5 import FileFormatError, provenance
     from .dataset import read_dataset
@@ -254,7 +272,7 @@ def train(
             "dataset": str(data_path),
             "dataset_config_digest": str(dprov.get("config_digest", "")),
             "dataset_seed": dprov.get("seed", ""),
-            "plant": _plant_of(dprov),
+            "plant": str(dprov.get("plant") or stored_law(str(dprov.get("config", "")))),
         }
     )
     write_model(
@@ -282,17 +300,6 @@ def train(
     if con:
         _print_train(con, rows, ev, len(train_ds), out_path, summary["elapsed_s"])
     return _listify(summary)
-
-
-def _plant_of(prov: dict) -> str:
-    """The elastic law of the plant a dataset was collected on (from its resolved config)."""
-    import yaml
-
-    try:
-        cfg = yaml.safe_load(str(prov.get("config", ""))) or {}
-        return str(((cfg.get("robot") or {}).get("elastic") or {}).get("law", "cubic"))
-    except (yaml.YAMLError, AttributeError):
-        return "unknown"
 
 
 def config_digest(config_path: str | Path, kind: str, overrides=()) -> str:

@@ -354,6 +354,20 @@ def exciting_test_set(
 KIND = "dataset"
 
 
+def coverage(ds: Dataset) -> dict[str, np.ndarray]:
+    """What the data covers, per source (and ``all`` training points), per joint (n,):
+    ``<source>_z_min`` / ``_z_max`` [rad] of the measured deflection and ``<source>_psi_min``
+    / ``_psi_max`` [Nm] of the true elastic torque (which segments of a law were reached)."""
+    out: dict[str, np.ndarray] = {}
+    for tag, sub in [("all", ds.train()), *[(t, ds.select(t)) for t in ds.counts()]]:
+        if len(sub) == 0:
+            continue
+        out[f"{tag}_z_min"], out[f"{tag}_z_max"] = sub.X.min(axis=0), sub.X.max(axis=0)
+        out[f"{tag}_psi_min"] = sub.psi_true.min(axis=0)
+        out[f"{tag}_psi_max"] = sub.psi_true.max(axis=0)
+    return out
+
+
 def write_dataset(
     path: str | Path, ds: Dataset, provenance: dict[str, Any] | None = None, replace_ok=None
 ) -> None:
@@ -362,7 +376,8 @@ def write_dataset(
     Layout: root attrs kind='dataset', schema_version=1, n, dt; /points: X, Y, psi_true,
     source, traj, step, t (attrs: units); /trajectories/NNNN: t, x, tau, [x_measured] (attr
     source); /label_check/<source>: rms_error, rms_psi, rms_error_misaligned (+ attrs
-    relative, relative_misaligned, max_abs_error, n_samples); /provenance attrs."""
+    relative, relative_misaligned, max_abs_error, n_samples); /coverage: :func:`coverage`;
+    /provenance attrs."""
     with atomic_h5(path, KIND, replace_ok) as f:
         f.attrs["n"] = ds.n
         f.attrs["dt"] = ds.dt
@@ -391,6 +406,8 @@ def write_dataset(
             if tr.x_measured is not None:
                 h.create_dataset("x_measured", data=tr.x_measured)
         write_group(f, "label_check", ds.label_check)
+        cov = write_group(f, "coverage", coverage(ds))
+        cov.attrs["about"] = "per source (all: the training points), per joint: z [rad], psi [Nm]"
         write_group(f, "provenance", provenance or {})
 
 
@@ -460,6 +477,7 @@ __all__ = [
     "misaligned_labels",
     "label_check",
     "write_dataset",
+    "coverage",
     "read_dataset",
     "exciting_test_set",
     "FileFormatError",

@@ -147,4 +147,45 @@ def load_model_evals(results_dir: Path) -> list[dict]:
     return out
 
 
-__all__ = ["load_runs", "load_limits", "load_model_evals", "read_evaluation", "min_settling"]
+def load_dataset_coverage(results_dir: Path) -> list[dict[str, Any]]:
+    """One row per dataset file under ``data/`` and joint: the plant law, the deflection and
+    elastic-torque range of its training points (``/coverage`` of the file; older files:
+    computed from ``/points``)."""
+    from ..experiments.results import stored_law
+    from ..learning.dataset import coverage, read_dataset
+
+    d = results_dir / "data"
+    rows: list[dict[str, Any]] = []
+    for p in sorted(d.glob("*.h5")) if d.is_dir() else []:
+        try:
+            ds, prov = read_dataset(p)
+        except FileFormatError:
+            continue
+        cov = coverage(ds)
+        if "all_z_min" not in cov:
+            continue
+        plant = str(prov.get("plant") or stored_law(str(prov.get("config", ""))))
+        for j in range(ds.X.shape[1]):
+            rows.append(
+                {
+                    "dataset": p.stem,
+                    "plant": plant,
+                    "joint": j + 1,
+                    "points": len(ds.train()),
+                    "z_min": float(cov["all_z_min"][j]),
+                    "z_max": float(cov["all_z_max"][j]),
+                    "psi_min": float(cov["all_psi_min"][j]),
+                    "psi_max": float(cov["all_psi_max"][j]),
+                }
+            )
+    return rows
+
+
+__all__ = [
+    "load_dataset_coverage",
+    "load_runs",
+    "load_limits",
+    "load_model_evals",
+    "read_evaluation",
+    "min_settling",
+]

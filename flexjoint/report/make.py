@@ -10,6 +10,7 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 * ``online_error.{png,pdf}``: test prediction error after each online retrain (fig. 12b)
 * ``summary.md`` / ``summary.csv``: one row per run (scenario x case x design)
 * ``designs.md`` / ``.csv``: the report's design beside the others and the physical limit
+* ``datasets.md`` / ``.csv``: the deflection and elastic-torque range each dataset covers
 * ``claims.md`` / ``claims.csv``: each claim of the report, the measured numbers and a verdict
   computed from them (:mod:`.claims`); ``learning_curve.md`` / ``.csv``: GP vs NN by size.
 """
@@ -102,9 +103,11 @@ def write_tables(
     limits: dict,
     out_dir: Path,
     sweeps: dict[str, list[dict[str, Any]]] | None = None,
+    results_dir: Path | None = None,
 ) -> dict[str, Any]:
-    """summary, designs, claims and learning-curve tables (Markdown + CSV) into out_dir;
-    ``sweeps``: name -> manifest rows, for the claims that read sweeps."""
+    """summary, designs, claims, learning-curve and dataset-coverage tables (Markdown + CSV)
+    into out_dir; ``sweeps``: name -> manifest rows, for the claims that read sweeps;
+    ``results_dir``: where the datasets are (data/*.h5)."""
     rows = summary_rows(runs, limits)
     write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
     drows, designs = design_rows(runs, limits)
@@ -140,6 +143,25 @@ def write_tables(
         ],
         out_dir / "claims",
     )
+    from .data import load_dataset_coverage
+
+    if results_dir is not None:
+        cov = load_dataset_coverage(results_dir)
+        if cov:
+            write_table(
+                cov,
+                [
+                    ("dataset", "dataset"),
+                    ("plant", "plant law"),
+                    ("joint", "joint"),
+                    ("points", "training points"),
+                    ("z_min", "z min [rad]"),
+                    ("z_max", "z max [rad]"),
+                    ("psi_min", "psi min [Nm]"),
+                    ("psi_max", "psi max [Nm]"),
+                ],
+                out_dir / "datasets",
+            )
     if evals:
         lc_rows = [{"model": ev["name"], **c} for ev in evals for c in ev["curve"]]
         write_table(
@@ -221,7 +243,7 @@ def _make_report(results_dir: Path, out_dir: Path, echo: Callable[[str], None]) 
     written = write_figures(runs, evals, out_dir)
     written += [f for name, folder in sweeps for f in sweep_report(folder, name, out_dir)]
     manifests = {name: read_manifest(folder) for name, folder in sweeps}
-    out = write_tables(runs, evals, limits, out_dir, manifests)
+    out = write_tables(runs, evals, limits, out_dir, manifests, results_dir)
     return {**out, "figures": written, "n_sweeps": len(sweeps)}
 
 
