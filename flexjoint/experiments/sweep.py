@@ -276,7 +276,8 @@ def plan(
 
 
 def _plain(v: Any) -> Any:
-    if isinstance(v, str) and os.path.isabs(v):
+    """A manifest value: a section file by its stem (``configs/mpc/report.yaml`` -> report)."""
+    if isinstance(v, str) and (os.path.isabs(v) or v.endswith((".yaml", ".yml"))):
         return Path(v).stem
     return v
 

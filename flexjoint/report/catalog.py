@@ -12,8 +12,15 @@ SCENARIOS = {  # name -> (label, colour), in the report's order (sec. 6)
     "offline_gp_small": ("offline GP, small data", "#7570b3"),
     "offline_gp_rich": ("offline GP, rich data", "#e7298a"),
     "online_gp": ("online GP", "#66a61e"),
+    # the harmonic-drive study: what the predictor knows of the true law
+    "hd_prior": ("rated linear prior", "#444444"),
+    "hd_oracle": ("oracle (true law)", "#1b9e77"),
+    "hd_offline_gp_small": ("prior + GP, small data", "#7570b3"),
+    "hd_offline_gp_rich": ("prior + GP, rich data", "#e7298a"),
+    "hd_online_gp_prior": ("online GP from the prior", "#66a61e"),
+    "hd_online_gp_small": ("online GP from small data", "#1f78b4"),
 }
-EXTRA_COLORS = ["#e6ab02", "#a6761d", "#666666", "#1f78b4", "#b2df8a"]
+EXTRA_COLORS = ["#e6ab02", "#a6761d", "#666666", "#1f78b4", "#b2df8a", "#fb9a99", "#cab2d6"]
 JOINT_STYLES = ["-", "--", ":", "-."]
 REPORT_DESIGN = "report"  # the report's NMPC design; others are drawn dashed
 

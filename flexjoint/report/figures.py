@@ -11,7 +11,7 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .catalog import JOINT_STYLES, REPORT_DESIGN, color, label
+from .catalog import JOINT_STYLES, REPORT_DESIGN, color, label, order
 
 
 def style() -> None:
@@ -101,6 +101,7 @@ def plot_torques(res, ax=None, title: str | None = None):
 def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = ""):
     """||q - q_d|| [rad] on a log scale for several runs (one colour per scenario)."""
     ax = ax or plt.subplots(figsize=(6, 3.5))[1]
+    results = sorted(results, key=lambda re: (order(_scenario(re[0])), _scenario(re[0])))
     for res, extra in results:
         tr = res.trajectory
         T = float(tr.t[-1])
@@ -117,7 +118,7 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(r"$\|q - q_d\|$ [rad]")
     ax.set_title(title)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the data
     return ax
 
 
@@ -191,14 +192,17 @@ def plot_metric_against_axis(
     (:func:`flexjoint.report.sweeps.aggregate`). Points where no run gave a number (never
     settled) are marked on the bottom axis."""
     ax = ax or plt.subplots(figsize=(6, 3.5))[1]
+    unsettled = False
     for i, (g, (xs, mean, lo, hi, missing)) in enumerate(sorted(groups.items())):
-        lab = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in zip(line_keys, g) if v) or "runs"
+        lab = ", ".join(f"{k.split('.')[-1]} {v}" for k, v in zip(line_keys, g) if v)
+        lab = lab or ("mean over seeds" if spread else "runs")
         c = f"C{i % 10}"
         ax.plot(xs, mean, "-o", color=c, ms=3, lw=1.2, label=lab)
         if spread:
             ax.fill_between(xs, lo, hi, color=c, alpha=0.2, lw=0)
         gone = missing > 0
         if np.any(gone):
+            unsettled = True
             ax.plot(
                 xs[gone],
                 np.zeros(int(gone.sum())),
@@ -210,10 +214,14 @@ def plot_metric_against_axis(
             )
     if log:
         ax.set_yscale("log")
+    if spread:
+        ax.fill_between([], [], [], color="0.6", alpha=0.3, lw=0, label="min-max over seeds")
+    if unsettled:
+        ax.plot([], [], "x", color="0.3", label="x on the axis: a run without a value")
     ax.set_xlabel(x)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=8)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return ax
 
 

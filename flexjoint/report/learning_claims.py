@@ -168,18 +168,25 @@ def data_size(sweeps: dict[str, list[dict[str, Any]]]) -> Claim | None:
         sel = [r for r in rows if r[key] == n]
         fe = np.array([r["final_error"] for r in sel], float)
         st = np.array([r["settling_time"] for r in sel], float)
-        stats[n] = (np.nanmean(fe), fe.min(), fe.max(), np.nanmean(st), np.mean(np.isnan(st)))
+        settled = st[~np.isnan(st)]
+        mean_st = float(settled.mean()) if settled.size else math.nan
+        stats[n] = (float(np.mean(fe)), fe.min(), fe.max(), mean_st, np.mean(np.isnan(st)))
     lo, hi = sizes[0], sizes[-1]
     worse = stats[lo][0] > (1 + MEANINGFUL) * stats[hi][0] or stats[lo][4] > stats[hi][4]
     parts = [
-        f"n = {n:g}: final error {s[0]:.2e} rad ({s[1]:.1e} .. {s[2]:.1e}), settling "
-        f"{s[3]:.3f} s mean, {s[4]:.0%} unsettled"
+        f"n = {n:g}: final error {s[0]:.2e} rad ({s[1]:.1e} .. {s[2]:.1e}), "
+        + (
+            f"settling {s[3]:.3f} s mean of the settled, {s[4]:.0%} unsettled"
+            if s[4] < 1
+            else "none settles"
+        )
         for n, s in stats.items()
     ]
+    seeds = len(rows) // max(len(sizes), 1)
     return Claim(
         "L5: a small dataset degrades the residual GP's closed loop (final error, "
         f"settling) [harmonic drive, near-limit design, case 3, {len(rows)} runs, "
-        f"5 seeds; worse: > {MEANINGFUL:.0%} or more unsettled at the smallest n]",
+        f"{seeds} seeds per size; worse: > {MEANINGFUL:.0%} or more unsettled at the smallest n]",
         "issue",
         "; ".join(parts),
         "holds" if worse else "does not hold",

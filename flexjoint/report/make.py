@@ -70,7 +70,7 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         # the report's arm keeps its figure names; another plant's get its law in front
         stem = case if plant == "cubic" else f"{plant}_{case}"
         title = f"{case}: all scenarios" + ("" if plant == "cubic" else f" ({plant} joints)")
-        fig, ax = P.new_figure(figsize=(6.5, 3.8))
+        fig, ax = P.new_figure(figsize=(9.0, 3.8))
         P.plot_error_overlay(sel, ax=ax[0, 0], tol=1e-3, title=title)
         written += P.save(fig, out_dir / f"overlay_{_safe(stem)}")
     if evals:
@@ -184,7 +184,10 @@ def make_report(
     """Write all figures and tables; returns the rows, claims and figure files.
 
     All-or-nothing: everything is written into a temporary folder beside ``out_dir`` and
-    moved in at the end, so a report that fails halfway leaves ``out_dir`` as it was."""
+    moved in at the end, so a report that fails halfway leaves ``out_dir`` as it was. A folder
+    that an earlier report wrote (it holds the marker file ``.flexjoint-report``) is replaced
+    whole, so no figure of a run that is gone stays behind; into any other folder the files
+    are moved and what else is there is kept."""
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     if not results_dir.is_dir():
         raise ResultFileError(results_dir, "no such results folder")
@@ -194,9 +197,17 @@ def make_report(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name[:80]}.{os.getpid()}-", dir=out_dir.parent))
     try:
         out = _make_report(results_dir, tmp, echo)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, out_dir / f.name)
+        (tmp / MARKER).write_text("written by flexjoint report; the folder is replaced whole\n")
+        if out_dir.is_dir() and (out_dir / MARKER).exists():
+            # a report folder of ours: swap it whole, so no figure of an earlier report stays
+            old = out_dir.with_name(f"{tmp.name}.old")
+            os.rename(out_dir, old)
+            os.rename(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:  # a new folder, or one that holds other files too: move the files in
+            out_dir.mkdir(parents=True, exist_ok=True)
+            for f in sorted(tmp.iterdir()):
+                os.replace(f, out_dir / f.name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out["figures"] = [str(out_dir / Path(f).name) for f in out["figures"]]
@@ -209,6 +220,9 @@ def make_report(
     for c in out["claims"]:
         echo(f"  [{c.verdict}] {c.claim}: {c.measured or '-'}")
     return out
+
+
+MARKER = ".flexjoint-report"  # marks a folder written by make_report (replaced whole next time)
 
 
 def _clean_stale(out_dir: Path) -> None:

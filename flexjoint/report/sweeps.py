@@ -126,7 +126,7 @@ def sweep_report(folder: Path, name: str, out_dir: Path) -> list[str]:
     if x is None:
         return written
     for metric, (ylabel, log) in PLOTTED.items():
-        fig, ax = P.new_figure(figsize=(6.2, 3.6))
+        fig, ax = P.new_figure(figsize=(8.5, 3.6))
         P.plot_metric_against_axis(
             aggregate(rows, x, lines, metric),
             lines,
@@ -136,7 +136,7 @@ def sweep_report(folder: Path, name: str, out_dir: Path) -> list[str]:
             log=log,
             spread=bool(seeds),
             title=f"sweep {name}: {metric} against {x}"
-            + (f" (mean, min-max over {', '.join(seeds)})" if seeds else ""),
+            + (f"\n(mean and min-max over {', '.join(seeds)})" if seeds else ""),
         )
         written += P.save(fig, out_dir / f"sweep_{name}_{metric}")
         if second is not None:
