@@ -9,6 +9,9 @@ A set-point sweep (case-1 start, goals on a grid across the workspace, near-limi
 2. on an embedded LocalCluster of 1 worker;
 3. on an embedded LocalCluster of 2 workers.
 
+Every process builds the design's solver functions once before the clock starts (a worker's
+one-time start-up, not a per-task cost; the big sweep below includes it).
+
 A fourth measurement, two plain processes without Dask (each half of the points), gives the
 machine's own ceiling: on a VM two vCPUs may be hyperthreads of one core.
 
@@ -68,11 +71,12 @@ def sweep_points(k: int, duration: float, out_dir: Path):
     return jobs, secs
 
 
-def timed_engine(jobs, secs, workers: int) -> tuple[float, int, list]:
-    from flexjoint.experiments.sweep import Engine, batches, run_points
+def timed_engine(jobs, secs, workers: int, warm: bool = True) -> tuple[float, int, list]:
+    from flexjoint.experiments.sweep import Engine, batches, run_batch, run_points
 
     with Engine(workers) as engine:
-        engine.client.run(lambda: None)  # workers up before the clock starts
+        if warm:  # each worker builds the design's solver functions once, before the clock
+            engine.client.run(run_batch, jobs[:1])
         n_tasks = len(batches(jobs, secs, engine.workers))
         t0 = time.perf_counter()
         rows = run_points(jobs, secs, engine, echo=lambda s: None, quiet=True)
@@ -142,7 +146,7 @@ def main() -> None:
             shutil.rmtree(tmp)
             tmp.mkdir()
             jobs, secs = sweep_points(a.big, a.duration, tmp)
-            tb, nb, rows = timed_engine(jobs, secs, 2)
+            tb, nb, rows = timed_engine(jobs, secs, 2, warm=False)
             failed = sum(str(r["status"]).startswith("failed") for r in rows)
             print(
                 f"{a.big} points on 2 workers: {tb:.1f} s ({nb} tasks, {failed} failed), "
