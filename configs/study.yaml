@@ -54,6 +54,26 @@ matrices:
                             scenarios/hd_online_gp_prior.yaml, scenarios/hd_online_gp_small.yaml],
                    labels: [prior, oracle, gp_small, gp_rich, online_prior, online_small]}
 
+  - name: hd_uncertainty                   # issue 12: the GP's variance in the loop
+    base: experiments/hd_limits.yaml       # near-limit design, a link limit above q_d on joint 1
+    run_name: "hdu_{case}_{mpc_uncertainty}"
+    axes:
+      - case: [cases/case1.yaml, cases/case3.yaml]
+        # between the oracle's overshoot and the 20-point GP's (case 1: 0.5 / 15.8 mrad above
+        # q_d = pi/4; case 3: 4.0 / 22 mrad above q_d = 0)
+        mpc.link_limits.upper: {values: [[0.7894, 3.1416], [0.008, 3.1416]], labels: ["", ""]}
+      - scenario: [scenarios/hd_prior.yaml, scenarios/hd_offline_gp_small.yaml,
+                   scenarios/hd_offline_gp_small.yaml, scenarios/hd_offline_gp_small.yaml,
+                   scenarios/hd_oracle.yaml, scenarios/hd_online_gp_small.yaml,
+                   scenarios/hd_online_gp_variance.yaml]
+        mpc.uncertainty:
+          values: [{mode: none}, {mode: none}, {mode: zero_order},
+                   {mode: zero_order, probability: 0.9999, correlation: persistent},
+                   {mode: none},
+                   {mode: zero_order, probability: 0.9999, correlation: persistent},
+                   {mode: zero_order, probability: 0.9999, correlation: persistent}]
+          labels: [prior, mean, zo, zo_persistent, oracle, online_spread, online_variance]
+
 sweeps:                                    # each into <results>/sweeps/<name>
   - sweeps/stiffness.yaml                  # settling against the stiffness error (44 runs)
   - sweeps/hd_data_size.yaml               # L5: training-set size x 5 seeds (25 runs)

@@ -253,6 +253,46 @@ class IpoptConfig:
 
 
 @dataclass(frozen=True)
+class LinkLimitsConfig:
+    """Link position limits lower <= q_k <= upper on every prediction step, soft: one slack
+    per joint (the largest violation over the horizon) with an exact penalty, so the QP is
+    always feasible and the limits hold whenever they can."""
+
+    lower: Vec = spec(-MAX_ANGLE, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
+    upper: Vec = spec(MAX_ANGLE, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
+    penalty_l1: float = spec(1.0e7, ge=0, doc="weight of sum(slack) [1/rad]")
+    penalty_l2: float = spec(1.0e7, ge=0, doc="weight of sum(slack^2) [1/rad^2]")
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """The GP's variance in the loop: zero-order tightening of the link limits and the
+    terminal box (covariance propagated along the previous plan, outside the QP)."""
+
+    mode: Literal["none", "zero_order"] = spec(
+        "zero_order", doc="none: the GP's mean only; zero_order: back-offs from its variance"
+    )
+    probability: float = spec(
+        0.95,
+        ge=0.5,
+        le=0.9999,
+        doc="each limit holds with this probability under the Gaussian propagation "
+        "(back-off = Phi^-1(probability) x standard deviation)",
+    )
+    feedback: Literal["none", "lqr"] = spec(
+        "none",
+        doc="propagate with the open-loop Jacobians (none) or with the LQR gain closing the "
+        "loop (lqr: A - B K, the ancillary feedback of tube MPC)",
+    )
+    correlation: Literal["independent", "persistent"] = spec(
+        "independent",
+        doc="independent: a new GP error at every prediction interval (zoRO's propagation); "
+        "persistent: one error for the whole horizon (a model error keeps its sign: the "
+        "standard deviations add up instead of their squares)",
+    )
+
+
+@dataclass(frozen=True)
 class MPCConfig:
     """NMPC set-point regulator (report sec. 3 and Table 2)."""
 
@@ -292,6 +332,12 @@ class MPCConfig:
         doc="compile the rti rollout and Jacobians to C (cached; falls "
         "back to CasADi's virtual machine without a compiler)",
     )
+    link_limits: LinkLimitsConfig | None = spec(
+        None, omit_if_none=True, doc="soft limits on the link positions over the horizon (rti)"
+    )
+    uncertainty: UncertaintyConfig | None = spec(
+        None, omit_if_none=True, doc="the GP's variance in the loop (rti, predictor law gp)"
+    )
 
 
 @dataclass(frozen=True)
@@ -312,10 +358,11 @@ class OnlineConfig:
     points_per_retrain: int = spec(10, ge=1)
     start: float = spec(0.0, ge=0, unit="s", doc="first retrain time")
     period: float = spec(0.05, gt=0, unit="s", doc="time between retrains")
-    selection: Literal["spread", "recent", "random", "space"] = spec(
+    selection: Literal["spread", "recent", "random", "space", "variance"] = spec(
         "spread",
         doc="candidates since the last retrain: spread (evenly in time), recent, "
-        "random, space (farthest from the GP's data in its own metric: no near-duplicates)",
+        "random, space (farthest from the GP's data in its own metric: no near-duplicates), "
+        "variance (largest posterior variance of the current GP, summed over the joints)",
     )
     optimize_hyperparameters: bool = False
     max_points: int = spec(200, ge=1, le=MAX_GP_POINTS, doc="solver slots for GP training points")
@@ -472,6 +519,40 @@ def input_weight(R: Any, n: int, ctx: Context | None = None, path: str = "") -> 
     return weight_matrix(R, n, ctx, path, definite=True)
 
 
+def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) -> None:
+    """Link limits and the uncertainty mode: what they need and where the robot starts."""
+    lim = mpc.link_limits
+    if lim is not None:
+        if mpc.solver != "rti":
+            raise ctx.error("mpc.link_limits", "link limits need solver rti", other="mpc.solver")
+        for i, (lo, hi) in enumerate(zip(lim.lower, lim.upper)):
+            if not lo < hi:
+                raise ctx.error(
+                    "mpc.link_limits.lower",
+                    f"joint {i + 1}: lower {lo:g} rad must be below upper {hi:g} rad",
+                )
+        for key, q in (("q_start", case.q_start), ("q_goal", case.q_goal)):
+            for i, (lo, hi, v) in enumerate(zip(lim.lower, lim.upper, q)):
+                if not lo <= v <= hi:
+                    raise ctx.error(
+                        f"case.{key}",
+                        f"joint {i + 1}: {v:g} rad is outside the link limits [{lo:g}, {hi:g}]",
+                        other="mpc.link_limits.lower",
+                    )
+    unc = mpc.uncertainty
+    if unc is not None and unc.mode == "zero_order":
+        if mpc.solver != "rti":
+            raise ctx.error(
+                "mpc.uncertainty.mode", "zero_order needs solver rti", other="mpc.solver"
+            )
+        if pred is None or pred.law != "gp":
+            raise ctx.error(
+                "mpc.uncertainty.mode",
+                "zero_order needs a GP predictor (scenario.predictor.law: gp): its variance "
+                "is what is propagated",
+            )
+
+
 def _validate(cfg: Config, ctx: Context) -> Config:
     n = cfg.robot.n_links
     robot = validate_robot(cfg.robot, ctx)
@@ -517,6 +598,7 @@ def _validate(cfg: Config, ctx: Context) -> Config:
             f"must be 1 with qp_solver {mpc.qp_solver} (the fixed-Hessian steps need daqp)",
             other="mpc.qp_solver",
         )
+    _validate_limits(mpc, case, pred, ctx)
     sim = cfg.sim
     dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
     if dt_pred < sim.dt * (1 - 1e-9):
@@ -620,6 +702,8 @@ __all__ = [
     "RobotConfig",
     "ElasticConfig",
     "MPCConfig",
+    "LinkLimitsConfig",
+    "UncertaintyConfig",
     "CaseConfig",
     "ScenarioConfig",
     "OnlineConfig",

@@ -145,6 +145,8 @@ def _yaml_value(v: Any) -> str:
         return repr(float(v))
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_yaml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # a (part of a) section: flow style
+        return "{" + ", ".join(f"{k}: {_yaml_value(x)}" for k, x in v.items()) + "}"
     return str(v)
 
 

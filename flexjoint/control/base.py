@@ -64,6 +64,8 @@ class StepInfo:
     cost: float
     message: str = ""
     bound_violation: float = 0.0
+    backoff: np.ndarray | None = None  # (n,) [rad] zero-order back-off in use (or None)
+    backoff_time: float = 0.0  # [s] of this step's covariance propagation (0: none ran)
 
 
 class Controller:
@@ -79,6 +81,8 @@ class Controller:
         self._shift = prob.dt / prob.dt_pred  # plan shift per control step, in intervals
         self.jit_used: dict[str, bool] = {}  # compiled function -> native code in use
         self.jit_error = ""
+        self.backoff: np.ndarray | None = None  # uncertainty-aware solvers set these
+        self.backoff_time = 0.0
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
         """The plan advanced by one control period (interpolated when dt_pred != Ts)."""
@@ -104,12 +108,16 @@ class Controller:
         the set point theta_d is re-solved with the new model."""
         self.prob.update_params(p)
 
+    def set_variance_params(self, pv: np.ndarray) -> None:
+        """New variance parameters of a GP predictor (uncertainty-aware solvers use them)."""
+
     def reset(self, x0: np.ndarray) -> None:
         self.U[:] = 0.0
         self.u_prev[:] = 0.0
         self.fallback_steps = 0
 
     def step(self, x: np.ndarray) -> StepInfo:
+        self.backoff_time = 0.0
         t0 = time.perf_counter()
         try:
             res = self.solve(np.asarray(x, dtype=float))
@@ -151,6 +159,8 @@ class Controller:
             cost=float(res.cost),
             message=message,
             bound_violation=violation,
+            backoff=None if self.backoff is None else self.backoff.copy(),
+            backoff_time=self.backoff_time,
         )
 
     def on_failure(self) -> None:

@@ -33,7 +33,9 @@ class CondensedQP:
     """Buffers and fill rules of the condensed QP of ``prob`` (module docstring).
 
     Attributes (filled in place): H (nv, nv), g (nv,), A (ncon, nv), lba, uba (ncon,),
-    lbx, ubx (nv,); nv = nN + slacks, ncon = nK (hard box) or 2 nK (soft box)."""
+    lbx, ubx (nv,); nv = nN + box slacks (nK, soft box) + link slacks (n, with link
+    limits); ncon = nK (hard box) or 2 nK (soft box), + 2 nN with link limits (lower rows,
+    then upper rows, each in (k, joint) order)."""
 
     REG = 1e-9  # added to the Hessian's diagonal: dU-directions the cost does not see
 
@@ -44,8 +46,14 @@ class CondensedQP:
         self.nU = n * N
         self.K = K = prob.box_rows
         self.nslack = 0 if (prob.box_hard or K == 0) else n * K
-        self.nv = nv = n * N + self.nslack
-        self.ncon = ncon = n * K if prob.box_hard else 2 * n * K
+        # link limits: one slack per joint (after the box's), 2 rows per step and joint
+        self.nlink = n if prob.has_link_limits else 0
+        self.nv = nv = n * N + self.nslack + self.nlink
+        self.nbox = n * K if prob.box_hard else 2 * n * K
+        self.ncon = ncon = self.nbox + (2 * n * N if self.nlink else 0)
+        # zero-order back-offs [rad], (k, joint) order like the rows; None: none applied
+        self.backoff_q: np.ndarray | None = None  # (nN,) on the link limits
+        self.backoff_theta: np.ndarray | None = None  # (nK,) on the terminal box
         self._D, self._E = smooth_matrices(n, N)
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
@@ -75,12 +83,31 @@ class CondensedQP:
         self.uba = np.zeros(ncon)
         if self.nslack:
             m = n * K
-            self.H[n * N :, n * N :] = 2.0 * cost.rho2 * np.eye(m)
-            self.g[n * N :] = cost.rho1
-            self.A[:m, n * N :] = -np.eye(m)
-            self.A[m:, n * N :] = np.eye(m)
+            sl = slice(n * N, n * N + m)
+            self.H[sl, sl] = 2.0 * cost.rho2 * np.eye(m)
+            self.g[sl] = cost.rho1
+            self.A[:m, sl] = -np.eye(m)
+            self.A[m : 2 * m, sl] = np.eye(m)
             self.lba[:m] = -np.inf
-            self.uba[m:] = np.inf
+            self.uba[m : 2 * m] = np.inf
+        if self.nlink:  # rows: lower (q + Gq dU + s >= lower), then upper (... - s <= upper)
+            # the slack in units of sig = 1/sqrt(2 rho2): its Hessian entry is 1, like the
+            # QP's others in scale; unscaled (2e7 beside 1e-3) DAQP needed 4x the iterations
+            ls = slice(nv - n, nv)
+            rho1, rho2 = prob.link_rho1, prob.link_rho2
+            sig = 1.0 / np.sqrt(2.0 * rho2) if rho2 > 0 else 1.0 / max(rho1, 1.0)
+            self.link_slack_unit = sig  # [rad] per unit of the QP's slack variable
+            self.lbx[ls], self.ubx[ls] = 0.0, np.inf
+            self.H[ls, ls] = 2.0 * rho2 * sig**2 * np.eye(n)
+            self.g[ls] = rho1 * sig
+            r0, m = self.nbox, n * N
+            tile = sig * np.tile(np.eye(n), (N, 1))  # row (k, joint) -> the joint's slack
+            self.A[r0 : r0 + m, ls] = tile
+            self.A[r0 + m : r0 + 2 * m, ls] = -tile
+            self.uba[r0 : r0 + m] = np.inf
+            self.lba[r0 + m : r0 + 2 * m] = -np.inf
+            self._lower = np.tile(np.asarray(prob.link_lower, dtype=float), N)
+            self._upper = np.tile(np.asarray(prob.link_upper, dtype=float), N)
 
     def linearised(
         self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray, u_prev: np.ndarray
@@ -124,16 +151,28 @@ class CondensedQP:
             Gth = G[N - K :, th, :].reshape(n * K, nU)  # rows (k, joint), k = N-K+1 .. N
             e = (dX[th, N - K :]).T.reshape(-1)  # theta_k - theta_d
             if pr.box_hard:
-                self.A[:, :nU] = Gth
+                self.A[: self.nbox, :nU] = Gth
             else:
                 m = n * K
                 self.A[:m, :nU] = Gth
-                self.A[m:, :nU] = Gth
+                self.A[m : 2 * m, :nU] = Gth
             self._box_bounds(e)
+        if self.nlink:
+            r0, m = self.nbox, n * N
+            Gq = G[:, pr.layout.q, :].reshape(m, nU)  # rows (k, joint), k = 1 .. N
+            self.A[r0 : r0 + m, :nU] = Gq
+            self.A[r0 + m : r0 + 2 * m, :nU] = Gq
+            self._link_bounds(X[pr.layout.q, :].T.reshape(-1))
         return cost0
 
     def gradient_only(
-        self, gs: np.ndarray, e: np.ndarray, Vs: float, Ubar: np.ndarray, u_prev: np.ndarray
+        self,
+        gs: np.ndarray,
+        e: np.ndarray,
+        Vs: float,
+        Ubar: np.ndarray,
+        u_prev: np.ndarray,
+        qs: np.ndarray | None = None,
     ) -> float:
         """Between Hessian refreshes: the exact state-cost gradient gs (nN,), the box values
         e (nK,) = theta_k - theta_d and the state cost Vs of Ubar; H and A stay. Returns the
@@ -147,17 +186,43 @@ class CondensedQP:
         cost0 = float(Vs) + self._input_terms(u_flat, u_prev)
         if self.K:
             self._box_bounds(e)
+        if self.nlink:
+            assert qs is not None, "link limits need the link angles of the rollout"
+            self._link_bounds(qs)
         return cost0
 
     def _box_bounds(self, e: np.ndarray) -> None:
         eps = self.prob.box_eps
+        b = self.backoff_theta
         if self.prob.box_hard:
-            self.lba[:] = -eps - e
-            self.uba[:] = eps - e
+            m = self.nbox
+            if b is None:
+                self.lba[:m] = -eps - e
+                self.uba[:m] = eps - e
+            else:  # a hard box cannot shrink below zero width
+                bb = np.minimum(b, eps)
+                self.lba[:m] = -eps + bb - e
+                self.uba[:m] = eps - bb - e
         else:
             m = self.prob.n * self.K
-            self.uba[:m] = eps - e
-            self.lba[m:] = -eps - e
+            if b is None:
+                self.uba[:m] = eps - e
+                self.lba[m : 2 * m] = -eps - e
+            else:
+                self.uba[:m] = eps - b - e
+                self.lba[m : 2 * m] = -eps + b - e
+
+    def _link_bounds(self, qs: np.ndarray) -> None:
+        """Bounds of the link rows from the link angles qs (nN,) of the rollout, (k, joint)
+        order, tightened by the back-offs if set."""
+        r0, m = self.nbox, qs.size
+        b = self.backoff_q
+        if b is None:
+            self.lba[r0 : r0 + m] = self._lower - qs
+            self.uba[r0 + m : r0 + 2 * m] = self._upper - qs
+        else:
+            self.lba[r0 : r0 + m] = self._lower + b - qs
+            self.uba[r0 + m : r0 + 2 * m] = self._upper - b - qs
 
     def _input_terms(self, u_flat: np.ndarray, u_prev: np.ndarray) -> float:
         """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns

@@ -6,6 +6,8 @@
   the exact gradient of the state cost by an adjoint sweep (lam_k = A_k' lam_{k+1} + w_k,
   g_k = B_k' lam_{k+1}, vector-Jacobian products, no Jacobian matrices), the terminal-box
   values and the state cost.
+* :func:`zo_function`: ``zo_prop``, the zero-order propagation of the GP's variance along
+  a plan (the standard deviations behind the back-offs of uncertainty-aware MPC).
 * :func:`compiled`: C code of a Function, compiled once with the system compiler into a cache
   folder (``$FLEXJOINT_CACHE``, else ``$XDG_CACHE_HOME/flexjoint``, else
   ``~/.cache/flexjoint``) keyed by the generated source; identical sources reuse the library.
@@ -214,8 +216,90 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
     K = prob.box_rows
     th = prob.layout.theta
     ebox = ca.vec(dXr[th, N - K :]) if K else ca.MX(0, 1)
-    grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm], [ca.vec(Gq), ebox, Vs])
+    outs = [ca.vec(Gq), ebox, Vs]
+    if prob.has_link_limits:  # the link angles along the rollout, for the limits' bounds
+        outs.append(ca.vec(Xr[prob.layout.q, :]))
+    grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm], outs)
     return lin, grad
 
 
-__all__ = ["Buffered", "compiled", "cache_dir", "rti_functions"]
+class DisturbedLaw:
+    """``law`` plus an additive disturbance w (n,) on psi, carried as extra parameters:
+    p' = (p, w). The sensitivity of the prediction step to w is how the GP's uncertainty
+    about psi enters the state (the G_k of the zero-order propagation)."""
+
+    name = "disturbed"
+
+    def __init__(self, law):
+        self.law = law
+
+    @property
+    def n(self) -> int:
+        return self.law.n
+
+    @property
+    def n_params(self) -> int:
+        return self.law.n_params + self.law.n
+
+    def casadi(self, z, p=None):
+        k = self.law.n_params
+        return self.law.casadi(z, p[:k] if k else None) + p[k:]
+
+
+def zo_function(prob: Problem) -> ca.Function:
+    """``zo_prop`` (X, U, A, B, p, tau_g, pv) -> S (2n, N): the standard deviations of q_k
+    (rows 0..n-1) and theta_k (rows n..2n-1), k = 1 .. N, along a rollout (X (4n, N) the
+    states x_0 .. x_{N-1}, U (n, N) its inputs, A (4n, 4n N) and B (4n, n N) its stage
+    Jacobians, as the refresh's ``rti_lin`` gives them) from the measured x_0 (P_0 = 0):
+
+    * ``independent`` (the zero-order propagation of zoRO / cautious MPC): a new disturbance
+      w_k on psi at every interval, P_{k+1} = A_k P_k A_k' + G_k diag(var(z_k)) G_k';
+    * ``persistent`` (prob.zo_persistent): ONE disturbance, w_k = diag(sd(z_k)) xi with xi
+      ~ N(0, I) for the whole horizon (a model error does not change sign from one interval
+      to the next): S_{k+1} = A_k S_k + G_k diag(sd(z_k)), P_k = S_k S_k'.
+
+    A_k is replaced by A_k - B_k K_lqr with feedback; G_k = d x_{k+1} / d w is the step's
+    sensitivity to an additive disturbance w on psi over the interval (forward AD of the
+    prediction step, n directions), var the GP's posterior variance at z_k = q_k - theta_k
+    (pv: :meth:`~flexjoint.learning.gp_law.GPLaw.variance_params`). SX stages (the variance
+    expanded) mapped over the horizon: one compiled call, no second rollout."""
+    from ..model.integrators import discretize
+
+    n, N, nx = prob.n, prob.N, 4 * prob.n
+    law, lay = prob.law, prob.layout
+    Fw = discretize(
+        prob.robot.dynamics(DisturbedLaw(law)), prob.dt_pred, prob.integrator, 1, name="F_w"
+    )
+    var_fn = law.variance_function().expand()  # scalar SX: ~10x faster than MX here
+    persistent = prob.zo_persistent
+    ns = n if persistent else nx  # columns of the propagated factor (S) or of P
+    x, u, P = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("P", nx * ns)
+    Av, Bv = ca.SX.sym("A", nx * nx), ca.SX.sym("B", nx * n)
+    p, tg = ca.SX.sym("p", law.n_params), ca.SX.sym("tg", n)
+    pv, w = ca.SX.sym("pv", law.n_variance_params), ca.SX.sym("w", n)
+    xw = Fw(x, u + tg, ca.vertcat(p, w))
+    G = ca.substitute(ca.jacobian(xw, w), w, ca.DM.zeros(n))
+    A = ca.reshape(Av, nx, nx)
+    if prob.zo_feedback:
+        A = A - ca.mtimes(ca.reshape(Bv, nx, n), ca.DM(prob.K_lqr))
+    var = var_fn(x[lay.q] - x[lay.theta], p, pv)
+    Pm = ca.reshape(P, nx, ns)
+    if persistent:
+        Sn = ca.mtimes(A, Pm) + G * ca.repmat(ca.sqrt(var).T, nx, 1)  # G diag(sd)
+        d = ca.sum2(Sn * Sn)  # diag(S S')
+    else:
+        Sn = ca.mtimes([A, Pm, A.T]) + ca.mtimes(G * ca.repmat(var.T, nx, 1), G.T)
+        Sn = 0.5 * (Sn + Sn.T)
+        d = ca.diag(Sn)
+    stage = ca.Function("zo_stage", [P, x, u, Av, Bv, p, tg, pv], [ca.vec(Sn), d])
+    acc = stage.mapaccum("zo_roll", N, 1)
+    Xm, Um = ca.MX.sym("X", nx, N), ca.MX.sym("U", n, N)
+    Am, Bm = ca.MX.sym("A", nx * nx, N), ca.MX.sym("B", nx * n, N)
+    pm, tgm, pvm = ca.MX.sym("p", law.n_params), ca.MX.sym("tau_g", n), ca.MX.sym("pv", pv.numel())
+    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, pvm)  # p, tau_g, pv broadcast
+    rows = list(range(lay.q.start, lay.q.stop)) + list(range(lay.theta.start, lay.theta.stop))
+    S = ca.sqrt(ca.fmax(D[rows, :], 0))
+    return ca.Function("zo_prop", [Xm, Um, Am, Bm, pm, tgm, pvm], [S])
+
+
+__all__ = ["Buffered", "compiled", "cache_dir", "rti_functions", "zo_function", "DisturbedLaw"]

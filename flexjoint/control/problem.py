@@ -147,6 +147,18 @@ class Problem:
     box_hard: bool
     robot: Any = None  # the prediction model's rigid part and law, to re-solve
     law: Any = None  # the set point when the law's parameters change
+    link_lower: np.ndarray | None = None  # (n,) [rad] soft link limits on q_1 .. q_N
+    link_upper: np.ndarray | None = None
+    link_rho1: float = 0.0  # [1/rad] and [1/rad^2]: the limits' slack penalties
+    link_rho2: float = 0.0
+    zo_gamma: float = 0.0  # > 0: zero-order tightening, back-off = zo_gamma x std
+    zo_feedback: bool = False  # propagate with A - B K_lqr instead of A
+    zo_persistent: bool = False  # one disturbance for the whole horizon (not one per step)
+    integrator: str = "euler"  # of the prediction model F (to rebuild it with a disturbance)
+
+    @property
+    def has_link_limits(self) -> bool:
+        return self.link_lower is not None
 
     @property
     def layout(self) -> StateLayout:
@@ -280,7 +292,36 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
         box_hard=(tb.mode == "hard"),
         robot=robot,
         law=law,
+        integrator=cfg.integrator,
+        **_limits_and_uncertainty(cfg, law),
     )
+
+
+def _limits_and_uncertainty(cfg: MPCConfig, law: Any) -> dict[str, Any]:
+    """The Problem fields of mpc.link_limits and mpc.uncertainty (none: the defaults)."""
+    out: dict[str, Any] = {}
+    lim = cfg.link_limits
+    if lim is not None:
+        out.update(
+            link_lower=np.asarray(lim.lower, dtype=float),
+            link_upper=np.asarray(lim.upper, dtype=float),
+            link_rho1=float(lim.penalty_l1),
+            link_rho2=float(lim.penalty_l2),
+        )
+    unc = cfg.uncertainty
+    if unc is not None and unc.mode == "zero_order":
+        if not hasattr(law, "variance_function"):
+            raise ProblemError(
+                "mpc.uncertainty.mode", "zero_order needs a GP predictor (its variance)"
+            )
+        from scipy.stats import norm
+
+        out.update(
+            zo_gamma=float(norm.ppf(unc.probability)),
+            zo_feedback=unc.feedback == "lqr",
+            zo_persistent=unc.correlation == "persistent",
+        )
+    return out
 
 
 __all__ = [

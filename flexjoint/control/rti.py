@@ -19,11 +19,13 @@ differ in what they report).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from .base import Controller, SolveResult
 from .condense import CondensedQP
-from .functions import Buffered, compiled, rti_functions
+from .functions import Buffered, compiled, rti_functions, zo_function
 from .problem import Problem
 from .qp import make_backend
 
@@ -62,9 +64,20 @@ class RTIController(Controller):
                 lin = native
             else:
                 grad = native
+        self._zo = None
+        if prob.zo_gamma > 0:  # the GP's variance in the loop (zero-order tightening)
+            zo = zo_function(prob)
+            native, err = compiled(zo) if jit else (zo, "jit off")
+            self.jit_used["zo_prop"] = native is not zo
+            if err:
+                errors.append(f"zo_prop: {err}")
+            self._zo = Buffered(native)
+            self._pv = prob.law.variance_params()
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._grad = Buffered(grad)
+        if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
+            self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob)
         self.backend = make_backend(qp_solver, self.qp, qp_max_iter)
         self.qp_solver = qp_solver
@@ -83,13 +96,74 @@ class RTIController(Controller):
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
+        if self._zo is not None:
+            self.tighten(x0, Ubar, Xf, Af, Bf)
         return self.qp.linearised(X, A, B, Ubar, self.u_prev)
+
+    def propagate(
+        self,
+        x0: np.ndarray,
+        Ubar: np.ndarray,
+        pv: np.ndarray | None = None,
+        rollout: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """Standard deviations (2n, N) [rad] of q_k (rows 0..n-1) and theta_k (rows n..2n-1),
+        k = 1 .. N, along the plan Ubar (N, n) from x0 with the GP variance parameters pv
+        (default: the current ones); ``rollout``: (Xf, Af, Bf) of ``rti_lin`` at this plan,
+        computed here when not given. Changes nothing in the controller."""
+        pr = self.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
+        if rollout is None:
+            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p, pr.tau_g))
+        else:
+            Xf, Af, Bf = rollout
+        Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
+        Xs[:, 0] = x0
+        Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
+        assert self._zo is not None
+        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.tau_g, self._pv if pv is None else pv)
+        return S.reshape(N, 2 * n).T.copy()
+
+    def tighten(
+        self,
+        x0: np.ndarray,
+        Ubar: np.ndarray,
+        Xf: np.ndarray | None = None,
+        Af: np.ndarray | None = None,
+        Bf: np.ndarray | None = None,
+    ) -> None:
+        """Zero-order back-offs along the plan Ubar from x0: gamma x the propagated standard
+        deviation of each link row (and of the terminal box's theta rows), from the rollout
+        and Jacobians of the refresh (Xf, Af, Bf as ``rti_lin`` returns them). At each
+        refresh: between refreshes the bounds keep these back-offs (as the QP's matrices)."""
+        pr = self.prob
+        n, N = pr.n, pr.N
+        t0 = time.perf_counter()
+        roll = None if Xf is None or Af is None or Bf is None else (Xf, Af, Bf)
+        S = self.propagate(x0, Ubar, rollout=roll)
+        g = pr.zo_gamma
+        if self.qp.nlink:
+            bq = g * S[:n]
+            self.qp.backoff_q = bq.T.reshape(-1)
+            self.backoff = bq.max(axis=1)
+        else:
+            self.backoff = g * S[:n].max(axis=1)
+        if self.qp.K:
+            self.qp.backoff_theta = (g * S[n:, N - self.qp.K :]).T.reshape(-1)
+        self.backoff_time = time.perf_counter() - t0
+
+    def set_variance_params(self, pv: np.ndarray) -> None:
+        """New variance parameters of the GP (a retrain): used from the next refresh (a new
+        model forces one)."""
+        if self._zo is not None:
+            self._pv = np.asarray(pv, dtype=float)
 
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
         pr = self.prob
-        gs, e, Vs = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.cost.L)
-        return self.qp.gradient_only(gs, e, float(Vs[0]), Ubar, self.u_prev)
+        out = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.cost.L)
+        qs = out[3] if pr.has_link_limits else None
+        return self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
 
     def qp_step(self, x0: np.ndarray, Ubar: np.ndarray, refresh: bool = True) -> SolveResult:
         """One QP around Ubar: the new plan Ubar + dU, with the QP's predicted cost."""

@@ -161,7 +161,10 @@ def preflight(cfg: Config) -> None:
 class _Log:
     """Per-step buffers of a closed loop of ``steps`` steps for n joints (allocated once)."""
 
-    def __init__(self, steps: int, n: int):
+    def __init__(self, steps: int, n: int, backoff: bool = False):
+        if backoff:  # an uncertainty-aware controller: its back-offs and their cost
+            self.backoff = np.empty((steps, n))
+            self.backoff_time = np.empty(steps)
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))
         self.solve_time = np.empty(steps)
@@ -183,6 +186,9 @@ class _Log:
         self.bound_violation[k] = info.bound_violation
         if info.message:
             self.message[k] = info.message
+        if info.backoff is not None:
+            self.backoff[k] = info.backoff
+            self.backoff_time[k] = info.backoff_time
 
     def head(self, k: int) -> _Log:
         """The first k steps only (a run that ended early)."""
@@ -201,6 +207,7 @@ class _Log:
             bound_violation=self.bound_violation,
             jit_used=dict(ctrl.jit_used),
             jit_error=ctrl.jit_error,
+            extra={k: getattr(self, k) for k in ("backoff", "backoff_time") if hasattr(self, k)},
         )
 
 
@@ -210,14 +217,18 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
     [s] and, if the plant diverged, the time it did (the arrays then end before it) [s]."""
     x = x0
     X = np.empty((steps + 1, x0.size))
-    log = _Log(steps, ctrl.prob.n)
+    log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None)
     X[0] = x
     ctrl.reset(x)
     p_history = [(0, np.array(ctrl.prob.p))]
     every = max(1, steps // 100)
+    plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
         info = ctrl.step(x)
+        if k == 0 and learner is not None and ctrl.backoff is not None:
+            plan0 = (x.copy(), ctrl.U.copy())
+            learner.backoffs = [ctrl.prob.zo_gamma * ctrl.propagate(*plan0)[: ctrl.prob.n]]
         tau = info.tau
         if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
             raise SimulationError(f"non-finite torque at step {k}")
@@ -230,6 +241,11 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
             p = learner.maybe_retrain((k + 1) * dt)
             if p is not None:
                 ctrl.set_params(p)
+                if ctrl.backoff is not None:  # the GP's variance follows its data
+                    ctrl.set_variance_params(learner.law.variance_params())
+                    if plan0 is not None:
+                        S = ctrl.propagate(*plan0)
+                        learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])
                 p_history.append((k + 1, np.array(p)))
         X[k + 1] = x_next
         log.record(k, info)
@@ -289,9 +305,25 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
     metrics["max_bound_violation"] = float(np.nanmax(log.bound_violation, initial=-np.inf))
+    lim = cfg.mpc.link_limits
+    if lim is not None:  # the true plant against the link limits
+        over = np.maximum(
+            np.asarray(lim.lower)[None, :] - traj.q, traj.q - np.asarray(lim.upper)[None, :]
+        ).max(axis=1)
+        metrics["link_limit_violation_steps"] = int(np.count_nonzero(over > 0))
+        metrics["max_link_limit_violation"] = float(max(over.max(initial=0.0), 0.0))
+    if log.solver_log(ctrl).extra:
+        bt = log.backoff_time
+        ran = bt[bt > 0]
+        metrics["backoff_time_p50"] = float(np.median(ran)) if ran.size else float("nan")
+        metrics["backoff_time_max"] = float(ran.max()) if ran.size else float("nan")
     learning = learner.log() if learner is not None else {}
     if learner is not None:
         learning.update(trajectory_errors(law, z, robot.law.numpy(z), p_history))
+        if getattr(learner, "backoffs", None):
+            # (R+1, n): the largest back-off of each joint along the FIRST plan, with the GP
+            # of each retrain (0: the initial one): what the data take off the tightening
+            learning["backoff_first_plan"] = np.array([b.max(axis=1) for b in learner.backoffs])
     return RunResult(
         name=cfg.name,
         trajectory=traj,

@@ -163,6 +163,49 @@ def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
     return out
 
 
+def gp_variance_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
+    """Posterior variance of the latent function (k, n) [Nm^2] at Z (k, n) [rad]:
+    y_std^2 (s2 - k*' (K + (noise + jitter) I)^-1 k*), k* = s2 r(Z, X). scikit-learn's
+    ``predict(return_std=True)`` gives this plus y_std^2 noise (the label noise, which is not
+    uncertainty about psi). Without data: the prior variance y_std^2 s2."""
+    import scipy.linalg
+
+    Z = np.atleast_2d(np.asarray(Z, dtype=float))
+    out = np.empty((Z.shape[0], data.n))
+    for j in range(data.n):
+        s2 = data.signal_variance[j]
+        var = np.full(Z.shape[0], s2)
+        if data.m:
+            Xi = data.inputs(j, data.X)
+            K = s2 * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+            K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+            L = scipy.linalg.cholesky(K, lower=True, check_finite=False)
+            Ks = s2 * _corr(data.kernel, data.inputs(j, Z), Xi, data.lengthscales[j])
+            V = scipy.linalg.solve_triangular(L, Ks.T, lower=True, check_finite=False)
+            var = var - np.einsum("ij,ij->j", V, V)
+        out[:, j] = data.y_std[j] ** 2 * np.maximum(var, 0.0)
+    return out
+
+
+def variance_rounding_bound(data: GPData) -> np.ndarray:
+    """Worst-case rounding (n,) [Nm^2] of the posterior variance: y_std^2 s2 m cond(L) eps,
+    L the Cholesky factor of K + (noise + jitter) I. The variance is y_std^2 (s2 - |L^-1 k|^2),
+    a small difference of O(y_std^2 s2) numbers near the data, and L^-1 k is accurate to
+    cond(L) eps relative whichever way it is computed (a triangular solve, or the explicit
+    inverse factor of the CasADi expression). Large for nearly linear data (long
+    lengthscales, tiny noise): then s2 y_std^2 is huge and K is nearly singular."""
+    out = np.zeros(data.n)
+    for j in range(data.n):
+        if not data.m:
+            continue
+        Xi = data.inputs(j, data.X)
+        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+        cond = np.linalg.cond(np.linalg.cholesky(K))
+        out[j] = data.y_std[j] ** 2 * data.signal_variance[j] * data.m * cond
+    return np.finfo(float).eps * out
+
+
 def _normalisation(Y: np.ndarray, normalize: bool) -> tuple[np.ndarray, np.ndarray]:
     if not normalize:
         return np.zeros(Y.shape[1]), np.ones(Y.shape[1])
@@ -182,15 +225,15 @@ def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
     Y = np.atleast_2d(np.asarray(Y, dtype=float))
     if X.shape != Y.shape or X.shape[1] != data.n:
         raise ValueError(f"X and Y must both be (m, {data.n}), got {X.shape} and {Y.shape}")
-    if X.shape[0] == 0:  # no data: the posterior is the prior (mean 0)
-        n = data.n
+    if X.shape[0] == 0:  # no data: the posterior is the prior (mean 0, variance s2 y_std^2
+        n = data.n  # in the units of the data the hyperparameters were fitted on)
         return dataclasses.replace(
             data,
             X=np.zeros((0, n)),
             Y=np.zeros((0, n)),
             alpha=np.zeros((0, n)),
             y_mean=np.zeros(n),
-            y_std=np.ones(n),
+            y_std=np.asarray(data.y_std, dtype=float).copy(),
         )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
         raise ValueError("training points must be finite")
@@ -397,6 +440,8 @@ __all__ = [
     "sklearn_predict",
     "solve_alpha",
     "gp_mean_numpy",
+    "gp_variance_numpy",
+    "variance_rounding_bound",
     "log_marginal_likelihood",
     "mean_rounding_bound",
     "KERNELS",

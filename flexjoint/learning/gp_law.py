@@ -39,9 +39,11 @@ from .gp import (
     KERNELS,
     STRUCTURES,
     GPData,
+    _corr,
     export_sklearn,
     fit_sklearn,
     gp_mean_numpy,
+    gp_variance_numpy,
     solve_alpha,
 )
 
@@ -113,6 +115,41 @@ def _build_function(structure: str, kernel: str, n: int, M: int):
     )
 
 
+def _build_variance_function(structure: str, kernel: str, n: int, M: int):
+    """MX Function var(z, p, pv) -> (n,) of :meth:`GPLaw.variance_function`."""
+    import casadi as ca
+
+    d = n if structure == "full" else 1
+    z = ca.MX.sym("z", n)
+    p = ca.MX.sym("p", param_size(structure, n, M))
+    pv = ca.MX.sym("pv", n * M * M + 2 * n)
+    wo = M * n * d + M * n  # offset of the input scales in p
+    w = ca.reshape(p[wo : wo + n * d], d, n)
+    outs = []
+    for j in range(n):
+        Xw = ca.reshape(p[j * M * d : (j + 1) * M * d], d, M)  # column i: scaled input i
+        zj = z * w[:, j] if structure == "full" else z[j] * w[0, j]
+        diff = ca.repmat(zj, 1, M) - Xw
+        r2 = ca.sum1(diff * diff)  # (1, M)
+        if kernel == "rbf":
+            k = ca.exp(-r2)
+        else:
+            a = ca.sqrt(r2 + EPS_R2)
+            k = (1 + a) * ca.exp(-a) if kernel == "matern32" else (1 + a + a**2 / 3) * ca.exp(-a)
+        V = ca.reshape(pv[j * M * M : (j + 1) * M * M], M, M)
+        v = ca.mtimes(V, k.T)
+        quad = ca.dot(v, v)
+        a_j, b_j = pv[n * M * M + j], pv[n * M * M + n + j]
+        outs.append(ca.fmax(a_j - b_j * quad, 0))
+    return ca.Function(
+        f"gpvar_{structure}_{kernel}_{M}",
+        [z, p, pv],
+        [ca.vertcat(*outs)],
+        ["z", "p", "pv"],
+        ["var"],
+    )
+
+
 def param_size(structure: str, n: int, max_points: int) -> int:
     """n_params of a GPLaw: M n d (inputs) + M n (weights) + n d (scales) + n (means)."""
     d = n if structure == "full" else 1
@@ -158,6 +195,7 @@ class GPLaw:
         self.max_points = M
         self.prior = prior
         self._fn = _fn
+        self._var_fn: Any = None
         self._p = self._pack()
 
     @property
@@ -246,12 +284,64 @@ class GPLaw:
             out = self.prior.numpy(Z) + out
         return out[0] if z.ndim == 1 else out
 
+    # --- posterior variance (for uncertainty-aware MPC) ------------------------------------
+    def variance(self, z: np.ndarray) -> np.ndarray:
+        """Posterior variance of psi (of the residual GP; the prior is exact) at z (k, n)
+        [rad] -> (k, n) [Nm^2]; z (n,) -> (n,). Latent: without the label noise."""
+        z = np.asarray(z, dtype=float)
+        out = gp_variance_numpy(self.data, np.atleast_2d(z))
+        return out[0] if z.ndim == 1 else out
+
+    @property
+    def n_variance_params(self) -> int:
+        """Size of :meth:`variance_params`: n M^2 (inverse factors) + 2 n (scales)."""
+        return self.n * self.max_points**2 + 2 * self.n
+
+    def variance_params(self) -> np.ndarray:
+        """pv (n_variance_params,): per output V_j = s2_j L_j^-1 (M x M, zero outside the m
+        used slots, column-major; L_j the Cholesky factor of K_j + (noise_j + jitter) I), then
+        a_j = y_std_j^2 s2_j and b_j = y_std_j^2, so that var_j(z) = a_j - b_j |V_j r(z)|^2
+        with r the correlation vector of the mean's expression. The inverse factor, not
+        K^-1: its condition number is the square root of K's (the variance near the data is
+        a small difference of large numbers). Fixed size: a retrain changes numbers only."""
+        import scipy.linalg
+
+        d, M, n = self.data, self.max_points, self.n
+        blocks = []
+        for j in range(n):
+            V = np.zeros((M, M))
+            if d.m:
+                Xi = d.inputs(j, d.X)
+                s2 = d.signal_variance[j]
+                K = s2 * _corr(d.kernel, Xi, Xi, d.lengthscales[j])
+                K[np.diag_indices_from(K)] += d.noise[j] + d.jitter
+                L = scipy.linalg.cholesky(K, lower=True, check_finite=False)
+                V[: d.m, : d.m] = s2 * scipy.linalg.solve_triangular(
+                    L, np.eye(d.m), lower=True, check_finite=False
+                )
+            blocks.append(V.reshape(-1, order="F"))
+        ys2 = np.asarray(d.y_std, dtype=float) ** 2
+        return np.concatenate([*blocks, ys2 * d.signal_variance, ys2]).astype(float)
+
+    def variance_function(self):
+        """CasADi Function var(z (n,), p (n_params,), pv (n_variance_params,)) -> (n,)
+        [Nm^2], the posterior variance of :meth:`variance` with the mean's parameters p (the
+        scaled training inputs) and :meth:`variance_params` pv. MX (dense matrix products):
+        an SX graph would have M^2 nodes per output. Built once per GPLaw family."""
+        if getattr(self, "_var_fn", None) is None:
+            self._var_fn = _build_variance_function(
+                self.data.structure, self.data.kernel, self.n, self.max_points
+            )
+        return self._var_fn
+
     # --- retraining ---------------------------------------------------------------------------
     def with_data(self, X: np.ndarray, Y: np.ndarray) -> GPLaw:
         """Fast refit on new data X, Y (m, n), m <= max_points, hyperparameters fixed
         (Cholesky solve, no search). Same structure and n_params."""
         R = residual(self.prior, X, Y)
-        return GPLaw(solve_alpha(self.data, X, R), self.max_points, self.function(), self.prior)
+        out = GPLaw(solve_alpha(self.data, X, R), self.max_points, self.function(), self.prior)
+        out._var_fn = self._var_fn
+        return out
 
     def refit(
         self,
@@ -275,12 +365,14 @@ class GPLaw:
         models = fit_sklearn(
             X, R, cfg, self.data.structure, seed, init=self.data, n_restarts=n_restarts
         )
-        return GPLaw(
+        out = GPLaw(
             export_sklearn(models, X, R, cfg, self.data.structure),
             self.max_points,
             self.function(),
             self.prior,
         )
+        out._var_fn = self._var_fn
+        return out
 
     def fit_config(self) -> GPConfig:
         d = self.data

@@ -29,7 +29,15 @@ import numpy as np
 
 from .dataset import motor_labels
 from .evaluate import prediction_error
+from .gp import gp_variance_numpy
 from .gp_law import GPLaw
+
+
+def _with_inputs(data, X: np.ndarray):
+    """GPData with training inputs X (the variance does not depend on the labels)."""
+    import dataclasses
+
+    return dataclasses.replace(data, X=X, Y=np.zeros_like(X), alpha=np.zeros_like(X))
 
 
 class OnlineLearner:
@@ -38,7 +46,8 @@ class OnlineLearner:
     gp_law: the initial GP (offline, small dataset); resized to ``cfg.max_points`` slots if
     needed (then ``learner.law`` differs from ``gp_law``: build the solver on ``learner.law``).
     cfg: :class:`flexjoint.config.OnlineConfig` (retrains, points_per_retrain, start [s],
-    period [s], selection spread | recent | random, optimize_hyperparameters, max_points).
+    period [s], selection spread | recent | random | space | variance,
+    optimize_hyperparameters, max_points).
     robot: the robot (B and D_m for the labels); dt: sampling period [s]; rng: a
     ``numpy.random.Generator`` (selection ``random`` and hyperparameter restarts).
     test: a Dataset (X, psi_true) or a pair (X (k, n), psi (k, n)) for the fixed test error
@@ -85,6 +94,8 @@ class OnlineLearner:
             "dataset_size": [self.law.n_points],
         }
         self._errs: list[tuple[np.ndarray, float, float]] = []
+        # filled by an uncertainty-aware closed loop: back-offs (n, N) per model (0: initial)
+        self.backoffs: list[np.ndarray] = []
         self._record_error()
 
     # --- data ---------------------------------------------------------------------------------
@@ -136,7 +147,26 @@ class OnlineLearner:
             return np.sort(self.rng.choice(idx, size=k, replace=False))
         if how == "space":
             return self._farthest(idx, k)
+        if how == "variance":
+            return self._most_uncertain(idx, k)
         return idx[np.round(np.linspace(0, len(idx) - 1, k)).astype(int)]  # spread
+
+    def _most_uncertain(self, idx: np.ndarray, k: int) -> np.ndarray:
+        """Greedy largest posterior variance: each pick is added to the GP's inputs (with
+        the current hyperparameters) before the next, so the picks do not crowd where the
+        variance was large at first (a variance reduction that needs no labels)."""
+        C = np.vstack([self._Z[i] for i in idx])
+        law = self.law
+        X = self._X.copy()
+        picks: list[int] = []
+        for _ in range(k):
+            data = law.data if X.shape[0] == law.data.m else _with_inputs(law.data, X)
+            var = gp_variance_numpy(data, C).sum(axis=1)
+            var[picks] = -np.inf
+            j = int(np.argmax(var))
+            picks.append(j)
+            X = np.vstack([X, C[j]])
+        return np.sort(idx[picks])
 
     def _farthest(self, idx: np.ndarray, k: int) -> np.ndarray:
         """Greedy farthest points in the GP's own metric (inputs scaled by its

@@ -122,6 +122,29 @@ def plot_error_overlay(results, ax=None, tol: float | None = None, title: str = 
     return ax
 
 
+def plot_backoffs(results, ax=None):
+    """The largest zero-order back-off [rad] of each joint along a run's first plan, with
+    the GP after each retrain (0: the initial model), one line per run, log scale."""
+    ax = ax or plt.subplots(figsize=(6, 3.5))[1]
+    for i, res in enumerate(results):
+        b = np.asarray(res.learning["backoff_first_plan"], dtype=float)
+        for j in range(b.shape[1]):
+            ax.semilogy(
+                np.arange(b.shape[0]),
+                np.maximum(b[:, j], 1e-12),
+                JOINT_STYLES[j % 4] + "o",
+                color=f"C{i % 10}",
+                ms=3,
+                lw=1.2,
+                label=f"{res.name}, joint {j + 1}",
+            )
+    ax.set_xlabel("retrain (0: the initial GP)")
+    ax.set_ylabel("largest back-off [rad]")
+    ax.set_title("zero-order back-offs as online data arrive")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return ax
+
+
 def plot_prediction_error(t, err, rmse, name: str, ax=None, colour=None):
     """Prediction error psi_hat - psi [Nm] per component along a test trajectory (figs. 5-6)."""
     ax = ax or plt.subplots(figsize=(5, 3))[1]

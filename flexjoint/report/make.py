@@ -10,6 +10,8 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 * ``online_error.{png,pdf}``: test prediction error after each online retrain (fig. 12b)
 * ``summary.md`` / ``summary.csv``: one row per run (scenario x case x design)
 * ``designs.md`` / ``.csv``: the report's design beside the others and the physical limit
+* ``uncertainty.md`` / ``.csv``: the link-limit study (violations, settling, propagation
+  time per variant); ``backoff_per_retrain.{png,pdf}``: the back-offs as online data arrive
 * ``datasets.md`` / ``.csv``: the deflection and elastic-torque range each dataset covers
 * ``claims.md`` / ``claims.csv``: each claim of the report, the measured numbers and a verdict
   computed from them (:mod:`.claims`); ``learning_curve.md`` / ``.csv``: GP vs NN by size.
@@ -89,6 +91,11 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
                     colour="#7570b3" if k == "gp" else "#d95f02",
                 )
             written += P.save(fig, out_dir / "gp_vs_nn")
+    shrink = [r for r in runs if r.learning.get("backoff_first_plan") is not None]
+    if shrink:
+        fig, ax = P.new_figure(figsize=(6.5, 3.4))
+        P.plot_backoffs(shrink, ax=ax[0, 0])
+        written += P.save(fig, out_dir / "backoff_per_retrain")
     online = [r for r in runs if r.learning.get("test_rmse") is not None]
     if online:
         fig, ax = P.new_figure()
@@ -131,8 +138,46 @@ def write_tables(
         ]
     write_table(drows, cols, out_dir / "designs")
     from .learning_claims import learning_claims
+    from .uncertainty_claims import _kind, uncertainty_claims
 
-    cl = claims(runs, evals) + learning_claims(runs, evals, sweeps or {})
+    cl = claims(runs, evals) + learning_claims(runs, evals, sweeps or {}) + uncertainty_claims(runs)
+    urows = []
+    for r in runs:
+        k = _kind(r)
+        if k is None:
+            continue
+        m = r.metrics
+        urows.append(
+            {
+                "case": k[0],
+                "variant": k[1],
+                "violation_steps": m.get("link_limit_violation_steps"),
+                "max_violation": m.get("max_link_limit_violation"),
+                "settling_time": m.get("settling_time"),
+                "final_error": m.get("final_error"),
+                "solve_p50_ms": 1e3 * float(m.get("solve_time_p50", float("nan"))),
+                "solve_p99_ms": 1e3 * float(m.get("solve_time_p99", float("nan"))),
+                "backoff_p50_ms": 1e3 * float(m.get("backoff_time_p50", float("nan"))),
+                "file": Path(str(r.extra.get("_file", r.name))).name,
+            }
+        )
+    if urows:
+        write_table(
+            sorted(urows, key=lambda r: (r["case"], r["variant"])),
+            [
+                ("case", "case"),
+                ("variant", "predictor / tightening"),
+                ("violation_steps", "steps over the limit"),
+                ("max_violation", "largest violation [rad]"),
+                ("settling_time", "settling [s]"),
+                ("final_error", "final error [rad]"),
+                ("solve_p50_ms", "p50 [ms]"),
+                ("solve_p99_ms", "p99 [ms]"),
+                ("backoff_p50_ms", "propagation p50 [ms]"),
+                ("file", "file"),
+            ],
+            out_dir / "uncertainty",
+        )
     write_table(
         [vars(c) for c in cl],
         [
