@@ -26,7 +26,17 @@ def main(report_dir: Path) -> None:
     docs = ROOT / "docs"
     docs.mkdir(exist_ok=True)
     figs = []
-    for stem in ("overlay_case1", "overlay_case2", "gp_vs_nn", "online_error"):
+    for stem in (
+        "overlay_case1",
+        "overlay_case2",
+        "gp_vs_nn",
+        "online_error",
+        "overlay_harmonic_drive_case1",
+        "overlay_harmonic_drive_case3",
+        "sweep_stiffness_settling_time",
+        "sweep_hd_data_size_final_error",
+        "backoff_per_retrain",
+    ):
         src = report_dir / f"{stem}.png"
         if not src.exists():
             continue
@@ -61,9 +71,19 @@ def main(report_dir: Path) -> None:
             "",
             designs.read_text(),
         ]
+    unc = report_dir / "uncertainty.md"
+    if unc.exists():
+        parts += [
+            "### Uncertainty-aware GP-MPC: a link limit on the harmonic-drive arm",
+            "",
+            unc.read_text(),
+        ]
     parts += ["### Summary (one row per run)", "", summary]
     if lc.exists():
         parts += ["### GP vs NN prediction RMSE by training-set size", "", lc.read_text()]
+    ds = report_dir / "datasets.md"
+    if ds.exists():
+        parts += ["### What each dataset covers (training points)", "", ds.read_text()]
     parts += [f"![{s}](docs/{s}.png)" for s in figs]
     parts += ["", END]
     readme = ROOT / "README.md"

@@ -108,8 +108,8 @@ class Controller:
         the set point theta_d is re-solved with the new model."""
         self.prob.update_params(p)
 
-    def set_variance_params(self, pv: np.ndarray) -> None:
-        """New variance parameters of a GP predictor (uncertainty-aware solvers use them)."""
+    def set_variance_model(self, law) -> None:
+        """A GP predictor after a retrain (uncertainty-aware solvers use its variance)."""
 
     def reset(self, x0: np.ndarray) -> None:
         self.U[:] = 0.0

@@ -247,42 +247,42 @@ class DisturbedLaw:
 
 
 def zo_function(prob: Problem) -> ca.Function:
-    """``zo_prop`` (X, U, A, B, p, tau_g, pv) -> S (2n, N): the standard deviations of q_k
+    """``zo_prop`` (X, U, A, B, p, tau_g, V) -> S (2n, N): the standard deviations of q_k
     (rows 0..n-1) and theta_k (rows n..2n-1), k = 1 .. N, along a rollout (X (4n, N) the
     states x_0 .. x_{N-1}, U (n, N) its inputs, A (4n, 4n N) and B (4n, n N) its stage
-    Jacobians, as the refresh's ``rti_lin`` gives them) from the measured x_0 (P_0 = 0):
+    Jacobians, as the refresh's ``rti_lin`` gives them) from the measured x_0 (P_0 = 0), with
+    V (n, N) the GP's posterior variance of psi at z_k = q_k - theta_k [Nm^2]:
 
     * ``independent`` (the zero-order propagation of zoRO / cautious MPC): a new disturbance
-      w_k on psi at every interval, P_{k+1} = A_k P_k A_k' + G_k diag(var(z_k)) G_k';
-    * ``persistent`` (prob.zo_persistent): ONE disturbance, w_k = diag(sd(z_k)) xi with xi
+      w_k on psi at every interval, P_{k+1} = A_k P_k A_k' + G_k diag(V_k) G_k';
+    * ``persistent`` (prob.zo_persistent): ONE disturbance, w_k = diag(sqrt(V_k)) xi with xi
       ~ N(0, I) for the whole horizon (a model error does not change sign from one interval
-      to the next): S_{k+1} = A_k S_k + G_k diag(sd(z_k)), P_k = S_k S_k'.
+      to the next): S_{k+1} = A_k S_k + G_k diag(sqrt(V_k)), P_k = S_k S_k'.
 
     A_k is replaced by A_k - B_k K_lqr with feedback; G_k = d x_{k+1} / d w is the step's
     sensitivity to an additive disturbance w on psi over the interval (forward AD of the
-    prediction step, n directions), var the GP's posterior variance at z_k = q_k - theta_k
-    (pv: :meth:`~flexjoint.learning.gp_law.GPLaw.variance_params`). SX stages (the variance
-    expanded) mapped over the horizon: one compiled call, no second rollout."""
+    prediction step, n directions). The variance itself comes from outside (numpy with the
+    GP's Cholesky factors: the fixed-size CasADi expression,
+    :meth:`~flexjoint.learning.gp_law.GPLaw.variance_function`, carries every slot and is
+    40x slower at 120 slots). SX stages mapped over the horizon: one compiled call."""
     from ..model.integrators import discretize
 
     n, N, nx = prob.n, prob.N, 4 * prob.n
-    law, lay = prob.law, prob.layout
+    law = prob.law
     Fw = discretize(
         prob.robot.dynamics(DisturbedLaw(law)), prob.dt_pred, prob.integrator, 1, name="F_w"
     )
-    var_fn = law.variance_function().expand()  # scalar SX: ~10x faster than MX here
     persistent = prob.zo_persistent
     ns = n if persistent else nx  # columns of the propagated factor (S) or of P
     x, u, P = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("P", nx * ns)
     Av, Bv = ca.SX.sym("A", nx * nx), ca.SX.sym("B", nx * n)
     p, tg = ca.SX.sym("p", law.n_params), ca.SX.sym("tg", n)
-    pv, w = ca.SX.sym("pv", law.n_variance_params), ca.SX.sym("w", n)
+    var, w = ca.SX.sym("var", n), ca.SX.sym("w", n)
     xw = Fw(x, u + tg, ca.vertcat(p, w))
     G = ca.substitute(ca.jacobian(xw, w), w, ca.DM.zeros(n))
     A = ca.reshape(Av, nx, nx)
     if prob.zo_feedback:
         A = A - ca.mtimes(ca.reshape(Bv, nx, n), ca.DM(prob.K_lqr))
-    var = var_fn(x[lay.q] - x[lay.theta], p, pv)
     Pm = ca.reshape(P, nx, ns)
     if persistent:
         Sn = ca.mtimes(A, Pm) + G * ca.repmat(ca.sqrt(var).T, nx, 1)  # G diag(sd)
@@ -291,15 +291,16 @@ def zo_function(prob: Problem) -> ca.Function:
         Sn = ca.mtimes([A, Pm, A.T]) + ca.mtimes(G * ca.repmat(var.T, nx, 1), G.T)
         Sn = 0.5 * (Sn + Sn.T)
         d = ca.diag(Sn)
-    stage = ca.Function("zo_stage", [P, x, u, Av, Bv, p, tg, pv], [ca.vec(Sn), d])
+    stage = ca.Function("zo_stage", [P, x, u, Av, Bv, p, tg, var], [ca.vec(Sn), d])
     acc = stage.mapaccum("zo_roll", N, 1)
     Xm, Um = ca.MX.sym("X", nx, N), ca.MX.sym("U", n, N)
     Am, Bm = ca.MX.sym("A", nx * nx, N), ca.MX.sym("B", nx * n, N)
-    pm, tgm, pvm = ca.MX.sym("p", law.n_params), ca.MX.sym("tau_g", n), ca.MX.sym("pv", pv.numel())
-    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, pvm)  # p, tau_g, pv broadcast
+    pm, tgm, Vm = ca.MX.sym("p", law.n_params), ca.MX.sym("tau_g", n), ca.MX.sym("V", n, N)
+    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, Vm)  # p, tau_g broadcast
+    lay = prob.layout
     rows = list(range(lay.q.start, lay.q.stop)) + list(range(lay.theta.start, lay.theta.stop))
     S = ca.sqrt(ca.fmax(D[rows, :], 0))
-    return ca.Function("zo_prop", [Xm, Um, Am, Bm, pm, tgm, pvm], [S])
+    return ca.Function("zo_prop", [Xm, Um, Am, Bm, pm, tgm, Vm], [S])
 
 
 __all__ = ["Buffered", "compiled", "cache_dir", "rti_functions", "zo_function", "DisturbedLaw"]

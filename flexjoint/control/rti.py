@@ -72,7 +72,7 @@ class RTIController(Controller):
             if err:
                 errors.append(f"zo_prop: {err}")
             self._zo = Buffered(native)
-            self._pv = prob.law.variance_params()
+            self._variance = prob.law.variance_evaluator()
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._grad = Buffered(grad)
@@ -104,13 +104,12 @@ class RTIController(Controller):
         self,
         x0: np.ndarray,
         Ubar: np.ndarray,
-        pv: np.ndarray | None = None,
         rollout: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Standard deviations (2n, N) [rad] of q_k (rows 0..n-1) and theta_k (rows n..2n-1),
-        k = 1 .. N, along the plan Ubar (N, n) from x0 with the GP variance parameters pv
-        (default: the current ones); ``rollout``: (Xf, Af, Bf) of ``rti_lin`` at this plan,
-        computed here when not given. Changes nothing in the controller."""
+        k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance;
+        ``rollout``: (Xf, Af, Bf) of ``rti_lin`` at this plan, computed here when not given.
+        Changes nothing in the controller."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
@@ -121,7 +120,9 @@ class RTIController(Controller):
         Xs[:, 0] = x0
         Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
         assert self._zo is not None
-        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.tau_g, self._pv if pv is None else pv)
+        lay = pr.layout
+        V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
+        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.tau_g, V)
         return S.reshape(N, 2 * n).T.copy()
 
     def tighten(
@@ -152,11 +153,11 @@ class RTIController(Controller):
             self.qp.backoff_theta = (g * S[n:, N - self.qp.K :]).T.reshape(-1)
         self.backoff_time = time.perf_counter() - t0
 
-    def set_variance_params(self, pv: np.ndarray) -> None:
-        """New variance parameters of the GP (a retrain): used from the next refresh (a new
-        model forces one)."""
+    def set_variance_model(self, law) -> None:
+        """The GP after a retrain: its variance is used from the next refresh (a new model
+        forces one). ``law``: anything with ``variance_evaluator()`` (a GPLaw)."""
         if self._zo is not None:
-            self._pv = np.asarray(pv, dtype=float)
+            self._variance = law.variance_evaluator()
 
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""

@@ -102,28 +102,40 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         "rtf": float(res.metrics["real_time_factor"]),
         "failures": int(res.metrics["n_solver_fail"]),
         "settling_time": _finite_or_none(res.metrics["settling_time"]),
+        "deadline_misses": int(np.count_nonzero(st > cfg.sim.dt * 1e3)),
     }
+    bt = res.solver.extra.get("backoff_time")
+    if bt is not None and np.any(bt > 0):
+        row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
     st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
+    extra = (
+        f"  propagation p50 {row['propagation_p50_ms']:.3f} ms"
+        if "propagation_p50_ms" in row
+        else ""
+    )
     echo(
         f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
-        f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}"
+        f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
+        f"over Ts {row['deadline_misses']}{extra}"
     )
     return row
 
 
-def gp_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path:
-    """The rich GP model (100 points): ``results_dir``/models/rich.h5, or trained now in
-    ``tmp`` (which the caller removes)."""
+def gp_model_for_bench(
+    results_dir: Path, tmp: Path, echo: Echo = print, name: str = "rich"
+) -> Path:
+    """The GP model ``name`` (rich: 100 points, small: 20) of the report's study:
+    ``results_dir``/models/<name>.h5, or trained now in ``tmp`` (which the caller removes)."""
     from ..learning.commands import collect, train
 
-    p = Path(results_dir) / "models" / "rich.h5"
+    p = Path(results_dir) / "models" / f"{name}.h5"
     if p.exists():
         return p
     root = packaged_configs() / "learning"
-    echo(f"  (no {p}: collecting and training the rich GP in a temporary folder)")
-    collect(root / "collect_rich.yaml", tmp / "rich_data.h5", quiet=True)
-    train(root / "train.yaml", tmp / "rich_data.h5", tmp / "rich.h5", quiet=True)
-    return tmp / "rich.h5"
+    echo(f"  (no {p}: collecting and training the {name} GP in a temporary folder)")
+    collect(root / f"collect_{name}.yaml", tmp / f"{name}_data.h5", quiet=True)
+    train(root / "train.yaml", tmp / f"{name}_data.h5", tmp / f"{name}.h5", quiet=True)
+    return tmp / f"{name}.h5"
 
 
 def refit_row(model: Path, echo: Echo = print, repeats: int = 21) -> dict:
@@ -180,6 +192,28 @@ def bench_command(
         )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
         rows.append(refit_row(model, echo))
+        # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
+        # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs
+        zo = ["mpc.uncertainty.mode=zero_order", "mpc.link_limits.upper=[0.7904, 3.1416]"]
+        for size, m in (
+            ("20", gp_model_for_bench(results_dir, tmp, echo, "small")),
+            ("100", model),
+        ):
+            for design, base in (
+                ("report", "case1_offline_gp_rich.yaml"),
+                ("near-limit", "case1_offline_gp_rich.yaml"),
+            ):
+                sets = [f"scenario.predictor.model={m.resolve()}", *zo]
+                if design == "near-limit":  # the section first: the items after refine it
+                    sets.insert(0, f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}")
+                rows.append(
+                    fast_row(
+                        load(root / base, sets),
+                        f"zero-order GP {size}, {design}",
+                        echo,
+                        duration,
+                    )
+                )
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

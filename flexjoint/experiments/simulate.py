@@ -242,7 +242,7 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
             if p is not None:
                 ctrl.set_params(p)
                 if ctrl.backoff is not None:  # the GP's variance follows its data
-                    ctrl.set_variance_params(learner.law.variance_params())
+                    ctrl.set_variance_model(learner.law)
                     if plan0 is not None:
                         S = ctrl.propagate(*plan0)
                         learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])

@@ -292,6 +292,40 @@ class GPLaw:
         out = gp_variance_numpy(self.data, np.atleast_2d(z))
         return out[0] if z.ndim == 1 else out
 
+    def variance_evaluator(self):
+        """A fast callable Z (k, n) -> posterior variance (k, n) [Nm^2] (:meth:`variance`)
+        with this law's Cholesky factors computed once (a triangular solve per call, only
+        the m used points: ~50 us for 30 points and m = 120, against ~2 ms for the fixed-size
+        CasADi expression, which carries all M slots). For the zero-order propagation."""
+        import scipy.linalg
+
+        d = self.data
+        facs: list[tuple[Any, Any]] = []
+        for j in range(self.n):
+            if d.m:
+                Xi = d.inputs(j, d.X)
+                K = d.signal_variance[j] * _corr(d.kernel, Xi, Xi, d.lengthscales[j])
+                K[np.diag_indices_from(K)] += d.noise[j] + d.jitter
+                facs.append((Xi, scipy.linalg.cholesky(K, lower=True, check_finite=False)))
+            else:
+                facs.append((None, None))
+        ys2 = np.asarray(d.y_std, dtype=float) ** 2
+
+        def var(Z: np.ndarray) -> np.ndarray:
+            Z = np.atleast_2d(np.asarray(Z, dtype=float))
+            out = np.empty((Z.shape[0], self.n))
+            for j, (Xi, L) in enumerate(facs):
+                s2 = d.signal_variance[j]
+                v = np.full(Z.shape[0], s2)
+                if L is not None:
+                    Ks = s2 * _corr(d.kernel, d.inputs(j, Z), Xi, d.lengthscales[j])
+                    W = scipy.linalg.solve_triangular(L, Ks.T, lower=True, check_finite=False)
+                    v = v - np.einsum("ij,ij->j", W, W)
+                out[:, j] = ys2[j] * np.maximum(v, 0.0)
+            return out
+
+        return var
+
     @property
     def n_variance_params(self) -> int:
         """Size of :meth:`variance_params`: n M^2 (inverse factors) + 2 n (scales)."""

@@ -19,6 +19,7 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shutil
@@ -157,7 +158,9 @@ def write_tables(
                 "final_error": m.get("final_error"),
                 "solve_p50_ms": 1e3 * float(m.get("solve_time_p50", float("nan"))),
                 "solve_p99_ms": 1e3 * float(m.get("solve_time_p99", float("nan"))),
-                "backoff_p50_ms": 1e3 * float(m.get("backoff_time_p50", float("nan"))),
+                "backoff_p50_ms": None  # no propagation in this run: "-", not "not settled"
+                if math.isnan(float(m.get("backoff_time_p50", float("nan"))))
+                else 1e3 * float(m["backoff_time_p50"]),
                 "file": Path(str(r.extra.get("_file", r.name))).name,
             }
         )

@@ -56,6 +56,12 @@ def test_variance_equals_sklearn(gp):
         )
 
 
+def test_variance_evaluator_equals_variance(gp):
+    """The propagation's fast evaluator (cached Cholesky factors) is the same computation."""
+    Z = np.random.default_rng(3).uniform(-0.05, 0.05, (30, gp.n))
+    np.testing.assert_allclose(gp.variance_evaluator()(Z), gp.variance(Z), rtol=1e-12, atol=0)
+
+
 def test_casadi_variance_equals_numpy_and_follows_retrains(gp):
     """The CasADi expression (explicit inverse Cholesky factor) and the numpy one (triangular
     solve) agree within the variance's rounding bound: y_std^2 s2 m cond(L) eps. (This tiny
@@ -105,14 +111,11 @@ def test_two_step_propagation_by_hand(gp, configs_dir):
     U = np.zeros((2, 2))
     X, A, B = rti_functions(prob)[0](x0, U, prob.p, prob.tau_g)
     Xs = np.column_stack([x0, np.asarray(X)[:, 0]])  # x_0, x_1
+    V = gp.variance(np.vstack([x0[:2] - x0[2:4], np.asarray(X)[:2, 0] - np.asarray(X)[2:4, 0]]))
     col = lambda M, rows: np.asarray(M).ravel(order="F").reshape((rows, 2), order="F")  # noqa: E731
-    S = np.asarray(
-        zo_function(prob)(Xs, U, col(A, 64), col(B, 16), prob.p, prob.tau_g, gp.variance_params())
-    )
+    S = np.asarray(zo_function(prob)(Xs, U, col(A, 64), col(B, 16), prob.p, prob.tau_g, V.T))
     dt = prob.dt_pred
-    # the propagation's own input (the CasADi variance: its rounding is tested above)
-    var = gp.variance_function()(x0[:2] - x0[2:4], gp.params(), gp.variance_params())
-    Sig = np.diag(np.asarray(var).ravel())
+    Sig = np.diag(V[0])
     Minv = np.linalg.inv(robot.inertia(x0[:2]))
     B = np.asarray(robot.params.motor_inertia)
     np.testing.assert_allclose(S[:, 0], 0.0, atol=1e-15)
@@ -139,10 +142,13 @@ def test_backoffs_grow_with_the_variance(gp, configs_dir):
     U = np.full((ctrl.prob.N, 2), 5.0)
     ctrl.tighten(x0, U)
     b1 = ctrl.qp.backoff_q.copy()
-    pv = gp.variance_params()
-    n = gp.n
-    pv[-2 * n :] *= 4.0  # a_j and b_j: the variance scales, the shape stays
-    ctrl.set_variance_params(pv)
+
+    class Scaled:  # the same GP with four times its variance
+        def variance_evaluator(self):
+            v = gp.variance_evaluator()
+            return lambda Z: 4.0 * v(Z)
+
+    ctrl.set_variance_model(Scaled())
     ctrl.tighten(x0, U)
     assert b1.max() > 0
     np.testing.assert_allclose(ctrl.qp.backoff_q, 2.0 * b1, rtol=1e-9)
@@ -161,7 +167,12 @@ def test_zero_variance_is_the_mean_only_loop_bit_for_bit(gp, configs_dir):
         robot = build_robot(cfg.robot)
         ctrl = build_controller(robot, gp, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
         if mode == "zero_order":
-            ctrl.set_variance_params(np.zeros(gp.n_variance_params))
+
+            class Certain:  # a GP that is sure of everything
+                def variance_evaluator(self):
+                    return lambda Z: np.zeros_like(np.atleast_2d(Z))
+
+            ctrl.set_variance_model(Certain())
         step, x = plant_step(robot, cfg), robot.rest_state(cfg.case.q_start)
         ctrl.reset(x)
         X = [x]
