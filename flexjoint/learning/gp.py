@@ -40,6 +40,10 @@ STRUCTURES = ("full", "per_joint")
 EPS_R2 = 1.0e-30
 
 
+# the array fields of GPData (checked together, stored together)
+ARRAYS = ("X", "Y", "alpha", "lengthscales", "signal_variance", "noise", "y_mean", "y_std")
+
+
 @dataclass(frozen=True)
 class GPData:
     """A fitted GP as plain numbers (see the module docstring). n outputs = n inputs joints.
@@ -93,16 +97,7 @@ class GPData:
         for name in ("signal_variance", "noise", "y_mean", "y_std"):
             if np.shape(getattr(self, name)) != (n,):
                 raise ValueError(f"{name} {np.shape(getattr(self, name))}, expected ({n},)")
-        for name in (
-            "X",
-            "Y",
-            "alpha",
-            "lengthscales",
-            "signal_variance",
-            "noise",
-            "y_mean",
-            "y_std",
-        ):
+        for name in ARRAYS:
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} holds non-finite numbers (NaN or inf)")
         for name in ("lengthscales", "signal_variance", "y_std"):
@@ -163,28 +158,47 @@ def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
     return out
 
 
-def gp_variance_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
-    """Posterior variance of the latent function (k, n) [Nm^2] at Z (k, n) [rad]:
-    y_std^2 (s2 - k*' (K + (noise + jitter) I)^-1 k*), k* = s2 r(Z, X). scikit-learn's
-    ``predict(return_std=True)`` gives this plus y_std^2 noise (the label noise, which is not
-    uncertainty about psi). Without data: the prior variance y_std^2 s2."""
+def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """Per output j: (its training inputs (m, d), the lower Cholesky factor L_j of
+    s2 R + (noise + jitter) I), or None without data."""
+    import scipy.linalg
+
+    out: list[tuple[np.ndarray, np.ndarray] | None] = []
+    for j in range(data.n):
+        if not data.m:
+            out.append(None)
+            continue
+        Xi = data.inputs(j, data.X)
+        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+        out.append((Xi, scipy.linalg.cholesky(K, lower=True, check_finite=False)))
+    return out
+
+
+def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndarray:
+    """Posterior variance (k, n) [Nm^2] at Z (k, n) from :func:`cholesky_factors`."""
     import scipy.linalg
 
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
     out = np.empty((Z.shape[0], data.n))
-    for j in range(data.n):
+    for j, fac in enumerate(factors):
         s2 = data.signal_variance[j]
         var = np.full(Z.shape[0], s2)
-        if data.m:
-            Xi = data.inputs(j, data.X)
-            K = s2 * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-            K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
-            L = scipy.linalg.cholesky(K, lower=True, check_finite=False)
+        if fac is not None:
+            Xi, L = fac
             Ks = s2 * _corr(data.kernel, data.inputs(j, Z), Xi, data.lengthscales[j])
             V = scipy.linalg.solve_triangular(L, Ks.T, lower=True, check_finite=False)
             var = var - np.einsum("ij,ij->j", V, V)
         out[:, j] = data.y_std[j] ** 2 * np.maximum(var, 0.0)
     return out
+
+
+def gp_variance_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
+    """Posterior variance of the latent function (k, n) [Nm^2] at Z (k, n) [rad]:
+    y_std^2 (s2 - k*' (K + (noise + jitter) I)^-1 k*), k* = s2 r(Z, X). scikit-learn's
+    ``predict(return_std=True)`` gives this plus y_std^2 noise (the label noise, which is not
+    uncertainty about psi). Without data: the prior variance y_std^2 s2."""
+    return variance_from_factors(data, cholesky_factors(data), Z)
 
 
 def variance_rounding_bound(data: GPData) -> np.ndarray:
@@ -441,6 +455,9 @@ __all__ = [
     "solve_alpha",
     "gp_mean_numpy",
     "gp_variance_numpy",
+    "cholesky_factors",
+    "variance_from_factors",
+    "ARRAYS",
     "variance_rounding_bound",
     "log_marginal_likelihood",
     "mean_rounding_bound",

@@ -35,16 +35,18 @@ import numpy as np
 from ..config.experiment import MAX_GP_POINTS
 from ..config.learning import GPConfig
 from .gp import (
+    ARRAYS,
     EPS_R2,
     KERNELS,
     STRUCTURES,
     GPData,
-    _corr,
+    cholesky_factors,
     export_sklearn,
     fit_sklearn,
     gp_mean_numpy,
     gp_variance_numpy,
     solve_alpha,
+    variance_from_factors,
 )
 
 
@@ -297,34 +299,8 @@ class GPLaw:
         with this law's Cholesky factors computed once (a triangular solve per call, only
         the m used points: ~50 us for 30 points and m = 120, against ~2 ms for the fixed-size
         CasADi expression, which carries all M slots). For the zero-order propagation."""
-        import scipy.linalg
-
-        d = self.data
-        facs: list[tuple[Any, Any]] = []
-        for j in range(self.n):
-            if d.m:
-                Xi = d.inputs(j, d.X)
-                K = d.signal_variance[j] * _corr(d.kernel, Xi, Xi, d.lengthscales[j])
-                K[np.diag_indices_from(K)] += d.noise[j] + d.jitter
-                facs.append((Xi, scipy.linalg.cholesky(K, lower=True, check_finite=False)))
-            else:
-                facs.append((None, None))
-        ys2 = np.asarray(d.y_std, dtype=float) ** 2
-
-        def var(Z: np.ndarray) -> np.ndarray:
-            Z = np.atleast_2d(np.asarray(Z, dtype=float))
-            out = np.empty((Z.shape[0], self.n))
-            for j, (Xi, L) in enumerate(facs):
-                s2 = d.signal_variance[j]
-                v = np.full(Z.shape[0], s2)
-                if L is not None:
-                    Ks = s2 * _corr(d.kernel, d.inputs(j, Z), Xi, d.lengthscales[j])
-                    W = scipy.linalg.solve_triangular(L, Ks.T, lower=True, check_finite=False)
-                    v = v - np.einsum("ij,ij->j", W, W)
-                out[:, j] = ys2[j] * np.maximum(v, 0.0)
-            return out
-
-        return var
+        data, factors = self.data, cholesky_factors(self.data)
+        return lambda Z: variance_from_factors(data, factors, Z)
 
     @property
     def n_variance_params(self) -> int:
@@ -340,18 +316,13 @@ class GPLaw:
         a small difference of large numbers). Fixed size: a retrain changes numbers only."""
         import scipy.linalg
 
-        d, M, n = self.data, self.max_points, self.n
+        d, M = self.data, self.max_points
         blocks = []
-        for j in range(n):
+        for j, fac in enumerate(cholesky_factors(d)):
             V = np.zeros((M, M))
-            if d.m:
-                Xi = d.inputs(j, d.X)
-                s2 = d.signal_variance[j]
-                K = s2 * _corr(d.kernel, Xi, Xi, d.lengthscales[j])
-                K[np.diag_indices_from(K)] += d.noise[j] + d.jitter
-                L = scipy.linalg.cholesky(K, lower=True, check_finite=False)
-                V[: d.m, : d.m] = s2 * scipy.linalg.solve_triangular(
-                    L, np.eye(d.m), lower=True, check_finite=False
+            if fac is not None:
+                V[: d.m, : d.m] = d.signal_variance[j] * scipy.linalg.solve_triangular(
+                    fac[1], np.eye(d.m), lower=True, check_finite=False
                 )
             blocks.append(V.reshape(-1, order="F"))
         ys2 = np.asarray(d.y_std, dtype=float) ** 2
@@ -477,7 +448,7 @@ def gp_to_h5(group: Any, law: GPLaw) -> None:
     group.attrs["ard"] = bool(d.ard)
     for name in ("lengthscale_bounds", "signal_variance_bounds", "noise_bounds"):
         group.attrs[name] = np.asarray(getattr(d, name), dtype=float)
-    for name in ("X", "Y", "alpha", "lengthscales", "signal_variance", "noise", "y_mean", "y_std"):
+    for name in ARRAYS:
         group.create_dataset(name, data=np.asarray(getattr(d, name), dtype=float))
     if law.prior is not None:  # Y above are the residual labels then
         from ..io.h5 import write_group
@@ -492,19 +463,7 @@ def gp_from_h5(group: Any) -> GPLaw:
     data = GPData(
         structure=s(a["structure"]),
         kernel=s(a["kernel"]),
-        **{
-            k: group[k][()]
-            for k in (
-                "X",
-                "Y",
-                "alpha",
-                "lengthscales",
-                "signal_variance",
-                "noise",
-                "y_mean",
-                "y_std",
-            )
-        },
+        **{k: group[k][()] for k in ARRAYS},
         jitter=float(a["jitter"]),
         normalize_y=bool(a["normalize_y"]),
         lengthscale_bounds=tuple(float(v) for v in a["lengthscale_bounds"]),

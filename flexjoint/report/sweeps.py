@@ -18,19 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from ..experiments.sweep import MANIFEST_METRICS
+
 FIXED = ("name", "file", "status", "wall_s")
-METRICS = (
-    "final_error",
-    "settling_time",
-    "settling_time_2pct",
-    "rms_error",
-    "max_abs_tau",
-    "solve_time_p50",
-    "solve_time_p99",
-    "n_solver_fail",
-    "psi_rmse",
-    "real_time_factor",
-)
+METRICS = MANIFEST_METRICS  # the manifest columns that are results, not axes
 PLOTTED = {
     "final_error": ("final ‖q − q_d‖ [rad]", True),
     "settling_time": ("settling time to 1e-3 rad [s]", False),
