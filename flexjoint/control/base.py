@@ -83,6 +83,7 @@ class Controller:
         self.jit_error = ""
         self.backoff: np.ndarray | None = None  # uncertainty-aware solvers set these
         self.backoff_time = 0.0
+        self._armed: tuple[np.ndarray, SolveResult, float] | None = None  # see standby()
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
         """The plan advanced by one control period (interpolated when dt_pred != Ts)."""
@@ -112,17 +113,36 @@ class Controller:
         """A GP predictor after a retrain (uncertainty-aware solvers use its variance)."""
 
     def reset(self, x0: np.ndarray) -> None:
+        self._armed = None
         self.U[:] = 0.0
         self.u_prev[:] = 0.0
         self.fallback_steps = 0
 
+    def standby(self, x0: np.ndarray) -> float:
+        """Arm at x0 before the clock starts, as a real controller converges its first plan
+        while the robot waits: the first step's solve, done now; the next ``step(x0)`` (with
+        exactly this state) applies it at once. The closed loop is bit for bit what it is
+        without standby. Returns the time it took [s]."""
+        x0 = np.array(x0, dtype=float)
+        t0 = time.perf_counter()
+        try:
+            res = self.solve(x0)
+        except NUMERICAL_FAILURES as e:
+            res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
+        self._armed = (x0, res, self.backoff_time)
+        return time.perf_counter() - t0
+
     def step(self, x: np.ndarray) -> StepInfo:
         self.backoff_time = 0.0
         t0 = time.perf_counter()
-        try:
-            res = self.solve(np.asarray(x, dtype=float))
-        except NUMERICAL_FAILURES as e:  # bad numbers must never stop the robot
-            res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
+        armed, self._armed = getattr(self, "_armed", None), None
+        if armed is not None and np.array_equal(armed[0], x):
+            res, self.backoff_time = armed[1], armed[2]  # solved in standby
+        else:
+            try:
+                res = self.solve(np.asarray(x, dtype=float))
+            except NUMERICAL_FAILURES as e:  # bad numbers must never stop the robot
+                res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
         elapsed = time.perf_counter() - t0
         ok, message = res.ok, res.message
         violation = float("nan")

@@ -10,6 +10,7 @@ calls it.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import time
 from collections.abc import Callable
@@ -214,13 +215,30 @@ class _Log:
 def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
-    [s] and, if the plant diverged, the time it did (the arrays then end before it) [s]."""
+    [s], the time the plant diverged (None; else the arrays end before it) [s] and the
+    standby time [s] (the first plan, converged before the clock starts). The garbage
+    collector is off during the loop (restored after)."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None)
     X[0] = x
     ctrl.reset(x)
+    standby = ctrl.standby(x)  # the first plan converges before the clock starts
     p_history = [(0, np.array(ctrl.prob.p))]
+    gc_was_on = gc.isenabled()
+    gc.collect()
+    gc.freeze()  # no collector pauses inside the loop (reference counting frees the steps'
+    gc.disable()  # arrays; cycles wait until the loop ends)
+    try:
+        return _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standby)
+    finally:
+        gc.unfreeze()
+        if gc_was_on:
+            gc.enable()
+
+
+def _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standby):
+    """The body of :func:`_closed_loop` (with the collector off)."""
     every = max(1, steps // 100)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
@@ -235,7 +253,8 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
         x_next = step(x, tau)
         if not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) <= DIVERGED):
             # the plant left any physical range: the run ends here, recorded, not lost
-            return X[: k + 1], log.head(k), p_history, time.perf_counter() - t_wall, (k + 1) * dt
+            wall = time.perf_counter() - t_wall
+            return X[: k + 1], log.head(k), p_history, wall, (k + 1) * dt, standby
         if learner is not None:
             learner.observe(x, tau, x_next)
             p = learner.maybe_retrain((k + 1) * dt)
@@ -252,7 +271,7 @@ def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, pro
         x = x_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
-    return X, log, p_history, time.perf_counter() - t_wall, None
+    return X, log, p_history, time.perf_counter() - t_wall, None, standby
 
 
 def _run(cfg: Config, progress, law, learner) -> RunResult:
@@ -261,7 +280,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     q_s = np.asarray(cfg.case.q_start, dtype=float)
     dt = cfg.sim.dt
     steps = int(round(cfg.sim.duration / dt))
-    X, log, p_history, wall, diverged = _closed_loop(
+    X, log, p_history, wall, diverged, standby = _closed_loop(
         ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress
     )
     t = np.arange(X.shape[0]) * dt
@@ -301,6 +320,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         psi_true=robot.law.numpy(z),
     )
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
+    metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
