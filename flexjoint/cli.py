@@ -37,8 +37,11 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 @contextmanager
-def _cli_errors(what: str = "result", out: Path | None = None) -> Iterator[None]:
-    """User errors -> one line and exit 2; Ctrl-C -> exit 130, saying nothing was written."""
+def _cli_errors(
+    what: str = "result", out: Path | None = None, kept: bool = False
+) -> Iterator[None]:
+    """User errors -> one line and exit 2; Ctrl-C -> exit 130, saying nothing was written
+    (``kept``: ``what`` is the whole message: what was kept)."""
     try:
         yield
     except _user_errors() as e:
@@ -46,7 +49,8 @@ def _cli_errors(what: str = "result", out: Path | None = None) -> Iterator[None]
         raise typer.Exit(EXIT_USER_ERROR) from None
     except KeyboardInterrupt:
         where = f" ({out} is unchanged)" if out is not None else ""
-        typer.echo(f"interrupted: no {what} was written{where}", err=True)
+        msg = what if kept else f"no {what} was written{where}"
+        typer.echo(f"interrupted: {msg}", err=True)
         raise typer.Exit(130) from None
 
 
@@ -260,7 +264,7 @@ def reproduce(
     """Collect, train, run every experiment and report: the whole study, resumable."""
     from .experiments.reproduce import run_study
 
-    with _cli_errors("partial result (finished runs are kept)"):
+    with _cli_errors("the finished runs are kept; no partial result was written", kept=True):
         s = run_study(
             study,
             jobs=jobs or (os.cpu_count() or 1),
@@ -289,7 +293,9 @@ def sweep(
     """Run a sweep (a base experiment and axes) on Dask: one file per point + a manifest."""
     from .experiments.sweep import sweep_command
 
-    with _cli_errors("partial result (finished points and the manifest are kept)"):
+    with _cli_errors(
+        "the finished points and the manifest are kept; no partial result was written", kept=True
+    ):
         s = sweep_command(
             sweep_file, out, jobs, scheduler, force=force, echo=typer.echo, quiet=quiet
         )

@@ -102,6 +102,12 @@ def batches(jobs: list[Job], seconds: list[float], workers: int) -> list[list[Jo
     return out
 
 
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Engine:
     """A Dask client: an embedded LocalCluster of ``jobs`` single-threaded worker processes,
     or the cluster at ``scheduler`` (``tcp://host:8786``)."""
@@ -142,6 +148,10 @@ class Engine:
                 silence_logs=40,
             )
             self.client = Client(self.cluster)
+            # Ctrl-C reaches the whole process group: only the driver handles it (it writes
+            # the manifest and closes the cluster); workers would print KeyboardInterrupt
+            # tracebacks of their running tasks otherwise
+            self.client.run(_ignore_sigint)
 
     @property
     def workers(self) -> int:

@@ -128,6 +128,33 @@ def test_a_killed_worker_does_not_lose_the_sweep(tmp_path):
     assert all(Path(r["file"]).exists() for r in rows)
 
 
+def test_ctrl_c_keeps_the_manifest_and_prints_no_worker_tracebacks(tmp_path):
+    """Ctrl-C reaches the whole process group (driver and workers): exit 130, one line, the
+    manifest of the finished points written, no KeyboardInterrupt tracebacks of the workers."""
+    p = _sweep(tmp_path, TINY.replace("0.03", "0.3") + "axes: {sim.seed: {seeds: 12}}\n")
+    out = tmp_path / "out"
+    script = Path(sys.executable).with_name("flexjoint")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "flexjoint.cli"]
+    proc = subprocess.Popen(
+        [*cmd, "sweep", str(p), "--out", str(out), "--jobs", "2", "-q"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's job
+    )
+    assert proc.stdout is not None
+    for line in proc.stdout:  # the workers are up and running points
+        if line.startswith("running"):
+            break
+    time.sleep(1.0)  # the workers are inside their first tasks (building the solvers)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().startswith("interrupted: the finished points and the manifest are kept")
+    assert (out / "manifest.csv").exists()
+
+
 def test_an_external_scheduler_runs_the_same_sweep(cli, tmp_path):
     bin_dir = Path(sys.executable).parent
     dask = (
