@@ -134,6 +134,7 @@ def test_backoffs_grow_with_the_variance(gp, configs_dir):
             GP_SCENARIO(configs_dir),
             "mpc.uncertainty.mode=zero_order",
             "mpc.link_limits.upper=[0.8, 1.0]",
+            "mpc.jit=false",  # a few calls: compiling would cost more than it saves
         ],
     )
     robot = build_robot(cfg.robot)
@@ -160,6 +161,7 @@ def test_zero_variance_is_the_mean_only_loop_bit_for_bit(gp, configs_dir):
     from flexjoint.model import build_robot
 
     sets = ["sim.duration=0.3", "mpc.link_limits.upper=[0.8, 1.0]", GP_SCENARIO(configs_dir)]
+    sets.append("mpc.jit=false")  # 60 steps: compiling would cost more than it saves
     base = configs_dir / "experiments/case1_nominal_near_limit.yaml"
     runs = []
     for mode in ("none", "zero_order"):
