@@ -74,6 +74,24 @@ matrices:
                    {mode: zero_order, probability: 0.9999, correlation: persistent}]
           labels: [prior, mean, zo, zo_persistent, oracle, online_spread, online_variance]
 
+  - name: baseline                         # the classical baseline: PD on the motor angle +
+    base: experiments/case1_nominal.yaml   # gravity compensation (Tomei), theta_d from the
+    set: [mpc.solver=pd, mpc.design=pd, sim.duration=3]   # predictor's law, same torque bound
+    run_name: "{case}_{scenario}_pd"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml]
+      scenario: [scenarios/nominal.yaml, scenarios/wrong_stiffness.yaml,
+                 scenarios/offline_gp_rich.yaml]
+  - name: hd_baseline                      # the same on the harmonic-drive arm
+    base: experiments/hd_base.yaml
+    set: [mpc.solver=pd, mpc.design=pd, sim.duration=3]
+    run_name: "hd_{case}_{scenario}_pd"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml, cases/case3.yaml]
+      scenario: {values: [scenarios/hd_prior.yaml, scenarios/hd_oracle.yaml,
+                          scenarios/hd_offline_gp_rich.yaml],
+                 labels: [prior, oracle, gp_rich]}
+
 sweeps:                                    # each into <results>/sweeps/<name>
   - sweeps/stiffness.yaml                  # settling against the stiffness error (44 runs)
   - sweeps/hd_data_size.yaml               # L5: training-set size x 5 seeds (25 runs)

@@ -36,6 +36,7 @@ from .schema import (
     weight_matrix,
 )
 
+PD_KP, PD_KD = 500.0, 80.0  # the baseline's default gains (tuned: see PDConfig's docstring)
 MAX_ANGLE = 4 * math.pi  # rad: set points within two turns either way
 MAX_GP_POINTS = 5000  # GP training points / solver slots: the dense m x m solve stays ~1 s
 MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
@@ -293,14 +294,29 @@ class UncertaintyConfig:
 
 
 @dataclass(frozen=True)
+class PDConfig:
+    """Gains of the classical baseline (``solver: pd``): tau = kp (theta_d - theta) -
+    kd thetadot + g(q_d) (Tomei 1991). Defaults 500 Nm/rad and 80 Nm s/rad: the fastest
+    settling to 1e-3 rad of the Table-1 arm over kp in 100 .. 2000 and kd in 5 .. 320 (a grid,
+    3 s runs, the 100 Nm bound), the same pair for case 1 (1.085 s) and case 2 (1.823 s);
+    kp is far above the gravity gradient (~10 Nm/rad) that Tomei's stability condition needs."""
+
+    kp: Vec = spec(PD_KP, gt=0, per_joint=True, unit="Nm/rad", doc="motor-angle stiffness")
+    kd: Vec = spec(PD_KD, gt=0, per_joint=True, unit="Nm s/rad", doc="motor-velocity damping")
+
+
+@dataclass(frozen=True)
 class MPCConfig:
     """NMPC set-point regulator (report sec. 3 and Table 2)."""
 
     design: str = spec(
         "report", name=True, doc="label of this NMPC design in reports (report, near_limit, ...)"
     )
-    solver: Literal["rti", "ipopt"] = spec(
-        "rti", doc="rti: one Gauss-Newton QP per step (daqp); ipopt: converged multiple shooting"
+    solver: Literal["rti", "ipopt", "pd"] = spec(
+        "rti",
+        doc="rti: one Gauss-Newton QP per step (daqp); ipopt: converged multiple shooting; "
+        "pd: the classical baseline (PD on the motor angle + gravity compensation, no "
+        "optimisation: the cost, horizon and box are not used)",
     )
     horizon: int = spec(30, ge=1, le=500, doc="prediction steps p")
     dt_pred: float | None = spec(
@@ -332,6 +348,7 @@ class MPCConfig:
         doc="compile the rti rollout and Jacobians to C (cached; falls "
         "back to CasADi's virtual machine without a compiler)",
     )
+    pd: PDConfig | None = spec(None, omit_if_none=True, doc="solver pd: its gains")
     link_limits: LinkLimitsConfig | None = spec(
         None, omit_if_none=True, doc="soft limits on the link positions over the horizon (rti)"
     )
@@ -539,6 +556,10 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
                         f"joint {i + 1}: {v:g} rad is outside the link limits [{lo:g}, {hi:g}]",
                         other="mpc.link_limits.lower",
                     )
+    if mpc.pd is not None and mpc.solver != "pd":
+        raise ctx.error(
+            "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"
+        )
     unc = mpc.uncertainty
     if unc is not None and unc.mode == "zero_order":
         if mpc.solver != "rti":
@@ -703,6 +724,7 @@ __all__ = [
     "ElasticConfig",
     "MPCConfig",
     "LinkLimitsConfig",
+    "PDConfig",
     "UncertaintyConfig",
     "CaseConfig",
     "ScenarioConfig",

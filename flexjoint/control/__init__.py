@@ -4,6 +4,7 @@
 * :mod:`.base`: :class:`Controller` (fallback logic), :class:`StepInfo`, :class:`SolveResult`.
 * :mod:`.rti`: the fast real-time iteration (condensed Gauss-Newton QP, DAQP).
 * :mod:`.ipopt`: the converged multiple-shooting reference.
+* :mod:`.pd`: the classical baseline (PD on the motor angle + gravity compensation).
 * :mod:`.condense`, :mod:`.qp`, :mod:`.functions`: the RTI's numpy condensing, QP backends and
   compiled CasADi functions.
 
@@ -14,7 +15,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from ..config import MPCConfig
+from ..config.experiment import PDConfig
 from .base import (
     FALLBACK_GRAVITY,
     FALLBACK_PLAN,
@@ -33,6 +37,14 @@ def build_controller(
 ) -> Controller:
     """A ready NMPC for the prediction model (robot's rigid part + ``law``, parameters p)."""
     prob = build_problem(robot, law, cfg, dt, q_d, p)
+    if cfg.solver == "pd":
+        from .pd import PDController
+
+        gains = cfg.pd if cfg.pd is not None else PDConfig()
+        n = prob.n
+        kp = np.broadcast_to(np.asarray(gains.kp, dtype=float), (n,))
+        kd = np.broadcast_to(np.asarray(gains.kd, dtype=float), (n,))
+        return PDController(prob, kp, kd)
     if cfg.solver == "rti":
         from .rti import RTIController
 

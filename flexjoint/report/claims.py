@@ -220,12 +220,47 @@ REPORT_CLAIMS: list[Callable[[list[RunResult], list[dict]], Claim]] = [
 
 
 def claims(runs: list[RunResult], model_evals: list[dict]) -> list[Claim]:
-    """Every claim of the report, then the closed-loop ones again for each other design."""
+    """Every claim of the report, then the closed-loop ones again for each other design, then
+    the NMPC designs against the classical baseline."""
     out = [check(runs, model_evals) for check in REPORT_CLAIMS]
     for design in sorted(
         {r.provenance.get("design", REPORT_DESIGN) for r in runs} - {REPORT_DESIGN}
     ):
         out += claims_by_settling(runs, design)
+    return out + baseline_claims(runs)
+
+
+BASELINE = "pd"  # the design label of the classical baseline (mpc.solver: pd)
+
+
+def baseline_claims(runs: list[RunResult]) -> list[Claim]:
+    """B1 / B2: an NMPC design settles faster than the PD baseline (nominal model, the
+    report's arm), each design on its longest run; faster: by more than MEANINGFUL."""
+    pd = by_case(runs, "nominal", BASELINE, 3.0)
+    out = []
+    for tag, design, T in (("B1", "near_limit", 1.5), ("B2", REPORT_DESIGN, 3.0)):
+        mpc = by_case(runs, "nominal", design, T)
+        flags, parts = [], []
+        for case in sorted(set(pd) & set(mpc)):
+            if mpc[case].provenance.get("plant", "cubic") != "cubic":
+                continue
+            a, b = _settle(mpc[case]), _settle(pd[case])
+            flags.append(a < (1 - MEANINGFUL) * b)
+            fa = "not settled" if math.isinf(a) else f"{a:.3f} s"
+            fb = "not settled" if math.isinf(b) else f"{b:.3f} s"
+            parts.append(f"{case}: {design} {fa} vs PD {fb}")
+        if parts:
+            out.append(
+                Claim(
+                    f"{tag}: the {design} NMPC design settles faster than the classical PD "
+                    "baseline (Tomei's PD on the motor angle + gravity compensation, the same "
+                    "torque bound) [settling to 1e-3 rad; faster: by > "
+                    f"{MEANINGFUL:.0%}]",
+                    "issue",
+                    "; ".join(parts),
+                    verdict(flags),
+                )
+            )
     return out
 
 
