@@ -33,10 +33,18 @@ from .problem import Cost, Problem, ProblemError, SetPointError, build_problem
 
 
 def build_controller(
-    robot: Any, law: Any, cfg: MPCConfig, dt: float, q_d: Any, p: Any = None
+    robot: Any,
+    law: Any,
+    cfg: MPCConfig,
+    dt: float,
+    q_d: Any,
+    p: Any = None,
+    reference: Any = None,
+    steps: int = 0,
 ) -> Controller:
-    """A ready NMPC for the prediction model (robot's rigid part + ``law``, parameters p)."""
-    prob = build_problem(robot, law, cfg, dt, q_d, p)
+    """A ready NMPC for the prediction model (robot's rigid part + ``law``, parameters p);
+    with a ``reference`` (ReferenceConfig), tracking it over a run of ``steps`` periods."""
+    prob = build_problem(robot, law, cfg, dt, q_d, p, reference, steps)
     if cfg.solver == "pd":
         from .pd import PDController
 

@@ -98,11 +98,11 @@ class Controller:
         return np.clip(u, self.prob.u_lb, self.prob.u_ub)
 
     def clip_plan(self, U: np.ndarray) -> np.ndarray:
-        return np.clip(U, self.prob.u_lb, self.prob.u_ub)
+        return np.clip(U, self.prob.stage_lb, self.prob.stage_ub)
 
     def bound_violation(self, U: np.ndarray) -> float:
         """Largest excursion of a plan U (N, n) beyond the torque bounds [Nm] (<= 0: inside)."""
-        return float(max(np.max(U - self.prob.u_ub), np.max(self.prob.u_lb - U)))
+        return float(max(np.max(U - self.prob.stage_ub), np.max(self.prob.stage_lb - U)))
 
     def set_params(self, p: np.ndarray) -> None:
         """New model parameters (e.g. a retrained GP): numbers change, the solver does not;
@@ -118,12 +118,13 @@ class Controller:
         self.u_prev[:] = 0.0
         self.fallback_steps = 0
 
-    def standby(self, x0: np.ndarray) -> float:
+    def standby(self, x0: np.ndarray, k: int = 0) -> float:
         """Arm at x0 before the clock starts, as a real controller converges its first plan
         while the robot waits: the first step's solve, done now; the next ``step(x0)`` (with
         exactly this state) applies it at once. The closed loop is bit for bit what it is
         without standby. Returns the time it took [s]."""
         x0 = np.array(x0, dtype=float)
+        self.prob.at_step(k)
         t0 = time.perf_counter()
         try:
             res = self.solve(x0)
@@ -132,9 +133,13 @@ class Controller:
         self._armed = (x0, res, self.backoff_time)
         return time.perf_counter() - t0
 
-    def step(self, x: np.ndarray) -> StepInfo:
+    def step(self, x: np.ndarray, k: int | None = None) -> StepInfo:
+        """One control step at the measured (or estimated) state x (4n,); k: the step's index,
+        for a tracking reference (None: a set point, nothing moves)."""
         self.backoff_time = 0.0
         t0 = time.perf_counter()
+        if k is not None:
+            self.prob.at_step(k)
         armed, self._armed = getattr(self, "_armed", None), None
         if armed is not None and np.array_equal(armed[0], x):
             res, self.backoff_time = armed[1], armed[2]  # solved in standby
@@ -171,7 +176,7 @@ class Controller:
         self.u_prev = u
         return StepInfo(
             u_mpc=u,
-            tau=u + self.prob.tau_g,
+            tau=u + self.prob.tau_ff,
             status=status,
             solver_ok=bool(ok),
             iterations=int(res.iterations),

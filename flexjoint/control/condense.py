@@ -60,8 +60,6 @@ class CondensedQP:
         self._Hconst = self._Hs + self.REG * np.eye(n * N)
         if self._Ru is not None:
             self._Hconst += 2.0 * self._Ru
-        self._ulb_tiled = np.tile(prob.u_lb, N)
-        self._uub_tiled = np.tile(prob.u_ub, N)
         self.lbx = np.empty(nv)
         self.ubx = np.empty(nv)
         if self.nslack:
@@ -122,7 +120,7 @@ class CondensedQP:
         for k in range(1, N):
             c = k * n
             np.matmul(A[k], G[k - 1, :, :c], out=G[k, :, :c])
-        dX = X - pr.x_d[:, None]
+        dX = X - pr.X_ref  # the state reference of x_1 .. x_N
         cost = pr.cost
         Lt = cost.L
         if cost.has_stage and N > 1:
@@ -149,7 +147,7 @@ class CondensedQP:
         if K:
             th = pr.layout.theta
             Gth = G[N - K :, th, :].reshape(n * K, nU)  # rows (k, joint), k = N-K+1 .. N
-            e = (dX[th, N - K :]).T.reshape(-1)  # theta_k - theta_d
+            e = (dX[th, N - K :]).T.reshape(-1)  # theta_k - theta_ref_k
             if pr.box_hard:
                 self.A[: self.nbox, :nU] = Gth
             else:
@@ -237,8 +235,9 @@ class CondensedQP:
             Ru = self._Ru @ u_flat
             g[:nU] += 2.0 * Ru
             cost += float(u_flat @ Ru)
-        np.subtract(self._ulb_tiled, u_flat, out=self.lbx[:nU])
-        np.subtract(self._uub_tiled, u_flat, out=self.ubx[:nU])
+        pr = self.prob  # per-interval bounds (k, joint) order: they move with a feedforward
+        np.subtract(pr.stage_lb.reshape(-1), u_flat, out=self.lbx[:nU])
+        np.subtract(pr.stage_ub.reshape(-1), u_flat, out=self.ubx[:nU])
         return cost
 
     def violation(self, v: np.ndarray) -> float:

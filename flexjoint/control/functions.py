@@ -1,11 +1,13 @@
 """CasADi building blocks of the RTI solver: compiled functions and zero-copy calls.
 
 * :func:`rti_functions`: the two functions one RTI step needs, built from a :class:`Problem`:
-  ``rti_lin`` (x0, U, p, tau_g) -> (X, A, B), the rollout of the plan and the stage Jacobians
-  (a ``mapaccum`` over the horizon), and ``rti_grad`` (x0, U, p, tau_g, x_d, L) -> (g, e, V),
+  ``rti_lin`` (x0, U, p, T_ff) -> (X, A, B), the rollout of the plan and the stage Jacobians
+  (a ``mapaccum`` over the horizon), and ``rti_grad`` (x0, U, p, T_ff, X_ref, L) -> (g, e, V),
   the exact gradient of the state cost by an adjoint sweep (lam_k = A_k' lam_{k+1} + w_k,
   g_k = B_k' lam_{k+1}, vector-Jacobian products, no Jacobian matrices), the terminal-box
-  values and the state cost.
+  values and the state cost. T_ff (n, N) is the torque added to each interval's tau_MPC
+  (g(q_d) repeated for a set point, the flatness feedforward when tracking), X_ref (4n, N) the
+  state reference of x_1 .. x_N (x_d repeated for a set point): parameters, never rebuilt.
 * :func:`zo_function`: ``zo_prop``, the zero-order propagation of the GP's variance along
   a plan (the standard deviations behind the back-offs of uncertainty-aware MPC).
 * :func:`compiled`: C code of a Function, compiled once with the system compiler into a cache
@@ -179,8 +181,8 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
     stage = ca.Function("stage", [xs, us, ps], [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
     acc = stage.mapaccum("rollout", N)
     x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
-    tgm = ca.MX.sym("tau_g", n)
-    X, A, B = acc(x0m, Um + ca.repmat(tgm, 1, N), ca.repmat(pm, 1, N))
+    tgm = ca.MX.sym("T_ff", n, N)
+    X, A, B = acc(x0m, Um + tgm, ca.repmat(pm, 1, N))
     lin = ca.Function("rti_lin", [x0m, Um, pm, tgm], [ca.densify(X), ca.densify(A), ca.densify(B)])
     tgs = ca.SX.sym("tg", n)
     Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
@@ -191,9 +193,9 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
         [lam, xs, us, ps, tgs, ws],
         [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)],
     )
-    xdm, Ltm = ca.MX.sym("x_d", nx), ca.MX.sym("L", nx, nx)
-    Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), ca.repmat(tgm, 1, N))
-    dXr = Xr - ca.repmat(xdm, 1, N)
+    xdm, Ltm = ca.MX.sym("X_ref", nx, N), ca.MX.sym("L", nx, nx)
+    Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), tgm)
+    dXr = Xr - xdm
     cost = prob.cost
     LtL = ca.mtimes(Ltm.T, Ltm)
     Vs = ca.sumsqr(cost.terminal_residual(dXr[:, N - 1], L=Ltm))
@@ -209,7 +211,7 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
         Xprev[:, rev],
         Um[:, rev],
         ca.repmat(pm, 1, N),
-        ca.repmat(tgm, 1, N),
+        tgm[:, rev],
         W[:, rev],
     )
     Gq = Grev[:, rev]
@@ -247,10 +249,11 @@ class DisturbedLaw:
 
 
 def zo_function(prob: Problem) -> ca.Function:
-    """``zo_prop`` (X, U, A, B, p, tau_g, V) -> S (2n, N): the standard deviations of q_k
+    """``zo_prop`` (X, U, A, B, p, T_ff, V) -> S (2n, N): the standard deviations of q_k
     (rows 0..n-1) and theta_k (rows n..2n-1), k = 1 .. N, along a rollout (X (4n, N) the
     states x_0 .. x_{N-1}, U (n, N) its inputs, A (4n, 4n N) and B (4n, n N) its stage
-    Jacobians, as the refresh's ``rti_lin`` gives them) from the measured x_0 (P_0 = 0), with
+    Jacobians, as the refresh's ``rti_lin`` gives them, T_ff (n, N) the torque offsets) from the
+    measured x_0 (P_0 = 0), with
     V (n, N) the GP's posterior variance of psi at z_k = q_k - theta_k [Nm^2]:
 
     * ``independent`` (the zero-order propagation of zoRO / cautious MPC): a new disturbance
@@ -295,8 +298,8 @@ def zo_function(prob: Problem) -> ca.Function:
     acc = stage.mapaccum("zo_roll", N, 1)
     Xm, Um = ca.MX.sym("X", nx, N), ca.MX.sym("U", n, N)
     Am, Bm = ca.MX.sym("A", nx * nx, N), ca.MX.sym("B", nx * n, N)
-    pm, tgm, Vm = ca.MX.sym("p", law.n_params), ca.MX.sym("tau_g", n), ca.MX.sym("V", n, N)
-    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, Vm)  # p, tau_g broadcast
+    pm, tgm, Vm = ca.MX.sym("p", law.n_params), ca.MX.sym("T_ff", n, N), ca.MX.sym("V", n, N)
+    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, Vm)  # p broadcast
     lay = prob.layout
     rows = list(range(lay.q.start, lay.q.stop)) + list(range(lay.theta.start, lay.theta.stop))
     S = ca.sqrt(ca.fmax(D[rows, :], 0))

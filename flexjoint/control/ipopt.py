@@ -2,7 +2,9 @@
 
 Decision variables w = (x_0 .. x_N, u_0 .. u_{N-1}, slacks); the dynamics are equality
 constraints, the cost is :class:`~flexjoint.control.problem.Cost` evaluated symbolically, the
-set point x_d is a parameter (it follows a retrained model). Each step is warm-started from a
+state reference X_ref (x_d repeated, or a tracking reference) and the torque offsets T_ff
+(g(q_d) repeated, or the feedforward) are parameters (they follow a retrained model or the
+reference's time). Each step is warm-started from a
 rollout of the shifted previous inputs and the previous multipliers.
 """
 
@@ -38,23 +40,23 @@ class IpoptController(Controller):
         x0 = ca.SX.sym("x0", nx)
         up = ca.SX.sym("uprev", n)
         pp = ca.SX.sym("p", prob.F.size1_in(2))
-        xd = ca.SX.sym("x_d", nx)  # a parameter: the set point follows a retrained model
-        thd = xd[lay.theta]
+        xd = ca.SX.sym("X_ref", nx, N)  # parameters: x_ref of x_1 .. x_N and the offsets
+        tff = ca.SX.sym("T_ff", n, N)
         J = 0
         g = [X[:, 0] - x0]
         lbg, ubg = [np.zeros(nx)], [np.zeros(nx)]
         for k in range(N):
             if k >= 1 and cost.has_stage:
-                r = cost.stage_residual(X[:, k] - xd)
+                r = cost.stage_residual(X[:, k] - xd[:, k - 1])
                 J += ca.dot(r, r)
             J += cost.input_cost(U[:, k], up if k == 0 else U[:, k - 1])
-            g.append(prob.F(X[:, k], U[:, k] + ca.DM(prob.tau_g), pp) - X[:, k + 1])
+            g.append(prob.F(X[:, k], U[:, k] + tff[:, k], pp) - X[:, k + 1])
             lbg.append(np.zeros(nx))
             ubg.append(np.zeros(nx))
-        rN = cost.terminal_residual(X[:, N] - xd)
+        rN = cost.terminal_residual(X[:, N] - xd[:, N - 1])
         J += ca.dot(rN, rN)
         for j, k in enumerate(range(N - K + 1, N + 1)):
-            e = X[lay.theta, k] - thd
+            e = X[lay.theta, k] - xd[lay.theta, k - 1]
             if soft:
                 g += [e - Sl[:, j], e + Sl[:, j]]
                 lbg += [np.full(n, -np.inf), np.full(n, -prob.box_eps)]
@@ -66,7 +68,7 @@ class IpoptController(Controller):
         if soft:
             J += cost.slack_cost(Sl)
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(Sl))
-        par = ca.vertcat(x0, up, pp, xd)
+        par = ca.vertcat(x0, up, pp, ca.vec(xd), ca.vec(tff))
         self._nX, self._nU, self._nS = nx * (N + 1), n * N, Sl.numel()
         opts: dict[str, Any] = {
             "ipopt.tol": tol,
@@ -84,13 +86,13 @@ class IpoptController(Controller):
             opts["ipopt.hessian_approximation"] = "limited-memory"
         self._nlp = ca.nlpsol("ref", "ipopt", {"x": w, "f": J, "g": ca.vertcat(*g), "p": par}, opts)
         self.objective = ca.Function("V", [w, par], [J])
-        """The NLP's cost V(w, (x0, u_prev, p, x_d)), for checks."""
+        """The NLP's cost V(w, (x0, u_prev, p, X_ref, T_ff)), for checks."""
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._lbw = np.concatenate(
-            [np.full(self._nX, -np.inf), np.tile(prob.u_lb, N), np.zeros(self._nS)]
+            [np.full(self._nX, -np.inf), prob.stage_lb.reshape(-1), np.zeros(self._nS)]
         )
         self._ubw = np.concatenate(
-            [np.full(self._nX, np.inf), np.tile(prob.u_ub, N), np.full(self._nS, np.inf)]
+            [np.full(self._nX, np.inf), prob.stage_ub.reshape(-1), np.full(self._nS, np.inf)]
         )
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
@@ -105,17 +107,22 @@ class IpoptController(Controller):
         pr = self.prob
         xs = [x]
         for k in range(pr.N):
-            xs.append(np.asarray(pr.F(xs[-1], Ug[k] + pr.tau_g, pr.p)).reshape(-1))
+            xs.append(np.asarray(pr.F(xs[-1], Ug[k] + pr.T_ff[:, k], pr.p)).reshape(-1))
         Xg = np.column_stack(xs)
         return np.concatenate([Xg.T.reshape(-1), Ug.reshape(-1), np.zeros(self._nS)])
 
     def parameters(self, x: np.ndarray) -> np.ndarray:
         pr = self.prob
-        return np.concatenate([x, self.u_prev, pr.p, pr.x_d])
+        return np.concatenate(
+            [x, self.u_prev, pr.p, pr.X_ref.reshape(-1, order="F"), pr.T_ff.reshape(-1, order="F")]
+        )
 
     def solve(self, x: np.ndarray) -> SolveResult:
         pr = self.prob
         Ug = self.shifted(self.U) if self._w is not None else self.U
+        nU = self._nU
+        self._lbw[self._nX : self._nX + nU] = pr.stage_lb.reshape(-1)  # they move when tracking
+        self._ubw[self._nX : self._nX + nU] = pr.stage_ub.reshape(-1)
         args = dict(
             x0=self.guess(x, Ug),
             lbx=self._lbw,

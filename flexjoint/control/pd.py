@@ -33,7 +33,11 @@ class PDController(Controller):
 
     def solve(self, x: np.ndarray) -> SolveResult:
         lay = self.prob.layout
-        u = self.kp * (self.prob.theta_d - x[lay.theta]) - self.kd * x[lay.thetadot]
+        ref = self.prob.x_ref_now  # (theta_d, 0) at a set point; the flatness reference when
+        # tracking (tau = u + its feedforward torque)
+        u = self.kp * (ref[lay.theta] - x[lay.theta]) + self.kd * (
+            ref[lay.thetadot] - x[lay.thetadot]
+        )
         return SolveResult(np.tile(u, (self.prob.N, 1)), True, 0, 0.0)
 
 

@@ -155,6 +155,36 @@ class Problem:
     zo_feedback: bool = False  # propagate with A - B K_lqr instead of A
     zo_persistent: bool = False  # one disturbance for the whole horizon (not one per step)
     integrator: str = "euler"  # of the prediction model F (to rebuild it with a disturbance)
+    # per-interval references (a set point: x_d and tau_g repeated; tracking: set each step
+    # by ``tracking.apply``); parameters of the compiled functions, never a rebuild
+    X_ref: np.ndarray = None  # type: ignore[assignment]  # (4n, N) state reference of x_1..x_N
+    T_ff: np.ndarray = None  # type: ignore[assignment]  # (n, N) [Nm] torque added to u_k
+    stage_lb: np.ndarray = None  # type: ignore[assignment]  # (N, n) [Nm] bounds on u_k
+    stage_ub: np.ndarray = None  # type: ignore[assignment]
+    tau_ff: np.ndarray = None  # type: ignore[assignment]  # (n,) [Nm] added to the applied u_0
+    x_ref_now: np.ndarray = None  # type: ignore[assignment]  # (4n,) the reference at this step
+    tracking: Any = None  # a Tracking (flexjoint.control.tracking) or None: a set point
+    bound_total: bool = False  # the bound is on the total torque (moves with T_ff)
+    u_max: np.ndarray | None = None  # (n,) [Nm]
+
+    def __post_init__(self) -> None:
+        N = self.N
+        if self.X_ref is None:
+            self.X_ref = np.repeat(self.x_d[:, None], N, axis=1)
+        if self.T_ff is None:
+            self.T_ff = np.repeat(self.tau_g[:, None], N, axis=1)
+        if self.stage_lb is None:
+            self.stage_lb = np.tile(self.u_lb, (N, 1))
+            self.stage_ub = np.tile(self.u_ub, (N, 1))
+        if self.tau_ff is None:
+            self.tau_ff = self.tau_g.copy()
+        if self.x_ref_now is None:
+            self.x_ref_now = self.x_d.copy()
+
+    def at_step(self, k: int) -> None:
+        """The references of control step k (tracking; a set point changes nothing)."""
+        if self.tracking is not None:
+            self.tracking.apply(self, k)
 
     @property
     def has_link_limits(self) -> bool:
@@ -180,6 +210,9 @@ class Problem:
             except EquilibriumError:
                 return  # keep the previous set point rather than stop the robot
             self.x_d[self.layout.theta] = self.theta_d
+            if self.tracking is None:  # a set point: every interval's reference follows
+                self.X_ref[:] = self.x_d[:, None]
+                self.x_ref_now[:] = self.x_d
 
 
 def psd_sqrt(S: np.ndarray, square: bool = False) -> np.ndarray:
@@ -223,10 +256,14 @@ def build_cost(cfg: MPCConfig, n: int, S: np.ndarray) -> Cost:
     )
 
 
-def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem:
+def build_problem(
+    robot, law, cfg: MPCConfig, dt: float, q_d, p=None, reference=None, steps: int = 0
+) -> Problem:
     """Assemble the OCP for the prediction model (robot rigid part + ``law`` with parameters
     ``p``, default the law's own): the set point, LQR terminal weight and linearisation all
-    use the same parameters."""
+    use the same parameters. ``reference`` (a CaseConfig with a reference) makes it tracking for
+    a run of ``steps`` control periods (the reference and its flatness feedforward sampled
+    once, from the same model; the terminal weight stays that of the set point q_d)."""
     n = robot.n
     q_d = np.asarray(q_d, dtype=float).reshape(-1)
     p_arg = None if p is None else np.asarray(p, dtype=float)
@@ -271,7 +308,7 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
     else:
         S, K = np.zeros((4 * n, 4 * n)), np.zeros((n, 4 * n))
     tb = cfg.terminal_box
-    return Problem(
+    prob = Problem(
         n=n,
         N=cfg.horizon,
         dt_pred=dt_pred,
@@ -293,8 +330,22 @@ def build_problem(robot, law, cfg: MPCConfig, dt: float, q_d, p=None) -> Problem
         robot=robot,
         law=law,
         integrator=cfg.integrator,
+        bound_total=cfg.bound_on == "total",
+        u_max=u_max,
         **_limits_and_uncertainty(cfg, law),
     )
+    if reference is not None:
+        from ..model.flatness import FlatnessError
+        from .tracking import build_tracking
+
+        try:
+            prob.tracking = build_tracking(
+                reference, robot, law, p_arg, dt, dt_pred, cfg.horizon, steps
+            )
+        except FlatnessError as e:
+            raise ProblemError("case.reference", f"no feedforward: {e}") from None
+        prob.at_step(0)
+    return prob
 
 
 def _limits_and_uncertainty(cfg: MPCConfig, law: Any) -> dict[str, Any]:

@@ -92,7 +92,7 @@ class RTIController(Controller):
         returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
-        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.tau_g)
+        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.T_ff)
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
@@ -113,7 +113,7 @@ class RTIController(Controller):
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
-            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p, pr.tau_g))
+            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p, pr.T_ff))
         else:
             Xf, Af, Bf = rollout
         Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
@@ -122,7 +122,7 @@ class RTIController(Controller):
         assert self._zo is not None
         lay = pr.layout
         V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
-        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.tau_g, V)
+        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.T_ff, V)
         return S.reshape(N, 2 * n).T.copy()
 
     def tighten(
@@ -162,7 +162,7 @@ class RTIController(Controller):
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
         pr = self.prob
-        out = self._grad(x0, Ubar.T, pr.p, pr.tau_g, pr.x_d, pr.cost.L)
+        out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref, pr.cost.L)
         qs = out[3] if pr.has_link_limits else None
         return self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
 

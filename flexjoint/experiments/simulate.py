@@ -131,12 +131,14 @@ def _build(cfg: Config, law: Any, learner: Any, solver: bool = True):
     robot = build_robot(cfg.robot)
     law = predictor_law(cfg, robot) if law is None else law
     q_d = np.asarray(cfg.case.q_goal, dtype=float)
+    steps = int(round(cfg.sim.duration / cfg.sim.dt))
+    ref = cfg.case if cfg.case.reference is not None else None  # tracking: the case's reference
     ctrl: Any
     try:
         if solver:
-            ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+            ctrl = build_controller(robot, law, cfg.mpc, cfg.sim.dt, q_d, None, ref, steps)
         else:
-            ctrl = build_problem(robot, law, cfg.mpc, cfg.sim.dt, q_d)
+            ctrl = build_problem(robot, law, cfg.mpc, cfg.sim.dt, q_d, None, ref, steps)
     except ProblemError as e:  # the set point, the LQR weight: the config's fault
         raise cfg.error(e.field, e.message) from None
     if learner is None and cfg.scenario.online.enabled:
@@ -243,7 +245,7 @@ def _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standb
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
-        info = ctrl.step(x)
+        info = ctrl.step(x, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
             plan0 = (x.copy(), ctrl.U.copy())
             learner.backoffs = [ctrl.prob.zo_gamma * ctrl.propagate(*plan0)[: ctrl.prob.n]]
@@ -337,6 +339,11 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         ran = bt[bt > 0]
         metrics["backoff_time_p50"] = float(np.median(ran)) if ran.size else float("nan")
         metrics["backoff_time_max"] = float(ran.max()) if ran.size else float("nan")
+    extra_groups: dict[str, Any] = {}
+    if ctrl.prob.tracking is not None:
+        ref_group = tracking_results(robot, cfg, ctrl.prob.tracking, traj, log.tau, log.tau_mpc)
+        metrics.update(ref_group.pop("metrics"))
+        extra_groups["reference"] = ref_group
     learning = learner.log() if learner is not None else {}
     if learner is not None:
         learning.update(trajectory_errors(law, z, robot.law.numpy(z), p_history))
@@ -357,9 +364,54 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
                 "tau_g": ctrl.prob.tau_g,
                 "S": ctrl.prob.S,
                 "K_lqr": ctrl.prob.K_lqr,
-            }
+            },
+            **extra_groups,
         },
     )
+
+
+BOUND_TOL = 1e-6  # [Nm] a torque this close to its bound counts as at the bound
+
+
+def tracking_results(robot, cfg: Config, tracking, traj, tau, tau_mpc) -> dict[str, Any]:
+    """The /reference group of a tracking run: the reference on the run's samples (q_ref,
+    qdot_ref, theta_ref from the controller's model, tau_ff the feedforward applied on each
+    period, and for the 2R tip tip / tip_ref (T, 2) [m]) and, under "metrics", tracking_rms
+    and tracking_max (||q - q_ref|| over the run [rad]), tip_rms / tip_max [m] (2R),
+    time_at_bound [s] (any joint's bounded torque within BOUND_TOL of its bound)."""
+    T = traj.t.shape[0]
+    n = robot.n
+    X = tracking.X[0 : 2 * T : 2]  # x_ref at t_k
+    lay = robot.layout
+    q_ref = X[:, lay.q]
+    err = np.linalg.norm(traj.q - q_ref, axis=1)
+    tau_ff = tracking.tau[1 : 2 * tau.shape[0] : 2]
+    u_max = np.asarray(cfg.mpc.u_max, dtype=float)
+    bounded = tau if cfg.mpc.bound_on == "total" else tau_mpc
+    at_bound = np.any(np.abs(bounded) >= u_max[None, :] - BOUND_TOL, axis=1)
+    metrics = {
+        "tracking_rms": float(np.sqrt(np.mean(err**2))),
+        "tracking_max": float(err.max()),
+        "time_at_bound": float(np.count_nonzero(at_bound) * cfg.sim.dt),
+        "max_abs_tau_ff": float(np.abs(tau_ff).max(initial=0.0)),
+    }
+    out: dict[str, Any] = {
+        "q_ref": q_ref,
+        "qdot_ref": X[:, lay.qdot],
+        "theta_ref": X[:, lay.theta],
+        "tau_ff": tau_ff,
+        "kind": str(getattr(cfg.case.reference, "kind", "")),
+    }
+    if n == 2:
+        from ..model.reference import forward_kinematics_2r
+
+        l1, l2 = robot.params.length
+        tip, tip_ref = forward_kinematics_2r(traj.q, l1, l2), forward_kinematics_2r(q_ref, l1, l2)
+        e = np.linalg.norm(tip - tip_ref, axis=1)
+        metrics.update(tip_rms=float(np.sqrt(np.mean(e**2))), tip_max=float(e.max()))
+        out.update(tip=tip, tip_ref=tip_ref)
+    out["metrics"] = metrics
+    return out
 
 
 def trajectory_errors(law: Any, z: np.ndarray, psi: np.ndarray, p_history: list) -> dict:
