@@ -460,6 +460,32 @@ class ScenarioConfig:
 
 
 @dataclass(frozen=True)
+class EstimatorConfig:
+    """The state estimator between the encoders and the controller (flexjoint.control.
+    estimator): ``kalman`` (an EKF on the controller's own prediction model at sim.dt) or
+    ``difference`` (measured positions, finite-difference velocities through a low-pass)."""
+
+    kind: Literal["kalman", "difference"] = "kalman"
+    q_std: float = spec(
+        10.0, gt=0, le=1e6, unit="rad/s^2", doc="kalman: random-acceleration process noise"
+    )
+    cutoff_hz: float = spec(100.0, gt=0, le=1e5, unit="Hz", doc="difference: low-pass cutoff")
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """Link and motor encoders (flexjoint.model.sensors): no velocity is measured; the
+    controller and the online learner see the estimator's state, never the true one."""
+
+    counts_per_rev: int | None = spec(
+        None, omit_if_none=True, ge=2, le=2**48, doc="quantisation (none: exact angles)"
+    )
+    noise_q: float = spec(0.0, ge=0, le=0.1, unit="rad", doc="Gaussian noise std on q")
+    noise_theta: float = spec(0.0, ge=0, le=0.1, unit="rad", doc="Gaussian noise std on theta")
+    estimator: EstimatorConfig = spec(factory=EstimatorConfig)
+
+
+@dataclass(frozen=True)
 class SimConfig:
     duration: float = spec(1.0, gt=0, le=600, unit="s")
     dt: float = spec(1.0e-3, gt=0, le=0.1, unit="s", doc="control period Ts")
@@ -467,6 +493,9 @@ class SimConfig:
     plant_substeps: int = spec(1, ge=1, le=1000)
     seed: int = spec(0, ge=0)
     settle_tol: float = spec(1.0e-3, gt=0, unit="rad")
+    sensors: SensorsConfig | None = spec(
+        None, omit_if_none=True, doc="encoders + estimator (none: the exact state is measured)"
+    )
 
 
 SECTIONS = {
@@ -886,6 +915,8 @@ __all__ = [
     "ScenarioConfig",
     "OnlineConfig",
     "SimConfig",
+    "SensorsConfig",
+    "EstimatorConfig",
     "StateWeights",
     "ConfigError",
 ]

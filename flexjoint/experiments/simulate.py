@@ -214,40 +214,105 @@ class _Log:
         )
 
 
-def _closed_loop(ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress):
+class Sensing:
+    """Encoders + estimator in the loop: :meth:`estimate` measures the true state x (4n,)
+    (y = (q, theta) (2n,), seeded noise and quantisation) and returns the estimator's
+    corrected state; :meth:`predict` propagates it with the applied torque. Logs y and the
+    estimates of every sample."""
+
+    def __init__(self, cfg: Config, robot: Any, law: Any, p: np.ndarray, steps: int):
+        from ..control.estimator import DifferenceEstimator, KalmanEstimator
+        from ..model.integrators import discretize
+        from ..model.sensors import Encoders
+
+        sc = cfg.sensors
+        assert sc is not None
+        n = robot.n
+        self.encoders = Encoders(sc.counts_per_rev, sc.noise_q, sc.noise_theta)
+        # its own stream: the sensor noise does not shift any other random draw
+        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5E05]))
+        est = sc.estimator
+        self.estimator: Any
+        if est.kind == "kalman":
+            F = discretize(robot.dynamics(law), cfg.dt, "euler", 1, name="F_est")
+            self.estimator = KalmanEstimator(
+                F, n, p, self.encoders.measurement_variance(n), dt=cfg.dt, q_std=est.q_std
+            )
+        else:
+            self.estimator = DifferenceEstimator(n, cfg.dt, cutoff_hz=est.cutoff_hz)
+        self.Y = np.empty((steps + 1, 2 * n))
+        self.X = np.empty((steps + 1, 4 * n))
+        self.k = 0
+
+    def estimate(self, x: np.ndarray) -> np.ndarray:
+        y = self.encoders.measure(x, self.rng)
+        xe = self.estimator.correct(y)
+        self.Y[self.k], self.X[self.k] = y, xe
+        self.k += 1
+        return xe
+
+    def predict(self, tau: np.ndarray) -> None:
+        self.estimator.predict(tau)
+
+    def set_params(self, p: np.ndarray) -> None:
+        self.estimator.set_params(p)
+
+    def results(self, X_true: np.ndarray, lay: Any) -> tuple[dict[str, Any], dict[str, float]]:
+        """(the /estimator group: y, x_est; metrics: estimation RMS of each state block)."""
+        k = min(self.k, X_true.shape[0])
+        E = self.X[:k] - X_true[:k]
+        metrics = {
+            f"estimation_rms_{name}": float(np.sqrt(np.mean(E[:, sl] ** 2)))
+            for name, sl in (
+                ("q", lay.q),
+                ("theta", lay.theta),
+                ("qdot", lay.qdot),
+                ("thetadot", lay.thetadot),
+            )
+        }
+        return {"y": self.Y[:k], "x_est": self.X[:k]}, metrics
+
+
+def _closed_loop(
+    ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress, sensing=None
+):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
     [s], the time the plant diverged (None; else the arrays end before it) [s] and the
     standby time [s] (the first plan, converged before the clock starts). The garbage
-    collector is off during the loop (restored after)."""
+    collector is off during the loop (restored after). With ``sensing`` the controller and
+    the learner see its estimates, the plant the true state."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None)
     X[0] = x
-    ctrl.reset(x)
-    standby = ctrl.standby(x)  # the first plan converges before the clock starts
+    xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
+    ctrl.reset(xm)
+    standby = ctrl.standby(xm)  # the first plan converges before the clock starts
     p_history = [(0, np.array(ctrl.prob.p))]
     gc_was_on = gc.isenabled()
     gc.collect()
     gc.freeze()  # no collector pauses inside the loop (reference counting frees the steps'
     gc.disable()  # arrays; cycles wait until the loop ends)
     try:
-        return _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standby)
+        return _loop(
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
+        )
     finally:
         gc.unfreeze()
         if gc_was_on:
             gc.enable()
 
 
-def _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standby):
-    """The body of :func:`_closed_loop` (with the collector off)."""
+def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing):
+    """The body of :func:`_closed_loop` (with the collector off); xm: the measured state."""
     every = max(1, steps // 100)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
-        info = ctrl.step(x, k)  # k: the step of a tracking reference (a set point ignores it)
+        info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
-            plan0 = (x.copy(), ctrl.U.copy())
+            plan0 = (xm.copy(), ctrl.U.copy())
             learner.backoffs = [ctrl.prob.zo_gamma * ctrl.propagate(*plan0)[: ctrl.prob.n]]
         tau = info.tau
         if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
@@ -257,11 +322,18 @@ def _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standb
             # the plant left any physical range: the run ends here, recorded, not lost
             wall = time.perf_counter() - t_wall
             return X[: k + 1], log.head(k), p_history, wall, (k + 1) * dt, standby
+        if sensing is None:
+            xm_next = x_next
+        else:
+            sensing.predict(tau)
+            xm_next = sensing.estimate(x_next)
         if learner is not None:
-            learner.observe(x, tau, x_next)
+            learner.observe(xm, tau, xm_next)
             p = learner.maybe_retrain((k + 1) * dt)
             if p is not None:
                 ctrl.set_params(p)
+                if sensing is not None:
+                    sensing.set_params(p)
                 if ctrl.backoff is not None:  # the GP's variance follows its data
                     ctrl.set_variance_model(learner.law)
                     if plan0 is not None:
@@ -270,7 +342,7 @@ def _loop(ctrl, step, learner, x, X, log, p_history, steps, dt, progress, standb
                 p_history.append((k + 1, np.array(p)))
         X[k + 1] = x_next
         log.record(k, info)
-        x = x_next
+        x, xm = x_next, xm_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
     return X, log, p_history, time.perf_counter() - t_wall, None, standby
@@ -282,8 +354,11 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     q_s = np.asarray(cfg.case.q_start, dtype=float)
     dt = cfg.sim.dt
     steps = int(round(cfg.sim.duration / dt))
+    sensing = None
+    if cfg.sim.sensors is not None:
+        sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps)
     X, log, p_history, wall, diverged, standby = _closed_loop(
-        ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress
+        ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress, sensing
     )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
@@ -340,6 +415,9 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         metrics["backoff_time_p50"] = float(np.median(ran)) if ran.size else float("nan")
         metrics["backoff_time_max"] = float(ran.max()) if ran.size else float("nan")
     extra_groups: dict[str, Any] = {}
+    if sensing is not None:
+        extra_groups["estimator"], est_metrics = sensing.results(X, robot.layout)
+        metrics.update(est_metrics)
     if ctrl.prob.tracking is not None:
         ref_group = tracking_results(robot, cfg, ctrl.prob.tracking, traj, log.tau, log.tau_mpc)
         metrics.update(ref_group.pop("metrics"))
