@@ -92,6 +92,46 @@ matrices:
                           scenarios/hd_offline_gp_rich.yaml],
                  labels: [prior, oracle, gp_rich]}
 
+  - name: tracking                         # issue 15: 4 references x 2 NMPC designs + PD x
+    base: experiments/case1_nominal.yaml   # exact state / 17-bit encoders + EKF (24 runs)
+    run_name: "trk_{case}_{mpc}{sim_sensors}"
+    axes:
+      - case: [cases/track_circle_slow.yaml, cases/track_circle_fast.yaml,
+               cases/track_rest_to_rest.yaml, cases/track_chirp.yaml]
+        sim.duration: {values: [4.5, 2.5, 1.5, 4.2], labels: ["", "", "", ""]}
+      - mpc: {values: [mpc/report.yaml, mpc/near_limit.yaml, mpc/report.yaml],
+              labels: [report, near_limit, pd]}
+        mpc.solver: {values: [rti, rti, pd], labels: ["", "", ""]}
+        mpc.design: {values: [report, near_limit, pd], labels: ["", "", ""]}
+      - sim.sensors: {values: [null, {counts_per_rev: 131072}], labels: ["", _enc17]}
+  - name: hd_tracking                      # the harmonic-drive arm: its rated prior against
+    base: experiments/hd_base.yaml         # the residual GP and the true law (12 runs)
+    run_name: "hdtrk_{case}_{scenario}_{mpc}"
+    axes:
+      - case: [cases/track_circle_fast.yaml, cases/track_rest_to_rest.yaml]
+        sim.duration: {values: [2.5, 1.5], labels: ["", ""]}
+      - mpc: {values: [mpc/near_limit.yaml, mpc/report.yaml], labels: [near_limit, pd]}
+        mpc.solver: {values: [rti, pd], labels: ["", ""]}
+        mpc.design: {values: [near_limit, pd], labels: ["", ""]}
+      - scenario: {values: [scenarios/hd_prior.yaml, scenarios/hd_offline_gp_rich.yaml,
+                            scenarios/hd_oracle.yaml],
+                   labels: [prior, gp_rich, oracle]}
+  - name: encoders                         # T2: regulation with 17-bit encoders + estimator
+    base: experiments/case1_nominal.yaml   # against the exact state, same run (18 runs)
+    run_name: "{case}_{scenario_name}_{mpc}"
+    axes:
+      - case: [cases/case1.yaml, cases/case2.yaml]
+      - mpc: {values: [mpc/report.yaml, mpc/near_limit.yaml, mpc/report.yaml],
+              labels: [report, near_limit, pd]}
+        mpc.solver: {values: [rti, rti, pd], labels: ["", "", ""]}
+        mpc.design: {values: [report, near_limit, pd], labels: ["", "", ""]}
+        sim.duration: {values: [3.0, 1.5, 3.0], labels: ["", "", ""]}
+      - scenario.name: {values: [exact_state, encoders, encoders_diff],
+                        labels: [exact_state, encoders, encoders_diff]}
+        sim.sensors: {values: [null, {counts_per_rev: 131072},
+                               {counts_per_rev: 131072, estimator: {kind: difference}}],
+                      labels: ["", "", ""]}
+
 sweeps:                                    # each into <results>/sweeps/<name>
   - sweeps/stiffness.yaml                  # settling against the stiffness error (44 runs)
   - sweeps/hd_data_size.yaml               # L5: training-set size x 5 seeds (25 runs)

@@ -36,6 +36,9 @@ def main(report_dir: Path) -> None:
         "sweep_stiffness_settling_time",
         "sweep_hd_data_size_final_error",
         "backoff_per_retrain",
+        "tracking_circle_fast",
+        "tracking_chirp",
+        "tracking_harmonic_drive_hd_prior_circle_fast",
     ):
         src = report_dir / f"{stem}.png"
         if not src.exists():
@@ -77,6 +80,13 @@ def main(report_dir: Path) -> None:
             "### Uncertainty-aware GP-MPC: a link limit on the harmonic-drive arm",
             "",
             unc.read_text(),
+        ]
+    trk = report_dir / "tracking.md"
+    if trk.exists():
+        parts += [
+            "### Tracking: references x controllers x sensors (issue 15)",
+            "",
+            trk.read_text(),
         ]
     parts += ["### Summary (one row per run)", "", summary]
     if lc.exists():

@@ -135,6 +135,8 @@ def safe_name(raw: str) -> str:
 
 
 def _yaml_value(v: Any) -> str:
+    if v is None:  # an optional section left out (e.g. sim.sensors: the exact state)
+        return "null"
     if isinstance(v, str):
         return v
     if isinstance(v, (bool, np.bool_)):

@@ -104,6 +104,15 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         "settling_time": _finite_or_none(res.metrics["settling_time"]),
         "deadline_misses": int(np.count_nonzero(st > cfg.sim.dt * 1e3)),
     }
+    if "estimator" in res.extra:  # the estimator's work joins the controller's in the step
+        step = st + np.asarray(res.extra["estimator"]["time"])[1 : st.size + 1] * 1e3
+        row["estimator_p50_ms"] = float(res.metrics["estimator_time_p50"] * 1e3)
+        row.update(
+            p50_ms=float(np.percentile(step, 50)),
+            p99_ms=float(np.percentile(step, 99)),
+            max_ms=float(step.max()),
+            deadline_misses=int(np.count_nonzero(step > cfg.sim.dt * 1e3)),
+        )
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
@@ -113,6 +122,8 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         if "propagation_p50_ms" in row
         else ""
     )
+    if "estimator_p50_ms" in row:
+        extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     echo(
         f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
@@ -186,6 +197,18 @@ def bench_command(
                 echo,
             )
         )
+        # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
+        circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
+        enc = ["sim.sensors={counts_per_rev: 131072}"]
+        for label, sets in (
+            ("tracking circle, report design", circle),
+            ("tracking circle + encoders + EKF", [*circle, *enc]),
+            (
+                "tracking circle + EKF, near-limit",
+                [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}", *circle, *enc],
+            ),
+        ):
+            rows.append(fast_row(cfg.with_overrides(sets), label, echo, duration))
         model = gp_model_for_bench(results_dir, tmp, echo=echo)
         gp_cfg = load(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]

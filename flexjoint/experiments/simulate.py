@@ -220,7 +220,8 @@ class Sensing:
     corrected state; :meth:`predict` propagates it with the applied torque. Logs y and the
     estimates of every sample."""
 
-    def __init__(self, cfg: Config, robot: Any, law: Any, p: np.ndarray, steps: int):
+    def __init__(self, cfg: Any, robot: Any, law: Any, p: np.ndarray, steps: int):
+        """cfg: the SimConfig (its sensors section, seed and dt)."""
         from ..control.estimator import DifferenceEstimator, KalmanEstimator
         from ..model.integrators import discretize
         from ..model.sensors import Encoders
@@ -242,17 +243,22 @@ class Sensing:
             self.estimator = DifferenceEstimator(n, cfg.dt, cutoff_hz=est.cutoff_hz)
         self.Y = np.empty((steps + 1, 2 * n))
         self.X = np.empty((steps + 1, 4 * n))
+        self.time = np.zeros(steps + 1)  # [s] estimator work per sample (correct + predict)
         self.k = 0
 
     def estimate(self, x: np.ndarray) -> np.ndarray:
-        y = self.encoders.measure(x, self.rng)
+        y = self.encoders.measure(x, self.rng)  # the sensor, not the estimator: not timed
+        t0 = time.perf_counter()
         xe = self.estimator.correct(y)
+        self.time[self.k] += time.perf_counter() - t0
         self.Y[self.k], self.X[self.k] = y, xe
         self.k += 1
         return xe
 
     def predict(self, tau: np.ndarray) -> None:
+        t0 = time.perf_counter()
         self.estimator.predict(tau)
+        self.time[self.k - 1] += time.perf_counter() - t0
 
     def set_params(self, p: np.ndarray) -> None:
         self.estimator.set_params(p)
@@ -270,7 +276,10 @@ class Sensing:
                 ("thetadot", lay.thetadot),
             )
         }
-        return {"y": self.Y[:k], "x_est": self.X[:k]}, metrics
+        et = self.time[: max(k - 1, 1)]  # the last sample has no prediction
+        metrics["estimator_time_p50"] = float(np.median(et))
+        metrics["estimator_time_max"] = float(et.max())
+        return {"y": self.Y[:k], "x_est": self.X[:k], "time": self.time[:k]}, metrics
 
 
 def _closed_loop(

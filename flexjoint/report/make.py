@@ -12,6 +12,9 @@ Reads every run file under RESULTS_DIR (``*.h5`` of kind ``run``), model files u
 * ``designs.md`` / ``.csv``: the report's design beside the others and the physical limit
 * ``uncertainty.md`` / ``.csv``: the link-limit study (violations, settling, propagation
   time per variant); ``backoff_per_retrain.{png,pdf}``: the back-offs as online data arrive
+* ``tracking.md`` / ``.csv`` and ``tracking_<case>.{png,pdf}``: the tracking runs (error to
+  the reference, the tip path), claims T1 / T2 (:mod:`.tracking`); the set-point figures,
+  tables and claims read only the set-point runs from the exact state
 * ``datasets.md`` / ``.csv``: the deflection and elastic-torque range each dataset covers
 * ``claims.md`` / ``claims.csv``: each claim of the report, the measured numbers and a verdict
   computed from them (:mod:`.claims`); ``learning_curve.md`` / ``.csv``: GP vs NN by size.
@@ -47,14 +50,23 @@ def _safe(name: str) -> str:
 def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> list[str]:
     """Every figure of the report into out_dir; returns the files written."""
     from . import figures as P
+    from .tracking import is_tracking, plot_tracking_errors, regulation_runs, tracking_figures
 
     written: list[str] = []
     for r in runs:  # one figure per run (PNG: the overview figures below also come as PDF)
         design = r.provenance.get("design", REPORT_DESIGN)
         fig, ax = P.new_figure(1, 2, figsize=(9.5, 3.2), quick=True)
-        P.plot_link_errors(r, ax=ax[0, 0], extra_label="" if design == REPORT_DESIGN else design)
+        if is_tracking(r):  # the error to the reference, not to the set point
+            plot_tracking_errors([r], ax=ax[0, 0])
+            ax[0, 0].set_title(r.name, fontsize=9)
+        else:
+            P.plot_link_errors(
+                r, ax=ax[0, 0], extra_label="" if design == REPORT_DESIGN else design
+            )
         P.plot_torques(r, ax=ax[0, 1])
         written += P.save(fig, out_dir / f"run_{_safe(r.name)}", formats=("png",))
+    written += tracking_figures(runs, out_dir, _safe)
+    runs = regulation_runs(runs)  # the set-point figures: set points from the exact state
     groups = sorted(
         {(str(r.provenance.get("plant", "cubic")), str(r.provenance.get("case"))) for r in runs}
     )
@@ -116,8 +128,14 @@ def write_tables(
     """summary, designs, claims, learning-curve and dataset-coverage tables (Markdown + CSV)
     into out_dir; ``sweeps``: name -> manifest rows, for the claims that read sweeps;
     ``results_dir``: where the datasets are (data/*.h5)."""
+    from .tracking import TRACKING_COLUMNS, regulation_runs, tracking_claims, tracking_rows
+
     rows = summary_rows(runs, limits)
     write_table(rows, SUMMARY_COLUMNS, out_dir / "summary")
+    trows = tracking_rows(runs)
+    if trows:
+        write_table(trows, TRACKING_COLUMNS, out_dir / "tracking")
+    all_runs, runs = runs, regulation_runs(runs)  # the report's claims: set points, exact state
     drows, designs = design_rows(runs, limits)
     cols = [
         ("plant", "plant law"),
@@ -142,6 +160,7 @@ def write_tables(
     from .uncertainty_claims import _kind, uncertainty_claims
 
     cl = claims(runs, evals) + learning_claims(runs, evals, sweeps or {}) + uncertainty_claims(runs)
+    cl += tracking_claims(all_runs)
     urows = []
     for r in runs:
         k = _kind(r)

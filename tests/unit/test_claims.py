@@ -81,3 +81,60 @@ def test_settling_claims_of_another_design():
     assert C.claims_by_settling(runs, d)[0].verdict == "holds"
     runs[1].metrics["settling_time"] = 0.51
     assert C.claims_by_settling(runs, d)[0].verdict == "does not hold"
+
+
+def _tracking_run(case, design, rms, scenario="nominal", plant="cubic"):
+    return SimpleNamespace(
+        provenance={"scenario": scenario, "case": case, "design": design, "plant": plant},
+        metrics={"tracking_rms": rms},
+        extra={"reference": {}},
+    )
+
+
+def _encoder_run(case, design, scenario, final_error, settling, counts=None, thd=1e-2):
+    cfg = "sim: {}\n" if counts is None else f"sim: {{sensors: {{counts_per_rev: {counts}}}}}\n"
+    return SimpleNamespace(
+        provenance={"scenario": scenario, "case": case, "design": design, "config": cfg},
+        metrics={
+            "final_error": final_error,
+            "settling_time": settling,
+            "estimation_rms_thetadot": thd,
+        },
+        extra={} if counts is None else {"estimator": {}},
+    )
+
+
+def test_tracking_claims_from_known_numbers():
+    from flexjoint.report import tracking as T
+
+    m = 1 - C.MEANINGFUL
+    runs = [
+        _tracking_run("circle", "pd", 1.0),
+        _tracking_run("chirp", "pd", 1.0),
+        _tracking_run("circle", "near_limit", 0.5 * m),
+        _tracking_run("chirp", "near_limit", 0.9 * m),
+        _tracking_run("circle", "report", 0.5),
+        _tracking_run("chirp", "report", 1.2),  # worse than PD
+    ]
+    got = {c.claim.split(":")[0] + c.claim.split("the ")[1].split(" ")[0]: c for c in
+           T.tracking_claims(runs)}  # fmt: skip
+    assert got["T1near_limit"].verdict == "holds"
+    assert got["T1report"].verdict == "partly"
+    step = 2 * np.pi / 2**17
+    enc = [
+        _encoder_run("case1", "pd", "exact_state", 1e-8, 1.0),
+        _encoder_run("case1", "pd", "encoders", 1.5 * step, 1.05, counts=2**17),
+        _encoder_run("case2", "pd", "exact_state", 1e-8, 1.0),
+        _encoder_run("case2", "pd", "encoders", 2.5 * step, 1.0, counts=2**17),  # too far
+        _encoder_run("case1", "slow", "exact_state", 10 * step, 2.9),  # not at rest
+        _encoder_run("case1", "slow", "encoders", 9 * step, 2.9, counts=2**17),
+    ]
+    import re
+
+    t2 = {
+        re.search(r"the (\S+) controller", c.claim).group(1): c  # type: ignore[union-attr]
+        for c in T.tracking_claims(enc)
+        if c.claim.startswith("T2:")
+    }
+    assert t2["pd"].verdict == "partly"
+    assert t2["slow"].verdict == "not measured"  # the exact-state run never came to rest
