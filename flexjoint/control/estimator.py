@@ -81,6 +81,34 @@ def ekf_function(F: ca.Function, name: str = "ekf_model") -> ca.Function:
     )
 
 
+def ekf_step_functions(
+    F: ca.Function, n: int, Q: np.ndarray, r: np.ndarray
+) -> tuple[ca.Function, ca.Function]:
+    """The filter's two halves as SX Functions, for compiled code (one call each):
+    ``ekf_correct`` (x (4n,), P (4n, 4n), y (2n,)) -> (x, P) the Joseph-form measurement
+    update with R = diag(r), and ``ekf_predict`` (x, P, u (n,), p) -> (F(x, u, p), A P A' + Q)
+    symmetrised. The same algebra as the numpy path of :class:`KalmanEstimator` (the
+    innovation solve symbolic instead of LAPACK's Cholesky: equal to rounding)."""
+    nx, m = 4 * n, 2 * n
+    x, y = ca.SX.sym("x", nx), ca.SX.sym("y", m)
+    P = ca.SX.sym("P", nx, nx)
+    H = ca.DM.eye(nx)[:m, :]
+    R = ca.DM(np.diag(np.asarray(r, dtype=float)))
+    S = P[:m, :m] + R
+    S = 0.5 * (S + S.T)
+    Kt = ca.solve(S, P[:m, :])  # K' = S^-1 H P
+    xc = x + ca.mtimes(Kt.T, y - x[:m])
+    IKH = ca.DM.eye(nx) - ca.mtimes(Kt.T, H)
+    Pc = ca.mtimes([IKH, P, IKH.T]) + ca.mtimes([Kt.T, R, Kt])
+    correct = ca.Function("ekf_correct", [x, P, y], [xc, Pc])
+    u, p = ca.SX.sym("u", n), ca.SX.sym("p", F.size1_in(2))
+    xn = F(x, u, p)
+    A = ca.jacobian(xn, x)
+    Pn = ca.mtimes([A, P, A.T]) + ca.DM(Q)
+    predict = ca.Function("ekf_predict", [x, P, u, p], [xn, 0.5 * (Pn + Pn.T)])
+    return correct, predict
+
+
 class KalmanEstimator:
     """Extended Kalman filter of the elastic-joint state from the link and motor encoders.
 
@@ -167,6 +195,7 @@ class KalmanEstimator:
         if jit:
             fn, self.jit_error = compiled(fn)
         self._fn = Buffered(fn)
+        self._steps: list | None = None  # compiled correct / predict (see _chain)
         self._xn = self._fn.res[0]
         self._A = self._fn.res[1].reshape((nx, nx), order="F")  # a view of the buffer
         self._p = np.zeros(F.size1_in(2))
@@ -191,25 +220,63 @@ class KalmanEstimator:
         self._KR = np.zeros((nx, m))
         self._Pmm, self._Pm = self._P[:m, :m], self._P[:m, :]  # views: H P H', H P
         self._ready = False
+        self._corrected = False
+        if jit and not self.jit_error:  # the whole update compiled: two calls per step
+            c, pr = ekf_step_functions(F, n, self.Q, self.r)
+            (cc, e1), (pc, e2) = compiled(c), compiled(pr)
+            if not (e1 or e2):
+                self._chain(cc, pc)
+            else:
+                self.jit_error = e1 or e2
         if x0 is not None:
             self.reset(x0)
+
+    def _chain(self, correct: ca.Function, predict: ca.Function) -> None:
+        """Bind the compiled halves to shared buffers: correct reads (x, P, y) and writes
+        (xc, Pc); predict reads (xc, Pc, u, p) and writes (x, P). No copies between them
+        (P column-major: a Fortran-order view of a flat buffer)."""
+        nx = 4 * self.n
+        self._Pflat = np.zeros(nx * nx)
+        self._Pcflat = np.zeros(nx * nx)
+        self._xc = np.zeros(nx)
+        self._y = np.zeros(2 * self.n)
+        self._u = np.zeros(self.n)
+        x0, P0 = self._x.copy(), self._P.copy()
+        self._P = self._Pflat.reshape((nx, nx), order="F")
+        self._Pc = self._Pcflat.reshape((nx, nx), order="F")
+        self._x[:], self._P[:] = x0, P0
+        bindings = (
+            (correct, (self._x, self._Pflat, self._y), (self._xc, self._Pcflat)),
+            (predict, (self._xc, self._Pcflat, self._u, self._p), (self._x, self._Pflat)),
+        )
+        self._steps = []
+        self._keep = []  # the functions must outlive their buffers
+        for fn, args, res in bindings:
+            buf, trigger = fn.buffer()
+            for i, a in enumerate(args):
+                if a.size:
+                    buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
+            for i, a in enumerate(res):
+                buf.set_res(i, memoryview(a))  # type: ignore[arg-type, call-arg]
+            self._steps.append(trigger)
+            self._keep.append((fn, buf))
 
     # --- state -------------------------------------------------------------------------------
     @property
     def x(self) -> np.ndarray:
         """The current estimate (4n,) (a copy): corrected after :meth:`correct`, predicted
         after :meth:`predict`."""
-        return self._x.copy()
+        return (self._xc if self._corrected else self._x).copy()
 
     @property
     def P(self) -> np.ndarray:
         """Its covariance (4n, 4n) (a copy)."""
-        return self._P.copy()
+        return np.array(self._Pc if self._corrected else self._P)
 
     @property
     def std(self) -> np.ndarray:
         """Standard deviations of the estimate (4n,) [rad, rad, rad/s, rad/s]."""
-        return np.sqrt(np.diag(self._P))
+        return np.sqrt(np.diag(self.P))
 
     def reset(self, x0: np.ndarray, velocity_std: float | np.ndarray | None = None) -> None:
         """Start from x0 (4n,) with P0 = diag(r, velocity_std^2)."""
@@ -217,6 +284,7 @@ class KalmanEstimator:
         v0 = self._v0 if velocity_std is None else _per_channel(velocity_std, self.n, "v0")
         self._P[:] = np.diag(np.concatenate([self.r, v0**2]))
         self._ready = True
+        self._corrected = False
 
     def set_params(self, p: np.ndarray) -> None:
         """New parameters of the prediction model's law (e.g. a retrained GP)."""
@@ -235,6 +303,15 @@ class KalmanEstimator:
         if not self._ready:
             self.reset(np.concatenate([y, np.zeros(m)]))
         P, x = self._P, self._x
+        if self._steps is not None:
+            if self._corrected:  # a second correction without a prediction: from the last
+                self._x[:], self._P[:] = self._xc, self._Pc
+            self._y[:] = y
+            self._steps[0]()
+            if not math.isfinite(float(self._xc.sum() + self._Pcflat.sum())):  # one check
+                raise np.linalg.LinAlgError("innovation covariance not positive definite")
+            self._corrected = True
+            return self._xc.copy()
         np.subtract(y, x[:m], out=self._e)
         # innovation covariance S = H P H' + R; K' = S^-1 H P (S symmetric positive definite)
         np.add(self._Pmm, self._R, out=self._S)
@@ -257,6 +334,13 @@ class KalmanEstimator:
         P = A P A' + Q with A = dF/dx at the corrected x."""
         if not self._ready:
             raise RuntimeError("predict before the first correct or reset: no estimate yet")
+        if self._steps is not None:
+            if not self._corrected:  # predict twice: from the last prediction
+                self._xc[:], self._Pc[:] = self._x, self._P
+            self._u[:] = tau
+            self._steps[1]()
+            self._corrected = False
+            return
         self._fn(self._x, tau, self._p)
         self._x[:] = self._xn
         A, P, T = self._A, self._P, self._T

@@ -220,8 +220,8 @@ class Sensing:
     corrected state; :meth:`predict` propagates it with the applied torque. Logs y and the
     estimates of every sample."""
 
-    def __init__(self, cfg: Any, robot: Any, law: Any, p: np.ndarray, steps: int):
-        """cfg: the SimConfig (its sensors section, seed and dt)."""
+    def __init__(self, cfg: Any, robot: Any, law: Any, p: np.ndarray, steps: int, jit: bool = True):
+        """cfg: the SimConfig (its sensors section, seed and dt); jit: the EKF compiled."""
         from ..control.estimator import DifferenceEstimator, KalmanEstimator
         from ..model.integrators import discretize
         from ..model.sensors import Encoders
@@ -237,7 +237,7 @@ class Sensing:
         if est.kind == "kalman":
             F = discretize(robot.dynamics(law), cfg.dt, "euler", 1, name="F_est")
             self.estimator = KalmanEstimator(
-                F, n, p, self.encoders.measurement_variance(n), dt=cfg.dt, q_std=est.q_std
+                F, n, p, self.encoders.measurement_variance(n), dt=cfg.dt, q_std=est.q_std, jit=jit
             )
         else:
             self.estimator = DifferenceEstimator(n, cfg.dt, cutoff_hz=est.cutoff_hz)
@@ -245,11 +245,19 @@ class Sensing:
         self.X = np.empty((steps + 1, 4 * n))
         self.time = np.zeros(steps + 1)  # [s] estimator work per sample (correct + predict)
         self.k = 0
+        self.failures = 0  # estimator updates that failed (the filter restarted)
 
     def estimate(self, x: np.ndarray) -> np.ndarray:
+        from ..control.base import NUMERICAL_FAILURES
+
         y = self.encoders.measure(x, self.rng)  # the sensor, not the estimator: not timed
         t0 = time.perf_counter()
-        xe = self.estimator.correct(y)
+        try:
+            xe = self.estimator.correct(y)
+        except NUMERICAL_FAILURES:  # a broken update must not stop the robot: restart the
+            self.failures += 1  # filter at the measured angles, at rest
+            self.estimator.reset(np.concatenate([y, np.zeros_like(y)]))
+            xe = self.estimator.correct(y)
         self.time[self.k] += time.perf_counter() - t0
         self.Y[self.k], self.X[self.k] = y, xe
         self.k += 1
@@ -277,6 +285,7 @@ class Sensing:
             )
         }
         et = self.time[: max(k - 1, 1)]  # the last sample has no prediction
+        metrics["estimator_failures"] = int(self.failures)
         metrics["estimator_time_p50"] = float(np.median(et))
         metrics["estimator_time_max"] = float(et.max())
         return {"y": self.Y[:k], "x_est": self.X[:k], "time": self.time[:k]}, metrics
@@ -365,7 +374,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     steps = int(round(cfg.sim.duration / dt))
     sensing = None
     if cfg.sim.sensors is not None:
-        sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps)
+        sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps, jit=cfg.mpc.jit)
     X, log, p_history, wall, diverged, standby = _closed_loop(
         ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress, sensing
     )

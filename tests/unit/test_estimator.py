@@ -192,3 +192,23 @@ def test_difference_without_x0_starts_at_rest():
     est.predict(np.zeros(N))  # no-ops
     est.set_params(np.zeros(0))
     np.testing.assert_array_equal(est.x, np.r_[y, np.zeros(2 * N)])
+
+
+# the compiled filter is the same algebra (a symbolic solve instead of LAPACK's Cholesky):
+# measured 4e-15 rad in x and 3e-20 in P (of 2e-4) after 500 noisy steps
+COMPILED_TOL = 1e-12
+
+
+def test_compiled_ekf_equals_the_numpy_filter(robot, euler):
+    enc = Encoders(2**17, 1e-5, 1e-5)
+    plant = discretize(robot.dynamics(), 1e-3, "rk4", 4)
+    X, Y, U = simulate(robot, plant, enc)
+    r = enc.measurement_variance(robot.n)
+    x0 = X[0].copy()
+    a = KalmanEstimator(euler, robot.n, np.zeros(0), r, dt=1e-3, x0=x0)
+    b = KalmanEstimator(euler, robot.n, np.zeros(0), r, dt=1e-3, x0=x0, jit=True)
+    if b.jit_error:
+        pytest.skip(f"no compiled code here: {b.jit_error}")
+    Ea, Eb = estimate(a, Y, U), estimate(b, Y, U)
+    assert np.abs(Ea - Eb).max() < COMPILED_TOL
+    assert np.abs(a.P - b.P).max() < COMPILED_TOL * np.abs(a.P).max()
