@@ -343,6 +343,13 @@ class MPCConfig:
         doc="rti: rebuild the QP Hessian and constraint Jacobian every "
         "k steps; in between, only the gradient and bounds change",
     )
+    split_phases: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti: prepare each refresh step (linearise at the predicted state, condense, "
+        "factorise) after the torque is applied; at the measurement only a first-order "
+        "correction and the QP solve remain (acados' rti_phase 1 / 2)",
+    )
     jit: bool = spec(
         True,
         doc="compile the rti rollout and Jacobians to C (cached; falls "
@@ -648,6 +655,12 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
                         f"joint {i + 1}: {v:g} rad is outside the link limits [{lo:g}, {hi:g}]",
                         other="mpc.link_limits.lower",
                     )
+    if mpc.split_phases and (mpc.solver != "rti" or mpc.qp_solver != "daqp"):
+        raise ctx.error(
+            "mpc.split_phases",
+            "split phases need solver rti with qp_solver daqp (its factorisation is kept)",
+            other="mpc.solver",
+        )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(
             "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"

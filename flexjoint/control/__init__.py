@@ -62,6 +62,7 @@ def build_controller(
             qp_max_iter=cfg.qp_max_iter,
             jit=cfg.jit,
             hessian_refresh=cfg.hessian_refresh,
+            split_phases=bool(cfg.split_phases),
         )
     from .ipopt import IpoptController
 

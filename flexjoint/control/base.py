@@ -188,6 +188,11 @@ class Controller:
             backoff_time=self.backoff_time,
         )
 
+    def prepare(self, k: int) -> float:
+        """After step k-1's torque is applied: work for step k that needs no measurement
+        (split-phase solvers override it). Returns the time it took [s] (0: nothing)."""
+        return 0.0
+
     def on_failure(self) -> None:
         """Called after a failed step (before the fallback torque is applied)."""
 

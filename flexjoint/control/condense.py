@@ -54,6 +54,10 @@ class CondensedQP:
         # zero-order back-offs [rad], (k, joint) order like the rows; None: none applied
         self.backoff_q: np.ndarray | None = None  # (nN,) on the link limits
         self.backoff_theta: np.ndarray | None = None  # (nK,) on the terminal box
+        # split phases: the sensitivities of the residuals, box and link rows to x_0, kept by
+        # linearised() for feedback() (a first-order correction to the measured state)
+        self.sensitivity = False
+        self._Gx = np.zeros((N, nx, nx))
         self._D, self._E = smooth_matrices(n, N)
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
@@ -161,7 +165,50 @@ class CondensedQP:
             self.A[r0 : r0 + m, :nU] = Gq
             self.A[r0 + m : r0 + 2 * m, :nU] = Gq
             self._link_bounds(X[pr.layout.q, :].T.reshape(-1))
+        if self.sensitivity:
+            self._keep_sensitivities(A, Y, dX, X)
         return cost0
+
+    def _keep_sensitivities(self, A: np.ndarray, Y: np.ndarray, dX, X) -> None:
+        """Gx[k] = d x_{k+1} / d x_0 = A_k ... A_0 and the rows of the residuals (Yx), the
+        box (theta rows) and the link limits (q rows) in x_0, with Y and the box / link
+        values at the linearisation point."""
+        pr = self.prob
+        N, nx, n = pr.N, 4 * pr.n, pr.n
+        Gx = self._Gx
+        Gx[0] = A[0]
+        for k in range(1, N):
+            np.matmul(A[k], Gx[k - 1], out=Gx[k])
+        cost = pr.cost
+        if cost.has_stage and N > 1:
+            if self._diag_stage:
+                Ys = Gx[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
+            else:
+                Ys = cost.C @ Gx[:-1]
+            self._Yx = np.concatenate([Ys.reshape(-1, nx), cost.L @ Gx[-1]])
+        else:
+            self._Yx = cost.L @ Gx[-1]
+        self._Y = Y.copy()
+        K = self.K
+        if K:
+            th = pr.layout.theta
+            self._Gthx = Gx[N - K :, th, :].reshape(n * K, nx)
+            self._e0 = (dX[th, N - K :]).T.reshape(-1).copy()
+        if self.nlink:
+            self._Gqx = Gx[:, pr.layout.q, :].reshape(n * N, nx)
+            self._qs0 = X[pr.layout.q, :].T.reshape(-1).copy()
+        self._g0 = self.g[: self.nU].copy()
+
+    def feedback(self, dx0: np.ndarray) -> None:
+        """The QP of the last :meth:`linearised` moved to x_0 + dx0 to first order: g gains
+        2 Y' Yx dx0, the box and link rows their sensitivities times dx0; H and A stay (so a
+        solver keeps its factorisation). Needs ``sensitivity`` on before linearised."""
+        nU = self.nU
+        self.g[:nU] = self._g0 + 2.0 * (self._Y.T @ (self._Yx @ dx0))
+        if self.K:
+            self._box_bounds(self._e0 + self._Gthx @ dx0)
+        if self.nlink:
+            self._link_bounds(self._qs0 + self._Gqx @ dx0)
 
     def gradient_only(
         self,

@@ -54,9 +54,37 @@ class DAQPBackend:
         """Forget the workspace: the next solve starts cold."""
         self._model = None
 
+    def factorise(self, qp: CondensedQP) -> bool:
+        """Hand DAQP the whole QP (H, A, g, bounds) without solving: its factorisation is
+        done now (the preparation phase); the next ``solve(qp, refresh=False)`` changes only
+        g and the bounds. False if DAQP refused the data."""
+        A, bu, bl = self._rows(qp)
+        if self._model is None:
+            self._model = self._daqp.Model()
+            self._model.settings = {"iter_limit": self.max_iter}
+            flag = self._model.setup(qp.H, qp.g, A, bu, bl)
+        else:
+            flag = self._model.update(H=qp.H, f=qp.g, A=A, bupper=bu, blower=bl)
+        flag = flag[0] if isinstance(flag, tuple) else flag
+        if flag is not None and flag < 0:
+            self._model = None
+            return False
+        return True
+
+    def _rows(self, qp: CondensedQP):
+        nv = qp.nv
+        np.minimum(qp.ubx, BIG, out=self._bu[:nv])
+        np.maximum(qp.lbx, -BIG, out=self._bl[:nv])
+        if qp.ncon:
+            np.minimum(qp.uba, BIG, out=self._bu[nv:])
+            np.maximum(qp.lba, -BIG, out=self._bl[nv:])
+            return qp.A, self._bu, self._bl
+        self._bu1[:nv], self._bl1[:nv] = self._bu[:nv], self._bl[:nv]
+        return self._A1, self._bu1, self._bl1
+
     def solve(self, qp: CondensedQP, refresh: bool = True) -> QPResult:
         """Solve the QP in ``qp``'s buffers. With ``refresh`` False only g and the bounds
-        changed since the last solve."""
+        changed since the last solve (or the last :meth:`factorise`)."""
         nv = qp.nv
         np.minimum(qp.ubx, BIG, out=self._bu[:nv])
         np.maximum(qp.lbx, -BIG, out=self._bl[:nv])

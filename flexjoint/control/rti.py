@@ -27,7 +27,7 @@ from .base import Controller, SolveResult
 from .condense import CondensedQP
 from .functions import Buffered, compiled, rti_functions, zo_function
 from .problem import Problem
-from .qp import make_backend
+from .qp import DAQPBackend, make_backend
 
 
 class RTIController(Controller):
@@ -45,6 +45,7 @@ class RTIController(Controller):
         qp_max_iter: int = 1000,
         jit: bool = False,
         hessian_refresh: int = 1,
+        split_phases: bool = False,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -82,10 +83,25 @@ class RTIController(Controller):
         self.backend = make_backend(qp_solver, self.qp, qp_max_iter)
         self.qp_solver = qp_solver
         self._need_init = True
+        # split phases: refresh steps prepared at the predicted state (see prepare())
+        self.split = bool(split_phases)
+        if self.split and qp_solver != "daqp":
+            raise ValueError("split_phases needs qp_solver daqp (its factorisation is kept)")
+        self._prepared: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._x_last: np.ndarray | None = None
+        if self.split:
+            from ..model.integrators import discretize
+
+            self.qp.sensitivity = True
+            F_dt = discretize(
+                prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
+            )
+            self._predict = Buffered(F_dt)  # one control period ahead, the applied torque
 
     def reset(self, x0: np.ndarray) -> None:
         super().reset(x0)
         self._need_init = True
+        self._prepared = None
 
     def linearise(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Refresh: rollout of Ubar (N, n) from x0 with Jacobians, the whole QP rebuilt;
@@ -169,7 +185,42 @@ class RTIController(Controller):
     def qp_step(self, x0: np.ndarray, Ubar: np.ndarray, refresh: bool = True) -> SolveResult:
         """One QP around Ubar: the new plan Ubar + dU, with the QP's predicted cost."""
         cost0 = self.linearise(x0, Ubar) if refresh else self.gradient(x0, Ubar)
-        res = self.backend.solve(self.qp, refresh)
+        return self._finish(self.backend.solve(self.qp, refresh), Ubar, cost0)
+
+    def prepare(self, k: int) -> float:
+        """Preparation phase (split phases only), after the torque of step k-1 is applied:
+        if step k is a refresh step, predict x_k from the last measured state and the applied
+        torque (one control period of the prediction model), linearise and condense the
+        shifted plan there and let DAQP factorise; step k's feedback then only corrects the
+        QP to the measured x_k to first order (:meth:`CondensedQP.feedback`) and solves.
+        Returns its time [s] (0: nothing prepared: a gradient step, arming, no split)."""
+        if not self.split or self._need_init or self._x_last is None:
+            return 0.0
+        if self._since_refresh + 1 < self.hessian_refresh:
+            return 0.0  # a gradient step next: it needs the measurement, and is cheap
+        t0 = time.perf_counter()
+        pr = self.prob
+        tau = self.u_prev + pr.tau_ff  # the torque applied over this period
+        x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
+        pr.at_step(k)  # the next step's references
+        Ubar = self.shifted(self.U)
+        cost0 = self.linearise(x_hat, Ubar)
+        backend = self.backend
+        assert isinstance(backend, DAQPBackend)  # checked in __init__
+        self._prepared = (x_hat, Ubar, cost0) if backend.factorise(self.qp) else None
+        return time.perf_counter() - t0
+
+    def _feedback(self, x: np.ndarray) -> SolveResult:
+        """Feedback phase of a prepared refresh step at the measured x."""
+        assert self._prepared is not None
+        x_hat, Ubar, cost0 = self._prepared
+        self._prepared = None
+        self._since_refresh = 0
+        self.qp.feedback(x - x_hat)
+        return self._finish(self.backend.solve(self.qp, False), Ubar, cost0)
+
+    def _finish(self, res, Ubar: np.ndarray, cost0: float) -> SolveResult:
+        """The checked plan of a QP solution around Ubar."""
         ok, msg, sol = res.ok, res.message, res.x
         pr = self.prob
         if ok and not np.all(np.isfinite(sol)):
@@ -201,8 +252,11 @@ class RTIController(Controller):
         return SolveResult(U, res.ok, iters, res.cost, res.message)
 
     def solve(self, x: np.ndarray) -> SolveResult:
+        self._x_last = x
         if self._need_init:
             return self.arm(x)
+        if self._prepared is not None:
+            return self._feedback(x)
         self._since_refresh += 1
         refresh = self._since_refresh >= self.hessian_refresh
         if refresh:
@@ -212,9 +266,11 @@ class RTIController(Controller):
     def set_params(self, p: np.ndarray) -> None:
         super().set_params(p)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
+        self._prepared = None  # prepared with the old model: the next step refreshes itself
 
     def on_failure(self) -> None:
         self._since_refresh = self.hessian_refresh  # refresh at the next step
+        self._prepared = None
 
 
 __all__ = ["RTIController"]

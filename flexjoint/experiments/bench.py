@@ -113,6 +113,13 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
             max_ms=float(step.max()),
             deadline_misses=int(np.count_nonzero(step > cfg.sim.dt * 1e3)),
         )
+    pt = res.solver.extra.get("preparation_time")
+    if pt is not None:  # split phases: the latency is the feedback, the period holds both
+        prep = np.asarray(pt)[1 : st.size + 1] * 1e3
+        ran = prep[prep > 0]
+        row["prep_p50_ms"] = float(np.median(ran)) if ran.size else 0.0
+        row["prep_max_ms"] = float(ran.max()) if ran.size else 0.0
+        row["deadline_misses"] = int(np.count_nonzero(st + prep > cfg.sim.dt * 1e3))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
@@ -122,6 +129,11 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         if "propagation_p50_ms" in row
         else ""
     )
+    if "prep_p50_ms" in row:
+        extra += (
+            f"  (latency; preparation p50 {row['prep_p50_ms']:.3f} max "
+            f"{row['prep_max_ms']:.3f} ms, over Ts: feedback + preparation)"
+        )
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     echo(
@@ -192,8 +204,23 @@ def bench_command(
         )
         rows.append(
             fast_row(
+                cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
+                "exact RTI, split phases",
+                echo,
+                duration,
+            )
+        )
+        rows.append(
+            fast_row(
                 load(root / "case1_nominal_near_limit.yaml"),
                 "near-limit design (30 x 10 ms, RK4)",
+                echo,
+            )
+        )
+        rows.append(
+            fast_row(
+                load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
+                "near-limit design, split phases",
                 echo,
             )
         )

@@ -66,7 +66,7 @@ class Trajectory:
 
 
 SOLVER_FIELDS = ("solve_time", "status", "solver_ok", "iterations", "cost", "bound_violation")
-EXTRA_SOLVER_FIELDS = ("backoff", "backoff_time")  # written only by the solvers that have them
+EXTRA_SOLVER_FIELDS = ("backoff", "backoff_time", "preparation_time")  # only where they exist
 
 
 @dataclass

@@ -164,10 +164,12 @@ def preflight(cfg: Config) -> None:
 class _Log:
     """Per-step buffers of a closed loop of ``steps`` steps for n joints (allocated once)."""
 
-    def __init__(self, steps: int, n: int, backoff: bool = False):
+    def __init__(self, steps: int, n: int, backoff: bool = False, split: bool = False):
         if backoff:  # an uncertainty-aware controller: its back-offs and their cost
             self.backoff = np.empty((steps, n))
             self.backoff_time = np.empty(steps)
+        if split:  # split phases: the preparation done after each step, for the next
+            self.preparation_time = np.zeros(steps)
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))
         self.solve_time = np.empty(steps)
@@ -210,7 +212,11 @@ class _Log:
             bound_violation=self.bound_violation,
             jit_used=dict(ctrl.jit_used),
             jit_error=ctrl.jit_error,
-            extra={k: getattr(self, k) for k in ("backoff", "backoff_time") if hasattr(self, k)},
+            extra={
+                k: getattr(self, k)
+                for k in ("backoff", "backoff_time", "preparation_time")
+                if hasattr(self, k)
+            },
         )
 
 
@@ -302,7 +308,8 @@ def _closed_loop(
     the learner see its estimates, the plant the true state."""
     x = x0
     X = np.empty((steps + 1, x0.size))
-    log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None)
+    split = bool(getattr(ctrl, "split", False))
+    log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
     ctrl.reset(xm)
@@ -325,6 +332,7 @@ def _closed_loop(
 def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing):
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state."""
     every = max(1, steps // 100)
+    split_log = getattr(log, "preparation_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
@@ -335,6 +343,8 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
         tau = info.tau
         if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
             raise SimulationError(f"non-finite torque at step {k}")
+        if split_log is not None and k + 1 < steps:  # the torque is out: prepare the next
+            split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
         x_next = step(x, tau)
         if not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) <= DIVERGED):
             # the plant left any physical range: the run ends here, recorded, not lost
@@ -427,7 +437,15 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         ).max(axis=1)
         metrics["link_limit_violation_steps"] = int(np.count_nonzero(over > 0))
         metrics["max_link_limit_violation"] = float(max(over.max(initial=0.0), 0.0))
-    if log.solver_log(ctrl).extra:
+    if hasattr(log, "preparation_time"):
+        pt = log.preparation_time
+        ran = pt[pt > 0]
+        metrics["preparation_time_p50"] = float(np.median(ran)) if ran.size else float("nan")
+        metrics["preparation_time_max"] = float(ran.max()) if ran.size else float("nan")
+        # the work of one control period: this step's feedback + the next one's preparation
+        work = log.solve_time + pt
+        metrics["period_work_max"] = float(work.max()) if work.size else float("nan")
+    if hasattr(log, "backoff_time"):
         bt = log.backoff_time
         ran = bt[bt > 0]
         metrics["backoff_time_p50"] = float(np.median(ran)) if ran.size else float("nan")

@@ -4,6 +4,7 @@
 import gc
 
 import numpy as np
+import pytest
 
 
 def _controller(configs_dir):
@@ -64,3 +65,38 @@ def test_the_loop_restores_the_collector(tiny_experiment):
     assert gc.isenabled()
     res = run(load(tiny_experiment(duration=0.04)))
     assert gc.isenabled() and res.metrics["standby_time"] > 0
+
+
+# split phases: with the Euler plant equal to the Euler predictor the predicted state is the
+# measured one (to rounding), so the first-order correction is zero and the loop is the plain
+# one (measured 3e-16 rad); with the RK4 10 ms predictor the correction is first order in the
+# deviation (measured 6.6e-7 rad over case 1, settling unchanged)
+SPLIT_SAME_TOL = 1e-12  # [rad]
+SPLIT_NEAR_LIMIT_TOL = 1e-5  # [rad]
+
+
+def test_split_phases_keep_the_closed_loop(configs_dir):
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["mpc.hessian_refresh=1", "sim.duration=0.3"]
+    a = run(load(base, sets))
+    b = run(load(base, [*sets, "mpc.split_phases=true"]))
+    assert np.abs(a.trajectory.q - b.trajectory.q).max() < SPLIT_SAME_TOL
+    prep = b.solver.extra["preparation_time"]
+    assert np.count_nonzero(prep > 0) >= prep.size - 2  # every refresh step was prepared
+    near = configs_dir / "experiments" / "case1_nominal_near_limit.yaml"
+    c = run(load(near, ["sim.duration=0.7"]))
+    d = run(load(near, ["sim.duration=0.7", "mpc.split_phases=true"]))
+    assert np.abs(c.trajectory.q - d.trajectory.q).max() < SPLIT_NEAR_LIMIT_TOL
+    assert d.metrics["settling_time"] == c.metrics["settling_time"]
+    assert d.metrics["n_solver_fail"] == 0
+
+
+def test_split_phases_need_daqp(configs_dir):
+    from flexjoint.config import ConfigError, load
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    with pytest.raises(ConfigError, match="split phases need solver rti"):
+        load(base, ["mpc.split_phases=true", "mpc.solver=ipopt"])
