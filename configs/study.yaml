@@ -92,9 +92,9 @@ matrices:
                           scenarios/hd_offline_gp_rich.yaml],
                  labels: [prior, oracle, gp_rich]}
 
-  - name: tracking                         # issue 15: 4 references x 2 NMPC designs + PD x
-    base: experiments/case1_nominal.yaml   # exact state / 17-bit encoders + EKF (24 runs)
-    run_name: "trk_{case}_{mpc}{sim_sensors}"
+  - name: tracking                         # issue 15: 4 references x 2 NMPC designs + PD
+    base: experiments/case1_nominal.yaml   # from the exact state (12 runs)
+    run_name: "trk_{case}_{mpc}"
     axes:
       - case: [cases/track_circle_slow.yaml, cases/track_circle_fast.yaml,
                cases/track_rest_to_rest.yaml, cases/track_chirp.yaml]
@@ -103,7 +103,17 @@ matrices:
               labels: [report, near_limit, pd]}
         mpc.solver: {values: [rti, rti, pd], labels: ["", "", ""]}
         mpc.design: {values: [report, near_limit, pd], labels: ["", "", ""]}
-      - sim.sensors: {values: [null, {counts_per_rev: 131072}], labels: ["", _enc17]}
+  - name: tracking_encoders                # the fast circle and the chirp with 17-bit
+    base: experiments/case1_nominal.yaml   # encoders + EKF (6 runs)
+    set: ["sim.sensors={counts_per_rev: 131072}"]
+    run_name: "trk_{case}_{mpc}_enc17"
+    axes:
+      - case: [cases/track_circle_fast.yaml, cases/track_chirp.yaml]
+        sim.duration: {values: [2.5, 4.2], labels: ["", ""]}
+      - mpc: {values: [mpc/report.yaml, mpc/near_limit.yaml, mpc/report.yaml],
+              labels: [report, near_limit, pd]}
+        mpc.solver: {values: [rti, rti, pd], labels: ["", "", ""]}
+        mpc.design: {values: [report, near_limit, pd], labels: ["", "", ""]}
   - name: hd_tracking                      # the harmonic-drive arm: its rated prior against
     base: experiments/hd_base.yaml         # the residual GP and the true law (12 runs)
     run_name: "hdtrk_{case}_{scenario}_{mpc}"
@@ -117,20 +127,31 @@ matrices:
                             scenarios/hd_oracle.yaml],
                    labels: [prior, gp_rich, oracle]}
   - name: encoders                         # T2: regulation with 17-bit encoders + estimator
-    base: experiments/case1_nominal.yaml   # against the exact state, same run (18 runs)
-    run_name: "{case}_{scenario_name}_{mpc}"
+    base: experiments/case1_nominal.yaml   # against the exact state, same run (12 runs; the
+    run_name: "{case}_{scenario_name}_{mpc}"   # report's design is not at rest in 3 s)
     axes:
       - case: [cases/case1.yaml, cases/case2.yaml]
-      - mpc: {values: [mpc/report.yaml, mpc/near_limit.yaml, mpc/report.yaml],
-              labels: [report, near_limit, pd]}
-        mpc.solver: {values: [rti, rti, pd], labels: ["", "", ""]}
-        mpc.design: {values: [report, near_limit, pd], labels: ["", "", ""]}
-        sim.duration: {values: [3.0, 1.5, 3.0], labels: ["", "", ""]}
+      - mpc: {values: [mpc/near_limit.yaml, mpc/report.yaml], labels: [near_limit, pd]}
+        mpc.solver: {values: [rti, pd], labels: ["", ""]}
+        mpc.design: {values: [near_limit, pd], labels: ["", ""]}
+        sim.duration: {values: [1.5, 3.0], labels: ["", ""]}
       - scenario.name: {values: [exact_state, encoders, encoders_diff],
                         labels: [exact_state, encoders, encoders_diff]}
         sim.sensors: {values: [null, {counts_per_rev: 131072},
                                {counts_per_rev: 131072, estimator: {kind: difference}}],
                       labels: ["", "", ""]}
+
+  - name: hd_online_encoders               # online learning under 17-bit encoders: labels from
+    base: experiments/hd_base.yaml         # the EKF's positions over 2 x 10 samples (4 runs)
+    set: [mpc=mpc/near_limit.yaml, mpc.design=near_limit, sim.duration=1.5,
+          scenario=scenarios/hd_online_gp_prior.yaml]
+    run_name: "hd_{case}_{scenario_name}_near_limit"
+    axes:
+      - case: [cases/case1.yaml, cases/case3.yaml]
+      - scenario.name: {values: [online_exact_state, online_encoders],
+                        labels: [online_exact_state, online_encoders]}
+        sim.sensors: {values: [null, {counts_per_rev: 131072}], labels: ["", ""]}
+        scenario.online.label_window: {values: [null, 10], labels: ["", ""]}
 
 sweeps:                                    # each into <results>/sweeps/<name>
   - sweeps/stiffness.yaml                  # settling against the stiffness error (44 runs)

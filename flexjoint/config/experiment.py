@@ -453,6 +453,14 @@ class OnlineConfig:
     )
     optimize_hyperparameters: bool = False
     max_points: int = spec(200, ge=1, le=MAX_GP_POINTS, doc="solver slots for GP training points")
+    label_window: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=1,
+        le=1000,
+        doc="labels from positions only: the motor angle's central second difference over "
+        "2w samples (none: the one-step difference of the velocities); for estimated states",
+    )
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class CondensedQP:
         self.sensitivity = False
         self._Gx = np.zeros((N, nx, nx))
         self._D, self._E = smooth_matrices(n, N)
+        self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
         self._Hconst = self._Hs + self.REG * np.eye(n * N)
@@ -80,6 +81,8 @@ class CondensedQP:
             self._stage_rows = np.argmax(C != 0, axis=1)
             self._stage_w = C[np.arange(C.shape[0]), self._stage_rows]
         self.g = np.zeros(nv)
+        self._vbuf = np.zeros(nv)  # violation() buffers
+        self._abuf, self._abuf2 = np.zeros(ncon), np.zeros(ncon)
         self.A = np.zeros((ncon, nv))
         self.lba = np.zeros(ncon)
         self.uba = np.zeros(ncon)
@@ -273,10 +276,17 @@ class CondensedQP:
         """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns
         their cost at the linearisation point. g[:nU] holds the state-cost gradient."""
         smooth = self.prob.cost.smooth
-        nU = u_flat.size
-        srow = self._D @ u_flat - self._E @ u_prev
+        nU, n = u_flat.size, self.prob.n
+        # srow = D u - E u_prev = (u_0 - u_prev, u_1 - u_0, ...) and D' srow, by slices:
+        # each entry is one subtraction, as in the matrix products (two nonzeros per row)
+        srow, gD = self._srow, self._gD
+        srow[:] = u_flat
+        srow[n:] -= u_flat[:-n]
+        srow[:n] -= u_prev
+        np.subtract(srow[:-n], srow[n:], out=gD[:-n])
+        gD[-n:] = srow[-n:]
         g = self.g
-        g[:nU] += 2.0 * smooth * (self._D.T @ srow)
+        g[:nU] += 2.0 * smooth * gD
         cost = smooth * float(srow @ srow)
         if self._Ru is not None:
             Ru = self._Ru @ u_flat
@@ -288,17 +298,20 @@ class CondensedQP:
         return cost
 
     def violation(self, v: np.ndarray) -> float:
-        """Largest violation of the QP's bounds and rows by the solution v (nv,)."""
-        viol = max(
-            float(np.max(self.lbx - v, initial=0.0)), float(np.max(v - self.ubx, initial=0.0))
-        )
+        """Largest violation of the QP's bounds and rows by the solution v (nv,) (0 inside;
+        ufunc reductions on preallocated buffers: this runs every step)."""
+        t = self._vbuf
+        np.subtract(self.lbx, v, out=t)
+        viol = max(0.0, float(t.max()))
+        np.subtract(v, self.ubx, out=t)
+        viol = max(viol, float(t.max()))
         if self.ncon:
-            a = self.A @ v
-            viol = max(
-                viol,
-                float(np.max(self.lba - a, initial=0.0)),
-                float(np.max(a - self.uba, initial=0.0)),
-            )
+            a, t2 = self._abuf, self._abuf2
+            np.dot(self.A, v, out=a)
+            np.subtract(self.lba, a, out=t2)
+            viol = max(viol, float(t2.max()))
+            np.subtract(a, self.uba, out=t2)
+            viol = max(viol, float(t2.max()))
         return viol
 
 

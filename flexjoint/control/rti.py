@@ -77,6 +77,7 @@ class RTIController(Controller):
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._grad = Buffered(grad)
+        self._grad.args[5][:] = np.ravel(prob.cost.L, order="F")  # constant: set once
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob)
@@ -178,7 +179,7 @@ class RTIController(Controller):
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
         pr = self.prob
-        out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref, pr.cost.L)
+        out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref)  # L: set in __init__
         qs = out[3] if pr.has_link_limits else None
         return self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
 

@@ -75,6 +75,11 @@ class OnlineLearner:
         self._B = np.asarray(robot.params.motor_inertia, dtype=float)
         self._D = np.asarray(robot.params.damping_motor, dtype=float)
         self.n = robot.n
+        self.window = int(getattr(cfg, "label_window", None) or 1)
+        self._recent: list = []  # (x_j, tau_j) of the last 2w + 1 samples (label_window)
+        w = self.window  # the triangle weights of the second difference (window_label)
+        j = np.arange(2 * w)
+        self._tri = np.minimum(j + 1, 2 * w - 1 - j) / float(w * w)
         self._Z: list[np.ndarray] = []
         self._Y: list[np.ndarray] = []
         self._t: list[float] = []
@@ -110,11 +115,53 @@ class OnlineLearner:
         )
         return Z[0], Y[0]
 
+    def window_label(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """A label from positions only (for estimated states, whose velocities carry the
+        estimator's own model). With x_j, tau_j the last 2w + 1 samples (j = k-2w .. k) and
+        the plant's Euler step, the central second difference of the motor angle is exactly
+        a triangle-weighted sum of its accelerations,
+
+            B (theta_k - 2 theta_{k-w} + theta_{k-2w}) / (w dt)^2
+                = sum_j c_j (tau_j + psi_j - D_m thd_j),   c_j = min(j+1, 2w-1-j) / w^2,
+
+        with thd_j = (theta_{j+1} - theta_j) / dt, so the label is the c-weighted mean of
+        psi, paired with the c-weighted mean deflection (exact for a linear psi). Position
+        noise s gives a label noise ~ B sqrt(6) s / (w dt)^2, the curvature of psi a bias
+        growing with w: on the near-limit move of the harmonic-drive arm with 17-bit
+        encoders, 0.44 / 0.35 Nm RMS at w = 10 (1.3 at w = 5, 0.93 at w = 20; one-step
+        differences of estimated velocities: 30 Nm). None until 2w steps are in."""
+        w = self.window
+        buf = self._recent
+        if len(buf) < 2 * w + 1:
+            return None
+        n, h = self.n, w * self.dt
+        X = np.vstack([x for x, _ in buf[-1 - 2 * w :]])  # x_{k-2w} .. x_k
+        T = np.vstack([tau for _, tau in buf[-1 - 2 * w : -1]])  # tau_{k-2w} .. tau_{k-1}
+        th = X[:, n : 2 * n]
+        acc = (th[-1] - 2 * th[w] + th[0]) / h**2
+        vel = self._tri @ ((th[1:] - th[:-1]) / self.dt)
+        y = self._B * acc + self._D * vel - self._tri @ T
+        z = self._tri @ (X[:-1, :n] - th[:-1])
+        return z, y
+
     def observe(self, x_prev, tau_prev, x_now, t: float | None = None) -> None:
         """Keep the candidate point of the step x_prev --tau_prev--> x_now (states (4n,),
         tau (n,)); t: time of x_prev [s] (default: count * dt). Non-finite points are
-        dropped."""
-        z, y = self.label(x_prev, tau_prev, x_now)
+        dropped. With ``label_window`` w > 1 the label averages the last w steps
+        (:meth:`window_label`)."""
+        if self.window > 1:
+            if not self._recent:
+                self._recent.append((np.array(x_prev, dtype=float).reshape(-1), None))
+            self._recent[-1] = (self._recent[-1][0], np.array(tau_prev, dtype=float))
+            self._recent.append((np.array(x_now, dtype=float).reshape(-1), None))
+            if len(self._recent) > 2 * self.window + 1:
+                self._recent.pop(0)
+            lab = self.window_label()
+            if lab is None:
+                return
+            z, y = lab
+        else:
+            z, y = self.label(x_prev, tau_prev, x_now)
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(y))):
             return
         self._Z.append(z)

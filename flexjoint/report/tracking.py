@@ -7,7 +7,9 @@
 * ``tracking.md`` / ``.csv``: one row per tracking run;
 * T1: each NMPC design's RMS tracking error against the PD baseline's, per reference (plant
   and predictor alike); T2: with 17-bit encoders and the EKF, the regulation error at rest
-  within 2 quantisation steps and the settling time within 1.1x of the exact-state run.
+  within 2 quantisation steps and the settling time within 1.1x of the exact-state run;
+  T2b the EKF against the difference estimator; T3 the residual GP against the rated prior
+  on the harmonic-drive arm; T4 online learning from estimated states.
 """
 
 from __future__ import annotations
@@ -150,7 +152,51 @@ def tracking_claims(runs: list[RunResult]) -> list[Claim]:
                 verdict(flags),
             )
         )
-    return out + _t3(exact) + _t2(runs)
+    return out + _t3(exact) + _t2(runs) + _t4(runs)
+
+
+ONLINE_EXACT, ONLINE_ENCODERS = "online_exact_state", "online_encoders"  # the study's names
+T4_SETTLING = 1.1  # online learning under encoders settles within this factor of the exact
+
+
+def _t4(runs: list[RunResult]) -> list[Claim]:
+    """T4: online learning from the EKF's estimates (labels from estimated states) against
+    the same run from the exact state."""
+    by = {
+        (str(r.provenance.get("case")), str(r.provenance.get("scenario"))): r
+        for r in runs
+        if not is_tracking(r)
+    }
+    flags, parts = [], []
+    for (case, scen), e in sorted(by.items()):
+        b = by.get((case, ONLINE_EXACT))
+        if scen != ONLINE_ENCODERS or b is None:
+            continue
+        se, sb = _settle(e), _settle(b)
+        fe, fb = float(e.metrics["final_error"]), float(b.metrics["final_error"])
+        te = e.learning.get("test_rmse") if hasattr(e, "learning") else None
+        tb = b.learning.get("test_rmse") if hasattr(b, "learning") else None
+        flags.append(math.isfinite(se) and math.isfinite(sb) and se <= T4_SETTLING * sb)
+        st = "not settled" if not math.isfinite(se) else f"{se:.3f} s"
+        sbt = "not settled" if not math.isfinite(sb) else f"{sb:.3f} s"
+        extra = ""
+        if te is not None and tb is not None and np.size(te) and np.size(tb):
+            extra = f", test RMSE after the last retrain {float(np.ravel(te)[-1]):.3g} vs "
+            extra += f"{float(np.ravel(tb)[-1]):.3g} Nm"
+        parts.append(f"{case}: settling {st} vs {sbt}, final error {fe:.2e} vs {fb:.2e} rad{extra}")
+    if not parts:
+        return []
+    return [
+        Claim(
+            "T4: online learning from 17-bit encoders and the EKF (labels from estimated "
+            "states) settles within "
+            f"{T4_SETTLING:g}x of the same online run from the exact state [harmonic drive, "
+            "near-limit design, from the rated prior]",
+            "issue",
+            "; ".join(parts),
+            verdict(flags),
+        )
+    ]
 
 
 PRIOR_SCENARIO, GP_SCENARIO = "hd_prior", "hd_offline_gp_rich"  # the harmonic-drive study's

@@ -237,3 +237,38 @@ sim: {duration: 0.05}
     small = load(exp, ["scenario.online.retrains=5"])
     with pytest.raises(ConfigError, match="scenario.online.max_points"):
         make_online_learner(small, robot, law)
+
+
+def test_window_labels_from_positions_are_exact_on_the_euler_plant():
+    """The known answer of label_window: on an Euler plant the triangle-weighted second
+    difference of the motor angle equals the c-weighted mean of the true psi (to rounding),
+    paired with the c-weighted mean deflection; a linear law makes it psi(mean z)."""
+    from flexjoint.learning.online import OnlineLearner
+    from flexjoint.model import build_robot
+    from flexjoint.model.integrators import discretize
+
+    robot = build_robot()
+    F = discretize(robot.dynamics(), 1e-3, "euler")
+    w = 5
+    lrn = OnlineLearner.__new__(OnlineLearner)  # only the labelling state is needed
+    lrn.n, lrn.dt, lrn.window, lrn._recent = 2, 1e-3, w, []
+    lrn._B = np.asarray(robot.params.motor_inertia, dtype=float)
+    lrn._D = np.asarray(robot.params.damping_motor, dtype=float)
+    j = np.arange(2 * w)
+    lrn._tri = np.minimum(j + 1, 2 * w - 1 - j) / float(w * w)
+    lrn._Z, lrn._Y, lrn._t = [], [], []
+    x = robot.rest_state([0.3, -0.2])
+    X, T = [x], []
+    for k in range(2 * w):
+        tau = robot.gravity([0.3, -0.2]) + 5.0 * np.sin(0.01 * k + np.array([0.0, 1.0]))
+        x_next = np.asarray(F(x, tau, [])).ravel()
+        lrn.observe(x, tau, x_next)
+        X.append(x_next)
+        T.append(tau)
+        x = x_next
+    assert len(lrn._Z) == 1  # one label once 2w steps are in
+    Xa = np.array(X)
+    z = Xa[:-1, :2] - Xa[:-1, 2:4]
+    want_psi = lrn._tri @ robot.law.numpy(z)
+    np.testing.assert_allclose(lrn._Y[0], want_psi, atol=1e-7)  # rounding of / (w dt)^2
+    np.testing.assert_allclose(lrn._Z[0], lrn._tri @ z, atol=1e-15)

@@ -1,0 +1,80 @@
+"""How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
+
+Usage: python scripts/bench_scaling.py [--duration 0.5] [--split]
+
+One process, one row after the other (same machine state), report design, case 1, the
+default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
+max, ms) and the steps over the 1 ms period. ``--split`` adds the same rows with split phases
+(the feedback latency, and the preparation after the step). The baseline row (N = 30, 2R, no
+GP) comes first.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+EXP = ROOT / "configs" / "experiments"
+
+
+def row(label: str, cfg) -> dict:
+    from flexjoint.experiments.simulate import run
+
+    res = run(cfg)
+    st = res.solver.solve_time[1:] * 1e3
+    prep = res.solver.extra.get("preparation_time")
+    work = st + (np.asarray(prep)[1 : st.size + 1] * 1e3 if prep is not None else 0.0)
+    out = {
+        "label": label,
+        "p50": float(np.median(st)),
+        "p99": float(np.percentile(st, 99)),
+        "max": float(st.max()),
+        "over": int(np.count_nonzero(work > cfg.sim.dt * 1e3)),
+    }
+    extra = ""
+    if prep is not None:
+        p = np.asarray(prep)[np.asarray(prep) > 0] * 1e3
+        extra = f"  preparation p50 {np.median(p):.3f} max {p.max():.3f} ms" if p.size else ""
+    print(
+        f"  {label:34s} p50 {out['p50']:.3f}  p99 {out['p99']:.3f}  max {out['max']:.3f} ms"
+        f"  over Ts {out['over']}{extra}",
+        flush=True,
+    )
+    return out
+
+
+def main() -> None:
+    from flexjoint.config import load
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=0.5)
+    ap.add_argument("--split", action="store_true")
+    a = ap.parse_args()
+    d = [f"sim.duration={a.duration}"]
+    model = ROOT / "results" / "models" / "rich.h5"
+    variants = [[]] + ([["mpc.split_phases=true"]] if a.split else [])
+    print("RTI step time against the work (report design, case 1; ms)")
+    for v in variants:
+        tag = " split" if v else ""
+        for N in (10, 30, 60, 100):
+            row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", [*d, f"mpc.horizon={N}", *v]))
+        row(f"3R, N = 30{tag}", load(EXP / "3r_nominal.yaml", [*d, *v]))
+        if model.exists():
+            for m in (20, 100):
+                cfg = load(
+                    EXP / "case1_offline_gp_rich.yaml",
+                    [
+                        *d,
+                        f"scenario.predictor.model={model}",
+                        f"scenario.predictor.n_points={m}",
+                        *v,
+                    ],
+                )
+                row(f"2R, N = 30, GP {m} points{tag}", cfg)
+
+
+if __name__ == "__main__":
+    main()
