@@ -264,6 +264,15 @@ def bench_command(
                         duration,
                     )
                 )
+                if size == "20" and design == "near-limit":  # the propagation prepared
+                    rows.append(
+                        fast_row(
+                            load(root / base, [*sets, "mpc.split_phases=true"]),
+                            f"zero-order GP {size}, {design}, split",
+                            echo,
+                            duration,
+                        )
+                    )
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

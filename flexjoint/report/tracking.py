@@ -181,8 +181,9 @@ def _t4(runs: list[RunResult]) -> list[Claim]:
         sbt = "not settled" if not math.isfinite(sb) else f"{sb:.3f} s"
         extra = ""
         if te is not None and tb is not None and np.size(te) and np.size(tb):
-            extra = f", test RMSE after the last retrain {float(np.ravel(te)[-1]):.3g} vs "
-            extra += f"{float(np.ravel(tb)[-1]):.3g} Nm"
+            ne = float(np.linalg.norm(np.atleast_2d(te)[-1]))  # over the joints
+            nb = float(np.linalg.norm(np.atleast_2d(tb)[-1]))
+            extra = f", test RMSE after the last retrain {ne:.3g} vs {nb:.3g} Nm"
         parts.append(f"{case}: settling {st} vs {sbt}, final error {fe:.2e} vs {fb:.2e} rad{extra}")
     if not parts:
         return []
