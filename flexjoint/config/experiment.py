@@ -291,6 +291,15 @@ class UncertaintyConfig:
         "persistent: one error for the whole horizon (a model error keeps its sign: the "
         "standard deviations add up instead of their squares)",
     )
+    variance_cost: float | None = spec(
+        None,
+        omit_if_none=True,
+        ge=0,
+        le=1e6,
+        unit="1/Nm^2",
+        doc="cautious cost w sum_k trace Sigma_GP(z_k) along the plan (first order in the "
+        "RTI: its gradient at each refresh, kept until the next); with mode none or zero_order",
+    )
 
 
 @dataclass(frozen=True)
@@ -674,6 +683,14 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"
         )
     unc = mpc.uncertainty
+    if unc is not None and unc.variance_cost:
+        if mpc.solver != "rti":
+            raise ctx.error("mpc.uncertainty.variance_cost", "needs solver rti", other="mpc.solver")
+        if pred is None or pred.law != "gp":
+            raise ctx.error(
+                "mpc.uncertainty.variance_cost",
+                "needs a GP predictor (scenario.predictor.law: gp): its variance is the cost",
+            )
     if unc is not None and unc.mode == "zero_order":
         if mpc.solver != "rti":
             raise ctx.error(

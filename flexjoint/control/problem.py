@@ -154,6 +154,7 @@ class Problem:
     zo_gamma: float = 0.0  # > 0: zero-order tightening, back-off = zo_gamma x std
     zo_feedback: bool = False  # propagate with A - B K_lqr instead of A
     zo_persistent: bool = False  # one disturbance for the whole horizon (not one per step)
+    var_weight: float = 0.0  # > 0: the cautious cost w sum_k trace Sigma_GP(z_k) [1/Nm^2]
     integrator: str = "euler"  # of the prediction model F (to rebuild it with a disturbance)
     # per-interval references (a set point: x_d and tau_g repeated; tracking: set each step
     # by ``tracking.apply``); parameters of the compiled functions, never a rebuild
@@ -360,6 +361,12 @@ def _limits_and_uncertainty(cfg: MPCConfig, law: Any) -> dict[str, Any]:
             link_rho2=float(lim.penalty_l2),
         )
     unc = cfg.uncertainty
+    if unc is not None and unc.variance_cost:
+        if not hasattr(law, "variance_evaluator"):
+            raise ProblemError(
+                "mpc.uncertainty.variance_cost", "a variance cost needs a GP predictor"
+            )
+        out["var_weight"] = float(unc.variance_cost)
     if unc is not None and unc.mode == "zero_order":
         if not hasattr(law, "variance_function"):
             raise ProblemError(

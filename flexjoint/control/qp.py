@@ -86,15 +86,7 @@ class DAQPBackend:
         """Solve the QP in ``qp``'s buffers. With ``refresh`` False only g and the bounds
         changed since the last solve (or the last :meth:`factorise`)."""
         nv = qp.nv
-        np.minimum(qp.ubx, BIG, out=self._bu[:nv])
-        np.maximum(qp.lbx, -BIG, out=self._bl[:nv])
-        if qp.ncon:
-            np.minimum(qp.uba, BIG, out=self._bu[nv:])
-            np.maximum(qp.lba, -BIG, out=self._bl[nv:])
-        A, bu, bl = qp.A, self._bu, self._bl
-        if not qp.ncon:
-            A, bu, bl = self._A1, self._bu1, self._bl1
-            bu[:nv], bl[:nv] = self._bu[:nv], self._bl[:nv]
+        A, bu, bl = self._rows(qp)
         if self._model is None:
             self._model = self._daqp.Model()
             self._model.settings = {"iter_limit": self.max_iter}

@@ -66,6 +66,10 @@ class RTIController(Controller):
             else:
                 grad = native
         self._zo = None
+        self._var_g: np.ndarray | None = None  # the cautious cost's gradient (var_weight > 0)
+        if prob.var_weight > 0:
+            self._variance = prob.law.variance_evaluator()
+            self._var_g = np.zeros(prob.n * prob.N)
         if prob.zo_gamma > 0:  # the GP's variance in the loop (zero-order tightening)
             zo = zo_function(prob)
             native, err = compiled(zo) if jit else (zo, "jit off")
@@ -115,7 +119,45 @@ class RTIController(Controller):
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
         if self._zo is not None:
             self.tighten(x0, Ubar, Xf, Af, Bf)
-        return self.qp.linearised(X, A, B, Ubar, self.u_prev)
+        cost = self.qp.linearised(X, A, B, Ubar, self.u_prev)
+        if self._var_g is not None:
+            cost += self.variance_gradient(X)
+        return cost
+
+    VAR_STEP = 1e-6  # [rad] central-difference step of the GP variance in z (smooth kernel)
+
+    VAR_FLOOR = 1e-12  # [Nm^2] least variance in the residual sqrt(w v) (its Jacobian ~ 1/r)
+
+    def variance_gradient(self, X: np.ndarray) -> float:
+        """The cautious cost w sum_k trace Sigma_GP(z_k), k = 1 .. N, at the rollout X (4n, N),
+        in Gauss-Newton form like the other terms: residuals r_k = sqrt(w v_k), v_k the trace,
+        J_k = w dv_k/dz G_z,k / (2 r_k) through the refresh's sensitivities, so H gains
+        2 J'J (a first-order term alone overshoots: with a large w the plan left the data)
+        and g the cost's gradient 2 J'r, which the gradient steps keep until the next
+        refresh. dv/dz by central differences of the evaluator. Returns the cost's value."""
+        pr = self.prob
+        n, N = pr.n, pr.N
+        lay = pr.layout
+        Z = (X[lay.q] - X[lay.theta]).T  # (N, n) z_1 .. z_N
+        w, h = pr.var_weight, self.VAR_STEP
+        v = np.maximum(self._variance(Z).sum(1), self.VAR_FLOOR)  # (N,) trace per step
+        dv = np.empty((N, n))  # d trace Sigma / d z_k
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = h
+            dv[:, i] = (self._variance(Z + e).sum(1) - self._variance(Z - e).sum(1)) / (2 * h)
+        G = self.qp._G  # (N, 4n, nU): d x_{k+1} / dU of this refresh
+        Gz = G[:, lay.q, :] - G[:, lay.theta, :]  # (N, n, nU)
+        r = np.sqrt(w * v)
+        J = np.einsum("kj,kju->ku", (w * dv) / (2 * r)[:, None], Gz)  # (N, nU)
+        nU = n * N
+        self.qp.H[:nU, :nU] += 2.0 * (J.T @ J)
+        assert self._var_g is not None
+        self._var_g[:] = 2.0 * (J.T @ r)  # = w sum_k dv_k G_z,k
+        self.qp.g[:nU] += self._var_g
+        if self.qp.sensitivity:  # split phases: the feedback rebuilds g from its copy
+            self.qp._g0 += self._var_g
+        return float(r @ r)
 
     def propagate(
         self,
@@ -173,7 +215,7 @@ class RTIController(Controller):
     def set_variance_model(self, law) -> None:
         """The GP after a retrain: its variance is used from the next refresh (a new model
         forces one). ``law``: anything with ``variance_evaluator()`` (a GPLaw)."""
-        if self._zo is not None:
+        if self._zo is not None or self._var_g is not None:
             self._variance = law.variance_evaluator()
 
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
@@ -181,7 +223,10 @@ class RTIController(Controller):
         pr = self.prob
         out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref)  # L: set in __init__
         qs = out[3] if pr.has_link_limits else None
-        return self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
+        cost = self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
+        if self._var_g is not None:  # the cautious cost's gradient of the last refresh
+            self.qp.g[: self.qp.nU] += self._var_g
+        return cost
 
     def qp_step(self, x0: np.ndarray, Ubar: np.ndarray, refresh: bool = True) -> SolveResult:
         """One QP around Ubar: the new plan Ubar + dU, with the QP's predicted cost."""

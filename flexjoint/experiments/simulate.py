@@ -362,8 +362,9 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
                 ctrl.set_params(p)
                 if sensing is not None:
                     sensing.set_params(p)
-                if ctrl.backoff is not None:  # the GP's variance follows its data
-                    ctrl.set_variance_model(learner.law)
+                if ctrl.backoff is not None or ctrl.prob.var_weight > 0:
+                    ctrl.set_variance_model(learner.law)  # the variance follows its data
+                if ctrl.backoff is not None:
                     if plan0 is not None:
                         S = ctrl.propagate(*plan0)
                         learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])

@@ -22,7 +22,12 @@ import yaml
 
 from ..experiments.results import RunResult
 from .catalog import REPORT_DESIGN
-from .claims import MEANINGFUL, Claim, verdict
+from .claims import (
+    MEANINGFUL,
+    Claim,
+    _settle,  # settling time, inf when not settled
+    verdict,
+)
 
 BASELINE = "pd"
 T2_STEPS = 2.0  # the error at rest within this many quantisation steps (issue 15)
@@ -307,11 +312,6 @@ def _t2(runs: list[RunResult]) -> list[Claim]:
                 )
             )
     return out
-
-
-def _settle(r: RunResult) -> float:
-    st = r.metrics.get("settling_time")
-    return float("inf") if st is None or math.isnan(float(st)) else float(st)
 
 
 COLOURS = {"report": "#1b9e77", "near_limit": "#7570b3", "pd": "#d95f02"}

@@ -229,3 +229,37 @@ def test_variance_selection_picks_uncertain_points(gp):
     learner._Z = [near, far, near + 1e-4, far + 0.01]
     learner._Y = [np.zeros(gp.n)] * 4
     assert list(learner._select(2)) == [1, 3]
+
+
+def test_variance_cost_pulls_the_plan_towards_the_data(gp, configs_dir):
+    """The cautious cost: the first plan with w > 0 passes through lower GP variance than the
+    mean-only plan from the same state (its gradient enters the QP at each refresh)."""
+    from flexjoint.control import build_controller
+    from flexjoint.model import build_robot
+
+    def first_plan_variance(w):
+        sets = [GP_SCENARIO(configs_dir), "mpc.uncertainty.mode=none"]
+        if w:
+            sets.append(f"mpc.uncertainty.variance_cost={w}")
+        cfg = load(configs_dir / "experiments/case1_nominal_near_limit.yaml", sets)
+        robot = build_robot(cfg.robot)
+        ctrl = build_controller(robot, gp, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+        x0 = robot.rest_state(cfg.case.q_start)
+        ctrl.reset(x0)
+        ctrl.step(x0)
+        pr = ctrl.prob
+        X, _, _ = ctrl._rollout(x0, ctrl.U.T, pr.p, pr.T_ff)
+        X = X.reshape(pr.N, 4 * pr.n)
+        Z = X[:, pr.layout.q] - X[:, pr.layout.theta]
+        return float(gp.variance(Z).sum())
+
+    v0, v1 = first_plan_variance(None), first_plan_variance(1e6)
+    assert v1 < 0.9 * v0  # measured: the plan moves into the data
+
+
+def test_variance_cost_needs_a_gp(configs_dir):
+    with pytest.raises(ConfigError, match="needs a GP predictor"):
+        load(
+            configs_dir / "experiments/case1_nominal.yaml",
+            ["mpc.uncertainty={mode: none, variance_cost: 1.0}"],
+        )
