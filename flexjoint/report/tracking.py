@@ -363,7 +363,11 @@ def tracking_figures(runs: list[RunResult], out_dir: Any, safe: Any) -> list[str
             groups.setdefault(_key(r), []).append(r)
     written: list[str] = []
     for (plant, scen, case), rs in sorted(groups.items()):
-        path = any("tip" in r.extra["reference"] for r in rs)
+        path = any(  # the tip path tells something for the Cartesian references only
+            "tip" in r.extra["reference"]
+            and str(r.extra["reference"].get("kind", "")) in ("circle", "figure8")
+            for r in rs
+        )
         fig, ax = P.new_figure(1, 2 if path else 1, figsize=(10.0 if path else 6.5, 3.4))
         plot_tracking_errors(rs, ax[0, 0])
         ax[0, 0].set_title(f"{case} ({plant} joints, predictor {scen})", fontsize=9)
