@@ -191,12 +191,14 @@ def plot_online_error(results, ax=None):
             marker="o" if case.endswith("1") else "s",
             color=color(_scenario(res)),
             ms=3,
-            label=f"{case}, {design} design (dataset {int(sizes[0])} -> {int(sizes[-1])} points)",
+            label=f"{_scenario(res)}, {case}, {design} ({int(sizes[0])} -> {int(sizes[-1])} "
+            "points)",
         )
+    ax.set_yscale("log")  # the runs span four decades (0.0003 .. 10 Nm)
     ax.set_xlabel("retrain (0 = initial GP)")
     ax.set_ylabel("test prediction RMSE [Nm]")
     ax.set_title("online GP: prediction error after each retrain")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the data
     return ax
 
 

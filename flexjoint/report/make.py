@@ -110,8 +110,8 @@ def write_figures(runs: list[RunResult], evals: list[dict], out_dir: Path) -> li
         P.plot_backoffs(shrink, ax=ax[0, 0])
         written += P.save(fig, out_dir / "backoff_per_retrain")
     online = [r for r in runs if r.learning.get("test_rmse") is not None]
-    if online:
-        fig, ax = P.new_figure()
+    if online:  # one legend row per run beside the axes: the height follows the runs
+        fig, ax = P.new_figure(figsize=(10.0, max(3.2, 0.15 * len(online) + 0.8)))
         P.plot_online_error(online, ax=ax[0, 0])
         written += P.save(fig, out_dir / "online_error")
     return written
