@@ -65,8 +65,11 @@ class CondensedQP:
         self._Hconst = self._Hs + self.REG * np.eye(n * N)
         if self._Ru is not None:
             self._Hconst += 2.0 * self._Ru
-        self.lbx = np.empty(nv)
-        self.ubx = np.empty(nv)
+        # the bounds and the rows' bounds in one buffer each (lbx, lba, ... are views)
+        self._lb_all, self._ub_all = np.zeros(nv + ncon), np.zeros(nv + ncon)
+        self._av, self._vbuf = np.zeros(nv + ncon), np.zeros(nv + ncon)  # violation()
+        self.lbx, self.ubx = self._lb_all[:nv], self._ub_all[:nv]
+        self.lba, self.uba = self._lb_all[nv:], self._ub_all[nv:]
         if self.nslack:
             self.lbx[n * N :] = 0.0
             self.ubx[n * N :] = np.inf
@@ -81,11 +84,7 @@ class CondensedQP:
             self._stage_rows = np.argmax(C != 0, axis=1)
             self._stage_w = C[np.arange(C.shape[0]), self._stage_rows]
         self.g = np.zeros(nv)
-        self._vbuf = np.zeros(nv)  # violation() buffers
-        self._abuf, self._abuf2 = np.zeros(ncon), np.zeros(ncon)
         self.A = np.zeros((ncon, nv))
-        self.lba = np.zeros(ncon)
-        self.uba = np.zeros(ncon)
         if self.nslack:
             m = n * K
             sl = slice(n * N, n * N + m)
@@ -300,19 +299,14 @@ class CondensedQP:
     def violation(self, v: np.ndarray) -> float:
         """Largest violation of the QP's bounds and rows by the solution v (nv,) (0 inside;
         ufunc reductions on preallocated buffers: this runs every step)."""
-        t = self._vbuf
-        np.subtract(self.lbx, v, out=t)
-        viol = max(0.0, float(t.max()))
-        np.subtract(v, self.ubx, out=t)
-        viol = max(viol, float(t.max()))
+        nv, av, t = self.nv, self._av, self._vbuf  # av = (v, A v) against (lb, ub) stacked
+        av[:nv] = v
         if self.ncon:
-            a, t2 = self._abuf, self._abuf2
-            np.dot(self.A, v, out=a)
-            np.subtract(self.lba, a, out=t2)
-            viol = max(viol, float(t2.max()))
-            np.subtract(a, self.uba, out=t2)
-            viol = max(viol, float(t2.max()))
-        return viol
+            np.dot(self.A, v, out=av[nv:])
+        np.subtract(self._lb_all, av, out=t)
+        viol = float(t.max())
+        np.subtract(av, self._ub_all, out=t)
+        return max(0.0, viol, float(t.max()))
 
 
 __all__ = ["CondensedQP", "smooth_matrices"]

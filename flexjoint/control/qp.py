@@ -73,11 +73,9 @@ class DAQPBackend:
 
     def _rows(self, qp: CondensedQP):
         nv = qp.nv
-        np.minimum(qp.ubx, BIG, out=self._bu[:nv])
-        np.maximum(qp.lbx, -BIG, out=self._bl[:nv])
+        np.minimum(qp._ub_all, BIG, out=self._bu)  # bounds and rows' bounds in one go
+        np.maximum(qp._lb_all, -BIG, out=self._bl)
         if qp.ncon:
-            np.minimum(qp.uba, BIG, out=self._bu[nv:])
-            np.maximum(qp.lba, -BIG, out=self._bl[nv:])
             return qp.A, self._bu, self._bl
         self._bu1[:nv], self._bl1[:nv] = self._bu[:nv], self._bl[:nv]
         return self._A1, self._bu1, self._bl1
