@@ -54,6 +54,15 @@ matrices:
                             scenarios/hd_online_gp_prior.yaml, scenarios/hd_online_gp_small.yaml],
                    labels: [prior, oracle, gp_small, gp_rich, online_prior, online_small]}
 
+  - name: hd_sparse                        # issue 13: the rich residual GP as a subset-of-
+    base: experiments/hd_base.yaml         # regressors GP on 30 of its 100 points (S1)
+    set: [mpc=mpc/near_limit.yaml, mpc.design=near_limit, sim.duration=1.5,
+          scenario=scenarios/hd_offline_gp_rich.yaml, scenario.predictor.sparse=30,
+          scenario.name=hd_gp_rich_sor30]
+    run_name: "hd_{case}_gp_rich_sor30_near_limit"
+    axes:
+      case: [cases/case1.yaml, cases/case2.yaml, cases/case3.yaml]
+
   - name: hd_uncertainty                   # issue 12: the GP's variance in the loop
     base: experiments/hd_limits.yaml       # near-limit design, a link limit above q_d on joint 1
     run_name: "hdu_{case}_{mpc_uncertainty}"

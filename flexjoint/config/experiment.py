@@ -162,6 +162,14 @@ class ElasticConfig(_LawParameters):
         doc="gp: the analytic law the GP's residual is "
         "added to (must be the one the model was trained with)",
     )
+    sparse: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=1,
+        le=MAX_GP_POINTS,
+        doc="gp: a subset-of-regressors GP on this many inducing points (farthest-first of "
+        "the training inputs): all the data's mean at the cost of a small GP",
+    )
 
 
 @dataclass(frozen=True)
@@ -819,8 +827,14 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
             )
     elif pred is not None and pred.model is not None:
         raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
+    if pred is not None and pred.sparse is not None and scenario.online.enabled:
+        raise ctx.error(
+            "scenario.predictor.sparse",
+            "not with online learning (a retrain would refit a plain GP on the pseudo-labels)",
+            other="scenario.online.enabled",
+        )
     if pred is not None and pred.law != "gp":
-        for key in ("n_points", "subset_seed", "max_points"):
+        for key in ("n_points", "subset_seed", "max_points", "sparse"):
             if getattr(pred, key) is not None:
                 raise ctx.error(f"scenario.predictor.{key}", "only law gp takes it")
     if scenario.online.enabled and (pred is None or pred.law != "gp"):

@@ -241,6 +241,14 @@ def bench_command(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
         )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
+        rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
+            fast_row(
+                gp_cfg.with_overrides("scenario.predictor.sparse=30"),
+                "offline GP, SoR 30 of 100 points",
+                echo,
+                duration,
+            )
+        )
         rows.append(refit_row(model, echo))
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs

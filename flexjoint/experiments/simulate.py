@@ -49,6 +49,7 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
         if cfg.scenario.online.enabled
         else pred.max_points,
         subset_seed=pred.subset_seed,
+        sparse=pred.sparse,
     )
     if pred.prior is not None:  # the config's prior must be the one the model learned on
         want = law_from_config(pred.prior)

@@ -465,3 +465,62 @@ __all__ = [
     "STRUCTURES",
     "EPS_R2",
 ]
+
+
+# ---------------------------------------------------------------------------------------------
+# sparse: subset of regressors (SoR) on inducing inputs
+# ---------------------------------------------------------------------------------------------
+
+
+def inducing_subset(data: GPData, m_u: int) -> np.ndarray:
+    """Indices (m_u,) of training inputs chosen farthest-first in the GP's own metric (inputs
+    scaled by the geometric-mean lengthscale of the outputs), starting from the input
+    nearest to their mean: spread over the data, deterministic."""
+    m = data.m
+    if not 1 <= m_u <= m:
+        raise ValueError(f"inducing points must be in 1..{m} (the training points), got {m_u}")
+    ls = np.asarray(data.lengthscales, dtype=float)
+    w = 1.0 / (np.exp(np.log(ls).mean(axis=0)) if ls.shape[1] > 1 else ls[:, 0])
+    Xw = np.asarray(data.X, dtype=float) * w
+    first = int(np.argmin(((Xw - Xw.mean(axis=0)) ** 2).sum(1)))
+    picks = [first]
+    d = ((Xw - Xw[first]) ** 2).sum(1)
+    for _ in range(m_u - 1):
+        j = int(np.argmax(d))
+        picks.append(j)
+        d = np.minimum(d, ((Xw - Xw[j]) ** 2).sum(1))
+    return np.asarray(picks)
+
+
+def sor_data(data: GPData, idx: np.ndarray) -> GPData:
+    """The subset-of-regressors GP on the inducing inputs U = X[idx] with the same
+    hyperparameters (Quinonero-Candela & Rasmussen 2005): mean(z) = K_zu (s K_uu + K_uf
+    K_fu)^-1 K_uf y, s = noise + jitter (normalised units), written as a plain GP on U:
+    alpha = (s K_uu + K_uf K_fu)^-1 K_uf y, so the law's expression (and its cost) is that of
+    an m_u-point GP. Y holds the pseudo-labels (K_uu + s I) alpha (original units). The
+    variance of the result is the m_u-point GP's, not SoR's (SoR's is overconfident far from
+    U). With U = X the mean is the full GP's (K_fu = K_uu)."""
+    import scipy.linalg
+
+    idx = np.asarray(idx, dtype=int)
+    U = np.asarray(data.X, dtype=float)[idx]
+    alpha = np.empty((idx.size, data.n))
+    Yu = np.empty((idx.size, data.n))
+    for j in range(data.n):
+        s2, ls = data.signal_variance[j], data.lengthscales[j]
+        Xf, Xu = data.inputs(j, data.X), data.inputs(j, U)
+        Kuu = s2 * _corr(data.kernel, Xu, Xu, ls)
+        Kuf = s2 * _corr(data.kernel, Xu, Xf, ls)
+        s = data.noise[j] + data.jitter
+        yn = (data.Y[:, j] - data.y_mean[j]) / data.y_std[j]
+        # stable form: K_uu = L L', V = L^-1 K_uf, s K_uu + K_uf K_fu = L (s I + V V') L'
+        # (forming s K_uu + K_uf K_fu itself squares the condition number)
+        Kj = Kuu + data.jitter * np.eye(idx.size)
+        Lu = scipy.linalg.cholesky(Kj, lower=True, check_finite=False)
+        V = scipy.linalg.solve_triangular(Lu, Kuf, lower=True, check_finite=False)
+        Bm = s * np.eye(idx.size) + V @ V.T
+        c = scipy.linalg.cho_factor(Bm, lower=True, check_finite=False)
+        beta = scipy.linalg.cho_solve(c, V @ yn, check_finite=False)
+        alpha[:, j] = scipy.linalg.solve_triangular(Lu.T, beta, lower=False, check_finite=False)
+        Yu[:, j] = ((Kuu + s * np.eye(idx.size)) @ alpha[:, j]) * data.y_std[j] + data.y_mean[j]
+    return dataclasses.replace(data, X=U, Y=Yu, alpha=alpha)

@@ -396,6 +396,16 @@ class GPLaw:
         """The same GP with another number of slots (a NEW expression: build solvers after)."""
         return GPLaw(self.data, max_points, prior=self.prior)
 
+    def sparse(self, inducing: int) -> GPLaw:
+        """The subset-of-regressors GP on ``inducing`` of the training inputs (farthest-first,
+        :func:`~flexjoint.learning.gp.sor_data`): same hyperparameters, the mean of all the
+        data at the cost of an ``inducing``-point GP in the NMPC. Not for online learning
+        (a retrain would refit a plain GP on the pseudo-labels)."""
+        from .gp import inducing_subset, sor_data
+
+        data = sor_data(self.data, inducing_subset(self.data, inducing))
+        return GPLaw(data, inducing, prior=self.prior)
+
     def first(self, n_points: int) -> GPLaw:
         """The GP on its first n_points training points (fast refit, hyperparameters kept);
         0 points (with a prior): the prior alone."""

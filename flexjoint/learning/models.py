@@ -91,13 +91,16 @@ def load_law(
     n_points: int | None = None,
     max_points: int | None = None,
     subset_seed: int | None = None,
+    sparse: int | None = None,
 ):
     """One law from a model file, ready for a predictor.
 
     name: a stored name (``gp_full`` ...) or ``gp`` / ``nn`` for the primary structure;
     n_points (GP only): keep the first n training points (fast refit, hyperparameters kept),
     or, with subset_seed, n of them drawn at random (numpy Generator of that seed);
-    max_points (GP only): number of parameter slots (e.g. OnlineConfig.max_points)."""
+    max_points (GP only): number of parameter slots (e.g. OnlineConfig.max_points);
+    sparse (GP only): a subset-of-regressors GP on that many inducing points (after
+    n_points)."""
     models, info = read_model(path)
     key = name if name in models else f"{name}_{info['primary_structure']}"
     if key not in models:
@@ -118,6 +121,14 @@ def load_law(
                 rng = np.random.default_rng(np.random.SeedSequence([int(subset_seed), 11]))
                 idx = np.sort(rng.choice(law.n_points, size=n_points, replace=False))
                 law = law.with_data(law.X[idx], law.Y[idx])
+        if sparse is not None:
+            if not 1 <= sparse <= law.n_points:
+                raise FileFormatError(
+                    path,
+                    f"sparse must be in 1..{law.n_points} (the model's training points), "
+                    f"got {sparse}",
+                )
+            law = law.sparse(sparse)
         if max_points is not None:
             if max_points < law.n_points:
                 raise FileFormatError(

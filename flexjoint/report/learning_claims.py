@@ -224,7 +224,48 @@ def learning_claims(
         )
     out.append(gp_vs_nn_kinks(evals))
     out.append(data_size(sweeps))
+    out.append(sparse_close_to_full(runs))
     return [c for c in out if c is not None]
 
 
-__all__ = ["learning_claims", "prior_static_error", "closes_gap", "gp_vs_nn_kinks", "data_size"]
+SPARSE_SCENARIO = "hd_gp_rich_sor30"  # the study's subset-of-regressors runs (30 of 100)
+SPARSE_SETTLING = 0.05  # "close": settling within 5 % of the full GP's, and settled too
+
+
+def sparse_close_to_full(runs: list[RunResult]) -> Claim | None:
+    """S1: the 30-point subset-of-regressors GP closes the loop like the full 100-point GP
+    (the near-limit design, harmonic-drive arm), at a third of the GP's size."""
+    sp = _runs(runs, SPARSE_SCENARIO, "near_limit")
+    full = _runs(runs, "hd_offline_gp_rich", "near_limit")
+    flags, parts = [], []
+    for case in sorted(set(sp) & set(full)):
+        (a, ok_a), (b, ok_b) = _settle(sp[case]), _settle(full[case])
+        flags.append(ok_a and ok_b and abs(a - b) <= SPARSE_SETTLING * b)
+        pa = float(sp[case].metrics.get("solve_time_p50", float("nan"))) * 1e3
+        pb = float(full[case].metrics.get("solve_time_p50", float("nan"))) * 1e3
+        parts.append(
+            f"{case}: settling {_fmt_settle(sp[case])} vs {_fmt_settle(full[case])}, final "
+            f"{float(sp[case].metrics['final_error']):.2e} vs "
+            f"{float(full[case].metrics['final_error']):.2e} rad, solve p50 {pa:.3f} vs "
+            f"{pb:.3f} ms (study runs, two in parallel)"
+        )
+    if not parts:
+        return None
+    return Claim(
+        "S1: a subset-of-regressors GP on 30 inducing points closes the loop like the full "
+        f"100-point GP [harmonic drive, near-limit design; like: settling within "
+        f"{SPARSE_SETTLING:.0%}]",
+        "issue",
+        "; ".join(parts),
+        verdict(flags),
+    )
+
+
+__all__ = [
+    "learning_claims",
+    "prior_static_error",
+    "closes_gap",
+    "gp_vs_nn_kinks",
+    "data_size",
+    "sparse_close_to_full",
+]

@@ -286,3 +286,45 @@ def test_numpy_with_parameters_matches_the_expression(elastic_data):
         assert np.all(np.abs(got - casadi_eval(new, te.X)) <= rounding_bound(new, te.X))
         with pytest.raises(ValueError, match="entries"):
             law.numpy_with(te.X, np.zeros(3))
+
+
+# subset of regressors with every training input as inducing point is the full GP (the
+# stable form through K_uu's Cholesky factor: measured 1e-9 relative on the study's rich
+# model, 7e-7 on the harmonic-drive one, whose K is worse conditioned)
+SOR_FULL_RTOL = 1e-5
+
+
+def test_sparse_gp_with_all_points_is_the_full_gp(model_and_data):
+    from flexjoint.learning.models import load_law
+
+    model, _, _ = model_and_data
+    law = load_law(model, "gp")
+    Z = np.random.default_rng(3).uniform(-0.05, 0.05, (50, law.n))
+    full = law.numpy(Z)
+    same = law.sparse(law.n_points).numpy(Z)
+    assert np.abs(same - full).max() <= SOR_FULL_RTOL * np.abs(full).max()
+    small = load_law(model, "gp", sparse=4)
+    assert small.n_points == 4 and small.max_points == 4  # the cost of a 4-point GP
+    assert np.all(np.isfinite(small.numpy(Z)))
+
+
+def test_inducing_points_spread_and_repeat(model_and_data):
+    from flexjoint.learning.gp import inducing_subset
+    from flexjoint.learning.models import load_law
+
+    model, _, _ = model_and_data
+    d = load_law(model, "gp").data
+    a, b = inducing_subset(d, 6), inducing_subset(d, 6)
+    np.testing.assert_array_equal(a, b)  # deterministic
+    assert len(set(a.tolist())) == 6  # distinct training inputs
+    with pytest.raises(ValueError, match="inducing points must be in"):
+        inducing_subset(d, d.m + 1)
+
+
+def test_sparse_config_rules(configs_dir):
+    from flexjoint.config import ConfigError, load
+
+    with pytest.raises(ConfigError, match="only law gp takes it"):
+        load(configs_dir / "experiments/case1_nominal.yaml", ["scenario.predictor.sparse=5"])
+    with pytest.raises(ConfigError, match="not with online learning"):
+        load(configs_dir / "experiments/case2_online_gp.yaml", ["scenario.predictor.sparse=5"])
