@@ -93,6 +93,7 @@ class RTIController(Controller):
         if self.split and qp_solver != "daqp":
             raise ValueError("split_phases needs qp_solver daqp (its factorisation is kept)")
         self._prepared: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._prep_backoff_time = 0.0
         self._x_last: np.ndarray | None = None
         if self.split:
             from ..model.integrators import discretize
@@ -250,7 +251,9 @@ class RTIController(Controller):
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)  # the next step's references
         Ubar = self.shifted(self.U)
+        self.backoff_time = 0.0
         cost0 = self.linearise(x_hat, Ubar)
+        self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         backend = self.backend
         assert isinstance(backend, DAQPBackend)  # checked in __init__
         self._prepared = (x_hat, Ubar, cost0) if backend.factorise(self.qp) else None
@@ -262,6 +265,7 @@ class RTIController(Controller):
         x_hat, Ubar, cost0 = self._prepared
         self._prepared = None
         self._since_refresh = 0
+        self.backoff_time = self._prep_backoff_time  # the propagation ran in the preparation
         self.qp.feedback(x - x_hat)
         return self._finish(self.backend.solve(self.qp, False), Ubar, cost0)
 

@@ -53,6 +53,26 @@ def print_summary(res: RunResult, console: Any = None) -> None:
     ]
     if "psi_rmse" in m:
         rows.append(("psi prediction RMSE", _fmt(m["psi_rmse"], "Nm")))
+    if "tracking_rms" in m:  # a tracking run: the error to the reference first
+        trk = [
+            ("RMS / max ||q - q_ref||", f"{_fmt(m['tracking_rms'], 'rad')} / "
+             f"{_fmt(m['tracking_max'], 'rad')}"),
+            ("time at the torque bound", _fmt(m["time_at_bound"], "s")),
+        ]  # fmt: skip
+        if "tip_rms" in m:
+            trk.insert(
+                1, ("tip RMS / max", f"{m['tip_rms'] * 1e3:.3g} / {m['tip_max'] * 1e3:.3g} mm")
+            )
+        rows = trk + rows
+    if "estimation_rms_thetadot" in m:
+        rows.append(
+            (
+                "estimate RMS qdot / thetadot",
+                f"{m['estimation_rms_qdot']:.3g} / {m['estimation_rms_thetadot']:.3g} rad/s",
+            )
+        )
+    if "preparation_time_p50" in m:
+        rows.append(("preparation p50 (split)", f"{m['preparation_time_p50'] * 1e3:.3f} ms"))
     if m.get("status", "completed") != "completed":
         rows.append(("status", f"{m['status']} at t = {m.get('diverged_at', float('nan')):.3f} s"))
     for r in rows:
