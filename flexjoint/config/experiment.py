@@ -470,6 +470,14 @@ class OnlineConfig:
     )
     optimize_hyperparameters: bool = False
     max_points: int = spec(200, ge=1, le=MAX_GP_POINTS, doc="solver slots for GP training points")
+    retrain_delay: int | None = spec(
+        None,
+        omit_if_none=True,
+        ge=1,
+        le=100000,
+        doc="retrain in a worker thread, off the control path: the new model takes effect "
+        "this many control steps after the data were taken (none: at once, in the loop)",
+    )
     label_window: int | None = spec(
         None,
         omit_if_none=True,

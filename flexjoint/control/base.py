@@ -104,10 +104,10 @@ class Controller:
         """Largest excursion of a plan U (N, n) beyond the torque bounds [Nm] (<= 0: inside)."""
         return float(max(np.max(U - self.prob.stage_ub), np.max(self.prob.stage_lb - U)))
 
-    def set_params(self, p: np.ndarray) -> None:
+    def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
         """New model parameters (e.g. a retrained GP): numbers change, the solver does not;
-        the set point theta_d is re-solved with the new model."""
-        self.prob.update_params(p)
+        the set point theta_d is re-solved with the new model (or taken as given)."""
+        self.prob.update_params(p, theta_d)
 
     def set_variance_model(self, law) -> None:
         """A GP predictor after a retrain (uncertainty-aware solvers use its variance)."""

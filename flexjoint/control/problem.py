@@ -200,16 +200,43 @@ class Problem:
         """K: prediction steps under the terminal box (0 without a box)."""
         return self.box_steps if self.box_eps > 0 else 0
 
-    def update_params(self, p: np.ndarray) -> None:
-        """New law parameters (a retrained GP): the set point theta_d follows the new model.
-        x_d is updated in place, so every solver sees it; S and K stay those of the initial
-        model (a terminal weight, not a model)."""
+    def set_point_solver(self) -> Any:
+        """A callable p -> theta_d (n,) (or None where it finds none) in numpy and scipy only,
+        no CasADi: safe in a worker thread (a background retrain computes the new set point
+        off the control path). None if the law has no numpy evaluation with parameters."""
+        import scipy.optimize
+
+        law = self.law
+        if self.robot is None or law is None or not hasattr(law, "numpy_with"):
+            return None
+        target = -self.robot.gravity(self.q_d)  # psi(q_d - theta_d) must equal -g(q_d)
+        q_d, z0 = self.q_d.copy(), (self.q_d - self.theta_d).copy()
+        scale = max(1.0, float(np.abs(target).max()))
+
+        def solve(p: np.ndarray) -> np.ndarray | None:
+            def r(z: np.ndarray) -> np.ndarray:
+                return law.numpy_with(z[None, :], p)[0] - target
+
+            sol = scipy.optimize.root(r, z0, method="hybr")
+            if not np.all(np.isfinite(sol.x)) or np.abs(r(sol.x)).max() > 1e-6 * scale:
+                return None
+            return q_d - sol.x
+
+        return solve
+
+    def update_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
+        """New law parameters (a retrained GP): the set point theta_d follows the new model
+        (``theta_d``: computed already by :meth:`set_point_for`). x_d is updated in place, so
+        every solver sees it; S and K stay those of the initial model (a terminal weight, not
+        a model)."""
         self.p = np.asarray(p, dtype=float)
         if self.robot is not None and self.law is not None:
-            try:
-                self.theta_d[:] = self.robot.theta_d(self.q_d, self.law, self.p)
-            except EquilibriumError:
-                return  # keep the previous set point rather than stop the robot
+            if theta_d is None:
+                try:
+                    theta_d = self.robot.theta_d(self.q_d, self.law, self.p)
+                except EquilibriumError:
+                    return  # keep the previous set point rather than stop the robot
+            self.theta_d[:] = theta_d
             self.x_d[self.layout.theta] = self.theta_d
             if self.tracking is None:  # a set point: every interval's reference follows
                 self.X_ref[:] = self.x_d[:, None]

@@ -331,7 +331,42 @@ def _closed_loop(
 
 
 def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing):
-    """The body of :func:`_closed_loop` (with the collector off); xm: the measured state."""
+    """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
+    With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
+    delay = getattr(getattr(learner, "cfg", None), "retrain_delay", None)
+    if not delay:
+        return _steps(
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
+        )
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain") as pool:
+        return _steps(
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
+            sensing, pool=pool, delay=int(delay),
+        )  # fmt: skip
+
+
+def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
+    """A retrained GP takes effect: the controller, the estimator and the variance."""
+    ctrl.set_params(p, theta_d)
+    if sensing is not None:
+        sensing.set_params(p)
+    if ctrl.backoff is not None or ctrl.prob.var_weight > 0:
+        ctrl.set_variance_model(learner.law)  # the variance follows its data
+
+
+def _steps(
+    ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
+    pool=None, delay: int = 0,
+):  # fmt: skip
+    """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
+    learning after each step (observe, and a retrain in the loop or the hand-over of one
+    from the worker)."""
+    learn_time = np.zeros(steps if learner is not None else 0)
+    job: Any = None
+    job_step = 0
+    solver = ctrl.prob.set_point_solver() if pool is not None else None
     every = max(1, steps // 100)
     split_log = getattr(log, "preparation_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
@@ -350,6 +385,8 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
         if not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) <= DIVERGED):
             # the plant left any physical range: the run ends here, recorded, not lost
             wall = time.perf_counter() - t_wall
+            if learner is not None:
+                learner.loop_time = learn_time[:k]
             return X[: k + 1], log.head(k), p_history, wall, (k + 1) * dt, standby
         if sensing is None:
             xm_next = x_next
@@ -357,24 +394,33 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
             sensing.predict(tau)
             xm_next = sensing.estimate(x_next)
         if learner is not None:
+            t_learn = time.perf_counter()
             learner.observe(xm, tau, xm_next)
-            p = learner.maybe_retrain((k + 1) * dt)
+            p = theta_d = None
+            if pool is None:
+                p = learner.maybe_retrain((k + 1) * dt)
+            else:  # the worker's model takes effect `delay` steps after its data were taken
+                if job is not None and k + 1 >= job_step:
+                    p, theta_d = learner.finish_retrain(job)
+                    job = None
+                if job is None:
+                    job = learner.start_retrain((k + 1) * dt, pool.submit, solver)
+                    job_step = k + 1 + delay
             if p is not None:
-                ctrl.set_params(p)
-                if sensing is not None:
-                    sensing.set_params(p)
-                if ctrl.backoff is not None or ctrl.prob.var_weight > 0:
-                    ctrl.set_variance_model(learner.law)  # the variance follows its data
+                _apply_model(ctrl, learner, sensing, p, theta_d)
                 if ctrl.backoff is not None:
                     if plan0 is not None:
                         S = ctrl.propagate(*plan0)
                         learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])
                 p_history.append((k + 1, np.array(p)))
+            learn_time[k] = time.perf_counter() - t_learn
         X[k + 1] = x_next
         log.record(k, info)
         x, xm = x_next, xm_next
         if progress is not None and (k % every == 0 or k == steps - 1):
             progress(k + 1, steps)
+    if learner is not None:
+        learner.loop_time = learn_time
     return X, log, p_history, time.perf_counter() - t_wall, None, standby
 
 
@@ -461,6 +507,10 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         metrics.update(ref_group.pop("metrics"))
         extra_groups["reference"] = ref_group
     learning = learner.log() if learner is not None else {}
+    if learner is not None and getattr(learner, "loop_time", None) is not None:
+        lt = np.asarray(learner.loop_time)
+        learning["loop_time_s"] = lt  # (steps,) [s] the loop's own learning work per step
+        metrics["learning_loop_time_max"] = float(lt.max()) if lt.size else 0.0
     if learner is not None:
         learning.update(trajectory_errors(law, z, robot.law.numpy(z), p_history))
         if getattr(learner, "backoffs", None):

@@ -183,8 +183,8 @@ class OnlineLearner:
             return None
         return self.cfg.start + self.retrains_done * self.cfg.period
 
-    def _select(self, k: int) -> np.ndarray:
-        idx = np.arange(self._used_upto, len(self._Z))
+    def _select(self, k: int, end: int | None = None) -> np.ndarray:
+        idx = np.arange(self._used_upto, len(self._Z) if end is None else end)
         if len(idx) <= k:
             return idx
         how = self.cfg.selection
@@ -269,6 +269,54 @@ class OnlineLearner:
         self._used_upto = len(self._Z)
         self._record_error()
         return p
+
+    # --- background retrain (scenario.online.retrain_delay) ------------------------------------
+    def start_retrain(self, t: float, submit: Any, set_point: Any = None) -> Any:
+        """The retrain due at t [s], run by ``submit`` (an executor's submit: a worker
+        thread) on the candidates gathered until now: selection, refit, the test error and,
+        with ``set_point`` (p -> theta_d), the new set point, all off the control path.
+        Returns the future, or None when no retrain is due. Apply its result with
+        :meth:`finish_retrain`; until then the learner keeps gathering."""
+        nt = self.next_time()
+        if nt is None or t < nt - 1e-9 * max(1.0, abs(nt)):
+            return None
+        k = self.cfg.points_per_retrain
+        if self.n_candidates < k:
+            return None
+        end = len(self._Z)  # the snapshot: the data of this instant, whatever comes later
+        seed = int(self.rng.integers(2**31 - 1))
+
+        def job():
+            t0 = time.perf_counter()
+            sel = self._select(k, end)
+            Z = np.vstack([self._Z[i] for i in sel])
+            Y = np.vstack([self._Y[i] for i in sel])
+            X_new, Y_new = np.vstack([self._X, Z]), np.vstack([self._Yd, Y])
+            law = self.law.refit(
+                X_new, Y_new, optimize=self.cfg.optimize_hyperparameters, seed=seed
+            )
+            p = law.params()
+            wall = time.perf_counter() - t0
+            err = None if self._test is None else prediction_error(law, *self._test)
+            theta_d = None if set_point is None else set_point(p)
+            return law, X_new, Y_new, p, wall, err, theta_d, end
+
+        fut = submit(job)
+        fut.t_retrain = float(t)
+        return fut
+
+    def finish_retrain(self, fut: Any) -> tuple[np.ndarray, Any]:
+        """Wait for a background retrain and take its model: (p, theta_d or None)."""
+        law, X_new, Y_new, p, wall, err, theta_d, end = fut.result()
+        self.law, self._X, self._Yd = law, X_new, Y_new
+        self._rec["t_retrain"].append(fut.t_retrain)
+        self._rec["retrain_time_s"].append(wall)
+        self._rec["candidates"].append(end - self._used_upto)
+        self._rec["dataset_size"].append(law.n_points)
+        self._used_upto = end
+        if err is not None:
+            self._errs.append((err.rmse, err.rmse_norm, err.relative))
+        return p, theta_d
 
     def _record_error(self) -> None:
         if self._test is None:

@@ -272,3 +272,21 @@ def test_window_labels_from_positions_are_exact_on_the_euler_plant():
     want_psi = lrn._tri @ robot.law.numpy(z)
     np.testing.assert_allclose(lrn._Y[0], want_psi, atol=1e-7)  # rounding of / (w dt)^2
     np.testing.assert_allclose(lrn._Z[0], lrn._tri @ z, atol=1e-15)
+
+
+def test_background_retrain_is_deterministic_and_delayed(configs_dir):
+    """retrain_delay: the worker's model takes effect exactly `delay` steps after the step
+    whose data it learned from (the loop waits for it there if need be), so two runs give
+    the same numbers, and the hand-over steps are those of the in-loop retrain + delay."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    sets = ["sim.duration=0.35"]
+    sync = run(load(base, sets))
+    a = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
+    b = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    np.testing.assert_array_equal(a.learning["t_retrain"], sync.learning["t_retrain"])
+    assert a.learning["loop_time_s"].shape == (a.trajectory.tau.shape[0],)
+    assert np.all(np.isfinite(a.trajectory.tau)) and a.metrics["n_solver_fail"] == 0
