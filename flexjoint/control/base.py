@@ -10,6 +10,7 @@ is always finite and within the bounds. Any other exception is a programming err
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -33,6 +34,13 @@ NUMERICAL_FAILURES: tuple[type[BaseException], ...] = (
 )
 """Exceptions of a solve that mean bad numbers, not bad code: CasADi reports evaluation
 errors as RuntimeError, numpy and scipy raise LinAlgError / FloatingPointError."""
+
+
+def finite(a: np.ndarray) -> bool:
+    """All entries finite: one reduction (the sum of finite numbers of this size is finite;
+    an overflow to inf counts as not finite, on the safe side). 1 us, against 4 us for
+    np.all(np.isfinite(a)) on the loop's small arrays."""
+    return math.isfinite(float(np.sum(a)))
 
 
 @dataclass(frozen=True)
@@ -151,7 +159,7 @@ class Controller:
         elapsed = time.perf_counter() - t0
         ok, message = res.ok, res.message
         violation = float("nan")
-        if ok and res.U is not None and np.all(np.isfinite(res.U)):
+        if ok and res.U is not None and finite(res.U):
             violation = self.bound_violation(res.U)
             self.U = self.clip_plan(res.U)
             self.fallback_steps = 0
@@ -170,7 +178,7 @@ class Controller:
                 status = FALLBACK_GRAVITY
             self.on_failure()
         u = self.clip(self.U[0])
-        if not np.all(np.isfinite(u)):
+        if not finite(u):
             u = np.zeros(self.prob.n)
             status = FALLBACK_GRAVITY
         self.u_prev = u
@@ -210,4 +218,5 @@ __all__ = [
     "STATUS_NAMES",
     "STATUS_LEGEND",
     "NUMERICAL_FAILURES",
+    "finite",
 ]

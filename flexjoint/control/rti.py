@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from .base import Controller, SolveResult
+from .base import Controller, SolveResult, finite
 from .condense import CondensedQP
 from .functions import Buffered, compiled, rti_functions, zo_function
 from .problem import Problem
@@ -273,7 +273,7 @@ class RTIController(Controller):
         """The checked plan of a QP solution around Ubar."""
         ok, msg, sol = res.ok, res.message, res.x
         pr = self.prob
-        if ok and not np.all(np.isfinite(sol)):
+        if ok and not finite(sol):
             ok, msg = False, "QP returned non-finite numbers"
         if ok:
             viol = self.qp.violation(sol)

@@ -43,10 +43,11 @@ class Tracking:
         return self.m * (2 * np.arange(self.N) + 1)
 
     def apply(self, prob: Any, k: int) -> None:
-        """Write step k's references into ``prob`` (a Problem), in place."""
-        i = 2 * k
-        prob.X_ref[:] = self.X[i + self._ix].T
-        prob.T_ff[:] = self.tau[i + self._iu].T
+        """Write step k's references into ``prob`` (a Problem), in place (strided slices of
+        the grid: the samples of one step are 2m apart)."""
+        i, s = 2 * k, 2 * self.m
+        prob.X_ref[:] = self.X[i + s : i + s * (self.N + 1) : s].T
+        prob.T_ff[:] = self.tau[i + self.m : i + self.m + s * self.N : s].T
         prob.tau_ff[:] = self.tau[i + 1]
         prob.x_ref_now[:] = self.X[i]
         if prob.bound_total:

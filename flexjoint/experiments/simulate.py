@@ -367,6 +367,8 @@ def _steps(
     job: Any = None
     job_step = 0
     solver = ctrl.prob.set_point_solver() if pool is not None else None
+    from ..control.base import finite
+
     every = max(1, steps // 100)
     split_log = getattr(log, "preparation_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
@@ -377,12 +379,12 @@ def _steps(
             plan0 = (xm.copy(), ctrl.U.copy())
             learner.backoffs = [ctrl.prob.zo_gamma * ctrl.propagate(*plan0)[: ctrl.prob.n]]
         tau = info.tau
-        if not np.all(np.isfinite(tau)):  # the controller guarantees this; belt and braces
+        if not finite(tau):  # the controller guarantees this; belt and braces
             raise SimulationError(f"non-finite torque at step {k}")
         if split_log is not None and k + 1 < steps:  # the torque is out: prepare the next
             split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
         x_next = step(x, tau)
-        if not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) <= DIVERGED):
+        if not (finite(x_next) and np.max(np.abs(x_next)) <= DIVERGED):
             # the plant left any physical range: the run ends here, recorded, not lost
             wall = time.perf_counter() - t_wall
             if learner is not None:
