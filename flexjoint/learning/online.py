@@ -237,16 +237,21 @@ class OnlineLearner:
             d[j] = -np.inf
         return np.sort(idx[picks])
 
+    def due(self, t: float) -> bool:
+        """A retrain is due at time t [s]: its time has come and at least points_per_retrain
+        new candidates exist (otherwise it waits for them)."""
+        nt = self.next_time()
+        if nt is None or t < nt - 1e-9 * max(1.0, abs(nt)):
+            return False
+        return self.n_candidates >= self.cfg.points_per_retrain
+
     def maybe_retrain(self, t: float) -> np.ndarray | None:
         """Retrain when due at time t [s] and enough new candidates exist (at least
         points_per_retrain since the last retrain; otherwise it waits). Returns the new
         parameter vector (n_params,) or None."""
-        nt = self.next_time()
-        if nt is None or t < nt - 1e-9 * max(1.0, abs(nt)):
+        if not self.due(t):
             return None
         k = self.cfg.points_per_retrain
-        if self.n_candidates < k:
-            return None
         sel = self._select(k)
         Z = np.vstack([self._Z[i] for i in sel])
         Y = np.vstack([self._Y[i] for i in sel])
@@ -277,12 +282,9 @@ class OnlineLearner:
         with ``set_point`` (p -> theta_d), the new set point, all off the control path.
         Returns the future, or None when no retrain is due. Apply its result with
         :meth:`finish_retrain`; until then the learner keeps gathering."""
-        nt = self.next_time()
-        if nt is None or t < nt - 1e-9 * max(1.0, abs(nt)):
+        if not self.due(t):
             return None
         k = self.cfg.points_per_retrain
-        if self.n_candidates < k:
-            return None
         end = len(self._Z)  # the snapshot: the data of this instant, whatever comes later
         seed = int(self.rng.integers(2**31 - 1))
 
