@@ -274,15 +274,20 @@ def test_window_labels_from_positions_are_exact_on_the_euler_plant():
     np.testing.assert_allclose(lrn._Z[0], lrn._tri @ z, atol=1e-15)
 
 
-def test_background_retrain_is_deterministic_and_delayed(configs_dir):
+def test_background_retrain_is_deterministic_and_delayed(configs_dir, model_and_data):
     """retrain_delay: the worker's model takes effect exactly `delay` steps after the step
     whose data it learned from (the loop waits for it there if need be), so two runs give
     the same numbers, and the hand-over steps are those of the in-loop retrain + delay."""
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
 
+    model, _, _ = model_and_data  # a 12-point GP of the test session (no study files)
     base = configs_dir / "experiments/case2_online_gp.yaml"
-    sets = ["sim.duration=0.35"]
+    sets = [
+        "sim.duration=0.35",
+        f"scenario.predictor.model={model}",
+        "scenario.online.max_points=112",
+    ]
     sync = run(load(base, sets))
     a = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
     b = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
