@@ -162,6 +162,12 @@ class ElasticConfig(_LawParameters):
         doc="gp: the analytic law the GP's residual is "
         "added to (must be the one the model was trained with)",
     )
+    structure: Literal["full", "per_joint"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="gp: which of the model file's GPs (none: its primary one): full psi(z) or "
+        "per_joint psi_i(z_i), one 1-D GP per joint (cheaper kernels, no coupling)",
+    )
     sparse: int | None = spec(
         None,
         omit_if_none=True,
@@ -842,7 +848,7 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
             other="scenario.online.enabled",
         )
     if pred is not None and pred.law != "gp":
-        for key in ("n_points", "subset_seed", "max_points", "sparse"):
+        for key in ("n_points", "subset_seed", "max_points", "sparse", "structure"):
             if getattr(pred, key) is not None:
                 raise ctx.error(f"scenario.predictor.{key}", "only law gp takes it")
     if scenario.online.enabled and (pred is None or pred.law != "gp"):

@@ -43,7 +43,7 @@ def predictor_law(cfg: Config, robot: Any) -> Any:
     path = cfg.resolve_path(pred.model)
     law = load_law(
         path,
-        pred.law,
+        pred.law if pred.structure is None else f"{pred.law}_{pred.structure}",
         n_points=pred.n_points,
         max_points=cfg.scenario.online.max_points
         if cfg.scenario.online.enabled

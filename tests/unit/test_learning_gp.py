@@ -328,3 +328,21 @@ def test_sparse_config_rules(configs_dir):
         load(configs_dir / "experiments/case1_nominal.yaml", ["scenario.predictor.sparse=5"])
     with pytest.raises(ConfigError, match="not with online learning"):
         load(configs_dir / "experiments/case2_online_gp.yaml", ["scenario.predictor.sparse=5"])
+
+
+def test_predictor_structure_picks_the_model_files_gp(configs_dir, model_and_data):
+    """scenario.predictor.structure loads that GP of the model file (the fixture stores only
+    its primary, full one); a structure for a non-GP law is refused."""
+    from flexjoint.config import ConfigError, load
+    from flexjoint.experiments.simulate import predictor_law
+    from flexjoint.model import build_robot
+
+    model, _, _ = model_and_data
+    cfg = load(
+        configs_dir / "experiments/case1_offline_gp_rich.yaml",
+        [f"scenario.predictor.model={model}", "scenario.predictor.structure=full"],
+    )
+    law = predictor_law(cfg, build_robot(cfg.robot))
+    assert law.data.structure == "full"
+    with pytest.raises(ConfigError, match="only law gp takes it"):
+        load(configs_dir / "experiments/case1_nominal.yaml", ["scenario.predictor.structure=full"])
