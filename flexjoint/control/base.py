@@ -94,13 +94,22 @@ class Controller:
         self._armed: tuple[np.ndarray, SolveResult, float] | None = None  # see standby()
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
-        """The plan advanced by one control period (interpolated when dt_pred != Ts)."""
+        """The plan advanced by one control period (interpolated when dt_pred != Ts: linear,
+        held at the last interval, the arithmetic of np.interp on the integer grid, all
+        joints at once)."""
         N = U.shape[0]
         if abs(self._shift - 1.0) < 1e-12:
             return np.vstack([U[1:], U[-1:]])
-        s = np.arange(N) + self._shift
-        idx = np.arange(N)
-        return np.column_stack([np.interp(s, idx, U[:, j]) for j in range(U.shape[1])])
+        grid = getattr(self, "_interp", None)
+        if grid is None or grid[0].size != N:
+            s = np.arange(N) + self._shift
+            i0 = np.minimum(np.floor(s).astype(int), N - 1)
+            i1 = np.minimum(i0 + 1, N - 1)
+            f = np.where(s >= N - 1, 0.0, s - i0)  # beyond the last point: its value
+            grid = self._interp = (i0, i1, f[:, None])
+        i0, i1, f = grid
+        U0 = U[i0]
+        return (U[i1] - U0) * f + U0
 
     def clip(self, u: np.ndarray) -> np.ndarray:
         return np.clip(u, self.prob.u_lb, self.prob.u_ub)
