@@ -58,7 +58,7 @@ class CondensedQP:
         # linearised() for feedback() (a first-order correction to the measured state)
         self.sensitivity = False
         self._Gx = np.zeros((N, nx, nx))
-        self._D, self._E = smooth_matrices(n, N)
+        self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
         self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
         self._Ru = np.kron(np.eye(N), cost.R) if cost.has_input_weight else None
@@ -200,6 +200,23 @@ class CondensedQP:
             self._Gqx = Gx[:, pr.layout.q, :].reshape(n * N, nx)
             self._qs0 = X[pr.layout.q, :].T.reshape(-1).copy()
         self._g0 = self.g[: self.nU].copy()
+
+    @property
+    def state_sensitivity(self) -> np.ndarray:
+        """G (N, 4n, nU): d x_{k+1} / dU of the last :meth:`linearised` (a view)."""
+        return self._G
+
+    def add_residuals(self, J: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Add a least-squares term |r + J dU|^2 (r (m,), J (m, nU)) to the QP of the last
+        :meth:`linearised`: H += 2 J'J, g += 2 J'r (also in the copy :meth:`feedback` starts
+        from). Returns 2 J'r (nU,)."""
+        nU = self.nU
+        gr = 2.0 * (J.T @ r)
+        self.H[:nU, :nU] += 2.0 * (J.T @ J)
+        self.g[:nU] += gr
+        if self.sensitivity:
+            self._g0 += gr
+        return gr
 
     def feedback(self, dx0: np.ndarray) -> None:
         """The QP of the last :meth:`linearised` moved to x_0 + dx0 to first order: g gains

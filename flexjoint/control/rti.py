@@ -147,17 +147,12 @@ class RTIController(Controller):
             e = np.zeros(n)
             e[i] = h
             dv[:, i] = (self._variance(Z + e).sum(1) - self._variance(Z - e).sum(1)) / (2 * h)
-        G = self.qp._G  # (N, 4n, nU): d x_{k+1} / dU of this refresh
+        G = self.qp.state_sensitivity  # (N, 4n, nU): d x_{k+1} / dU of this refresh
         Gz = G[:, lay.q, :] - G[:, lay.theta, :]  # (N, n, nU)
         r = np.sqrt(w * v)
         J = np.einsum("kj,kju->ku", (w * dv) / (2 * r)[:, None], Gz)  # (N, nU)
-        nU = n * N
-        self.qp.H[:nU, :nU] += 2.0 * (J.T @ J)
         assert self._var_g is not None
-        self._var_g[:] = 2.0 * (J.T @ r)  # = w sum_k dv_k G_z,k
-        self.qp.g[:nU] += self._var_g
-        if self.qp.sensitivity:  # split phases: the feedback rebuilds g from its copy
-            self.qp._g0 += self._var_g
+        self._var_g[:] = self.qp.add_residuals(J, r)  # = w sum_k dv_k G_z,k
         return float(r @ r)
 
     def propagate(

@@ -34,14 +34,6 @@ class Tracking:
     m: int
     N: int
 
-    @property
-    def _ix(self) -> np.ndarray:
-        return 2 * self.m * (np.arange(self.N) + 1)
-
-    @property
-    def _iu(self) -> np.ndarray:
-        return self.m * (2 * np.arange(self.N) + 1)
-
     def apply(self, prob: Any, k: int) -> None:
         """Write step k's references into ``prob`` (a Problem), in place (strided slices of
         the grid: the samples of one step are 2m apart)."""
@@ -56,10 +48,6 @@ class Tracking:
             prob.stage_ub[:] = u_max[None, :] - prob.T_ff.T
             prob.u_lb[:] = -u_max - prob.tau_ff
             prob.u_ub[:] = u_max - prob.tau_ff
-
-    def state(self, k: int) -> np.ndarray:
-        """x_ref at control step k (4n,)."""
-        return self.X[2 * k]
 
 
 def sample_reference(case: Any, robot: Any, law: Any, t: np.ndarray, p: Any = None):

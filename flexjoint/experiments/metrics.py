@@ -75,3 +75,47 @@ def run_metrics(
     if psi_pred is not None and psi_true is not None:
         m["psi_rmse"] = float(np.sqrt(np.mean((psi_pred - psi_true) ** 2)))
     return m
+
+
+BOUND_TOL = 1e-6  # [Nm] a torque this close to its bound counts as at the bound
+
+
+def tracking_results(robot, cfg: Any, tracking, traj, tau, tau_mpc) -> dict[str, Any]:
+    """The /reference group of a tracking run: the reference on the run's samples (q_ref,
+    qdot_ref, theta_ref from the controller's model, tau_ff the feedforward applied on each
+    period, and for the 2R tip tip / tip_ref (T, 2) [m]) and, under "metrics", tracking_rms
+    and tracking_max (||q - q_ref|| over the run [rad]), tip_rms / tip_max [m] (2R),
+    time_at_bound [s] (any joint's bounded torque within BOUND_TOL of its bound)."""
+    T = traj.t.shape[0]
+    n = robot.n
+    X = tracking.X[0 : 2 * T : 2]  # x_ref at t_k
+    lay = robot.layout
+    q_ref = X[:, lay.q]
+    err = np.linalg.norm(traj.q - q_ref, axis=1)
+    tau_ff = tracking.tau[1 : 2 * tau.shape[0] : 2]
+    u_max = np.asarray(cfg.mpc.u_max, dtype=float)
+    bounded = tau if cfg.mpc.bound_on == "total" else tau_mpc
+    at_bound = np.any(np.abs(bounded) >= u_max[None, :] - BOUND_TOL, axis=1)
+    metrics = {
+        "tracking_rms": float(np.sqrt(np.mean(err**2))),
+        "tracking_max": float(err.max()),
+        "time_at_bound": float(np.count_nonzero(at_bound) * cfg.sim.dt),
+        "max_abs_tau_ff": float(np.abs(tau_ff).max(initial=0.0)),
+    }
+    out: dict[str, Any] = {
+        "q_ref": q_ref,
+        "qdot_ref": X[:, lay.qdot],
+        "theta_ref": X[:, lay.theta],
+        "tau_ff": tau_ff,
+        "kind": str(getattr(cfg.case.reference, "kind", "")),
+    }
+    if n == 2:
+        from ..model.reference import forward_kinematics_2r
+
+        l1, l2 = robot.params.length
+        tip, tip_ref = forward_kinematics_2r(traj.q, l1, l2), forward_kinematics_2r(q_ref, l1, l2)
+        e = np.linalg.norm(tip - tip_ref, axis=1)
+        metrics.update(tip_rms=float(np.sqrt(np.mean(e**2))), tip_max=float(e.max()))
+        out.update(tip=tip, tip_ref=tip_ref)
+    out["metrics"] = metrics
+    return out

@@ -221,83 +221,6 @@ class _Log:
         )
 
 
-class Sensing:
-    """Encoders + estimator in the loop: :meth:`estimate` measures the true state x (4n,)
-    (y = (q, theta) (2n,), seeded noise and quantisation) and returns the estimator's
-    corrected state; :meth:`predict` propagates it with the applied torque. Logs y and the
-    estimates of every sample."""
-
-    def __init__(self, cfg: Any, robot: Any, law: Any, p: np.ndarray, steps: int, jit: bool = True):
-        """cfg: the SimConfig (its sensors section, seed and dt); jit: the EKF compiled."""
-        from ..control.estimator import DifferenceEstimator, KalmanEstimator
-        from ..model.integrators import discretize
-        from ..model.sensors import Encoders
-
-        sc = cfg.sensors
-        assert sc is not None
-        n = robot.n
-        self.encoders = Encoders(sc.counts_per_rev, sc.noise_q, sc.noise_theta)
-        # its own stream: the sensor noise does not shift any other random draw
-        self.rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 0x5E05]))
-        est = sc.estimator
-        self.estimator: Any
-        if est.kind == "kalman":
-            F = discretize(robot.dynamics(law), cfg.dt, "euler", 1, name="F_est")
-            self.estimator = KalmanEstimator(
-                F, n, p, self.encoders.measurement_variance(n), dt=cfg.dt, q_std=est.q_std, jit=jit
-            )
-        else:
-            self.estimator = DifferenceEstimator(n, cfg.dt, cutoff_hz=est.cutoff_hz)
-        self.Y = np.empty((steps + 1, 2 * n))
-        self.X = np.empty((steps + 1, 4 * n))
-        self.time = np.zeros(steps + 1)  # [s] estimator work per sample (correct + predict)
-        self.k = 0
-        self.failures = 0  # estimator updates that failed (the filter restarted)
-
-    def estimate(self, x: np.ndarray) -> np.ndarray:
-        from ..control.base import NUMERICAL_FAILURES
-
-        y = self.encoders.measure(x, self.rng)  # the sensor, not the estimator: not timed
-        t0 = time.perf_counter()
-        try:
-            xe = self.estimator.correct(y)
-        except NUMERICAL_FAILURES:  # a broken update must not stop the robot: restart the
-            self.failures += 1  # filter at the measured angles, at rest
-            self.estimator.reset(np.concatenate([y, np.zeros_like(y)]))
-            xe = self.estimator.correct(y)
-        self.time[self.k] += time.perf_counter() - t0
-        self.Y[self.k], self.X[self.k] = y, xe
-        self.k += 1
-        return xe
-
-    def predict(self, tau: np.ndarray) -> None:
-        t0 = time.perf_counter()
-        self.estimator.predict(tau)
-        self.time[self.k - 1] += time.perf_counter() - t0
-
-    def set_params(self, p: np.ndarray) -> None:
-        self.estimator.set_params(p)
-
-    def results(self, X_true: np.ndarray, lay: Any) -> tuple[dict[str, Any], dict[str, float]]:
-        """(the /estimator group: y, x_est; metrics: estimation RMS of each state block)."""
-        k = min(self.k, X_true.shape[0])
-        E = self.X[:k] - X_true[:k]
-        metrics = {
-            f"estimation_rms_{name}": float(np.sqrt(np.mean(E[:, sl] ** 2)))
-            for name, sl in (
-                ("q", lay.q),
-                ("theta", lay.theta),
-                ("qdot", lay.qdot),
-                ("thetadot", lay.thetadot),
-            )
-        }
-        et = self.time[: max(k - 1, 1)]  # the last sample has no prediction
-        metrics["estimator_failures"] = int(self.failures)
-        metrics["estimator_time_p50"] = float(np.median(et))
-        metrics["estimator_time_max"] = float(et.max())
-        return {"y": self.Y[:k], "x_est": self.X[:k], "time": self.time[:k]}, metrics
-
-
 def _closed_loop(
     ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress, sensing=None
 ):
@@ -437,6 +360,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     steps = int(round(cfg.sim.duration / dt))
     sensing = None
     if cfg.sim.sensors is not None:
+        from .sensing import Sensing
+
         sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps, jit=cfg.mpc.jit)
     X, log, p_history, wall, diverged, standby = _closed_loop(
         ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress, sensing
@@ -508,6 +433,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         extra_groups["estimator"], est_metrics = sensing.results(X, robot.layout)
         metrics.update(est_metrics)
     if ctrl.prob.tracking is not None:
+        from .metrics import tracking_results
+
         ref_group = tracking_results(robot, cfg, ctrl.prob.tracking, traj, log.tau, log.tau_mpc)
         metrics.update(ref_group.pop("metrics"))
         extra_groups["reference"] = ref_group
@@ -539,50 +466,6 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             **extra_groups,
         },
     )
-
-
-BOUND_TOL = 1e-6  # [Nm] a torque this close to its bound counts as at the bound
-
-
-def tracking_results(robot, cfg: Config, tracking, traj, tau, tau_mpc) -> dict[str, Any]:
-    """The /reference group of a tracking run: the reference on the run's samples (q_ref,
-    qdot_ref, theta_ref from the controller's model, tau_ff the feedforward applied on each
-    period, and for the 2R tip tip / tip_ref (T, 2) [m]) and, under "metrics", tracking_rms
-    and tracking_max (||q - q_ref|| over the run [rad]), tip_rms / tip_max [m] (2R),
-    time_at_bound [s] (any joint's bounded torque within BOUND_TOL of its bound)."""
-    T = traj.t.shape[0]
-    n = robot.n
-    X = tracking.X[0 : 2 * T : 2]  # x_ref at t_k
-    lay = robot.layout
-    q_ref = X[:, lay.q]
-    err = np.linalg.norm(traj.q - q_ref, axis=1)
-    tau_ff = tracking.tau[1 : 2 * tau.shape[0] : 2]
-    u_max = np.asarray(cfg.mpc.u_max, dtype=float)
-    bounded = tau if cfg.mpc.bound_on == "total" else tau_mpc
-    at_bound = np.any(np.abs(bounded) >= u_max[None, :] - BOUND_TOL, axis=1)
-    metrics = {
-        "tracking_rms": float(np.sqrt(np.mean(err**2))),
-        "tracking_max": float(err.max()),
-        "time_at_bound": float(np.count_nonzero(at_bound) * cfg.sim.dt),
-        "max_abs_tau_ff": float(np.abs(tau_ff).max(initial=0.0)),
-    }
-    out: dict[str, Any] = {
-        "q_ref": q_ref,
-        "qdot_ref": X[:, lay.qdot],
-        "theta_ref": X[:, lay.theta],
-        "tau_ff": tau_ff,
-        "kind": str(getattr(cfg.case.reference, "kind", "")),
-    }
-    if n == 2:
-        from ..model.reference import forward_kinematics_2r
-
-        l1, l2 = robot.params.length
-        tip, tip_ref = forward_kinematics_2r(traj.q, l1, l2), forward_kinematics_2r(q_ref, l1, l2)
-        e = np.linalg.norm(tip - tip_ref, axis=1)
-        metrics.update(tip_rms=float(np.sqrt(np.mean(e**2))), tip_max=float(e.max()))
-        out.update(tip=tip, tip_ref=tip_ref)
-    out["metrics"] = metrics
-    return out
 
 
 def trajectory_errors(law: Any, z: np.ndarray, psi: np.ndarray, p_history: list) -> dict:

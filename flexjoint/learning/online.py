@@ -251,12 +251,18 @@ class OnlineLearner:
         parameter vector (n_params,) or None."""
         if not self.due(t):
             return None
-        k = self.cfg.points_per_retrain
-        sel = self._select(k)
+        p, _ = self._take(self._retrain(len(self._Z)), float(t))
+        return p
+
+    def _retrain(self, end: int, set_point: Any = None) -> tuple:
+        """Selection among the candidates before ``end``, refit, test error and (with
+        ``set_point``: p -> theta_d) the new set point; changes nothing of the learner but its
+        random generator (the selection's draws, then the refit's seed: the same order in the
+        loop and in a worker), so it may run in a worker thread."""
+        sel = self._select(self.cfg.points_per_retrain, end)
         Z = np.vstack([self._Z[i] for i in sel])
         Y = np.vstack([self._Y[i] for i in sel])
-        X_new = np.vstack([self._X, Z])
-        Y_new = np.vstack([self._Yd, Y])
+        X_new, Y_new = np.vstack([self._X, Z]), np.vstack([self._Yd, Y])
         t0 = time.perf_counter()
         law = self.law.refit(
             X_new,
@@ -265,53 +271,16 @@ class OnlineLearner:
             seed=int(self.rng.integers(2**31 - 1)),
         )
         p = law.params()
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0  # the refit and its packing
+        err = None if self._test is None else prediction_error(law, *self._test)
+        theta_d = None if set_point is None else set_point(p)
+        return law, X_new, Y_new, p, wall, err, theta_d, end
+
+    def _take(self, result: tuple, t: float) -> tuple[np.ndarray, Any]:
+        """Adopt a :meth:`_retrain` result started at time t: (p, theta_d or None)."""
+        law, X_new, Y_new, p, wall, err, theta_d, end = result
         self.law, self._X, self._Yd = law, X_new, Y_new
-        self._rec["t_retrain"].append(float(t))
-        self._rec["retrain_time_s"].append(wall)
-        self._rec["candidates"].append(self.n_candidates)
-        self._rec["dataset_size"].append(law.n_points)
-        self._used_upto = len(self._Z)
-        self._record_error()
-        return p
-
-    # --- background retrain (scenario.online.retrain_delay) ------------------------------------
-    def start_retrain(self, t: float, submit: Any, set_point: Any = None) -> Any:
-        """The retrain due at t [s], run by ``submit`` (an executor's submit: a worker
-        thread) on the candidates gathered until now: selection, refit, the test error and,
-        with ``set_point`` (p -> theta_d), the new set point, all off the control path.
-        Returns the future, or None when no retrain is due. Apply its result with
-        :meth:`finish_retrain`; until then the learner keeps gathering."""
-        if not self.due(t):
-            return None
-        k = self.cfg.points_per_retrain
-        end = len(self._Z)  # the snapshot: the data of this instant, whatever comes later
-        seed = int(self.rng.integers(2**31 - 1))
-
-        def job():
-            t0 = time.perf_counter()
-            sel = self._select(k, end)
-            Z = np.vstack([self._Z[i] for i in sel])
-            Y = np.vstack([self._Y[i] for i in sel])
-            X_new, Y_new = np.vstack([self._X, Z]), np.vstack([self._Yd, Y])
-            law = self.law.refit(
-                X_new, Y_new, optimize=self.cfg.optimize_hyperparameters, seed=seed
-            )
-            p = law.params()
-            wall = time.perf_counter() - t0
-            err = None if self._test is None else prediction_error(law, *self._test)
-            theta_d = None if set_point is None else set_point(p)
-            return law, X_new, Y_new, p, wall, err, theta_d, end
-
-        fut = submit(job)
-        fut.t_retrain = float(t)
-        return fut
-
-    def finish_retrain(self, fut: Any) -> tuple[np.ndarray, Any]:
-        """Wait for a background retrain and take its model: (p, theta_d or None)."""
-        law, X_new, Y_new, p, wall, err, theta_d, end = fut.result()
-        self.law, self._X, self._Yd = law, X_new, Y_new
-        self._rec["t_retrain"].append(fut.t_retrain)
+        self._rec["t_retrain"].append(t)
         self._rec["retrain_time_s"].append(wall)
         self._rec["candidates"].append(end - self._used_upto)
         self._rec["dataset_size"].append(law.n_points)
@@ -319,6 +288,23 @@ class OnlineLearner:
         if err is not None:
             self._errs.append((err.rmse, err.rmse_norm, err.relative))
         return p, theta_d
+
+    # --- background retrain (scenario.online.retrain_delay) ------------------------------------
+    def start_retrain(self, t: float, submit: Any, set_point: Any = None) -> Any:
+        """The retrain due at t [s], run by ``submit`` (an executor's submit: a worker
+        thread) on the candidates gathered until now (:meth:`_retrain`), off the control
+        path. Returns the future, or None when no retrain is due. Apply its result with
+        :meth:`finish_retrain`; until then the learner keeps gathering."""
+        if not self.due(t):
+            return None
+        end = len(self._Z)  # the snapshot: the data of this instant, whatever comes later
+        fut = submit(self._retrain, end, set_point)
+        fut.t_retrain = float(t)
+        return fut
+
+    def finish_retrain(self, fut: Any) -> tuple[np.ndarray, Any]:
+        """Wait for a background retrain and take its model: (p, theta_d or None)."""
+        return self._take(fut.result(), fut.t_retrain)
 
     def _record_error(self) -> None:
         if self._test is None:
