@@ -39,8 +39,9 @@ errors as RuntimeError, numpy and scipy raise LinAlgError / FloatingPointError."
 def finite(a: np.ndarray) -> bool:
     """All entries finite: one reduction (the sum of finite numbers of this size is finite;
     an overflow to inf counts as not finite, on the safe side). 1 us, against 4 us for
-    np.all(np.isfinite(a)) on the loop's small arrays."""
-    return math.isfinite(float(np.sum(a)))
+    np.all(np.isfinite(a)) on the loop's small arrays; ``np.add.reduce`` is np.sum without its
+    Python wrapper, which costs 2 us a call here)."""
+    return math.isfinite(float(np.add.reduce(a, axis=None)))
 
 
 @dataclass(frozen=True)
@@ -106,20 +107,29 @@ class Controller:
             i0 = np.minimum(np.floor(s).astype(int), N - 1)
             i1 = np.minimum(i0 + 1, N - 1)
             f = np.where(s >= N - 1, 0.0, s - i0)  # beyond the last point: its value
-            grid = self._interp = (i0, i1, f[:, None])
-        i0, i1, f = grid
-        U0 = U[i0]
-        return (U[i1] - U0) * f + U0
+            ident = bool(np.array_equal(i0, np.arange(N)))  # a shift under one interval
+            grid = self._interp = (i0, i1, f[:, None], ident)
+        i0, i1, f, ident = grid
+        U0 = U if ident else U[i0]
+        out = U[i1]  # (U1 - U0) f + U0, in place on the one copy
+        out -= U0
+        out *= f
+        out += U0
+        return out
+
+    # np.clip and np.max run through Python wrappers that cost 1-2 us a call on these small
+    # arrays; the ufuncs and methods below compute the same numbers (NaN propagates alike)
 
     def clip(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(u, self.prob.u_lb, self.prob.u_ub)
+        return np.minimum(np.maximum(u, self.prob.u_lb), self.prob.u_ub)
 
     def clip_plan(self, U: np.ndarray) -> np.ndarray:
-        return np.clip(U, self.prob.stage_lb, self.prob.stage_ub)
+        return np.minimum(np.maximum(U, self.prob.stage_lb), self.prob.stage_ub)
 
     def bound_violation(self, U: np.ndarray) -> float:
         """Largest excursion of a plan U (N, n) beyond the torque bounds [Nm] (<= 0: inside)."""
-        return float(max(np.max(U - self.prob.stage_ub), np.max(self.prob.stage_lb - U)))
+        pr = self.prob
+        return max(float((U - pr.stage_ub).max()), float((pr.stage_lb - U).max()))
 
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
         """New model parameters (e.g. a retrained GP): numbers change, the solver does not;

@@ -51,9 +51,12 @@ class CondensedQP:
         self.nv = nv = n * N + self.nslack + self.nlink
         self.nbox = n * K if prob.box_hard else 2 * n * K
         self.ncon = ncon = self.nbox + (2 * n * N if self.nlink else 0)
-        # zero-order back-offs [rad], (k, joint) order like the rows; None: none applied
-        self.backoff_q: np.ndarray | None = None  # (nN,) on the link limits
-        self.backoff_theta: np.ndarray | None = None  # (nK,) on the terminal box
+        # the rows' limits with the zero-order back-offs applied ((k, joint) order, set by
+        # the backoff_q / backoff_theta setters): row bounds = limit - the rollout's value
+        eps = prob.box_eps
+        self.box_lo, self.box_hi = np.full(n * K, -eps), np.full(n * K, eps)  # [rad]
+        self._backoff_q: np.ndarray | None = None
+        self._backoff_theta: np.ndarray | None = None
         # split phases: the sensitivities of the residuals, box and link rows to x_0, kept by
         # linearised() for feedback() (a first-order correction to the measured state)
         self.sensitivity = False
@@ -112,6 +115,52 @@ class CondensedQP:
             self.lba[r0 + m : r0 + 2 * m] = -np.inf
             self._lower = np.tile(np.asarray(prob.link_lower, dtype=float), N)
             self._upper = np.tile(np.asarray(prob.link_upper, dtype=float), N)
+        self.link_lo = self._lower.copy() if self.nlink else np.zeros(0)  # [rad] (nN,)
+        self.link_hi = self._upper.copy() if self.nlink else np.zeros(0)
+
+    @property
+    def backoff_q(self) -> np.ndarray | None:
+        """Zero-order back-offs (nN,) [rad] of the link limits, (k, joint) order; None: none."""
+        return self._backoff_q
+
+    @backoff_q.setter
+    def backoff_q(self, b: np.ndarray | None) -> None:
+        self._backoff_q = b
+        if self.nlink:  # (lower + b) - q: the operations of the rows' bounds before
+            self.link_lo[:] = self._lower if b is None else self._lower + b
+            self.link_hi[:] = self._upper if b is None else self._upper - b
+
+    @property
+    def backoff_theta(self) -> np.ndarray | None:
+        """Zero-order back-offs (nK,) [rad] of the terminal box; None: none applied."""
+        return self._backoff_theta
+
+    @backoff_theta.setter
+    def backoff_theta(self, b: np.ndarray | None) -> None:
+        self._backoff_theta = b
+        eps = self.prob.box_eps
+        if b is None:
+            self.box_lo[:], self.box_hi[:] = -eps, eps
+        elif self.prob.box_hard:  # a hard box cannot shrink below zero width
+            bb = np.minimum(b, eps)
+            self.box_lo[:], self.box_hi[:] = -eps + bb, eps - bb
+        else:
+            self.box_lo[:], self.box_hi[:] = -eps + b, eps - b
+
+    def fused_outputs(self) -> dict[int, np.ndarray]:
+        """The QP's buffers that the fused gradient function (functions.rti_grad_qp) writes,
+        by its output index: g, the bounds on dU, the box rows', the link rows'."""
+        nU, m, r0, nL = self.nU, self.prob.n * self.K, self.nbox, self.nU if self.nlink else 0
+        box_l = self.lba[:m] if self.prob.box_hard else self.lba[m : 2 * m]
+        return {
+            2: self.g[:nU],
+            3: self.lbx[:nU],
+            4: self.ubx[:nU],
+            5: box_l,
+            6: self.uba[:m],
+            7: self.lba[r0 : r0 + nL],
+            8: self.uba[r0 + nL : r0 + 2 * nL],
+        }
 
     def linearised(
         self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray, u_prev: np.ndarray
@@ -256,37 +305,22 @@ class CondensedQP:
         return cost0
 
     def _box_bounds(self, e: np.ndarray) -> None:
-        eps = self.prob.box_eps
-        b = self.backoff_theta
+        """Bounds of the terminal box's rows from the values e (nK,) = theta_k - theta_ref_k:
+        (the limit, back-off applied) - e; a soft box's other half of rows is unbounded."""
+        m = self.prob.n * self.K
         if self.prob.box_hard:
-            m = self.nbox
-            if b is None:
-                self.lba[:m] = -eps - e
-                self.uba[:m] = eps - e
-            else:  # a hard box cannot shrink below zero width
-                bb = np.minimum(b, eps)
-                self.lba[:m] = -eps + bb - e
-                self.uba[:m] = eps - bb - e
+            np.subtract(self.box_lo, e, out=self.lba[:m])
+            np.subtract(self.box_hi, e, out=self.uba[:m])
         else:
-            m = self.prob.n * self.K
-            if b is None:
-                self.uba[:m] = eps - e
-                self.lba[m : 2 * m] = -eps - e
-            else:
-                self.uba[:m] = eps - b - e
-                self.lba[m : 2 * m] = -eps + b - e
+            np.subtract(self.box_hi, e, out=self.uba[:m])
+            np.subtract(self.box_lo, e, out=self.lba[m : 2 * m])
 
     def _link_bounds(self, qs: np.ndarray) -> None:
         """Bounds of the link rows from the link angles qs (nN,) of the rollout, (k, joint)
         order, tightened by the back-offs if set."""
         r0, m = self.nbox, qs.size
-        b = self.backoff_q
-        if b is None:
-            self.lba[r0 : r0 + m] = self._lower - qs
-            self.uba[r0 + m : r0 + 2 * m] = self._upper - qs
-        else:
-            self.lba[r0 : r0 + m] = self._lower + b - qs
-            self.uba[r0 + m : r0 + 2 * m] = self._upper - b - qs
+        np.subtract(self.link_lo, qs, out=self.lba[r0 : r0 + m])
+        np.subtract(self.link_hi, qs, out=self.uba[r0 + m : r0 + 2 * m])
 
     def _input_terms(self, u_flat: np.ndarray, u_prev: np.ndarray) -> float:
         """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns

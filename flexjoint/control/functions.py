@@ -56,10 +56,31 @@ class Buffered:
             if a.size:
                 self._buf.set_res(i, memoryview(a))  # type: ignore[arg-type, call-arg]
 
+    def bind(self, inputs: dict[int, np.ndarray], outputs: dict[int, np.ndarray]) -> None:
+        """Let the Function read inputs and write outputs in place in the given arrays
+        (contiguous float64 of the right size, alive as long as this object): a caller's own
+        buffers, no copies. A bound input is no longer copied by ``__call__`` (pass the
+        arguments before it only)."""
+        for i, a in inputs.items():
+            self._check(a, self.fn.nnz_in(i))
+            self.args[i] = a
+            if a.size:
+                self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
+        for i, a in outputs.items():
+            self._check(a, self.fn.nnz_out(i))
+            self.res[i] = a
+            if a.size:
+                self._buf.set_res(i, memoryview(a))  # type: ignore[arg-type, call-arg]
+
+    @staticmethod
+    def _check(a: np.ndarray, nnz: int) -> None:
+        if a.dtype != np.float64 or a.size != nnz or not a.flags.c_contiguous:
+            raise ValueError(f"a bound buffer must be {nnz} contiguous float64, got {a.shape}")
+
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self.args, args):
-            if dst.size:
-                dst[:] = np.ravel(src, order="F")
+            if dst.size:  # (the method: np.ravel's wrapper costs 1 us a call)
+                dst[:] = src.ravel(order="F") if isinstance(src, np.ndarray) else np.ravel(src)
         self._trigger()
         return self.res
 
@@ -223,6 +244,56 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
         outs.append(ca.vec(Xr[prob.layout.q, :]))
     grad = ca.Function("rti_grad", [x0m, Um, pm, tgm, xdm, Ltm], outs)
     return lin, grad
+
+
+def rti_grad_qp(prob: Problem, grad: ca.Function) -> ca.Function | None:
+    """The gradient step's QP data in one call: ``grad`` (of :func:`rti_functions`) and the
+    input terms and bounds that :meth:`CondensedQP.gradient_only` computes in numpy, with the
+    same operations in the same order (bit for bit the same numbers), so a gradient step
+    costs one compiled call instead of a dozen small numpy ones. None where the cost has an
+    input weight R (numpy's product with it may sum in another order).
+
+    Inputs: x0, U (n, N), p, T_ff, X_ref, u_prev (n,), lbu, ubu (n, N) the stage bounds on
+    tau_MPC, L, then the row limits blo, bhi (nK,) of the terminal box and llo, lhi (nN,) of
+    the link limits (back-offs applied) and the cautious cost's gradient varg (nN,); zero-
+    size where absent. Outputs: Vs (the state cost), srow (nN,) the smoothing residual, g (nN,),
+    lbx, ubx (nN,) the bounds on dU, the box rows' lower and upper bounds (nK,), the link
+    rows' (nN,)."""
+    cost = prob.cost
+    if cost.has_input_weight:
+        return None
+    n, N, nx = prob.n, prob.N, 4 * prob.n
+    K = prob.box_rows
+    nL = n * N if prob.has_link_limits else 0
+    nV = n * N if prob.var_weight > 0 else 0
+    sym = ca.MX.sym
+    x0, U, p = sym("x0", nx), sym("U", n, N), sym("p", grad.size1_in(2))
+    tg, xr, up = sym("T_ff", n, N), sym("X_ref", nx, N), sym("u_prev", n)
+    lbu, ubu, Lt = sym("lbu", n, N), sym("ubu", n, N), sym("L", nx, nx)
+    blo, bhi, llo, lhi, varg = (
+        sym("blo", n * K),
+        sym("bhi", n * K),
+        sym("llo", nL),
+        sym("lhi", nL),
+        sym("varg", nV),
+    )
+    out = grad(x0, U, p, tg, xr, Lt)
+    gs, e, Vs = out[0], out[1], out[2]
+    # srow = (u_0 - u_prev, u_1 - u_0, ...), gD = D' srow (condense._input_terms)
+    srow = U - ca.horzcat(up, U[:, : N - 1])
+    gD = ca.horzcat(srow[:, : N - 1] - srow[:, 1:], srow[:, N - 1]) if N > 1 else srow
+    g = gs + (2.0 * cost.smooth) * ca.vec(gD)
+    if nV:
+        g = g + varg
+    outs = [Vs, ca.vec(srow), g, ca.vec(lbu - U), ca.vec(ubu - U)]
+    outs += [blo - e, bhi - e] if K else [ca.MX(0, 1), ca.MX(0, 1)]
+    if nL:
+        qs = out[3]
+        outs += [llo - qs, lhi - qs]
+    else:
+        outs += [ca.MX(0, 1), ca.MX(0, 1)]
+    ins = [x0, U, p, tg, xr, up, lbu, ubu, Lt, blo, bhi, llo, lhi, varg]
+    return ca.Function("rti_grad", ins, [ca.densify(o) for o in outs])
 
 
 class DisturbedLaw:

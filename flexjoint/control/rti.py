@@ -25,7 +25,7 @@ import numpy as np
 
 from .base import Controller, SolveResult, finite
 from .condense import CondensedQP
-from .functions import Buffered, compiled, rti_functions, zo_function
+from .functions import Buffered, compiled, rti_functions, rti_grad_qp, zo_function
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
 
@@ -54,6 +54,9 @@ class RTIController(Controller):
         self.init_iterations = init_iterations
         self._since_refresh = 0
         lin, grad = rti_functions(prob)
+        fused = rti_grad_qp(prob, grad)  # the gradient step's QP data in the same call
+        self._fused = fused is not None
+        grad = fused if fused is not None else grad
         errors = []
         for name in ("rti_lin", "rti_grad"):
             fn = lin if name == "rti_lin" else grad
@@ -81,10 +84,20 @@ class RTIController(Controller):
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._grad = Buffered(grad)
-        self._grad.args[5][:] = np.ravel(prob.cost.L, order="F")  # constant: set once
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob)
+        L = np.ravel(prob.cost.L, order="F")  # constant: set once
+        if self._fused:  # it reads the rows' limits and writes g and the bounds in place
+            qp = self.qp
+            varg = self._var_g if self._var_g is not None else np.zeros(0)
+            self._grad.args[8][:] = L
+            self._grad.bind(
+                {9: qp.box_lo, 10: qp.box_hi, 11: qp.link_lo, 12: qp.link_hi, 13: varg},
+                qp.fused_outputs(),
+            )
+        else:
+            self._grad.args[5][:] = L
         self.backend = make_backend(qp_solver, self.qp, qp_max_iter)
         self.qp_solver = qp_solver
         self._need_init = True
@@ -217,6 +230,11 @@ class RTIController(Controller):
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
         pr = self.prob
+        if self._fused:  # g, the bounds and the rows' bounds written into the QP's buffers
+            Vs, srow = self._grad(
+                x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref, self.u_prev, pr.stage_lb.T, pr.stage_ub.T
+            )[:2]
+            return float(Vs[0]) + pr.cost.smooth * float(srow @ srow)
         out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref)  # L: set in __init__
         qs = out[3] if pr.has_link_limits else None
         cost = self.qp.gradient_only(out[0], out[1], float(out[2][0]), Ubar, self.u_prev, qs)
@@ -272,7 +290,8 @@ class RTIController(Controller):
             ok, msg = False, "QP returned non-finite numbers"
         if ok:
             viol = self.qp.violation(sol)
-            if viol > self.FEAS_TOL * max(1.0, float(np.abs(pr.u_ub).max())):
+            tol = self.FEAS_TOL  # (the scaled test only when the plain one fails: it costs 3 us)
+            if viol > tol and viol > tol * max(1.0, float(np.abs(pr.u_ub).max())):
                 ok, msg = False, f"QP solution violates constraints by {viol:.2e}"
         U = Ubar + sol[: self.qp.nU].reshape(pr.N, pr.n)
         return SolveResult(U, ok, res.iterations, cost0 + res.cost, msg)

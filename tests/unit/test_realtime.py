@@ -100,3 +100,52 @@ def test_split_phases_need_daqp(configs_dir):
     base = configs_dir / "experiments" / "case1_nominal.yaml"
     with pytest.raises(ConfigError, match="split phases need solver rti"):
         load(base, ["mpc.split_phases=true", "mpc.solver=ipopt"])
+
+
+@pytest.mark.parametrize("hard_box", [False, True])
+def test_fused_gradient_step_equals_the_numpy_one(model_and_data, configs_dir, hard_box):
+    """The gradient step's QP data from one compiled call (functions.rti_grad_qp) are the
+    numbers CondensedQP.gradient_only computes in numpy from rti_grad, bit for bit: g with
+    the smoothing and the cautious cost's gradient, the bounds on dU, the terminal box's and
+    the link limits' row bounds with zero-order back-offs applied."""
+    from flexjoint.config import load
+    from flexjoint.control import build_controller
+    from flexjoint.control.condense import CondensedQP
+    from flexjoint.control.functions import rti_functions
+    from flexjoint.learning.models import load_law
+    from flexjoint.model import build_robot
+
+    gp_law = load_law(model_and_data[0], "gp")
+    sets = [
+        f"scenario={configs_dir / 'scenarios/offline_gp_small.yaml'}",
+        "mpc.uncertainty={mode: zero_order, variance_cost: 10.0}",
+        "mpc.link_limits.upper=[0.8, 1.0]",
+        "mpc.jit=false",  # the same arithmetic on CasADi's VM, both sides
+    ]
+    if hard_box:
+        sets.append("mpc.terminal_box.mode=hard")
+    cfg = load(configs_dir / "experiments/case1_nominal_near_limit.yaml", sets)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, gp_law, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+    assert ctrl._fused
+    x0 = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x0)
+    ctrl.step(x0)  # arms: a refresh sets the back-offs and the cautious cost's gradient
+    assert ctrl.qp.backoff_q is not None and ctrl.qp.backoff_q.max() > 0
+    pr, qp = ctrl.prob, ctrl.qp
+    Ub = ctrl.shifted(ctrl.U)
+    x = x0 + 1e-3
+    cost = ctrl.gradient(x, Ub)
+    fused = [a.copy() for a in (qp.g, qp._lb_all, qp._ub_all)]
+
+    ref = CondensedQP(pr)
+    ref.backoff_q, ref.backoff_theta = qp.backoff_q, qp.backoff_theta
+    ref.H[:] = qp.H  # (unchanged by a gradient step)
+    grad = rti_functions(pr)[1]
+    args = (x, Ub.T, pr.p, pr.T_ff, pr.X_ref, pr.cost.L)
+    out = [np.asarray(o).ravel(order="F") for o in grad(*args)]
+    cost_ref = ref.gradient_only(out[0], out[1], float(out[2][0]), Ub, ctrl.u_prev, out[3])
+    ref.g[: ref.nU] += ctrl._var_g
+    assert cost == cost_ref
+    for a, b in zip(fused, (ref.g, ref._lb_all, ref._ub_all)):
+        np.testing.assert_array_equal(a, b)
