@@ -374,6 +374,14 @@ class MPCConfig:
         "factorise) after the torque is applied; at the measurement only a first-order "
         "correction and the QP solve remain (acados' rti_phase 1 / 2)",
     )
+    qp_factorization: Literal["daqp", "lapack"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + daqp: who factorises the QP's Hessian at a refresh: daqp (its own "
+        "loops, O(nv^3)) or lapack (H = LL' by LAPACK, DAQP given the QP with an identity "
+        "Hessian; a few us more per solve in between); unset: lapack where refreshes "
+        "dominate (hessian_refresh 1, or n x horizon >= 100 inputs), else daqp",
+    )
     jit: bool = spec(
         True,
         doc="compile the rti rollout and Jacobians to C (cached; falls "

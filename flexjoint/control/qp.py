@@ -4,6 +4,12 @@
   workspace kept across steps, so its working set warm-starts the next solve, and without a
   refresh (only g and the bounds changed) the factorisation of H is reused. CasADi's own
   daqp plugin neither warm-starts nor exposes that workspace (3x slower here).
+  With ``factorization="lapack"`` the backend factorises H itself (LAPACK: H = L L',
+  L^-1 by dtrtri) and hands DAQP the QP in w = L' v, where the Hessian is the identity:
+  min 1/2 |w|^2 + (L^-1 g)'w s.t. [L^-T; A L^-T] w within the bounds. DAQP detects the
+  identity and skips its own factorisation, whose plain loops cost O(nv^3) at every refresh
+  (0.2 ms at nv = 70, 5-8 ms at nv = 210 on the 2-core VM against 0.03 / 0.5 ms here);
+  between refreshes each solve costs two products with L^-1 more (a few us).
 * :class:`ConicBackend`: a CasADi ``conic`` plugin (qpoases, osqp), cold-started each call;
   it needs the Hessian every step (``hessian_refresh: 1``).
 """
@@ -13,7 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+# scipy's LAPACK at import: its OpenBLAS must be loaded before the loop limits the BLAS
+# threads (threadpool_limits in simulate.run); loaded inside, it ran on 2 threads and stalled
+# for 30 ms at times on 2 cores
 import numpy as np
+from scipy.linalg import lapack
 
 from .condense import CondensedQP
 
@@ -37,13 +47,19 @@ class DAQPBackend:
 
     name = "daqp"
 
-    def __init__(self, qp: CondensedQP, max_iter: int = 1000):
+    def __init__(self, qp: CondensedQP, max_iter: int = 1000, factorization: str = "daqp"):
         import daqp  # the DAQP C library
 
         self._daqp = daqp
         self.max_iter = int(max_iter)
         nv, ncon = qp.nv, qp.ncon
         self._model: Any = None
+        self.lapack = factorization == "lapack"
+        if self.lapack:  # the transformed QP's buffers (module docstring)
+            self._Li = np.zeros((nv, nv))  # L^-1, lower triangular
+            self._M = np.zeros((nv + ncon, nv))  # [L^-T; A L^-T]: every bound a row
+            self._f = np.zeros(nv)  # L^-1 g
+            self._eye = np.eye(nv)
         self._bu = np.empty(nv + ncon)
         self._bl = np.empty(nv + ncon)
         self._A1 = np.zeros((1, nv))  # DAQP wants at least one general row:
@@ -57,25 +73,62 @@ class DAQPBackend:
     def factorise(self, qp: CondensedQP) -> bool:
         """Hand DAQP the whole QP (H, A, g, bounds) without solving: its factorisation is
         done now (the preparation phase); the next ``solve(qp, refresh=False)`` changes only
-        g and the bounds. False if DAQP refused the data."""
+        g and the bounds. False if DAQP (or LAPACK) refused the data."""
+        return self._load(qp, True) is None
+
+    def _load(self, qp: CondensedQP, refresh: bool) -> str | None:
+        """Give DAQP the QP in ``qp``'s buffers (all of it, or with ``refresh`` False only g
+        and the bounds); None, or why it was refused (the workspace is then dropped)."""
         A, bu, bl = self._rows(qp)
+        H, f = qp.H, qp.g
+        if self.lapack:
+            if refresh or self._model is None:
+                if not self._factor(qp, A):
+                    self._model = None
+                    return "cholesky of H failed (not positive definite)"
+                A = self._M
+            else:
+                A = None  # unchanged
+            np.dot(self._Li, qp.g, out=self._f)
+            H, f = self._eye, self._f
         if self._model is None:
             self._model = self._daqp.Model()
             self._model.settings = {"iter_limit": self.max_iter}
-            flag = self._model.setup(qp.H, qp.g, A, bu, bl)
+            flag = self._model.setup(H, f, A, bu, bl)
+        elif refresh:
+            if self.lapack:  # H stays the identity: only the rows change
+                flag = self._model.update(f=f, A=A, bupper=bu, blower=bl)
+            else:
+                flag = self._model.update(H=H, f=f, A=A, bupper=bu, blower=bl)
         else:
-            flag = self._model.update(H=qp.H, f=qp.g, A=A, bupper=bu, blower=bl)
+            flag = self._model.update(f=f, bupper=bu, blower=bl)
         flag = flag[0] if isinstance(flag, tuple) else flag
         if flag is not None and flag < 0:
             self._model = None
+            return f"daqp setup failed ({flag})"
+        return None
+
+    def _factor(self, qp: CondensedQP, A: np.ndarray) -> bool:
+        """L^-1 and the rows [L^-T; A L^-T] of the transformed QP (False: H not PD)."""
+        try:
+            L = np.linalg.cholesky(qp.H)
+        except np.linalg.LinAlgError:
             return False
+        Li, info = lapack.dtrtri(L, lower=1)
+        if info != 0 or not np.isfinite(Li).all():
+            return False
+        self._Li[:] = Li
+        nv = qp.nv
+        self._M[:nv] = Li.T
+        if qp.ncon:
+            np.matmul(A, Li.T, out=self._M[nv:])
         return True
 
     def _rows(self, qp: CondensedQP):
         nv = qp.nv
         np.minimum(qp._ub_all, BIG, out=self._bu)  # bounds and rows' bounds in one go
         np.maximum(qp._lb_all, -BIG, out=self._bl)
-        if qp.ncon:
+        if qp.ncon or self.lapack:  # (transformed, every bound is a row)
             return qp.A, self._bu, self._bl
         self._bu1[:nv], self._bl1[:nv] = self._bu[:nv], self._bl[:nv]
         return self._A1, self._bu1, self._bl1
@@ -84,25 +137,15 @@ class DAQPBackend:
         """Solve the QP in ``qp``'s buffers. With ``refresh`` False only g and the bounds
         changed since the last solve (or the last :meth:`factorise`)."""
         nv = qp.nv
-        A, bu, bl = self._rows(qp)
-        if self._model is None:
-            self._model = self._daqp.Model()
-            self._model.settings = {"iter_limit": self.max_iter}
-            flag = self._model.setup(qp.H, qp.g, A, bu, bl)
-        elif refresh:
-            flag = self._model.update(H=qp.H, f=qp.g, A=A, bupper=bu, blower=bl)
-        else:
-            flag = self._model.update(f=qp.g, bupper=bu, blower=bl)
-        flag = flag[0] if isinstance(flag, tuple) else flag
-        if flag is not None and flag < 0:
-            self._model = None
-            return QPResult(
-                np.full(nv, np.nan), float("nan"), False, 0, f"daqp setup failed ({flag})"
-            )
+        why = self._load(qp, refresh)
+        if why is not None:
+            return QPResult(np.full(nv, np.nan), float("nan"), False, 0, why)
         x, f, flag, info = self._model.solve()
         ok = flag >= 1
         if not ok:
             self._model = None  # start the next solve from a clean workspace
+        if self.lapack:
+            x = self._Li.T @ x  # v = L^-T w (the objective's value is the same)
         return QPResult(
             np.asarray(x),
             float(f),
@@ -148,10 +191,13 @@ class ConicBackend:
         return QPResult(sol, float(cost[0]), True, 1)
 
 
-def make_backend(name: str, qp: CondensedQP, max_iter: int = 1000) -> DAQPBackend | ConicBackend:
-    """The backend ``name`` (daqp | qpoases | osqp) for the QP layout of ``qp``."""
+def make_backend(
+    name: str, qp: CondensedQP, max_iter: int = 1000, factorization: str = "daqp"
+) -> DAQPBackend | ConicBackend:
+    """The backend ``name`` (daqp | qpoases | osqp) for the QP layout of ``qp``;
+    ``factorization`` (daqp | lapack): who factorises H for DAQP (module docstring)."""
     if name == "daqp":
-        return DAQPBackend(qp, max_iter)
+        return DAQPBackend(qp, max_iter, factorization)
     return ConicBackend(qp, name)
 
 

@@ -46,6 +46,7 @@ class RTIController(Controller):
         jit: bool = False,
         hessian_refresh: int = 1,
         split_phases: bool = False,
+        qp_factorization: str | None = None,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -87,6 +88,9 @@ class RTIController(Controller):
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob)
+        self.qp_factorization = qp_factorization or self.auto_factorization(
+            self.hessian_refresh, prob.n * prob.N
+        )
         L = np.ravel(prob.cost.L, order="F")  # constant: set once
         if self._fused:  # it reads the rows' limits and writes g and the bounds in place
             qp = self.qp
@@ -98,7 +102,7 @@ class RTIController(Controller):
             )
         else:
             self._grad.args[5][:] = L
-        self.backend = make_backend(qp_solver, self.qp, qp_max_iter)
+        self.backend = make_backend(qp_solver, self.qp, qp_max_iter, self.qp_factorization)
         self.qp_solver = qp_solver
         self._need_init = True
         # split phases: refresh steps prepared at the predicted state (see prepare())
@@ -116,6 +120,14 @@ class RTIController(Controller):
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
             self._predict = Buffered(F_dt)  # one control period ahead, the applied torque
+
+    LAPACK_INPUTS = 100  # from this many QP inputs (n N) on, LAPACK factorises for DAQP
+
+    @classmethod
+    def auto_factorization(cls, hessian_refresh: int, n_inputs: int) -> str:
+        """``mpc.qp_factorization`` unset: lapack where the refreshes dominate the work
+        (every step one, or DAQP's O(nv^3) loops beyond ~0.5 ms), else daqp (qp.py)."""
+        return "lapack" if hessian_refresh == 1 or n_inputs >= cls.LAPACK_INPUTS else "daqp"
 
     def reset(self, x0: np.ndarray) -> None:
         super().reset(x0)

@@ -149,3 +149,57 @@ def test_fused_gradient_step_equals_the_numpy_one(model_and_data, configs_dir, h
     assert cost == cost_ref
     for a, b in zip(fused, (ref.g, ref._lb_all, ref._ub_all)):
         np.testing.assert_array_equal(a, b)
+
+
+# DAQP's own factorisation and LAPACK's round differently; the condensed QP's condition
+# number (~1e10: the 1e-9 regularisation beside O(10) curvature) leaves their solutions
+# ~1e-10 apart relative, the closed loop's link angles measured 1e-14 rad apart
+FACTORIZATION_SAME_TOL = 1e-9  # [rad]
+
+
+@pytest.mark.parametrize("design", ["case1_nominal.yaml", "case1_nominal_near_limit.yaml"])
+def test_lapack_factorization_solves_the_same_qps(configs_dir, design):
+    """mpc.qp_factorization lapack (DAQP given the QP with an identity Hessian) and daqp:
+    the same closed loop, exact RTI (a refresh every step) and the default refresh."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / design
+    for sets in (["mpc.hessian_refresh=1"], []):
+        sets = [*sets, "sim.duration=0.3"]
+        a = run(load(base, [*sets, "mpc.qp_factorization=daqp"]))
+        b = run(load(base, [*sets, "mpc.qp_factorization=lapack"]))
+        assert np.abs(a.trajectory.q - b.trajectory.q).max() < FACTORIZATION_SAME_TOL
+        assert a.metrics["n_solver_fail"] == b.metrics["n_solver_fail"] == 0
+
+
+def test_lapack_factorization_refuses_a_non_convex_qp_cleanly(configs_dir):
+    """A Hessian that is not positive definite: a failed QP with the reason, no exception,
+    and the next good QP solves again."""
+    cfg, robot, ctrl = _controller(configs_dir)
+    from flexjoint.control.qp import DAQPBackend
+
+    x0 = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x0)
+    ctrl.step(x0)
+    qp = ctrl.qp
+    backend = DAQPBackend(qp, factorization="lapack")
+    good = backend.solve(qp)
+    assert good.ok
+    H = qp.H.copy()
+    qp.H[0, 0] = -1.0
+    bad = backend.solve(qp)
+    assert not bad.ok and "cholesky" in bad.message and np.isnan(bad.x).all()
+    qp.H[:] = H
+    again = backend.solve(qp, refresh=False)  # the workspace was dropped: refactorised
+    assert again.ok
+    np.testing.assert_allclose(again.x, good.x, rtol=0, atol=1e-9)
+
+
+def test_factorization_default_follows_the_refresh_work():
+    from flexjoint.control.rti import RTIController
+
+    auto = RTIController.auto_factorization
+    assert auto(1, 60) == "lapack"  # exact RTI: every step refreshes
+    assert auto(10, 60) == "daqp"  # the default design: DAQP's own (bit for bit as before)
+    assert auto(10, 200) == "lapack"  # N = 100: DAQP's O(nv^3) loops cost ms
