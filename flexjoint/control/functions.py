@@ -49,6 +49,7 @@ class Buffered:
         self._buf, self._trigger = fn.buffer()
         self.args = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._copy_to: list[np.ndarray | None] = [a if a.size else None for a in self.args]
         for i, a in enumerate(self.args):
             if a.size:
                 self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
@@ -59,14 +60,17 @@ class Buffered:
     def bind(self, inputs: dict[int, np.ndarray], outputs: dict[int, np.ndarray]) -> None:
         """Let the Function read inputs and write outputs in place in the given arrays
         (contiguous float64 of the right size, alive as long as this object): a caller's own
-        buffers, no copies. A bound input is no longer copied by ``__call__`` (pass the
-        arguments before it only)."""
+        buffers, no copies. ``__call__`` ignores what is passed for a bound input (the
+        Function reads the bound array: a caller writes it in place, never rebinds it)."""
         for i, a in inputs.items():
+            a = a.reshape(-1)  # (a view: contiguous, checked)
             self._check(a, self.fn.nnz_in(i))
             self.args[i] = a
+            self._copy_to[i] = None
             if a.size:
                 self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
         for i, a in outputs.items():
+            a = a.reshape(-1)
             self._check(a, self.fn.nnz_out(i))
             self.res[i] = a
             if a.size:
@@ -78,8 +82,8 @@ class Buffered:
             raise ValueError(f"a bound buffer must be {nnz} contiguous float64, got {a.shape}")
 
     def __call__(self, *args) -> list[np.ndarray]:
-        for dst, src in zip(self.args, args):
-            if dst.size:  # (the method: np.ravel's wrapper costs 1 us a call)
+        for dst, src in zip(self._copy_to, args):
+            if dst is not None:  # (the method: np.ravel's wrapper costs 1 us a call)
                 dst[:] = src.ravel(order="F") if isinstance(src, np.ndarray) else np.ravel(src)
         self._trigger()
         return self.res
@@ -253,7 +257,7 @@ def rti_grad_qp(prob: Problem, grad: ca.Function) -> ca.Function | None:
     costs one compiled call instead of a dozen small numpy ones. None where the cost has an
     input weight R (numpy's product with it may sum in another order).
 
-    Inputs: x0, U (n, N), p, T_ff, X_ref, u_prev (n,), lbu, ubu (n, N) the stage bounds on
+    Inputs: x0, U (n, N), p, u_prev (n,), T_ff, X_ref, lbu, ubu (n, N) the stage bounds on
     tau_MPC, L, then the row limits blo, bhi (nK,) of the terminal box and llo, lhi (nN,) of
     the link limits (back-offs applied) and the cautious cost's gradient varg (nN,); zero-
     size where absent. Outputs: Vs (the state cost), srow (nN,) the smoothing residual, g (nN,),
@@ -292,7 +296,7 @@ def rti_grad_qp(prob: Problem, grad: ca.Function) -> ca.Function | None:
         outs += [llo - qs, lhi - qs]
     else:
         outs += [ca.MX(0, 1), ca.MX(0, 1)]
-    ins = [x0, U, p, tg, xr, up, lbu, ubu, Lt, blo, bhi, llo, lhi, varg]
+    ins = [x0, U, p, up, tg, xr, lbu, ubu, Lt, blo, bhi, llo, lhi, varg]
     return ca.Function("rti_grad", ins, [ca.densify(o) for o in outs])
 
 

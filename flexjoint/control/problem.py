@@ -177,6 +177,10 @@ class Problem:
         if self.stage_lb is None:
             self.stage_lb = np.tile(self.u_lb, (N, 1))
             self.stage_ub = np.tile(self.u_ub, (N, 1))
+        # column-major: their memory is the flat layout of the compiled functions' inputs,
+        # which read them in place (Buffered.bind); write them in place, never rebind them
+        self.X_ref = np.asfortranarray(self.X_ref, dtype=float)
+        self.T_ff = np.asfortranarray(self.T_ff, dtype=float)
         if self.tau_ff is None:
             self.tau_ff = self.tau_g.copy()
         if self.x_ref_now is None:

@@ -84,6 +84,7 @@ class RTIController(Controller):
             self._variance = prob.law.variance_evaluator()
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
+        self._rollout.bind({3: prob.T_ff.T}, {})  # read in place (see Problem)
         self._grad = Buffered(grad)
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
@@ -97,7 +98,17 @@ class RTIController(Controller):
             varg = self._var_g if self._var_g is not None else np.zeros(0)
             self._grad.args[8][:] = L
             self._grad.bind(
-                {9: qp.box_lo, 10: qp.box_hi, 11: qp.link_lo, 12: qp.link_hi, 13: varg},
+                {
+                    4: prob.T_ff.T,  # (column-major arrays: their .T is the flat layout)
+                    5: prob.X_ref.T,
+                    6: prob.stage_lb,  # (N, n) row-major: (k, joint), the same layout
+                    7: prob.stage_ub,
+                    9: qp.box_lo,
+                    10: qp.box_hi,
+                    11: qp.link_lo,
+                    12: qp.link_hi,
+                    13: varg,
+                },
                 qp.fused_outputs(),
             )
         else:
@@ -243,9 +254,7 @@ class RTIController(Controller):
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""
         pr = self.prob
         if self._fused:  # g, the bounds and the rows' bounds written into the QP's buffers
-            Vs, srow = self._grad(
-                x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref, self.u_prev, pr.stage_lb.T, pr.stage_ub.T
-            )[:2]
+            Vs, srow = self._grad(x0, Ubar.T, pr.p, self.u_prev)[:2]  # the rest: bound
             return float(Vs[0]) + pr.cost.smooth * float(srow @ srow)
         out = self._grad(x0, Ubar.T, pr.p, pr.T_ff, pr.X_ref)  # L: set in __init__
         qs = out[3] if pr.has_link_limits else None
