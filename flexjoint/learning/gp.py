@@ -176,8 +176,10 @@ def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]
 
 
 def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndarray:
-    """Posterior variance (k, n) [Nm^2] at Z (k, n) from :func:`cholesky_factors`."""
-    import scipy.linalg
+    """Posterior variance (k, n) [Nm^2] at Z (k, n) from :func:`cholesky_factors`. The
+    triangular solve is LAPACK's dtrtrs called directly: what scipy.linalg.solve_triangular
+    calls, without its 10 us of argument handling (the zero-order refresh calls this)."""
+    from scipy.linalg import lapack
 
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
     out = np.empty((Z.shape[0], data.n))
@@ -187,7 +189,9 @@ def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndar
         if fac is not None:
             Xi, L = fac
             Ks = s2 * _corr(data.kernel, data.inputs(j, Z), Xi, data.lengthscales[j])
-            V = scipy.linalg.solve_triangular(L, Ks.T, lower=True, check_finite=False)
+            V, info = lapack.dtrtrs(L, Ks.T, lower=1)
+            if info != 0:  # (L has a positive diagonal: a Cholesky factor)
+                raise np.linalg.LinAlgError(f"dtrtrs failed ({info})")
             var = var - np.einsum("ij,ij->j", V, V)
         out[:, j] = data.y_std[j] ** 2 * np.maximum(var, 0.0)
     return out
