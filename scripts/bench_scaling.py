@@ -6,7 +6,9 @@ One process, one row after the other (same machine state), report design, case 1
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
 max, ms) and the steps over the 1 ms period. ``--split`` adds the same rows with split phases
 (the feedback latency, and the preparation after the step). The baseline row (N = 30, 2R, no
-GP) comes first.
+GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the QP's Hessian by
+default (``mpc.qp_factorization``), a row with DAQP's own factorisation follows as the
+baseline.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ def row(label: str, cfg) -> dict:
 
 def main() -> None:
     from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=0.5)
@@ -60,7 +63,11 @@ def main() -> None:
     for v in variants:
         tag = " split" if v else ""
         for N in (10, 30, 60, 100):
-            row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", [*d, f"mpc.horizon={N}", *v]))
+            sets = [*d, f"mpc.horizon={N}", *v]
+            row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets))
+            if 2 * N >= RTIController.LAPACK_INPUTS:  # the baseline: DAQP factorises H itself
+                daqp = [*sets, "mpc.qp_factorization=daqp"]
+                row(f"2R, N = {N}{tag}, DAQP factorises", load(EXP / "case1_nominal.yaml", daqp))
         row(f"3R, N = 30{tag}", load(EXP / "3r_nominal.yaml", [*d, *v]))
         if model.exists():
             for m in (20, 100):

@@ -202,6 +202,14 @@ def bench_command(
                 duration,
             )
         )
+        rows.append(  # the baseline of the row above: DAQP factorises H itself
+            fast_row(
+                cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
+                "exact RTI, DAQP factorises H",
+                echo,
+                duration,
+            )
+        )
         rows.append(
             fast_row(
                 cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
