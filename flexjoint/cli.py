@@ -130,8 +130,12 @@ def bench(
     extra: bool = typer.Option(
         True, "--extra/--no-extra", help="also time exact RTI, the near-limit design and the GP"
     ),
+    check: bool = typer.Option(
+        True, "--check/--no-check", help="exit 1 if a step of any row ran over the period"
+    ),
 ) -> None:
-    """Fast solver vs converged reference on the same closed loop, in one process."""
+    """Fast solver vs converged reference on the same closed loop, in one process. Exits 1
+    when a row missed a deadline (a step over the control period), unless --no-check."""
     from .config import load
     from .experiments.bench import bench_command, packaged_configs
 
@@ -147,6 +151,8 @@ def bench(
                 raise ConfigError("--duration", e.field, e.message) from None
     summary = bench_command(cfg, duration=duration, extra=extra, echo=typer.echo)
     typer.echo(json.dumps(summary))
+    if check and not summary["deadline_check"]["passed"]:
+        raise typer.Exit(1)
 
 
 def _refuse_foreign(

@@ -52,6 +52,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "ref_p99_ms": float(np.percentile(r_st, 99)),
         "ratio": float(np.percentile(r_st, 50) / np.percentile(f_st, 50)),
         "max_dq": max_dq,
+        "fast_deadline_misses": int(np.count_nonzero(f_st > cfg.sim.dt * 1e3)),
         "fast_rtf": float(fast.metrics["real_time_factor"]),
         "ref_rtf": float(ref.metrics["real_time_factor"]),
         "fast_failures": int(fast.metrics["n_solver_fail"]),
@@ -188,7 +189,7 @@ def bench_command(
 
     summary = run_bench(cfg, duration=duration, echo=echo)
     if not extra:
-        return summary
+        return _with_deadline_check(summary, echo)
     echo("more rows (fast solver only):")
     rows = []
     root = packaged_configs() / "experiments"
@@ -294,7 +295,40 @@ def bench_command(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     summary["rows"] = rows
+    return _with_deadline_check(summary, echo)
+
+
+def deadline_check(summary: dict) -> list[str]:
+    """The rows of a bench ``summary`` (as :func:`bench_command` returns it) with a step over
+    the control period, as "label (k steps)"; empty: every row kept every deadline."""
+    missed = []
+    if summary.get("fast_deadline_misses"):
+        missed.append(f"fast (rti) ({summary['fast_deadline_misses']} steps)")
+    for r in summary.get("rows", []):
+        if r.get("deadline_misses"):
+            missed.append(f"{r['label'].strip()} ({r['deadline_misses']} steps)")
+    return missed
+
+
+def _with_deadline_check(summary: dict, echo: Echo) -> dict:
+    missed = deadline_check(summary)
+    n = 1 + len(summary.get("rows", []))
+    summary["deadline_check"] = {"passed": not missed, "missed": missed}
+    if missed:
+        echo(
+            f"deadline check FAILED: {len(missed)} of {n} rows missed the period: "
+            + "; ".join(missed)
+        )
+    else:
+        echo(f"deadline check passed: no step over the period in {n} row{'s' * (n > 1)}")
     return summary
 
 
-__all__ = ["run_bench", "fast_row", "bench_command", "packaged_configs", "gp_model_for_bench"]
+__all__ = [
+    "run_bench",
+    "fast_row",
+    "bench_command",
+    "deadline_check",
+    "packaged_configs",
+    "gp_model_for_bench",
+]

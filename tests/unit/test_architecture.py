@@ -232,3 +232,17 @@ def test_bench_leaves_no_temporary_folder(configs_dir, monkeypatch, tmp_path):
     assert made and not any(p.exists() for p in map(__import__("pathlib").Path, made))
     assert any("extra rows skipped" in s for s in lines)
     assert (bench.packaged_configs() / "experiments" / "case1_nominal.yaml").is_file()
+
+
+def test_bench_deadline_check_names_the_rows_that_missed():
+    """The bench's own check (issue 13): every row's steps over the period counted."""
+    from flexjoint.experiments.bench import deadline_check
+
+    ok = {"fast_deadline_misses": 0, "rows": [{"label": "a", "deadline_misses": 0}]}
+    assert deadline_check(ok) == []
+    bad = {
+        "fast_deadline_misses": 2,
+        "rows": [{"label": "a ", "deadline_misses": 0}, {"label": "zo", "deadline_misses": 7}],
+    }
+    assert deadline_check(bad) == ["fast (rti) (2 steps)", "zo (7 steps)"]
+    assert deadline_check({"rows": [{"label": "retrain", "median_ms": 0.3}]}) == []
