@@ -257,6 +257,7 @@ SCHEDULER_HELP = (
     "an existing Dask scheduler, tcp://host:8786 (default: an embedded "
     "LocalCluster of --jobs worker processes)"
 )
+TIMEOUT_HELP = "seconds to try to reach --scheduler before giving up"
 
 
 @app.command()
@@ -265,6 +266,9 @@ def reproduce(
     jobs: int = typer.Option(0, "--jobs", "-j", min=0, help="parallel runs (default: CPU count)"),
     force: bool = typer.Option(False, "--force", help="re-run everything"),
     scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    scheduler_timeout: float = typer.Option(
+        10.0, "--scheduler-timeout", min=0.1, help=TIMEOUT_HELP
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
 ) -> None:
     """Collect, train, run every experiment and report: the whole study, resumable."""
@@ -278,6 +282,7 @@ def reproduce(
             force=force,
             scheduler=scheduler,
             quiet=quiet,
+            scheduler_timeout=scheduler_timeout,
         )
     if s["failed"]:
         raise typer.Exit(1)
@@ -293,6 +298,9 @@ def sweep(
         0, "--jobs", "-j", min=0, help="worker processes (default: CPU count)"
     ),
     scheduler: str | None = typer.Option(None, "--scheduler", help=SCHEDULER_HELP),
+    scheduler_timeout: float = typer.Option(
+        10.0, "--scheduler-timeout", min=0.1, help=TIMEOUT_HELP
+    ),
     force: bool = typer.Option(False, "--force", help="re-run every point"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="no progress bar"),
 ) -> None:
@@ -303,7 +311,14 @@ def sweep(
         "the finished points and the manifest are kept; no partial result was written", kept=True
     ):
         s = sweep_command(
-            sweep_file, out, jobs, scheduler, force=force, echo=typer.echo, quiet=quiet
+            sweep_file,
+            out,
+            jobs,
+            scheduler,
+            force=force,
+            echo=typer.echo,
+            quiet=quiet,
+            scheduler_timeout=scheduler_timeout,
         )
     if s["failed"]:
         raise typer.Exit(1)

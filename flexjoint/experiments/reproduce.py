@@ -50,6 +50,7 @@ def run_study(
     force: bool = False,
     scheduler: str | None = None,
     quiet: bool = False,
+    scheduler_timeout: float | None = None,
 ) -> dict[str, Any]:
     """Run every stage of the study; returns what ran and what was reused. Every run of the
     study is loaded and validated before any work; the runs go through the sweep engine
@@ -76,7 +77,7 @@ def run_study(
         sweep_plans.append((s, folder, *plan(pts, folder, force, lambda _: None)))
     summary["failed"] = []
     n_sweep = sum(len(t) for _, _, t, _, _ in sweep_plans)
-    engine = Engine(jobs, scheduler) if (todo or n_sweep) else None
+    engine = Engine(jobs, scheduler, scheduler_timeout) if (todo or n_sweep) else None
     try:
         if todo and engine is not None:
             echo(f"running {len(todo)} experiment(s) on {engine.workers} worker(s)")

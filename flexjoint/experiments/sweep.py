@@ -112,13 +112,16 @@ class Engine:
     """A Dask client: an embedded LocalCluster of ``jobs`` single-threaded worker processes,
     or the cluster at ``scheduler`` (``tcp://host:8786``)."""
 
-    def __init__(self, jobs: int = 0, scheduler: str | None = None):
+    CONNECT_TIMEOUT = 10.0  # [s] to reach an existing scheduler (``--scheduler-timeout``)
+
+    def __init__(self, jobs: int = 0, scheduler: str | None = None, timeout: float | None = None):
         from dask.distributed import Client, LocalCluster
 
         self.cluster = None
         if scheduler:
+            wait = self.CONNECT_TIMEOUT if timeout is None else float(timeout)
             try:
-                self.client = Client(scheduler, timeout="10s")
+                self.client = Client(scheduler, timeout=f"{wait:g}s")
             except ValueError as e:  # not an address at all
                 from ..config import ConfigError
 
@@ -315,8 +318,10 @@ def sweep_command(
     force: bool = False,
     echo: Echo = print,
     quiet: bool = False,
+    scheduler_timeout: float | None = None,
 ) -> dict:
-    """The body of ``flexjoint sweep``: validate every point, then run the rest on Dask."""
+    """The body of ``flexjoint sweep``: validate every point, then run the rest on Dask
+    (``scheduler_timeout`` [s]: how long to try to reach ``scheduler``)."""
     from ..config.sweep import load_sweep, validate
     from ..io.h5 import check_output_dir
 
@@ -329,7 +334,7 @@ def sweep_command(
     t0 = time.perf_counter()
     rows = list(reused)
     if todo:
-        with Engine(jobs, scheduler) as engine:
+        with Engine(jobs, scheduler, scheduler_timeout) as engine:
             echo(
                 f"running {len(todo)} point(s) on {engine.workers} worker(s)"
                 + (f" at {scheduler}" if scheduler else "")

@@ -79,7 +79,17 @@ def test_bad_sweeps_are_refused_before_any_task(tmp_path, axes, field, words):
 def test_cli_errors_and_unreachable_scheduler(cli, error_line, tmp_path):
     p = _sweep(tmp_path, TINY + "axes: {sim.seed: [0, 1]}\n")
     line = error_line(
-        cli("sweep", p, "--out", tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9", "-q")
+        cli(
+            "sweep",
+            p,
+            "--out",
+            tmp_path / "out",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--scheduler-timeout",
+            "1",
+            "-q",
+        )  # fmt: skip
     )
     assert "tcp://127.0.0.1:9" in line and "no Dask scheduler reachable" in line
     assert not list((tmp_path / "out").glob("*.h5")) if (tmp_path / "out").exists() else True
