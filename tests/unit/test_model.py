@@ -135,33 +135,42 @@ def test_stiff_limit_approaches_rigid_arm():
     q0 = np.array([0.2, -0.4])
     tau = np.array([5.0, -2.0])
     T, h = 0.2, 1e-5
-    _, c0, g0 = closed_form_2r(q0, np.zeros(2))
+    steps = int(T / h)
+    u = None
     errs = []
+    qr = None
     for k1 in (1e4, 1e5):
         cfg = dataclasses.replace(base, elastic=dataclasses.replace(base.elastic, k1=k1, k2=0.0))
         robot = build_robot(cfg)
         x = robot.rest_state(q0)
         # apply tau on top of the static holding torque; compare with the rigid arm
-        F = discretize(robot.dynamics(), h, "rk4")
-        u = robot.gravity(q0) + tau
-        for _ in range(int(T / h)):
-            x = np.asarray(F(x, u, np.zeros(0))).ravel()
-        qr, qdr = q0.copy(), np.zeros(2)
-
-        def fr(q, qd, u=u):
-            M, c, g = closed_form_2r(q, qd)
-            return qd, np.linalg.solve(M + np.eye(2), u - c - g - 20 * qd)
-
-        for _ in range(int(T / h)):  # rigid arm by RK4 on the same grid
-            k1q, k1v = fr(qr, qdr)
-            k2q, k2v = fr(qr + h / 2 * k1q, qdr + h / 2 * k1v)
-            k3q, k3v = fr(qr + h / 2 * k2q, qdr + h / 2 * k2v)
-            k4q, k4v = fr(qr + h * k3q, qdr + h * k3v)
-            qr = qr + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
-            qdr = qdr + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        u = robot.gravity(q0) + tau  # (the same for both: gravity is the rigid part's)
+        F = discretize(robot.dynamics(), h, "rk4").mapaccum("roll", steps)  # one call
+        x = np.asarray(F(x, np.tile(u[:, None], steps), np.zeros((0, steps))))[:, -1]
+        if qr is None:  # the rigid arm by RK4 on the same grid (independent of K1)
+            qr = _rigid_rk4(q0, u, h, steps)
         errs.append(np.abs(x[:2] - qr).max())
-    # the gap shrinks at least 3x for a 10x stiffer joint (it scales like 1/K1)
+    # the gap shrinks at least 3x for a 10x stiffer joint (it scales like 1/K1; measured
+    # 1.5e-4 -> 1.1e-5 rad)
     assert errs[1] < errs[0] / 3
+
+
+def _rigid_rk4(q0: np.ndarray, u: np.ndarray, h: float, steps: int) -> np.ndarray:
+    """(M + B) qdd + c + g + (D_l + D_m) qd = u (B = I, D_l + D_m = 20) by RK4: q at the end."""
+
+    def fr(q, qd):
+        M, c, g = closed_form_2r(q, qd)
+        return qd, np.linalg.solve(M + np.eye(2), u - c - g - 20 * qd)
+
+    qr, qdr = q0.copy(), np.zeros(2)
+    for _ in range(steps):
+        k1q, k1v = fr(qr, qdr)
+        k2q, k2v = fr(qr + h / 2 * k1q, qdr + h / 2 * k1v)
+        k3q, k3v = fr(qr + h / 2 * k2q, qdr + h / 2 * k2v)
+        k4q, k4v = fr(qr + h * k3q, qdr + h * k3v)
+        qr = qr + h / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
+        qdr = qdr + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return qr
 
 
 def test_public_api_shapes_and_errors():
