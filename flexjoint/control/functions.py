@@ -63,28 +63,31 @@ class Buffered:
         buffers, no copies. ``__call__`` ignores what is passed for a bound input (the
         Function reads the bound array: a caller writes it in place, never rebinds it)."""
         for i, a in inputs.items():
-            a = a.reshape(-1)  # (a view: contiguous, checked)
-            self._check(a, self.fn.nnz_in(i))
+            a = self._flat(a, self.fn.nnz_in(i))
             self.args[i] = a
             self._copy_to[i] = None
             if a.size:
                 self._buf.set_arg(i, memoryview(a))  # type: ignore[arg-type, call-arg]
         for i, a in outputs.items():
-            a = a.reshape(-1)
-            self._check(a, self.fn.nnz_out(i))
+            a = self._flat(a, self.fn.nnz_out(i))
             self.res[i] = a
             if a.size:
                 self._buf.set_res(i, memoryview(a))  # type: ignore[arg-type, call-arg]
 
     @staticmethod
-    def _check(a: np.ndarray, nnz: int) -> None:
+    def _flat(a: np.ndarray, nnz: int) -> np.ndarray:
+        """The flat view of a bound array (checked before reshaping: a reshape of a strided
+        array is a copy, and a bound copy would be read or written by nobody)."""
         if a.dtype != np.float64 or a.size != nnz or not a.flags.c_contiguous:
             raise ValueError(f"a bound buffer must be {nnz} contiguous float64, got {a.shape}")
+        flat = a.reshape(-1)
+        assert flat.size == 0 or np.shares_memory(flat, a)
+        return flat
 
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self._copy_to, args):
             if dst is not None:  # (the method: np.ravel's wrapper costs 1 us a call)
-                dst[:] = src.ravel(order="F") if isinstance(src, np.ndarray) else np.ravel(src)
+                dst[:] = src.ravel(order="F") if isinstance(src, np.ndarray) else np.ravel(src, "F")
         self._trigger()
         return self.res
 

@@ -181,6 +181,8 @@ class Problem:
         # which read them in place (Buffered.bind); write them in place, never rebind them
         self.X_ref = np.asfortranarray(self.X_ref, dtype=float)
         self.T_ff = np.asfortranarray(self.T_ff, dtype=float)
+        self.stage_lb = np.ascontiguousarray(self.stage_lb, dtype=float)  # (k, joint) flat
+        self.stage_ub = np.ascontiguousarray(self.stage_ub, dtype=float)
         if self.tau_ff is None:
             self.tau_ff = self.tau_g.copy()
         if self.x_ref_now is None:

@@ -54,6 +54,8 @@ class DAQPBackend:
         self.max_iter = int(max_iter)
         nv, ncon = qp.nv, qp.ncon
         self._model: Any = None
+        if factorization not in ("daqp", "lapack"):
+            raise ValueError(f"factorization must be daqp or lapack, got {factorization!r}")
         self.lapack = factorization == "lapack"
         if self.lapack:  # the transformed QP's buffers (module docstring)
             self._Li = np.zeros((nv, nv))  # L^-1, lower triangular

@@ -89,8 +89,10 @@ class RTIController(Controller):
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob)
-        self.qp_factorization = qp_factorization or self.auto_factorization(
-            self.hessian_refresh, prob.n * prob.N
+        self.qp_factorization = (  # (DAQP only: the conic plugins factorise themselves)
+            (qp_factorization or self.auto_factorization(self.hessian_refresh, prob.n * prob.N))
+            if qp_solver == "daqp"
+            else "daqp"
         )
         L = np.ravel(prob.cost.L, order="F")  # constant: set once
         if self._fused:  # it reads the rows' limits and writes g and the bounds in place

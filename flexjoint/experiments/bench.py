@@ -94,6 +94,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     cfg = _timed(cfg, duration)
     res = run(cfg)
     st = res.solver.solve_time[1:] * 1e3
+    work = st  # what the period holds: the solve (+ the estimator, + the preparation)
     row = {
         "label": label,
         "config": cfg.name,
@@ -107,6 +108,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     }
     if "estimator" in res.extra:  # the estimator's work joins the controller's in the step
         step = st + np.asarray(res.extra["estimator"]["time"])[1 : st.size + 1] * 1e3
+        work = step
         row["estimator_p50_ms"] = float(res.metrics["estimator_time_p50"] * 1e3)
         row.update(
             p50_ms=float(np.percentile(step, 50)),
@@ -120,7 +122,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         ran = prep[prep > 0]
         row["prep_p50_ms"] = float(np.median(ran)) if ran.size else 0.0
         row["prep_max_ms"] = float(ran.max()) if ran.size else 0.0
-        row["deadline_misses"] = int(np.count_nonzero(st + prep > cfg.sim.dt * 1e3))
+        row["deadline_misses"] = int(np.count_nonzero(work + prep > cfg.sim.dt * 1e3))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)

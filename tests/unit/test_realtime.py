@@ -203,3 +203,24 @@ def test_factorization_default_follows_the_refresh_work():
     assert auto(1, 60) == "lapack"  # exact RTI: every step refreshes
     assert auto(10, 60) == "daqp"  # the default design: DAQP's own (bit for bit as before)
     assert auto(10, 200) == "lapack"  # N = 100: DAQP's O(nv^3) loops cost ms
+
+
+def test_buffered_bind_reads_and_writes_in_place_and_refuses_copies():
+    """A bound input is read where it lives, a bound output written there; an array that is
+    not contiguous (a reshape would copy it, and the copy would be bound) is refused."""
+    import casadi as ca
+
+    from flexjoint.control.functions import Buffered
+
+    x = ca.MX.sym("x", 2, 3)
+    f = Buffered(ca.Function("f", [x], [2 * x]))
+    src = np.zeros((3, 2))  # row-major (3, 2): the column-major flat layout of a (2, 3)
+    out = np.zeros(6)
+    f.bind({0: src}, {0: out})
+    src[:] = np.arange(6.0).reshape(3, 2)
+    f()
+    np.testing.assert_array_equal(out, 2 * np.arange(6.0))
+    with pytest.raises(ValueError, match="contiguous"):
+        f.bind({}, {0: np.zeros((3, 2), order="F")})
+    with pytest.raises(ValueError, match="contiguous"):
+        f.bind({0: np.zeros((6, 2))[:, 0]}, {})
