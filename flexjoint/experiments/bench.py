@@ -193,6 +193,11 @@ def bench_command(
     if not extra:
         return _with_deadline_check(summary, echo)
     echo("more rows (fast solver only):")
+    from .simulate import run
+
+    # a short unreported warm-up: the row right after IPOPT ran up to 1.6x slower than the same
+    # config later in the run (seen on the exact-RTI pair below, in 2 of 6 runs)
+    run(cfg.with_overrides("sim.duration=0.2"))
     rows = []
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
