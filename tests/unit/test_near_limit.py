@@ -123,24 +123,36 @@ def test_closed_loop_settles_near_limit(configs_dir, case, duration):
 N_COARSE = 12  # 12 intervals: about 4 s for T* and one settling OCP; T*/N ~ 39 ms
 
 
-@pytest.fixture
-def tiny_study(tmp_path, tiny_experiment):
-    exp = tiny_experiment(name="c1", duration=0.05)
-    study = tmp_path / "study.yaml"
+@pytest.fixture(scope="module")
+def limits_study(tmp_path_factory):
+    """A study of one limits entry (case 1, coarse grid), run once for this module's tests
+    (the OCPs cost seconds): (study file, the stored limits file, what the first run said)."""
+    from conftest import CONFIGS
+
+    from flexjoint.experiments.reproduce import run_study
+
+    d = tmp_path_factory.mktemp("limits_study")
+    exp = d / "c1.yaml"
+    exp.write_text(
+        f"name: c1\nrobot: {CONFIGS / 'robot/2r_table1.yaml'}\nmpc: {CONFIGS / 'mpc/report.yaml'}\n"
+        f"case: {CONFIGS / 'cases/case1.yaml'}\nscenario: {CONFIGS / 'scenarios/nominal.yaml'}\n"
+        "sim: {duration: 0.05, dt: 0.001, seed: 0}\n"
+    )
+    study = d / "study.yaml"
     study.write_text(
         f"results: out\nlimits:\n  - {{config: {exp.name}, tol: [0.01], n_intervals: {N_COARSE}}}\n"
     )
-    return study
+    said: list[str] = []
+    summary = run_study(study, echo=said.append)
+    return study, d / "out" / "limits" / "case1.h5", said, summary
 
 
-def test_study_limits_round_trip(tiny_study, tmp_path):
+def test_study_limits_round_trip(limits_study):
     from flexjoint.experiments.reproduce import run_study
     from flexjoint.limits.command import limit_ratios
     from flexjoint.limits.store import read_limits
 
-    said: list[str] = []
-    s1 = run_study(tiny_study, echo=said.append)
-    out = tmp_path / "out" / "limits" / "case1.h5"
+    study, out, said, s1 = limits_study
     assert s1["limits"] == [str(out)] and out.exists()
     assert any(line.startswith("run     limits") for line in said)
     lim = read_limits(out)
@@ -150,10 +162,10 @@ def test_study_limits_round_trip(tiny_study, tmp_path):
     assert set(summ["settling"]) == {"0.01"}
     assert lim["provenance"]["n_intervals"] == N_COARSE
 
-    said.clear()
+    again: list[str] = []
     mtime = out.stat().st_mtime_ns
-    run_study(tiny_study, echo=said.append)
-    assert any(line.startswith("reuse   limits") for line in said)
+    run_study(study, echo=again.append)
+    assert any(line.startswith("reuse   limits") for line in again)
     assert out.stat().st_mtime_ns == mtime  # not rewritten
 
     # the report's ratios, from the stored summary
@@ -163,13 +175,12 @@ def test_study_limits_round_trip(tiny_study, tmp_path):
     assert r["settle_over_T_star"] == pytest.approx(2 * t1 / summ["T_star"])
 
 
-def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_experiment):
-    from flexjoint.experiments.reproduce import run_study
+def test_limits_main_reuses_and_refuses_foreign(limits_study, tmp_path, tiny_experiment):
     from flexjoint.limits import LimitsError
     from flexjoint.limits.command import limits_main
 
-    run_study(tiny_study, echo=lambda s: None)
-    stored = tmp_path / "out" / "limits" / "case1.h5"
+    stored = limits_study[1]
+    mtime = stored.stat().st_mtime_ns
     # another experiment of the same case and torque bound (other scenario): same limits
     other = tiny_experiment(name="c1_ws", scenario="wrong_stiffness")
     lines: list[str] = []
@@ -182,6 +193,7 @@ def test_limits_main_reuses_and_refuses_foreign(tiny_study, tmp_path, tiny_exper
         limits_main(
             other, ["mpc.u_max=90"], stored, (0.01,), echo=lines.append, n_intervals=N_COARSE
         )
+    assert stored.stat().st_mtime_ns == mtime
     foreign = tmp_path / "foreign.h5"
     foreign.write_bytes(b"not hdf5")
     with pytest.raises(LimitsError, match="not a limits file"):
