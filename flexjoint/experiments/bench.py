@@ -197,7 +197,10 @@ def bench_command(
 
     # a short unreported warm-up: the row right after IPOPT ran up to 1.6x slower than the same
     # config later in the run (seen on the exact-RTI pair below, in 2 of 6 runs)
-    run(cfg.with_overrides("sim.duration=0.2"))
+    try:
+        run(cfg.with_overrides("sim.duration=0.2"))
+    except ConfigError:  # a config that needs a longer run: no warm-up, the rows still run
+        pass
     rows = []
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
