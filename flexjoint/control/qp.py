@@ -19,9 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-# scipy's LAPACK at import: its OpenBLAS must be loaded before the loop limits the BLAS
-# threads (threadpool_limits in simulate.run); loaded inside, it ran on 2 threads and stalled
-# for 30 ms at times on 2 cores
 import numpy as np
 from scipy.linalg import lapack
 

@@ -84,7 +84,7 @@ class RTIController(Controller):
             self._variance = prob.law.variance_evaluator()
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
-        self._rollout.bind({3: prob.T_ff.T}, {})  # read in place (see Problem)
+        self._rollout.bind({3: prob.T_ff.T}, {})  # T_ff read in place (see Problem)
         self._grad = Buffered(grad)
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
@@ -152,7 +152,7 @@ class RTIController(Controller):
         returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
-        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p, pr.T_ff)
+        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p)
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
@@ -206,7 +206,7 @@ class RTIController(Controller):
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
-            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p, pr.T_ff))
+            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p))
         else:
             Xf, Af, Bf = rollout
         Xs = np.empty((nx, N))  # x_0 .. x_{N-1}

@@ -116,6 +116,10 @@ def run(
     progress(k, total) is called every few steps. ``law`` overrides the predictor law (tests,
     fault injection); ``learner`` is an online learner with ``observe`` / ``maybe_retrain``.
     """
+    # scipy brings its own OpenBLAS: load it now, since the limit covers only the libraries
+    # loaded when it is entered (loaded later, by the GP variance or a retrain, it ran on 2
+    # threads and stalled the loop for up to 30 ms on 2 cores)
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
