@@ -187,11 +187,16 @@ class Problem:
             self.tau_ff = self.tau_g.copy()
         if self.x_ref_now is None:
             self.x_ref_now = self.x_d.copy()
+        self._layout = StateLayout(self.n)  # (immutable: one for every caller)
+        self._at_step: int | None = None  # the step whose references are written
 
     def at_step(self, k: int) -> None:
-        """The references of control step k (tracking; a set point changes nothing)."""
-        if self.tracking is not None:
+        """The references of control step k (tracking; a set point changes nothing). Written
+        once per k: a split-phase controller asks for step k in its preparation and again at
+        the measurement, and nothing else writes them."""
+        if self.tracking is not None and k != self._at_step:
             self.tracking.apply(self, k)
+            self._at_step = k
 
     @property
     def has_link_limits(self) -> bool:
@@ -199,7 +204,7 @@ class Problem:
 
     @property
     def layout(self) -> StateLayout:
-        return StateLayout(self.n)
+        return self._layout
 
     @property
     def box_rows(self) -> int:

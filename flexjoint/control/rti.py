@@ -351,10 +351,7 @@ class RTIController(Controller):
         return self.qp_step(x, self.shifted(self.U), refresh)
 
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
-        if theta_d is None:
-            super().set_params(p)
-        else:
-            super().set_params(p, theta_d)
+        super().set_params(p, theta_d)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
         self._prepared = None  # prepared with the old model: the next step refreshes itself
 

@@ -42,12 +42,13 @@ class Tracking:
         prob.T_ff[:] = self.tau[i + self.m : i + self.m + s * self.N : s].T
         prob.tau_ff[:] = self.tau[i + 1]
         prob.x_ref_now[:] = self.X[i]
-        if prob.bound_total:
+        if prob.bound_total:  # (into the arrays: no temporaries; the same subtractions)
             u_max = prob.u_max
-            prob.stage_lb[:] = -u_max[None, :] - prob.T_ff.T
-            prob.stage_ub[:] = u_max[None, :] - prob.T_ff.T
-            prob.u_lb[:] = -u_max - prob.tau_ff
-            prob.u_ub[:] = u_max - prob.tau_ff
+            neg = -u_max
+            np.subtract(neg, prob.T_ff.T, out=prob.stage_lb)
+            np.subtract(u_max, prob.T_ff.T, out=prob.stage_ub)
+            np.subtract(neg, prob.tau_ff, out=prob.u_lb)
+            np.subtract(u_max, prob.tau_ff, out=prob.u_ub)
 
 
 def sample_reference(case: Any, robot: Any, law: Any, t: np.ndarray, p: Any = None):

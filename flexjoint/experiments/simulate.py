@@ -276,10 +276,7 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
     """A retrained GP takes effect: the controller, the estimator and the variance."""
-    if theta_d is None:  # (controllers written for set_params(p) keep working)
-        ctrl.set_params(p)
-    else:
-        ctrl.set_params(p, theta_d)
+    ctrl.set_params(p, theta_d)
     if sensing is not None:
         sensing.set_params(p)
     if ctrl.backoff is not None or ctrl.prob.var_weight > 0:
@@ -314,7 +311,7 @@ def _steps(
         if split_log is not None and k + 1 < steps:  # the torque is out: prepare the next
             split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
         x_next = step(x, tau)
-        if not (finite(x_next) and np.max(np.abs(x_next)) <= DIVERGED):
+        if not np.abs(x_next).max() <= DIVERGED:  # (NaN fails the comparison too)
             # the plant left any physical range: the run ends here, recorded, not lost
             wall = time.perf_counter() - t_wall
             if learner is not None:

@@ -77,7 +77,7 @@ class Encoders:
         h = self.step
         if h > 0:
             y /= h
-            np.round(y, out=y)
+            np.rint(y, out=y)  # (what np.round does at 0 decimals, without its wrapper)
             y *= h
         return y
 
