@@ -1,7 +1,8 @@
 """Validated, frozen configuration (the boundary: everything is checked once, here).
 
 * :mod:`.schema`: the field/validation framework (``spec``, ``parse_section``, ``ConfigError``).
-* :mod:`.experiment`: one closed-loop experiment (robot, mpc, case, scenario, sim).
+* :mod:`.experiment`: one closed-loop experiment (robot, mpc, case, scenario, sim); its
+  robot section in :mod:`.robot`, the tracking reference in :mod:`.reference`.
 * :mod:`.learning`: ``collect`` and ``train`` configs.
 * :mod:`.study`: the study file of ``flexjoint reproduce``.
 """

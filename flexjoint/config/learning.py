@@ -30,15 +30,8 @@ from typing import Any, Literal
 
 import yaml
 
-from .experiment import (
-    MAX_ANGLE,
-    MAX_GP_POINTS,
-    MAX_STEPS,
-    PriorConfig,
-    RobotConfig,
-    resolve_law,
-    validate_robot,
-)
+from .experiment import MAX_ANGLE, MAX_STEPS
+from .robot import MAX_GP_POINTS, PriorConfig, RobotConfig, resolve_law, validate_robot
 from .schema import (
     ConfigError,
     Context,

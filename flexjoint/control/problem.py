@@ -237,9 +237,9 @@ class Problem:
 
     def update_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
         """New law parameters (a retrained GP): the set point theta_d follows the new model
-        (``theta_d``: computed already by :meth:`set_point_for`). x_d is updated in place, so
-        every solver sees it; S and K stay those of the initial model (a terminal weight, not
-        a model)."""
+        (``theta_d``: computed already, e.g. by :meth:`set_point_solver` in a worker). x_d is
+        updated in place, so every solver sees it; S and K stay those of the initial model (a
+        terminal weight, not a model)."""
         self.p = np.asarray(p, dtype=float)
         if self.robot is not None and self.law is not None:
             if theta_d is None:

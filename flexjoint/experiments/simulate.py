@@ -276,7 +276,10 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
     """A retrained GP takes effect: the controller, the estimator and the variance."""
-    ctrl.set_params(p, theta_d)
+    if theta_d is None:  # (controllers written for set_params(p), as the tests' spies, work)
+        ctrl.set_params(p)
+    else:
+        ctrl.set_params(p, theta_d)
     if sensing is not None:
         sensing.set_params(p)
     if ctrl.backoff is not None or ctrl.prob.var_weight > 0:

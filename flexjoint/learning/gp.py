@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from ..config.experiment import MAX_GP_POINTS
 from ..config.learning import GPConfig
+from ..config.robot import MAX_GP_POINTS
 
 KERNELS = ("rbf", "matern32", "matern52")
 STRUCTURES = ("full", "per_joint")

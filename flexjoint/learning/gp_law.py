@@ -32,8 +32,8 @@ from typing import Any, cast
 
 import numpy as np
 
-from ..config.experiment import MAX_GP_POINTS
 from ..config.learning import GPConfig
+from ..config.robot import MAX_GP_POINTS
 from .gp import (
     ARRAYS,
     EPS_R2,
