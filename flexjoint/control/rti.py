@@ -351,7 +351,10 @@ class RTIController(Controller):
         return self.qp_step(x, self.shifted(self.U), refresh)
 
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
-        super().set_params(p, theta_d)
+        if theta_d is None:  # (a Controller.set_params(p) of one argument, as a test's spy)
+            super().set_params(p)
+        else:
+            super().set_params(p, theta_d)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
         self._prepared = None  # prepared with the old model: the next step refreshes itself
 
