@@ -2,7 +2,8 @@
 
 * :func:`rti_functions`: the two functions one RTI step needs, built from a :class:`Problem`:
   ``rti_lin`` (x0, U, p, T_ff) -> (X, A, B), the rollout of the plan and the stage Jacobians
-  (a ``mapaccum`` over the horizon), and ``rti_grad`` (x0, U, p, T_ff, X_ref, L) -> (g, e, V),
+  (a ``mapaccum`` over the horizon; in zero-order mode also G, the stages' sensitivity to a
+  disturbance on psi), and ``rti_grad`` (x0, U, p, T_ff, X_ref, L) -> (g, e, V),
   the exact gradient of the state cost by an adjoint sweep (lam_k = A_k' lam_{k+1} + w_k,
   g_k = B_k' lam_{k+1}, vector-Jacobian products, no Jacobian matrices), the terminal-box
   values and the state cost. T_ff (n, N) is the torque added to each interval's tau_MPC
@@ -205,13 +206,18 @@ def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
     """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM)."""
     n, N, nx = prob.n, prob.N, 4 * prob.n
     xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
-    xn = prob.F(xs, us, ps)
-    stage = ca.Function("stage", [xs, us, ps], [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)])
+    if prob.zo_gamma > 0:  # the zero-order propagation's G_k from the same pass
+        xn, Gw = _disturbed_step(prob, xs, us, ps)
+        outs = [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us), Gw]
+    else:
+        xn = prob.F(xs, us, ps)
+        outs = [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)]
+    stage = ca.Function("stage", [xs, us, ps], outs)
     acc = stage.mapaccum("rollout", N)
     x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
     tgm = ca.MX.sym("T_ff", n, N)
-    X, A, B = acc(x0m, Um + tgm, ca.repmat(pm, 1, N))
-    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm], [ca.densify(X), ca.densify(A), ca.densify(B)])
+    res = acc(x0m, Um + tgm, ca.repmat(pm, 1, N))
+    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm], [ca.densify(r) for r in res])
     tgs = ca.SX.sym("tg", n)
     Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
     lam, ws = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)
@@ -326,13 +332,32 @@ class DisturbedLaw:
         return self.law.casadi(z, p[:k] if k else None) + p[k:]
 
 
+def _disturbed_step(prob: Problem, x, u, p) -> tuple:
+    """(x+, G) of the prediction step for SX x (4n,), u (n,) (tau_MPC + T_ff) and p: x+ as
+    ``prob.F`` gives it, G (4n, n) = d x+ / d w at w = 0, w an additive disturbance on psi
+    over the interval (:class:`DisturbedLaw`): how the GP's uncertainty enters the state.
+    Both from one expression of the disturbed step with w = 0 substituted, so x+ has the
+    same operations as F's own (adding a zero is dropped) and the refresh's Jacobian pass
+    gives G with A and B (before, a second RK4 with the GP in ``zo_prop``)."""
+    from ..model.integrators import discretize
+
+    n = prob.n
+    Fw = discretize(
+        prob.robot.dynamics(DisturbedLaw(prob.law)), prob.dt_pred, prob.integrator, 1, name="F_w"
+    )
+    w = ca.SX.sym("w", n)
+    xw = Fw(x, u, ca.vertcat(p, w))
+    xn, G = ca.substitute([xw, ca.jacobian(xw, w)], [w], [ca.SX.zeros(n)])
+    return xn, G
+
+
 def zo_function(prob: Problem) -> ca.Function:
-    """``zo_prop`` (X, U, A, B, p, T_ff, V) -> S (2n, N): the standard deviations of q_k
-    (rows 0..n-1) and theta_k (rows n..2n-1), k = 1 .. N, along a rollout (X (4n, N) the
-    states x_0 .. x_{N-1}, U (n, N) its inputs, A (4n, 4n N) and B (4n, n N) its stage
-    Jacobians, as the refresh's ``rti_lin`` gives them, T_ff (n, N) the torque offsets) from the
-    measured x_0 (P_0 = 0), with
-    V (n, N) the GP's posterior variance of psi at z_k = q_k - theta_k [Nm^2]:
+    """``zo_prop`` (A, B, G, V) -> S (2n, N): the standard deviations of q_k (rows 0..n-1)
+    and theta_k (rows n..2n-1), k = 1 .. N, along a rollout from the measured x_0 (P_0 = 0),
+    A (4n, 4n N), B (4n, n N) and G (4n, n N) its stage Jacobians as the refresh's
+    ``rti_lin`` gives them in zero-order mode (G_k = d x_{k+1} / d w, the step's sensitivity
+    to an additive disturbance w on psi over the interval: :func:`_disturbed_step`), V (n, N)
+    the GP's posterior variance of psi at z_k = q_k - theta_k, k = 0 .. N-1 [Nm^2]:
 
     * ``independent`` (the zero-order propagation of zoRO / cautious MPC): a new disturbance
       w_k on psi at every interval, P_{k+1} = A_k P_k A_k' + G_k diag(V_k) G_k';
@@ -340,27 +365,17 @@ def zo_function(prob: Problem) -> ca.Function:
       ~ N(0, I) for the whole horizon (a model error does not change sign from one interval
       to the next): S_{k+1} = A_k S_k + G_k diag(sqrt(V_k)), P_k = S_k S_k'.
 
-    A_k is replaced by A_k - B_k K_lqr with feedback; G_k = d x_{k+1} / d w is the step's
-    sensitivity to an additive disturbance w on psi over the interval (forward AD of the
-    prediction step, n directions). The variance itself comes from outside (numpy with the
-    GP's Cholesky factors: the fixed-size CasADi expression,
+    A_k is replaced by A_k - B_k K_lqr with feedback. The variance itself comes from outside
+    (numpy with the GP's Cholesky factors: the fixed-size CasADi expression,
     :meth:`~flexjoint.learning.gp_law.GPLaw.variance_function`, carries every slot and is
     40x slower at 120 slots). SX stages mapped over the horizon: one compiled call."""
-    from ..model.integrators import discretize
-
     n, N, nx = prob.n, prob.N, 4 * prob.n
-    law = prob.law
-    Fw = discretize(
-        prob.robot.dynamics(DisturbedLaw(law)), prob.dt_pred, prob.integrator, 1, name="F_w"
-    )
     persistent = prob.zo_persistent
     ns = n if persistent else nx  # columns of the propagated factor (S) or of P
-    x, u, P = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("P", nx * ns)
-    Av, Bv = ca.SX.sym("A", nx * nx), ca.SX.sym("B", nx * n)
-    p, tg = ca.SX.sym("p", law.n_params), ca.SX.sym("tg", n)
-    var, w = ca.SX.sym("var", n), ca.SX.sym("w", n)
-    xw = Fw(x, u + tg, ca.vertcat(p, w))
-    G = ca.substitute(ca.jacobian(xw, w), w, ca.DM.zeros(n))
+    P = ca.SX.sym("P", nx * ns)
+    Av, Bv, Gv = ca.SX.sym("A", nx * nx), ca.SX.sym("B", nx * n), ca.SX.sym("G", nx * n)
+    var = ca.SX.sym("var", n)
+    G = ca.reshape(Gv, nx, n)
     A = ca.reshape(Av, nx, nx)
     if prob.zo_feedback:
         A = A - ca.mtimes(ca.reshape(Bv, nx, n), ca.DM(prob.K_lqr))
@@ -372,16 +387,15 @@ def zo_function(prob: Problem) -> ca.Function:
         Sn = ca.mtimes([A, Pm, A.T]) + ca.mtimes(G * ca.repmat(var.T, nx, 1), G.T)
         Sn = 0.5 * (Sn + Sn.T)
         d = ca.diag(Sn)
-    stage = ca.Function("zo_stage", [P, x, u, Av, Bv, p, tg, var], [ca.vec(Sn), d])
+    stage = ca.Function("zo_stage", [P, Av, Bv, Gv, var], [ca.vec(Sn), d])
     acc = stage.mapaccum("zo_roll", N, 1)
-    Xm, Um = ca.MX.sym("X", nx, N), ca.MX.sym("U", n, N)
     Am, Bm = ca.MX.sym("A", nx * nx, N), ca.MX.sym("B", nx * n, N)
-    pm, tgm, Vm = ca.MX.sym("p", law.n_params), ca.MX.sym("T_ff", n, N), ca.MX.sym("V", n, N)
-    _, D = acc(ca.MX.zeros(nx * ns), Xm, Um, Am, Bm, pm, tgm, Vm)  # p broadcast
+    Gm, Vm = ca.MX.sym("G", nx * n, N), ca.MX.sym("V", n, N)
+    _, D = acc(ca.MX.zeros(nx * ns), Am, Bm, Gm, Vm)
     lay = prob.layout
     rows = list(range(lay.q.start, lay.q.stop)) + list(range(lay.theta.start, lay.theta.stop))
     S = ca.sqrt(ca.fmax(D[rows, :], 0))
-    return ca.Function("zo_prop", [Xm, Um, Am, Bm, pm, tgm, Vm], [S])
+    return ca.Function("zo_prop", [Am, Bm, Gm, Vm], [S])
 
 
 __all__ = ["Buffered", "compiled", "cache_dir", "rti_functions", "zo_function", "DisturbedLaw"]

@@ -152,12 +152,13 @@ class RTIController(Controller):
         returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
-        Xf, Af, Bf = self._rollout(x0, Ubar.T, pr.p)
+        out = self._rollout(x0, Ubar.T, pr.p)  # (zero-order mode: G as well)
+        Xf, Af, Bf = out[:3]
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
         if self._zo is not None:
-            self.tighten(x0, Ubar, Xf, Af, Bf)
+            self.tighten(x0, Ubar, tuple(out))
         cost = self.qp.linearised(X, A, B, Ubar, self.u_prev)
         if self._var_g is not None:
             cost += self.variance_gradient(X)
@@ -194,47 +195,35 @@ class RTIController(Controller):
         return float(r @ r)
 
     def propagate(
-        self,
-        x0: np.ndarray,
-        Ubar: np.ndarray,
-        rollout: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None
     ) -> np.ndarray:
         """Standard deviations (2n, N) [rad] of q_k (rows 0..n-1) and theta_k (rows n..2n-1),
         k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance;
-        ``rollout``: (Xf, Af, Bf) of ``rti_lin`` at this plan, computed here when not given.
-        Changes nothing in the controller."""
+        ``rollout``: (Xf, Af, Bf, Gf) of ``rti_lin`` at this plan, computed here when not
+        given. Changes nothing in the controller."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
-            Xf, Af, Bf = (a.copy() for a in self._rollout(x0, Ubar.T, pr.p))
-        else:
-            Xf, Af, Bf = rollout
+            rollout = tuple(a.copy() for a in self._rollout(x0, Ubar.T, pr.p))
+        Xf, Af, Bf, Gf = rollout
         Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
         Xs[:, 0] = x0
         Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
         assert self._zo is not None
         lay = pr.layout
         V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
-        (S,) = self._zo(Xs, Ubar.T, Af, Bf, pr.p, pr.T_ff, V)
+        (S,) = self._zo(Af, Bf, Gf, V)
         return S.reshape(N, 2 * n).T.copy()
 
-    def tighten(
-        self,
-        x0: np.ndarray,
-        Ubar: np.ndarray,
-        Xf: np.ndarray | None = None,
-        Af: np.ndarray | None = None,
-        Bf: np.ndarray | None = None,
-    ) -> None:
+    def tighten(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> None:
         """Zero-order back-offs along the plan Ubar from x0: gamma x the propagated standard
         deviation of each link row (and of the terminal box's theta rows), from the rollout
-        and Jacobians of the refresh (Xf, Af, Bf as ``rti_lin`` returns them). At each
+        and Jacobians of the refresh ((Xf, Af, Bf, Gf) as ``rti_lin`` returns them). At each
         refresh: between refreshes the bounds keep these back-offs (as the QP's matrices)."""
         pr = self.prob
         n, N = pr.n, pr.N
         t0 = time.perf_counter()
-        roll = None if Xf is None or Af is None or Bf is None else (Xf, Af, Bf)
-        S = self.propagate(x0, Ubar, rollout=roll)
+        S = self.propagate(x0, Ubar, rollout=rollout)
         g = pr.zo_gamma
         if self.qp.nlink:
             bq = g * S[:n]

@@ -109,11 +109,10 @@ def test_two_step_propagation_by_hand(gp, configs_dir):
 
     x0 = robot.rest_state([0.3, -0.2])
     U = np.zeros((2, 2))
-    X, A, B = rti_functions(prob)[0](x0, U, prob.p, prob.T_ff)
-    Xs = np.column_stack([x0, np.asarray(X)[:, 0]])  # x_0, x_1
+    X, A, B, G = rti_functions(prob)[0](x0, U, prob.p, prob.T_ff)  # G: zero-order mode
     V = gp.variance(np.vstack([x0[:2] - x0[2:4], np.asarray(X)[:2, 0] - np.asarray(X)[2:4, 0]]))
     col = lambda M, rows: np.asarray(M).ravel(order="F").reshape((rows, 2), order="F")  # noqa: E731
-    S = np.asarray(zo_function(prob)(Xs, U, col(A, 64), col(B, 16), prob.p, prob.T_ff, V.T))
+    S = np.asarray(zo_function(prob)(col(A, 64), col(B, 16), col(G, 16), V.T))
     dt = prob.dt_pred
     Sig = np.diag(V[0])
     Minv = np.linalg.inv(robot.inertia(x0[:2]))
