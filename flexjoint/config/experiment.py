@@ -227,6 +227,14 @@ class MPCConfig:
         "factorise) after the torque is applied; at the measurement only a first-order "
         "correction and the QP solve remain (acados' rti_phase 1 / 2)",
     )
+    prepare_every_step: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + split_phases: prepare the gradient steps too (rollout and adjoint at the "
+        "predicted state after the torque is applied; at the measurement a first-order "
+        "correction from the last refresh's sensitivities and the QP): the latency no "
+        "longer grows with the model's cost (a GP inside RK4)",
+    )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,
         omit_if_none=True,
@@ -448,6 +456,12 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             "mpc.split_phases",
             "split phases need solver rti with qp_solver daqp (its factorisation is kept)",
             other="mpc.solver",
+        )
+    if mpc.prepare_every_step and not mpc.split_phases:
+        raise ctx.error(
+            "mpc.prepare_every_step",
+            "preparing every step needs split_phases: true",
+            other="mpc.split_phases",
         )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(

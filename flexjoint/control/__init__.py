@@ -63,6 +63,7 @@ def build_controller(
             jit=cfg.jit,
             hessian_refresh=cfg.hessian_refresh,
             split_phases=bool(cfg.split_phases),
+            prepare_every_step=bool(cfg.prepare_every_step),
             qp_factorization=cfg.qp_factorization,
         )
     from .ipopt import IpoptController

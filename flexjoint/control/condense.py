@@ -61,6 +61,8 @@ class CondensedQP:
         # linearised() for feedback() (a first-order correction to the measured state)
         self.sensitivity = False
         self._Gx = np.zeros((N, nx, nx))
+        self._Arx = np.zeros((ncon, nx))  # the rows' sensitivities to x_0 (d row / d x_0)
+        self._gp: np.ndarray | None = None  # keep_prepared()'s copies
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
         self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
@@ -249,6 +251,17 @@ class CondensedQP:
             self._Gqx = Gx[:, pr.layout.q, :].reshape(n * N, nx)
             self._qs0 = X[pr.layout.q, :].T.reshape(-1).copy()
         self._g0 = self.g[: self.nU].copy()
+        # every row's value in x_0 (the rows of A in dU, their sensitivity to x_0 instead)
+        Arx = self._Arx
+        if K:
+            m = n * K
+            Arx[:m] = self._Gthx
+            if not pr.box_hard:
+                Arx[m : 2 * m] = self._Gthx
+        if self.nlink:
+            r0, m = self.nbox, n * N
+            Arx[r0 : r0 + m] = self._Gqx
+            Arx[r0 + m : r0 + 2 * m] = self._Gqx
 
     @property
     def state_sensitivity(self) -> np.ndarray:
@@ -277,6 +290,30 @@ class CondensedQP:
             self._box_bounds(self._e0 + self._Gthx @ dx0)
         if self.nlink:
             self._link_bounds(self._qs0 + self._Gqx @ dx0)
+
+    def keep_prepared(self) -> None:
+        """Remember g and the rows' bounds of a gradient step prepared at a predicted state
+        (split phases, every step prepared) for :meth:`feedback_prepared`."""
+        if self._gp is None:
+            self._gp = np.empty(self.nU)
+            self._lbap, self._ubap = np.empty(self.ncon), np.empty(self.ncon)
+        self._gp[:] = self.g[: self.nU]
+        if self.ncon:
+            self._lbap[:] = self.lba
+            self._ubap[:] = self.uba
+
+    def feedback_prepared(self, dx0: np.ndarray) -> None:
+        """The gradient step of :meth:`keep_prepared` moved to x_0 + dx0 to first order with
+        the sensitivities of the last :meth:`linearised` (as :meth:`feedback`): g gains
+        2 Y' Yx dx0, each row's bounds lose the row's value change (d row / d x_0) dx0; the
+        bounds on dU do not depend on x_0. Needs ``sensitivity`` on before linearised."""
+        nU = self.nU
+        assert self._gp is not None, "keep_prepared() first"
+        self.g[:nU] = self._gp + 2.0 * (self._Y.T @ (self._Yx @ dx0))
+        if self.ncon:
+            d = self._Arx @ dx0  # (ncon,): each row's value change
+            np.subtract(self._lbap, d, out=self.lba)
+            np.subtract(self._ubap, d, out=self.uba)
 
     def gradient_only(
         self,

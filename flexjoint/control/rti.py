@@ -47,6 +47,7 @@ class RTIController(Controller):
         hessian_refresh: int = 1,
         split_phases: bool = False,
         qp_factorization: str | None = None,
+        prepare_every_step: bool = False,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -122,7 +123,15 @@ class RTIController(Controller):
         self.split = bool(split_phases)
         if self.split and qp_solver != "daqp":
             raise ValueError("split_phases needs qp_solver daqp (its factorisation is kept)")
-        self._prepared: tuple[np.ndarray, np.ndarray, float] | None = None
+        if prepare_every_step and not self.split:
+            raise ValueError("prepare_every_step needs split_phases")
+        self.prepare_every_step = bool(prepare_every_step)
+        # every step prepared and refreshes sparse: a refresh's rollout (with the zero-order
+        # propagation) runs one period earlier than its condensing and factorisation
+        self._spread = self.prepare_every_step and self.hessian_refresh >= 2
+        self._ahead: tuple | None = None  # (k, x_hat, Ubar, rollout, backoff time)
+        # (x_hat, Ubar, cost0, refresh): the step prepared at the predicted state x_hat
+        self._prepared: tuple[np.ndarray, np.ndarray, float, bool] | None = None
         self._prep_backoff_time = 0.0
         self._x_last: np.ndarray | None = None
         if self.split:
@@ -145,20 +154,28 @@ class RTIController(Controller):
     def reset(self, x0: np.ndarray) -> None:
         super().reset(x0)
         self._need_init = True
-        self._prepared = None
+        self._prepared = self._ahead = None
 
-    def linearise(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
-        """Refresh: rollout of Ubar (N, n) from x0 with Jacobians, the whole QP rebuilt;
-        returns the cost at Ubar."""
+    def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
+        """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
+        zero-order mode Gf (the call's buffers, or copies with ``copy``), and the zero-order
+        back-offs from them."""
+        out = tuple(self._rollout(x0, Ubar.T, self.prob.p))  # (zero-order mode: G as well)
+        if copy:
+            out = tuple(a.copy() for a in out)
+        if self._zo is not None:
+            self.tighten(x0, Ubar, out)
+        return out
+
+    def linearise(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> float:
+        """Refresh: rollout of Ubar (N, n) from x0 with Jacobians (``rollout``: done already,
+        by :meth:`rollout`), the whole QP rebuilt; returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
-        out = self._rollout(x0, Ubar.T, pr.p)  # (zero-order mode: G as well)
-        Xf, Af, Bf = out[:3]
+        Xf, Af, Bf = (rollout if rollout is not None else self.rollout(x0, Ubar))[:3]
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
-        if self._zo is not None:
-            self.tighten(x0, Ubar, tuple(out))
         cost = self.qp.linearised(X, A, B, Ubar, self.u_prev)
         if self._var_g is not None:
             cost += self.variance_gradient(X)
@@ -268,30 +285,56 @@ class RTIController(Controller):
         Returns its time [s] (0: nothing prepared: a gradient step, arming, no split)."""
         if not self.split or self._need_init or self._x_last is None:
             return 0.0
-        if self._since_refresh + 1 < self.hessian_refresh:
-            return 0.0  # a gradient step next: it needs the measurement, and is cheap
+        refresh = self._since_refresh + 1 >= self.hessian_refresh
+        if not refresh and not self.prepare_every_step:
+            return 0.0  # a gradient step next: done at the measurement (it is cheap)
         t0 = time.perf_counter()
         pr = self.prob
         tau = self.u_prev + pr.tau_ff  # the torque applied over this period
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)  # the next step's references
         Ubar = self.shifted(self.U)
-        self.backoff_time = 0.0
-        cost0 = self.linearise(x_hat, Ubar)
-        self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
+        if not refresh:  # the gradient step's data at x_hat, corrected at the measurement
+            cost0 = self.gradient(x_hat, Ubar)
+            self.qp.keep_prepared()
+            self._prepared = (x_hat, Ubar, cost0, False)
+            if self._spread and self._since_refresh + 2 >= self.hessian_refresh:
+                # step k + 1 refreshes: its rollout now, from x_{k+1} predicted with the
+                # torque planned for step k (its condensing in the next preparation)
+                x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
+                pr.at_step(k + 1)
+                U2 = self.shifted(Ubar)
+                self.backoff_time = 0.0
+                self._ahead = (k + 1, x2, U2, self.rollout(x2, U2, copy=True), self.backoff_time)
+            return time.perf_counter() - t0
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] == k:  # the rollout ran in the last preparation
+            _, x_hat, Ubar, roll, self._prep_backoff_time = ahead
+            cost0 = self.linearise(x_hat, Ubar, roll)
+        else:
+            self.backoff_time = 0.0
+            cost0 = self.linearise(x_hat, Ubar)
+            self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         backend = self.backend
         assert isinstance(backend, DAQPBackend)  # checked in __init__
-        self._prepared = (x_hat, Ubar, cost0) if backend.factorise(self.qp) else None
+        self._prepared = (x_hat, Ubar, cost0, True) if backend.factorise(self.qp) else None
         return time.perf_counter() - t0
 
     def _feedback(self, x: np.ndarray) -> SolveResult:
-        """Feedback phase of a prepared refresh step at the measured x."""
+        """Feedback phase of a prepared step at the measured x: a refresh (the QP of the
+        predicted state moved to x to first order, its factorisation kept) or, with
+        ``prepare_every_step``, a gradient step (g and the rows' bounds moved likewise with
+        the sensitivities of the last refresh)."""
         assert self._prepared is not None
-        x_hat, Ubar, cost0 = self._prepared
+        x_hat, Ubar, cost0, refresh = self._prepared
         self._prepared = None
-        self._since_refresh = 0
-        self.backoff_time = self._prep_backoff_time  # the propagation ran in the preparation
-        self.qp.feedback(x - x_hat)
+        if refresh:
+            self._since_refresh = 0
+            self.backoff_time = self._prep_backoff_time  # the propagation ran in preparation
+            self.qp.feedback(x - x_hat)
+        else:
+            self._since_refresh += 1
+            self.qp.feedback_prepared(x - x_hat)
         return self._finish(self.backend.solve(self.qp, False), Ubar, cost0)
 
     def _finish(self, res, Ubar: np.ndarray, cost0: float) -> SolveResult:
@@ -345,11 +388,11 @@ class RTIController(Controller):
         else:
             super().set_params(p, theta_d)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
-        self._prepared = None  # prepared with the old model: the next step refreshes itself
+        self._prepared = self._ahead = None  # prepared with the old model: not used
 
     def on_failure(self) -> None:
         self._since_refresh = self.hessian_refresh  # refresh at the next step
-        self._prepared = None
+        self._prepared = self._ahead = None
 
 
 __all__ = ["RTIController"]

@@ -94,6 +94,49 @@ def test_split_phases_keep_the_closed_loop(configs_dir):
     assert d.metrics["n_solver_fail"] == 0
 
 
+# every step prepared: the gradient steps at the predicted state too, corrected with the last
+# refresh's sensitivities; with the Euler plant equal to the Euler predictor and a Hessian every
+# step (no refresh is spread) the loop is the plain one (measured 0 rad); with refreshes every
+# 10 steps each refresh's rollout runs one period early, from a state predicted two periods
+# ahead with the planned torque (measured 9.7e-6 rad over 0.6 s of case 1; 4.7e-7 rad for the
+# near-limit design, settling unchanged)
+EVERY_SAME_TOL = 1e-12  # [rad]
+EVERY_SPREAD_TOL = 1e-4  # [rad] 10x the measured deviation
+EVERY_NEAR_LIMIT_TOL = 1e-5  # [rad]
+
+
+def test_every_step_prepared_keeps_the_closed_loop(configs_dir):
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    every = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["mpc.hessian_refresh=1", "sim.duration=0.2"]
+    a = run(load(base, sets))
+    b = run(load(base, [*sets, *every]))
+    assert np.abs(a.trajectory.q - b.trajectory.q).max() < EVERY_SAME_TOL
+    sets = ["sim.duration=0.6"]
+    c = run(load(base, sets))
+    d = run(load(base, [*sets, *every]))
+    assert 0 < np.abs(c.trajectory.q - d.trajectory.q).max() < EVERY_SPREAD_TOL
+    prep = d.solver.extra["preparation_time"]
+    assert np.count_nonzero(prep > 0) >= prep.size - 2  # every step was prepared
+    near = configs_dir / "experiments" / "case1_nominal_near_limit.yaml"
+    e = run(load(near, ["sim.duration=0.7"]))
+    f = run(load(near, ["sim.duration=0.7", *every]))
+    assert np.abs(e.trajectory.q - f.trajectory.q).max() < EVERY_NEAR_LIMIT_TOL
+    assert f.metrics["settling_time"] == e.metrics["settling_time"]
+    assert f.metrics["n_solver_fail"] == 0
+
+
+def test_every_step_prepared_needs_split_phases(configs_dir):
+    from flexjoint.config import ConfigError, load
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    with pytest.raises(ConfigError, match="needs split_phases"):
+        load(base, ["mpc.prepare_every_step=true"])
+
+
 def test_split_phases_need_daqp(configs_dir):
     from flexjoint.config import ConfigError, load
 
