@@ -130,6 +130,7 @@ class RTIController(Controller):
         # propagation) runs one period earlier than its condensing and factorisation
         self._spread = self.prepare_every_step and self.hessian_refresh >= 2
         self._ahead: tuple | None = None  # (k, x_hat, Ubar, rollout, backoff time)
+        self._stale = False  # the prepared step predates the model (set_params)
         # (x_hat, Ubar, cost0, refresh): the step prepared at the predicted state x_hat
         self._prepared: tuple[np.ndarray, np.ndarray, float, bool] | None = None
         self._prep_backoff_time = 0.0
@@ -155,6 +156,7 @@ class RTIController(Controller):
         super().reset(x0)
         self._need_init = True
         self._prepared = self._ahead = None
+        self._stale = False
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
         """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
@@ -335,6 +337,9 @@ class RTIController(Controller):
         else:
             self._since_refresh += 1
             self.qp.feedback_prepared(x - x_hat)
+        if self._stale:  # prepared before a new model came: the next step refreshes
+            self._stale = False
+            self._since_refresh = self.hessian_refresh
         return self._finish(self.backend.solve(self.qp, False), Ubar, cost0)
 
     def _finish(self, res, Ubar: np.ndarray, cost0: float) -> SolveResult:
@@ -388,11 +393,17 @@ class RTIController(Controller):
         else:
             super().set_params(p, theta_d)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
-        self._prepared = self._ahead = None  # prepared with the old model: not used
+        self._ahead = None
+        if self.prepare_every_step and self._prepared is not None:
+            self._stale = True  # the step prepared with the old model is applied (the new
+            # model takes effect at the next step boundary), the one after it refreshes
+        else:
+            self._prepared = None  # prepared with the old model: not used
 
     def on_failure(self) -> None:
         self._since_refresh = self.hessian_refresh  # refresh at the next step
         self._prepared = self._ahead = None
+        self._stale = False
 
 
 __all__ = ["RTIController"]

@@ -23,6 +23,9 @@ from ..config import Config
 Echo = Callable[[str], None]
 
 
+EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
+
+
 def packaged_configs() -> Path:
     """The ``configs/`` folder shipped with the package."""
     return Path(str(resources.files("flexjoint") / "configs"))
@@ -140,7 +143,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     echo(
-        f"  {label:34s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
+        f"  {label:38s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
         f"over Ts {row['deadline_misses']}{extra}"
     )
@@ -243,6 +246,13 @@ def bench_command(
                 echo,
             )
         )
+        rows.append(  # the gradient steps prepared too: the latency is the QP's
+            fast_row(
+                load(root / "case1_nominal_near_limit.yaml", EVERY),
+                "near-limit design, every step prepared",
+                echo,
+            )
+        )
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
         circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
         enc = ["sim.sensors={counts_per_rev: 131072}"]
@@ -260,6 +270,9 @@ def bench_command(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
         )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
+        rows.append(
+            fast_row(gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo)
+        )
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
             fast_row(
                 gp_cfg.with_overrides("scenario.predictor.sparse=30"),
@@ -300,6 +313,14 @@ def bench_command(
                             duration,
                         )
                     )
+                rows.append(  # every step prepared: the GP's cost leaves the latency
+                    fast_row(
+                        load(root / base, [*sets, *EVERY]),
+                        f"zero-order GP {size}, {design}, every step",
+                        echo,
+                        duration,
+                    )
+                )
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

@@ -129,6 +129,31 @@ def test_every_step_prepared_keeps_the_closed_loop(configs_dir):
     assert f.metrics["n_solver_fail"] == 0
 
 
+def test_every_step_prepared_across_retrains(configs_dir, monkeypatch):
+    """A retrained GP takes effect at the next step boundary without an unprepared step: the
+    step prepared with the old model is applied, the one after it is a prepared refresh."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    fed = []  # every step after the first (armed in standby) is a prepared one
+    feedback = RTIController._feedback
+    monkeypatch.setattr(
+        RTIController, "_feedback", lambda self, x: fed.append(1) or feedback(self, x)
+    )
+
+    sets = [
+        f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+        "sim.duration=0.3",
+        "mpc.split_phases=true",
+        "mpc.prepare_every_step=true",
+    ]
+    res = run(load(configs_dir / "experiments" / "case1_nominal.yaml", sets))
+    assert res.learning["t_retrain"].size >= 3  # retrains at 0.05, 0.13, 0.21 s
+    assert len(fed) == res.trajectory.tau.shape[0] - 1
+    assert res.metrics["n_solver_fail"] == 0
+
+
 def test_every_step_prepared_needs_split_phases(configs_dir):
     from flexjoint.config import ConfigError, load
 
