@@ -320,6 +320,10 @@ class RTIController(Controller):
         backend = self.backend
         assert isinstance(backend, DAQPBackend)  # checked in __init__
         self._prepared = (x_hat, Ubar, cost0, True) if backend.factorise(self.qp) else None
+        if self._prepared is not None and self.prepare_every_step:
+            # a solve at the predicted state: DAQP factorises its working set for the new
+            # Hessian now (O(n_active^2 nv)); the measurement's solve starts from it
+            backend.solve(self.qp, False)
         return time.perf_counter() - t0
 
     def _feedback(self, x: np.ndarray) -> SolveResult:
