@@ -208,6 +208,9 @@ def bench_command(
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
+        rows.append(  # the gradient steps prepared too: at the measurement only the QP
+            fast_row(cfg.with_overrides(*EVERY), "report design, every step prepared", echo)
+        )
         rows.append(
             fast_row(
                 cfg.with_overrides("mpc.hessian_refresh=1"),
@@ -228,6 +231,14 @@ def bench_command(
             fast_row(
                 cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
                 "exact RTI, split phases",
+                echo,
+                duration,
+            )
+        )
+        rows.append(  # + the refresh's QP solved once at the predicted state
+            fast_row(
+                cfg.with_overrides("mpc.hessian_refresh=1", *EVERY),
+                "exact RTI, every step prepared",
                 echo,
                 duration,
             )
