@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from .base import Controller, SolveResult, finite
+from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP
 from .functions import Buffered, compiled, rti_functions, rti_grad_qp, zo_function
 from .problem import Problem
@@ -128,7 +128,9 @@ class RTIController(Controller):
         self.prepare_every_step = bool(prepare_every_step)
         # every step prepared and refreshes sparse: a refresh's rollout (with the zero-order
         # propagation) runs one period earlier than its condensing and factorisation
-        self._spread = self.prepare_every_step and self.hessian_refresh >= 2
+        self._spread = self.prepare_every_step and self.hessian_refresh >= 3
+        self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
+        self.preparation_error = ""
         self._ahead: tuple | None = None  # (k, x_hat, Ubar, rollout, backoff time)
         self._stale = False  # the prepared step predates the model (set_params)
         # (x_hat, Ubar, cost0, refresh): the step prepared at the predicted state x_hat
@@ -284,6 +286,11 @@ class RTIController(Controller):
         torque (one control period of the prediction model), linearise and condense the
         shifted plan there and let DAQP factorise; step k's feedback then only corrects the
         QP to the measured x_k to first order (:meth:`CondensedQP.feedback`) and solves.
+        With ``prepare_every_step`` gradient steps are prepared alike, and before a refresh
+        its rollout runs one period early (:meth:`_prepare`). Bad numbers here (an exception
+        of NUMERICAL_FAILURES) leave nothing prepared: step k is then solved at the
+        measurement as without split phases, and the failure is counted
+        (``preparation_failures``, ``preparation_error``).
         Returns its time [s] (0: nothing prepared: a gradient step, arming, no split)."""
         if not self.split or self._need_init or self._x_last is None:
             return 0.0
@@ -291,6 +298,22 @@ class RTIController(Controller):
         if not refresh and not self.prepare_every_step:
             return 0.0  # a gradient step next: done at the measurement (it is cheap)
         t0 = time.perf_counter()
+        try:
+            self._prepare(k, refresh)
+        except NUMERICAL_FAILURES as e:  # the measurement's step does it all instead
+            self._prepared = self._ahead = None
+            self.preparation_failures += 1
+            self.preparation_error = f"{type(e).__name__}: {e}"
+        return time.perf_counter() - t0
+
+    def _prepare(self, k: int, refresh: bool) -> None:
+        """The body of :meth:`prepare`. With refreshes spread (``prepare_every_step`` and
+        ``hessian_refresh`` >= 3), the preparation before a refresh step also rolls the plan
+        out for it, from the state predicted two periods ahead with the torque planned for
+        the step between, and runs the zero-order propagation; the refresh's preparation then
+        only condenses, factorises and solves once. The price: the refresh linearises around
+        that plan, not around the one the step between returns (its torque is applied, its
+        plan update is not carried over: one RTI iteration lost per refresh)."""
         pr = self.prob
         tau = self.u_prev + pr.tau_ff  # the torque applied over this period
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
@@ -307,11 +330,14 @@ class RTIController(Controller):
                 pr.at_step(k + 1)
                 U2 = self.shifted(Ubar)
                 self.backoff_time = 0.0
-                self._ahead = (k + 1, x2, U2, self.rollout(x2, U2, copy=True), self.backoff_time)
-            return time.perf_counter() - t0
+                in_use = self.backoff  # (the logged back-off: the one in use until the refresh)
+                roll = self.rollout(x2, U2, copy=True)
+                self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
+                self.backoff = in_use
+            return
         ahead, self._ahead = self._ahead, None
         if ahead is not None and ahead[0] == k:  # the rollout ran in the last preparation
-            _, x_hat, Ubar, roll, self._prep_backoff_time = ahead
+            _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
             cost0 = self.linearise(x_hat, Ubar, roll)
         else:
             self.backoff_time = 0.0
@@ -324,7 +350,6 @@ class RTIController(Controller):
             # a solve at the predicted state: DAQP factorises its working set for the new
             # Hessian now (O(n_active^2 nv)); the measurement's solve starts from it
             backend.solve(self.qp, False)
-        return time.perf_counter() - t0
 
     def _feedback(self, x: np.ndarray) -> SolveResult:
         """Feedback phase of a prepared step at the measured x: a refresh (the QP of the

@@ -143,7 +143,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     echo(
-        f"  {label:38s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
+        f"  {label:42s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
         f"over Ts {row['deadline_misses']}{extra}"
     )
@@ -209,7 +209,9 @@ def bench_command(
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
         rows.append(  # the gradient steps prepared too: at the measurement only the QP
-            fast_row(cfg.with_overrides(*EVERY), "report design, every step prepared", echo)
+            fast_row(
+                cfg.with_overrides(*EVERY), "report design, every step prepared", echo, duration
+            )
         )
         rows.append(
             fast_row(
@@ -282,7 +284,9 @@ def bench_command(
         )
         rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
         rows.append(
-            fast_row(gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo)
+            fast_row(
+                gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo, duration
+            )
         )
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
             fast_row(
@@ -332,6 +336,15 @@ def bench_command(
                         duration,
                     )
                 )
+                if size == "100" and design == "near-limit":  # + the mean as SoR 30
+                    rows.append(
+                        fast_row(
+                            load(root / base, [*sets, *EVERY, "scenario.predictor.sparse=30"]),
+                            "zero-order GP 100 SoR 30, near-limit, every",
+                            echo,
+                            duration,
+                        )
+                    )
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

@@ -86,6 +86,7 @@ class SolverLog:
     message: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     jit_used: dict[str, bool] = field(default_factory=dict)
     jit_error: str = ""
+    preparation_error: str = ""  # split phases: the last preparation's failure ('' if none)
     # uncertainty-aware solvers only: backoff (T, n) [rad] the largest zero-order back-off
     # of each joint's link rows in use at each step, backoff_time (T,) [s] the time of the
     # covariance propagation within the step (0 where none ran)
@@ -154,6 +155,8 @@ def write_run(
         for name, used in res.solver.jit_used.items():
             sv.attrs[f"jit_used_{name}"] = bool(used)
         sv.attrs["jit_error"] = res.solver.jit_error
+        if res.solver.preparation_error:  # (split phases, when a preparation failed)
+            sv.attrs["preparation_error"] = res.solver.preparation_error
         for k, v in res.solver.extra.items():
             sv.create_dataset(k, data=np.asarray(v))
         _h5.write_group(f, "metrics", {k: v for k, v in res.metrics.items() if v is not None})
@@ -182,6 +185,7 @@ def read_run(path: str | Path) -> RunResult:
                 if k.startswith("jit_used_")
             },
             jit_error=str(attrs.get("jit_error", "")),
+            preparation_error=str(attrs.get("preparation_error", "")),
             extra={k: np.asarray(g[k]) for k in EXTRA_SOLVER_FIELDS if k in g},
         )
         metrics = _h5.read_dict_attrs(f["metrics"])

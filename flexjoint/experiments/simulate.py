@@ -217,6 +217,7 @@ class _Log:
             bound_violation=self.bound_violation,
             jit_used=dict(ctrl.jit_used),
             jit_error=ctrl.jit_error,
+            preparation_error=getattr(ctrl, "preparation_error", ""),
             extra={
                 k: getattr(self, k)
                 for k in ("backoff", "backoff_time", "preparation_time")
@@ -427,6 +428,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         # the work of one control period: this step's feedback + the next one's preparation
         work = log.solve_time + pt
         metrics["period_work_max"] = float(work.max()) if work.size else float("nan")
+        # preparations that met bad numbers (their steps were solved at the measurement)
+        metrics["n_preparation_fail"] = int(getattr(ctrl, "preparation_failures", 0))
     if hasattr(log, "backoff_time"):
         bt = log.backoff_time
         ran = bt[bt > 0]

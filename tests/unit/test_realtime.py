@@ -154,6 +154,94 @@ def test_every_step_prepared_across_retrains(configs_dir, monkeypatch):
     assert res.metrics["n_solver_fail"] == 0
 
 
+# the prepared gradient step moved to the measured state: its g and the rows' bounds against
+# the same step computed at the measurement, the plant's integrator other than the predictor's
+# (the prediction is off): measured errors uncorrected / corrected, report design g 2.9e-4 /
+# 1.3e-5, bounds 3.5e-5 / 7.4e-8; near-limit g 0.11 / 3.0e-3, bounds 5.8e-5 / 2.1e-7. The
+# correction must take off at least this factor (g: 22x and 36x measured)
+FIRST_ORDER_GAIN = 10.0
+
+
+@pytest.mark.parametrize(
+    ("design", "plant"), [("case1_nominal", "rk4"), ("case1_nominal_near_limit", "euler")]
+)
+def test_prepared_gradient_step_is_corrected_to_first_order(
+    configs_dir, monkeypatch, design, plant
+):
+    """Report design: soft terminal box and link rows; near-limit: link rows alone. The
+    plant's integrator differs from the predictor's, so the prediction is off."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    errs = []  # (uncorrected g, uncorrected bounds, corrected g, corrected bounds)
+    feedback = RTIController._feedback
+
+    def spy(self, x):
+        x_hat, Ubar, _, refresh = self._prepared
+        qp, nU = self.qp, self.qp.nU
+        if not refresh and np.abs(x - x_hat).max() > 0:
+            prep = (qp._gp.copy(), qp._lbap.copy(), qp._ubap.copy())
+            qp.feedback_prepared(x - x_hat)
+            corr = (qp.g[:nU].copy(), qp.lba.copy(), qp.uba.copy())
+            kept = [a.copy() for a in (qp.g, qp.lbx, qp.ubx, qp.lba, qp.uba)]
+            self.gradient(x, Ubar)  # the same step at the measurement
+            exact = (qp.g[:nU].copy(), qp.lba.copy(), qp.uba.copy())
+            for buf, a in zip((qp.g, qp.lbx, qp.ubx, qp.lba, qp.uba), kept):
+                buf[:] = a
+
+            def err(a, b):
+                lo, hi = np.isfinite(b[1]), np.isfinite(b[2])
+                bounds = max(np.abs(a[1][lo] - b[1][lo]).max(), np.abs(a[2][hi] - b[2][hi]).max())
+                return np.abs(a[0] - b[0]).max(), bounds
+
+            errs.append(err(prep, exact) + err(corr, exact))
+        return feedback(self, x)
+
+    monkeypatch.setattr(RTIController, "_feedback", spy)
+    sets = [
+        "sim.duration=0.35",
+        f"sim.plant_integrator={plant}",
+        "mpc.link_limits.upper=[0.80, 3.1416]",  # rows on q_1 (and the report's soft box)
+        "mpc.split_phases=true",
+        "mpc.prepare_every_step=true",
+    ]
+    res = run(load(configs_dir / "experiments" / f"{design}.yaml", sets))
+    assert res.metrics["n_solver_fail"] == 0
+    e = np.array(errs)
+    assert len(e) > 100
+    assert e[:, 2].max() * FIRST_ORDER_GAIN < e[:, 0].max()  # g
+    assert e[:, 3].max() * FIRST_ORDER_GAIN < e[:, 1].max()  # the box and link rows' bounds
+
+
+def test_a_failed_preparation_falls_back_to_the_measurement(configs_dir, monkeypatch, tmp_path):
+    """Bad numbers in a preparation: nothing is prepared, the step is solved at the
+    measurement as without split phases; the failure is counted and its message stored."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.results import read_run, write_run
+    from flexjoint.experiments.simulate import run
+
+    calls = []
+    gradient = RTIController.gradient
+
+    def flaky(self, x0, Ubar):
+        calls.append(1)
+        if len(calls) == 40:
+            raise np.linalg.LinAlgError("injected")
+        return gradient(self, x0, Ubar)
+
+    monkeypatch.setattr(RTIController, "gradient", flaky)
+    sets = ["sim.duration=0.1", "mpc.split_phases=true", "mpc.prepare_every_step=true"]
+    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1
+    assert res.metrics["n_solver_fail"] == 0  # its step was solved at the measurement
+    assert np.isfinite(res.trajectory.tau).all()
+    write_run(tmp_path / "r.h5", res)
+    assert read_run(tmp_path / "r.h5").solver.preparation_error == "LinAlgError: injected"
+
+
 def test_every_step_prepared_needs_split_phases(configs_dir):
     from flexjoint.config import ConfigError, load
 
