@@ -61,7 +61,8 @@ class CondensedQP:
         # linearised() for feedback() (a first-order correction to the measured state)
         self.sensitivity = False
         self._Gx = np.zeros((N, nx, nx))
-        self._Arx = np.zeros((ncon, nx))  # the rows' sensitivities to x_0 (d row / d x_0)
+        self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
+        self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
         self._gp: np.ndarray | None = None  # keep_prepared()'s copies
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
         self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
@@ -262,6 +263,9 @@ class CondensedQP:
             r0, m = self.nbox, n * N
             Arx[r0 : r0 + m] = self._Gqx
             Arx[r0 + m : r0 + 2 * m] = self._Gqx
+        # feedback_prepared's one product: [2 Y' Yx; Arx] (g's and the rows' sensitivities)
+        np.matmul(Y.T, self._Yx, out=self._Wx[: self.nU])
+        self._Wx[: self.nU] *= 2.0
 
     @property
     def state_sensitivity(self) -> np.ndarray:
@@ -309,11 +313,11 @@ class CondensedQP:
         bounds on dU do not depend on x_0. Needs ``sensitivity`` on before linearised."""
         nU = self.nU
         assert self._gp is not None, "keep_prepared() first"
-        self.g[:nU] = self._gp + 2.0 * (self._Y.T @ (self._Yx @ dx0))
+        d = self._Wx @ dx0  # (nU + ncon,): g's change, then each row's value change
+        np.add(self._gp, d[:nU], out=self.g[:nU])
         if self.ncon:
-            d = self._Arx @ dx0  # (ncon,): each row's value change
-            np.subtract(self._lbap, d, out=self.lba)
-            np.subtract(self._ubap, d, out=self.uba)
+            np.subtract(self._lbap, d[nU:], out=self.lba)
+            np.subtract(self._ubap, d[nU:], out=self.uba)
 
     def gradient_only(
         self,
