@@ -129,7 +129,7 @@ def test_every_step_prepared_keeps_the_closed_loop(configs_dir):
     assert f.metrics["n_solver_fail"] == 0
 
 
-def test_every_step_prepared_across_retrains(configs_dir, monkeypatch):
+def test_every_step_prepared_across_retrains(configs_dir, monkeypatch, model_and_data):
     """A retrained GP takes effect at the next step boundary without an unprepared step: the
     step prepared with the old model is applied, the one after it is a prepared refresh."""
     from flexjoint.config import load
@@ -144,6 +144,8 @@ def test_every_step_prepared_across_retrains(configs_dir, monkeypatch):
 
     sets = [
         f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+        f"scenario.predictor.model={model_and_data[0]}",  # the session's GP (no study files)
+        "scenario.online.max_points=112",  # 12 points + 10 x 10
         "sim.duration=0.3",
         "mpc.split_phases=true",
         "mpc.prepare_every_step=true",
