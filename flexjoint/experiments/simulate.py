@@ -258,6 +258,9 @@ def _closed_loop(
             gc.enable()
 
 
+GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs
+
+
 def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing):
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
@@ -266,13 +269,21 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
         )
+    import sys
     from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain") as pool:
-        return _steps(
-            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
-            sensing, pool=pool, delay=int(delay),
-        )  # fmt: skip
+    # the worker's Python holds the GIL for up to the switch interval (5 ms by default) when
+    # the loop wants it back: a control step waited ~1 ms behind a retrain; 50 us bounds that
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH)
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain") as pool:
+            return _steps(
+                ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
+                sensing, pool=pool, delay=int(delay),
+            )  # fmt: skip
+    finally:
+        sys.setswitchinterval(switch)
 
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
