@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import casadi as ca
 import numpy as np
@@ -289,7 +290,9 @@ def test_background_retrain_is_deterministic_and_delayed(configs_dir, model_and_
         "scenario.online.max_points=112",
     ]
     sync = run(load(base, sets))
+    switch = sys.getswitchinterval()
     a = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
+    assert sys.getswitchinterval() == switch  # (shortened while the worker runs, restored)
     b = run(load(base, [*sets, "scenario.online.retrain_delay=3"]))
     np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
     np.testing.assert_array_equal(a.learning["t_retrain"], sync.learning["t_retrain"])
