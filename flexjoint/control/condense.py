@@ -60,6 +60,7 @@ class CondensedQP:
         # split phases: the sensitivities of the residuals, box and link rows to x_0, kept by
         # linearised() for feedback() (a first-order correction to the measured state)
         self.sensitivity = False
+        self.prepared_steps = False  # gradient steps prepared too (feedback_prepared)
         self._Gx = np.zeros((N, nx, nx))
         self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
         self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
@@ -263,9 +264,9 @@ class CondensedQP:
             r0, m = self.nbox, n * N
             Arx[r0 : r0 + m] = self._Gqx
             Arx[r0 + m : r0 + 2 * m] = self._Gqx
-        # feedback_prepared's one product: [2 Y' Yx; Arx] (g's and the rows' sensitivities)
-        np.matmul(Y.T, self._Yx, out=self._Wx[: self.nU])
-        self._Wx[: self.nU] *= 2.0
+        if self.prepared_steps:  # feedback_prepared's one product: [2 Y' Yx; Arx]
+            np.matmul(Y.T, self._Yx, out=self._Wx[: self.nU])
+            self._Wx[: self.nU] *= 2.0
 
     @property
     def state_sensitivity(self) -> np.ndarray:

@@ -131,7 +131,8 @@ class RTIController(Controller):
         self._spread = self.prepare_every_step and self.hessian_refresh >= 3
         self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
         self.preparation_error = ""
-        self._ahead: tuple | None = None  # (k, x_hat, Ubar, rollout, backoff time)
+        # (k, x_hat, Ubar, rollout, its propagation's time, its back-off): a spread refresh
+        self._ahead: tuple | None = None
         self._stale = False  # the prepared step predates the model (set_params)
         # (x_hat, Ubar, cost0, refresh): the step prepared at the predicted state x_hat
         self._prepared: tuple[np.ndarray, np.ndarray, float, bool] | None = None
@@ -141,6 +142,7 @@ class RTIController(Controller):
             from ..model.integrators import discretize
 
             self.qp.sensitivity = True
+            self.qp.prepared_steps = self.prepare_every_step  # (its feedback matrix too)
             F_dt = discretize(
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
@@ -159,6 +161,7 @@ class RTIController(Controller):
         self._need_init = True
         self._prepared = self._ahead = None
         self._stale = False
+        self.preparation_failures, self.preparation_error = 0, ""
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
         """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
@@ -291,7 +294,8 @@ class RTIController(Controller):
         of NUMERICAL_FAILURES) leave nothing prepared: step k is then solved at the
         measurement as without split phases, and the failure is counted
         (``preparation_failures``, ``preparation_error``).
-        Returns its time [s] (0: nothing prepared: a gradient step, arming, no split)."""
+        Returns its time [s] (also of a failed preparation; 0: nothing to prepare: a
+        gradient step without ``prepare_every_step``, arming, no split)."""
         if not self.split or self._need_init or self._x_last is None:
             return 0.0
         refresh = self._since_refresh + 1 >= self.hessian_refresh
@@ -330,7 +334,10 @@ class RTIController(Controller):
                 pr.at_step(k + 1)
                 U2 = self.shifted(Ubar)
                 self.backoff_time = 0.0
-                in_use = self.backoff  # (the logged back-off: the one in use until the refresh)
+                # its propagation writes the QP's back-offs now: right only because step k's
+                # row bounds are already kept (keep_prepared above); the logged back-off stays
+                # the one in use until the refresh
+                in_use = self.backoff
                 roll = self.rollout(x2, U2, copy=True)
                 self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
                 self.backoff = in_use

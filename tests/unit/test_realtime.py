@@ -216,30 +216,81 @@ def test_prepared_gradient_step_is_corrected_to_first_order(
     assert e[:, 3].max() * FIRST_ORDER_GAIN < e[:, 1].max()  # the box and link rows' bounds
 
 
-def test_a_failed_preparation_falls_back_to_the_measurement(configs_dir, monkeypatch, tmp_path):
+# where a preparation can meet bad numbers, and the step whose preparation it is: 249 prepares
+# a gradient step and the rollout of refresh 250 (the spread), 250 the refresh itself
+FAIL_POINTS = [("gradient", 245), ("early_rollout", 249), ("linearise", 250), ("factorise", 250)]
+FAIL_POINTS += [("solve_at_prediction", 250)]
+
+
+@pytest.mark.parametrize(("where", "k0"), FAIL_POINTS)
+def test_a_failed_preparation_falls_back_to_the_measurement(
+    configs_dir, monkeypatch, tmp_path, where, k0
+):
     """Bad numbers in a preparation: nothing is prepared, the step is solved at the
-    measurement as without split phases; the failure is counted and its message stored."""
+    measurement as without split phases, bit for bit the loop in which that preparation was
+    skipped (the RK4 plant beside the Euler predictor: a left-over prepared step would show);
+    the failure is counted and its message stored."""
     from flexjoint.config import load
+    from flexjoint.control.condense import CondensedQP
+    from flexjoint.control.qp import DAQPBackend
     from flexjoint.control.rti import RTIController
     from flexjoint.experiments.results import read_run, write_run
     from flexjoint.experiments.simulate import run
 
-    calls = []
-    gradient = RTIController.gradient
+    state = {"k": None, "mode": "skip", "fired": False}
+    orig = {
+        "prepare": RTIController.prepare,
+        "gradient": RTIController.gradient,
+        "rollout": RTIController.rollout,
+        "linearised": CondensedQP.linearised,
+        "factorise": DAQPBackend.factorise,
+        "solve": DAQPBackend.solve,
+    }
 
-    def flaky(self, x0, Ubar):
-        calls.append(1)
-        if len(calls) == 40:
+    def fire(point):
+        if state["mode"] == point and state["k"] == k0 and not state["fired"]:
+            state["fired"] = True
             raise np.linalg.LinAlgError("injected")
-        return gradient(self, x0, Ubar)
 
-    monkeypatch.setattr(RTIController, "gradient", flaky)
-    sets = ["sim.duration=0.1", "mpc.split_phases=true", "mpc.prepare_every_step=true"]
-    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
+    def prepare(self, k):
+        if state["mode"] == "skip" and k == k0:
+            return 0.0  # the reference: this preparation not done at all
+        state["k"] = k
+        try:
+            return orig["prepare"](self, k)
+        finally:
+            state["k"] = None
+
+    def after(name, point, test=lambda *a, **kw: True):
+        def wrapped(*a, **kw):
+            out = orig[name](*a, **kw)
+            if test(*a, **kw):
+                fire(point)
+            return out
+
+        return wrapped
+
+    monkeypatch.setattr(RTIController, "prepare", prepare)
+    monkeypatch.setattr(RTIController, "gradient", after("gradient", "gradient"))
+    monkeypatch.setattr(
+        RTIController,
+        "rollout",
+        after("rollout", "early_rollout", lambda self, x0, U, copy=False: copy),
+    )
+    monkeypatch.setattr(CondensedQP, "linearised", after("linearised", "linearise"))
+    monkeypatch.setattr(DAQPBackend, "factorise", after("factorise", "factorise"))
+    monkeypatch.setattr(DAQPBackend, "solve", after("solve", "solve_at_prediction"))
+    sets = ["sim.duration=0.3", "sim.plant_integrator=rk4", "mpc.split_phases=true"]
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml", [*sets, "mpc.prepare_every_step=true"]
+    )
+    skipped = run(cfg)
+    state["mode"] = where
     res = run(cfg)
-    assert res.metrics["n_preparation_fail"] == 1
+    assert state["fired"]
+    assert res.metrics["n_preparation_fail"] == 1 and skipped.metrics["n_preparation_fail"] == 0
     assert res.metrics["n_solver_fail"] == 0  # its step was solved at the measurement
-    assert np.isfinite(res.trajectory.tau).all()
+    np.testing.assert_array_equal(res.trajectory.tau, skipped.trajectory.tau)
     write_run(tmp_path / "r.h5", res)
     assert read_run(tmp_path / "r.h5").solver.preparation_error == "LinAlgError: injected"
 
