@@ -64,7 +64,8 @@ class CondensedQP:
         self._Gx = np.zeros((N, nx, nx))
         self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
         self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
-        self._gp: np.ndarray | None = None  # keep_prepared()'s copies
+        # keep_prepared()'s copies: g and the rows' bounds of a prepared gradient step
+        self._gp, self._lbap, self._ubap = np.zeros(n * N), np.zeros(ncon), np.zeros(ncon)
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
         self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
@@ -299,9 +300,6 @@ class CondensedQP:
     def keep_prepared(self) -> None:
         """Remember g and the rows' bounds of a gradient step prepared at a predicted state
         (split phases, every step prepared) for :meth:`feedback_prepared`."""
-        if self._gp is None:
-            self._gp = np.empty(self.nU)
-            self._lbap, self._ubap = np.empty(self.ncon), np.empty(self.ncon)
         self._gp[:] = self.g[: self.nU]
         if self.ncon:
             self._lbap[:] = self.lba
@@ -313,7 +311,6 @@ class CondensedQP:
         2 Y' Yx dx0, each row's bounds lose the row's value change (d row / d x_0) dx0; the
         bounds on dU do not depend on x_0. Needs ``sensitivity`` on before linearised."""
         nU = self.nU
-        assert self._gp is not None, "keep_prepared() first"
         d = self._Wx @ dx0  # (nU + ncon,): g's change, then each row's value change
         np.add(self._gp, d[:nU], out=self.g[:nU])
         if self.ncon:

@@ -319,6 +319,12 @@ class RTIController(Controller):
         that plan, not around the one the step between returns (its torque is applied, its
         plan update is not carried over: one RTI iteration lost per refresh)."""
         pr = self.prob
+        ahead, self._ahead = self._ahead, None
+        if refresh and ahead is not None and ahead[0] == k:  # its rollout ran one period ago
+            pr.at_step(k)  # the step's references (the condensing reads X_ref)
+            _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
+            self._condense_and_factorise(x_hat, Ubar, self.linearise(x_hat, Ubar, roll))
+            return
         tau = self.u_prev + pr.tau_ff  # the torque applied over this period
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)  # the next step's references
@@ -342,14 +348,14 @@ class RTIController(Controller):
                 self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
                 self.backoff = in_use
             return
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead[0] == k:  # the rollout ran in the last preparation
-            _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
-            cost0 = self.linearise(x_hat, Ubar, roll)
-        else:
-            self.backoff_time = 0.0
-            cost0 = self.linearise(x_hat, Ubar)
-            self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
+        self.backoff_time = 0.0
+        cost0 = self.linearise(x_hat, Ubar)
+        self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
+        self._condense_and_factorise(x_hat, Ubar, cost0)
+
+    def _condense_and_factorise(self, x_hat: np.ndarray, Ubar: np.ndarray, cost0: float) -> None:
+        """A prepared refresh's end: DAQP factorises the QP just condensed at x_hat (and,
+        every step prepared, solves it once there)."""
         backend = self.backend
         assert isinstance(backend, DAQPBackend)  # checked in __init__
         self._prepared = (x_hat, Ubar, cost0, True) if backend.factorise(self.qp) else None
