@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gc
 import hashlib
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -269,7 +270,6 @@ def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, st
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
         )
-    import sys
     from concurrent.futures import ThreadPoolExecutor
 
     # the worker's Python holds the GIL for up to the switch interval (5 ms by default) when
