@@ -25,9 +25,10 @@ import numpy as np
 
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP
-from .functions import Buffered, compiled, rti_functions, rti_grad_qp, zo_function
+from .functions import Buffered, compiled, rti_functions, rti_grad_qp
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
+from .zero_order import zo_function
 
 
 class RTIController(Controller):

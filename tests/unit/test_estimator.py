@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from flexjoint.control.estimator import DifferenceEstimator, KalmanEstimator
-from flexjoint.control.functions import Buffered, DisturbedLaw
+from flexjoint.control.functions import Buffered
+from flexjoint.control.zero_order import DisturbedLaw
 from flexjoint.model import build_robot
 from flexjoint.model.integrators import discretize
 from flexjoint.model.sensors import VARIANCE_FLOOR, Encoders

@@ -100,7 +100,7 @@ def test_two_step_propagation_by_hand(gp, configs_dir):
     """Euler, 2 steps from rest: a disturbance w on psi changes qdot_1 by -dt M^-1 w and
     thetadot_1 by dt B^-1 w, so std(q_2) = dt^2 sqrt(diag(M^-1 S M^-T)), std(theta_2) =
     dt^2 sqrt(S) / B, with S = diag(var(z_0)); q_1, theta_1 do not see w at all."""
-    from flexjoint.control.functions import zo_function
+    from flexjoint.control.zero_order import zo_function
 
     cfg, robot, prob = _zo_setup(
         gp, configs_dir, horizon=2, extra=["mpc.integrator=euler", "mpc.dt_pred=0.001"]
