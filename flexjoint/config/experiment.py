@@ -235,6 +235,14 @@ class MPCConfig:
         "correction from the last refresh's sensitivities and the QP): the latency no "
         "longer grows with the model's cost (a GP inside RK4)",
     )
+    refresh_thread: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + prepare_every_step, hessian_refresh >= 3: a refresh's rollout (and the "
+        "zero-order propagation) runs on a second thread, beside the gradient step of the "
+        "period before it, instead of after it on the control thread; the same numbers, "
+        "bit for bit (two cores: CasADi releases the GIL while its functions run)",
+    )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,
         omit_if_none=True,
@@ -352,6 +360,13 @@ class SimConfig:
     sensors: SensorsConfig | None = spec(
         None, omit_if_none=True, doc="encoders + estimator (none: the exact state is measured)"
     )
+    realtime: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="pace the loop on the wall clock: each step starts at its sample instant k Ts, "
+        "as on a robot (for timing: a second thread's work then overlaps the wait for the "
+        "next sample as it would there); the numbers are the same",
+    )
 
 
 SECTIONS = {
@@ -462,6 +477,13 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             "mpc.prepare_every_step",
             "preparing every step needs split_phases: true",
             other="mpc.split_phases",
+        )
+    if mpc.refresh_thread and not (mpc.prepare_every_step and mpc.hessian_refresh >= 3):
+        raise ctx.error(
+            "mpc.refresh_thread",
+            "a refresh's rollout on a second thread needs prepare_every_step: true and "
+            f"hessian_refresh >= 3 (got {mpc.hessian_refresh})",
+            other="mpc.prepare_every_step",
         )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(

@@ -64,6 +64,7 @@ def build_controller(
             hessian_refresh=cfg.hessian_refresh,
             split_phases=bool(cfg.split_phases),
             prepare_every_step=bool(cfg.prepare_every_step),
+            refresh_thread=bool(cfg.refresh_thread),
             qp_factorization=cfg.qp_factorization,
         )
     from .ipopt import IpoptController

@@ -36,8 +36,15 @@ import numpy as np
 from .problem import Problem
 from .zero_order import disturbed_step
 
-FLAGS = ["-fPIC", "-shared", "-w"]
-BIG_SOURCE = 400_000  # bytes of C: above this, -O1 (half the compile time, same speed here)
+# -fno-semantic-interposition: the library's own functions may be inlined and called
+# directly (-fPIC alone lets another library override any exported symbol, which blocks that).
+# Measured on the gradient step of the near-limit design with the 100-point GP (707 kB of
+# C), in one process, outputs identical bit for bit: -O1 1.08 ms, -O2 1.10, -O1 with the
+# flag 0.97, -O2 with it 0.65 ms; the report design's 100-point GP 0.224 -> 0.130 ms;
+# functions without a GP inside unchanged (their calls are few).
+FLAGS = ["-fPIC", "-shared", "-w", "-fno-semantic-interposition"]
+BIG_SOURCE = 1_000_000  # bytes of C: above this, -O1 (-O2 doubled the compile time of a
+# 1.35 MB rollout with Jacobians, 22 -> 39 s, for 10 % of its time)
 
 
 class Buffered:

@@ -20,6 +20,7 @@ differ in what they report).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +50,7 @@ class RTIController(Controller):
         split_phases: bool = False,
         qp_factorization: str | None = None,
         prepare_every_step: bool = False,
+        refresh_thread: bool = False,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -130,6 +132,21 @@ class RTIController(Controller):
         # every step prepared and refreshes sparse: a refresh's rollout (with the zero-order
         # propagation) runs one period earlier than its condensing and factorisation
         self._spread = self.prepare_every_step and self.hessian_refresh >= 3
+        # ... and that rollout on a second thread, beside the gradient step of the period
+        # (CasADi releases the GIL while a Function runs): see _launch_ahead
+        self.refresh_thread = bool(refresh_thread)
+        if self.refresh_thread and not self._spread:
+            raise ValueError("refresh_thread needs prepare_every_step and hessian_refresh >= 3")
+        self._pool: Any = None  # its one worker thread (created at the first job)
+        self.background_time = 0.0  # [s] wall time of the job the last preparation took up
+        self._job: Any = None  # the last job submitted (its buffers are busy until done)
+        self._rollout_w = self._zo_w = None
+        self._tff_w = np.zeros(0)
+        if self.refresh_thread:  # the job's own buffers: the loop's stay free
+            self._rollout_w = Buffered(lin)
+            self._tff_w = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
+            self._rollout_w.bind({3: self._tff_w}, {})
+            self._zo_w = Buffered(self._zo.fn) if self._zo is not None else None
         self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
         self.preparation_error = ""
         # (k, x_hat, Ubar, rollout, its propagation's time, its back-off): a spread refresh
@@ -163,6 +180,7 @@ class RTIController(Controller):
         self._prepared = self._ahead = None
         self._stale = False
         self.preparation_failures, self.preparation_error = 0, ""
+        self.background_time = 0.0
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
         """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
@@ -226,29 +244,24 @@ class RTIController(Controller):
         k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance;
         ``rollout``: (Xf, Af, Bf, Gf) of ``rti_lin`` at this plan, computed here when not
         given. Changes nothing in the controller."""
-        pr = self.prob
-        n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
-            rollout = tuple(a.copy() for a in self._rollout(x0, Ubar.T, pr.p))
-        Xf, Af, Bf, Gf = rollout
-        Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
-        Xs[:, 0] = x0
-        Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
+            rollout = tuple(a.copy() for a in self._rollout(x0, Ubar.T, self.prob.p))
         assert self._zo is not None
-        lay = pr.layout
-        V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
-        (S,) = self._zo(Af, Bf, Gf, V)
-        return S.reshape(N, 2 * n).T.copy()
+        return _propagated(self.prob, self._zo, self._variance, x0, rollout)
 
     def tighten(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> None:
         """Zero-order back-offs along the plan Ubar from x0: gamma x the propagated standard
         deviation of each link row (and of the terminal box's theta rows), from the rollout
         and Jacobians of the refresh ((Xf, Af, Bf, Gf) as ``rti_lin`` returns them). At each
         refresh: between refreshes the bounds keep these back-offs (as the QP's matrices)."""
+        t0 = time.perf_counter()
+        self._apply_backoffs(self.propagate(x0, Ubar, rollout=rollout))
+        self.backoff_time = time.perf_counter() - t0
+
+    def _apply_backoffs(self, S: np.ndarray) -> None:
+        """The QP's back-offs from the propagated standard deviations S (2n, N) [rad]."""
         pr = self.prob
         n, N = pr.n, pr.N
-        t0 = time.perf_counter()
-        S = self.propagate(x0, Ubar, rollout=rollout)
         g = pr.zo_gamma
         if self.qp.nlink:
             bq = g * S[:n]
@@ -258,7 +271,6 @@ class RTIController(Controller):
             self.backoff = g * S[:n].max(axis=1)
         if self.qp.K:
             self.qp.backoff_theta = (g * S[n:, N - self.qp.K :]).T.reshape(-1)
-        self.backoff_time = time.perf_counter() - t0
 
     def set_variance_model(self, law) -> None:
         """The GP after a retrain: its variance is used from the next refresh (a new model
@@ -321,15 +333,32 @@ class RTIController(Controller):
         plan update is not carried over: one RTI iteration lost per refresh)."""
         pr = self.prob
         ahead, self._ahead = self._ahead, None
+        self.background_time = 0.0
         if refresh and ahead is not None and ahead[0] == k:  # its rollout ran one period ago
             pr.at_step(k)  # the step's references (the condensing reads X_ref)
-            _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
+            if len(ahead) == 4:  # on the worker thread: its result (or its exception)
+                _, x_hat, Ubar, job = ahead
+                roll, S, t_prop, self.background_time = job.result()
+                if S is not None:
+                    self._apply_backoffs(S)
+                self._prep_backoff_time = t_prop
+            else:
+                _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
             self._condense_and_factorise(x_hat, Ubar, self.linearise(x_hat, Ubar, roll))
             return
         tau = self.u_prev + pr.tau_ff  # the torque applied over this period
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)  # the next step's references
         Ubar = self.shifted(self.U)
+        if not refresh and self.refresh_thread and self._since_refresh + 2 >= self.hessian_refresh:
+            # step k + 1 refreshes: its rollout on the worker now, beside this gradient step
+            self._launch_ahead(k, x_hat, Ubar)
+            pr.at_step(k)  # (the launch read step k + 1's references)
+            cost0 = self.gradient(x_hat, Ubar)
+            self.qp.keep_prepared()
+            self._prepared = (x_hat, Ubar, cost0, False)
+            pr.at_step(k + 1)  # the state the loop had without the thread
+            return
         if not refresh:  # the gradient step's data at x_hat, corrected at the measurement
             cost0 = self.gradient(x_hat, Ubar)
             self.qp.keep_prepared()
@@ -353,6 +382,30 @@ class RTIController(Controller):
         cost0 = self.linearise(x_hat, Ubar)
         self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         self._condense_and_factorise(x_hat, Ubar, cost0)
+
+    def _launch_ahead(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
+        """``refresh_thread``: the rollout (and zero-order propagation) of refresh step k + 1
+        submitted to the worker thread, with the inputs of the spread (x_{k+1} predicted
+        from x_hat with the torque planned for step k, the plan shifted again, step k + 1's
+        references, the model's parameters now) copied here: the numbers are those of the
+        spread on one thread, bit for bit. The job writes nothing of the controller's; the
+        refresh's preparation takes its result up (and applies its back-offs)."""
+        pr = self.prob
+        x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
+        pr.at_step(k + 1)
+        U2 = self.shifted(Ubar)
+        from concurrent.futures import ThreadPoolExecutor, wait
+
+        if self._job is not None:  # a discarded job (a retrain, a failure) may still run
+            wait([self._job])
+        self._tff_w[:] = pr.T_ff.T
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
+        zo = None if self._zo_w is None else (self._zo_w, self._variance)
+        self._job = self._pool.submit(
+            _rollout_job, pr, self._rollout_w, zo, x2, U2, pr.p.copy(), k + 1
+        )
+        self._ahead = (k + 1, x2, U2, self._job)
 
     def _condense_and_factorise(self, x_hat: np.ndarray, Ubar: np.ndarray, cost0: float) -> None:
         """A prepared refresh's end: DAQP factorises the QP just condensed at x_hat (and,
@@ -447,6 +500,44 @@ class RTIController(Controller):
         self._since_refresh = self.hessian_refresh  # refresh at the next step
         self._prepared = self._ahead = None
         self._stale = False
+
+
+def _propagated(prob: Problem, zo: Buffered, variance: Any, x0: np.ndarray, rollout: tuple):
+    """Standard deviations (2n, N) [rad] of :meth:`RTIController.propagate` from the rollout
+    (Xf, Af, Bf, Gf) of x0: the GP variance at z_0 .. z_{N-1}, then ``zo_prop``."""
+    n, N, nx = prob.n, prob.N, 4 * prob.n
+    Xf, Af, Bf, Gf = rollout
+    Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
+    Xs[:, 0] = x0
+    Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
+    lay = prob.layout
+    V = variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
+    (S,) = zo(Af, Bf, Gf, V)
+    return S.reshape(N, 2 * n).T.copy()
+
+
+def _rollout_job(
+    prob: Problem,
+    lin: Buffered,
+    zo: tuple | None,
+    x0: np.ndarray,
+    U: np.ndarray,
+    p: np.ndarray,
+    k: int,
+) -> tuple:
+    """The worker thread's job (:meth:`RTIController._launch_ahead`) for refresh step k:
+    ``rti_lin`` of the plan U (N, n) from x0 with parameters p (T_ff already in the buffer),
+    copied, and with ``zo`` (its buffer, the variance evaluator) the propagated standard
+    deviations. Returns
+    (rollout, S or None, the propagation's time [s], the job's time [s])."""
+    t0 = time.perf_counter()
+    roll = tuple(a.copy() for a in lin(x0, U.T, p))
+    S, t_prop = None, 0.0
+    if zo is not None:
+        t1 = time.perf_counter()
+        S = _propagated(prob, zo[0], zo[1], x0, roll)
+        t_prop = time.perf_counter() - t1
+    return roll, S, t_prop, time.perf_counter() - t0
 
 
 __all__ = ["RTIController"]

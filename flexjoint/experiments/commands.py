@@ -73,6 +73,13 @@ def print_summary(res: RunResult, console: Any = None) -> None:
         )
     if "preparation_time_p50" in m:
         rows.append(("preparation p50 (split)", f"{m['preparation_time_p50'] * 1e3:.3f} ms"))
+    if "background_time_p50" in m:
+        rows.append(
+            (
+                "refresh thread p50 / max",
+                f"{m['background_time_p50'] * 1e3:.3f} / {m['background_time_max'] * 1e3:.3f} ms",
+            )
+        )
     if m.get("status", "completed") != "completed":
         rows.append(("status", f"{m['status']} at t = {m.get('diverged_at', float('nan')):.3f} s"))
     for r in rows:

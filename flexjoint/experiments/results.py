@@ -66,7 +66,12 @@ class Trajectory:
 
 
 SOLVER_FIELDS = ("solve_time", "status", "solver_ok", "iterations", "cost", "bound_violation")
-EXTRA_SOLVER_FIELDS = ("backoff", "backoff_time", "preparation_time")  # only where they exist
+EXTRA_SOLVER_FIELDS = (  # only where they exist
+    "backoff",
+    "backoff_time",
+    "preparation_time",
+    "background_time",
+)
 
 
 @dataclass

@@ -170,12 +170,16 @@ def preflight(cfg: Config) -> None:
 class _Log:
     """Per-step buffers of a closed loop of ``steps`` steps for n joints (allocated once)."""
 
-    def __init__(self, steps: int, n: int, backoff: bool = False, split: bool = False):
+    def __init__(
+        self, steps: int, n: int, backoff: bool = False, split: bool = False, thread: bool = False
+    ):
         if backoff:  # an uncertainty-aware controller: its back-offs and their cost
             self.backoff = np.empty((steps, n))
             self.backoff_time = np.empty(steps)
         if split:  # split phases: the preparation done after each step, for the next
             self.preparation_time = np.zeros(steps)
+        if thread:  # the refresh's rollout on a second thread: that job's wall time, with
+            self.background_time = np.zeros(steps)  # the preparation that took it up
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))
         self.solve_time = np.empty(steps)
@@ -221,14 +225,22 @@ class _Log:
             preparation_error=getattr(ctrl, "preparation_error", ""),
             extra={
                 k: getattr(self, k)
-                for k in ("backoff", "backoff_time", "preparation_time")
+                for k in ("backoff", "backoff_time", "preparation_time", "background_time")
                 if hasattr(self, k)
             },
         )
 
 
 def _closed_loop(
-    ctrl, step, learner, x0: np.ndarray, steps: int, dt: float, progress, sensing=None
+    ctrl,
+    step,
+    learner,
+    x0: np.ndarray,
+    steps: int,
+    dt: float,
+    progress,
+    sensing=None,
+    pace: bool = False,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
@@ -239,7 +251,8 @@ def _closed_loop(
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
-    log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split)
+    thread = bool(getattr(ctrl, "refresh_thread", False))
+    log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split, thread=thread)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
     ctrl.reset(xm)
@@ -251,8 +264,9 @@ def _closed_loop(
     gc.disable()  # arrays; cycles wait until the loop ends)
     try:
         return _loop(
-            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
-        )
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
+            pace,
+        )  # fmt: skip
     finally:
         gc.unfreeze()
         if gc_was_on:
@@ -262,28 +276,51 @@ def _closed_loop(
 GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs
 
 
-def _loop(ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing):
+def _loop(
+    ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
+    pace: bool = False,
+):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
     delay = getattr(getattr(learner, "cfg", None), "retrain_delay", None)
-    if not delay:
+    if not delay and not getattr(ctrl, "refresh_thread", False):
         return _steps(
-            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing
-        )
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
+            pace=pace,
+        )  # fmt: skip
     from concurrent.futures import ThreadPoolExecutor
 
-    # the worker's Python holds the GIL for up to the switch interval (5 ms by default) when
+    # a worker's Python holds the GIL for up to the switch interval (5 ms by default) when
     # the loop wants it back: a control step waited ~1 ms behind a retrain; 50 us bounds that
+    # (the retrain worker's, and the refresh thread's numpy glue around its CasADi calls)
     switch = sys.getswitchinterval()
     sys.setswitchinterval(GIL_SWITCH)
     try:
+        if not delay:
+            return _steps(
+                ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
+                sensing, pace=pace,
+            )  # fmt: skip
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain") as pool:
             return _steps(
                 ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
-                sensing, pool=pool, delay=int(delay),
+                sensing, pool=pool, delay=int(delay), pace=pace,
             )  # fmt: skip
     finally:
         sys.setswitchinterval(switch)
+
+
+SPIN = 2e-4  # [s] the last part of a wait for a sample instant spins (sleep is coarse)
+
+
+def _wait_until(t: float) -> None:
+    """Return at wall-clock time t (time.perf_counter) or at once if it has passed: sleep
+    (the GIL free for a worker thread), then spin the last SPIN seconds."""
+    left = t - time.perf_counter()
+    if left > SPIN:
+        time.sleep(left - SPIN)
+    while time.perf_counter() < t:
+        pass
 
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
@@ -300,11 +337,12 @@ def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
 
 def _steps(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pool=None, delay: int = 0,
+    pool=None, delay: int = 0, pace: bool = False,
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
-    from the worker)."""
+    from the worker). With ``pace`` each step starts at its sample instant k dt of the wall
+    clock (``sim.realtime``), as on a robot."""
     learn_time = np.zeros(steps if learner is not None else 0)
     job: Any = None
     job_step = 0
@@ -313,9 +351,12 @@ def _steps(
 
     every = max(1, steps // 100)
     split_log = getattr(log, "preparation_time", None)
+    bg_log = getattr(log, "background_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
+        if pace:
+            _wait_until(t_wall + k * dt)
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
             plan0 = (xm.copy(), ctrl.U.copy())
@@ -325,6 +366,8 @@ def _steps(
             raise SimulationError(f"non-finite torque at step {k}")
         if split_log is not None and k + 1 < steps:  # the torque is out: prepare the next
             split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
+            if bg_log is not None:
+                bg_log[k] = ctrl.background_time
         x_next = step(x, tau)
         if not np.abs(x_next).max() <= DIVERGED:  # (NaN fails the comparison too)
             # the plant left any physical range: the run ends here, recorded, not lost
@@ -380,7 +423,15 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
 
         sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps, jit=cfg.mpc.jit)
     X, log, p_history, wall, diverged, standby = _closed_loop(
-        ctrl, plant_step(robot, cfg), learner, robot.rest_state(q_s), steps, dt, progress, sensing
+        ctrl,
+        plant_step(robot, cfg),
+        learner,
+        robot.rest_state(q_s),
+        steps,
+        dt,
+        progress,
+        sensing,
+        pace=bool(cfg.sim.realtime),
     )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
@@ -441,6 +492,10 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         metrics["period_work_max"] = float(work.max()) if work.size else float("nan")
         # preparations that met bad numbers (their steps were solved at the measurement)
         metrics["n_preparation_fail"] = int(getattr(ctrl, "preparation_failures", 0))
+    if hasattr(log, "background_time"):  # the refresh thread's jobs (on the second core)
+        bg = log.background_time[log.background_time > 0]
+        metrics["background_time_p50"] = float(np.median(bg)) if bg.size else float("nan")
+        metrics["background_time_max"] = float(bg.max()) if bg.size else float("nan")
     if hasattr(log, "backoff_time"):
         bt = log.backoff_time
         ran = bt[bt > 0]

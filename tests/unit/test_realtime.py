@@ -303,6 +303,123 @@ def test_every_step_prepared_needs_split_phases(configs_dir):
         load(base, ["mpc.prepare_every_step=true"])
 
 
+EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]
+THREAD = "mpc.refresh_thread=true"
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])
+def test_refresh_thread_gives_the_same_numbers(configs_dir, model_and_data, variant):
+    """The refresh's rollout (and zero-order propagation) on a second thread computes what
+    the spread computes on the control thread, from the same copied inputs: the closed loop,
+    the back-offs and every solver record are equal bit for bit, across retrains (jobs
+    discarded by a new model) and a moving reference (its references copied at launch)."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    model = f"scenario.predictor.model={model_and_data[0]}"
+    sets = {
+        "report_rk4": ["sim.duration=0.3", "sim.plant_integrator=rk4"],
+        "zero_order": [
+            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
+            model,
+            "mpc.uncertainty.mode=zero_order",
+            "mpc.link_limits.upper=[0.80, 3.1416]",
+            "sim.duration=0.3",
+        ],
+        "online": [
+            f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+            model,
+            "scenario.online.max_points=112",
+            "mpc.uncertainty.mode=zero_order",
+            "sim.duration=0.3",
+        ],
+        "tracking": [
+            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
+            "sim.duration=0.2",
+        ],
+    }[variant]
+    a = run(load(base, [*sets, *EVERY]))
+    b = run(load(base, [*sets, *EVERY, THREAD]))
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    np.testing.assert_array_equal(a.trajectory.tau, b.trajectory.tau)
+    for name in ("cost", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(a.solver, name), getattr(b.solver, name))
+    if "backoff" in a.solver.extra:
+        np.testing.assert_array_equal(a.solver.extra["backoff"], b.solver.extra["backoff"])
+        assert np.count_nonzero(b.solver.extra["backoff_time"]) > 0
+    bg = b.solver.extra["background_time"]  # one job per refresh after the first ones
+    refreshes = a.trajectory.tau.shape[0] // 10  # (a retrain's refresh comes unannounced)
+    low = refreshes // 2 if variant == "online" else refreshes - 3
+    assert low <= np.count_nonzero(bg > 0) <= refreshes
+    assert b.metrics["n_preparation_fail"] == 0 and b.metrics["n_solver_fail"] == 0
+    if variant == "online":
+        assert b.learning["t_retrain"].size >= 3
+
+
+def test_a_failed_background_rollout_is_a_failed_refresh_preparation(configs_dir, monkeypatch):
+    """Bad numbers in the worker's job surface in the refresh's preparation: nothing
+    prepared, the refresh solved at the measurement, bit for bit the loop in which that
+    preparation was skipped; counted and its message kept."""
+    from flexjoint.config import load
+    from flexjoint.control import rti
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    k0 = 30  # a refresh step (every 10 from the first)
+    job, prepare = rti._rollout_job, RTIController.prepare
+    state = {"skip": True}
+
+    def failing_job(prob, lin, zo, x0, U, p, k):
+        if k == k0:
+            raise np.linalg.LinAlgError("injected")
+        return job(prob, lin, zo, x0, U, p, k)
+
+    def skipping(self, k):
+        return 0.0 if state["skip"] and k == k0 else prepare(self, k)
+
+    monkeypatch.setattr(rti, "_rollout_job", failing_job)
+    monkeypatch.setattr(RTIController, "prepare", skipping)
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, THREAD],
+    )
+    skipped = run(cfg)
+    assert skipped.metrics["n_preparation_fail"] == 0  # (its failed job never taken up)
+    state["skip"] = False
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    assert res.solver.preparation_error == "LinAlgError: injected"
+    np.testing.assert_array_equal(res.trajectory.tau, skipped.trajectory.tau)
+
+
+@pytest.mark.parametrize(
+    ("sets", "match"),
+    [
+        (["mpc.split_phases=true", THREAD], "needs prepare_every_step"),
+        ([*EVERY, "mpc.hessian_refresh=2", THREAD], "hessian_refresh >= 3"),
+    ],
+)
+def test_refresh_thread_needs_the_spread(configs_dir, sets, match):
+    from flexjoint.config import ConfigError, load
+
+    with pytest.raises(ConfigError, match=match):
+        load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
+
+
+def test_a_paced_loop_keeps_the_clock_and_the_numbers(configs_dir):
+    """``sim.realtime``: each step starts at its sample instant (the loop takes at least the
+    simulated time) and nothing else changes."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    a = run(load(base, ["sim.duration=0.1"]))
+    b = run(load(base, ["sim.duration=0.1", "sim.realtime=true"]))
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    assert b.metrics["wall_time"] >= 99e-3  # step 99 of 100 starts at 99 ms of the clock
+
+
 def test_split_phases_need_daqp(configs_dir):
     from flexjoint.config import ConfigError, load
 
