@@ -24,6 +24,10 @@ Echo = Callable[[str], None]
 
 
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
+# + a refresh's rollout on a second thread; the loop paced on the wall clock, so that the
+# thread's work overlaps the wait for the next sample as on a robot (without the pacing the
+# next step starts at once and waits for the thread instead)
+THREAD = ["mpc.refresh_thread=true", "sim.realtime=true"]
 
 
 def packaged_configs() -> Path:
@@ -129,6 +133,10 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
+    bg = res.solver.extra.get("background_time")
+    if bg is not None and np.any(bg > 0):  # the refresh thread's jobs (the second core)
+        row["thread_p50_ms"] = float(np.median(bg[bg > 0]) * 1e3)
+        row["thread_max_ms"] = float(bg.max() * 1e3)
     st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
     extra = (
         f"  propagation p50 {row['propagation_p50_ms']:.3f} ms"
@@ -140,6 +148,8 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
             f"  (latency; preparation p50 {row['prep_p50_ms']:.3f} max "
             f"{row['prep_max_ms']:.3f} ms, over Ts: feedback + preparation)"
         )
+    if "thread_p50_ms" in row:
+        extra += f"  (thread p50 {row['thread_p50_ms']:.3f} max {row['thread_max_ms']:.3f} ms)"
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     echo(
@@ -341,6 +351,14 @@ def bench_command(
                         fast_row(
                             load(root / base, [*sets, *EVERY, "scenario.predictor.sparse=30"]),
                             "zero-order GP 100 SoR 30, near-limit, every",
+                            echo,
+                            duration,
+                        )
+                    )
+                    rows.append(  # + the refresh's rollout on a second thread, loop paced
+                        fast_row(
+                            load(root / base, [*sets, *EVERY, *THREAD]),
+                            "zero-order GP 100, near-limit, thread",
                             echo,
                             duration,
                         )
