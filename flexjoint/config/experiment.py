@@ -243,6 +243,15 @@ class MPCConfig:
         "period before it, instead of after it on the control thread; the same numbers, "
         "bit for bit (two cores: CasADi releases the GIL while its functions run)",
     )
+    stage_jacobians: Literal["ad", "chained"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti: how a refresh gets the stage Jacobians A, B (and the zero-order G): ad "
+        "(CasADi's jacobian of the step, the default) or chained (the elastic law's own "
+        "Jacobian formed once per evaluation and chained through the integrator's stages: "
+        "a GP's kernel sums are not differentiated once per direction; the same step, the "
+        "Jacobians a few ulp apart)",
+    )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,
         omit_if_none=True,

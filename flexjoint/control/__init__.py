@@ -65,6 +65,7 @@ def build_controller(
             split_phases=bool(cfg.split_phases),
             prepare_every_step=bool(cfg.prepare_every_step),
             refresh_thread=bool(cfg.refresh_thread),
+            stage_jacobians=cfg.stage_jacobians or "ad",
             qp_factorization=cfg.qp_factorization,
         )
     from .ipopt import IpoptController

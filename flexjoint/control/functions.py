@@ -208,11 +208,17 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
         return fn, f"loading {lib} failed: {e}"
 
 
-def rti_functions(prob: Problem) -> tuple[ca.Function, ca.Function]:
-    """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM)."""
+def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca.Function]:
+    """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM); with
+    ``chained`` the stage Jacobians of rti_lin are chained through the integrator with the
+    law's Jacobian formed once per evaluation (:mod:`flexjoint.control.sensitivity`)."""
     n, N, nx = prob.n, prob.N, 4 * prob.n
     xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
-    if prob.zo_gamma > 0:  # the zero-order propagation's G_k from the same pass
+    if chained:
+        from .sensitivity import chained_stage
+
+        outs = chained_stage(prob, xs, us, ps, with_g=prob.zo_gamma > 0)
+    elif prob.zo_gamma > 0:  # the zero-order propagation's G_k from the same pass
         xn, Gw = disturbed_step(prob, xs, us, ps)
         outs = [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us), Gw]
     else:

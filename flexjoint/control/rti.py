@@ -51,6 +51,7 @@ class RTIController(Controller):
         qp_factorization: str | None = None,
         prepare_every_step: bool = False,
         refresh_thread: bool = False,
+        stage_jacobians: str = "ad",
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -58,7 +59,9 @@ class RTIController(Controller):
             raise ValueError("hessian_refresh > 1 needs qp_solver daqp")
         self.init_iterations = init_iterations
         self._since_refresh = 0
-        lin, grad = rti_functions(prob)
+        if stage_jacobians not in ("ad", "chained"):
+            raise ValueError(f"stage_jacobians must be ad or chained, got {stage_jacobians!r}")
+        lin, grad = rti_functions(prob, chained=stage_jacobians == "chained")
         fused = rti_grad_qp(prob, grad)  # the gradient step's QP data in the same call
         self._fused = fused is not None
         grad = fused if fused is not None else grad

@@ -117,6 +117,21 @@ class Robot:
             "f", [x, u, p], [self.xdot_expr(x, u, law, p)], ["x", "u", "p"], ["xdot"]
         )
 
+    def given_psi(self) -> ca.Function:
+        """SX Function f_psi(x (4n,), u (n,), psi (n,)) -> xdot: the dynamics with the
+        elastic torque given (the operations of :meth:`xdot_expr` with psi a symbol)."""
+        psi = ca.SX.sym("psi", self.n)
+
+        class _Given:  # the elastic law "psi is this symbol"
+            n_params = 0
+
+            @staticmethod
+            def casadi(z, p=None):
+                return psi
+
+        x, u = ca.SX.sym("x", 4 * self.n), ca.SX.sym("u", self.n)
+        return ca.Function("f_psi", [x, u, psi], [self.xdot_expr(x, u, _Given(), None)])
+
     # --- numeric API ------------------------------------------------------------------------
     def xdot(self, x, u) -> np.ndarray:
         """Continuous-time dynamics with the plant's law: x (4n,), u = tau (n,) -> (4n,)."""
