@@ -91,8 +91,12 @@ class Robot:
         """Continuous dynamics xdot = f(x, u) as a CasADi expression, with elastic law
         ``law`` (default: the plant's) and its parameter vector p (symbolic or numeric)."""
         law = self.law if law is None else law
+        q, th = self.layout.split(x)[:2]
+        return self._xdot_given(x, u, law.casadi(q - th, p))
+
+    def _xdot_given(self, x, u, psi):
+        """xdot for the elastic torque psi (n,) given (the rest of :meth:`xdot_expr`)."""
         q, th, qd, thd = self.layout.split(x)
-        psi = law.casadi(q - th, p)
         Dl = ca.DM(self.params.damping_link)
         Dm = ca.DM(self.params.damping_motor)
         Binv = ca.DM(1.0 / np.asarray(self.params.motor_inertia))
@@ -121,16 +125,8 @@ class Robot:
         """SX Function f_psi(x (4n,), u (n,), psi (n,)) -> xdot: the dynamics with the
         elastic torque given (the operations of :meth:`xdot_expr` with psi a symbol)."""
         psi = ca.SX.sym("psi", self.n)
-
-        class _Given:  # the elastic law "psi is this symbol"
-            n_params = 0
-
-            @staticmethod
-            def casadi(z, p=None):
-                return psi
-
         x, u = ca.SX.sym("x", 4 * self.n), ca.SX.sym("u", self.n)
-        return ca.Function("f_psi", [x, u, psi], [self.xdot_expr(x, u, _Given(), None)])
+        return ca.Function("f_psi", [x, u, psi], [self._xdot_given(x, u, psi)])
 
     # --- numeric API ------------------------------------------------------------------------
     def xdot(self, x, u) -> np.ndarray:
