@@ -246,11 +246,12 @@ class MPCConfig:
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,
         omit_if_none=True,
-        doc="rti: how a refresh gets the stage Jacobians A, B (and the zero-order G): ad "
-        "(CasADi's jacobian of the step, the default) or chained (the elastic law's own "
-        "Jacobian formed once per evaluation and chained through the integrator's stages: "
-        "a GP's kernel sums are not differentiated once per direction; the same step, the "
-        "Jacobians a few ulp apart)",
+        doc="rti: how the derivatives of a prediction step are formed: ad (CasADi's AD of "
+        "the whole step, the default) or chained (the elastic law's Jacobian formed once per "
+        "evaluation, with its value: a refresh's A, B (and the zero-order G) chained through "
+        "the integrator's stages, the gradient step's adjoint through the law's tangent, so "
+        "a GP's kernel sums are neither differentiated once per direction nor evaluated "
+        "twice; the same rollout bit for bit, derivatives a few ulp apart)",
     )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,

@@ -240,7 +240,14 @@ def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca
         [ca.jtimes(xn2, xs, lam, True) + ws, ca.jtimes(xn2, us, lam, True)],
     )
     xdm, Ltm = ca.MX.sym("X_ref", nx, N), ca.MX.sym("L", nx, nx)
-    Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), tgm)
+    if chained:  # the rollout keeps each stage's psi and its Jacobian for the adjoint
+        from .sensitivity import chained_adjoint
+
+        step_d, adj = chained_adjoint(prob)  # (adj: the plain one's inputs, D for p)
+        Xr, Padj = step_d.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), tgm)
+    else:
+        Xr = Fst.mapaccum("roll", N)(x0m, Um, ca.repmat(pm, 1, N), tgm)
+        Padj = ca.repmat(pm, 1, N)
     dXr = Xr - xdm
     cost = prob.cost
     LtL = ca.mtimes(Ltm.T, Ltm)
@@ -256,7 +263,7 @@ def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca
         2 * ca.mtimes(LtL, dXr[:, N - 1]),
         Xprev[:, rev],
         Um[:, rev],
-        ca.repmat(pm, 1, N),
+        Padj[:, rev] if chained else Padj,
         tgm[:, rev],
         W[:, rev],
     )

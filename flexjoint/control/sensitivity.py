@@ -1,4 +1,7 @@
-"""Stage Jacobians chained through the integrator (``mpc.stage_jacobians: chained``).
+"""The law's Jacobian formed once per evaluation (``mpc.stage_jacobians: chained``).
+
+Two uses: the refresh's stage Jacobians (:func:`chained_stage`) and the gradient step's
+adjoint sweep (:func:`chained_adjoint`).
 
 CasADi's ``jacobian`` of one prediction step pushes each of its 4n + n (+ n) directions
 through every operation of the step, the elastic law's included: with a GP of M points
@@ -75,3 +78,76 @@ def chained_stage(prob: Problem, x, u, p, with_g: bool) -> list:
 
 
 __all__ = ["chained_stage"]
+
+
+def chained_adjoint(prob: Problem) -> tuple[ca.Function, ca.Function]:
+    """(step, adj) for the gradient step's rollout and adjoint sweep:
+
+    * ``step`` (x, u, p, tg) -> (x+, D): the prediction step from x with tau_MPC u + tg (the
+      operations of ``prob.F``: x+ bit for bit) and D, per stage of the integrator, z_s, psi_s
+      and J_s = d psi / d z at z_s (the law's Jacobian formed once, with psi);
+    * ``adj`` (lam, x, u, D, tg, w) -> (A' lam + w, B' lam): the vector-Jacobian products of
+      the step through the same stages with psi replaced by its tangent psi_s + J_s (z - z_s),
+      whose value and derivatives at x are the law's: the law is not evaluated again and its
+      kernel sums are not differentiated (CasADi's reverse mode of the plain step recomputes
+      the law's forward pass and sweeps back through every kernel term)."""
+    robot, law = prob.robot, prob.law
+    n, nx = prob.n, 4 * prob.n
+    lay = prob.layout
+    stages = 1 if prob.integrator == "euler" else 4
+    nd = stages * (2 * n + n * n)  # per stage: z, psi, J (column-major)
+    h = prob.dt_pred
+    f_psi = robot.given_psi()
+    z, pp = ca.SX.sym("z", n), ca.SX.sym("p", prob.F.size1_in(2))
+    pe = law.casadi(z, pp if pp.numel() else None)
+    law_j = ca.Function("psi_j", [z, pp], [pe, ca.jacobian(pe, z)])
+
+    def integrate(x, u, psi_of):
+        """x+ and the stages' (z, psi, J) with psi_of(z) -> (psi, J)."""
+        data = []
+
+        def f(xs_):
+            zs = xs_[lay.q] - xs_[lay.theta]
+            psi, J = psi_of(zs)
+            data.extend([zs, psi, ca.vec(J)])
+            return f_psi(xs_, u, psi)
+
+        if stages == 1:
+            return x + h * f(x), data
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), data
+
+    x, u, p, tg = (
+        ca.SX.sym("x", nx),
+        ca.SX.sym("u", n),
+        ca.SX.sym("p", pp.numel()),
+        ca.SX.sym("tg", n),
+    )
+    xn, data = integrate(x, u + tg, lambda zs: law_j(zs, p))
+    step = ca.Function("step_d", [x, u, p, tg], [xn, ca.vertcat(*data)])
+
+    D = ca.SX.sym("D", nd)
+    parts = []
+    off = 0
+    for _ in range(stages):
+        zs, psi = D[off : off + n], D[off + n : off + 2 * n]
+        J = ca.reshape(D[off + 2 * n : off + 2 * n + n * n], n, n)
+        parts.append((zs, psi, J))
+        off += 2 * n + n * n
+    it = iter(parts)
+
+    def tangent(zs):
+        z0, psi0, J0 = next(it)
+        return psi0 + ca.mtimes(J0, zs - z0), ca.SX.zeros(n, n)
+
+    xt, _ = integrate(x, u + tg, tangent)
+    lam, w = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)
+    adj = ca.Function(
+        "adj_d",
+        [lam, x, u, D, tg, w],
+        [ca.jtimes(xt, x, lam, True) + w, ca.jtimes(xt, u, lam, True)],
+    )
+    return step, adj

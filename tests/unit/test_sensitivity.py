@@ -1,5 +1,6 @@
-"""``mpc.stage_jacobians: chained``: the refresh's stage Jacobians chained through the
-integrator's stages (control/sensitivity.py) against CasADi's jacobian of the whole step."""
+"""``mpc.stage_jacobians: chained`` (control/sensitivity.py): the refresh's stage Jacobians
+chained through the integrator's stages and the gradient step's adjoint through the law's
+tangent, against CasADi's AD of the whole step."""
 
 import numpy as np
 import pytest
@@ -7,8 +8,11 @@ import pytest
 # the chained A, B, G sum the same derivatives in another order: measured 2e-16 (near-limit,
 # true law), 1.5e-13 (harmonic drive, relative to max |A|), 5e-14 (100-point GP, zero-order)
 JAC_REL_TOL = 1e-11
-# closed loops, chained vs ad: measured 5.5e-12 rad (near-limit, 1.5 s), 9e-13 (harmonic
-# drive), 2.7e-12 (zero-order GP 100 near-limit), 3.3e-12 (online GP)
+# the gradient: measured 7e-16 (zero-order GP 100 near-limit), 2.6e-15 (harmonic drive)
+GRAD_REL_TOL = 1e-11
+# closed loops, chained vs ad: measured 4.6e-12 rad (near-limit, 1.5 s), 7.3e-12 (harmonic
+# drive), 8.5e-13 (zero-order GP 100 near-limit), 4.3e-12 (the same, every step prepared),
+# 3.2e-12 (online GP)
 LOOP_TOL = 1e-9  # [rad]
 
 
@@ -52,6 +56,34 @@ def test_chained_stage_jacobians_equal_the_step_jacobians(configs_dir, model_and
     for ai, ci in zip(a[1:], c[1:]):  # A, B (, G)
         assert np.abs(ai).max() > 0
         assert np.abs(ci - ai).max() <= JAC_REL_TOL * np.abs(ai).max()
+
+
+@pytest.mark.parametrize("name", ["case1_nominal_near_limit.yaml", "hd_limits.yaml", "gp"])
+def test_chained_adjoint_gives_the_gradient_step(configs_dir, model_and_data, name):
+    """rti_grad with the adjoint through the law's tangent: the rollout's outputs (box
+    values, cost, link angles) bit for bit, the gradient to rounding."""
+    from flexjoint.control.functions import rti_functions
+
+    sets = ["mpc.jit=false", "mpc.link_limits.upper=[0.80, 3.1416]"]
+    if name == "gp":
+        name = "case1_nominal_near_limit.yaml"
+        sets += [
+            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
+            f"scenario.predictor.model={model_and_data[0]}",
+        ]
+    cfg, robot, prob = _problem(configs_dir, name, sets)
+    rng = np.random.default_rng(4)
+    x0 = robot.rest_state(np.asarray(cfg.case.q_start, float)) + 0.02 * rng.normal(size=4 * prob.n)
+    U = rng.normal(size=(prob.n, prob.N))
+    L = np.asarray(prob.cost.L)
+    args = (x0, U, prob.p, prob.T_ff, prob.X_ref, L)
+    a = [np.asarray(v) for v in rti_functions(prob)[1](*args)]
+    c = [np.asarray(v) for v in rti_functions(prob, chained=True)[1](*args)]
+    assert len(a) == len(c) == 4  # g, box values, cost, link angles
+    for ai, ci in zip(a[1:], c[1:]):
+        np.testing.assert_array_equal(ci, ai)
+    assert np.abs(a[0]).max() > 0
+    assert np.abs(c[0] - a[0]).max() <= GRAD_REL_TOL * np.abs(a[0]).max()
 
 
 def test_chained_stage_jacobians_keep_the_closed_loop(configs_dir):
