@@ -310,17 +310,13 @@ def _loop(
         sys.setswitchinterval(switch)
 
 
-SPIN = 2e-4  # [s] the last part of a wait for a sample instant spins (sleep is coarse)
-
-
 def _wait_until(t: float) -> None:
-    """Return at wall-clock time t (time.perf_counter) or at once if it has passed: sleep
-    (the GIL free for a worker thread), then spin the last SPIN seconds."""
+    """Return at wall-clock time t (time.perf_counter), or at once if it has passed: a sleep,
+    which frees the GIL for a worker thread (a spin would hold it; the sleep may overrun by
+    tens of microseconds, which moves the sample instant, not the measured work)."""
     left = t - time.perf_counter()
-    if left > SPIN:
-        time.sleep(left - SPIN)
-    while time.perf_counter() < t:
-        pass
+    if left > 0:
+        time.sleep(left)
 
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
