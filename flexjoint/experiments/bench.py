@@ -28,6 +28,7 @@ EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step p
 # thread's work overlaps the wait for the next sample as on a robot (without the pacing the
 # next step starts at once and waits for the thread instead)
 THREAD = ["mpc.refresh_thread=true", "sim.realtime=true"]
+CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
 
 
 def packaged_configs() -> Path:
@@ -363,6 +364,18 @@ def bench_command(
                             duration,
                         )
                     )
+                    for label, more in (  # + the GP's Jacobian formed once per evaluation
+                        ("zero-order GP 100, near-limit, chained", []),
+                        ("zero-order GP 100, near-limit, chained+thread", THREAD),
+                    ):
+                        rows.append(
+                            fast_row(
+                                load(root / base, [*sets, *EVERY, *CHAINED, *more]),
+                                label,
+                                echo,
+                                duration,
+                            )
+                        )
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:
