@@ -29,7 +29,7 @@ def _problem(configs_dir, name, sets):
     ("name", "sets"),
     [
         ("case1_nominal_near_limit.yaml", []),  # RK4 over 10 ms
-        ("hd_limits.yaml", []),  # the harmonic drive's three-segment law
+        ("hd_limits.yaml", ["scenario=ORACLE"]),  # the harmonic drive's three-segment law
         ("case1_nominal.yaml", []),  # Euler
         ("gp", ["mpc.uncertainty.mode=zero_order", "mpc.integrator=rk4"]),  # G too
     ],
@@ -44,6 +44,7 @@ def test_chained_stage_jacobians_equal_the_step_jacobians(configs_dir, model_and
             f"scenario.predictor.model={model_and_data[0]}",
             *sets,
         ]
+    sets = [v.replace("ORACLE", str(configs_dir / "scenarios" / "hd_oracle.yaml")) for v in sets]
     cfg, robot, prob = _problem(configs_dir, name, ["mpc.jit=false", *sets])
     rng = np.random.default_rng(3)
     x0 = robot.rest_state(np.asarray(cfg.case.q_start, float)) + 0.02 * rng.normal(size=4 * prob.n)
@@ -65,6 +66,8 @@ def test_chained_adjoint_gives_the_gradient_step(configs_dir, model_and_data, na
     from flexjoint.control.functions import rti_functions
 
     sets = ["mpc.jit=false", "mpc.link_limits.upper=[0.80, 3.1416]"]
+    if name == "hd_limits.yaml":  # the true law as the predictor (no study model needed)
+        sets.append(f"scenario={configs_dir / 'scenarios' / 'hd_oracle.yaml'}")
     if name == "gp":
         name = "case1_nominal_near_limit.yaml"
         sets += [
