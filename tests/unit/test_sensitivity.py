@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 # the chained A, B, G sum the same derivatives in another order: measured 2e-16 (near-limit,
-# true law), 1.5e-13 (harmonic drive, relative to max |A|), 5e-14 (100-point GP, zero-order)
+# true law), 1.5e-13 (harmonic drive with its 20-point GP, relative to max |A|; the test runs
+# its true law), 5e-14 (100-point GP, zero-order)
 JAC_REL_TOL = 1e-11
 # the gradient: measured 7e-16 (zero-order GP 100 near-limit), 2.6e-15 (harmonic drive)
 GRAD_REL_TOL = 1e-11
