@@ -299,6 +299,23 @@ def bench_command(
                 gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo, duration
             )
         )
+        nl_gp = [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}"]  # the section first
+        for label, more in (  # issue 13's "near-limit design, GP 100 points"
+            ("offline GP 100, near-limit", []),
+            ("offline GP 100, near-limit, every step", EVERY),
+            ("offline GP 100, near-limit, every, chained", [*EVERY, *CHAINED]),
+        ):
+            rows.append(
+                fast_row(
+                    load(
+                        root / "case1_offline_gp_rich.yaml",
+                        [*nl_gp, f"scenario.predictor.model={model.resolve()}", *more],
+                    ),
+                    label,
+                    echo,
+                    duration,
+                )
+            )
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
             fast_row(
                 gp_cfg.with_overrides("scenario.predictor.sparse=30"),
