@@ -238,10 +238,11 @@ class MPCConfig:
     refresh_thread: bool | None = spec(
         None,
         omit_if_none=True,
-        doc="rti + prepare_every_step, hessian_refresh >= 3: a refresh's rollout (and the "
-        "zero-order propagation) runs on a second thread, beside the gradient step of the "
-        "period before it, instead of after it on the control thread; the same numbers, "
-        "bit for bit (two cores: CasADi releases the GIL while its functions run)",
+        doc="rti + prepare_every_step, hessian_refresh >= 3: a refresh's rollout with "
+        "Jacobians runs on a second thread, beside the gradient step of the period before "
+        "it, instead of after it on the control thread (the zero-order propagation stays in "
+        "the refresh's preparation); the same numbers, bit for bit (two cores: CasADi "
+        "releases the GIL while its functions run)",
     )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,

@@ -143,13 +143,12 @@ class RTIController(Controller):
         self._pool: Any = None  # its one worker thread (created at the first job)
         self.background_time = 0.0  # [s] wall time of the job the last preparation took up
         self._job: Any = None  # the last job submitted (its buffers are busy until done)
-        self._rollout_w = self._zo_w = None
+        self._rollout_w: Any = None
         self._tff_w = np.zeros(0)
         if self.refresh_thread:  # the job's own buffers: the loop's stay free
             self._rollout_w = Buffered(lin)
             self._tff_w = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
             self._rollout_w.bind({3: self._tff_w}, {})
-            self._zo_w = Buffered(self._zo.fn) if self._zo is not None else None
         self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
         self.preparation_error = ""
         # (k, x_hat, Ubar, rollout, its propagation's time, its back-off): a spread refresh
@@ -339,14 +338,7 @@ class RTIController(Controller):
         self.background_time = 0.0
         if refresh and ahead is not None and ahead[0] == k:  # its rollout ran one period ago
             pr.at_step(k)  # the step's references (the condensing reads X_ref)
-            if len(ahead) == 4:  # on the worker thread: its result (or its exception)
-                _, x_hat, Ubar, job = ahead
-                roll, S, t_prop, self.background_time = job.result()
-                if S is not None:
-                    self._apply_backoffs(S)
-                self._prep_backoff_time = t_prop
-            else:
-                _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
+            _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
             self._condense_and_factorise(x_hat, Ubar, self.linearise(x_hat, Ubar, roll))
             return
         tau = self.u_prev + pr.tau_ff  # the torque applied over this period
@@ -354,13 +346,20 @@ class RTIController(Controller):
         pr.at_step(k)  # the next step's references
         Ubar = self.shifted(self.U)
         if not refresh and self.refresh_thread and self._since_refresh + 2 >= self.hessian_refresh:
-            # step k + 1 refreshes: its rollout on the worker now, beside this gradient step
-            self._launch_ahead(k, x_hat, Ubar)
+            # step k + 1 refreshes: its rollout on the worker, beside this gradient step
+            job, x2, U2 = self._launch_ahead(k, x_hat, Ubar)
             pr.at_step(k)  # (the launch read step k + 1's references)
             cost0 = self.gradient(x_hat, Ubar)
             self.qp.keep_prepared()
             self._prepared = (x_hat, Ubar, cost0, False)
-            pr.at_step(k + 1)  # the state the loop had without the thread
+            pr.at_step(k + 1)  # the state the loop has without the thread
+            roll, self.background_time = job.result()  # (its exception: a failed preparation)
+            self.backoff_time = 0.0  # then as the spread on one thread: the propagation
+            in_use = self.backoff
+            if self._zo is not None:
+                self.tighten(x2, U2, roll)
+            self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
+            self.backoff = in_use
             return
         if not refresh:  # the gradient step's data at x_hat, corrected at the measurement
             cost0 = self.gradient(x_hat, Ubar)
@@ -386,13 +385,15 @@ class RTIController(Controller):
         self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         self._condense_and_factorise(x_hat, Ubar, cost0)
 
-    def _launch_ahead(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
-        """``refresh_thread``: the rollout (and zero-order propagation) of refresh step k + 1
-        submitted to the worker thread, with the inputs of the spread (x_{k+1} predicted
-        from x_hat with the torque planned for step k, the plan shifted again, step k + 1's
-        references, the model's parameters now) copied here: the numbers are those of the
-        spread on one thread, bit for bit. The job writes nothing of the controller's; the
-        refresh's preparation takes its result up (and applies its back-offs)."""
+    def _launch_ahead(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
+        """``refresh_thread``: the rollout with Jacobians of refresh step k + 1 submitted to
+        the worker thread, with the inputs of the spread (x_{k+1} predicted from x_hat with
+        the torque planned for step k, the plan shifted again, step k + 1's references, the
+        model's parameters now) copied here; returns (the job, x_{k+1}, the plan). The
+        preparation runs its gradient step meanwhile, then takes the rollout up and runs the
+        zero-order propagation itself: the numbers are those of the spread on one thread,
+        bit for bit. (The propagation is numpy, which holds the GIL: on the worker, beside
+        the control thread, it ran 2.5x slower, 0.23 -> 0.62 ms for 30 points.)"""
         pr = self.prob
         x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
         pr.at_step(k + 1)
@@ -404,11 +405,8 @@ class RTIController(Controller):
         self._tff_w[:] = pr.T_ff.T
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
-        zo = None if self._zo_w is None else (self._zo_w, self._variance)
-        self._job = self._pool.submit(
-            _rollout_job, pr, self._rollout_w, zo, x2, U2, pr.p.copy(), k + 1
-        )
-        self._ahead = (k + 1, x2, U2, self._job)
+        self._job = self._pool.submit(_rollout_job, self._rollout_w, x2, U2, pr.p.copy(), k + 1)
+        return self._job, x2, U2
 
     def _condense_and_factorise(self, x_hat: np.ndarray, Ubar: np.ndarray, cost0: float) -> None:
         """A prepared refresh's end: DAQP factorises the QP just condensed at x_hat (and,
@@ -519,28 +517,15 @@ def _propagated(prob: Problem, zo: Buffered, variance: Any, x0: np.ndarray, roll
     return S.reshape(N, 2 * n).T.copy()
 
 
-def _rollout_job(
-    prob: Problem,
-    lin: Buffered,
-    zo: tuple | None,
-    x0: np.ndarray,
-    U: np.ndarray,
-    p: np.ndarray,
-    k: int,
-) -> tuple:
+def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:
     """The worker thread's job (:meth:`RTIController._launch_ahead`) for refresh step k:
     ``rti_lin`` of the plan U (N, n) from x0 with parameters p (T_ff already in the buffer),
-    copied, and with ``zo`` (its buffer, the variance evaluator) the propagated standard
-    deviations. Returns
-    (rollout, S or None, the propagation's time [s], the job's time [s])."""
+    copied: compiled code only, so the GIL stays free for the control thread (the zero-order
+    propagation, numpy, runs on the control thread after it). Returns (rollout, its time
+    [s])."""
     t0 = time.perf_counter()
     roll = tuple(a.copy() for a in lin(x0, U.T, p))
-    S, t_prop = None, 0.0
-    if zo is not None:
-        t1 = time.perf_counter()
-        S = _propagated(prob, zo[0], zo[1], x0, roll)
-        t_prop = time.perf_counter() - t1
-    return roll, S, t_prop, time.perf_counter() - t0
+    return roll, time.perf_counter() - t0
 
 
 __all__ = ["RTIController"]

@@ -357,26 +357,27 @@ def test_refresh_thread_gives_the_same_numbers(configs_dir, model_and_data, vari
         assert b.learning["t_retrain"].size >= 3
 
 
-def test_a_failed_background_rollout_is_a_failed_refresh_preparation(configs_dir, monkeypatch):
-    """Bad numbers in the worker's job surface in the refresh's preparation: nothing
-    prepared, the refresh solved at the measurement, bit for bit the loop in which that
-    preparation was skipped; counted and its message kept."""
+def test_a_failed_background_rollout_is_a_failed_preparation(configs_dir, monkeypatch):
+    """Bad numbers in the worker's job surface in the preparation that launched it (it takes
+    the rollout up after its own gradient step): nothing prepared, that step solved at the
+    measurement, bit for bit the loop in which that preparation was skipped; counted and
+    its message kept."""
     from flexjoint.config import load
     from flexjoint.control import rti
     from flexjoint.control.rti import RTIController
     from flexjoint.experiments.simulate import run
 
-    k0 = 30  # a refresh step (every 10 from the first)
+    k0 = 30  # a refresh step (every 10 from the first): its rollout launched preparing 29
     job, prepare = rti._rollout_job, RTIController.prepare
     state = {"skip": True}
 
-    def failing_job(prob, lin, zo, x0, U, p, k):
+    def failing_job(lin, x0, U, p, k):
         if k == k0:
             raise np.linalg.LinAlgError("injected")
-        return job(prob, lin, zo, x0, U, p, k)
+        return job(lin, x0, U, p, k)
 
     def skipping(self, k):
-        return 0.0 if state["skip"] and k == k0 else prepare(self, k)
+        return 0.0 if state["skip"] and k == k0 - 1 else prepare(self, k)
 
     monkeypatch.setattr(rti, "_rollout_job", failing_job)
     monkeypatch.setattr(RTIController, "prepare", skipping)
@@ -385,7 +386,7 @@ def test_a_failed_background_rollout_is_a_failed_refresh_preparation(configs_dir
         ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, THREAD],
     )
     skipped = run(cfg)
-    assert skipped.metrics["n_preparation_fail"] == 0  # (its failed job never taken up)
+    assert skipped.metrics["n_preparation_fail"] == 0
     state["skip"] = False
     res = run(cfg)
     assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
