@@ -24,10 +24,10 @@ Echo = Callable[[str], None]
 
 
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
-# + a refresh's rollout on a second thread; the loop paced on the wall clock, so that the
-# thread's work overlaps the wait for the next sample as on a robot (without the pacing the
-# next step starts at once and waits for the thread instead)
-THREAD = ["mpc.refresh_thread=true", "sim.realtime=true"]
+# + a refresh's rollout on a second thread, beside the gradient step of the same preparation
+# (unpaced: on this VM a loop that sleeps to each sample instant, sim.realtime, ran its
+# preparations 15-25 % slower, cold caches after each sleep)
+THREAD = ["mpc.refresh_thread=true"]
 CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
 
 
@@ -373,7 +373,7 @@ def bench_command(
                             duration,
                         )
                     )
-                    rows.append(  # + the refresh's rollout on a second thread, loop paced
+                    rows.append(  # + the refresh's rollout on a second thread
                         fast_row(
                             load(root / base, [*sets, *EVERY, *THREAD]),
                             "zero-order GP 100, near-limit, thread",
