@@ -374,9 +374,8 @@ class SimConfig:
     realtime: bool | None = spec(
         None,
         omit_if_none=True,
-        doc="pace the loop on the wall clock: each step starts at its sample instant k Ts, "
-        "as on a robot (for timing: a second thread's work then overlaps the wait for the "
-        "next sample as it would there); the numbers are the same",
+        doc="pace the loop on the wall clock: each step sleeps until its sample instant "
+        "k Ts, as on a robot (idle time between steps as there); the numbers are the same",
     )
 
 
