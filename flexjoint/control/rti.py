@@ -20,6 +20,7 @@ differ in what they report).
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor, wait
 from typing import Any
 
 import numpy as np
@@ -136,7 +137,7 @@ class RTIController(Controller):
         # propagation) runs one period earlier than its condensing and factorisation
         self._spread = self.prepare_every_step and self.hessian_refresh >= 3
         # ... and that rollout on a second thread, beside the gradient step of the period
-        # (CasADi releases the GIL while a Function runs): see _launch_ahead
+        # (CasADi releases the GIL while a Function runs): see _submit
         self.refresh_thread = bool(refresh_thread)
         if self.refresh_thread and not self._spread:
             raise ValueError("refresh_thread needs prepare_every_step and hessian_refresh >= 3")
@@ -345,38 +346,32 @@ class RTIController(Controller):
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)  # the next step's references
         Ubar = self.shifted(self.U)
-        if not refresh and self.refresh_thread and self._since_refresh + 2 >= self.hessian_refresh:
-            # step k + 1 refreshes: its rollout on the worker, beside this gradient step
-            job, x2, U2 = self._launch_ahead(k, x_hat, Ubar)
-            pr.at_step(k)  # (the launch read step k + 1's references)
-            cost0 = self.gradient(x_hat, Ubar)
-            self.qp.keep_prepared()
-            self._prepared = (x_hat, Ubar, cost0, False)
-            pr.at_step(k + 1)  # the state the loop has without the thread
-            roll, self.background_time = job.result()  # (its exception: a failed preparation)
-            self.backoff_time = 0.0  # then as the spread on one thread: the propagation
-            in_use = self.backoff
-            if self._zo is not None:
-                self.tighten(x2, U2, roll)
-            self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
-            self.backoff = in_use
-            return
         if not refresh:  # the gradient step's data at x_hat, corrected at the measurement
+            job = None  # step k + 1 refreshes: its rollout now (the spread), on the worker
+            ahead_next = self._spread and self._since_refresh + 2 >= self.hessian_refresh
+            if ahead_next and self.refresh_thread:  # beside this gradient step
+                x2, U2 = self._ahead_inputs(k, x_hat, Ubar)
+                job = self._submit(x2, U2, k + 1)
+                pr.at_step(k)  # (the inputs were step k + 1's)
             cost0 = self.gradient(x_hat, Ubar)
             self.qp.keep_prepared()
             self._prepared = (x_hat, Ubar, cost0, False)
-            if self._spread and self._since_refresh + 2 >= self.hessian_refresh:
-                # step k + 1 refreshes: its rollout now, from x_{k+1} predicted with the
-                # torque planned for step k (its condensing in the next preparation)
-                x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
-                pr.at_step(k + 1)
-                U2 = self.shifted(Ubar)
+            if ahead_next:
+                if job is None:
+                    x2, U2 = self._ahead_inputs(k, x_hat, Ubar)
+                else:
+                    pr.at_step(k + 1)  # the state the loop has without the thread
                 self.backoff_time = 0.0
                 # its propagation writes the QP's back-offs now: right only because step k's
                 # row bounds are already kept (keep_prepared above); the logged back-off stays
                 # the one in use until the refresh
                 in_use = self.backoff
-                roll = self.rollout(x2, U2, copy=True)
+                if job is None:
+                    roll = self.rollout(x2, U2, copy=True)
+                else:  # (its exception: a failed preparation)
+                    roll, self.background_time = job.result()
+                    if self._zo is not None:  # numpy, which holds the GIL: on this thread
+                        self.tighten(x2, U2, roll)
                 self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
                 self.backoff = in_use
             return
@@ -385,28 +380,28 @@ class RTIController(Controller):
         self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         self._condense_and_factorise(x_hat, Ubar, cost0)
 
-    def _launch_ahead(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
-        """``refresh_thread``: the rollout with Jacobians of refresh step k + 1 submitted to
-        the worker thread, with the inputs of the spread (x_{k+1} predicted from x_hat with
-        the torque planned for step k, the plan shifted again, step k + 1's references, the
-        model's parameters now) copied here; returns (the job, x_{k+1}, the plan). The
-        preparation runs its gradient step meanwhile, then takes the rollout up and runs the
-        zero-order propagation itself: the numbers are those of the spread on one thread,
-        bit for bit. (The propagation is numpy, which holds the GIL: on the worker, beside
-        the control thread, it ran 2.5x slower, 0.23 -> 0.62 ms for 30 points.)"""
+    def _ahead_inputs(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
+        """The spread refresh's start for step k + 1: x_{k+1} predicted from x_hat with the
+        torque planned for step k, and the plan shifted again (step k + 1's references set)."""
         pr = self.prob
         x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
         pr.at_step(k + 1)
-        U2 = self.shifted(Ubar)
-        from concurrent.futures import ThreadPoolExecutor, wait
+        return x2, self.shifted(Ubar)
 
-        if self._job is not None:  # a discarded job (a retrain, a failure) may still run
+    def _submit(self, x2: np.ndarray, U2: np.ndarray, k: int):
+        """``refresh_thread``: refresh step k's rollout with Jacobians from x2 along U2 to
+        the worker thread, its inputs copied (T_ff of the step into the job's own buffer, the
+        parameters now): the numbers are those of the spread on one thread, bit for bit. The
+        preparation runs its gradient step meanwhile, then takes the rollout up and runs the
+        zero-order propagation itself (numpy holds the GIL: on the worker, beside the control
+        thread, it ran 2.5x slower, 0.23 -> 0.62 ms for 30 points)."""
+        if self._job is not None:  # a discarded job (a failed preparation) may still run
             wait([self._job])
-        self._tff_w[:] = pr.T_ff.T
+        self._tff_w[:] = self.prob.T_ff.T
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
-        self._job = self._pool.submit(_rollout_job, self._rollout_w, x2, U2, pr.p.copy(), k + 1)
-        return self._job, x2, U2
+        self._job = self._pool.submit(_rollout_job, self._rollout_w, x2, U2, self.prob.p.copy(), k)
+        return self._job
 
     def _condense_and_factorise(self, x_hat: np.ndarray, Ubar: np.ndarray, cost0: float) -> None:
         """A prepared refresh's end: DAQP factorises the QP just condensed at x_hat (and,
@@ -485,10 +480,7 @@ class RTIController(Controller):
         return self.qp_step(x, self.shifted(self.U), refresh)
 
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
-        if theta_d is None:  # (a Controller.set_params(p) of one argument, as a test's spy)
-            super().set_params(p)
-        else:
-            super().set_params(p, theta_d)
+        super().set_params(p, theta_d)
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
         self._ahead = None
         if self.prepare_every_step and self._prepared is not None:
@@ -518,7 +510,7 @@ def _propagated(prob: Problem, zo: Buffered, variance: Any, x0: np.ndarray, roll
 
 
 def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:
-    """The worker thread's job (:meth:`RTIController._launch_ahead`) for refresh step k:
+    """The worker thread's job (:meth:`RTIController._submit`) for refresh step k:
     ``rti_lin`` of the plan U (N, n) from x0 with parameters p (T_ff already in the buffer),
     copied: compiled code only, so the GIL stays free for the control thread (the zero-order
     propagation, numpy, runs on the control thread after it). Returns (rollout, its time

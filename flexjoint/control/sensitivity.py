@@ -25,24 +25,39 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 
+from ..model.integrators import substep_states
+
 if TYPE_CHECKING:
     from .problem import Problem
 
 
+def _law_jacobian(prob: Problem) -> ca.Function:
+    """psi_j(z (n,), p) -> (psi (n,), d psi / d z (n, n)) of the predictor's law: the Jacobian
+    formed with the value (one expression, its kernel terms shared)."""
+    z, p = ca.SX.sym("z", prob.n), ca.SX.sym("p", prob.F.size1_in(2))
+    psi = prob.law.casadi(z, p if p.numel() else None)
+    return ca.Function("psi_j", [z, p], [psi, ca.jacobian(psi, z)])
+
+
+def _step(prob: Problem, f, y, u):
+    """One prediction step of ``prob``'s integrator (integrators.euler_step / rk4_step, the
+    plain step's operations) on y with the stage function f(y, u, p)."""
+    return substep_states(f, y, u, None, prob.dt_pred, prob.integrator, 1)[-1]
+
+
 def chained_stage(prob: Problem, x, u, p, with_g: bool) -> list:
     """[x+, A, B] (and G with ``with_g``) of one prediction step of ``prob`` for SX x (4n,),
-    u (n,) (tau_MPC + T_ff), p (the law's parameters)."""
-    robot, law = prob.robot, prob.law
+    u (n,) (tau_MPC + T_ff), p (the law's parameters). The integrator steps the state and
+    its sensitivities side by side, Y = [x, S] (4n, 1 + 4n + n (+ n)): the state column has
+    the plain step's operations."""
     n, nx = prob.n, 4 * prob.n
     lay = prob.layout
     xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("psi", n)
-    fd = robot.given_psi()(xs, us, ps)
+    fd = prob.robot.given_psi()(xs, us, ps)
     parts = ca.Function(
         "f_parts", [xs, us, ps], [fd, ca.jacobian(fd, xs), ca.jacobian(fd, us), ca.jacobian(fd, ps)]
     )
-    z, pp = ca.SX.sym("z", n), ca.SX.sym("p", p.numel())
-    pe = law.casadi(z, pp if p.numel() else None)
-    law_j = ca.Function("psi_j", [z, pp], [pe, ca.jacobian(pe, z)])
+    law_j = _law_jacobian(prob)
     Z = ca.DM.zeros(n, nx)
     for i in range(n):
         Z[i, lay.q.start + i] = 1.0
@@ -50,34 +65,20 @@ def chained_stage(prob: Problem, x, u, p, with_g: bool) -> list:
     ncol = nx + n + (n if with_g else 0)
     seed = ca.SX.zeros(nx, ncol)  # [dx_s/dx_0, dx_s/du, dx_s/dw] of the stage state
     seed[:, :nx] = ca.SX.eye(nx)
-    h = prob.dt_pred
 
-    def stage(xs_, S):
-        q, th = xs_[lay.q], xs_[lay.theta]
-        psi, J = law_j(q - th, p)
-        k, Fx, Fu, Fp = parts(xs_, u, psi)
-        Fz = Fx + ca.mtimes(ca.mtimes(Fp, J), Z)  # total d k / d x_s
-        dk = ca.mtimes(Fz, S)
+    def stage(Y, u_, _):
+        xs_, S = Y[:, 0], Y[:, 1:]
+        psi, J = law_j(xs_[lay.q] - xs_[lay.theta], p)
+        k, Fx, Fu, Fp = parts(xs_, u_, psi)
+        dk = ca.mtimes(Fx + ca.mtimes(ca.mtimes(Fp, J), Z), S)  # total d k / d x_s, chained
         extra = [ca.SX.zeros(nx, nx), Fu] + ([Fp] if with_g else [])
-        return k, dk + ca.horzcat(*extra)
+        return ca.horzcat(k, dk + ca.horzcat(*extra))
 
-    if prob.integrator == "euler":
-        k1, d1 = stage(x, seed)
-        xn, S = x + h * k1, seed + h * d1
-    else:  # rk4: the operations of integrators.rk4_step for x+
-        k1, d1 = stage(x, seed)
-        k2, d2 = stage(x + h / 2 * k1, seed + h / 2 * d1)
-        k3, d3 = stage(x + h / 2 * k2, seed + h / 2 * d2)
-        k4, d4 = stage(x + h * k3, seed + h * d3)
-        xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        S = seed + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
-    out = [xn, S[:, :nx], S[:, nx : nx + n]]
+    Y = _step(prob, stage, ca.horzcat(x, seed), u)
+    out = [Y[:, 0], Y[:, 1 : 1 + nx], Y[:, 1 + nx : 1 + nx + n]]
     if with_g:
-        out.append(S[:, nx + n :])
+        out.append(Y[:, 1 + nx + n :])
     return out
-
-
-__all__ = ["chained_stage"]
 
 
 def chained_adjoint(prob: Problem) -> tuple[ca.Function, ca.Function]:
@@ -91,52 +92,35 @@ def chained_adjoint(prob: Problem) -> tuple[ca.Function, ca.Function]:
       whose value and derivatives at x are the law's: the law is not evaluated again and its
       kernel sums are not differentiated (CasADi's reverse mode of the plain step recomputes
       the law's forward pass and sweeps back through every kernel term)."""
-    robot, law = prob.robot, prob.law
     n, nx = prob.n, 4 * prob.n
     lay = prob.layout
     stages = 1 if prob.integrator == "euler" else 4
-    nd = stages * (2 * n + n * n)  # per stage: z, psi, J (column-major)
-    h = prob.dt_pred
-    f_psi = robot.given_psi()
-    z, pp = ca.SX.sym("z", n), ca.SX.sym("p", prob.F.size1_in(2))
-    pe = law.casadi(z, pp if pp.numel() else None)
-    law_j = ca.Function("psi_j", [z, pp], [pe, ca.jacobian(pe, z)])
+    f_psi = prob.robot.given_psi()
+    law_j = _law_jacobian(prob)
 
     def integrate(x, u, psi_of):
-        """x+ and the stages' (z, psi, J) with psi_of(z) -> (psi, J)."""
-        data = []
+        """x+ and the stages' (z, psi, J), in stage order, with psi_of(z) -> (psi, J)."""
+        data: list = []
 
-        def f(xs_):
+        def f(xs_, u_, _):
             zs = xs_[lay.q] - xs_[lay.theta]
             psi, J = psi_of(zs)
             data.extend([zs, psi, ca.vec(J)])
-            return f_psi(xs_, u, psi)
+            return f_psi(xs_, u_, psi)
 
-        if stages == 1:
-            return x + h * f(x), data
-        k1 = f(x)
-        k2 = f(x + h / 2 * k1)
-        k3 = f(x + h / 2 * k2)
-        k4 = f(x + h * k3)
-        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), data
+        return _step(prob, f, x, u), data
 
-    x, u, p, tg = (
-        ca.SX.sym("x", nx),
-        ca.SX.sym("u", n),
-        ca.SX.sym("p", pp.numel()),
-        ca.SX.sym("tg", n),
-    )
+    x, u, tg = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("tg", n)
+    p = ca.SX.sym("p", prob.F.size1_in(2))
     xn, data = integrate(x, u + tg, lambda zs: law_j(zs, p))
     step = ca.Function("step_d", [x, u, p, tg], [xn, ca.vertcat(*data)])
 
-    D = ca.SX.sym("D", nd)
+    D = ca.SX.sym("D", stages * (2 * n + n * n))  # per stage: z, psi, J (column-major)
     parts = []
-    off = 0
-    for _ in range(stages):
-        zs, psi = D[off : off + n], D[off + n : off + 2 * n]
-        J = ca.reshape(D[off + 2 * n : off + 2 * n + n * n], n, n)
-        parts.append((zs, psi, J))
-        off += 2 * n + n * n
+    for s in range(stages):
+        o = s * (2 * n + n * n)
+        J = ca.reshape(D[o + 2 * n : o + 2 * n + n * n], n, n)
+        parts.append((D[o : o + n], D[o + n : o + 2 * n], J))
     it = iter(parts)
 
     def tangent(zs):
@@ -151,3 +135,6 @@ def chained_adjoint(prob: Problem) -> tuple[ca.Function, ca.Function]:
         [ca.jtimes(xt, x, lam, True) + w, ca.jtimes(xt, u, lam, True)],
     )
     return step, adj
+
+
+__all__ = ["chained_stage", "chained_adjoint"]

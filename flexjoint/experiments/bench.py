@@ -299,23 +299,21 @@ def bench_command(
                 gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo, duration
             )
         )
-        nl_gp = [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}"]  # the section first
+        near_limit = f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}"  # (a section:
+        # first in the items, which the ones after it refine)
+
+        def gp_row(sets: list[str], label: str) -> None:  # the rows on the GP study config
+            rows.append(
+                fast_row(load(root / "case1_offline_gp_rich.yaml", sets), label, echo, duration)
+            )
+
+        nl_gp = [near_limit, f"scenario.predictor.model={model.resolve()}"]
         for label, more in (  # issue 13's "near-limit design, GP 100 points"
             ("offline GP 100, near-limit", []),
             ("offline GP 100, near-limit, every step", EVERY),
             ("offline GP 100, near-limit, every, chained", [*EVERY, *CHAINED]),
         ):
-            rows.append(
-                fast_row(
-                    load(
-                        root / "case1_offline_gp_rich.yaml",
-                        [*nl_gp, f"scenario.predictor.model={model.resolve()}", *more],
-                    ),
-                    label,
-                    echo,
-                    duration,
-                )
-            )
+            gp_row([*nl_gp, *more], label)
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
             fast_row(
                 gp_cfg.with_overrides("scenario.predictor.sparse=30"),
@@ -332,67 +330,29 @@ def bench_command(
             ("20", gp_model_for_bench(results_dir, tmp, echo, "small")),
             ("100", model),
         ):
-            for design, base in (
-                ("report", "case1_offline_gp_rich.yaml"),
-                ("near-limit", "case1_offline_gp_rich.yaml"),
-            ):
+            for design in ("report", "near-limit"):
                 sets = [f"scenario.predictor.model={m.resolve()}", *zo]
-                if design == "near-limit":  # the section first: the items after refine it
-                    sets.insert(0, f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}")
-                rows.append(
-                    fast_row(
-                        load(root / base, sets),
-                        f"zero-order GP {size}, {design}",
-                        echo,
-                        duration,
-                    )
-                )
+                if design == "near-limit":
+                    sets.insert(0, near_limit)
+                gp_row(sets, f"zero-order GP {size}, {design}")
                 if size == "20" and design == "near-limit":  # the propagation prepared
-                    rows.append(
-                        fast_row(
-                            load(root / base, [*sets, "mpc.split_phases=true"]),
-                            f"zero-order GP {size}, {design}, split",
-                            echo,
-                            duration,
-                        )
+                    gp_row(
+                        [*sets, "mpc.split_phases=true"], f"zero-order GP {size}, {design}, split"
                     )
-                rows.append(  # every step prepared: the GP's cost leaves the latency
-                    fast_row(
-                        load(root / base, [*sets, *EVERY]),
-                        f"zero-order GP {size}, {design}, every step",
-                        echo,
-                        duration,
-                    )
-                )
-                if size == "100" and design == "near-limit":  # + the mean as SoR 30
-                    rows.append(
-                        fast_row(
-                            load(root / base, [*sets, *EVERY, "scenario.predictor.sparse=30"]),
+                # every step prepared: the GP's cost leaves the latency
+                gp_row([*sets, *EVERY], f"zero-order GP {size}, {design}, every step")
+                if size == "100" and design == "near-limit":
+                    for label, more in (
+                        (
                             "zero-order GP 100 SoR 30, near-limit, every",
-                            echo,
-                            duration,
-                        )
-                    )
-                    rows.append(  # + the refresh's rollout on a second thread
-                        fast_row(
-                            load(root / base, [*sets, *EVERY, *THREAD]),
-                            "zero-order GP 100, near-limit, thread",
-                            echo,
-                            duration,
-                        )
-                    )
-                    for label, more in (  # + the GP's Jacobian formed once per evaluation
-                        ("zero-order GP 100, near-limit, chained", []),
-                        ("zero-order GP 100, near-limit, chained+thread", THREAD),
+                            ["scenario.predictor.sparse=30"],
+                        ),
+                        ("zero-order GP 100, near-limit, thread", THREAD),  # the refresh's rollout
+                        # on a second thread; then the GP's Jacobian formed once per evaluation
+                        ("zero-order GP 100, near-limit, chained", CHAINED),
+                        ("zero-order GP 100, near-limit, chained+thread", [*CHAINED, *THREAD]),
                     ):
-                        rows.append(
-                            fast_row(
-                                load(root / base, [*sets, *EVERY, *CHAINED, *more]),
-                                label,
-                                echo,
-                                duration,
-                            )
-                        )
+                        gp_row([*sets, *EVERY, *more], label)
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:

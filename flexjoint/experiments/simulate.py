@@ -10,18 +10,19 @@ calls it.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import hashlib
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
 
 from ..config import Config
 from ..model.elastic import law_from_config
-from .results import RunResult, SolverLog, Trajectory, provenance
+from .results import EXTRA_SOLVER_FIELDS, RunResult, SolverLog, Trajectory, provenance
 
 
 class SimulationError(RuntimeError):
@@ -223,11 +224,7 @@ class _Log:
             jit_used=dict(ctrl.jit_used),
             jit_error=ctrl.jit_error,
             preparation_error=getattr(ctrl, "preparation_error", ""),
-            extra={
-                k: getattr(self, k)
-                for k in ("backoff", "backoff_time", "preparation_time", "background_time")
-                if hasattr(self, k)
-            },
+            extra={k: getattr(self, k) for k in EXTRA_SOLVER_FIELDS if hasattr(self, k)},
         )
 
 
@@ -282,32 +279,34 @@ def _loop(
 ):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
-    delay = getattr(getattr(learner, "cfg", None), "retrain_delay", None)
-    if not delay and not getattr(ctrl, "refresh_thread", False):
-        return _steps(
-            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-            pace=pace,
-        )  # fmt: skip
+    delay = int(getattr(getattr(learner, "cfg", None), "retrain_delay", None) or 0)
+    threads = bool(delay) or bool(getattr(ctrl, "refresh_thread", False))
     from concurrent.futures import ThreadPoolExecutor
 
-    # a worker's Python holds the GIL for up to the switch interval (5 ms by default) when
-    # the loop wants it back: a control step waited ~1 ms behind a retrain; 50 us bounds that
-    # (the retrain worker's, and the refresh thread's numpy glue around its CasADi calls)
-    switch = sys.getswitchinterval()
-    sys.setswitchinterval(GIL_SWITCH)
+    pool = (
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
+        if delay
+        else contextlib.nullcontext()
+    )
+    with _switch_interval(GIL_SWITCH) if threads else contextlib.nullcontext(), pool as p:
+        return _steps(
+            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
+            pool=p, delay=delay, pace=pace,
+        )  # fmt: skip
+
+
+@contextlib.contextmanager
+def _switch_interval(seconds: float) -> Iterator[None]:
+    """The interpreter's thread switch interval set while a worker thread runs: a worker's
+    Python holds the GIL for up to that interval (5 ms by default) when the loop wants it
+    back, and a control step waited ~1 ms behind a retrain; 50 us bounds that (the retrain
+    worker's Python, the refresh thread's glue around its CasADi call). Restored after."""
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(seconds)
     try:
-        if not delay:
-            return _steps(
-                ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
-                sensing, pace=pace,
-            )  # fmt: skip
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain") as pool:
-            return _steps(
-                ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
-                sensing, pool=pool, delay=int(delay), pace=pace,
-            )  # fmt: skip
+        yield
     finally:
-        sys.setswitchinterval(switch)
+        sys.setswitchinterval(old)
 
 
 def _wait_until(t: float) -> None:
@@ -321,10 +320,7 @@ def _wait_until(t: float) -> None:
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
     """A retrained GP takes effect: the controller, the estimator and the variance."""
-    if theta_d is None:  # (controllers written for set_params(p), as the tests' spies, work)
-        ctrl.set_params(p)
-    else:
-        ctrl.set_params(p, theta_d)
+    ctrl.set_params(p, theta_d)
     if sensing is not None:
         sensing.set_params(p)
     if ctrl.backoff is not None or ctrl.prob.var_weight > 0:

@@ -81,9 +81,9 @@ def test_online_gp_retrains_without_rebuild(tmp_path, model, cli, monkeypatch):
         built.append(real_build(*args, **kwargs))
         return built[-1]
 
-    def record_set_params(self, p):
+    def record_set_params(self, p, theta_d=None):
         updates.append((self, np.size(p)))
-        real_set(self, p)
+        real_set(self, p, theta_d)
 
     monkeypatch.setattr(flexjoint.control, "build_controller", build_and_keep)
     monkeypatch.setattr(Controller, "set_params", record_set_params)
