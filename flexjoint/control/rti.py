@@ -247,10 +247,19 @@ class RTIController(Controller):
         k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance;
         ``rollout``: (Xf, Af, Bf, Gf) of ``rti_lin`` at this plan, computed here when not
         given. Changes nothing in the controller."""
+        pr = self.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
-            rollout = tuple(a.copy() for a in self._rollout(x0, Ubar.T, self.prob.p))
+            rollout = tuple(a.copy() for a in self._rollout(x0, Ubar.T, pr.p))
+        Xf, Af, Bf, Gf = rollout
+        Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
+        Xs[:, 0] = x0
+        Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
         assert self._zo is not None
-        return _propagated(self.prob, self._zo, self._variance, x0, rollout)
+        lay = pr.layout
+        V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
+        (S,) = self._zo(Af, Bf, Gf, V)
+        return S.reshape(N, 2 * n).T.copy()
 
     def tighten(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> None:
         """Zero-order back-offs along the plan Ubar from x0: gamma x the propagated standard
@@ -493,20 +502,6 @@ class RTIController(Controller):
         self._since_refresh = self.hessian_refresh  # refresh at the next step
         self._prepared = self._ahead = None
         self._stale = False
-
-
-def _propagated(prob: Problem, zo: Buffered, variance: Any, x0: np.ndarray, rollout: tuple):
-    """Standard deviations (2n, N) [rad] of :meth:`RTIController.propagate` from the rollout
-    (Xf, Af, Bf, Gf) of x0: the GP variance at z_0 .. z_{N-1}, then ``zo_prop``."""
-    n, N, nx = prob.n, prob.N, 4 * prob.n
-    Xf, Af, Bf, Gf = rollout
-    Xs = np.empty((nx, N))  # x_0 .. x_{N-1}
-    Xs[:, 0] = x0
-    Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
-    lay = prob.layout
-    V = variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
-    (S,) = zo(Af, Bf, Gf, V)
-    return S.reshape(N, 2 * n).T.copy()
 
 
 def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:
