@@ -1,12 +1,13 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
-Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every]
+Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
 max, ms) and the steps over the 1 ms period. ``--split`` adds the same rows with split phases
 (the feedback latency, and the preparation after the step), ``--every`` the same with every
-step prepared (``mpc.prepare_every_step``: the gradient steps too). The baseline row (N = 30, 2R, no
+step prepared (``mpc.prepare_every_step``: the gradient steps too), ``--background L`` the
+same with each refresh built on a worker thread L periods ahead. The baseline row (N = 30, 2R, no
 GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the QP's Hessian by
 default (``mpc.qp_factorization``), a row with DAQP's own factorisation follows as the
 baseline.
@@ -57,15 +58,22 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--split", action="store_true")
     ap.add_argument("--every", action="store_true")
+    ap.add_argument("--background", type=int, default=0, metavar="L")
     a = ap.parse_args()
     d = [f"sim.duration={a.duration}"]
     model = ROOT / "results" / "models" / "rich.h5"
     variants = [[]] + ([["mpc.split_phases=true"]] if a.split else [])
     if a.every:
         variants.append(["mpc.split_phases=true", "mpc.prepare_every_step=true"])
+    if a.background:  # the whole refresh on a worker thread (control/background.py)
+        variants.append(
+            ["mpc.split_phases=true", "mpc.prepare_every_step=true",
+             f"mpc.background_refresh={a.background}"]
+        )  # fmt: skip
     print("RTI step time against the work (report design, case 1; ms)")
     for v in variants:
         tag = (" every step" if len(v) > 1 else " split") if v else ""
+        tag = f" background {a.background}" if len(v) > 2 else tag
         for N in (10, 30, 60, 100):
             sets = [*d, f"mpc.horizon={N}", *v]
             row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets))

@@ -244,6 +244,16 @@ class MPCConfig:
         "the refresh's preparation); the same numbers, bit for bit (two cores: CasADi "
         "releases the GIL while its functions run)",
     )
+    background_refresh: int | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + prepare_every_step: L (1 <= L < hessian_refresh) builds each refresh on a "
+        "worker thread (prediction L periods ahead, rollout with Jacobians, zero-order "
+        "propagation, condensing, DAQP's factorisation and one solve there), taken up L "
+        "steps after it starts; the step that takes it up is a gradient step with the new "
+        "Hessian (multi-level RTI: the Hessian and rows L periods older, the gradient exact "
+        "in every step); not with refresh_thread or variance_cost",
+    )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,
         omit_if_none=True,
@@ -495,6 +505,29 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             f"hessian_refresh >= 3 (got {mpc.hessian_refresh})",
             other="mpc.prepare_every_step",
         )
+    if mpc.background_refresh is not None:
+        L = mpc.background_refresh
+        if L < 1 or not mpc.prepare_every_step or L >= mpc.hessian_refresh:
+            raise ctx.error(
+                "mpc.background_refresh",
+                f"a refresh built on a worker L = {L} steps ahead needs prepare_every_step: "
+                f"true and 1 <= L < hessian_refresh (got hessian_refresh = "
+                f"{mpc.hessian_refresh})",
+                other="mpc.prepare_every_step",
+            )
+        if mpc.refresh_thread:
+            raise ctx.error(
+                "mpc.background_refresh",
+                "background_refresh builds the whole refresh on the worker: drop "
+                "refresh_thread (its rollout only)",
+                other="mpc.refresh_thread",
+            )
+        if mpc.uncertainty is not None and (mpc.uncertainty.variance_cost or 0) > 0:
+            raise ctx.error(
+                "mpc.background_refresh",
+                "background_refresh does not take the cautious cost (variance_cost > 0)",
+                other="mpc.uncertainty.variance_cost",
+            )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(
             "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"

@@ -66,6 +66,7 @@ def build_controller(
             prepare_every_step=bool(cfg.prepare_every_step),
             refresh_thread=bool(cfg.refresh_thread),
             stage_jacobians=cfg.stage_jacobians or "ad",
+            background_refresh=int(cfg.background_refresh or 0),
             qp_factorization=cfg.qp_factorization,
         )
     from .ipopt import IpoptController

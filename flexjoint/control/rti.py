@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .background import BackgroundRefresh
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP
 from .functions import Buffered, compiled, rti_functions, rti_grad_qp
@@ -53,6 +54,7 @@ class RTIController(Controller):
         prepare_every_step: bool = False,
         refresh_thread: bool = False,
         stage_jacobians: str = "ad",
+        background_refresh: int = 0,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -168,6 +170,25 @@ class RTIController(Controller):
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
             self._predict = Buffered(F_dt)  # one control period ahead, the applied torque
+        # the whole refresh on a worker thread, taken up L steps after it starts
+        self._bg: BackgroundRefresh | None = None
+        self._bg_resubmit = False  # a new model: submit a job at the next preparation
+        self._took_up = False  # the prepared step takes a background refresh up
+        if background_refresh:
+            lead = int(background_refresh)
+            if not (self.prepare_every_step and 1 <= lead < self.hessian_refresh):
+                raise ValueError(
+                    "background_refresh L needs prepare_every_step and 1 <= L < "
+                    f"hessian_refresh (got L = {lead}, hessian_refresh = {self.hessian_refresh})"
+                )
+            if self.refresh_thread or self._var_g is not None:
+                raise ValueError("background_refresh excludes refresh_thread and variance_cost")
+            self._bg = BackgroundRefresh(self, lin, lead)
+
+    @property
+    def uses_worker(self) -> bool:
+        """A worker thread runs beside the loop (refresh_thread or background_refresh)."""
+        return self.refresh_thread or self._bg is not None
 
     LAPACK_INPUTS = 100  # from this many QP inputs (n N) on, LAPACK factorises for DAQP
 
@@ -184,6 +205,9 @@ class RTIController(Controller):
         self._stale = False
         self.preparation_failures, self.preparation_error = 0, ""
         self.background_time = 0.0
+        if self._bg is not None:
+            self._bg.discard()
+        self._bg_resubmit = self._took_up = False
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
         """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
@@ -201,6 +225,8 @@ class RTIController(Controller):
         by :meth:`rollout`), the whole QP rebuilt; returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
+        if self._bg is not None:  # a refresh here: a pending job (which shares the
+            self._bg.discard()  # zero-order functions) is finished and dropped first
         Xf, Af, Bf = (rollout if rollout is not None else self.rollout(x0, Ubar))[:3]
         X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
@@ -272,17 +298,23 @@ class RTIController(Controller):
 
     def _apply_backoffs(self, S: np.ndarray) -> None:
         """The QP's back-offs from the propagated standard deviations S (2n, N) [rad]."""
+        self.backoff = self.backoffs_into(self.qp, S)
+
+    def backoffs_into(self, qp: CondensedQP, S: np.ndarray) -> np.ndarray:
+        """Set the back-offs of ``qp`` from the standard deviations S (2n, N) [rad];
+        returns each joint's largest link back-off (n,) [rad]. Touches nothing else."""
         pr = self.prob
         n, N = pr.n, pr.N
         g = pr.zo_gamma
-        if self.qp.nlink:
+        if qp.nlink:
             bq = g * S[:n]
-            self.qp.backoff_q = bq.T.reshape(-1)
-            self.backoff = bq.max(axis=1)
+            qp.backoff_q = bq.T.reshape(-1)
+            backoff = bq.max(axis=1)
         else:
-            self.backoff = g * S[:n].max(axis=1)
-        if self.qp.K:
-            self.qp.backoff_theta = (g * S[n:, N - self.qp.K :]).T.reshape(-1)
+            backoff = g * S[:n].max(axis=1)
+        if qp.K:
+            qp.backoff_theta = (g * S[n:, N - qp.K :]).T.reshape(-1)
+        return backoff
 
     def set_variance_model(self, law) -> None:
         """The GP after a retrain: its variance is used from the next refresh (a new model
@@ -343,6 +375,8 @@ class RTIController(Controller):
         only condenses, factorises and solves once. The price: the refresh linearises around
         that plan, not around the one the step between returns (its torque is applied, its
         plan update is not carried over: one RTI iteration lost per refresh)."""
+        if self._bg is not None:
+            return self._prepare_background(k, refresh)
         pr = self.prob
         ahead, self._ahead = self._ahead, None
         self.background_time = 0.0
@@ -388,6 +422,41 @@ class RTIController(Controller):
         cost0 = self.linearise(x_hat, Ubar)
         self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
         self._condense_and_factorise(x_hat, Ubar, cost0)
+
+    def _prepare_background(self, k: int, refresh: bool) -> None:
+        """``background_refresh``: :meth:`_prepare` with the refreshes built on the worker
+        (:mod:`~flexjoint.control.background`). A refresh step takes its job up and is a
+        gradient step with the new matrices; L steps before one, the job is submitted; where
+        no job is ready for a refresh step (the first refresh after arming ran its own, a
+        failure dropped it) the step refreshes on this thread as without the worker."""
+        pr, bg = self.prob, self._bg
+        assert bg is not None
+        self.background_time = 0.0
+        tau = self.u_prev + pr.tau_ff  # the torque applied over this period
+        x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
+        pr.at_step(k)
+        Ubar = self.shifted(self.U)
+        if self._bg_resubmit:  # a new model: its refresh L steps from now, gradient steps
+            self._bg_resubmit = False  # until then (no refresh on this thread)
+            refresh = False
+            self._since_refresh = self.hessian_refresh - 1 - bg.lead
+        if refresh:
+            got = bg.take_up(k)
+            if got is None:
+                self.backoff_time = 0.0
+                cost0 = self.linearise(x_hat, Ubar)
+                self._prep_backoff_time = self.backoff_time
+                self._condense_and_factorise(x_hat, Ubar, cost0)
+                return
+            S, self._prep_backoff_time, self.background_time = got
+            if S is not None:
+                self._apply_backoffs(S)
+            self._took_up = True
+        elif self._since_refresh + 1 + bg.lead == self.hessian_refresh:
+            bg.submit(k, x_hat, Ubar)
+        cost0 = self.gradient(x_hat, Ubar)
+        self.qp.keep_prepared()
+        self._prepared = (x_hat, Ubar, cost0, False)
 
     def _ahead_inputs(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
         """The spread refresh's start for step k + 1: x_{k+1} predicted from x_hat with the
@@ -437,6 +506,10 @@ class RTIController(Controller):
             self.qp.feedback(x - x_hat)
         else:
             self._since_refresh += 1
+            if self._took_up:  # a background refresh took effect in this step
+                self._took_up = False
+                self._since_refresh = 0
+                self.backoff_time = self._prep_backoff_time
             self.qp.feedback_prepared(x - x_hat)
         if self._stale:  # prepared before a new model came: the next step refreshes
             self._stale = False
@@ -490,6 +563,10 @@ class RTIController(Controller):
 
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
         super().set_params(p, theta_d)
+        if self._bg is not None:  # the job from the old model dropped, a new one submitted
+            self._bg.discard()  # at the next preparation (its step prepared with the old
+            self._bg_resubmit = True  # model is applied, as with every step prepared)
+            return
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
         self._ahead = None
         if self.prepare_every_step and self._prepared is not None:
@@ -502,6 +579,9 @@ class RTIController(Controller):
         self._since_refresh = self.hessian_refresh  # refresh at the next step
         self._prepared = self._ahead = None
         self._stale = False
+        if self._bg is not None:
+            self._bg.discard()
+            self._took_up = False
 
 
 def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:

@@ -29,6 +29,7 @@ EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step p
 # preparations 15-25 % slower, cold caches after each sleep)
 THREAD = ["mpc.refresh_thread=true"]
 CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
+BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
 
 
 def packaged_configs() -> Path:
@@ -312,6 +313,7 @@ def bench_command(
             ("offline GP 100, near-limit", []),
             ("offline GP 100, near-limit, every step", EVERY),
             ("offline GP 100, near-limit, every, chained", [*EVERY, *CHAINED]),
+            ("offline GP 100, near-limit, chained+background", [*EVERY, *CHAINED, *BACKGROUND]),
         ):
             gp_row([*nl_gp, *more], label)
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
@@ -351,6 +353,11 @@ def bench_command(
                         # on a second thread; then the GP's Jacobian formed once per evaluation
                         ("zero-order GP 100, near-limit, chained", CHAINED),
                         ("zero-order GP 100, near-limit, chained+thread", [*CHAINED, *THREAD]),
+                        # the whole refresh on the worker (control/background.py)
+                        (
+                            "zero-order GP 100, near-limit, chained+background",
+                            [*CHAINED, *BACKGROUND],
+                        ),
                     ):
                         gp_row([*sets, *EVERY, *more], label)
     except (ConfigError, FileFormatError) as e:

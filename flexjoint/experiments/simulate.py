@@ -248,7 +248,7 @@ def _closed_loop(
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
-    thread = bool(getattr(ctrl, "refresh_thread", False))
+    thread = bool(getattr(ctrl, "uses_worker", False))
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split, thread=thread)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
@@ -280,7 +280,7 @@ def _loop(
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
     delay = int(getattr(getattr(learner, "cfg", None), "retrain_delay", None) or 0)
-    threads = bool(delay) or bool(getattr(ctrl, "refresh_thread", False))
+    threads = bool(delay) or bool(getattr(ctrl, "uses_worker", False))
     from concurrent.futures import ThreadPoolExecutor
 
     pool = (

@@ -1,0 +1,174 @@
+"""``mpc.background_refresh``: the whole refresh built on a worker thread (control/background.py).
+
+What is checked here is what does not depend on timing: the numbers are those of the same
+jobs run inline (so neither the thread's timing nor the loop moving the problem's references
+on reaches them), the control thread refreshes only while arming, a failed job is a failed
+preparation, and the closed loop stays next to the spread's. Speed: ``flexjoint bench``.
+"""
+
+from concurrent.futures import Future
+
+import numpy as np
+import pytest
+
+EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]
+BG = "mpc.background_refresh=4"
+NEAR_SPREAD = 1e-5  # [rad] the loop with Hessians 4 periods older against the spread's (seen:
+# 3e-7 on the zero-order GP-100 near-limit row, ~1e-9 on the report design)
+
+
+class InlineExecutor:
+    """A ThreadPoolExecutor stand-in that runs each job at submission, on the caller's thread."""
+
+    def __init__(self, *args, **kwargs):
+        pass
+
+    def submit(self, fn, *args):
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args))
+        except Exception as e:  # noqa: BLE001 - handed on, as a thread pool does
+            f.set_exception(e)
+        return f
+
+    def shutdown(self, wait=True):
+        pass
+
+
+def _sets(variant, configs_dir, model_and_data):
+    model = f"scenario.predictor.model={model_and_data[0]}"
+    return {
+        "report_rk4": ["sim.duration=0.3", "sim.plant_integrator=rk4"],
+        "zero_order": [
+            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
+            model,
+            "mpc.uncertainty.mode=zero_order",
+            "mpc.link_limits.upper=[0.80, 3.1416]",
+            "sim.duration=0.3",
+        ],
+        "online": [
+            f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+            model,
+            "scenario.online.max_points=112",
+            "mpc.uncertainty.mode=zero_order",
+            "sim.duration=0.3",
+        ],
+        "tracking": [
+            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
+            "sim.duration=0.2",
+        ],
+    }[variant]
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])
+def test_the_worker_computes_what_the_jobs_compute_inline(
+    configs_dir, model_and_data, variant, monkeypatch
+):
+    """The closed loop, the back-offs and every solver record are equal bit for bit to the
+    same jobs run at submission on the control thread: each job's inputs (state, plan,
+    torques, references, parameters) are copied when it starts. Every refresh after arming
+    is a take-up (the control thread condenses only while arming), also across retrains
+    (a new model drops the pending job and submits one at the next preparation)."""
+    from flexjoint.config import load
+    from flexjoint.control import background, condense
+    from flexjoint.experiments.simulate import run
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        [*_sets(variant, configs_dir, model_and_data), *EVERY, BG],
+    )
+    threaded = run(cfg)
+    lin = condense.CondensedQP.linearised
+    front = []  # linearisations of a QP that is not a worker's (its problem is the real one)
+
+    def counted(self, *a, **k):
+        if not isinstance(self.prob, background.StepReferences):
+            front.append(1)
+        return lin(self, *a, **k)
+
+    monkeypatch.setattr(background, "ThreadPoolExecutor", InlineExecutor)
+    monkeypatch.setattr(condense.CondensedQP, "linearised", counted)
+    inline = run(cfg)
+    np.testing.assert_array_equal(threaded.trajectory.q, inline.trajectory.q)
+    np.testing.assert_array_equal(threaded.trajectory.tau, inline.trajectory.tau)
+    for name in ("cost", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(threaded.solver, name), getattr(inline.solver, name))
+    if "backoff" in inline.solver.extra:
+        np.testing.assert_array_equal(
+            threaded.solver.extra["backoff"], inline.solver.extra["backoff"]
+        )
+        assert np.count_nonzero(inline.solver.extra["backoff_time"]) > 0
+    arming = len(front)
+    assert arming <= 20  # mpc.init_iterations: the standby's Gauss-Newton iterations only
+    bg = threaded.solver.extra["background_time"]  # one take-up per refresh after arming
+    refreshes = threaded.trajectory.tau.shape[0] // 10
+    low = refreshes // 2 if variant == "online" else refreshes - 2
+    assert low <= np.count_nonzero(bg > 0) <= refreshes
+    assert threaded.metrics["n_preparation_fail"] == 0
+    assert threaded.metrics["n_solver_fail"] == 0
+    if variant == "online":
+        assert threaded.learning["t_retrain"].size >= 3
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order"])
+def test_the_loop_stays_next_to_the_spread(configs_dir, model_and_data, variant):
+    """Hessians and rows L periods older, the gradient exact every step: the closed loop
+    within NEAR_SPREAD of the spread's, the link limit kept as there."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = _sets(variant, configs_dir, model_and_data)
+    spread = run(load(base, [*sets, *EVERY]))
+    bg = run(load(base, [*sets, *EVERY, BG]))
+    dq = np.abs(bg.trajectory.q - spread.trajectory.q).max()
+    assert 0 < dq < NEAR_SPREAD  # (0: the option did nothing)
+    for key in ("link_limit_violation_steps", "n_solver_fail"):
+        if key in spread.metrics:
+            assert bg.metrics[key] == spread.metrics[key]
+
+
+def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
+    """Bad numbers in the worker's job surface in the preparation that takes it up: nothing
+    prepared, that step refreshes at the measurement on the control thread, counted with
+    its message; the loop goes on and settles as without the failure."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
+    job = background.BackgroundRefresh._run
+    calls = []
+
+    def failing(self, *args):
+        calls.append(1)
+        if len(calls) == 3:
+            raise np.linalg.LinAlgError("injected")
+        return job(self, *args)
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG],
+    )
+    clean = run(cfg)
+    monkeypatch.setattr(background.BackgroundRefresh, "_run", failing)
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    assert res.solver.preparation_error == "LinAlgError: injected"
+    assert np.all(np.isfinite(res.trajectory.tau))
+    assert np.abs(res.trajectory.q - clean.trajectory.q).max() < NEAR_SPREAD
+
+
+@pytest.mark.parametrize(
+    ("sets", "match"),
+    [
+        (["mpc.split_phases=true", BG], "needs prepare_every_step"),
+        ([*EVERY, "mpc.hessian_refresh=4", BG], "1 <= L < hessian_refresh"),
+        ([*EVERY, "mpc.background_refresh=0"], "1 <= L < hessian_refresh"),
+        ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
+    ],
+)
+def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
+    from flexjoint.config import ConfigError, load
+
+    with pytest.raises(ConfigError, match=match):
+        load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
