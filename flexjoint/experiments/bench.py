@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -61,7 +62,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "ref_p99_ms": float(np.percentile(r_st, 99)),
         "ratio": float(np.percentile(r_st, 50) / np.percentile(f_st, 50)),
         "max_dq": max_dq,
-        "fast_deadline_misses": int(np.count_nonzero(f_st > cfg.sim.dt * 1e3)),
+        **{f"fast_{k}": v for k, v in _misses(f_st, cfg.sim.dt * 1e3, fast).items()},
         "fast_rtf": float(fast.metrics["real_time_factor"]),
         "ref_rtf": float(ref.metrics["real_time_factor"]),
         "fast_failures": int(fast.metrics["n_solver_fail"]),
@@ -75,7 +76,8 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
     echo(
         f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
         f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
-        f"{out['fast_rtf']:.2f}"
+        f"{out['fast_rtf']:.2f}  over Ts {out['fast_deadline_misses']}"
+        + _off({"off_cpu_misses": out.get("fast_off_cpu_misses", 0)})
     )
     echo(
         f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"
@@ -88,6 +90,44 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
     )
     if not out["jit_used"]:
         echo(f"  note: the fast solver ran on CasADi's virtual machine ({fast.solver.jit_error})")
+    return out
+
+
+def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
+    """The machine's own deadline misses: a loop that only reads the clocks for ``seconds``,
+    counting the gaps over the period ``dt`` [s] (the thread descheduled: its CPU time did not
+    advance with the wall clock). No controller on this machine can keep every deadline of a
+    run that meets such a gap. Returns {stalls, max_gap_ms, seconds}."""
+    wall, cpu = time.perf_counter, time.thread_time
+    t0 = last = wall()
+    c_last = cpu()
+    stalls, worst = 0, 0.0
+    while last - t0 < seconds:
+        now, c_now = wall(), cpu()
+        gap = now - last
+        if gap > dt and c_now - c_last < 0.5 * gap:
+            stalls += 1
+        worst = max(worst, gap)
+        last, c_last = now, c_now
+    return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
+
+
+def _misses(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
+    """Steps whose work ``wall_ms`` (from step ``first`` on) exceeds the period, and, from
+    the run ``res``'s per-step work on the wall clock and in CPU time (/solver/work_time,
+    cpu_time: the step and its preparation, the loop's window), ``off_cpu_misses``: the
+    misses whose thread ran for under half that window (descheduled by the machine, or
+    waiting for the GIL behind a worker thread) and ``cpu_over``: the steps whose CPU time
+    alone exceeds the period (the work does not fit, whatever the machine does)."""
+    over = wall_ms > dt_ms
+    out = {"deadline_misses": int(np.count_nonzero(over))}
+    ex = {} if res is None else res.solver.extra
+    if "cpu_time" in ex and "work_time" in ex:
+        n = wall_ms.size
+        cpu = np.asarray(ex["cpu_time"])[first : first + n] * 1e3
+        win = np.asarray(ex["work_time"])[first : first + n] * 1e3
+        out["off_cpu_misses"] = int(np.count_nonzero(over & (cpu < 0.5 * win)))
+        out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
     return out
 
 
@@ -113,7 +153,6 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         "rtf": float(res.metrics["real_time_factor"]),
         "failures": int(res.metrics["n_solver_fail"]),
         "settling_time": _finite_or_none(res.metrics["settling_time"]),
-        "deadline_misses": int(np.count_nonzero(st > cfg.sim.dt * 1e3)),
     }
     if "estimator" in res.extra:  # the estimator's work joins the controller's in the step
         step = st + np.asarray(res.extra["estimator"]["time"])[1 : st.size + 1] * 1e3
@@ -123,7 +162,6 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
             p50_ms=float(np.percentile(step, 50)),
             p99_ms=float(np.percentile(step, 99)),
             max_ms=float(step.max()),
-            deadline_misses=int(np.count_nonzero(step > cfg.sim.dt * 1e3)),
         )
     pt = res.solver.extra.get("preparation_time")
     if pt is not None:  # split phases: the latency is the feedback, the period holds both
@@ -131,7 +169,8 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         ran = prep[prep > 0]
         row["prep_p50_ms"] = float(np.median(ran)) if ran.size else 0.0
         row["prep_max_ms"] = float(ran.max()) if ran.size else 0.0
-        row["deadline_misses"] = int(np.count_nonzero(work + prep > cfg.sim.dt * 1e3))
+        work = work + prep
+    row.update(_misses(work, cfg.sim.dt * 1e3, res))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
@@ -157,9 +196,15 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     echo(
         f"  {label:42s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
-        f"over Ts {row['deadline_misses']}{extra}"
+        f"over Ts {row['deadline_misses']}{_off(row)}{extra}"
     )
     return row
+
+
+def _off(row: dict) -> str:
+    """' (k off-CPU)' where some of a row's misses were spent mostly off the CPU."""
+    k = row.get("off_cpu_misses", 0)
+    return f" ({k} off-CPU)" if k else ""
 
 
 def gp_model_for_bench(
@@ -204,7 +249,9 @@ def bench_command(
     from ..config import ConfigError, load
     from ..io.h5 import FileFormatError
 
+    probe = [machine_stalls(dt=cfg.sim.dt)]
     summary = run_bench(cfg, duration=duration, echo=echo)
+    summary["machine_stalls"] = probe
     if not extra:
         return _with_deadline_check(summary, echo)
     echo("more rows (fast solver only):")
@@ -365,19 +412,38 @@ def bench_command(
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     summary["rows"] = rows
+    probe.append(machine_stalls(dt=cfg.sim.dt))
     return _with_deadline_check(summary, echo)
 
 
 def deadline_check(summary: dict) -> list[str]:
     """The rows of a bench ``summary`` (as :func:`bench_command` returns it) with a step over
-    the control period, as "label (k steps)"; empty: every row kept every deadline."""
+    the control period, as "label (k steps)" or "label (k steps, j off-CPU)"; empty: every
+    row kept every deadline."""
     missed = []
-    if summary.get("fast_deadline_misses"):
-        missed.append(f"fast (rti) ({summary['fast_deadline_misses']} steps)")
-    for r in summary.get("rows", []):
-        if r.get("deadline_misses"):
-            missed.append(f"{r['label'].strip()} ({r['deadline_misses']} steps)")
+    rows = [{"label": "fast (rti)", **_fast_misses(summary)}, *summary.get("rows", [])]
+    for r in rows:
+        k = r.get("deadline_misses")
+        if k:
+            j = r.get("off_cpu_misses", 0)
+            missed.append(f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''})")
     return missed
+
+
+def work_check(summary: dict) -> list[str]:
+    """The rows with a step whose control-thread CPU time alone exceeded the period (the
+    work does not fit in it, whatever the machine does), as "label (k steps)"."""
+    rows = [{"label": "fast (rti)", **_fast_misses(summary)}, *summary.get("rows", [])]
+    return [f"{r['label'].strip()} ({r['cpu_over']} steps)" for r in rows if r.get("cpu_over")]
+
+
+def _fast_misses(summary: dict) -> dict:
+    """The fast row's miss counts under the rows' names."""
+    return {
+        k[5:]: summary[k]
+        for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
+        if k in summary
+    }
 
 
 def _with_deadline_check(summary: dict, echo: Echo) -> dict:
@@ -391,6 +457,25 @@ def _with_deadline_check(summary: dict, echo: Echo) -> dict:
         )
     else:
         echo(f"deadline check passed: no step over the period in {n} row{'s' * (n > 1)}")
+    over = work_check(summary)
+    summary["work_check"] = {"passed": not over, "over": over}
+    if over:
+        echo(
+            f"work check: {len(over)} rows had a step with more CPU time than Ts: "
+            + "; ".join(over)
+        )
+    else:
+        echo(f"work check passed: no step's own CPU time over the period in {n} rows")
+    stalls = summary.get("machine_stalls")
+    if stalls:
+        echo(
+            "the machine itself (a loop reading the clocks, before and after the rows): "
+            + ", ".join(
+                f"{m['stalls']} stalls over the period in {m['seconds']:g} s (max gap "
+                f"{m['max_gap_ms']:.2f} ms)"
+                for m in stalls
+            )
+        )
     return summary
 
 
@@ -399,6 +484,8 @@ __all__ = [
     "fast_row",
     "bench_command",
     "deadline_check",
+    "work_check",
+    "machine_stalls",
     "packaged_configs",
     "gp_model_for_bench",
 ]

@@ -71,6 +71,8 @@ EXTRA_SOLVER_FIELDS = (  # only where they exist
     "backoff_time",
     "preparation_time",
     "background_time",
+    "work_time",
+    "cpu_time",
 )
 
 

@@ -181,6 +181,11 @@ class _Log:
             self.preparation_time = np.zeros(steps)
         if thread:  # the refresh's rollout on a second thread: that job's wall time, with
             self.background_time = np.zeros(steps)  # the preparation that took it up
+        # each step's work (the step and its preparation of the next) on the wall clock and
+        # in the control thread's CPU time: where the CPU time is short of the wall time the
+        # thread was off the CPU (descheduled by the machine, or waiting for the GIL)
+        self.work_time = np.zeros(steps)
+        self.cpu_time = np.zeros(steps)
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))
         self.solve_time = np.empty(steps)
@@ -349,6 +354,7 @@ def _steps(
     for k in range(steps):
         if pace:
             _wait_until(t_wall + k * dt)
+        w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
             plan0 = (xm.copy(), ctrl.U.copy())
@@ -360,6 +366,8 @@ def _steps(
             split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
             if bg_log is not None:
                 bg_log[k] = ctrl.background_time
+        log.cpu_time[k] = time.thread_time() - c0
+        log.work_time[k] = time.perf_counter() - w0
         x_next = step(x, tau)
         if not np.abs(x_next).max() <= DIVERGED:  # (NaN fails the comparison too)
             # the plant left any physical range: the run ends here, recorded, not lost

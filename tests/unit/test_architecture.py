@@ -246,3 +246,34 @@ def test_bench_deadline_check_names_the_rows_that_missed():
     }
     assert deadline_check(bad) == ["fast (rti) (2 steps)", "zo (7 steps)"]
     assert deadline_check({"rows": [{"label": "retrain", "median_ms": 0.3}]}) == []
+    bad["rows"][1].update(off_cpu_misses=5, cpu_over=2)
+    assert deadline_check(bad)[1] == "zo (7 steps, 5 off-CPU)"
+
+
+def test_misses_split_by_the_control_thread_cpu_time():
+    """A step over the period is 'off-CPU' when its thread ran for under half its wall time
+    (descheduled, or waiting for the GIL); 'cpu_over' when its CPU time alone is over."""
+    from types import SimpleNamespace
+
+    from flexjoint.experiments.bench import _misses, work_check
+
+    wall = np.array([0.5, 1.5, 2.0, 1.1])  # [ms] the rows' work (solve + preparation)
+    ex = {  # [s] the loop's window per step, from step 0 (the first is skipped)
+        "work_time": np.array([9.0, 0.5, 1.6, 2.1, 1.2]) * 1e-3,
+        "cpu_time": np.array([9.0, 0.4, 1.2, 0.3, 1.05]) * 1e-3,
+    }
+    res = SimpleNamespace(solver=SimpleNamespace(extra=ex))
+    m = _misses(wall, 1.0, res)
+    assert m == {"deadline_misses": 3, "off_cpu_misses": 1, "cpu_over": 2}
+    assert _misses(wall, 1.0) == {"deadline_misses": 3}
+    summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
+    assert work_check(summary) == ["a (2 steps)"]
+
+
+def test_machine_probe_counts_gaps_of_a_clock_loop():
+    """machine_stalls: a loop reading the clocks; a stall only where the thread was off the
+    CPU for a gap over the period (not asserted to occur: that is the machine's)."""
+    from flexjoint.experiments.bench import machine_stalls
+
+    m = machine_stalls(seconds=0.05)
+    assert m["seconds"] == 0.05 and m["stalls"] >= 0 and m["max_gap_ms"] > 0
