@@ -136,3 +136,31 @@ def model_and_data(tmp_path_factory):
     collect(cfg, d / "data.h5", quiet=True)
     train(tr, d / "data.h5", d / "model.h5", quiet=True)
     return d / "model.h5", d / "data.h5", tr
+
+
+def loop_variant_sets(variant: str, configs_dir: Path, model: Path) -> list[str]:
+    """--set items of the closed loops the worker-thread tests compare (test_realtime,
+    test_background): the report design with an RK4 plant, zero-order back-offs with a GP,
+    online retrains, and tracking."""
+    gp = f"scenario.predictor.model={model}"
+    return {
+        "report_rk4": ["sim.duration=0.3", "sim.plant_integrator=rk4"],
+        "zero_order": [
+            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
+            gp,
+            "mpc.uncertainty.mode=zero_order",
+            "mpc.link_limits.upper=[0.80, 3.1416]",
+            "sim.duration=0.3",
+        ],
+        "online": [
+            f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+            gp,
+            "scenario.online.max_points=112",
+            "mpc.uncertainty.mode=zero_order",
+            "sim.duration=0.3",
+        ],
+        "tracking": [
+            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
+            "sim.duration=0.2",
+        ],
+    }[variant]

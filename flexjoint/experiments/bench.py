@@ -325,6 +325,11 @@ def bench_command(
                 echo,
             )
         )
+        for label, sets in (  # issue 13: the 3R arm (90 inputs at N = 30), plain and prepared
+            ("3R arm (N = 30)", []),
+            ("3R arm, every step prepared", EVERY),
+        ):
+            rows.append(fast_row(load(root / "3r_nominal.yaml", sets), label, echo, duration))
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
         circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
         enc = ["sim.sensors={counts_per_rev: 131072}"]
@@ -421,8 +426,7 @@ def deadline_check(summary: dict) -> list[str]:
     the control period, as "label (k steps)" or "label (k steps, j off-CPU)"; empty: every
     row kept every deadline."""
     missed = []
-    rows = [{"label": "fast (rti)", **_fast_misses(summary)}, *summary.get("rows", [])]
-    for r in rows:
+    for r in _all_rows(summary):
         k = r.get("deadline_misses")
         if k:
             j = r.get("off_cpu_misses", 0)
@@ -433,39 +437,34 @@ def deadline_check(summary: dict) -> list[str]:
 def work_check(summary: dict) -> list[str]:
     """The rows with a step whose control-thread CPU time alone exceeded the period (the
     work does not fit in it, whatever the machine does), as "label (k steps)"."""
-    rows = [{"label": "fast (rti)", **_fast_misses(summary)}, *summary.get("rows", [])]
-    return [f"{r['label'].strip()} ({r['cpu_over']} steps)" for r in rows if r.get("cpu_over")]
+    return [
+        f"{r['label'].strip()} ({r['cpu_over']} steps)"
+        for r in _all_rows(summary)
+        if r.get("cpu_over")
+    ]
 
 
-def _fast_misses(summary: dict) -> dict:
-    """The fast row's miss counts under the rows' names."""
-    return {
+def _all_rows(summary: dict) -> list[dict]:
+    """The fast row (its miss counts under the rows' names), then the other rows."""
+    fast = {
         k[5:]: summary[k]
         for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
         if k in summary
     }
+    return [{"label": "fast (rti)", **fast}, *summary.get("rows", [])]
 
 
 def _with_deadline_check(summary: dict, echo: Echo) -> dict:
-    missed = deadline_check(summary)
     n = 1 + len(summary.get("rows", []))
+    missed = deadline_check(summary)
     summary["deadline_check"] = {"passed": not missed, "missed": missed}
-    if missed:
-        echo(
-            f"deadline check FAILED: {len(missed)} of {n} rows missed the period: "
-            + "; ".join(missed)
-        )
-    else:
-        echo(f"deadline check passed: no step over the period in {n} row{'s' * (n > 1)}")
+    _verdict(echo, "deadline check", missed, n, "missed the period", "no step over the period")
     over = work_check(summary)
     summary["work_check"] = {"passed": not over, "over": over}
-    if over:
-        echo(
-            f"work check: {len(over)} rows had a step with more CPU time than Ts: "
-            + "; ".join(over)
-        )
-    else:
-        echo(f"work check passed: no step's own CPU time over the period in {n} rows")
+    _verdict(
+        echo, "work check", over, n, "had a step with more CPU time than Ts",
+        "no step's own CPU time over the period",
+    )  # fmt: skip
     stalls = summary.get("machine_stalls")
     if stalls:
         echo(
@@ -477,6 +476,14 @@ def _with_deadline_check(summary: dict, echo: Echo) -> dict:
             )
         )
     return summary
+
+
+def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str) -> None:
+    """One line: the check passed in all n rows, or FAILED with the rows that did not."""
+    if bad:
+        echo(f"{check} FAILED: {len(bad)} of {n} rows {fail}: " + "; ".join(bad))
+    else:
+        echo(f"{check} passed: {ok} in {n} row{'s' * (n > 1)}")
 
 
 __all__ = [

@@ -36,28 +36,9 @@ class InlineExecutor:
 
 
 def _sets(variant, configs_dir, model_and_data):
-    model = f"scenario.predictor.model={model_and_data[0]}"
-    return {
-        "report_rk4": ["sim.duration=0.3", "sim.plant_integrator=rk4"],
-        "zero_order": [
-            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
-            model,
-            "mpc.uncertainty.mode=zero_order",
-            "mpc.link_limits.upper=[0.80, 3.1416]",
-            "sim.duration=0.3",
-        ],
-        "online": [
-            f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
-            model,
-            "scenario.online.max_points=112",
-            "mpc.uncertainty.mode=zero_order",
-            "sim.duration=0.3",
-        ],
-        "tracking": [
-            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
-            "sim.duration=0.2",
-        ],
-    }[variant]
+    from conftest import loop_variant_sets
+
+    return loop_variant_sets(variant, configs_dir, model_and_data[0])
 
 
 @pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])

@@ -313,32 +313,13 @@ def test_refresh_thread_gives_the_same_numbers(configs_dir, model_and_data, vari
     the spread computes on the control thread, from the same copied inputs: the closed loop,
     the back-offs and every solver record are equal bit for bit, across retrains (jobs
     discarded by a new model) and a moving reference (its references copied at launch)."""
+    from conftest import loop_variant_sets
+
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
-    model = f"scenario.predictor.model={model_and_data[0]}"
-    sets = {
-        "report_rk4": ["sim.duration=0.3", "sim.plant_integrator=rk4"],
-        "zero_order": [
-            f"scenario={configs_dir / 'scenarios' / 'offline_gp_small.yaml'}",
-            model,
-            "mpc.uncertainty.mode=zero_order",
-            "mpc.link_limits.upper=[0.80, 3.1416]",
-            "sim.duration=0.3",
-        ],
-        "online": [
-            f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
-            model,
-            "scenario.online.max_points=112",
-            "mpc.uncertainty.mode=zero_order",
-            "sim.duration=0.3",
-        ],
-        "tracking": [
-            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
-            "sim.duration=0.2",
-        ],
-    }[variant]
+    sets = loop_variant_sets(variant, configs_dir, model_and_data[0])
     a = run(load(base, [*sets, *EVERY]))
     b = run(load(base, [*sets, *EVERY, THREAD]))
     np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
