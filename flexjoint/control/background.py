@@ -108,9 +108,11 @@ class BackgroundRefresh:
         self.discard()
         taus = np.empty((L, pr.n))
         U = Ubar
+        if not pr.covers_step(k + L):  # the run ends before that step: no job
+            return
         for j in range(L):
             pr.at_step(k + j)
-            taus[j] = U[0] + pr.tau_ff
+            taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)
             if j < L - 1:
                 U = ctrl.shifted(U)
         u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
@@ -162,8 +164,9 @@ class BackgroundRefresh:
         self._job, self.step = None, None
         if job is None or for_k != k:
             if job is not None:
-                wait([job])
+                self._wait(job)
             return None
+        self._wait(job)
         ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
         if not ok:
             return None
@@ -175,8 +178,16 @@ class BackgroundRefresh:
     def discard(self) -> None:
         """Forget the pending job (waited for: its buffers are reused)."""
         if self._job is not None:
-            wait([self._job])
+            self._wait(self._job)
         self._job, self.step = None, None
+
+    def _wait(self, job: Future) -> None:
+        """Wait for ``job``; the time goes to the controller's ``worker_wait`` (the control
+        thread is off the CPU meanwhile, and the wait is the work's, not the machine's)."""
+        if not job.done():
+            t0 = time.perf_counter()
+            wait([job])
+            self.ctrl.worker_wait += time.perf_counter() - t0
 
     def close(self) -> None:
         self.discard()

@@ -92,6 +92,7 @@ class Controller:
         self.jit_error = ""
         self.backoff: np.ndarray | None = None  # uncertainty-aware solvers set these
         self.backoff_time = 0.0
+        self.worker_wait = 0.0  # [s] this step and its preparation waited for a worker thread
         self._armed: tuple[np.ndarray, SolveResult, float] | None = None  # see standby()
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
@@ -163,7 +164,7 @@ class Controller:
     def step(self, x: np.ndarray, k: int | None = None) -> StepInfo:
         """One control step at the measured (or estimated) state x (4n,); k: the step's index,
         for a tracking reference (None: a set point, nothing moves)."""
-        self.backoff_time = 0.0
+        self.backoff_time = self.worker_wait = 0.0
         t0 = time.perf_counter()
         if k is not None:
             self.prob.at_step(k)
@@ -222,6 +223,9 @@ class Controller:
 
     def on_failure(self) -> None:
         """Called after a failed step (before the fallback torque is applied)."""
+
+    def close(self) -> None:
+        """After a run: let any worker threads go (nothing to do here)."""
 
     def solve(self, x: np.ndarray) -> SolveResult:
         raise NotImplementedError

@@ -198,6 +198,11 @@ class Problem:
             self.tracking.apply(self, k)
             self._at_step = k
 
+    def covers_step(self, k: int) -> bool:
+        """at_step(k) has references to write (always for a set point; a tracking grid
+        ends a few steps after its run)."""
+        return self.tracking is None or self.tracking.covers(k)
+
     @property
     def has_link_limits(self) -> bool:
         return self.link_lower is not None

@@ -174,6 +174,7 @@ class RTIController(Controller):
         self._bg: BackgroundRefresh | None = None
         self._bg_resubmit = False  # a new model: submit a job at the next preparation
         self._took_up = False  # the prepared step takes a background refresh up
+        self._age = 0  # steps since the QP's matrices were built (a refresh or a take-up)
         if background_refresh:
             lead = int(background_refresh)
             if not (self.prepare_every_step and 1 <= lead < self.hessian_refresh):
@@ -225,6 +226,7 @@ class RTIController(Controller):
         by :meth:`rollout`), the whole QP rebuilt; returns the cost at Ubar."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
+        self._age = 0
         if self._bg is not None:  # a refresh here: a pending job (which shares the
             self._bg.discard()  # zero-order functions) is finished and dropped first
         Xf, Af, Bf = (rollout if rollout is not None else self.rollout(x0, Ubar))[:3]
@@ -363,6 +365,7 @@ class RTIController(Controller):
             self._prepare(k, refresh)
         except NUMERICAL_FAILURES as e:  # the measurement's step does it all instead
             self._prepared = self._ahead = None
+            self._took_up = False
             self.preparation_failures += 1
             self.preparation_error = f"{type(e).__name__}: {e}"
         return time.perf_counter() - t0
@@ -412,7 +415,9 @@ class RTIController(Controller):
                 if job is None:
                     roll = self.rollout(x2, U2, copy=True)
                 else:  # (its exception: a failed preparation)
+                    t_wait = time.perf_counter()
                     roll, self.background_time = job.result()
+                    self.worker_wait += time.perf_counter() - t_wait
                     if self._zo is not None:  # numpy, which holds the GIL: on this thread
                         self.tighten(x2, U2, roll)
                 self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
@@ -425,10 +430,12 @@ class RTIController(Controller):
 
     def _prepare_background(self, k: int, refresh: bool) -> None:
         """``background_refresh``: :meth:`_prepare` with the refreshes built on the worker
-        (:mod:`~flexjoint.control.background`). A refresh step takes its job up and is a
-        gradient step with the new matrices; L steps before one, the job is submitted; where
-        no job is ready for a refresh step (the first refresh after arming ran its own, a
-        failure dropped it) the step refreshes on this thread as without the worker."""
+        (:mod:`~flexjoint.control.background`). The step a job is for takes it up and is a
+        gradient step with the new matrices; a job is submitted once one is due (L steps
+        before a refresh, or at once after a new model) and none is pending; a refresh step
+        whose job comes later (submitted late) waits for it as a gradient step. Where no job
+        is pending at a refresh step (the first refresh after arming ran its own, a failure
+        dropped it) the step refreshes on this thread as without the worker."""
         pr, bg = self.prob, self._bg
         assert bg is not None
         self.background_time = 0.0
@@ -436,24 +443,27 @@ class RTIController(Controller):
         x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
         pr.at_step(k)
         Ubar = self.shifted(self.U)
-        if self._bg_resubmit:  # a new model: its refresh L steps from now, gradient steps
-            self._bg_resubmit = False  # until then (no refresh on this thread)
-            refresh = False
-            self._since_refresh = self.hessian_refresh - 1 - bg.lead
-        if refresh:
+        if bg.step == k:
             got = bg.take_up(k)
-            if got is None:
-                self.backoff_time = 0.0
-                cost0 = self.linearise(x_hat, Ubar)
-                self._prep_backoff_time = self.backoff_time
-                self._condense_and_factorise(x_hat, Ubar, cost0)
-                return
-            S, self._prep_backoff_time, self.background_time = got
-            if S is not None:
-                self._apply_backoffs(S)
-            self._took_up = True
-        elif self._since_refresh + 1 + bg.lead == self.hessian_refresh:
-            bg.submit(k, x_hat, Ubar)
+            if got is not None:
+                S, self._prep_backoff_time, self.background_time = got
+                if S is not None:
+                    self._apply_backoffs(S)
+                self._took_up = True
+                self._age = 0
+                refresh = False
+        elif refresh and bg.step is not None:  # its job comes at a later step
+            refresh = False
+        if refresh:
+            self.backoff_time = 0.0
+            cost0 = self.linearise(x_hat, Ubar)
+            self._prep_backoff_time = self.backoff_time
+            self._condense_and_factorise(x_hat, Ubar, cost0)
+            return
+        due = self._bg_resubmit or self._since_refresh + 1 + bg.lead >= self.hessian_refresh
+        if due and bg.step is None and not self._took_up:
+            self._bg_resubmit = False
+            bg.submit(k, x_hat, Ubar)  # (none where the run ends before its step)
         cost0 = self.gradient(x_hat, Ubar)
         self.qp.keep_prepared()
         self._prepared = (x_hat, Ubar, cost0, False)
@@ -551,6 +561,7 @@ class RTIController(Controller):
 
     def solve(self, x: np.ndarray) -> SolveResult:
         self._x_last = x
+        self._age += 1
         if self._need_init:
             return self.arm(x)
         if self._prepared is not None:
@@ -564,8 +575,12 @@ class RTIController(Controller):
     def set_params(self, p: np.ndarray, theta_d: np.ndarray | None = None) -> None:
         super().set_params(p, theta_d)
         if self._bg is not None:  # the job from the old model dropped, a new one submitted
-            self._bg.discard()  # at the next preparation (its step prepared with the old
-            self._bg_resubmit = True  # model is applied, as with every step prepared)
+            # at the next preparation (its step prepared with the old model is applied, as
+            # with every step prepared); kept where the matrices in use are a whole refresh
+            # period old (retrains closer than L steps would otherwise starve the refreshes)
+            if self._age < self.hessian_refresh:
+                self._bg.discard()
+            self._bg_resubmit = True
             return
         self._since_refresh = self.hessian_refresh  # a new model: new Jacobians next step
         self._ahead = None
@@ -581,7 +596,15 @@ class RTIController(Controller):
         self._stale = False
         if self._bg is not None:
             self._bg.discard()
-            self._took_up = False
+            self._took_up = self._bg_resubmit = False
+
+    def close(self) -> None:
+        """Let the worker threads go (a later job starts them again)."""
+        if self._bg is not None:
+            self._bg.close()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
 
 def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:

@@ -34,6 +34,10 @@ class Tracking:
     m: int
     N: int
 
+    def covers(self, k: int) -> bool:
+        """The grid holds step k's whole window (a run of ``steps`` covers k <= steps)."""
+        return 2 * k + 2 * self.m * self.N <= self.X.shape[0] - 1
+
     def apply(self, prob: Any, k: int) -> None:
         """Write step k's references into ``prob`` (a Problem), in place (strided slices of
         the grid: the samples of one step are 2m apart)."""

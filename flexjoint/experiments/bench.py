@@ -50,6 +50,9 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
     fast = run(cfg.with_overrides("mpc.solver=rti"))
     ref = run(cfg.with_overrides("mpc.solver=ipopt"))
     f_st = fast.solver.solve_time[1:] * 1e3  # the first step iterates to convergence
+    f_work = f_st  # what the period holds (+ the preparation with split phases)
+    if "preparation_time" in fast.solver.extra:
+        f_work = f_st + np.asarray(fast.solver.extra["preparation_time"])[1 : f_st.size + 1] * 1e3
     r_st = ref.solver.solve_time[1:] * 1e3
     max_dq = float(np.abs(fast.trajectory.q - ref.trajectory.q).max())
     out = {
@@ -62,7 +65,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "ref_p99_ms": float(np.percentile(r_st, 99)),
         "ratio": float(np.percentile(r_st, 50) / np.percentile(f_st, 50)),
         "max_dq": max_dq,
-        **{f"fast_{k}": v for k, v in _misses(f_st, cfg.sim.dt * 1e3, fast).items()},
+        **{f"fast_{k}": v for k, v in _misses(f_work, cfg.sim.dt * 1e3, fast).items()},
         "fast_rtf": float(fast.metrics["real_time_factor"]),
         "ref_rtf": float(ref.metrics["real_time_factor"]),
         "fast_failures": int(fast.metrics["n_solver_fail"]),
@@ -118,13 +121,16 @@ def _misses(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) 
     cpu_time: the step and its preparation, the loop's window), ``off_cpu_misses``: the
     misses whose thread ran for under half that window (descheduled by the machine, or
     waiting for the GIL behind a worker thread) and ``cpu_over``: the steps whose CPU time
-    alone exceeds the period (the work does not fit, whatever the machine does)."""
+    alone exceeds the period (the work does not fit, whatever the machine does). A wait
+    for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time."""
     over = wall_ms > dt_ms
     out = {"deadline_misses": int(np.count_nonzero(over))}
     ex = {} if res is None else res.solver.extra
     if "cpu_time" in ex and "work_time" in ex:
         n = wall_ms.size
         cpu = np.asarray(ex["cpu_time"])[first : first + n] * 1e3
+        if "worker_wait" in ex:
+            cpu = cpu + np.asarray(ex["worker_wait"])[first : first + n] * 1e3
         win = np.asarray(ex["work_time"])[first : first + n] * 1e3
         out["off_cpu_misses"] = int(np.count_nonzero(over & (cpu < 0.5 * win)))
         out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))

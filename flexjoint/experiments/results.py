@@ -73,6 +73,7 @@ EXTRA_SOLVER_FIELDS = (  # only where they exist
     "background_time",
     "work_time",
     "cpu_time",
+    "worker_wait",
 )
 
 

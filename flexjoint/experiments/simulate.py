@@ -179,8 +179,9 @@ class _Log:
             self.backoff_time = np.empty(steps)
         if split:  # split phases: the preparation done after each step, for the next
             self.preparation_time = np.zeros(steps)
-        if thread:  # the refresh's rollout on a second thread: that job's wall time, with
-            self.background_time = np.zeros(steps)  # the preparation that took it up
+        if thread:  # a worker thread: its job's wall time, with the preparation that took
+            self.background_time = np.zeros(steps)  # it up, and the waits for it per step
+            self.worker_wait = np.zeros(steps)
         # each step's work (the step and its preparation of the next) on the wall clock and
         # in the control thread's CPU time: where the CPU time is short of the wall time the
         # thread was off the CPU (descheduled by the machine, or waiting for the GIL)
@@ -270,6 +271,7 @@ def _closed_loop(
             pace,
         )  # fmt: skip
     finally:
+        ctrl.close()  # its worker threads, if any
         gc.unfreeze()
         if gc_was_on:
             gc.enable()
@@ -366,6 +368,7 @@ def _steps(
             split_log[k] = ctrl.prepare(k + 1)  # step meanwhile
             if bg_log is not None:
                 bg_log[k] = ctrl.background_time
+                log.worker_wait[k] = ctrl.worker_wait
         log.cpu_time[k] = time.thread_time() - c0
         log.work_time[k] = time.perf_counter() - w0
         x_next = step(x, tau)

@@ -266,6 +266,8 @@ def test_misses_split_by_the_control_thread_cpu_time():
     m = _misses(wall, 1.0, res)
     assert m == {"deadline_misses": 3, "off_cpu_misses": 1, "cpu_over": 2}
     assert _misses(wall, 1.0) == {"deadline_misses": 3}
+    ex["worker_wait"] = np.array([0.0, 0.0, 0.0, 1.5, 0.0]) * 1e-3  # step 3 waited on a job
+    assert _misses(wall, 1.0, res) == {"deadline_misses": 3, "off_cpu_misses": 0, "cpu_over": 3}
     summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
     assert work_check(summary) == ["a (2 steps)"]
 

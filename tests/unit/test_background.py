@@ -153,3 +153,99 @@ def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
 
     with pytest.raises(ConfigError, match=match):
         load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
+
+
+def test_a_tracking_run_ends_without_a_job_past_its_grid(configs_dir):
+    """Near the end of a tracking run a job would be for a step after the last: none is
+    submitted (the reference grid ends there), and the run ends normally."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        [
+            f"case={configs_dir / 'cases' / 'track_circle_fast.yaml'}",
+            "sim.duration=0.199",  # 199 steps: the job of prepare(196) would be for step 200
+            *EVERY,
+            BG,
+        ],
+    )
+    res = run(cfg)
+    assert res.trajectory.tau.shape[0] == 199
+    assert res.metrics["n_preparation_fail"] == 0 and res.metrics["n_solver_fail"] == 0
+
+
+def _linearisations_on_the_control_thread(monkeypatch):
+    from flexjoint.control import background, condense
+
+    lin = condense.CondensedQP.linearised
+    front = []
+
+    def counted(self, *a, **k):
+        if not isinstance(self.prob, background.StepReferences):
+            front.append(1)
+        return lin(self, *a, **k)
+
+    monkeypatch.setattr(condense.CondensedQP, "linearised", counted)
+    return front
+
+
+def test_a_late_submission_is_waited_for_not_refreshed_here(configs_dir, monkeypatch):
+    """A preparation skipped where a job was due: the next one submits it (one step late)
+    and the refresh step waits for it as a gradient step; the control thread condenses only
+    while arming, as in the loop without the skip."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG],
+    )
+    front = _linearisations_on_the_control_thread(monkeypatch)
+    clean = run(cfg)
+    arming = len(front)
+    prepare = RTIController.prepare
+    k0 = 16  # the preparation that submits the job for step 20 (since + 1 + L = 10)
+    monkeypatch.setattr(
+        RTIController, "prepare", lambda self, k: 0.0 if k == k0 else prepare(self, k)
+    )
+    front.clear()
+    res = run(cfg)
+    assert len(front) == arming  # no refresh on the control thread after arming
+    taken = np.flatnonzero(res.solver.extra["background_time"] > 0)
+    ref = np.flatnonzero(clean.solver.extra["background_time"] > 0)
+    assert k0 + 3 in ref and k0 + 4 in taken  # the take-up one step later (logged with
+    # the preparation of the step before it), and the schedule on from there
+    assert res.metrics["n_preparation_fail"] == 0 and res.metrics["n_solver_fail"] == 0
+
+
+def test_a_preparation_that_fails_after_the_take_up_keeps_the_schedule(configs_dir, monkeypatch):
+    """Bad numbers in the take-up step's gradient (after the swap): a failed preparation,
+    that step refreshes at the measurement, and the refreshes go on every hessian_refresh
+    steps from there (the take-up's flag does not outlive its preparation)."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    gradient = RTIController.gradient
+    state = {"done": False}
+
+    def failing(self, x0, U):
+        if self._took_up and not state["done"]:
+            state["done"] = True
+            raise np.linalg.LinAlgError("injected")
+        return gradient(self, x0, U)
+
+    monkeypatch.setattr(RTIController, "gradient", failing)
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.12", "sim.plant_integrator=rk4", *EVERY, BG],
+    )
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    taken = np.flatnonzero(res.solver.extra["background_time"] > 0)
+    # the first take-up's preparation (prepare(10), logged at 9) fails after the swap; step
+    # 10 refreshes at the measurement, and from there one take-up every 10 steps (a flag
+    # left over would restart the count one step late: 11 steps between the first two)
+    assert taken[0] == 9 and np.all(np.diff(taken) == 10)
