@@ -470,6 +470,8 @@ def read_yaml(path: Path, label: str | None = None) -> Any:
         raise ConfigError(label, "", "is a directory, expected a YAML file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(label, "", f"cannot read: {e.__class__.__name__}") from None
+    except ValueError:  # the OS refused the name itself (an embedded NUL byte)
+        raise ConfigError(label, "", "is not a valid file path") from None
     return parse_yaml(text, label)
 
 
@@ -542,7 +544,7 @@ def include_section(
     """The mapping of section file ``value`` (relative to ``base``) for section ``key``, and
     its origin; ``label`` names who asked (a file or a --set item) in errors."""
     inc = base / value
-    if not value.strip() or inc.is_dir():
+    if not value.strip() or "\x00" in value or inc.is_dir():  # (a NUL: no path holds one)
         raise ConfigError(
             label, key, f"expected a mapping or the path of a section file, got {describe(value)}"
         )

@@ -133,3 +133,14 @@ def test_missing_section_file(tmp_path, cli, error_line):
     line = error_line(cli("check-config", p, cwd=tmp_path))
     assert "exp.yaml: robot: section file" in line
     assert "none.yaml: file not found" in line
+
+
+@pytest.mark.parametrize("value", ['"\\0"', '"robots/a\\0b.yaml"'])
+def test_a_section_path_with_a_nul_byte_is_a_config_error(tmp_path, cli, error_line, value):
+    """A NUL in a section's path (found by the mutation property test): the one-line error
+    naming the field, exit 2, not the OS's ValueError as a traceback."""
+    p = tmp_path / "exp.yaml"
+    p.write_text(f"case: {value}\n")
+    res = cli("check-config", p, cwd=tmp_path)
+    assert res.exit_code == 2
+    assert "exp.yaml: case:" in error_line(res)
