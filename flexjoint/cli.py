@@ -133,6 +133,12 @@ def bench(
     check: bool = typer.Option(
         True, "--check/--no-check", help="exit 1 if a step of any row ran over the period"
     ),
+    only: list[str] = typer.Option(
+        [],
+        "--only",
+        help="run only the extra rows whose label contains this text (any case; repeatable; "
+        "the fast-vs-reference row always runs, as the baseline)",
+    ),
 ) -> None:
     """Fast solver vs converged reference on the same closed loop, in one process. Exits 1
     when a row missed a deadline (a step over the control period), unless --no-check."""
@@ -149,7 +155,7 @@ def bench(
                 cfg = cfg.with_overrides(f"sim.duration={duration!r}")
             except ConfigError as e:
                 raise ConfigError("--duration", e.field, e.message) from None
-    summary = bench_command(cfg, duration=duration, extra=extra, echo=typer.echo)
+    summary = bench_command(cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only))
     typer.echo(json.dumps(summary))
     if check and not summary["deadline_check"]["passed"]:
         raise typer.Exit(1)

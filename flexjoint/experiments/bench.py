@@ -249,9 +249,12 @@ def bench_command(
     extra: bool = True,
     echo: Echo = print,
     results_dir: Path = Path("results"),
+    only: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """The body of ``flexjoint bench``: the fast-vs-reference rows of ``cfg``, then (with
-    ``extra``) exact RTI, the near-limit design and the 100-point GP. Leaves no files."""
+    ``extra``) exact RTI, the near-limit design and the 100-point GP; ``only``: of those,
+    the rows whose label holds one of these strings (any case; the first row always runs,
+    as the baseline). Leaves no files."""
     from ..config import ConfigError, load
     from ..io.h5 import FileFormatError
 
@@ -269,17 +272,27 @@ def bench_command(
         run(cfg.with_overrides("sim.duration=0.2"))
     except ConfigError:  # a config that needs a longer run: no warm-up, the rows still run
         pass
-    rows = []
+    wanted = [t.lower() for t in only]
+
+    def pick(c: Config, label: str, echo_: Echo = echo, dur: float | None = None) -> Any:
+        """fast_row where ``only`` takes the label (else None, dropped below)."""
+        if wanted and not any(t in label.lower() for t in wanted):
+            return None
+        return fast_row(c, label, echo_, dur)
+
+    def pick_refit(model: Path) -> Any:
+        label = "online retrain"
+        return None if wanted and not any(t in label for t in wanted) else refit_row(model, echo)
+
+    rows: list[Any] = []
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
         rows.append(  # the gradient steps prepared too: at the measurement only the QP
-            fast_row(
-                cfg.with_overrides(*EVERY), "report design, every step prepared", echo, duration
-            )
+            pick(cfg.with_overrides(*EVERY), "report design, every step prepared", echo, duration)
         )
         rows.append(
-            fast_row(
+            pick(
                 cfg.with_overrides("mpc.hessian_refresh=1"),
                 "exact RTI (Hessian every step)",
                 echo,
@@ -287,7 +300,7 @@ def bench_command(
             )
         )
         rows.append(  # the baseline of the row above: DAQP factorises H itself
-            fast_row(
+            pick(
                 cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
                 "exact RTI, DAQP factorises H",
                 echo,
@@ -295,7 +308,7 @@ def bench_command(
             )
         )
         rows.append(
-            fast_row(
+            pick(
                 cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
                 "exact RTI, split phases",
                 echo,
@@ -303,7 +316,7 @@ def bench_command(
             )
         )
         rows.append(  # + the refresh's QP solved once at the predicted state
-            fast_row(
+            pick(
                 cfg.with_overrides("mpc.hessian_refresh=1", *EVERY),
                 "exact RTI, every step prepared",
                 echo,
@@ -311,21 +324,21 @@ def bench_command(
             )
         )
         rows.append(
-            fast_row(
+            pick(
                 load(root / "case1_nominal_near_limit.yaml"),
                 "near-limit design (30 x 10 ms, RK4)",
                 echo,
             )
         )
         rows.append(
-            fast_row(
+            pick(
                 load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
                 "near-limit design, split phases",
                 echo,
             )
         )
         rows.append(  # the gradient steps prepared too: the latency is the QP's
-            fast_row(
+            pick(
                 load(root / "case1_nominal_near_limit.yaml", EVERY),
                 "near-limit design, every step prepared",
                 echo,
@@ -335,7 +348,7 @@ def bench_command(
             ("3R arm (N = 30)", []),
             ("3R arm, every step prepared", EVERY),
         ):
-            rows.append(fast_row(load(root / "3r_nominal.yaml", sets), label, echo, duration))
+            rows.append(pick(load(root / "3r_nominal.yaml", sets), label, echo, duration))
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
         circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
         enc = ["sim.sensors={counts_per_rev: 131072}"]
@@ -347,14 +360,14 @@ def bench_command(
                 [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}", *circle, *enc],
             ),
         ):
-            rows.append(fast_row(cfg.with_overrides(sets), label, echo, duration))
+            rows.append(pick(cfg.with_overrides(sets), label, echo, duration))
         model = gp_model_for_bench(results_dir, tmp, echo=echo)
         gp_cfg = load(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
         )
-        rows.append(fast_row(gp_cfg, "offline GP, 100 points", echo, duration))
+        rows.append(pick(gp_cfg, "offline GP, 100 points", echo, duration))
         rows.append(
-            fast_row(
+            pick(
                 gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo, duration
             )
         )
@@ -363,7 +376,7 @@ def bench_command(
 
         def gp_row(sets: list[str], label: str) -> None:  # the rows on the GP study config
             rows.append(
-                fast_row(load(root / "case1_offline_gp_rich.yaml", sets), label, echo, duration)
+                pick(load(root / "case1_offline_gp_rich.yaml", sets), label, echo, duration)
             )
 
         nl_gp = [near_limit, f"scenario.predictor.model={model.resolve()}"]
@@ -375,14 +388,14 @@ def bench_command(
         ):
             gp_row([*nl_gp, *more], label)
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
-            fast_row(
+            pick(
                 gp_cfg.with_overrides("scenario.predictor.sparse=30"),
                 "offline GP, SoR 30 of 100 points",
                 echo,
                 duration,
             )
         )
-        rows.append(refit_row(model, echo))
+        rows.append(pick_refit(model))
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs
         zo = ["mpc.uncertainty.mode=zero_order", "mpc.link_limits.upper=[0.7904, 3.1416]"]
@@ -422,7 +435,7 @@ def bench_command(
         echo(f"  (extra rows skipped: {e})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    summary["rows"] = rows
+    summary["rows"] = [r for r in rows if r is not None]
     probe.append(machine_stalls(dt=cfg.sim.dt))
     return _with_deadline_check(summary, echo)
 

@@ -234,6 +234,28 @@ def test_bench_leaves_no_temporary_folder(configs_dir, monkeypatch, tmp_path):
     assert (bench.packaged_configs() / "experiments" / "case1_nominal.yaml").is_file()
 
 
+def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
+    """``flexjoint bench --only``: of the extra rows only those whose label holds the text
+    (any case), in their order; the first row (the baseline) runs anyway."""
+    from flexjoint.experiments import bench
+
+    ran = []
+    monkeypatch.setattr(bench, "run_bench", lambda cfg, **k: {"fast_deadline_misses": 0})
+    monkeypatch.setattr(
+        bench, "machine_stalls", lambda **k: {"stalls": 0, "max_gap_ms": 0.0, "seconds": 1.0}
+    )
+    monkeypatch.setattr(
+        bench, "fast_row", lambda c, label, *a: ran.append(label) or {"label": label}
+    )
+    monkeypatch.setattr(bench, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
+    summary = bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r ARM",))
+    assert ran == ["3R arm (N = 30)", "3R arm, every step prepared"]
+    assert [r["label"] for r in summary["rows"]] == ran
+    ran.clear()
+    bench.bench_command(_cfg(configs_dir), echo=lambda s: None)
+    assert len(ran) > 10 and "3R arm (N = 30)" in ran  # no filter: every row
+
+
 def test_bench_deadline_check_names_the_rows_that_missed():
     """The bench's own check (issue 13): every row's steps over the period counted."""
     from flexjoint.experiments.bench import deadline_check
