@@ -25,18 +25,21 @@ EXP = ROOT / "configs" / "experiments"
 
 
 def row(label: str, cfg) -> dict:
+    from flexjoint.experiments.bench import miss_counts
     from flexjoint.experiments.simulate import run
 
     res = run(cfg)
     st = res.solver.solve_time[1:] * 1e3
     prep = res.solver.extra.get("preparation_time")
     work = st + (np.asarray(prep)[1 : st.size + 1] * 1e3 if prep is not None else 0.0)
+    m = miss_counts(work, cfg.sim.dt * 1e3, res)  # (the bench's attribution, see bench.py)
     out = {
         "label": label,
         "p50": float(np.median(st)),
         "p99": float(np.percentile(st, 99)),
         "max": float(st.max()),
-        "over": int(np.count_nonzero(work > cfg.sim.dt * 1e3)),
+        "over": m["deadline_misses"],
+        "cpu_over": m.get("cpu_over", 0),
     }
     extra = ""
     if prep is not None:
@@ -44,7 +47,7 @@ def row(label: str, cfg) -> dict:
         extra = f"  preparation p50 {np.median(p):.3f} max {p.max():.3f} ms" if p.size else ""
     print(
         f"  {label:34s} p50 {out['p50']:.3f}  p99 {out['p99']:.3f}  max {out['max']:.3f} ms"
-        f"  over Ts {out['over']}{extra}",
+        f"  over Ts {out['over']} (CPU time over Ts {out['cpu_over']}){extra}",
         flush=True,
     )
     return out

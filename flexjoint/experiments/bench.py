@@ -65,7 +65,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "ref_p99_ms": float(np.percentile(r_st, 99)),
         "ratio": float(np.percentile(r_st, 50) / np.percentile(f_st, 50)),
         "max_dq": max_dq,
-        **{f"fast_{k}": v for k, v in _misses(f_work, cfg.sim.dt * 1e3, fast).items()},
+        **{f"fast_{k}": v for k, v in miss_counts(f_work, cfg.sim.dt * 1e3, fast).items()},
         "fast_rtf": float(fast.metrics["real_time_factor"]),
         "ref_rtf": float(ref.metrics["real_time_factor"]),
         "fast_failures": int(fast.metrics["n_solver_fail"]),
@@ -115,7 +115,7 @@ def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
     return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
 
 
-def _misses(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
+def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
     """Steps whose work ``wall_ms`` (from step ``first`` on) exceeds the period, and, from
     the run ``res``'s per-step work on the wall clock and in CPU time (/solver/work_time,
     cpu_time: the step and its preparation, the loop's window), ``off_cpu_misses``: the
@@ -176,7 +176,7 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         row["prep_p50_ms"] = float(np.median(ran)) if ran.size else 0.0
         row["prep_max_ms"] = float(ran.max()) if ran.size else 0.0
         work = work + prep
-    row.update(_misses(work, cfg.sim.dt * 1e3, res))
+    row.update(miss_counts(work, cfg.sim.dt * 1e3, res))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)
@@ -511,6 +511,7 @@ __all__ = [
     "bench_command",
     "deadline_check",
     "work_check",
+    "miss_counts",
     "machine_stalls",
     "packaged_configs",
     "gp_model_for_bench",

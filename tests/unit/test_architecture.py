@@ -277,7 +277,7 @@ def test_misses_split_by_the_control_thread_cpu_time():
     (descheduled, or waiting for the GIL); 'cpu_over' when its CPU time alone is over."""
     from types import SimpleNamespace
 
-    from flexjoint.experiments.bench import _misses, work_check
+    from flexjoint.experiments.bench import miss_counts, work_check
 
     wall = np.array([0.5, 1.5, 2.0, 1.1])  # [ms] the rows' work (solve + preparation)
     ex = {  # [s] the loop's window per step, from step 0 (the first is skipped)
@@ -285,11 +285,11 @@ def test_misses_split_by_the_control_thread_cpu_time():
         "cpu_time": np.array([9.0, 0.4, 1.2, 0.3, 1.05]) * 1e-3,
     }
     res = SimpleNamespace(solver=SimpleNamespace(extra=ex))
-    m = _misses(wall, 1.0, res)
+    m = miss_counts(wall, 1.0, res)
     assert m == {"deadline_misses": 3, "off_cpu_misses": 1, "cpu_over": 2}
-    assert _misses(wall, 1.0) == {"deadline_misses": 3}
+    assert miss_counts(wall, 1.0) == {"deadline_misses": 3}
     ex["worker_wait"] = np.array([0.0, 0.0, 0.0, 1.5, 0.0]) * 1e-3  # step 3 waited on a job
-    assert _misses(wall, 1.0, res) == {"deadline_misses": 3, "off_cpu_misses": 0, "cpu_over": 3}
+    assert miss_counts(wall, 1.0, res) == {"deadline_misses": 3, "off_cpu_misses": 0, "cpu_over": 3}
     summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
     assert work_check(summary) == ["a (2 steps)"]
 
