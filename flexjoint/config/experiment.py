@@ -254,6 +254,15 @@ class MPCConfig:
         "Hessian (multi-level RTI: the Hessian and rows L periods older, the gradient exact "
         "in every step); not with refresh_thread or variance_cost",
     )
+    background_worker: Literal["thread", "process"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + background_refresh: where the refresh's prediction, rollout, propagation "
+        "and condensing run: a thread (default) or a forked worker process, which does not "
+        "share Python's GIL with the control thread (DAQP's factorisation stays on a helper "
+        "thread here); not with online learning (the process keeps the GP it was forked "
+        "with); on a thread where no child process can be made (a daemonic Dask worker)",
+    )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,
         omit_if_none=True,
@@ -528,6 +537,12 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
                 "background_refresh does not take the cautious cost (variance_cost > 0)",
                 other="mpc.uncertainty.variance_cost",
             )
+    if mpc.background_worker is not None and mpc.background_refresh is None:
+        raise ctx.error(
+            "mpc.background_worker",
+            "where the background refresh runs: needs background_refresh",
+            other="mpc.background_refresh",
+        )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(
             "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"
@@ -563,6 +578,13 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
         case = dataclasses.replace(case, reference=resolve_reference(case.reference, n, ctx))
         case = reference_case(case, robot, case_keys or set(), ctx)
     scenario = broadcast(cfg.scenario, n, ctx, "scenario")
+    if mpc.background_worker == "process" and scenario.online.enabled:
+        raise ctx.error(
+            "mpc.background_worker",
+            "a worker process keeps the GP it was forked with: not with online learning "
+            "(use thread)",
+            other="scenario.online.enabled",
+        )
     state_weight(mpc.lqr.Q, n, ctx, "mpc.lqr.Q")
     input_weight(mpc.lqr.R, n, ctx, "mpc.lqr.R")
     pred = scenario.predictor

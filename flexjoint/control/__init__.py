@@ -67,6 +67,7 @@ def build_controller(
             refresh_thread=bool(cfg.refresh_thread),
             stage_jacobians=cfg.stage_jacobians or "ad",
             background_refresh=int(cfg.background_refresh or 0),
+            background_worker=cfg.background_worker or "thread",
             qp_factorization=cfg.qp_factorization,
         )
     from .ipopt import IpoptController

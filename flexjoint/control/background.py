@@ -44,6 +44,44 @@ SWAPPED = ("H", "A", "_G", "_Gx", "_Wx", "_Arx", "_Y", "_Yx", "_g0", "_Gthx", "_
            "_qs0")  # fmt: skip
 
 
+# what the worker process sends back: the arrays that feedback, violation and DAQP read
+# (the work buffers _G and _Gx stay there)
+TRANSFERRED = ("H", "A", "_Wx", "_Y", "_Yx", "_g0", "_Gthx", "_e0", "_Gqx", "_qs0", "g",
+               "_lb_all", "_ub_all")  # fmt: skip
+
+NUMERICAL_TYPES: dict[str, type[Exception]] = {
+    "LinAlgError": np.linalg.LinAlgError,
+    "FloatingPointError": FloatingPointError,
+    "ZeroDivisionError": ZeroDivisionError,
+    "OverflowError": OverflowError,
+    "ArithmeticError": ArithmeticError,
+}
+
+
+def _child_loop(bg: BackgroundRefresh, conn: Any) -> None:
+    """The worker process (forked): condense each job it is sent until told to stop (None)
+    or its parent goes (EOF). Bad numbers are sent back as such; anything else as an
+    error."""
+    import signal
+
+    from .base import NUMERICAL_FAILURES
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        try:
+            conn.send(("ok", bg._condense_remote(msg)))
+        except NUMERICAL_FAILURES as e:
+            conn.send(("failed", type(e).__name__, str(e)))
+        except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
+            conn.send(("error", type(e).__name__, str(e)))
+
+
 class StepReferences:
     """The problem as one step sees it, for a worker: the step's state reference and the
     bounds on the plan copied (the loop moves the problem's own on with
@@ -79,7 +117,7 @@ class BackgroundRefresh:
     :class:`~flexjoint.control.rti.RTIController` with every step prepared; ``lead``: L,
     the periods between a job's submission and its take-up (1 <= L < hessian_refresh)."""
 
-    def __init__(self, ctrl: Any, lin: Any, lead: int):
+    def __init__(self, ctrl: Any, lin: Any, lead: int, process: bool = False):
         from ..model.integrators import discretize
 
         prob: Problem = ctrl.prob
@@ -99,6 +137,10 @@ class BackgroundRefresh:
         self._pool: ThreadPoolExecutor | None = None
         self._job: Future | None = None
         self.step: int | None = None  # the step the pending job is for (None: none)
+        self.process = bool(process)  # the condensing in a worker process (start())
+        self.kind = "process" if self.process else "thread"
+        self._proc: Any = None
+        self._conn: Any = None
 
     def submit(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
         """At the preparation of step k (its references set): a job for step k + L from the
@@ -124,7 +166,15 @@ class BackgroundRefresh:
         pr.at_step(k)
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-background")
-        self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p)
+        if self.process:
+            self.start()  # (normally done already, by the controller's reset)
+        if self.process:  # the inputs go with the job (the child has its own buffers)
+            r = self.refs
+            msg = (x_hat.copy(), taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(),
+                   r.stage_ub.copy(), self._tff.copy())  # fmt: skip
+            self._job = self._pool.submit(self._run_remote, msg)
+        else:
+            self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p)
         self.step = k + L
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p):
@@ -132,6 +182,12 @@ class BackgroundRefresh:
         solve once. Returns (factorised, the back-offs' standard deviations S (2n, N) or
         None, the propagation's time [s], the job's time [s])."""
         t0 = time.perf_counter()
+        S, t_prop = self._condense(x, taus, U, u_prev, p)
+        return self._factorise(), S, t_prop, time.perf_counter() - t0
+
+    def _condense(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p):
+        """The job's first part: predict, roll out, propagate, condense into ``self.qp``.
+        Returns (S or None, the propagation's time [s])."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
@@ -148,12 +204,73 @@ class BackgroundRefresh:
         A = Af.reshape(N, nx, nx).transpose(0, 2, 1)
         B = Bf.reshape(N, n, nx).transpose(0, 2, 1)
         self.qp.linearised(X, A, B, U, u_prev)
+        return S, t_prop
+
+    def _factorise(self) -> bool:
+        """The job's second part: DAQP factorises ``self.qp`` and solves it once (its
+        working set factorised for the new Hessian, so the take-up's solve starts warm; the
+        result is not used: a failed solve only drops the workspace, which the take-up's
+        solve then sets up again)."""
         ok = self.backend.factorise(self.qp)
-        if ok:  # a solve here factorises its working set for the new Hessian, so the
-            # take-up's solve starts warm (its result is not used: a failed one only drops
-            # the workspace, which the take-up's solve then sets up again)
+        if ok:
             self.backend.solve(self.qp, False)
-        return ok, S, t_prop, time.perf_counter() - t0
+        return ok
+
+    # --- the process worker (mpc.background_worker: process) -------------------------------
+    def start(self) -> None:
+        """Process mode: fork the worker process now (before the loop's clock starts: a
+        fork takes milliseconds). Where this process may not have children (a daemonic
+        Dask worker) or cannot fork, the jobs stay on a thread (``kind`` says which)."""
+        if not self.process or self._proc is not None:
+            return
+        import multiprocessing as mp
+
+        if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+            self.process, self.kind = False, "thread (no child processes here)"
+            return
+        ctx = mp.get_context("fork")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_child_loop, args=(self, child), daemon=True, name="rti-background"
+        )
+        self._proc.start()
+        child.close()
+        self._conn = parent
+
+    def _run_remote(self, msg: tuple) -> tuple:
+        """The job with its condensing in the worker process (called on the helper thread):
+        the process gets the job's inputs, condenses and sends the QP's matrices back; they
+        are copied into ``self.qp`` here and DAQP factorises as on the thread."""
+        t0 = time.perf_counter()
+        assert self._conn is not None
+        self._conn.send(msg)
+        reply = self._conn.recv()
+        if reply[0] != "ok":
+            kind, name, text = reply
+            if kind == "failed":  # bad numbers: a failed preparation, as on the thread
+                raise NUMERICAL_TYPES.get(name, RuntimeError)(f"{text} (in the worker process)")
+            raise ChildProcessError(f"the background worker process failed: {name}: {text}")
+        arrays, S, t_prop = reply[1]
+        qp = self.qp
+        for name, a in arrays.items():
+            old = qp.__dict__.get(name)
+            if isinstance(old, np.ndarray) and old.shape == a.shape:
+                np.copyto(old, a)  # (in place: views into these arrays stay right)
+            else:
+                setattr(qp, name, a)
+        return self._factorise(), S, t_prop, time.perf_counter() - t0
+
+    def _condense_remote(self, msg: tuple) -> tuple:
+        """The worker process's part of a job: (the QP's arrays, S, the propagation's
+        time). Runs in the child, on its own copies of everything."""
+        x, taus, U, u_prev, p, X_ref, lb, ub, tff = msg
+        np.copyto(self.refs.X_ref, X_ref)
+        np.copyto(self.refs.stage_lb, lb)
+        np.copyto(self.refs.stage_ub, ub)
+        self._tff[:] = tff
+        S, t_prop = self._condense(x, taus, U, u_prev, p)
+        d = self.qp.__dict__
+        return {k: d[k] for k in TRANSFERRED if isinstance(d.get(k), np.ndarray)}, S, t_prop
 
     def take_up(self, k: int) -> tuple | None:
         """At the preparation of step k: the job for step k, waited for if still running,
@@ -190,10 +307,21 @@ class BackgroundRefresh:
             self.ctrl.worker_wait += time.perf_counter() - t0
 
     def close(self) -> None:
+        """Let the helper thread and the worker process go (a later job starts them again)."""
         self.discard()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self._proc is not None:
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+            self._proc.join(timeout=2.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+            self._conn.close()
+            self._proc = self._conn = None
 
 
-__all__ = ["BackgroundRefresh", "StepReferences", "swap_matrices", "SWAPPED"]
+__all__ = ["BackgroundRefresh", "StepReferences", "swap_matrices", "SWAPPED", "TRANSFERRED"]

@@ -55,6 +55,7 @@ class RTIController(Controller):
         refresh_thread: bool = False,
         stage_jacobians: str = "ad",
         background_refresh: int = 0,
+        background_worker: str = "thread",
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -184,7 +185,11 @@ class RTIController(Controller):
                 )
             if self.refresh_thread or self._var_g is not None:
                 raise ValueError("background_refresh excludes refresh_thread and variance_cost")
-            self._bg = BackgroundRefresh(self, lin, lead)
+            if background_worker not in ("thread", "process"):
+                raise ValueError(
+                    f"background_worker must be thread or process, got {background_worker!r}"
+                )
+            self._bg = BackgroundRefresh(self, lin, lead, process=background_worker == "process")
 
     @property
     def uses_worker(self) -> bool:
@@ -208,6 +213,7 @@ class RTIController(Controller):
         self.background_time = 0.0
         if self._bg is not None:
             self._bg.discard()
+            self._bg.start()  # a worker process forks now, before the loop's clock starts
         self._bg_resubmit = self._took_up = False
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:

@@ -146,6 +146,11 @@ def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
         ([*EVERY, "mpc.hessian_refresh=4", BG], "1 <= L < hessian_refresh"),
         ([*EVERY, "mpc.background_refresh=0"], "1 <= L < hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
+        ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),
+        (
+            [*EVERY, BG, "mpc.background_worker=process", "scenario.online.enabled=true"],
+            "not with online learning",
+        ),
     ],
 )
 def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
@@ -249,3 +254,77 @@ def test_a_preparation_that_fails_after_the_take_up_keeps_the_schedule(configs_d
     # 10 refreshes at the measurement, and from there one take-up every 10 steps (a flag
     # left over would restart the count one step late: 11 steps between the first two)
     assert taken[0] == 9 and np.all(np.diff(taken) == 10)
+
+
+PROCESS = "mpc.background_worker=process"
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "tracking"])
+def test_a_worker_process_computes_what_the_thread_computes(configs_dir, model_and_data, variant):
+    """``background_worker: process``: the condensing in a forked process (its inputs sent
+    with the job, the QP's matrices sent back and copied in): the closed loop, the back-offs
+    and every solver record equal the thread's bit for bit."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    thread = run(load(base, sets))
+    proc = run(load(base, [*sets, PROCESS]))
+    np.testing.assert_array_equal(thread.trajectory.q, proc.trajectory.q)
+    np.testing.assert_array_equal(thread.trajectory.tau, proc.trajectory.tau)
+    for name in ("cost", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(thread.solver, name), getattr(proc.solver, name))
+    if "backoff" in thread.solver.extra:
+        np.testing.assert_array_equal(thread.solver.extra["backoff"], proc.solver.extra["backoff"])
+    refreshes = proc.trajectory.tau.shape[0] // 10
+    assert refreshes - 2 <= np.count_nonzero(proc.solver.extra["background_time"] > 0)
+    assert proc.metrics["n_preparation_fail"] == 0 and proc.metrics["n_solver_fail"] == 0
+
+
+def test_bad_numbers_in_the_worker_process_fail_a_preparation(configs_dir, monkeypatch):
+    """An exception of bad numbers in the process (the fork inherits the patched method)
+    comes back as that failure: a counted, failed preparation with its message."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
+    condense = background.BackgroundRefresh._condense
+    calls = []
+
+    def failing(self, *args):
+        calls.append(1)  # (the process's own copy of the list counts its jobs)
+        if len(calls) == 3:
+            raise np.linalg.LinAlgError("injected")
+        return condense(self, *args)
+
+    monkeypatch.setattr(background.BackgroundRefresh, "_condense", failing)
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG, PROCESS],
+    )
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    assert res.solver.preparation_error == "LinAlgError: injected (in the worker process)"
+
+
+def test_no_child_process_where_none_may_be_made(configs_dir, monkeypatch):
+    """In a daemonic process (a Dask worker) the jobs stay on the thread: same numbers."""
+    import multiprocessing
+    from types import SimpleNamespace
+
+    from flexjoint.config import load
+    from flexjoint.control import build_controller
+    from flexjoint.experiments.simulate import run
+    from flexjoint.model import build_robot
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.1", *EVERY, BG]
+    thread = run(load(base, sets))
+    monkeypatch.setattr(multiprocessing, "current_process", lambda: SimpleNamespace(daemon=True))
+    cfg = load(base, [*sets, PROCESS])
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+    ctrl.reset(robot.rest_state(cfg.case.q_start))
+    assert ctrl._bg.kind.startswith("thread") and ctrl._bg._proc is None
+    np.testing.assert_array_equal(run(cfg).trajectory.q, thread.trajectory.q)
