@@ -216,11 +216,21 @@ class BackgroundRefresh:
             self.backend.solve(self.qp, False)
         return ok
 
+    def warm(self, qp: CondensedQP) -> None:
+        """After arming (before the clock): the worker's DAQP workspace set up and its working
+        set factorised on the loop's converged QP, so that the first job's solve is warm
+        (cold, the first job took 5.6-7.8 ms against ~3 for the others)."""
+        if self.backend.factorise(qp):
+            self.backend.solve(qp, False)
+
     # --- the process worker (mpc.background_worker: process) -------------------------------
-    def start(self) -> None:
+    def start(self, x0: np.ndarray | None = None) -> None:
         """Process mode: fork the worker process now (before the loop's clock starts: a
-        fork takes milliseconds). Where this process may not have children (a daemonic
-        Dask worker) or cannot fork, the jobs stay on a thread (``kind`` says which)."""
+        fork takes milliseconds) and, given the state x0, run one job there to warm it up
+        (its first writes copy the pages it shares with this process: the first job took
+        8.7 ms against 3.2; the result is dropped, and every job rewrites what it sends).
+        Where this process may not have children (a daemonic Dask worker) or cannot fork,
+        the jobs stay on a thread (``kind`` says which)."""
         if not self.process or self._proc is not None:
             return
         import multiprocessing as mp
@@ -236,6 +246,14 @@ class BackgroundRefresh:
         self._proc.start()
         child.close()
         self._conn = parent
+        if x0 is not None:
+            pr, r = self.ctrl.prob, self.refs
+            U = self.ctrl.U
+            msg = (np.array(x0, dtype=float), np.zeros((self.lead, pr.n)), U.copy(),
+                   np.zeros(pr.n), pr.p.copy(), r.X_ref.copy(), r.stage_lb.copy(),
+                   r.stage_ub.copy(), self._tff.copy())  # fmt: skip
+            parent.send(msg)
+            parent.recv()  # (whatever it says: the loop's jobs report their own failures)
 
     def _run_remote(self, msg: tuple) -> tuple:
         """The job with its condensing in the worker process (called on the helper thread):

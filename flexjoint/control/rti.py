@@ -213,7 +213,7 @@ class RTIController(Controller):
         self.background_time = 0.0
         if self._bg is not None:
             self._bg.discard()
-            self._bg.start()  # a worker process forks now, before the loop's clock starts
+            self._bg.start(x0)  # a worker process forks now, before the loop's clock starts
         self._bg_resubmit = self._took_up = False
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
@@ -563,6 +563,8 @@ class RTIController(Controller):
                 break
         self._since_refresh = 0
         self._need_init = not res.ok  # a failed first convergence is tried again next step
+        if self._bg is not None and res.ok:
+            self._bg.warm(self.qp)
         return SolveResult(U, res.ok, iters, res.cost, res.message)
 
     def solve(self, x: np.ndarray) -> SolveResult:
