@@ -31,6 +31,7 @@ EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step p
 THREAD = ["mpc.refresh_thread=true"]
 CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
 BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
+PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
 
 
 def packaged_configs() -> Path:
@@ -385,6 +386,10 @@ def bench_command(
             ("offline GP 100, near-limit, every step", EVERY),
             ("offline GP 100, near-limit, every, chained", [*EVERY, *CHAINED]),
             ("offline GP 100, near-limit, chained+background", [*EVERY, *CHAINED, *BACKGROUND]),
+            (
+                "offline GP 100, near-limit, chained+background process",
+                [*EVERY, *CHAINED, *BACKGROUND, *PROCESS],
+            ),
         ):
             gp_row([*nl_gp, *more], label)
         rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
@@ -428,6 +433,10 @@ def bench_command(
                         (
                             "zero-order GP 100, near-limit, chained+background",
                             [*CHAINED, *BACKGROUND],
+                        ),
+                        (
+                            "zero-order GP 100, near-limit, chained+background process",
+                            [*CHAINED, *BACKGROUND, *PROCESS],
                         ),
                     ):
                         gp_row([*sets, *EVERY, *more], label)
