@@ -164,3 +164,16 @@ def loop_variant_sets(variant: str, configs_dir: Path, model: Path) -> list[str]
             "sim.duration=0.2",
         ],
     }[variant]
+
+
+def assert_same_loop(a, b) -> None:
+    """Two runs' closed loops and solver records equal bit for bit: q, tau, each step's
+    cost, iterations and status, and the zero-order back-offs where there are any."""
+    import numpy as np
+
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    np.testing.assert_array_equal(a.trajectory.tau, b.trajectory.tau)
+    for name in ("cost", "iterations", "status"):
+        np.testing.assert_array_equal(getattr(a.solver, name), getattr(b.solver, name))
+    if "backoff" in a.solver.extra:
+        np.testing.assert_array_equal(a.solver.extra["backoff"], b.solver.extra["backoff"])

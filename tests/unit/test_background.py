@@ -10,6 +10,7 @@ from concurrent.futures import Future
 
 import numpy as np
 import pytest
+from conftest import assert_same_loop
 
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]
 BG = "mpc.background_refresh=4"
@@ -70,14 +71,8 @@ def test_the_worker_computes_what_the_jobs_compute_inline(
     monkeypatch.setattr(background, "ThreadPoolExecutor", InlineExecutor)
     monkeypatch.setattr(condense.CondensedQP, "linearised", counted)
     inline = run(cfg)
-    np.testing.assert_array_equal(threaded.trajectory.q, inline.trajectory.q)
-    np.testing.assert_array_equal(threaded.trajectory.tau, inline.trajectory.tau)
-    for name in ("cost", "iterations", "status"):
-        np.testing.assert_array_equal(getattr(threaded.solver, name), getattr(inline.solver, name))
+    assert_same_loop(threaded, inline)
     if "backoff" in inline.solver.extra:
-        np.testing.assert_array_equal(
-            threaded.solver.extra["backoff"], inline.solver.extra["backoff"]
-        )
         assert np.count_nonzero(inline.solver.extra["backoff_time"]) > 0
     arming = len(front)
     assert arming <= 20  # mpc.init_iterations: the standby's Gauss-Newton iterations only
@@ -271,12 +266,7 @@ def test_a_worker_process_computes_what_the_thread_computes(configs_dir, model_a
     sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
     thread = run(load(base, sets))
     proc = run(load(base, [*sets, PROCESS]))
-    np.testing.assert_array_equal(thread.trajectory.q, proc.trajectory.q)
-    np.testing.assert_array_equal(thread.trajectory.tau, proc.trajectory.tau)
-    for name in ("cost", "iterations", "status"):
-        np.testing.assert_array_equal(getattr(thread.solver, name), getattr(proc.solver, name))
-    if "backoff" in thread.solver.extra:
-        np.testing.assert_array_equal(thread.solver.extra["backoff"], proc.solver.extra["backoff"])
+    assert_same_loop(thread, proc)
     refreshes = proc.trajectory.tau.shape[0] // 10
     assert refreshes - 2 <= np.count_nonzero(proc.solver.extra["background_time"] > 0)
     assert proc.metrics["n_preparation_fail"] == 0 and proc.metrics["n_solver_fail"] == 0

@@ -313,7 +313,7 @@ def test_refresh_thread_gives_the_same_numbers(configs_dir, model_and_data, vari
     the spread computes on the control thread, from the same copied inputs: the closed loop,
     the back-offs and every solver record are equal bit for bit, across retrains (jobs
     discarded by a new model) and a moving reference (its references copied at launch)."""
-    from conftest import loop_variant_sets
+    from conftest import assert_same_loop, loop_variant_sets
 
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
@@ -322,12 +322,8 @@ def test_refresh_thread_gives_the_same_numbers(configs_dir, model_and_data, vari
     sets = loop_variant_sets(variant, configs_dir, model_and_data[0])
     a = run(load(base, [*sets, *EVERY]))
     b = run(load(base, [*sets, *EVERY, THREAD]))
-    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
-    np.testing.assert_array_equal(a.trajectory.tau, b.trajectory.tau)
-    for name in ("cost", "iterations", "status"):
-        np.testing.assert_array_equal(getattr(a.solver, name), getattr(b.solver, name))
+    assert_same_loop(a, b)
     if "backoff" in a.solver.extra:
-        np.testing.assert_array_equal(a.solver.extra["backoff"], b.solver.extra["backoff"])
         assert np.count_nonzero(b.solver.extra["backoff_time"]) > 0
     bg = b.solver.extra["background_time"]  # one job per refresh after the first ones
     refreshes = a.trajectory.tau.shape[0] // 10  # (a retrain's refresh comes unannounced)
