@@ -76,7 +76,7 @@ def print_summary(res: RunResult, console: Any = None) -> None:
     if "background_time_p50" in m:
         rows.append(
             (
-                "refresh thread p50 / max",
+                "worker job p50 / max",  # (refresh thread or background refresh)
                 f"{m['background_time_p50'] * 1e3:.3f} / {m['background_time_max'] * 1e3:.3f} ms",
             )
         )
