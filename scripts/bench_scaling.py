@@ -25,7 +25,7 @@ EXP = ROOT / "configs" / "experiments"
 
 
 def row(label: str, cfg) -> dict:
-    from flexjoint.experiments.bench import miss_counts
+    from flexjoint.experiments.deadlines import miss_counts
     from flexjoint.experiments.simulate import run
 
     res = run(cfg)

@@ -1,4 +1,5 @@
-"""A whole refresh on a worker thread (``mpc.background_refresh: L``): multi-level RTI.
+"""A whole refresh on a worker thread (``mpc.background_refresh: L``): multi-level RTI
+(and :class:`RolloutThread`, the lighter ``mpc.refresh_thread``: only the rollout).
 
 With every step prepared, an RTI controller's gradient steps cost one compiled call and a
 QP with the factorisation kept, but every ``hessian_refresh``-th step rebuilds the QP: a
@@ -33,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .condense import CondensedQP
+from .condense import CondensedQP, stage_matrices
 from .functions import Buffered
 from .problem import Problem
 from .qp import DAQPBackend
@@ -104,6 +105,57 @@ class StepReferences:
         return getattr(self._prob, name)
 
 
+class RolloutThread:
+    """``mpc.refresh_thread``: a spread refresh's rollout with Jacobians on a worker thread,
+    beside the gradient step of the period before the refresh (CasADi releases the GIL while
+    a Function runs). The job's inputs are copied at submission (T_ff of the step into the
+    job's own buffer, the parameters now), so the numbers are those of the spread on one
+    thread, bit for bit. The controller runs its gradient step meanwhile, then takes the
+    rollout up and runs the zero-order propagation itself (numpy holds the GIL: on the
+    worker, beside the control thread, it ran 2.5x slower, 0.23 -> 0.62 ms for 30 points)."""
+
+    def __init__(self, ctrl: Any, lin: Any):
+        self.ctrl = ctrl
+        self._rollout = Buffered(lin)  # the job's own buffers: the loop's stay free
+        self._tff = np.array(ctrl.prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
+        self._rollout.bind({3: self._tff}, {})
+        self._pool: ThreadPoolExecutor | None = None  # (created at the first job)
+        self._job: Future | None = None  # the last job (its buffers are busy until done)
+
+    def submit(self, x2: np.ndarray, U2: np.ndarray, T_ff: np.ndarray, p: np.ndarray, k: int):
+        """Refresh step k's rollout from x2 along U2 (N, n) with feedforward T_ff (n, N) and
+        parameters p; returns the job, for :meth:`take`."""
+        if self._job is not None:  # a discarded job (a failed preparation) may still run
+            wait([self._job])
+        self._tff[:] = T_ff.T
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
+        self._job = self._pool.submit(_rollout_job, self._rollout, x2, U2, p.copy(), k)
+        return self._job
+
+    def take(self, job: Future) -> tuple:
+        """The job's (rollout, its time [s]); the wait goes to the controller's
+        ``worker_wait``. Its exception (bad numbers) is raised here."""
+        t0 = time.perf_counter()
+        out = job.result()
+        self.ctrl.worker_wait += time.perf_counter() - t0
+        return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+
+def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:
+    """A :class:`RolloutThread` job for refresh step k: ``rti_lin`` of the plan U (N, n)
+    from x0 with parameters p (T_ff already in the buffer), copied: compiled code only, so
+    the GIL stays free for the control thread. Returns (rollout, its time [s])."""
+    t0 = time.perf_counter()
+    roll = tuple(a.copy() for a in lin(x0, U.T, p))
+    return roll, time.perf_counter() - t0
+
+
 def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
     """Exchange the linearisation's matrices of two QPs of one problem (:data:`SWAPPED`)."""
     da, db = a.__dict__, b.__dict__
@@ -169,9 +221,7 @@ class BackgroundRefresh:
         if self.process:
             self.start()  # (normally done already, by the controller's reset)
         if self.process:  # the inputs go with the job (the child has its own buffers)
-            r = self.refs
-            msg = (x_hat.copy(), taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(),
-                   r.stage_ub.copy(), self._tff.copy())  # fmt: skip
+            msg = self._message(x_hat.copy(), taus, U, u_prev, p)
             self._job = self._pool.submit(self._run_remote, msg)
         else:
             self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p)
@@ -198,12 +248,7 @@ class BackgroundRefresh:
             S = ctrl.propagate(x, U, rollout=roll)
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
-        n, N, nx = pr.n, pr.N, 4 * pr.n
-        Xf, Af, Bf = roll[:3]
-        X = Xf.reshape(N, nx).T
-        A = Af.reshape(N, nx, nx).transpose(0, 2, 1)
-        B = Bf.reshape(N, n, nx).transpose(0, 2, 1)
-        self.qp.linearised(X, A, B, U, u_prev)
+        self.qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev)
         return S, t_prop
 
     def _factorise(self) -> bool:
@@ -247,13 +292,17 @@ class BackgroundRefresh:
         child.close()
         self._conn = parent
         if x0 is not None:
-            pr, r = self.ctrl.prob, self.refs
-            U = self.ctrl.U
-            msg = (np.array(x0, dtype=float), np.zeros((self.lead, pr.n)), U.copy(),
-                   np.zeros(pr.n), pr.p.copy(), r.X_ref.copy(), r.stage_lb.copy(),
-                   r.stage_ub.copy(), self._tff.copy())  # fmt: skip
-            parent.send(msg)
+            pr = self.ctrl.prob
+            taus, u_prev = np.zeros((self.lead, pr.n)), np.zeros(pr.n)
+            parent.send(self._message(np.array(x0, dtype=float), taus, self.ctrl.U.copy(),
+                                      u_prev, pr.p.copy()))  # fmt: skip
             parent.recv()  # (whatever it says: the loop's jobs report their own failures)
+
+    def _message(self, x, taus, U, u_prev, p) -> tuple:
+        """A job for the worker process: its inputs and copies of the step's references."""
+        r = self.refs
+        return (x, taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(), r.stage_ub.copy(),
+                self._tff.copy())  # fmt: skip
 
     def _run_remote(self, msg: tuple) -> tuple:
         """The job with its condensing in the worker process (called on the helper thread):
@@ -342,4 +391,11 @@ class BackgroundRefresh:
             self._proc = self._conn = None
 
 
-__all__ = ["BackgroundRefresh", "StepReferences", "swap_matrices", "SWAPPED", "TRANSFERRED"]
+__all__ = [
+    "BackgroundRefresh",
+    "RolloutThread",
+    "StepReferences",
+    "swap_matrices",
+    "SWAPPED",
+    "TRANSFERRED",
+]

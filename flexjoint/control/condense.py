@@ -29,6 +29,17 @@ def smooth_matrices(n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
     return D, E
 
 
+def stage_matrices(roll: tuple, n: int, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rollout X (4n, N) = x_1 .. x_N and the stage Jacobians A (N, 4n, 4n), B (N, 4n, n)
+    (A[k] = d x_{k+1} / d x_k) from ``rti_lin``'s flat outputs (Xf, Af, Bf, ...) (views)."""
+    nx = 4 * n
+    Xf, Af, Bf = roll[:3]
+    X = Xf.reshape(N, nx).T
+    A = Af.reshape(N, nx, nx).transpose(0, 2, 1)
+    B = Bf.reshape(N, n, nx).transpose(0, 2, 1)
+    return X, A, B
+
+
 class CondensedQP:
     """Buffers and fill rules of the condensed QP of ``prob`` (module docstring).
 
@@ -399,4 +410,4 @@ class CondensedQP:
         return max(0.0, viol, float(t.max()))
 
 
-__all__ = ["CondensedQP", "smooth_matrices"]
+__all__ = ["CondensedQP", "smooth_matrices", "stage_matrices"]

@@ -20,14 +20,12 @@ differ in what they report).
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor, wait
-from typing import Any
 
 import numpy as np
 
-from .background import BackgroundRefresh
+from .background import BackgroundRefresh, RolloutThread
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
-from .condense import CondensedQP
+from .condense import CondensedQP, stage_matrices
 from .functions import Buffered, compiled, rti_functions, rti_grad_qp
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
@@ -140,19 +138,12 @@ class RTIController(Controller):
         # propagation) runs one period earlier than its condensing and factorisation
         self._spread = self.prepare_every_step and self.hessian_refresh >= 3
         # ... and that rollout on a second thread, beside the gradient step of the period
-        # (CasADi releases the GIL while a Function runs): see _submit
+        # (CasADi releases the GIL while a Function runs): background.RolloutThread
         self.refresh_thread = bool(refresh_thread)
         if self.refresh_thread and not self._spread:
             raise ValueError("refresh_thread needs prepare_every_step and hessian_refresh >= 3")
-        self._pool: Any = None  # its one worker thread (created at the first job)
         self.background_time = 0.0  # [s] wall time of the job the last preparation took up
-        self._job: Any = None  # the last job submitted (its buffers are busy until done)
-        self._rollout_w: Any = None
-        self._tff_w = np.zeros(0)
-        if self.refresh_thread:  # the job's own buffers: the loop's stay free
-            self._rollout_w = Buffered(lin)
-            self._tff_w = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
-            self._rollout_w.bind({3: self._tff_w}, {})
+        self._rollout_thread = RolloutThread(self, lin) if self.refresh_thread else None
         self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
         self.preparation_error = ""
         # (k, x_hat, Ubar, rollout, its propagation's time, its back-off): a spread refresh
@@ -230,15 +221,11 @@ class RTIController(Controller):
     def linearise(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> float:
         """Refresh: rollout of Ubar (N, n) from x0 with Jacobians (``rollout``: done already,
         by :meth:`rollout`), the whole QP rebuilt; returns the cost at Ubar."""
-        pr = self.prob
-        n, N, nx = pr.n, pr.N, 4 * pr.n
         self._age = 0
         if self._bg is not None:  # a refresh here: a pending job (which shares the
             self._bg.discard()  # zero-order functions) is finished and dropped first
-        Xf, Af, Bf = (rollout if rollout is not None else self.rollout(x0, Ubar))[:3]
-        X = Xf.reshape(N, nx).T  # (nx, N): x_1 .. x_N
-        A = Af.reshape(N, nx, nx).transpose(0, 2, 1)  # A[k] = d x_{k+1} / d x_k
-        B = Bf.reshape(N, n, nx).transpose(0, 2, 1)  # B[k] = d x_{k+1} / d u_k
+        roll = rollout if rollout is not None else self.rollout(x0, Ubar)
+        X, A, B = stage_matrices(roll, self.prob.n, self.prob.N)
         cost = self.qp.linearised(X, A, B, Ubar, self.u_prev)
         if self._var_g is not None:
             cost += self.variance_gradient(X)
@@ -394,20 +381,16 @@ class RTIController(Controller):
             _, x_hat, Ubar, roll, self._prep_backoff_time, self.backoff = ahead
             self._condense_and_factorise(x_hat, Ubar, self.linearise(x_hat, Ubar, roll))
             return
-        tau = self.u_prev + pr.tau_ff  # the torque applied over this period
-        x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
-        pr.at_step(k)  # the next step's references
-        Ubar = self.shifted(self.U)
+        x_hat, Ubar = self._predicted(k)
         if not refresh:  # the gradient step's data at x_hat, corrected at the measurement
             job = None  # step k + 1 refreshes: its rollout now (the spread), on the worker
             ahead_next = self._spread and self._since_refresh + 2 >= self.hessian_refresh
-            if ahead_next and self.refresh_thread:  # beside this gradient step
+            thread = self._rollout_thread
+            if ahead_next and thread is not None:  # beside this gradient step
                 x2, U2 = self._ahead_inputs(k, x_hat, Ubar)
-                job = self._submit(x2, U2, k + 1)
+                job = thread.submit(x2, U2, pr.T_ff, pr.p, k + 1)
                 pr.at_step(k)  # (the inputs were step k + 1's)
-            cost0 = self.gradient(x_hat, Ubar)
-            self.qp.keep_prepared()
-            self._prepared = (x_hat, Ubar, cost0, False)
+            self._prepare_gradient(x_hat, Ubar)
             if ahead_next:
                 if job is None:
                     x2, U2 = self._ahead_inputs(k, x_hat, Ubar)
@@ -418,17 +401,35 @@ class RTIController(Controller):
                 # row bounds are already kept (keep_prepared above); the logged back-off stays
                 # the one in use until the refresh
                 in_use = self.backoff
-                if job is None:
+                if job is None or thread is None:
                     roll = self.rollout(x2, U2, copy=True)
                 else:  # (its exception: a failed preparation)
-                    t_wait = time.perf_counter()
-                    roll, self.background_time = job.result()
-                    self.worker_wait += time.perf_counter() - t_wait
+                    roll, self.background_time = thread.take(job)
                     if self._zo is not None:  # numpy, which holds the GIL: on this thread
                         self.tighten(x2, U2, roll)
                 self._ahead = (k + 1, x2, U2, roll, self.backoff_time, self.backoff)
                 self.backoff = in_use
             return
+        self._prepare_refresh(x_hat, Ubar)
+
+    def _predicted(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Step k's predicted state x_hat (one period of the prediction model from the last
+        measurement, with the torque applied over it) and its shifted plan; step k's
+        references set."""
+        pr = self.prob
+        tau = self.u_prev + pr.tau_ff  # the torque applied over this period
+        x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
+        pr.at_step(k)
+        return x_hat, self.shifted(self.U)
+
+    def _prepare_gradient(self, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
+        """A gradient step prepared at x_hat: its g and rows' bounds kept for the feedback."""
+        cost0 = self.gradient(x_hat, Ubar)
+        self.qp.keep_prepared()
+        self._prepared = (x_hat, Ubar, cost0, False)
+
+    def _prepare_refresh(self, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
+        """A refresh prepared at x_hat on this thread: linearise, condense, factorise."""
         self.backoff_time = 0.0
         cost0 = self.linearise(x_hat, Ubar)
         self._prep_backoff_time = self.backoff_time  # reported with the step it prepared
@@ -442,13 +443,10 @@ class RTIController(Controller):
         whose job comes later (submitted late) waits for it as a gradient step. Where no job
         is pending at a refresh step (the first refresh after arming ran its own, a failure
         dropped it) the step refreshes on this thread as without the worker."""
-        pr, bg = self.prob, self._bg
+        bg = self._bg
         assert bg is not None
         self.background_time = 0.0
-        tau = self.u_prev + pr.tau_ff  # the torque applied over this period
-        x_hat = self._predict(self._x_last, tau, pr.p)[0].copy()
-        pr.at_step(k)
-        Ubar = self.shifted(self.U)
+        x_hat, Ubar = self._predicted(k)
         if bg.step == k:
             got = bg.take_up(k)
             if got is not None:
@@ -461,18 +459,13 @@ class RTIController(Controller):
         elif refresh and bg.step is not None:  # its job comes at a later step
             refresh = False
         if refresh:
-            self.backoff_time = 0.0
-            cost0 = self.linearise(x_hat, Ubar)
-            self._prep_backoff_time = self.backoff_time
-            self._condense_and_factorise(x_hat, Ubar, cost0)
+            self._prepare_refresh(x_hat, Ubar)
             return
         due = self._bg_resubmit or self._since_refresh + 1 + bg.lead >= self.hessian_refresh
         if due and bg.step is None and not self._took_up:
             self._bg_resubmit = False
             bg.submit(k, x_hat, Ubar)  # (none where the run ends before its step)
-        cost0 = self.gradient(x_hat, Ubar)
-        self.qp.keep_prepared()
-        self._prepared = (x_hat, Ubar, cost0, False)
+        self._prepare_gradient(x_hat, Ubar)
 
     def _ahead_inputs(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
         """The spread refresh's start for step k + 1: x_{k+1} predicted from x_hat with the
@@ -481,21 +474,6 @@ class RTIController(Controller):
         x2 = self._predict(x_hat, Ubar[0] + pr.tau_ff, pr.p)[0].copy()
         pr.at_step(k + 1)
         return x2, self.shifted(Ubar)
-
-    def _submit(self, x2: np.ndarray, U2: np.ndarray, k: int):
-        """``refresh_thread``: refresh step k's rollout with Jacobians from x2 along U2 to
-        the worker thread, its inputs copied (T_ff of the step into the job's own buffer, the
-        parameters now): the numbers are those of the spread on one thread, bit for bit. The
-        preparation runs its gradient step meanwhile, then takes the rollout up and runs the
-        zero-order propagation itself (numpy holds the GIL: on the worker, beside the control
-        thread, it ran 2.5x slower, 0.23 -> 0.62 ms for 30 points)."""
-        if self._job is not None:  # a discarded job (a failed preparation) may still run
-            wait([self._job])
-        self._tff_w[:] = self.prob.T_ff.T
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
-        self._job = self._pool.submit(_rollout_job, self._rollout_w, x2, U2, self.prob.p.copy(), k)
-        return self._job
 
     def _condense_and_factorise(self, x_hat: np.ndarray, Ubar: np.ndarray, cost0: float) -> None:
         """A prepared refresh's end: DAQP factorises the QP just condensed at x_hat (and,
@@ -608,22 +586,9 @@ class RTIController(Controller):
 
     def close(self) -> None:
         """Let the worker threads go (a later job starts them again)."""
-        if self._bg is not None:
-            self._bg.close()
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
-            self._pool = None
-
-
-def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k: int) -> tuple:
-    """The worker thread's job (:meth:`RTIController._submit`) for refresh step k:
-    ``rti_lin`` of the plan U (N, n) from x0 with parameters p (T_ff already in the buffer),
-    copied: compiled code only, so the GIL stays free for the control thread (the zero-order
-    propagation, numpy, runs on the control thread after it). Returns (rollout, its time
-    [s])."""
-    t0 = time.perf_counter()
-    roll = tuple(a.copy() for a in lin(x0, U.T, p))
-    return roll, time.perf_counter() - t0
+        for worker in (self._bg, self._rollout_thread):
+            if worker is not None:
+                worker.close()
 
 
 __all__ = ["RTIController"]

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-import time
-from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -20,9 +18,15 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
-
-Echo = Callable[[str], None]
-
+from .deadlines import (
+    Echo,
+    deadline_check,
+    machine_stalls,
+    miss_counts,
+    off_cpu_note,
+    with_deadline_check,
+    work_check,
+)
 
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
 # + a refresh's rollout on a second thread, beside the gradient step of the same preparation
@@ -81,7 +85,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
         f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
         f"{out['fast_rtf']:.2f}  over Ts {out['fast_deadline_misses']}"
-        + _off({"off_cpu_misses": out.get("fast_off_cpu_misses", 0)})
+        + off_cpu_note({"off_cpu_misses": out.get("fast_off_cpu_misses", 0)})
     )
     echo(
         f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"
@@ -94,47 +98,6 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
     )
     if not out["jit_used"]:
         echo(f"  note: the fast solver ran on CasADi's virtual machine ({fast.solver.jit_error})")
-    return out
-
-
-def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
-    """The machine's own deadline misses: a loop that only reads the clocks for ``seconds``,
-    counting the gaps over the period ``dt`` [s] (the thread descheduled: its CPU time did not
-    advance with the wall clock). No controller on this machine can keep every deadline of a
-    run that meets such a gap. Returns {stalls, max_gap_ms, seconds}."""
-    wall, cpu = time.perf_counter, time.thread_time
-    t0 = last = wall()
-    c_last = cpu()
-    stalls, worst = 0, 0.0
-    while last - t0 < seconds:
-        now, c_now = wall(), cpu()
-        gap = now - last
-        if gap > dt and c_now - c_last < 0.5 * gap:
-            stalls += 1
-        worst = max(worst, gap)
-        last, c_last = now, c_now
-    return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
-
-
-def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
-    """Steps whose work ``wall_ms`` (from step ``first`` on) exceeds the period, and, from
-    the run ``res``'s per-step work on the wall clock and in CPU time (/solver/work_time,
-    cpu_time: the step and its preparation, the loop's window), ``off_cpu_misses``: the
-    misses whose thread ran for under half that window (descheduled by the machine, or
-    waiting for the GIL behind a worker thread) and ``cpu_over``: the steps whose CPU time
-    alone exceeds the period (the work does not fit, whatever the machine does). A wait
-    for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time."""
-    over = wall_ms > dt_ms
-    out = {"deadline_misses": int(np.count_nonzero(over))}
-    ex = {} if res is None else res.solver.extra
-    if "cpu_time" in ex and "work_time" in ex:
-        n = wall_ms.size
-        cpu = np.asarray(ex["cpu_time"])[first : first + n] * 1e3
-        if "worker_wait" in ex:
-            cpu = cpu + np.asarray(ex["worker_wait"])[first : first + n] * 1e3
-        win = np.asarray(ex["work_time"])[first : first + n] * 1e3
-        out["off_cpu_misses"] = int(np.count_nonzero(over & (cpu < 0.5 * win)))
-        out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
     return out
 
 
@@ -203,15 +166,9 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
     echo(
         f"  {label:42s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
-        f"over Ts {row['deadline_misses']}{_off(row)}{extra}"
+        f"over Ts {row['deadline_misses']}{off_cpu_note(row)}{extra}"
     )
     return row
-
-
-def _off(row: dict) -> str:
-    """' (k off-CPU)' where some of a row's misses were spent mostly off the CPU."""
-    k = row.get("off_cpu_misses", 0)
-    return f" ({k} off-CPU)" if k else ""
 
 
 def gp_model_for_bench(
@@ -263,7 +220,7 @@ def bench_command(
     summary = run_bench(cfg, duration=duration, echo=echo)
     summary["machine_stalls"] = probe
     if not extra:
-        return _with_deadline_check(summary, echo)
+        return with_deadline_check(summary, echo)
     echo("more rows (fast solver only):")
     from .simulate import run
 
@@ -275,81 +232,54 @@ def bench_command(
         pass
     wanted = [t.lower() for t in only]
 
-    def pick(c: Config, label: str, echo_: Echo = echo, dur: float | None = None) -> Any:
-        """fast_row where ``only`` takes the label (else None, dropped below)."""
-        if wanted and not any(t in label.lower() for t in wanted):
-            return None
-        return fast_row(c, label, echo_, dur)
+    rows: list[dict] = []
 
-    def pick_refit(model: Path) -> Any:
-        label = "online retrain"
-        return None if wanted and not any(t in label for t in wanted) else refit_row(model, echo)
+    def taken(label: str) -> bool:  # by ``only``
+        return not wanted or any(t in label.lower() for t in wanted)
 
-    rows: list[Any] = []
+    def add(c: Config, label: str, dur: float | None = duration) -> None:
+        """The row of config c (over ``dur``; None: the config's own duration)."""
+        if taken(label):
+            rows.append(fast_row(c, label, echo, dur))
+
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
-        rows.append(  # the gradient steps prepared too: at the measurement only the QP
-            pick(cfg.with_overrides(*EVERY), "report design, every step prepared", echo, duration)
+        # the gradient steps prepared too: at the measurement only the QP
+        add(cfg.with_overrides(*EVERY), "report design, every step prepared")
+        add(cfg.with_overrides("mpc.hessian_refresh=1"), "exact RTI (Hessian every step)")
+        # the baseline of the row above: DAQP factorises H itself
+        add(
+            cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
+            "exact RTI, DAQP factorises H",
         )
-        rows.append(
-            pick(
-                cfg.with_overrides("mpc.hessian_refresh=1"),
-                "exact RTI (Hessian every step)",
-                echo,
-                duration,
-            )
+        add(
+            cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
+            "exact RTI, split phases",
         )
-        rows.append(  # the baseline of the row above: DAQP factorises H itself
-            pick(
-                cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
-                "exact RTI, DAQP factorises H",
-                echo,
-                duration,
-            )
+        # + the refresh's QP solved once at the predicted state
+        add(cfg.with_overrides("mpc.hessian_refresh=1", *EVERY), "exact RTI, every step prepared")
+        add(
+            load(root / "case1_nominal_near_limit.yaml"),
+            "near-limit design (30 x 10 ms, RK4)",
+            None,
         )
-        rows.append(
-            pick(
-                cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
-                "exact RTI, split phases",
-                echo,
-                duration,
-            )
+        add(
+            load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
+            "near-limit design, split phases",
+            None,
         )
-        rows.append(  # + the refresh's QP solved once at the predicted state
-            pick(
-                cfg.with_overrides("mpc.hessian_refresh=1", *EVERY),
-                "exact RTI, every step prepared",
-                echo,
-                duration,
-            )
-        )
-        rows.append(
-            pick(
-                load(root / "case1_nominal_near_limit.yaml"),
-                "near-limit design (30 x 10 ms, RK4)",
-                echo,
-            )
-        )
-        rows.append(
-            pick(
-                load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
-                "near-limit design, split phases",
-                echo,
-            )
-        )
-        rows.append(  # the gradient steps prepared too: the latency is the QP's
-            pick(
-                load(root / "case1_nominal_near_limit.yaml", EVERY),
-                "near-limit design, every step prepared",
-                echo,
-            )
+        # the gradient steps prepared too: the latency is the QP's
+        add(
+            load(root / "case1_nominal_near_limit.yaml", EVERY),
+            "near-limit design, every step prepared",
+            None,
         )
         for label, sets in (  # issue 13: the 3R arm (90 inputs at N = 30), plain and prepared
             ("3R arm (N = 30)", []),
             ("3R arm, every step prepared", EVERY),
         ):
-            rows.append(pick(load(root / "3r_nominal.yaml", sets), label, echo, duration))
+            add(load(root / "3r_nominal.yaml", sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
         circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
         enc = ["sim.sensors={counts_per_rev: 131072}"]
@@ -361,24 +291,18 @@ def bench_command(
                 [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}", *circle, *enc],
             ),
         ):
-            rows.append(pick(cfg.with_overrides(sets), label, echo, duration))
+            add(cfg.with_overrides(sets), label)
         model = gp_model_for_bench(results_dir, tmp, echo=echo)
         gp_cfg = load(
             root / "case1_offline_gp_rich.yaml", [f"scenario.predictor.model={model.resolve()}"]
         )
-        rows.append(pick(gp_cfg, "offline GP, 100 points", echo, duration))
-        rows.append(
-            pick(
-                gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared", echo, duration
-            )
-        )
+        add(gp_cfg, "offline GP, 100 points")
+        add(gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared")
         near_limit = f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}"  # (a section:
         # first in the items, which the ones after it refine)
 
         def gp_row(sets: list[str], label: str) -> None:  # the rows on the GP study config
-            rows.append(
-                pick(load(root / "case1_offline_gp_rich.yaml", sets), label, echo, duration)
-            )
+            add(load(root / "case1_offline_gp_rich.yaml", sets), label)
 
         nl_gp = [near_limit, f"scenario.predictor.model={model.resolve()}"]
         for label, more in (  # issue 13's "near-limit design, GP 100 points"
@@ -392,15 +316,13 @@ def bench_command(
             ),
         ):
             gp_row([*nl_gp, *more], label)
-        rows.append(  # the same data as a subset-of-regressors GP on 30 inducing points
-            pick(
-                gp_cfg.with_overrides("scenario.predictor.sparse=30"),
-                "offline GP, SoR 30 of 100 points",
-                echo,
-                duration,
-            )
+        # the same data as a subset-of-regressors GP on 30 inducing points
+        add(
+            gp_cfg.with_overrides("scenario.predictor.sparse=30"),
+            "offline GP, SoR 30 of 100 points",
         )
-        rows.append(pick_refit(model))
+        if taken("online retrain"):
+            rows.append(refit_row(model, echo))
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs
         zo = ["mpc.uncertainty.mode=zero_order", "mpc.link_limits.upper=[0.7904, 3.1416]"]
@@ -444,74 +366,9 @@ def bench_command(
         echo(f"  (extra rows skipped: {e})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    summary["rows"] = [r for r in rows if r is not None]
+    summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
-    return _with_deadline_check(summary, echo)
-
-
-def deadline_check(summary: dict) -> list[str]:
-    """The rows of a bench ``summary`` (as :func:`bench_command` returns it) with a step over
-    the control period, as "label (k steps)" or "label (k steps, j off-CPU)"; empty: every
-    row kept every deadline."""
-    missed = []
-    for r in _all_rows(summary):
-        k = r.get("deadline_misses")
-        if k:
-            j = r.get("off_cpu_misses", 0)
-            missed.append(f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''})")
-    return missed
-
-
-def work_check(summary: dict) -> list[str]:
-    """The rows with a step whose control-thread CPU time alone exceeded the period (the
-    work does not fit in it, whatever the machine does), as "label (k steps)"."""
-    return [
-        f"{r['label'].strip()} ({r['cpu_over']} steps)"
-        for r in _all_rows(summary)
-        if r.get("cpu_over")
-    ]
-
-
-def _all_rows(summary: dict) -> list[dict]:
-    """The fast row (its miss counts under the rows' names), then the other rows."""
-    fast = {
-        k[5:]: summary[k]
-        for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
-        if k in summary
-    }
-    return [{"label": "fast (rti)", **fast}, *summary.get("rows", [])]
-
-
-def _with_deadline_check(summary: dict, echo: Echo) -> dict:
-    n = 1 + len(summary.get("rows", []))
-    missed = deadline_check(summary)
-    summary["deadline_check"] = {"passed": not missed, "missed": missed}
-    _verdict(echo, "deadline check", missed, n, "missed the period", "no step over the period")
-    over = work_check(summary)
-    summary["work_check"] = {"passed": not over, "over": over}
-    _verdict(
-        echo, "work check", over, n, "had a step with more CPU time than Ts",
-        "no step's own CPU time over the period",
-    )  # fmt: skip
-    stalls = summary.get("machine_stalls")
-    if stalls:
-        echo(
-            "the machine itself (a loop reading the clocks, before and after the rows): "
-            + ", ".join(
-                f"{m['stalls']} stalls over the period in {m['seconds']:g} s (max gap "
-                f"{m['max_gap_ms']:.2f} ms)"
-                for m in stalls
-            )
-        )
-    return summary
-
-
-def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str) -> None:
-    """One line: the check passed in all n rows, or FAILED with the rows that did not."""
-    if bad:
-        echo(f"{check} FAILED: {len(bad)} of {n} rows {fail}: " + "; ".join(bad))
-    else:
-        echo(f"{check} passed: {ok} in {n} row{'s' * (n > 1)}")
+    return with_deadline_check(summary, echo)
 
 
 __all__ = [

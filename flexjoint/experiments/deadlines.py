@@ -1,0 +1,143 @@
+"""Deadline accounting of the bench (issue 13): whose miss is it?
+
+A step misses when its work (the solve, with split phases the preparation after it, with an
+estimator its update) exceeds the control period. :func:`miss_counts` splits the misses by
+the control thread's CPU time over the loop's window of each step (``/solver/work_time``,
+``cpu_time``, ``worker_wait``): off the CPU for most of it (descheduled by the machine, or
+waiting for the GIL behind a worker), or work whose CPU time alone exceeds the period.
+:func:`machine_stalls` measures the machine's own gaps with a loop that only reads the
+clocks. :func:`deadline_check` and :func:`work_check` name the rows of a bench summary that
+missed; :func:`with_deadline_check` adds both verdicts to it and prints them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+Echo = Callable[[str], None]
+
+
+def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
+    """The machine's own deadline misses: a loop that only reads the clocks for ``seconds``,
+    counting the gaps over the period ``dt`` [s] (the thread descheduled: its CPU time did not
+    advance with the wall clock). No controller on this machine can keep every deadline of a
+    run that meets such a gap. Returns {stalls, max_gap_ms, seconds}."""
+    wall, cpu = time.perf_counter, time.thread_time
+    t0 = last = wall()
+    c_last = cpu()
+    stalls, worst = 0, 0.0
+    while last - t0 < seconds:
+        now, c_now = wall(), cpu()
+        gap = now - last
+        if gap > dt and c_now - c_last < 0.5 * gap:
+            stalls += 1
+        worst = max(worst, gap)
+        last, c_last = now, c_now
+    return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
+
+
+def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
+    """Steps whose work ``wall_ms`` (from step ``first`` on) exceeds the period, and, from
+    the run ``res``'s per-step work on the wall clock and in CPU time (/solver/work_time,
+    cpu_time: the step and its preparation, the loop's window), ``off_cpu_misses``: the
+    misses whose thread ran for under half that window (descheduled by the machine, or
+    waiting for the GIL behind a worker thread) and ``cpu_over``: the steps whose CPU time
+    alone exceeds the period (the work does not fit, whatever the machine does). A wait
+    for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time."""
+    over = wall_ms > dt_ms
+    out = {"deadline_misses": int(np.count_nonzero(over))}
+    ex = {} if res is None else res.solver.extra
+    if "cpu_time" in ex and "work_time" in ex:
+        n = wall_ms.size
+        cpu = np.asarray(ex["cpu_time"])[first : first + n] * 1e3
+        if "worker_wait" in ex:
+            cpu = cpu + np.asarray(ex["worker_wait"])[first : first + n] * 1e3
+        win = np.asarray(ex["work_time"])[first : first + n] * 1e3
+        out["off_cpu_misses"] = int(np.count_nonzero(over & (cpu < 0.5 * win)))
+        out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
+    return out
+
+
+def off_cpu_note(row: dict) -> str:
+    """' (k off-CPU)' where some of a row's misses were spent mostly off the CPU."""
+    k = row.get("off_cpu_misses", 0)
+    return f" ({k} off-CPU)" if k else ""
+
+
+def deadline_check(summary: dict) -> list[str]:
+    """The rows of a bench ``summary`` (as :func:`bench_command` returns it) with a step over
+    the control period, as "label (k steps)" or "label (k steps, j off-CPU)"; empty: every
+    row kept every deadline."""
+    missed = []
+    for r in _all_rows(summary):
+        k = r.get("deadline_misses")
+        if k:
+            j = r.get("off_cpu_misses", 0)
+            missed.append(f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''})")
+    return missed
+
+
+def work_check(summary: dict) -> list[str]:
+    """The rows with a step whose control-thread CPU time alone exceeded the period (the
+    work does not fit in it, whatever the machine does), as "label (k steps)"."""
+    return [
+        f"{r['label'].strip()} ({r['cpu_over']} steps)"
+        for r in _all_rows(summary)
+        if r.get("cpu_over")
+    ]
+
+
+def _all_rows(summary: dict) -> list[dict]:
+    """The fast row (its miss counts under the rows' names), then the other rows."""
+    fast = {
+        k[5:]: summary[k]
+        for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
+        if k in summary
+    }
+    return [{"label": "fast (rti)", **fast}, *summary.get("rows", [])]
+
+
+def with_deadline_check(summary: dict, echo: Echo) -> dict:
+    n = 1 + len(summary.get("rows", []))
+    missed = deadline_check(summary)
+    summary["deadline_check"] = {"passed": not missed, "missed": missed}
+    _verdict(echo, "deadline check", missed, n, "missed the period", "no step over the period")
+    over = work_check(summary)
+    summary["work_check"] = {"passed": not over, "over": over}
+    _verdict(
+        echo, "work check", over, n, "had a step with more CPU time than Ts",
+        "no step's own CPU time over the period",
+    )  # fmt: skip
+    stalls = summary.get("machine_stalls")
+    if stalls:
+        echo(
+            "the machine itself (a loop reading the clocks, before and after the rows): "
+            + ", ".join(
+                f"{m['stalls']} stalls over the period in {m['seconds']:g} s (max gap "
+                f"{m['max_gap_ms']:.2f} ms)"
+                for m in stalls
+            )
+        )
+    return summary
+
+
+def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str) -> None:
+    """One line: the check passed in all n rows, or FAILED with the rows that did not."""
+    if bad:
+        echo(f"{check} FAILED: {len(bad)} of {n} rows {fail}: " + "; ".join(bad))
+    else:
+        echo(f"{check} passed: {ok} in {n} row{'s' * (n > 1)}")
+
+
+__all__ = [
+    "machine_stalls",
+    "miss_counts",
+    "off_cpu_note",
+    "deadline_check",
+    "work_check",
+    "with_deadline_check",
+]
