@@ -45,44 +45,6 @@ SWAPPED = ("H", "A", "_G", "_Gx", "_Wx", "_Arx", "_Y", "_Yx", "_g0", "_Gthx", "_
            "_qs0")  # fmt: skip
 
 
-# what the worker process sends back: the arrays that feedback, violation and DAQP read
-# (the work buffers _G and _Gx stay there)
-TRANSFERRED = ("H", "A", "_Wx", "_Y", "_Yx", "_g0", "_Gthx", "_e0", "_Gqx", "_qs0", "g",
-               "_lb_all", "_ub_all")  # fmt: skip
-
-NUMERICAL_TYPES: dict[str, type[Exception]] = {
-    "LinAlgError": np.linalg.LinAlgError,
-    "FloatingPointError": FloatingPointError,
-    "ZeroDivisionError": ZeroDivisionError,
-    "OverflowError": OverflowError,
-    "ArithmeticError": ArithmeticError,
-}
-
-
-def _child_loop(bg: BackgroundRefresh, conn: Any) -> None:
-    """The worker process (forked): condense each job it is sent until told to stop (None)
-    or its parent goes (EOF). Bad numbers are sent back as such; anything else as an
-    error."""
-    import signal
-
-    from .base import NUMERICAL_FAILURES
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        try:
-            conn.send(("ok", bg._condense_remote(msg)))
-        except NUMERICAL_FAILURES as e:
-            conn.send(("failed", type(e).__name__, str(e)))
-        except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
-            conn.send(("error", type(e).__name__, str(e)))
-
-
 class StepReferences:
     """The problem as one step sees it, for a worker: the step's state reference and the
     bounds on the plan copied (the loop moves the problem's own on with
@@ -191,8 +153,7 @@ class BackgroundRefresh:
         self.step: int | None = None  # the step the pending job is for (None: none)
         self.process = bool(process)  # the condensing in a worker process (start())
         self.kind = "process" if self.process else "thread"
-        self._proc: Any = None
-        self._conn: Any = None
+        self._proc: Any = None  # its WorkerProcess, once started
 
     def submit(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
         """At the preparation of step k (its references set): a job for step k + L from the
@@ -222,7 +183,7 @@ class BackgroundRefresh:
             self.start()  # (normally done already, by the controller's reset)
         if self.process:  # the inputs go with the job (the child has its own buffers)
             msg = self._message(x_hat.copy(), taus, U, u_prev, p)
-            self._job = self._pool.submit(self._run_remote, msg)
+            self._job = self._pool.submit(self._proc.run, msg)
         else:
             self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p)
         self.step = k + L
@@ -268,76 +229,25 @@ class BackgroundRefresh:
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
 
-    # --- the process worker (mpc.background_worker: process) -------------------------------
     def start(self, x0: np.ndarray | None = None) -> None:
-        """Process mode: fork the worker process now (before the loop's clock starts: a
-        fork takes milliseconds) and, given the state x0, run one job there to warm it up
-        (its first writes copy the pages it shares with this process: the first job took
-        8.7 ms against 3.2; the result is dropped, and every job rewrites what it sends).
-        Where this process may not have children (a daemonic Dask worker) or cannot fork,
-        the jobs stay on a thread (``kind`` says which)."""
+        """Process mode: fork the worker process now, before the loop's clock starts (see
+        :class:`~flexjoint.control.worker_process.WorkerProcess`); where this process may
+        not have children the jobs stay on a thread (``kind`` says which)."""
         if not self.process or self._proc is not None:
             return
-        import multiprocessing as mp
+        from .worker_process import WorkerProcess
 
-        if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+        worker = WorkerProcess(self)
+        if worker.start(x0):
+            self._proc = worker
+        else:
             self.process, self.kind = False, "thread (no child processes here)"
-            return
-        ctx = mp.get_context("fork")
-        parent, child = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_child_loop, args=(self, child), daemon=True, name="rti-background"
-        )
-        self._proc.start()
-        child.close()
-        self._conn = parent
-        if x0 is not None:
-            pr = self.ctrl.prob
-            taus, u_prev = np.zeros((self.lead, pr.n)), np.zeros(pr.n)
-            parent.send(self._message(np.array(x0, dtype=float), taus, self.ctrl.U.copy(),
-                                      u_prev, pr.p.copy()))  # fmt: skip
-            parent.recv()  # (whatever it says: the loop's jobs report their own failures)
 
     def _message(self, x, taus, U, u_prev, p) -> tuple:
         """A job for the worker process: its inputs and copies of the step's references."""
         r = self.refs
         return (x, taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(), r.stage_ub.copy(),
                 self._tff.copy())  # fmt: skip
-
-    def _run_remote(self, msg: tuple) -> tuple:
-        """The job with its condensing in the worker process (called on the helper thread):
-        the process gets the job's inputs, condenses and sends the QP's matrices back; they
-        are copied into ``self.qp`` here and DAQP factorises as on the thread."""
-        t0 = time.perf_counter()
-        assert self._conn is not None
-        self._conn.send(msg)
-        reply = self._conn.recv()
-        if reply[0] != "ok":
-            kind, name, text = reply
-            if kind == "failed":  # bad numbers: a failed preparation, as on the thread
-                raise NUMERICAL_TYPES.get(name, RuntimeError)(f"{text} (in the worker process)")
-            raise ChildProcessError(f"the background worker process failed: {name}: {text}")
-        arrays, S, t_prop = reply[1]
-        qp = self.qp
-        for name, a in arrays.items():
-            old = qp.__dict__.get(name)
-            if isinstance(old, np.ndarray) and old.shape == a.shape:
-                np.copyto(old, a)  # (in place: views into these arrays stay right)
-            else:
-                setattr(qp, name, a)
-        return self._factorise(), S, t_prop, time.perf_counter() - t0
-
-    def _condense_remote(self, msg: tuple) -> tuple:
-        """The worker process's part of a job: (the QP's arrays, S, the propagation's
-        time). Runs in the child, on its own copies of everything."""
-        x, taus, U, u_prev, p, X_ref, lb, ub, tff = msg
-        np.copyto(self.refs.X_ref, X_ref)
-        np.copyto(self.refs.stage_lb, lb)
-        np.copyto(self.refs.stage_ub, ub)
-        self._tff[:] = tff
-        S, t_prop = self._condense(x, taus, U, u_prev, p)
-        d = self.qp.__dict__
-        return {k: d[k] for k in TRANSFERRED if isinstance(d.get(k), np.ndarray)}, S, t_prop
 
     def take_up(self, k: int) -> tuple | None:
         """At the preparation of step k: the job for step k, waited for if still running,
@@ -380,15 +290,8 @@ class BackgroundRefresh:
             self._pool.shutdown(wait=True)
             self._pool = None
         if self._proc is not None:
-            try:
-                self._conn.send(None)
-            except OSError:
-                pass
-            self._proc.join(timeout=2.0)
-            if self._proc.is_alive():
-                self._proc.terminate()
-            self._conn.close()
-            self._proc = self._conn = None
+            self._proc.close()
+            self._proc = None
 
 
 __all__ = [
@@ -397,5 +300,4 @@ __all__ = [
     "StepReferences",
     "swap_matrices",
     "SWAPPED",
-    "TRANSFERRED",
 ]

@@ -1,0 +1,144 @@
+"""The background refresh's worker process (``mpc.background_worker: process``).
+
+A :class:`~flexjoint.control.background.BackgroundRefresh` condenses its jobs on a thread,
+whose numpy glue holds Python's GIL in short pieces and makes the control thread wait for
+it. :class:`WorkerProcess` forks the interpreter once, at the controller's reset: the child
+has its own lock and its own copies of the worker's QP and functions. Each job's inputs
+go to it through a pipe; it predicts, rolls out, propagates and condenses
+(``BackgroundRefresh._condense``) and sends back the QP's matrices (:data:`TRANSFERRED`),
+which are copied into the worker's QP here. DAQP's workspace cannot cross a process, so
+its factorisation and first solve stay on the helper thread of this process (DAQP
+releases the GIL).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+# what the worker process sends back: the arrays that feedback, violation and DAQP read
+# (the work buffers _G and _Gx stay there)
+TRANSFERRED = ("H", "A", "_Wx", "_Y", "_Yx", "_g0", "_Gthx", "_e0", "_Gqx", "_qs0", "g",
+               "_lb_all", "_ub_all")  # fmt: skip
+
+NUMERICAL_TYPES: dict[str, type[Exception]] = {
+    "LinAlgError": np.linalg.LinAlgError,
+    "FloatingPointError": FloatingPointError,
+    "ZeroDivisionError": ZeroDivisionError,
+    "OverflowError": OverflowError,
+    "ArithmeticError": ArithmeticError,
+}
+
+
+def _child_loop(bg: Any, conn: Any) -> None:
+    """The worker process (forked): condense each job it is sent until told to stop (None)
+    or its parent goes (EOF). Bad numbers are sent back as such; anything else as an
+    error."""
+    import signal
+
+    from .base import NUMERICAL_FAILURES
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        try:
+            conn.send(("ok", _condense_message(bg, msg)))
+        except NUMERICAL_FAILURES as e:
+            conn.send(("failed", type(e).__name__, str(e)))
+        except Exception as e:  # noqa: BLE001 - reported to the parent, which raises it
+            conn.send(("error", type(e).__name__, str(e)))
+
+
+class WorkerProcess:
+    """The forked worker of ``bg``, a BackgroundRefresh (module docstring)."""
+
+    def __init__(self, bg: Any):
+        self.bg = bg
+        self._proc: Any = None
+        self._conn: Any = None
+
+    def start(self, x0: np.ndarray | None = None) -> bool:
+        """Fork now (a fork takes milliseconds: before the loop's clock starts) and, given
+        the state x0, run one job there to warm it up (its first writes copy the pages it
+        shares with this process: the first job took 8.7 ms against 3.2; the result is
+        dropped, and every job rewrites what it sends). False where this process may not
+        have children (a daemonic Dask worker) or cannot fork."""
+        import multiprocessing as mp
+
+        if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+            return False
+        ctx = mp.get_context("fork")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_child_loop, args=(self.bg, child), daemon=True, name="rti-background"
+        )
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        if x0 is not None:
+            bg = self.bg
+            pr = bg.ctrl.prob
+            taus, u_prev = np.zeros((bg.lead, pr.n)), np.zeros(pr.n)
+            parent.send(bg._message(np.array(x0, dtype=float), taus, bg.ctrl.U.copy(),
+                                    u_prev, pr.p.copy()))  # fmt: skip
+            parent.recv()  # (whatever it says: the loop's jobs report their own failures)
+        return True
+
+    def run(self, msg: tuple) -> tuple:
+        """A job (on the helper thread): the process condenses, the matrices are copied into
+        the worker's QP here and DAQP factorises as on the thread. Returns what
+        ``BackgroundRefresh._run`` returns."""
+        t0 = time.perf_counter()
+        self._conn.send(msg)
+        reply = self._conn.recv()
+        if reply[0] != "ok":
+            kind, name, text = reply
+            if kind == "failed":  # bad numbers: a failed preparation, as on the thread
+                raise NUMERICAL_TYPES.get(name, RuntimeError)(f"{text} (in the worker process)")
+            raise ChildProcessError(f"the background worker process failed: {name}: {text}")
+        arrays, S, t_prop = reply[1]
+        qp = self.bg.qp
+        for name, a in arrays.items():
+            old = qp.__dict__.get(name)
+            if isinstance(old, np.ndarray) and old.shape == a.shape:
+                np.copyto(old, a)  # (in place: views into these arrays stay right)
+            else:
+                setattr(qp, name, a)
+        return self.bg._factorise(), S, t_prop, time.perf_counter() - t0
+
+    def close(self) -> None:
+        """Stop the process (asked, then terminated if it does not go within 2 s)."""
+        if self._proc is None:
+            return
+        try:
+            self._conn.send(None)
+        except OSError:
+            pass
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._conn.close()
+        self._proc = self._conn = None
+
+
+def _condense_message(bg: Any, msg: tuple) -> tuple:
+    """The child's part of a job: (the QP's arrays, S, the propagation's time), on its own
+    copies of everything."""
+    x, taus, U, u_prev, p, X_ref, lb, ub, tff = msg
+    np.copyto(bg.refs.X_ref, X_ref)
+    np.copyto(bg.refs.stage_lb, lb)
+    np.copyto(bg.refs.stage_ub, ub)
+    bg._tff[:] = tff
+    S, t_prop = bg._condense(x, taus, U, u_prev, p)
+    d = bg.qp.__dict__
+    return {k: d[k] for k in TRANSFERRED if isinstance(d.get(k), np.ndarray)}, S, t_prop
+
+
+__all__ = ["WorkerProcess", "TRANSFERRED"]
