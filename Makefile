@@ -22,8 +22,9 @@ check: install
 	$(BIN)/ruff format --check flexjoint tests scripts
 	$(BIN)/mypy
 
+# the tests on every core, one test file per worker (a file's module fixtures built once)
 test: check
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile
 
 bench: install
 	$(BIN)/flexjoint bench
