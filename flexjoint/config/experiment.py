@@ -332,6 +332,13 @@ class OnlineConfig:
         doc="retrain in a worker thread, off the control path: the new model takes effect "
         "this many control steps after the data were taken (none: at once, in the loop)",
     )
+    retrain_worker: Literal["thread", "process"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="with retrain_delay: where the retrains run: a thread (default) or a forked "
+        "worker process, which does not share Python's GIL with the control loop (the same "
+        "numbers); on a thread where no child process can be made (a daemonic Dask worker)",
+    )
     label_window: int | None = spec(
         None,
         omit_if_none=True,
@@ -578,6 +585,12 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
         case = dataclasses.replace(case, reference=resolve_reference(case.reference, n, ctx))
         case = reference_case(case, robot, case_keys or set(), ctx)
     scenario = broadcast(cfg.scenario, n, ctx, "scenario")
+    if scenario.online.retrain_worker is not None and scenario.online.retrain_delay is None:
+        raise ctx.error(
+            "scenario.online.retrain_worker",
+            "where the retrains run off the control path: needs retrain_delay",
+            other="scenario.online.retrain_delay",
+        )
     if mpc.background_worker == "process" and scenario.online.enabled:
         raise ctx.error(
             "mpc.background_worker",

@@ -36,6 +36,7 @@ THREAD = ["mpc.refresh_thread=true"]
 CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
 BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
 PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
+RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
 
 
 def packaged_configs() -> Path:
@@ -140,6 +141,12 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         row["prep_p50_ms"] = float(np.median(ran)) if ran.size else 0.0
         row["prep_max_ms"] = float(ran.max()) if ran.size else 0.0
         work = work + prep
+    lt = res.learning.get("loop_time_s") if res.learning else None
+    if lt is not None and len(lt):  # online learning: the loop's own part (observe, and the
+        learn = np.asarray(lt)[1 : st.size + 1] * 1e3  # hand-over of a retrained model)
+        row["learning_p50_ms"] = float(np.median(learn))
+        row["learning_max_ms"] = float(learn.max())
+        work = work + learn
     row.update(miss_counts(work, cfg.sim.dt * 1e3, res))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
@@ -163,6 +170,11 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         extra += f"  (thread p50 {row['thread_p50_ms']:.3f} max {row['thread_max_ms']:.3f} ms)"
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
+    if "learning_p50_ms" in row:
+        extra += (
+            f"  (learning in the loop p50 {row['learning_p50_ms']:.3f} max "
+            f"{row['learning_max_ms']:.3f} ms, in over Ts)"
+        )
     echo(
         f"  {label:42s} p50 {row['p50_ms']:.3f} ms  p99 {row['p99_ms']:.3f} ms  max "
         f"{row['max_ms']:.3f} ms  real-time factor {row['rtf']:.2f}  settling {st_s}  "
@@ -323,6 +335,24 @@ def bench_command(
         )
         if taken("online retrain"):
             rows.append(refit_row(model, echo))
+        # issue 13's "online GP near-limit, retrains included": 10 retrains from the 20-point
+        # GP (120 slots), off the control path (taken up 10 steps later: a forked process's
+        # retrain, woken 1-2 ms after its submission, took 2.2-4.9 ms; at 5 steps the loop
+        # waited for it), on a thread and in a process
+        small = gp_model_for_bench(results_dir, tmp, echo, "small").resolve()
+        online = [
+            f"scenario={packaged_configs() / 'scenarios' / 'online_gp.yaml'}",
+            near_limit,
+            f"scenario.predictor.model={small}",
+            "scenario.online.retrain_delay=10",
+            *EVERY,
+            *CHAINED,
+        ]
+        for label, more in (
+            ("online GP near-limit, chained, retrain thread", []),
+            ("online GP near-limit, chained, retrain process", [RETRAIN_PROCESS]),
+        ):
+            add(load(root / "case1_nominal.yaml", [*online, *more]), label)
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs
         zo = ["mpc.uncertainty.mode=zero_order", "mpc.link_limits.upper=[0.7904, 3.1416]"]

@@ -258,23 +258,47 @@ def _closed_loop(
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split, thread=thread)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
-    ctrl.reset(xm)
-    standby = ctrl.standby(xm)  # the first plan converges before the clock starts
-    p_history = [(0, np.array(ctrl.prob.p))]
-    gc_was_on = gc.isenabled()
-    gc.collect()
-    gc.freeze()  # no collector pauses inside the loop (reference counting frees the steps'
-    gc.disable()  # arrays; cycles wait until the loop ends)
-    try:
-        return _loop(
-            ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-            pace,
-        )  # fmt: skip
-    finally:
-        ctrl.close()  # its worker threads, if any
-        gc.unfreeze()
-        if gc_was_on:
-            gc.enable()
+    with contextlib.ExitStack() as stack:
+        # the retrain worker first: a process forked now copies only this thread
+        pool, set_point = _retrain_pool(ctrl, learner, stack)
+        ctrl.reset(xm)
+        standby = ctrl.standby(xm)  # the first plan converges before the clock starts
+        p_history = [(0, np.array(ctrl.prob.p))]
+        gc_was_on = gc.isenabled()
+        gc.collect()
+        gc.freeze()  # no collector pauses inside the loop (reference counting frees the
+        gc.disable()  # steps' arrays; cycles wait until the loop ends)
+        try:
+            return _loop(
+                ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
+                sensing, pace, pool, set_point,
+            )  # fmt: skip
+        finally:
+            ctrl.close()  # its worker threads, if any
+            gc.unfreeze()
+            if gc_was_on:
+                gc.enable()
+
+
+def _retrain_pool(ctrl, learner, stack: contextlib.ExitStack) -> tuple[Any, Any]:
+    """(the retrain worker or None, the set-point solver p -> theta_d or None) of
+    ``scenario.online``, entered into ``stack``: with ``retrain_delay`` one worker thread, or
+    with ``retrain_worker: process`` a forked process (:mod:`flexjoint.learning.
+    retrain_process`; a thread where no child process may be made, as in a daemonic Dask
+    worker: the same numbers)."""
+    cfg = getattr(learner, "cfg", None)
+    if not getattr(cfg, "retrain_delay", None):
+        return None, None
+    solver = ctrl.prob.set_point_solver()
+    if getattr(cfg, "retrain_worker", None) == "process":
+        from ..learning.retrain_process import RetrainProcess, can_fork
+
+        if can_fork():
+            return stack.enter_context(RetrainProcess(learner, solver)), solver
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
+    return stack.enter_context(pool), solver
 
 
 GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs
@@ -282,23 +306,17 @@ GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrai
 
 def _loop(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pace: bool = False,
+    pace: bool = False, pool: Any = None, set_point: Any = None,
 ):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
-    With ``scenario.online.retrain_delay`` the retrains run in one worker thread."""
+    With ``scenario.online.retrain_delay`` the retrains run in ``pool`` (a worker thread or
+    process, :func:`_retrain_pool`) with the set-point solver ``set_point``."""
     delay = int(getattr(getattr(learner, "cfg", None), "retrain_delay", None) or 0)
     threads = bool(delay) or bool(getattr(ctrl, "uses_worker", False))
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = (
-        ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
-        if delay
-        else contextlib.nullcontext()
-    )
-    with _switch_interval(GIL_SWITCH) if threads else contextlib.nullcontext(), pool as p:
+    with _switch_interval(GIL_SWITCH) if threads else contextlib.nullcontext():
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-            pool=p, delay=delay, pace=pace,
+            pool=pool, delay=delay, pace=pace, set_point=set_point,
         )  # fmt: skip
 
 
@@ -336,7 +354,7 @@ def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
 
 def _steps(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pool=None, delay: int = 0, pace: bool = False,
+    pool=None, delay: int = 0, pace: bool = False, set_point: Any = None,
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
@@ -345,7 +363,6 @@ def _steps(
     learn_time = np.zeros(steps if learner is not None else 0)
     job: Any = None
     job_step = 0
-    solver = ctrl.prob.set_point_solver() if pool is not None else None
     from ..control.base import finite
 
     every = max(1, steps // 100)
@@ -394,7 +411,7 @@ def _steps(
                     p, theta_d = learner.finish_retrain(job)
                     job = None
                 if job is None:
-                    job = learner.start_retrain((k + 1) * dt, pool.submit, solver)
+                    job = learner.start_retrain((k + 1) * dt, pool.submit, set_point)
                     job_step = k + 1 + delay
             if p is not None:
                 _apply_model(ctrl, learner, sensing, p, theta_d)

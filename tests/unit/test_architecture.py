@@ -301,3 +301,27 @@ def test_machine_probe_counts_gaps_of_a_clock_loop():
 
     m = machine_stalls(seconds=0.05)
     assert m["seconds"] == 0.05 and m["stalls"] >= 0 and m["max_gap_ms"] > 0
+
+
+def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
+    """A bench row of an online-learning run counts the loop's own learning time (observe,
+    the hand-over of a retrained model: /learning/loop_time_s) in each step's period."""
+    from types import SimpleNamespace
+
+    from flexjoint.experiments import bench, simulate
+
+    solve = np.array([0.0, 0.4, 0.5, 0.3]) * 1e-3  # [s] step 0 is not a row's
+    learn = np.array([0.0, 0.1, 0.7, 0.05]) * 1e-3  # step 2: 0.5 + 0.7 ms > Ts
+    res = SimpleNamespace(
+        solver=SimpleNamespace(solve_time=solve, extra={}),
+        metrics={"real_time_factor": 5.0, "n_solver_fail": 0, "settling_time": 0.5},
+        extra={},
+        learning={"loop_time_s": learn},
+    )
+    monkeypatch.setattr(simulate, "run", lambda cfg: res)
+    cfg = SimpleNamespace(name="x", sim=SimpleNamespace(dt=1e-3))
+    row = bench.fast_row(cfg, "online", echo=lambda s: None)  # type: ignore[arg-type]
+    assert row["deadline_misses"] == 1
+    assert row["learning_max_ms"] == pytest.approx(0.7)
+    res.learning = {}  # without learning: the solve alone, no miss
+    assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0

@@ -298,3 +298,96 @@ def test_background_retrain_is_deterministic_and_delayed(configs_dir, model_and_
     np.testing.assert_array_equal(a.learning["t_retrain"], sync.learning["t_retrain"])
     assert a.learning["loop_time_s"].shape == (a.trajectory.tau.shape[0],)
     assert np.all(np.isfinite(a.trajectory.tau)) and a.metrics["n_solver_fail"] == 0
+
+
+@pytest.mark.parametrize("selection", ["spread", "random", "variance"])
+def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data, selection):
+    """retrain_worker: process: the retrains in a forked child (its mirror of the learner,
+    the random generator's state sent with each retrain and taken back) give the closed loop,
+    the retrain record and the final data of the worker thread bit for bit; "random" draws
+    from the generator, "variance" reads the mirror's GP."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    model, _, _ = model_and_data
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    sets = [
+        "sim.duration=0.3",
+        f"scenario.predictor.model={model}",
+        "scenario.online.max_points=112",
+        f"scenario.online.selection={selection}",
+        "scenario.online.retrain_delay=3",
+    ]
+    thread = run(load(base, sets))
+    proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
+    assert thread.learning["retrains_done"] >= 3  # (enough retrains to compare)
+    np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
+    np.testing.assert_array_equal(proc.trajectory.tau, thread.trajectory.tau)
+    for key in ("t_retrain", "candidates", "dataset_size", "test_rmse", "final_X", "final_Y"):
+        np.testing.assert_array_equal(proc.learning[key], thread.learning[key], err_msg=key)
+
+
+def test_a_retrain_process_raises_the_childs_error_and_stops(setting, robot):
+    """An exception in the child's retrain is raised by the future's result() in the parent
+    (same type and message); closing stops the child."""
+    from flexjoint.learning.retrain_process import RetrainProcess
+
+    gp, motion, _, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=5, max_points=30)
+
+    def _retrain(self, end, set_point=None):  # the child's copy of the method (forked)
+        raise np.linalg.LinAlgError(f"not positive definite at {end}")
+
+    lrn = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
+    for k in range(20):
+        lrn.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+    mp = pytest.MonkeyPatch()
+    mp.setattr(OnlineLearner, "_retrain", _retrain)
+    try:
+        worker = RetrainProcess(lrn)
+    finally:
+        mp.undo()  # (the parent's method again; the child keeps the broken one)
+    with worker:
+        with pytest.raises(ValueError, match="its learner's _retrain"):
+            worker.submit(lambda end, sp=None: None, 20)
+        fut = lrn.start_retrain(1.0, worker.submit)
+        with pytest.raises(np.linalg.LinAlgError, match="not positive definite at 20"):
+            fut.result()
+        proc = worker._proc
+    assert worker._proc is None and not proc.is_alive()
+
+
+def test_no_retrain_process_where_none_may_be_made(configs_dir, model_and_data, monkeypatch):
+    """Where no child process may be made (a daemonic Dask worker), retrain_worker: process
+    retrains on the thread: the same numbers."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+    from flexjoint.learning import retrain_process
+
+    model, _, _ = model_and_data
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    sets = [
+        "sim.duration=0.2",
+        f"scenario.predictor.model={model}",
+        "scenario.online.max_points=112",
+        "scenario.online.retrain_delay=3",
+    ]
+    thread = run(load(base, sets))
+    made = []
+    monkeypatch.setattr(retrain_process, "can_fork", lambda: False)
+    monkeypatch.setattr(retrain_process.RetrainProcess, "__init__", lambda *a: made.append(a))
+    proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
+    assert not made
+    np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
+
+
+def test_retrain_worker_needs_a_retrain_delay(configs_dir):
+    """retrain_worker without retrain_delay (the retrains in the loop): refused, naming both
+    fields; with an unknown worker: refused, naming what is allowed."""
+    from flexjoint.config import ConfigError, load
+
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    with pytest.raises(ConfigError, match="retrain_worker.*needs retrain_delay"):
+        load(base, ["scenario.online.retrain_worker=process"])
+    with pytest.raises(ConfigError, match="retrain_worker.*thread.*process"):
+        load(base, ["scenario.online.retrain_delay=3", "scenario.online.retrain_worker=fork"])

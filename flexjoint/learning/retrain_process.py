@@ -1,0 +1,191 @@
+"""The online retrains in a forked worker process (``scenario.online.retrain_worker: process``).
+
+A retrain worker thread (``scenario.online.retrain_delay``) shares Python's GIL with the
+control loop, and scipy's Cholesky refit and the set-point solve (``scipy.optimize.root``)
+hold it for their whole length (0.25 and 0.6 ms): a control step that wants it back waits.
+:class:`RetrainProcess` forks the interpreter once, before the loop, with the learner and
+the set-point solver. The child keeps a mirror of the learner. Each retrain sends it only
+the candidates gathered since the last one, the index of the snapshot and the random
+generator's state; the child runs the same :meth:`OnlineLearner._retrain
+<flexjoint.learning.online.OnlineLearner._retrain>`, adopts its result into its mirror (as
+the loop adopts it ``retrain_delay`` steps later) and sends back the new GP's data, its
+parameters, the test error, the set point and the generator's state after its draws. Same
+code and the same libraries in both processes (a fork): the runs equal the thread's bit for
+bit (test).
+
+Use it as the thread pool it replaces: ``submit(learner._retrain, end, set_point)`` returns
+a future whose ``result()`` is :meth:`_retrain`'s tuple (``OnlineLearner.start_retrain`` /
+``finish_retrain``); one retrain at a time.
+"""
+
+from __future__ import annotations
+
+import pickle
+import signal
+from typing import Any
+
+import numpy as np
+
+from .gp_law import GPLaw
+
+
+def can_fork() -> bool:
+    """A child process may be made here (not in a daemonic process such as a Dask worker,
+    and only where the platform forks)."""
+    import multiprocessing as mp
+
+    return not mp.current_process().daemon and "fork" in mp.get_all_start_methods()
+
+
+def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
+    """The child (forked): retrain on each message until told to stop (None) or its parent
+    goes (EOF). An exception is sent back (pickled if it can be) and raised in the parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    _warm_up(learner, set_point)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        Z, Y, end, state = msg
+        learner._Z.extend(Z)  # the candidates (rows) in the same order as the parent's
+        learner._Y.extend(Y)
+        learner.rng.bit_generator.state = state
+        try:
+            law, X_new, Y_new, p, wall, err, theta_d, end = learner._retrain(end, set_point)
+        except Exception as e:  # noqa: BLE001 - raised in the parent
+            try:
+                conn.send(("error", pickle.dumps(e), f"{type(e).__name__}: {e}"))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle
+                conn.send(("error", None, f"{type(e).__name__}: {e}"))
+            continue
+        # the mirror adopts the result now: the parent does, `retrain_delay` steps later
+        learner.law, learner._X, learner._Yd = law, X_new, Y_new
+        learner._used_upto = end
+        reply = (law.data, X_new, Y_new, p, wall, err, theta_d, end)
+        conn.send(("ok", reply, learner.rng.bit_generator.state))
+
+
+def _warm_up(learner: Any, set_point: Any) -> None:
+    """A retrain's work once, its result dropped, while the parent arms its controller: a
+    forked child's first writes copy the pages it shares with its parent (without this the
+    first retrains' results came 1.5-2.4 ms after the 5 steps they had). The refit on the
+    learner's own data, the test error and the set point; nothing of the mirror changes."""
+    from .evaluate import prediction_error
+
+    try:
+        law = learner.law.with_data(learner._X, learner._Yd)
+        if learner._test is not None:
+            prediction_error(law, *learner._test)
+        if set_point is not None:
+            set_point(law.params())
+    except Exception:  # noqa: BLE001 - the real retrains report their own failures
+        pass
+
+
+class _Retrain:
+    """The future of one retrain in the process: ``result()`` waits for it."""
+
+    def __init__(self, owner: RetrainProcess):
+        self._owner = owner
+        self._result: tuple | None = None
+        self.t_retrain = 0.0  # set by OnlineLearner.start_retrain
+
+    def result(self) -> tuple:
+        if self._result is None:
+            self._result = self._owner._receive()
+        return self._result
+
+
+class RetrainProcess:
+    """The forked retrain worker of ``learner`` (an OnlineLearner) with ``set_point`` (p ->
+    theta_d, or None), started at construction (module docstring). A context manager: the
+    process stops at exit."""
+
+    def __init__(self, learner: Any, set_point: Any = None):
+        import multiprocessing as mp
+
+        if not can_fork():
+            raise RuntimeError("no child process can be made here (use the thread)")
+        self.learner = learner
+        self._sent = len(learner._Z)  # candidates the child has (the fork copies them)
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc: Any = ctx.Process(
+            target=_child_loop, args=(learner, set_point, child), daemon=True, name="retrain"
+        )
+        self._proc.start()
+        child.close()
+        self._pending: _Retrain | None = None
+
+    def submit(self, fn: Any, end: int, set_point: Any = None) -> _Retrain:
+        """Start the retrain ``learner._retrain(end, set_point)`` in the process (``fn`` must
+        be that method: the child runs its mirror's; ``set_point`` is the one it was forked
+        with)."""
+        owner = getattr(fn, "__self__", None)
+        if owner is not self.learner or getattr(fn, "__name__", "") != "_retrain":
+            raise ValueError("the retrain process runs its learner's _retrain only")
+        L: Any = self.learner
+        if self._pending is not None:
+            raise RuntimeError("one retrain at a time: take the pending one first")
+        Z: Any = L._Z[self._sent : end]
+        Y: Any = L._Y[self._sent : end]
+        if Z:  # one array each (pickling 80 small arrays took 0.27 ms, the stack 0.12)
+            Z, Y = np.vstack(Z), np.vstack(Y)
+        self._conn.send((Z, Y, end, L.rng.bit_generator.state))
+        self._sent = end
+        self._pending = _Retrain(self)
+        return self._pending
+
+    def _receive(self) -> tuple:
+        """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it; the
+        learner's generator moves on as the child's did."""
+        self._pending = None
+        try:
+            reply = self._conn.recv()
+        except (EOFError, OSError) as e:
+            raise ChildProcessError("the retrain process ended before its result came") from e
+        if reply[0] != "ok":
+            _, blob, text = reply
+            exc = None
+            if blob is not None:
+                try:
+                    exc = pickle.loads(blob)
+                except Exception:  # noqa: BLE001 - then the message alone
+                    exc = None
+            if isinstance(exc, BaseException):
+                raise exc
+            raise ChildProcessError(f"the retrain process failed: {text}")
+        (data, X_new, Y_new, p, wall, err, theta_d, end), state = reply[1], reply[2]
+        L = self.learner
+        old = L.law
+        law = GPLaw(data, old.max_points, old.function(), old.prior)  # (as GPLaw.with_data)
+        law._var_fn = old._var_fn
+        L.rng.bit_generator.state = state
+        return law, X_new, Y_new, p, wall, err, theta_d, end
+
+    def close(self) -> None:
+        """Stop the process (asked, then terminated if it does not go within 2 s)."""
+        if self._proc is None:
+            return
+        try:
+            self._conn.send(None)
+        except OSError:
+            pass
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
+        self._proc = None
+
+    def __enter__(self) -> RetrainProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+__all__ = ["RetrainProcess", "can_fork"]
