@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import motor_labels
+from ..model.layout import StateLayout
 from .evaluate import prediction_error
 from .gp import gp_variance_numpy
 from .gp_law import GPLaw
@@ -75,6 +75,7 @@ class OnlineLearner:
         self._B = np.asarray(robot.params.motor_inertia, dtype=float)
         self._D = np.asarray(robot.params.damping_motor, dtype=float)
         self.n = robot.n
+        self._lay = StateLayout(robot.n)
         self.window = int(getattr(cfg, "label_window", None) or 1)
         self._recent: list = []  # (x_j, tau_j) of the last 2w + 1 samples (label_window)
         w = self.window  # the triangle weights of the second difference (window_label)
@@ -110,10 +111,10 @@ class OnlineLearner:
         x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
         x_now = np.asarray(x_now, dtype=float).reshape(-1)
         tau_prev = np.asarray(tau_prev, dtype=float).reshape(-1)
-        Z, Y = motor_labels(
-            np.vstack([x_prev, x_now]), tau_prev[None, :], self.dt, self._B, self._D
-        )
-        return Z[0], Y[0]
+        lay = self._lay  # motor_labels' operations in its order, on one pair (bit for bit;
+        thd = x_prev[lay.thetadot]  # 5.4 us a call against 10.8 through the stacked pair)
+        y = self._B * (x_now[lay.thetadot] - thd) / self.dt + self._D * thd - tau_prev
+        return x_prev[lay.q] - x_prev[lay.theta], y
 
     def window_label(self) -> tuple[np.ndarray, np.ndarray] | None:
         """A label from positions only (for estimated states, whose velocities carry the

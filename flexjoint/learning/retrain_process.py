@@ -20,6 +20,7 @@ a future whose ``result()`` is :meth:`_retrain`'s tuple (``OnlineLearner.start_r
 
 from __future__ import annotations
 
+import dataclasses
 import pickle
 import signal
 from typing import Any
@@ -64,6 +65,8 @@ def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
         # the mirror adopts the result now: the parent does, `retrain_delay` steps later
         learner.law, learner._X, learner._Yd = law, X_new, Y_new
         learner._used_upto = end
+        if err is not None:  # the parent keeps the test error's summary only
+            err = dataclasses.replace(err, err=err.err[:0])
         reply = (law.data, X_new, Y_new, p, wall, err, theta_d, end)
         conn.send(("ok", reply, learner.rng.bit_generator.state))
 

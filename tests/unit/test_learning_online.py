@@ -391,3 +391,18 @@ def test_retrain_worker_needs_a_retrain_delay(configs_dir):
         load(base, ["scenario.online.retrain_worker=process"])
     with pytest.raises(ConfigError, match="retrain_worker.*thread.*process"):
         load(base, ["scenario.online.retrain_delay=3", "scenario.online.retrain_worker=fork"])
+
+
+def test_a_steps_label_is_motor_labels_bit_for_bit(setting, robot):
+    """OnlineLearner.label (one pair, in the loop every step) gives what motor_labels gives
+    for the same samples, bit for bit, on a moving robot."""
+    from flexjoint.learning.dataset import motor_labels
+
+    gp, motion, _, dt = setting
+    lrn = OnlineLearner(gp, OnlineConfig(enabled=True), robot, dt, np.random.default_rng(0))
+    B, D = robot.params.motor_inertia, robot.params.damping_motor
+    Z, Y = motor_labels(motion.x, motion.tau, dt, B, D)
+    for k in range(0, motion.tau.shape[0], 7):
+        z, y = lrn.label(motion.x[k], motion.tau[k], motion.x[k + 1])
+        np.testing.assert_array_equal(z, Z[k])
+        np.testing.assert_array_equal(y, Y[k])
