@@ -260,8 +260,9 @@ class MPCConfig:
         doc="rti + background_refresh: where the refresh's prediction, rollout, propagation "
         "and condensing run: a thread (default) or a forked worker process, which does not "
         "share Python's GIL with the control thread (DAQP's factorisation stays on a helper "
-        "thread here); not with online learning (the process keeps the GP it was forked "
-        "with); on a thread where no child process can be made (a daemonic Dask worker)",
+        "thread here; a retrained GP's parameters go with every job, its variance with the "
+        "first job after the retrain); on a thread where no child process can be made (a "
+        "daemonic Dask worker)",
     )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,
@@ -590,13 +591,6 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
             "scenario.online.retrain_worker",
             "where the retrains run off the control path: needs retrain_delay",
             other="scenario.online.retrain_delay",
-        )
-    if mpc.background_worker == "process" and scenario.online.enabled:
-        raise ctx.error(
-            "mpc.background_worker",
-            "a worker process keeps the GP it was forked with: not with online learning "
-            "(use thread)",
-            other="scenario.online.enabled",
         )
     state_weight(mpc.lqr.Q, n, ctx, "mpc.lqr.Q")
     input_weight(mpc.lqr.R, n, ctx, "mpc.lqr.R")

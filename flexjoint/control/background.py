@@ -154,6 +154,7 @@ class BackgroundRefresh:
         self.process = bool(process)  # the condensing in a worker process (start())
         self.kind = "process" if self.process else "thread"
         self._proc: Any = None  # its WorkerProcess, once started
+        self._variance_data: Any = None  # a retrained GP's data, for the process's next job
 
     def submit(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
         """At the preparation of step k (its references set): a job for step k + L from the
@@ -243,11 +244,20 @@ class BackgroundRefresh:
         else:
             self.process, self.kind = False, "thread (no child processes here)"
 
+    def variance_changed(self, data: Any) -> None:
+        """A retrained GP's variance (its GPData) takes effect in the jobs submitted from now
+        on: on the thread through the controller's own evaluator; the process gets the data
+        with its next job and builds the same evaluator there."""
+        if self.process:
+            self._variance_data = data
+
     def _message(self, x, taus, U, u_prev, p) -> tuple:
-        """A job for the worker process: its inputs and copies of the step's references."""
+        """A job for the worker process: its inputs, copies of the step's references and a
+        retrained GP's data (once, after a retrain; else None)."""
         r = self.refs
+        var, self._variance_data = self._variance_data, None
         return (x, taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(), r.stage_ub.copy(),
-                self._tff.copy())  # fmt: skip
+                self._tff.copy(), var)  # fmt: skip
 
     def take_up(self, k: int) -> tuple | None:
         """At the preparation of step k: the job for step k, waited for if still running,

@@ -316,6 +316,8 @@ class RTIController(Controller):
         forces one). ``law``: anything with ``variance_evaluator()`` (a GPLaw)."""
         if self._zo is not None or self._var_g is not None:
             self._variance = law.variance_evaluator()
+            if self._bg is not None:  # (a worker process builds its own)
+                self._bg.variance_changed(law.data)
 
     def gradient(self, x0: np.ndarray, Ubar: np.ndarray) -> float:
         """Between refreshes: exact gradient and box values of Ubar; returns its cost."""

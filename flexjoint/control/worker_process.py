@@ -8,7 +8,9 @@ go to it through a pipe; it predicts, rolls out, propagates and condenses
 (``BackgroundRefresh._condense``) and sends back the QP's matrices (:data:`TRANSFERRED`),
 which are copied into the worker's QP here. DAQP's workspace cannot cross a process, so
 its factorisation and first solve stay on the helper thread of this process (DAQP
-releases the GIL).
+releases the GIL). With online learning each job carries the parameters in use, and the
+first job after a retrain the new GP's data, from which the child builds the same
+variance evaluator as the parent (zero-order back-offs).
 """
 
 from __future__ import annotations
@@ -131,7 +133,12 @@ class WorkerProcess:
 def _condense_message(bg: Any, msg: tuple) -> tuple:
     """The child's part of a job: (the QP's arrays, S, the propagation's time), on its own
     copies of everything."""
-    x, taus, U, u_prev, p, X_ref, lb, ub, tff = msg
+    x, taus, U, u_prev, p, X_ref, lb, ub, tff, var = msg
+    if var is not None:  # a retrained GP: its variance from here on (as the parent's)
+        from ..learning.gp import cholesky_factors, variance_from_factors
+
+        factors = cholesky_factors(var)
+        bg.ctrl._variance = lambda Z: variance_from_factors(var, factors, Z)
     np.copyto(bg.refs.X_ref, X_ref)
     np.copyto(bg.refs.stage_lb, lb)
     np.copyto(bg.refs.stage_ub, ub)

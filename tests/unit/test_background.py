@@ -142,10 +142,6 @@ def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
         ([*EVERY, "mpc.background_refresh=0"], "1 <= L < hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
         ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),
-        (
-            [*EVERY, BG, "mpc.background_worker=process", "scenario.online.enabled=true"],
-            "not with online learning",
-        ),
     ],
 )
 def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
@@ -254,11 +250,13 @@ def test_a_preparation_that_fails_after_the_take_up_keeps_the_schedule(configs_d
 PROCESS = "mpc.background_worker=process"
 
 
-@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "tracking"])
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])
 def test_a_worker_process_computes_what_the_thread_computes(configs_dir, model_and_data, variant):
     """``background_worker: process``: the condensing in a forked process (its inputs sent
     with the job, the QP's matrices sent back and copied in): the closed loop, the back-offs
-    and every solver record equal the thread's bit for bit."""
+    and every solver record equal the thread's bit for bit; with online retrains and
+    zero-order back-offs too (the new parameters go with every job, the new variance with
+    the first job after a retrain)."""
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
 
