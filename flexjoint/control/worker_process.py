@@ -38,18 +38,10 @@ def _child_loop(bg: Any, conn: Any) -> None:
     """The worker process (forked): condense each job it is sent until told to stop (None)
     or its parent goes (EOF). Bad numbers are sent back as such; anything else as an
     error."""
-    import signal
-
+    from ..io.child import messages
     from .base import NUMERICAL_FAILURES
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
+    for msg in messages(conn):
         try:
             conn.send(("ok", _condense_message(bg, msg)))
         except NUMERICAL_FAILURES as e:
@@ -72,17 +64,11 @@ class WorkerProcess:
         shares with this process: the first job took 8.7 ms against 3.2; the result is
         dropped, and every job rewrites what it sends). False where this process may not
         have children (a daemonic Dask worker) or cannot fork."""
-        import multiprocessing as mp
+        from ..io.child import can_fork, fork_child
 
-        if mp.current_process().daemon or "fork" not in mp.get_all_start_methods():
+        if not can_fork():
             return False
-        ctx = mp.get_context("fork")
-        parent, child = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=_child_loop, args=(self.bg, child), daemon=True, name="rti-background"
-        )
-        self._proc.start()
-        child.close()
+        self._proc, parent = fork_child(_child_loop, (self.bg,), "rti-background")
         self._conn = parent
         if x0 is not None:
             bg = self.bg
@@ -119,14 +105,9 @@ class WorkerProcess:
         """Stop the process (asked, then terminated if it does not go within 2 s)."""
         if self._proc is None:
             return
-        try:
-            self._conn.send(None)
-        except OSError:
-            pass
-        self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-        self._conn.close()
+        from ..io.child import stop_child
+
+        stop_child(self._proc, self._conn)
         self._proc = self._conn = None
 
 

@@ -22,34 +22,19 @@ from __future__ import annotations
 
 import dataclasses
 import pickle
-import signal
 from typing import Any
 
 import numpy as np
 
+from ..io.child import can_fork, fork_child, messages, stop_child
 from .gp_law import GPLaw
-
-
-def can_fork() -> bool:
-    """A child process may be made here (not in a daemonic process such as a Dask worker,
-    and only where the platform forks)."""
-    import multiprocessing as mp
-
-    return not mp.current_process().daemon and "fork" in mp.get_all_start_methods()
 
 
 def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
     """The child (forked): retrain on each message until told to stop (None) or its parent
     goes (EOF). An exception is sent back (pickled if it can be) and raised in the parent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     _warm_up(learner, set_point)
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
+    for msg in messages(conn):
         Z, Y, end, state = msg
         learner._Z.extend(Z)  # the candidates (rows) in the same order as the parent's
         learner._Y.extend(Y)
@@ -108,19 +93,12 @@ class RetrainProcess:
     process stops at exit."""
 
     def __init__(self, learner: Any, set_point: Any = None):
-        import multiprocessing as mp
-
         if not can_fork():
             raise RuntimeError("no child process can be made here (use the thread)")
         self.learner = learner
         self._sent = len(learner._Z)  # candidates the child has (the fork copies them)
-        ctx = mp.get_context("fork")
-        self._conn, child = ctx.Pipe()
-        self._proc: Any = ctx.Process(
-            target=_child_loop, args=(learner, set_point, child), daemon=True, name="retrain"
-        )
-        self._proc.start()
-        child.close()
+        self._proc: Any
+        self._proc, self._conn = fork_child(_child_loop, (learner, set_point), "retrain")
         self._pending: _Retrain | None = None
 
     def submit(self, fn: Any, end: int, set_point: Any = None) -> _Retrain:
@@ -173,15 +151,7 @@ class RetrainProcess:
         """Stop the process (asked, then terminated if it does not go within 2 s)."""
         if self._proc is None:
             return
-        try:
-            self._conn.send(None)
-        except OSError:
-            pass
-        self._proc.join(timeout=2.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=2.0)
-        self._conn.close()
+        stop_child(self._proc, self._conn)
         self._proc = None
 
     def __enter__(self) -> RetrainProcess:

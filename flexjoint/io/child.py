@@ -1,0 +1,64 @@
+"""A forked child process with a pipe to it: the workers of the background refresh
+(:mod:`flexjoint.control.worker_process`) and of the online retrains
+(:mod:`flexjoint.learning.retrain_process`).
+
+A fork copies the interpreter with everything built so far (the compiled functions, the
+learner), so a child needs no set-up and computes with the same code and libraries as its
+parent: its numbers are the parent's bit for bit. From a process with threads a fork copies
+only the forking thread: fork before the loop's own threads start.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from collections.abc import Iterator
+from typing import Any
+
+
+def can_fork() -> bool:
+    """A child process may be made here: not in a daemonic process (a Dask worker), and
+    only where the platform forks."""
+    return not mp.current_process().daemon and "fork" in mp.get_all_start_methods()
+
+
+def fork_child(target: Any, args: tuple, name: str) -> tuple[Any, Any]:
+    """Fork a daemonic child running ``target(*args, conn)``; returns (the process, this
+    end of the pipe). The child's end is closed here."""
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=target, args=(*args, child), daemon=True, name=name)
+    proc.start()
+    child.close()
+    return proc, parent
+
+
+def messages(conn: Any) -> Iterator[Any]:
+    """In the child: the messages its parent sends, until told to stop (None) or the parent
+    goes (EOF). Ctrl-C is the parent's to handle: the child ignores it from here on."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        yield msg
+
+
+def stop_child(proc: Any, conn: Any, timeout: float = 2.0) -> None:
+    """Ask the child to stop (None through the pipe), then terminate it if it has not gone
+    within ``timeout`` [s]; the pipe is closed."""
+    try:
+        conn.send(None)
+    except OSError:
+        pass
+    proc.join(timeout=timeout)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout=timeout)
+    conn.close()
+
+
+__all__ = ["can_fork", "fork_child", "messages", "stop_child"]
