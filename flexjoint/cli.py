@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -73,9 +74,19 @@ def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
         TimeRemainingColumn(),
         disable=quiet,
         transient=True,
-    ) as prog:
+        auto_refresh=False,  # no refresh thread: a worker process forked mid-run (fork copies
+    ) as prog:  # only the forking thread) must not inherit a lock that thread holds
         task = prog.add_task(label, total=1)
-        yield lambda k, total: prog.update(task, completed=k, total=total)
+        last = [0.0]
+
+        def update(k: int, total: int) -> None:
+            prog.update(task, completed=k, total=total)
+            now = time.monotonic()
+            if now - last[0] >= 0.1 or k == total:  # (at most ten refreshes a second)
+                last[0] = now
+                prog.refresh()
+
+        yield update
 
 
 @app.command()

@@ -330,8 +330,9 @@ class OnlineConfig:
         omit_if_none=True,
         ge=1,
         le=100000,
-        doc="retrain in a worker thread, off the control path: the new model takes effect "
-        "this many control steps after the data were taken (none: at once, in the loop)",
+        doc="retrain off the control path (a worker thread, or a process: retrain_worker): "
+        "the new model takes effect this many control steps after the data were taken "
+        "(none: at once, in the loop)",
     )
     retrain_worker: Literal["thread", "process"] | None = spec(
         None,

@@ -185,21 +185,25 @@ class BackgroundRefresh:
         if self.process:  # the inputs go with the job (the child has its own buffers)
             msg = self._message(x_hat.copy(), taus, U, u_prev, p)
             self._job = self._pool.submit(self._proc.run, msg)
-        else:
-            self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p)
+        else:  # the variance in use now goes with the job (a retrain may replace the
+            var = ctrl._variance  # controller's before the job reaches its propagation)
+            self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p, var)
         self.step = k + L
 
-    def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p):
+    def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
+             variance: Any = None):  # fmt: skip
         """The job (worker thread): predict, roll out, propagate, condense, factorise and
         solve once. Returns (factorised, the back-offs' standard deviations S (2n, N) or
         None, the propagation's time [s], the job's time [s])."""
         t0 = time.perf_counter()
-        S, t_prop = self._condense(x, taus, U, u_prev, p)
+        S, t_prop = self._condense(x, taus, U, u_prev, p, variance)
         return self._factorise(), S, t_prop, time.perf_counter() - t0
 
-    def _condense(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p):
-        """The job's first part: predict, roll out, propagate, condense into ``self.qp``.
-        Returns (S or None, the propagation's time [s])."""
+    def _condense(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
+                  variance: Any = None):  # fmt: skip
+        """The job's first part: predict, roll out, propagate (with ``variance``, the GP's
+        variance evaluator at submission; None: the controller's), condense into
+        ``self.qp``. Returns (S or None, the propagation's time [s])."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
@@ -207,7 +211,7 @@ class BackgroundRefresh:
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
             t1 = time.perf_counter()
-            S = ctrl.propagate(x, U, rollout=roll)
+            S = ctrl.propagate(x, U, rollout=roll, variance=variance)
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
         self.qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev)

@@ -20,6 +20,7 @@ differ in what they report).
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -79,6 +80,7 @@ class RTIController(Controller):
             else:
                 grad = native
         self._zo = None
+        self._variance: Any = None  # the GP's variance evaluator (cautious cost, zero-order)
         self._var_g: np.ndarray | None = None  # the cautious cost's gradient (var_weight > 0)
         if prob.var_weight > 0:
             self._variance = prob.law.variance_evaluator()
@@ -262,12 +264,17 @@ class RTIController(Controller):
         return float(r @ r)
 
     def propagate(
-        self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None
+        self,
+        x0: np.ndarray,
+        Ubar: np.ndarray,
+        rollout: tuple | None = None,
+        variance: Any = None,
     ) -> np.ndarray:
         """Standard deviations (2n, N) [rad] of q_k (rows 0..n-1) and theta_k (rows n..2n-1),
-        k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance;
-        ``rollout``: (Xf, Af, Bf, Gf) of ``rti_lin`` at this plan, computed here when not
-        given. Changes nothing in the controller."""
+        k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance (or the
+        evaluator ``variance``: Z (k, n) -> (k, n) [Nm^2]); ``rollout``: (Xf, Af, Bf, Gf) of
+        ``rti_lin`` at this plan, computed here when not given. Changes nothing in the
+        controller."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
@@ -278,7 +285,8 @@ class RTIController(Controller):
         Xs[:, 1:] = Xf.reshape(N, nx).T[:, :-1]
         assert self._zo is not None
         lay = pr.layout
-        V = self._variance((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
+        var = self._variance if variance is None else variance
+        V = var((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
         (S,) = self._zo(Af, Bf, Gf, V)
         return S.reshape(N, 2 * n).T.copy()
 

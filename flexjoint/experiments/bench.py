@@ -339,19 +339,21 @@ def bench_command(
         # GP (120 slots), off the control path (taken up 10 steps later: a forked process's
         # retrain, woken 1-2 ms after its submission, took 2.2-4.9 ms; at 5 steps the loop
         # waited for it), on a thread and in a process
-        small = gp_model_for_bench(results_dir, tmp, echo, "small").resolve()
+        online_rows: tuple[tuple[str, list[str]], ...] = (
+            ("online GP near-limit, chained, retrain thread", []),
+            ("online GP near-limit, chained, retrain process", [RETRAIN_PROCESS]),
+        )
+        taken_online = [(label, more) for label, more in online_rows if taken(label)]
+        small = gp_model_for_bench(results_dir, tmp, echo, "small") if taken_online else None
         online = [
             f"scenario={packaged_configs() / 'scenarios' / 'online_gp.yaml'}",
             near_limit,
-            f"scenario.predictor.model={small}",
+            f"scenario.predictor.model={small.resolve() if small else ''}",
             "scenario.online.retrain_delay=10",
             *EVERY,
             *CHAINED,
         ]
-        for label, more in (
-            ("online GP near-limit, chained, retrain thread", []),
-            ("online GP near-limit, chained, retrain process", [RETRAIN_PROCESS]),
-        ):
+        for label, more in taken_online:
             add(load(root / "case1_nominal.yaml", [*online, *more]), label)
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs

@@ -261,7 +261,8 @@ def _closed_loop(
     with contextlib.ExitStack() as stack:
         # the retrain worker first: a process forked now copies only this thread
         pool, set_point = _retrain_pool(ctrl, learner, stack)
-        ctrl.reset(xm)
+        stack.callback(ctrl.close)  # its worker threads and process, if any (also when
+        ctrl.reset(xm)  # arming fails)
         standby = ctrl.standby(xm)  # the first plan converges before the clock starts
         p_history = [(0, np.array(ctrl.prob.p))]
         gc_was_on = gc.isenabled()
@@ -274,7 +275,6 @@ def _closed_loop(
                 sensing, pace, pool, set_point,
             )  # fmt: skip
         finally:
-            ctrl.close()  # its worker threads, if any
             gc.unfreeze()
             if gc_was_on:
                 gc.enable()
@@ -294,9 +294,11 @@ def _retrain_pool(ctrl, learner, stack: contextlib.ExitStack) -> tuple[Any, Any]
         from ..learning.retrain_process import RetrainProcess, can_fork
 
         if can_fork():
+            learner.retrain_worker = "process"
             return stack.enter_context(RetrainProcess(learner, solver)), solver
     from concurrent.futures import ThreadPoolExecutor
 
+    learner.retrain_worker = "thread"
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
     return stack.enter_context(pool), solver
 
@@ -415,12 +417,12 @@ def _steps(
                     job_step = k + 1 + delay
             if p is not None:
                 _apply_model(ctrl, learner, sensing, p, theta_d)
-                if ctrl.backoff is not None:
-                    if plan0 is not None:
-                        S = ctrl.propagate(*plan0)
-                        learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])
                 p_history.append((k + 1, np.array(p)))
             learn_time[k] = time.perf_counter() - t_learn
+            if p is not None and ctrl.backoff is not None and plan0 is not None:
+                # (a record for U3, not the loop's work: outside its learning time)
+                S = ctrl.propagate(*plan0)
+                learner.backoffs.append(ctrl.prob.zo_gamma * S[: ctrl.prob.n])
         X[k + 1] = x_next
         log.record(k, info)
         x, xm = x_next, xm_next

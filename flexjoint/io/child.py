@@ -22,21 +22,55 @@ def can_fork() -> bool:
     return not mp.current_process().daemon and "fork" in mp.get_all_start_methods()
 
 
+def _main(target: Any, *args: Any) -> None:
+    """The child's first act: Ctrl-C is the parent's to handle (it stops the child)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    target(*args)
+
+
 def fork_child(target: Any, args: tuple, name: str) -> tuple[Any, Any]:
-    """Fork a daemonic child running ``target(*args, conn)``; returns (the process, this
-    end of the pipe). The child's end is closed here."""
+    """Fork a daemonic child running ``target(*args, conn)`` (with Ctrl-C ignored from its
+    first instruction on); returns (the process, this end of the pipe). The child's end is
+    closed here."""
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe()
-    proc = ctx.Process(target=target, args=(*args, child), daemon=True, name=name)
+    proc = ctx.Process(target=_main, args=(target, *args, child), daemon=True, name=name)
     proc.start()
     child.close()
     return proc, parent
 
 
+def _ended(proc: Any, what: str) -> ChildProcessError:
+    proc.join(timeout=1.0)  # (reaped: its exit code known)
+    return ChildProcessError(f"{what} ended (exit code {proc.exitcode})")
+
+
+def receive(proc: Any, conn: Any, what: str) -> Any:
+    """In the parent: the child's next message, waited for while the child lives; a child
+    that has died (or dies while waited for) raises ChildProcessError naming ``what`` and its
+    exit code, instead of a wait without end."""
+    while not conn.poll(0.05):
+        if not proc.is_alive():
+            if conn.poll():  # (its last message came just before it went)
+                break
+            raise _ended(proc, what)
+    try:
+        return conn.recv()
+    except (EOFError, OSError) as e:
+        raise _ended(proc, what) from e
+
+
+def send(proc: Any, conn: Any, msg: Any, what: str) -> None:
+    """In the parent: ``msg`` to the child; a child that has gone raises ChildProcessError."""
+    try:
+        conn.send(msg)
+    except (BrokenPipeError, EOFError, OSError) as e:
+        raise _ended(proc, what) from e
+
+
 def messages(conn: Any) -> Iterator[Any]:
     """In the child: the messages its parent sends, until told to stop (None) or the parent
-    goes (EOF). Ctrl-C is the parent's to handle: the child ignores it from here on."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    goes (EOF)."""
     while True:
         try:
             msg = conn.recv()
@@ -57,8 +91,8 @@ def stop_child(proc: Any, conn: Any, timeout: float = 2.0) -> None:
     proc.join(timeout=timeout)
     if proc.is_alive():
         proc.terminate()
-        proc.join(timeout=timeout)
+        proc.join(timeout=2.0)  # (reaped: no zombie left)
     conn.close()
 
 
-__all__ = ["can_fork", "fork_child", "messages", "stop_child"]
+__all__ = ["can_fork", "fork_child", "messages", "receive", "send", "stop_child"]

@@ -102,6 +102,7 @@ class OnlineLearner:
         self._errs: list[tuple[np.ndarray, float, float]] = []
         # filled by an uncertainty-aware closed loop: back-offs (n, N) per model (0: initial)
         self.backoffs: list[np.ndarray] = []
+        self.retrain_worker = "loop"  # where the retrains ran: loop, thread or process
         self._record_error()
 
     # --- data ---------------------------------------------------------------------------------
@@ -345,6 +346,7 @@ class OnlineLearner:
                 "selection": str(c.selection),
                 "optimize_hyperparameters": bool(c.optimize_hyperparameters),
                 "max_points": int(c.max_points),
+                "retrain_worker": self.retrain_worker,
                 "n_test": 0 if self._test is None else int(self._test[0].shape[0]),
                 "final_X": self.law.X,
                 "final_Y": self.law.Y,

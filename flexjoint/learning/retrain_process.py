@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io.child import can_fork, fork_child, messages, stop_child
+from ..io.child import can_fork, fork_child, messages, receive, send, stop_child
 from .gp_law import GPLaw
 
 
@@ -73,17 +73,28 @@ def _warm_up(learner: Any, set_point: Any) -> None:
         pass
 
 
+WHAT = "the retrain process"  # (in its errors)
+
+
 class _Retrain:
     """The future of one retrain in the process: ``result()`` waits for it."""
 
     def __init__(self, owner: RetrainProcess):
         self._owner = owner
         self._result: tuple | None = None
+        self._error: BaseException | None = None
         self.t_retrain = 0.0  # set by OnlineLearner.start_retrain
 
     def result(self) -> tuple:
-        if self._result is None:
-            self._result = self._owner._receive()
+        """The retrain's result (waited for), or its exception raised (every call)."""
+        if self._result is None and self._error is None:
+            try:
+                self._result = self._owner._receive()
+            except BaseException as e:  # noqa: BLE001 - kept, raised at each call
+                self._error = e
+        if self._error is not None:
+            raise self._error
+        assert self._result is not None
         return self._result
 
 
@@ -115,7 +126,7 @@ class RetrainProcess:
         Y: Any = L._Y[self._sent : end]
         if Z:  # one array each (pickling 80 small arrays took 0.27 ms, the stack 0.12)
             Z, Y = np.vstack(Z), np.vstack(Y)
-        self._conn.send((Z, Y, end, L.rng.bit_generator.state))
+        send(self._proc, self._conn, (Z, Y, end, L.rng.bit_generator.state), WHAT)
         self._sent = end
         self._pending = _Retrain(self)
         return self._pending
@@ -124,10 +135,7 @@ class RetrainProcess:
         """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it; the
         learner's generator moves on as the child's did."""
         self._pending = None
-        try:
-            reply = self._conn.recv()
-        except (EOFError, OSError) as e:
-            raise ChildProcessError("the retrain process ended before its result came") from e
+        reply = receive(self._proc, self._conn, WHAT)
         if reply[0] != "ok":
             _, blob, text = reply
             exc = None
@@ -151,7 +159,9 @@ class RetrainProcess:
         """Stop the process (asked, then terminated if it does not go within 2 s)."""
         if self._proc is None:
             return
-        stop_child(self._proc, self._conn)
+        # a retrain still running when the loop ends is not waited for (its reply could
+        # fill the pipe and block the child): terminated at once
+        stop_child(self._proc, self._conn, timeout=2.0 if self._pending is None else 0.0)
         self._proc = None
 
     def __enter__(self) -> RetrainProcess:

@@ -321,6 +321,10 @@ def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data
     thread = run(load(base, sets))
     proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
     assert thread.learning["retrains_done"] >= 3  # (enough retrains to compare)
+    assert (thread.learning["retrain_worker"], proc.learning["retrain_worker"]) == (
+        "thread",
+        "process",
+    )
     np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
     np.testing.assert_array_equal(proc.trajectory.tau, thread.trajectory.tau)
     for key in ("t_retrain", "candidates", "dataset_size", "test_rmse", "final_X", "final_Y"):
@@ -377,8 +381,69 @@ def test_no_retrain_process_where_none_may_be_made(configs_dir, model_and_data, 
     monkeypatch.setattr(retrain_process, "can_fork", lambda: False)
     monkeypatch.setattr(retrain_process.RetrainProcess, "__init__", lambda *a: made.append(a))
     proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
-    assert not made
+    assert not made and proc.learning["retrain_worker"] == "thread"
     np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
+
+
+def test_a_retrain_process_that_died_is_an_error_not_a_wait(setting, robot):
+    """The child killed with a retrain pending: result() raises ChildProcessError with its
+    exit code (again at a second call), and so does the next submission."""
+    import signal
+    import time
+
+    from flexjoint.learning.retrain_process import RetrainProcess
+
+    gp, motion, _, dt = setting
+    cfg = OnlineConfig(enabled=True, retrains=3, points_per_retrain=5, max_points=30)
+
+    def _retrain(self, end, set_point=None):  # the child's copy (forked): a retrain that
+        time.sleep(60)  # never ends by itself
+
+    lrn = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
+    for k in range(20):
+        lrn.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+    mp = pytest.MonkeyPatch()
+    mp.setattr(OnlineLearner, "_retrain", _retrain)
+    try:
+        worker = RetrainProcess(lrn)
+    finally:
+        mp.undo()
+    with worker:
+        fut = lrn.start_retrain(1.0, worker.submit)
+        worker._proc.kill()
+        died = f"retrain process ended \\(exit code {-signal.SIGKILL}\\)"
+        for _ in range(2):
+            with pytest.raises(ChildProcessError, match=died):
+                fut.result()
+        with pytest.raises(ChildProcessError, match=died):
+            lrn.start_retrain(2.0, worker.submit)
+
+
+def test_a_retrain_and_a_refresh_process_together(configs_dir, model_and_data):
+    """Both worker processes in one run (the retrain process forked first, the background
+    refresh's at the controller's reset): online retrains with zero-order back-offs give the
+    numbers of the two threads bit for bit."""
+    from conftest import assert_same_loop, loop_variant_sets
+
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments/case1_nominal.yaml"
+    sets = [
+        *loop_variant_sets("online", configs_dir, model_and_data[0]),
+        "scenario.online.retrain_delay=3",
+        "mpc.split_phases=true",
+        "mpc.prepare_every_step=true",
+        "mpc.background_refresh=7",
+    ]
+    threads = run(load(base, sets))
+    procs = run(
+        load(
+            base, [*sets, "scenario.online.retrain_worker=process", "mpc.background_worker=process"]
+        )
+    )
+    assert procs.learning["retrain_worker"] == "process" and procs.learning["retrains_done"] >= 3
+    assert_same_loop(threads, procs)
 
 
 def test_retrain_worker_needs_a_retrain_delay(configs_dir):
