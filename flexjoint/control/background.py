@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io.child import ChildEnded
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered
 from .problem import Problem
@@ -275,13 +276,28 @@ class BackgroundRefresh:
                 self._wait(job)
             return None
         self._wait(job)
-        ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
+        try:
+            ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
+        except ChildEnded as e:  # the worker process has gone: the jobs go on on the thread
+            self._lose_process(str(e))
+            return None
         if not ok:
             return None
         ctrl = self.ctrl
         swap_matrices(ctrl.qp, self.qp)
         ctrl.backend, self.backend = self.backend, ctrl.backend
         return S, t_prop, t_job
+
+    def _lose_process(self, why: str) -> None:
+        """The worker process ended mid-run: recorded as a failed preparation (this step
+        refreshes on the control thread), and the next jobs run on the thread."""
+        ctrl = self.ctrl
+        ctrl.preparation_failures += 1
+        ctrl.preparation_error = f"{why}; its jobs go on on a thread"
+        if self._proc is not None:
+            self._proc.close()
+            self._proc = None
+        self.process, self.kind = False, "thread"
 
     def discard(self) -> None:
         """Forget the pending job (waited for: its buffers are reused)."""

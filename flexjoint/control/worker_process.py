@@ -25,6 +25,8 @@ import numpy as np
 TRANSFERRED = ("H", "A", "_Wx", "_Y", "_Yx", "_g0", "_Gthx", "_e0", "_Gqx", "_qs0", "g",
                "_lb_all", "_ub_all")  # fmt: skip
 
+WHAT = "the background worker process"  # (in its errors)
+
 NUMERICAL_TYPES: dict[str, type[Exception]] = {
     "LinAlgError": np.linalg.LinAlgError,
     "FloatingPointError": FloatingPointError,
@@ -83,14 +85,16 @@ class WorkerProcess:
         """A job (on the helper thread): the process condenses, the matrices are copied into
         the worker's QP here and DAQP factorises as on the thread. Returns what
         ``BackgroundRefresh._run`` returns."""
+        from ..io.child import receive, send
+
         t0 = time.perf_counter()
-        self._conn.send(msg)
-        reply = self._conn.recv()
+        send(self._proc, self._conn, msg, WHAT)
+        reply = receive(self._proc, self._conn, WHAT)
         if reply[0] != "ok":
             kind, name, text = reply
             if kind == "failed":  # bad numbers: a failed preparation, as on the thread
                 raise NUMERICAL_TYPES.get(name, RuntimeError)(f"{text} (in the worker process)")
-            raise ChildProcessError(f"the background worker process failed: {name}: {text}")
+            raise ChildProcessError(f"{WHAT} failed: {name}: {text}")
         arrays, S, t_prop = reply[1]
         qp = self.bg.qp
         for name, a in arrays.items():

@@ -40,15 +40,19 @@ def fork_child(target: Any, args: tuple, name: str) -> tuple[Any, Any]:
     return proc, parent
 
 
-def _ended(proc: Any, what: str) -> ChildProcessError:
+class ChildEnded(ChildProcessError):
+    """The child has gone (killed, crashed): not an error of the work it was given."""
+
+
+def _ended(proc: Any, what: str) -> ChildEnded:
     proc.join(timeout=1.0)  # (reaped: its exit code known)
-    return ChildProcessError(f"{what} ended (exit code {proc.exitcode})")
+    return ChildEnded(f"{what} ended (exit code {proc.exitcode})")
 
 
 def receive(proc: Any, conn: Any, what: str) -> Any:
     """In the parent: the child's next message, waited for while the child lives; a child
-    that has died (or dies while waited for) raises ChildProcessError naming ``what`` and its
-    exit code, instead of a wait without end."""
+    that has died (or dies while waited for) raises ChildEnded (a ChildProcessError) naming
+    ``what`` and its exit code, instead of a wait without end."""
     while not conn.poll(0.05):
         if not proc.is_alive():
             if conn.poll():  # (its last message came just before it went)
@@ -61,7 +65,7 @@ def receive(proc: Any, conn: Any, what: str) -> Any:
 
 
 def send(proc: Any, conn: Any, msg: Any, what: str) -> None:
-    """In the parent: ``msg`` to the child; a child that has gone raises ChildProcessError."""
+    """In the parent: ``msg`` to the child; a child that has gone raises ChildEnded."""
     try:
         conn.send(msg)
     except (BrokenPipeError, EOFError, OSError) as e:
@@ -95,4 +99,4 @@ def stop_child(proc: Any, conn: Any, timeout: float = 2.0) -> None:
     conn.close()
 
 
-__all__ = ["can_fork", "fork_child", "messages", "receive", "send", "stop_child"]
+__all__ = ["ChildEnded", "can_fork", "fork_child", "messages", "receive", "send", "stop_child"]

@@ -296,6 +296,40 @@ def test_bad_numbers_in_the_worker_process_fail_a_preparation(configs_dir, monke
     assert res.solver.preparation_error == "LinAlgError: injected (in the worker process)"
 
 
+def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, monkeypatch):
+    """The worker process ends mid-run (here: it exits at its third job): the run goes on,
+    one failed preparation is recorded with why, the later jobs run on the thread, and the
+    closed loop stays within the spread's (no failure, finite torques)."""
+    import os
+
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
+    condense = background.BackgroundRefresh._condense
+    calls = []
+    parent = os.getpid()
+
+    def dying(self, *args):
+        calls.append(1)  # (the process's own copy counts its jobs)
+        if len(calls) == 3 and os.getpid() != parent:
+            os._exit(3)
+        return condense(self, *args)
+
+    sets = ["sim.duration=0.15", "sim.plant_integrator=rk4", *EVERY, BG]
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    thread = run(load(base, sets))
+    monkeypatch.setattr(background.BackgroundRefresh, "_condense", dying)
+    res = run(load(base, [*sets, PROCESS]))
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    assert res.solver.preparation_error == (
+        "the background worker process ended (exit code 3); its jobs go on on a thread"
+    )
+    assert calls  # the thread's jobs, in this process, after the child's end
+    assert np.all(np.isfinite(res.trajectory.tau))
+    assert np.abs(res.trajectory.q - thread.trajectory.q).max() < NEAR_SPREAD
+
+
 def test_no_child_process_where_none_may_be_made(configs_dir, monkeypatch):
     """In a daemonic process (a Dask worker) the jobs stay on the thread: same numbers."""
     import multiprocessing
