@@ -207,6 +207,13 @@ class GPConfig:
     jitter: float = spec(1.0e-10, ge=0, doc="added to the kernel diagonal (sklearn alpha)")
     n_restarts: int = spec(2, ge=0, le=100, doc="optimizer restarts")
     normalize_y: bool = True
+    shared_kernel: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="structure full: one kernel (lengthscales, signal and noise variance) for all "
+        "outputs, fitted jointly, so the NMPC computes each kernel value once for every "
+        "output (structure shared in the model file); none/false: one kernel per output",
+    )
 
 
 @dataclass(frozen=True)

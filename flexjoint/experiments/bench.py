@@ -394,6 +394,22 @@ def bench_command(
                         ),
                     ):
                         gp_row([*sets, *EVERY, *more], label)
+        # the same data with one kernel for both outputs (train.gp.shared_kernel): each
+        # kernel value computed once in the NMPC's expression
+        shared_rows: tuple[tuple[str, list[str]], ...] = (
+            ("offline GP 100 shared, near-limit, every, chained", [*EVERY, *CHAINED]),
+            ("zero-order GP 100 shared, near-limit, every step", [*zo, *EVERY]),
+            ("zero-order GP 100 shared, near-limit, chained", [*zo, *EVERY, *CHAINED]),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND],
+            ),
+        )
+        taken_shared = [(label, more) for label, more in shared_rows if taken(label)]
+        if taken_shared:
+            shared = shared_model_for_bench(results_dir, tmp, echo)
+            for label, more in taken_shared:
+                gp_row([near_limit, f"scenario.predictor.model={shared.resolve()}", *more], label)
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:
@@ -401,6 +417,24 @@ def bench_command(
     summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
     return with_deadline_check(summary, echo)
+
+
+def shared_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path:
+    """The 100-point GP of the study's rich dataset with one kernel for both outputs
+    (``train.gp.shared_kernel``), trained now in ``tmp`` (3 s) from ``results_dir``/data/
+    rich.h5 (collected there first when missing)."""
+    from ..learning.commands import collect, train
+
+    root = packaged_configs() / "learning"
+    data = Path(results_dir) / "data" / "rich.h5"
+    if not data.exists():
+        data = tmp / "rich_data.h5"
+        if not data.exists():
+            collect(root / "collect_rich.yaml", data, quiet=True)
+    out = tmp / "rich_shared.h5"
+    echo("  (training the 100-point GP with one kernel for both outputs: a few seconds)")
+    train(root / "train.yaml", data, out, ["train.gp.shared_kernel=true"], quiet=True)
+    return out
 
 
 __all__ = [
@@ -413,4 +447,5 @@ __all__ = [
     "machine_stalls",
     "packaged_configs",
     "gp_model_for_bench",
+    "shared_model_for_bench",
 ]

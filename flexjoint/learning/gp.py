@@ -6,7 +6,11 @@ Fit: one scikit-learn ``GaussianProcessRegressor`` per output joint, kernel
 
 hyperparameters (ARD lengthscales l, signal variance s2, white-noise variance bounded below)
 by marginal likelihood, targets optionally normalised (mean / std per output). Structures:
-``full``: psi_j(z) from z in R^n (the report); ``per_joint``: psi_j(z_j) (report eq. 38).
+``full``: psi_j(z) from z in R^n (the report); ``per_joint``: psi_j(z_j) (report eq. 38);
+``shared``: psi_j(z) from z as ``full``, one kernel (lengthscales, signal and noise variance)
+for all outputs, fitted jointly (scikit-learn's multi-output regression, each output
+normalised on its own): the kernel values at z are the same for every output, so the NMPC's
+expression computes them once.
 
 Export (:class:`GPData`, plain arrays): training inputs X (m, n), labels Y (m, n), dual
 weights alpha (m, n) (per output, normalised units), lengthscales (n, d), signal variance,
@@ -34,7 +38,14 @@ from ..config.learning import GPConfig
 from ..config.robot import MAX_GP_POINTS
 
 KERNELS = ("rbf", "matern32", "matern52")
-STRUCTURES = ("full", "per_joint")
+STRUCTURES = ("full", "per_joint", "shared")
+
+
+def input_dims(structure: str, n: int) -> int:
+    """Inputs of each output's GP: n (full, shared) or 1 (per_joint)."""
+    return 1 if structure == "per_joint" else n
+
+
 # Matern's r = sqrt(r^2 + EPS_R2) keeps the derivative of r finite at r = 0 (z exactly at a
 # training input or a masked slot); the value changes by O(EPS_R2) ~ 1e-30 relative.
 EPS_R2 = 1.0e-30
@@ -78,7 +89,7 @@ class GPData:
 
     @property
     def d(self) -> int:
-        return self.n if self.structure == "full" else 1
+        return input_dims(self.structure, self.n)
 
     def check(self) -> GPData:
         """Shapes that fit together and finite, positive numbers; ValueError (one line) if
@@ -91,7 +102,7 @@ class GPData:
             )
         if self.structure not in STRUCTURES or self.kernel not in KERNELS:
             raise ValueError(f"unknown structure {self.structure!r} or kernel {self.kernel!r}")
-        d = n if self.structure == "full" else 1
+        d = input_dims(self.structure, n)
         if np.shape(self.lengthscales) != (n, d):
             raise ValueError(f"lengthscales {np.shape(self.lengthscales)}, expected ({n}, {d})")
         for name in ("signal_variance", "noise", "y_mean", "y_std"):
@@ -103,6 +114,16 @@ class GPData:
         for name in ("lengthscales", "signal_variance", "y_std"):
             if np.any(np.asarray(getattr(self, name)) <= 0):
                 raise ValueError(f"{name} must be > 0")
+        if (
+            self.structure == "shared"
+            and n
+            and not all(
+                np.array_equal(np.asarray(getattr(self, a))[0], np.asarray(getattr(self, a))[j])
+                for a in ("lengthscales", "signal_variance", "noise")
+                for j in range(n)
+            )
+        ):
+            raise ValueError("a shared kernel has the same hyperparameters for every output")
         if m and not np.any(self.alpha):
             raise ValueError("all dual weights are zero (an untrained or corrupt GP)")
         if m > MAX_GP_POINTS:
@@ -119,7 +140,7 @@ class GPData:
 
     def inputs(self, j: int, Z: np.ndarray) -> np.ndarray:
         """The input columns of output j: Z (k, n) -> (k, d)."""
-        return Z if self.structure == "full" else Z[:, [j]]
+        return Z[:, [j]] if self.structure == "per_joint" else Z
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,6 +170,9 @@ def _corr_scaled(kernel: str, As: np.ndarray, Bs: np.ndarray) -> np.ndarray:
 def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
     """Posterior mean psi (k, n) [Nm] at Z (k, n) [rad]."""
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
+    if data.structure == "shared":  # one kernel matrix, one product: scikit-learn's order
+        K = data.signal_variance[0] * _corr(data.kernel, Z, data.X, data.lengthscales[0])
+        return (K @ data.alpha) * data.y_std + data.y_mean
     out = np.empty((Z.shape[0], data.n))
     for j in range(data.n):
         K = data.signal_variance[j] * _corr(
@@ -168,6 +192,9 @@ def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]
         if not data.m:
             out.append(None)
             continue
+        if j and data.structure == "shared":  # one kernel: one factor (the same object)
+            out.append(out[0])
+            continue
         Xi = data.inputs(j, data.X)
         K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
         K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
@@ -183,8 +210,12 @@ def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndar
 
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
     out = np.empty((Z.shape[0], data.n))
+    var = np.empty(0)
     for j, fac in enumerate(factors):
         s2 = data.signal_variance[j]
+        if j and fac is not None and fac is factors[j - 1]:  # shared: the same solve
+            out[:, j] = data.y_std[j] ** 2 * np.maximum(var, 0.0)
+            continue
         var = np.full(Z.shape[0], s2)
         if fac is not None:
             Xi, L = fac
@@ -257,11 +288,13 @@ def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
         raise ValueError("training points must be finite")
     mean, std = _normalisation(Y, data.normalize_y)
     alpha = np.empty_like(Y)
+    c: Any = None
     for j in range(data.n):
-        Xi = data.inputs(j, X)
-        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
-        c = scipy.linalg.cho_factor(K, lower=True, check_finite=False)
+        if c is None or data.structure != "shared":  # (shared: one factor for all outputs)
+            Xi = data.inputs(j, X)
+            K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+            K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+            c = scipy.linalg.cho_factor(K, lower=True, check_finite=False)
         alpha[:, j] = scipy.linalg.cho_solve(c, (Y[:, j] - mean[j]) / std[j], check_finite=False)
     return dataclasses.replace(data, X=X.copy(), Y=Y.copy(), alpha=alpha, y_mean=mean, y_std=std)
 
@@ -347,8 +380,9 @@ def fit_sklearn(
     init: GPData | None = None,
     n_restarts: int | None = None,
 ):
-    """Fit one GaussianProcessRegressor per output. X, Y (m, n). ``init``: start the
-    hyperparameter search from an existing GP's values. Returns the list of n regressors."""
+    """Fit one GaussianProcessRegressor per output (``shared``: one for all outputs, on the
+    (m, n) targets). X, Y (m, n). ``init``: start the hyperparameter search from an existing
+    GP's values. Returns the list of n regressors (shared: of one)."""
     from sklearn.gaussian_process import GaussianProcessRegressor
 
     if structure not in STRUCTURES:
@@ -356,10 +390,10 @@ def fit_sklearn(
     X = np.atleast_2d(np.asarray(X, dtype=float))
     Y = np.atleast_2d(np.asarray(Y, dtype=float))
     n = X.shape[1]
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     rng = np.random.default_rng(seed)
     models = []
-    for j in range(n):
+    for j in range(1 if structure == "shared" else n):
         if init is None:
             kern = sk_kernel(
                 cfg.kernel,
@@ -392,10 +426,10 @@ def fit_sklearn(
             n_restarts_optimizer=cfg.n_restarts if n_restarts is None else n_restarts,
             random_state=int(rng.integers(2**31 - 1)),
         )
-        Xi = X if structure == "full" else X[:, [j]]
+        Xi = X[:, [j]] if structure == "per_joint" else X
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # hyperparameters at a bound are expected here
-            gpr.fit(Xi, Y[:, j])
+            gpr.fit(Xi, Y if structure == "shared" else Y[:, j])
         models.append(gpr)
     return models
 
@@ -405,12 +439,14 @@ def export_sklearn(models, X: np.ndarray, Y: np.ndarray, cfg: GPConfig, structur
     X = np.atleast_2d(np.asarray(X, dtype=float))
     Y = np.atleast_2d(np.asarray(Y, dtype=float))
     n = X.shape[1]
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     ls = np.empty((n, d))
     sv, noise, mean, std = (np.empty(n) for _ in range(4))
     alpha = np.empty((X.shape[0], n))
     kernel: str = cfg.kernel
-    for j, g in enumerate(models):
+    shared = structure == "shared"
+    for j in range(n):
+        g = models[0 if shared else j]
         k = g.kernel_
         sv[j] = k.k1.k1.constant_value
         ls[j] = np.broadcast_to(np.asarray(k.k1.k2.length_scale, dtype=float), (d,))
@@ -421,9 +457,10 @@ def export_sklearn(models, X: np.ndarray, Y: np.ndarray, cfg: GPConfig, structur
             else ("matern32" if abs(k.k1.k2.nu - 1.5) < 1e-12 else "matern52")
         )
         kernel = name
-        alpha[:, j] = np.asarray(g.alpha_).reshape(-1)
-        mean[j] = float(np.asarray(g._y_train_mean).reshape(-1)[0]) if cfg.normalize_y else 0.0
-        std[j] = float(np.asarray(g._y_train_std).reshape(-1)[0]) if cfg.normalize_y else 1.0
+        c = j if shared else 0  # (a shared model's column j)
+        alpha[:, j] = np.asarray(g.alpha_).reshape(X.shape[0], -1)[:, c]
+        mean[j] = float(np.asarray(g._y_train_mean).reshape(-1)[c]) if cfg.normalize_y else 0.0
+        std[j] = float(np.asarray(g._y_train_std).reshape(-1)[c]) if cfg.normalize_y else 1.0
     return GPData(
         structure=structure,
         kernel=kernel,
@@ -447,7 +484,9 @@ def export_sklearn(models, X: np.ndarray, Y: np.ndarray, cfg: GPConfig, structur
 def sklearn_predict(models, structure: str, Z: np.ndarray) -> np.ndarray:
     """scikit-learn's own prediction (k, n) at Z (k, n), for comparisons."""
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
-    cols = [g.predict(Z if structure == "full" else Z[:, [j]]) for j, g in enumerate(models)]
+    if structure == "shared":
+        return np.asarray(models[0].predict(Z)).reshape(Z.shape[0], -1)
+    cols = [g.predict(Z[:, [j]] if structure == "per_joint" else Z) for j, g in enumerate(models)]
     return np.column_stack(cols)
 
 
@@ -467,6 +506,7 @@ __all__ = [
     "mean_rounding_bound",
     "KERNELS",
     "STRUCTURES",
+    "input_dims",
     "EPS_R2",
 ]
 

@@ -45,6 +45,7 @@ from .gp import (
     fit_sklearn,
     gp_mean_numpy,
     gp_variance_numpy,
+    input_dims,
     solve_alpha,
     variance_from_factors,
 )
@@ -63,6 +64,8 @@ def fit_gp(
     slots. With an analytic ``prior`` the GP is fitted to the residual Y - prior(X) and the
     law predicts prior(z) + GP(z)."""
     cfg = GPConfig() if cfg is None else cfg
+    if cfg.shared_kernel and structure == "full":
+        structure = "shared"  # (one kernel for the outputs of a full GP)
     R = residual(prior, X, Y)
     models = fit_sklearn(X, R, cfg, structure, seed)
     data = export_sklearn(models, X, R, cfg, structure)
@@ -85,7 +88,7 @@ def _build_function(structure: str, kernel: str, n: int, M: int):
     docstring."""
     import casadi as ca
 
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     z = ca.SX.sym("z", n)
     p = ca.SX.sym("p", param_size(structure, n, M))
     off = 0
@@ -101,16 +104,22 @@ def _build_function(structure: str, kernel: str, n: int, M: int):
     off += n * d
     ym = p[off : off + n]
     outs = []
+    k: Any = None
     for j in range(n):
-        zj = z * w[:, j] if structure == "full" else z[j] * w[0, j]  # (d,)
-        r2 = (zj[0] - Xw[j][0, :]) ** 2
-        for r in range(1, d):
-            r2 = r2 + (zj[r] - Xw[j][r, :]) ** 2  # (1, M)
-        if kernel == "rbf":
-            k = ca.exp(-r2)
-        else:
-            a = ca.sqrt(r2 + EPS_R2)
-            k = (1 + a) * ca.exp(-a) if kernel == "matern32" else (1 + a + a**2 / 3) * ca.exp(-a)
+        if k is None or structure != "shared":  # shared: output 0's kernel row serves all
+            zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]  # (d,)
+            r2 = (zj[0] - Xw[j][0, :]) ** 2
+            for r in range(1, d):
+                r2 = r2 + (zj[r] - Xw[j][r, :]) ** 2  # (1, M)
+            if kernel == "rbf":
+                k = ca.exp(-r2)
+            else:
+                a = ca.sqrt(r2 + EPS_R2)
+                k = (
+                    (1 + a) * ca.exp(-a)
+                    if kernel == "matern32"
+                    else (1 + a + a**2 / 3) * ca.exp(-a)
+                )
         outs.append(ca.mtimes(k, beta[j]) + ym[j])
     return ca.Function(
         f"gp_{structure}_{kernel}_{M}", [z, p], [ca.vertcat(*outs)], ["z", "p"], ["psi"]
@@ -121,7 +130,7 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
     """MX Function var(z, p, pv) -> (n,) of :meth:`GPLaw.variance_function`."""
     import casadi as ca
 
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     z = ca.MX.sym("z", n)
     p = ca.MX.sym("p", param_size(structure, n, M))
     pv = ca.MX.sym("pv", n * M * M + 2 * n)
@@ -130,7 +139,7 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
     outs = []
     for j in range(n):
         Xw = ca.reshape(p[j * M * d : (j + 1) * M * d], d, M)  # column i: scaled input i
-        zj = z * w[:, j] if structure == "full" else z[j] * w[0, j]
+        zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]
         diff = ca.repmat(zj, 1, M) - Xw
         r2 = ca.sum1(diff * diff)  # (1, M)
         if kernel == "rbf":
@@ -154,12 +163,12 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
 
 def param_size(structure: str, n: int, max_points: int) -> int:
     """n_params of a GPLaw: M n d (inputs) + M n (weights) + n d (scales) + n (means)."""
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     return max_points * n * d + max_points * n + n * d + n
 
 
 def _unpack(p: np.ndarray, structure: str, n: int, M: int):
-    d = n if structure == "full" else 1
+    d = input_dims(structure, n)
     off = 0
     Xw = []
     for _ in range(n):

@@ -90,7 +90,7 @@ def elastic_data(robot):
 
 
 @pytest.mark.parametrize("kernel", ["rbf", "matern32", "matern52"])
-@pytest.mark.parametrize("structure", ["full", "per_joint"])
+@pytest.mark.parametrize("structure", ["full", "per_joint", "shared"])
 def test_casadi_mean_equals_sklearn_predict(kernel, structure):
     X, Y, Z = smooth_data()
     cfg = GPConfig(kernel=kernel, n_restarts=0)
@@ -108,7 +108,7 @@ def test_casadi_mean_equals_sklearn_predict(kernel, structure):
     assert isinstance(law, ElasticLaw)
 
 
-@pytest.mark.parametrize("structure", ["full", "per_joint"])
+@pytest.mark.parametrize("structure", ["full", "per_joint", "shared"])
 def test_casadi_mean_on_collected_elastic_data(elastic_data, structure):
     tr, te = elastic_data.train(), elastic_data.test()
     models = fit_sklearn(tr.X, tr.Y, FAST, structure, seed=0)
@@ -117,9 +117,11 @@ def test_casadi_mean_on_collected_elastic_data(elastic_data, structure):
     diff = np.abs(casadi_eval(law, te.X) - ref)
     assert np.all(diff <= rounding_bound(law, te.X)), diff.max()
     assert np.abs(law.numpy(te.X) - ref).max() <= TOL_CASADI  # same order as scikit-learn
-    # and the GP is a good model of the truth (known answer: psi = K1 z + K2 z^3)
+    # and the GP is a good model of the truth (known answer: psi = K1 z + K2 z^3). A shared
+    # kernel is a worse one (measured 3.9e-3 here): psi_j depends on z_j alone, which the
+    # full GP's per-output lengthscales learn and one kernel for both outputs cannot
     rel = np.linalg.norm(ref - te.psi_true) / np.linalg.norm(te.psi_true)
-    assert rel < 1e-3
+    assert rel < (1e-2 if structure == "shared" else 1e-3)
 
 
 @pytest.mark.parametrize("kernel", ["rbf", "matern32", "matern52"])
@@ -346,3 +348,41 @@ def test_predictor_structure_picks_the_model_files_gp(configs_dir, model_and_dat
     assert law.data.structure == "full"
     with pytest.raises(ConfigError, match="only law gp takes it"):
         load(configs_dir / "experiments/case1_nominal.yaml", ["scenario.predictor.structure=full"])
+
+
+def test_a_shared_kernel_is_one_fit_and_one_kernel_row_in_the_expression():
+    """structure shared: scikit-learn's multi-output fit (one kernel, each output normalised
+    on its own) exported with the same hyperparameters in every output's row; the posterior
+    variance equals scikit-learn's (latent part); the NMPC's expression evaluates the kernel
+    once (half the exponentials of full at n = 2), with the same numbers; a refit keeps it
+    shared; a shared model whose rows differ is refused."""
+    import dataclasses
+
+    from flexjoint.learning.gp import gp_variance_numpy
+
+    X, Y, Z = smooth_data()
+    cfg = GPConfig(n_restarts=0, shared_kernel=True)
+    law = fit_gp(X, Y, cfg, "full", max_points=64)  # (full + shared_kernel -> shared)
+    d = law.data
+    assert d.structure == "shared" and np.array_equal(d.lengthscales[0], d.lengthscales[1])
+    models = fit_sklearn(X, Y, cfg, "shared", seed=0)
+    assert len(models) == 1
+    np.testing.assert_allclose(law.numpy(Z), sklearn_predict(models, "shared", Z), atol=TOL_CASADI)
+    _, std = models[0].predict(Z, return_std=True)  # (k, n): latent + label noise
+    var = gp_variance_numpy(d, Z) + d.y_std**2 * d.noise
+    np.testing.assert_allclose(var, std**2, rtol=0, atol=1e-9 * float(np.max(std**2)))
+    # the expression: one exp per slot for both outputs (full: one per slot and output)
+    full = fit_gp(X, Y, GPConfig(n_restarts=0), "full", max_points=64)
+
+    def exps(g):
+        F = g.function()
+        return sum(1 for i in range(F.n_instructions()) if F.instruction_id(i) == ca.OP_EXP)
+
+    assert exps(law) == 64 and exps(full) == 128
+    np.testing.assert_allclose(casadi_eval(law, Z), law.numpy(Z), rtol=0, atol=TOL_CASADI)
+    again = law.with_data(X[:30], Y[:30])
+    assert again.data.structure == "shared" and again.n_params == law.n_params
+    np.testing.assert_allclose(casadi_eval(again, Z), again.numpy(Z), rtol=0, atol=TOL_CASADI)
+    bad = dataclasses.replace(d, noise=np.array([d.noise[0], 2 * d.noise[0]]))
+    with pytest.raises(ValueError, match="same hyperparameters for every output"):
+        bad.check()
