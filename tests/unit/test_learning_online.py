@@ -331,26 +331,32 @@ def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data
         np.testing.assert_array_equal(proc.learning[key], thread.learning[key], err_msg=key)
 
 
-def test_a_retrain_process_raises_the_childs_error_and_stops(setting, robot):
-    """An exception in the child's retrain is raised by the future's result() in the parent
-    (same type and message); closing stops the child."""
+def _worker_with(retrain, setting, robot):
+    """(a learner with 20 candidates, a RetrainProcess whose child runs ``retrain`` as its
+    ``_retrain``: patched before the fork, restored in this process after it)."""
     from flexjoint.learning.retrain_process import RetrainProcess
 
     gp, motion, _, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=2, points_per_retrain=5, max_points=30)
-
-    def _retrain(self, end, set_point=None):  # the child's copy of the method (forked)
-        raise np.linalg.LinAlgError(f"not positive definite at {end}")
-
+    cfg = OnlineConfig(enabled=True, retrains=3, points_per_retrain=5, max_points=30)
     lrn = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
     for k in range(20):
         lrn.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
     mp = pytest.MonkeyPatch()
-    mp.setattr(OnlineLearner, "_retrain", _retrain)
+    mp.setattr(OnlineLearner, "_retrain", retrain)
     try:
-        worker = RetrainProcess(lrn)
+        return lrn, RetrainProcess(lrn)
     finally:
-        mp.undo()  # (the parent's method again; the child keeps the broken one)
+        mp.undo()
+
+
+def test_a_retrain_process_raises_the_childs_error_and_stops(setting, robot):
+    """An exception in the child's retrain is raised by the future's result() in the parent
+    (same type and message); closing stops the child."""
+
+    def _retrain(self, end, set_point=None):  # the child's copy of the method (forked)
+        raise np.linalg.LinAlgError(f"not positive definite at {end}")
+
+    lrn, worker = _worker_with(_retrain, setting, robot)
     with worker:
         with pytest.raises(ValueError, match="its learner's _retrain"):
             worker.submit(lambda end, sp=None: None, 20)
@@ -391,23 +397,10 @@ def test_a_retrain_process_that_died_is_an_error_not_a_wait(setting, robot):
     import signal
     import time
 
-    from flexjoint.learning.retrain_process import RetrainProcess
-
-    gp, motion, _, dt = setting
-    cfg = OnlineConfig(enabled=True, retrains=3, points_per_retrain=5, max_points=30)
-
     def _retrain(self, end, set_point=None):  # the child's copy (forked): a retrain that
         time.sleep(60)  # never ends by itself
 
-    lrn = OnlineLearner(gp, cfg, robot, dt, np.random.default_rng(0))
-    for k in range(20):
-        lrn.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
-    mp = pytest.MonkeyPatch()
-    mp.setattr(OnlineLearner, "_retrain", _retrain)
-    try:
-        worker = RetrainProcess(lrn)
-    finally:
-        mp.undo()
+    lrn, worker = _worker_with(_retrain, setting, robot)
     with worker:
         fut = lrn.start_retrain(1.0, worker.submit)
         worker._proc.kill()
