@@ -417,6 +417,13 @@ def _validate_train(t: TrainConfig, ctx: Context) -> TrainConfig:
             raise ctx.error("train.sizes", f"expected integers, got {s:g}")
     if any(int(s) > t.max_points for s in t.sizes):
         raise ctx.error("train.sizes", f"sizes must be <= train.max_points = {t.max_points}")
+    if g.shared_kernel and "full" not in t.structures:
+        raise ctx.error(
+            "train.gp.shared_kernel",
+            "one kernel for the outputs of a full GP: per_joint GPs have different inputs "
+            "(set train.structure: full, or compare_structures: true)",
+            other="train.structure",
+        )
     return t
 
 

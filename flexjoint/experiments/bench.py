@@ -421,8 +421,8 @@ def bench_command(
 
 def shared_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path:
     """The 100-point GP of the study's rich dataset with one kernel for both outputs
-    (``train.gp.shared_kernel``), trained now in ``tmp`` (3 s) from ``results_dir``/data/
-    rich.h5 (collected there first when missing)."""
+    (``train.gp.shared_kernel``), trained now in ``tmp`` (under a second) from
+    ``results_dir``/data/rich.h5 (collected in ``tmp`` first when missing)."""
     from ..learning.commands import collect, train
 
     root = packaged_configs() / "learning"
@@ -432,8 +432,9 @@ def shared_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> 
         if not data.exists():
             collect(root / "collect_rich.yaml", data, quiet=True)
     out = tmp / "rich_shared.h5"
-    echo("  (training the 100-point GP with one kernel for both outputs: a few seconds)")
-    train(root / "train.yaml", data, out, ["train.gp.shared_kernel=true"], quiet=True)
+    echo("  (training the 100-point GP with one kernel for both outputs: about a second)")
+    sets = ["train.gp.shared_kernel=true", "train.compare_structures=false", "train.sizes=[100]"]
+    train(root / "train.yaml", data, out, sets, quiet=True)  # (the full GP alone)
     return out
 
 

@@ -1,6 +1,7 @@
 """Gaussian-process model of the elastic torque and its CasADi export (report sec. 4.1).
 
-Fit: one scikit-learn ``GaussianProcessRegressor`` per output joint, kernel
+Fit: one scikit-learn ``GaussianProcessRegressor`` per output joint (``shared``: one for
+all outputs), kernel
 
     k(x, x') = s2 * r(||(x - x') / l||) + noise * [x == x'],   r = RBF | Matern 3/2 | 5/2,
 
@@ -18,7 +19,7 @@ noise, jitter and the y normalisation. The posterior mean is
 
     psi_j(z) = y_std_j * sum_i alpha_ij s2_j r(||(z_j - X_i,j) / l_j||) + y_mean_j,
 
-with z_j = z (full) or z_j (per_joint).
+with z_j = z (full, shared) or z_j (per_joint).
 
 The law that the NMPC evaluates, :class:`~flexjoint.learning.gp_law.GPLaw`, lives in
 :mod:`flexjoint.learning.gp_law`.
@@ -114,16 +115,8 @@ class GPData:
         for name in ("lengthscales", "signal_variance", "y_std"):
             if np.any(np.asarray(getattr(self, name)) <= 0):
                 raise ValueError(f"{name} must be > 0")
-        if (
-            self.structure == "shared"
-            and n
-            and not all(
-                np.array_equal(np.asarray(getattr(self, a))[0], np.asarray(getattr(self, a))[j])
-                for a in ("lengthscales", "signal_variance", "noise")
-                for j in range(n)
-            )
-        ):
-            raise ValueError("a shared kernel has the same hyperparameters for every output")
+        if self.structure == "shared":
+            self.check_shared()
         if m and not np.any(self.alpha):
             raise ValueError("all dual weights are zero (an untrained or corrupt GP)")
         if m > MAX_GP_POINTS:
@@ -137,6 +130,16 @@ class GPData:
             if not (len(b) == 2 and all(math.isfinite(v) and v > 0 for v in b) and b[0] <= b[1]):
                 raise ValueError(f"{name} must be two finite numbers 0 < low <= high, got {b}")
         return self
+
+    def check_shared(self) -> None:
+        """A ``shared`` GP has the same lengthscales, signal and noise variance in every
+        output's row (ValueError, one line, if not)."""
+        if not all(
+            np.array_equal(np.asarray(getattr(self, a))[0], np.asarray(getattr(self, a))[j])
+            for a in ("lengthscales", "signal_variance", "noise")
+            for j in range(self.n)
+        ):
+            raise ValueError("a shared kernel has the same hyperparameters for every output")
 
     def inputs(self, j: int, Z: np.ndarray) -> np.ndarray:
         """The input columns of output j: Z (k, n) -> (k, d)."""
@@ -184,7 +187,8 @@ def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
 
 def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]:
     """Per output j: (its training inputs (m, d), the lower Cholesky factor L_j of
-    s2 R + (noise + jitter) I), or None without data."""
+    s2 R + (noise + jitter) I), or None without data. ``shared``: one factor, the same tuple
+    object for every output (which :func:`variance_from_factors` relies on)."""
     import scipy.linalg
 
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
@@ -266,8 +270,8 @@ def _normalisation(Y: np.ndarray, normalize: bool) -> tuple[np.ndarray, np.ndarr
 
 def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
     """Fast refit with FIXED hyperparameters: new y normalisation and dual weights by one
-    Cholesky solve per output, alpha_j = (s2 R + (noise + jitter) I)^-1 (y_j - mean) / std.
-    X, Y (m, n). O(n m^3); about 1 ms for m = 100."""
+    Cholesky solve per output, alpha_j = (s2 R + (noise + jitter) I)^-1 (y_j - mean) / std
+    (``shared``: one factor for all). X, Y (m, n). O(n m^3); about 1 ms for m = 100."""
     import scipy.linalg
 
     X = np.atleast_2d(np.asarray(X, dtype=float))
@@ -322,7 +326,8 @@ def mean_rounding_bound(data: GPData, Z: np.ndarray) -> np.ndarray:
 
 def log_marginal_likelihood(data: GPData) -> np.ndarray:
     """Log marginal likelihood (n,) of each output's GP on its own training data (normalised
-    targets, as scikit-learn's ``log_marginal_likelihood_value_``)."""
+    targets, as scikit-learn's ``log_marginal_likelihood_value_``; for ``shared``, whose
+    kernel was fitted jointly, scikit-learn's value is the sum over the outputs)."""
     import scipy.linalg
 
     out = np.empty(data.n)

@@ -12,8 +12,10 @@ and differentiated at every prediction step of the NMPC) the numbers are folded:
     psi_j(z) = sum_i beta_ij rho(||z_j w_j - Xw_ij||) + y_mean_j,
     rho(r) = exp(-r^2) | (1 + r) exp(-r) | (1 + r + r^2 / 3) exp(-r),
 
-about 8 operations per slot and output for n = 2 (5 for ``per_joint``). Layout of p
-(M = max_points, d = n for ``full``, 1 for ``per_joint``):
+about 8 operations per slot and output for n = 2 (5 for ``per_joint``; ``shared``: the
+kernel row of output 0 serves every output, so ~6 per slot for the n outputs together, one
+exponential per slot). Layout of p (M = max_points, d = n for ``full`` and ``shared``, 1 for
+``per_joint``; ``shared`` keeps the same layout, its outputs' Xw_j and w_j blocks equal):
 
     [ Xw_1 (M x d, row-major) | ... | Xw_n | beta_1 (M) | ... | beta_n | w (n x d) |
       y_mean (n) ]
@@ -137,7 +139,12 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
     wo = M * n * d + M * n  # offset of the input scales in p
     w = ca.reshape(p[wo : wo + n * d], d, n)
     outs = []
+    quad: Any = None
     for j in range(n):
+        a_j, b_j = pv[n * M * M + j], pv[n * M * M + n + j]
+        if quad is not None and structure == "shared":  # one kernel: the same |V k|^2
+            outs.append(ca.fmax(a_j - b_j * quad, 0))
+            continue
         Xw = ca.reshape(p[j * M * d : (j + 1) * M * d], d, M)  # column i: scaled input i
         zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]
         diff = ca.repmat(zj, 1, M) - Xw
@@ -150,7 +157,6 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
         V = ca.reshape(pv[j * M * M : (j + 1) * M * M], M, M)
         v = ca.mtimes(V, k.T)
         quad = ca.dot(v, v)
-        a_j, b_j = pv[n * M * M + j], pv[n * M * M + n + j]
         outs.append(ca.fmax(a_j - b_j * quad, 0))
     return ca.Function(
         f"gpvar_{structure}_{kernel}_{M}",
@@ -199,6 +205,8 @@ class GPLaw:
             raise ValueError(f"structure must be one of {', '.join(STRUCTURES)}")
         if data.kernel not in KERNELS:
             raise ValueError(f"kernel must be one of {', '.join(KERNELS)}")
+        if data.structure == "shared":  # (the expression reads output 0's kernel for all)
+            data.check_shared()
         M = data.m if max_points is None else int(max_points)
         if data.m > M:
             raise ValueError(f"{data.m} training points do not fit into max_points = {M} slots")

@@ -21,6 +21,7 @@ from flexjoint.config.learning import (
 from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.dataset import collect_dataset
 from flexjoint.learning.gp import (
+    cholesky_factors,
     export_sklearn,
     fit_sklearn,
     log_marginal_likelihood,
@@ -367,7 +368,10 @@ def test_a_shared_kernel_is_one_fit_and_one_kernel_row_in_the_expression():
     assert d.structure == "shared" and np.array_equal(d.lengthscales[0], d.lengthscales[1])
     models = fit_sklearn(X, Y, cfg, "shared", seed=0)
     assert len(models) == 1
-    np.testing.assert_allclose(law.numpy(Z), sklearn_predict(models, "shared", Z), atol=TOL_CASADI)
+    # one kernel matrix and one product, scikit-learn's order: bit for bit its prediction
+    np.testing.assert_array_equal(law.numpy(Z), sklearn_predict(models, "shared", Z))
+    factors = cholesky_factors(d)
+    assert factors[0] is factors[1]  # one factor (the variance's single solve relies on it)
     _, std = models[0].predict(Z, return_std=True)  # (k, n): latent + label noise
     var = gp_variance_numpy(d, Z) + d.y_std**2 * d.noise
     np.testing.assert_allclose(var, std**2, rtol=0, atol=1e-9 * float(np.max(std**2)))
@@ -380,9 +384,35 @@ def test_a_shared_kernel_is_one_fit_and_one_kernel_row_in_the_expression():
 
     assert exps(law) == 64 and exps(full) == 128
     np.testing.assert_allclose(casadi_eval(law, Z), law.numpy(Z), rtol=0, atol=TOL_CASADI)
-    again = law.with_data(X[:30], Y[:30])
-    assert again.data.structure == "shared" and again.n_params == law.n_params
-    np.testing.assert_allclose(casadi_eval(again, Z), again.numpy(Z), rtol=0, atol=TOL_CASADI)
+    for again in (law.with_data(X[:30], Y[:30]), law.refit(X[:30], Y[:30], optimize=True)):
+        assert again.data.structure == "shared" and again.n_params == law.n_params
+        again.data.check()  # (the re-optimised kernel is one for both outputs too)
+        np.testing.assert_allclose(casadi_eval(again, Z), again.numpy(Z), rtol=0, atol=TOL_CASADI)
     bad = dataclasses.replace(d, noise=np.array([d.noise[0], 2 * d.noise[0]]))
     with pytest.raises(ValueError, match="same hyperparameters for every output"):
         bad.check()
+    with pytest.raises(ValueError, match="same hyperparameters for every output"):
+        GPLaw(bad)
+
+
+def test_a_shared_kernel_model_file_round_trip(tmp_path):
+    """A shared GP written to a model file and read back: the same structure and numbers."""
+    X, Y, Z = smooth_data()
+    law = fit_gp(X, Y, GPConfig(n_restarts=0, shared_kernel=True), "full", max_points=64)
+    path = tmp_path / "m.h5"
+    write_model(path, {"gp_full": law}, {})
+    back = load_law(path, "gp")
+    assert back.data.structure == "shared"
+    np.testing.assert_array_equal(back.numpy(Z), law.numpy(Z))
+
+
+def test_a_shared_kernel_needs_a_full_gp(configs_dir):
+    """shared_kernel with per_joint GPs only: refused, naming both fields."""
+    from flexjoint.config import ConfigError
+    from flexjoint.config.learning import load_train_config
+
+    path = configs_dir / "learning" / "train.yaml"
+    sets = ["train.gp.shared_kernel=true", "train.structure=per_joint"]
+    with pytest.raises(ConfigError, match="shared_kernel.*train.structure|shared_kernel.*full"):
+        load_train_config(path, [*sets, "train.compare_structures=false"])
+    load_train_config(path, sets)  # (per_joint primary, full compared: the full one shares)
