@@ -46,6 +46,16 @@ SWAPPED = ("H", "A", "_G", "_Gx", "_Wx", "_Arx", "_Y", "_Yx", "_g0", "_Gthx", "_
            "_qs0")  # fmt: skip
 
 
+def started_pool(prefix: str) -> ThreadPoolExecutor:
+    """A one-thread pool whose thread is running already: the first ``submit`` of a fresh
+    pool starts its thread and waits for it to run, which cost the control step that did
+    it ~0.7-0.9 ms (the first job's preparation 1.1-1.3 ms against 0.4-0.5); call this before
+    the clock starts."""
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=prefix)
+    pool.submit(int).result()
+    return pool
+
+
 class StepReferences:
     """The problem as one step sees it, for a worker: the step's state reference and the
     bounds on the plan copied (the loop moves the problem's own on with
@@ -92,9 +102,14 @@ class RolloutThread:
             wait([self._job])
         self._tff[:] = T_ff.T
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-refresh")
+            self._pool = started_pool("rti-refresh")
         self._job = self._pool.submit(_rollout_job, self._rollout, x2, U2, p.copy(), k)
         return self._job
+
+    def start(self) -> None:
+        """Before the clock (after arming): the worker thread started (:func:`started_pool`)."""
+        if self._pool is None:
+            self._pool = started_pool("rti-refresh")
 
     def take(self, job: Future) -> tuple:
         """The job's (rollout, its time [s]); the wait goes to the controller's
@@ -180,7 +195,7 @@ class BackgroundRefresh:
         p = pr.p.copy()
         pr.at_step(k)
         if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rti-background")
+            self._pool = started_pool("rti-background")
         if self.process:
             self.start()  # (normally done already, by the controller's reset)
         if self.process:  # the inputs go with the job (the child has its own buffers)
@@ -231,9 +246,12 @@ class BackgroundRefresh:
     def warm(self, qp: CondensedQP) -> None:
         """After arming (before the clock): the worker's DAQP workspace set up and its working
         set factorised on the loop's converged QP, so that the first job's solve is warm
-        (cold, the first job took 5.6-7.8 ms against ~3 for the others)."""
+        (cold, the first job took 5.6-7.8 ms against ~3 for the others); the helper thread
+        started (:func:`started_pool`)."""
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
+        if self._pool is None:
+            self._pool = started_pool("rti-background")
 
     def start(self, x0: np.ndarray | None = None) -> None:
         """Process mode: fork the worker process now, before the loop's clock starts (see
@@ -325,6 +343,7 @@ class BackgroundRefresh:
 
 
 __all__ = [
+    "started_pool",
     "BackgroundRefresh",
     "RolloutThread",
     "StepReferences",

@@ -553,6 +553,8 @@ class RTIController(Controller):
         self._need_init = not res.ok  # a failed first convergence is tried again next step
         if self._bg is not None and res.ok:
             self._bg.warm(self.qp)
+        if self._rollout_thread is not None:
+            self._rollout_thread.start()  # (its thread running before the clock)
         return SolveResult(U, res.ok, iters, res.cost, res.message)
 
     def solve(self, x: np.ndarray) -> SolveResult:

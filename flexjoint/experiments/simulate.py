@@ -296,11 +296,10 @@ def _retrain_pool(ctrl, learner, stack: contextlib.ExitStack) -> tuple[Any, Any]
         if can_fork():
             learner.retrain_worker = "process"
             return stack.enter_context(RetrainProcess(learner, solver)), solver
-    from concurrent.futures import ThreadPoolExecutor
+    from ..control.background import started_pool
 
     learner.retrain_worker = "thread"
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="retrain")
-    return stack.enter_context(pool), solver
+    return stack.enter_context(started_pool("retrain")), solver  # (its thread running)
 
 
 GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs

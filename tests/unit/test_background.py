@@ -350,3 +350,28 @@ def test_no_child_process_where_none_may_be_made(configs_dir, monkeypatch):
     ctrl.reset(robot.rest_state(cfg.case.q_start))
     assert ctrl._bg.kind.startswith("thread") and ctrl._bg._proc is None
     np.testing.assert_array_equal(run(cfg).trajectory.q, thread.trajectory.q)
+
+
+def test_the_worker_threads_run_before_the_clock(configs_dir):
+    """A fresh pool's first submit starts its thread (~0.8 ms in the control step that did
+    it): the background refresh's and the refresh thread's pools run once the controller is
+    armed, before any job; started_pool's thread is alive at once."""
+    from flexjoint.config import load
+    from flexjoint.control.background import started_pool
+    from flexjoint.experiments.simulate import _build
+
+    with started_pool("t") as pool:
+        assert len(pool._threads) == 1 and all(t.is_alive() for t in pool._threads)
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    for sets, worker in (
+        ([*EVERY, BG], "_bg"),
+        ([*EVERY, "mpc.refresh_thread=true"], "_rollout_thread"),
+    ):
+        cfg = load(base, ["sim.duration=0.1", *sets])
+        robot, _, ctrl, _ = _build(cfg, None, None)
+        x0 = robot.rest_state(np.asarray(cfg.case.q_start, dtype=float))
+        ctrl.reset(x0)
+        assert getattr(ctrl, worker)._pool is None
+        ctrl.standby(x0)
+        assert getattr(ctrl, worker)._pool is not None  # (its thread started at arming)
+        ctrl.close()
