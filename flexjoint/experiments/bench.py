@@ -404,6 +404,10 @@ def bench_command(
                 "zero-order GP 100 shared, near-limit, chained+background",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND],
             ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background process",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *PROCESS],
+            ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]
         if taken_shared:
