@@ -342,6 +342,10 @@ def bench_command(
         online_rows: tuple[tuple[str, list[str]], ...] = (
             ("online GP near-limit, chained, retrain thread", []),
             ("online GP near-limit, chained, retrain process", [RETRAIN_PROCESS]),
+            (
+                "online GP near-limit, chained+background, retrain process",
+                [*BACKGROUND, RETRAIN_PROCESS],
+            ),
         )
         taken_online = [(label, more) for label, more in online_rows if taken(label)]
         small = gp_model_for_bench(results_dir, tmp, echo, "small") if taken_online else None
