@@ -101,8 +101,8 @@ class RolloutThread:
         if self._job is not None:  # a discarded job (a failed preparation) may still run
             wait([self._job])
         self._tff[:] = T_ff.T
-        if self._pool is None:
-            self._pool = started_pool("rti-refresh")
+        self.start()
+        assert self._pool is not None
         self._job = self._pool.submit(_rollout_job, self._rollout, x2, U2, p.copy(), k)
         return self._job
 
@@ -194,8 +194,8 @@ class BackgroundRefresh:
         self._tff[:] = pr.T_ff.T
         p = pr.p.copy()
         pr.at_step(k)
-        if self._pool is None:
-            self._pool = started_pool("rti-background")
+        self._start_helper()
+        assert self._pool is not None
         if self.process:
             self.start()  # (normally done already, by the controller's reset)
         if self.process:  # the inputs go with the job (the child has its own buffers)
@@ -250,6 +250,10 @@ class BackgroundRefresh:
         started (:func:`started_pool`)."""
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
+        self._start_helper()
+
+    def _start_helper(self) -> None:
+        """The helper thread, started once (:func:`started_pool`)."""
         if self._pool is None:
             self._pool = started_pool("rti-background")
 

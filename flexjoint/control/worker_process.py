@@ -120,10 +120,9 @@ def _condense_message(bg: Any, msg: tuple) -> tuple:
     copies of everything."""
     x, taus, U, u_prev, p, X_ref, lb, ub, tff, var = msg
     if var is not None:  # a retrained GP: its variance from here on (as the parent's)
-        from ..learning.gp import cholesky_factors, variance_from_factors
+        from ..learning.gp import variance_evaluator
 
-        factors = cholesky_factors(var)
-        bg.ctrl._variance = lambda Z: variance_from_factors(var, factors, Z)
+        bg.ctrl._variance = variance_evaluator(var)
     np.copyto(bg.refs.X_ref, X_ref)
     np.copyto(bg.refs.stage_lb, lb)
     np.copyto(bg.refs.stage_ub, ub)

@@ -136,6 +136,12 @@ class Dataset:
         return {str(k): int(v) for k, v in zip(tags, c)}
 
 
+def motor_label(thd_prev, thd_now, tau_prev, dt: float, B, D):
+    """The motor equation's psi label B (thd_now - thd_prev) / dt + D_m thd_prev - tau_prev,
+    elementwise (rows of :func:`motor_labels`, or one pair in the online learner's loop)."""
+    return B * (thd_now - thd_prev) / dt + D * thd_prev - tau_prev
+
+
 def motor_labels(x: np.ndarray, tau: np.ndarray, dt: float, motor_inertia, damping_motor):
     """Labels from the motor equation with the backward difference paired with the PREVIOUS
     sample: for k = 1..N,
@@ -151,8 +157,7 @@ def motor_labels(x: np.ndarray, tau: np.ndarray, dt: float, motor_inertia, dampi
     lay = StateLayout(n)
     thd = x[:, lay.thetadot]
     Z = x[:-1, lay.q] - x[:-1, lay.theta]
-    Y = B * (thd[1:] - thd[:-1]) / dt + D * thd[:-1] - np.asarray(tau, dtype=float)
-    return Z, Y
+    return Z, motor_label(thd[:-1], thd[1:], np.asarray(tau, dtype=float), dt, B, D)
 
 
 def misaligned_labels(x, tau, dt, motor_inertia, damping_motor):

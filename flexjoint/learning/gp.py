@@ -232,6 +232,13 @@ def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndar
     return out
 
 
+def variance_evaluator(data: GPData):
+    """A callable Z (k, n) -> posterior variance (k, n) [Nm^2] of ``data`` with its Cholesky
+    factors computed once (:func:`variance_from_factors`)."""
+    factors = cholesky_factors(data)
+    return lambda Z: variance_from_factors(data, factors, Z)
+
+
 def gp_variance_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
     """Posterior variance of the latent function (k, n) [Nm^2] at Z (k, n) [rad]:
     y_std^2 (s2 - k*' (K + (noise + jitter) I)^-1 k*), k* = s2 r(Z, X). scikit-learn's
@@ -505,6 +512,7 @@ __all__ = [
     "gp_variance_numpy",
     "cholesky_factors",
     "variance_from_factors",
+    "variance_evaluator",
     "ARRAYS",
     "variance_rounding_bound",
     "log_marginal_likelihood",

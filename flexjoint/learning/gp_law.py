@@ -49,7 +49,7 @@ from .gp import (
     gp_variance_numpy,
     input_dims,
     solve_alpha,
-    variance_from_factors,
+    variance_evaluator,
 )
 
 
@@ -85,6 +85,17 @@ def residual(prior: Any, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 _SCALE = {"rbf": 1.0 / np.sqrt(2.0), "matern32": np.sqrt(3.0), "matern52": np.sqrt(5.0)}
 
 
+def _rho(kernel: str, r2):
+    """The kernel's correlation rho of the module docstring at squared scaled distances r2
+    (a CasADi SX or MX row)."""
+    import casadi as ca
+
+    if kernel == "rbf":
+        return ca.exp(-r2)
+    a = ca.sqrt(r2 + EPS_R2)
+    return (1 + a) * ca.exp(-a) if kernel == "matern32" else (1 + a + a**2 / 3) * ca.exp(-a)
+
+
 def _build_function(structure: str, kernel: str, n: int, M: int):
     """SX Function psi(z (n,), p (n_params,)) -> (n,) for the folded layout of the module
     docstring."""
@@ -113,15 +124,7 @@ def _build_function(structure: str, kernel: str, n: int, M: int):
             r2 = (zj[0] - Xw[j][0, :]) ** 2
             for r in range(1, d):
                 r2 = r2 + (zj[r] - Xw[j][r, :]) ** 2  # (1, M)
-            if kernel == "rbf":
-                k = ca.exp(-r2)
-            else:
-                a = ca.sqrt(r2 + EPS_R2)
-                k = (
-                    (1 + a) * ca.exp(-a)
-                    if kernel == "matern32"
-                    else (1 + a + a**2 / 3) * ca.exp(-a)
-                )
+            k = _rho(kernel, r2)
         outs.append(ca.mtimes(k, beta[j]) + ym[j])
     return ca.Function(
         f"gp_{structure}_{kernel}_{M}", [z, p], [ca.vertcat(*outs)], ["z", "p"], ["psi"]
@@ -149,11 +152,7 @@ def _build_variance_function(structure: str, kernel: str, n: int, M: int):
         zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]
         diff = ca.repmat(zj, 1, M) - Xw
         r2 = ca.sum1(diff * diff)  # (1, M)
-        if kernel == "rbf":
-            k = ca.exp(-r2)
-        else:
-            a = ca.sqrt(r2 + EPS_R2)
-            k = (1 + a) * ca.exp(-a) if kernel == "matern32" else (1 + a + a**2 / 3) * ca.exp(-a)
+        k = _rho(kernel, r2)
         V = ca.reshape(pv[j * M * M : (j + 1) * M * M], M, M)
         v = ca.mtimes(V, k.T)
         quad = ca.dot(v, v)
@@ -316,8 +315,7 @@ class GPLaw:
         with this law's Cholesky factors computed once (a triangular solve per call, only
         the m used points: ~50 us for 30 points and m = 120, against ~2 ms for the fixed-size
         CasADi expression, which carries all M slots). For the zero-order propagation."""
-        data, factors = self.data, cholesky_factors(self.data)
-        return lambda Z: variance_from_factors(data, factors, Z)
+        return variance_evaluator(self.data)
 
     @property
     def n_variance_params(self) -> int:
@@ -360,8 +358,12 @@ class GPLaw:
     def with_data(self, X: np.ndarray, Y: np.ndarray) -> GPLaw:
         """Fast refit on new data X, Y (m, n), m <= max_points, hyperparameters fixed
         (Cholesky solve, no search). Same structure and n_params."""
-        R = residual(self.prior, X, Y)
-        out = GPLaw(solve_alpha(self.data, X, R), self.max_points, self.function(), self.prior)
+        return self.sibling(solve_alpha(self.data, X, residual(self.prior, X, Y)))
+
+    def sibling(self, data: GPData) -> GPLaw:
+        """The law of ``data`` (a refit of this GP: the same structure, kernel and slots)
+        sharing this law's expression, variance expression and prior: nothing is rebuilt."""
+        out = GPLaw(data, self.max_points, self.function(), self.prior)
         out._var_fn = self._var_fn
         return out
 
@@ -387,14 +389,7 @@ class GPLaw:
         models = fit_sklearn(
             X, R, cfg, self.data.structure, seed, init=self.data, n_restarts=n_restarts
         )
-        out = GPLaw(
-            export_sklearn(models, X, R, cfg, self.data.structure),
-            self.max_points,
-            self.function(),
-            self.prior,
-        )
-        out._var_fn = self._var_fn
-        return out
+        return self.sibling(export_sklearn(models, X, R, cfg, self.data.structure))
 
     def fit_config(self) -> GPConfig:
         d = self.data

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..model.layout import StateLayout
+from .dataset import motor_label
 from .evaluate import prediction_error
 from .gp import gp_variance_numpy
 from .gp_law import GPLaw
@@ -112,9 +113,10 @@ class OnlineLearner:
         x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
         x_now = np.asarray(x_now, dtype=float).reshape(-1)
         tau_prev = np.asarray(tau_prev, dtype=float).reshape(-1)
-        lay = self._lay  # motor_labels' operations in its order, on one pair (bit for bit;
-        thd = x_prev[lay.thetadot]  # 5.4 us a call against 10.8 through the stacked pair)
-        y = self._B * (x_now[lay.thetadot] - thd) / self.dt + self._D * thd - tau_prev
+        lay = self._lay  # on the pair itself: 5.4 us a call against 10.8 stacked
+        y = motor_label(
+            x_prev[lay.thetadot], x_now[lay.thetadot], tau_prev, self.dt, self._B, self._D
+        )
         return x_prev[lay.q] - x_prev[lay.theta], y
 
     def window_label(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -281,15 +283,21 @@ class OnlineLearner:
     def _take(self, result: tuple, t: float) -> tuple[np.ndarray, Any]:
         """Adopt a :meth:`_retrain` result started at time t: (p, theta_d or None)."""
         law, X_new, Y_new, p, wall, err, theta_d, end = result
-        self.law, self._X, self._Yd = law, X_new, Y_new
         self._rec["t_retrain"].append(t)
         self._rec["retrain_time_s"].append(wall)
         self._rec["candidates"].append(end - self._used_upto)
         self._rec["dataset_size"].append(law.n_points)
-        self._used_upto = end
+        self._adopt(law, X_new, Y_new, end)
         if err is not None:
             self._errs.append((err.rmse, err.rmse_norm, err.relative))
         return p, theta_d
+
+    def _adopt(self, law: GPLaw, X: np.ndarray, Y: np.ndarray, end: int) -> None:
+        """The learner's state after a retrain on the candidates before ``end``: its GP and
+        the GP's data (X, Y labels); the records are :meth:`_take`'s (a retrain process's
+        mirror adopts with this alone)."""
+        self.law, self._X, self._Yd = law, X, Y
+        self._used_upto = end
 
     # --- background retrain (scenario.online.retrain_delay) ------------------------------------
     def start_retrain(self, t: float, submit: Any, set_point: Any = None) -> Any:

@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 
 from ..io.child import can_fork, fork_child, messages, receive, send, stop_child
-from .gp_law import GPLaw
 
 
 def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
@@ -47,9 +46,7 @@ def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
             except Exception:  # noqa: BLE001 - an exception that does not pickle
                 conn.send(("error", None, f"{type(e).__name__}: {e}"))
             continue
-        # the mirror adopts the result now: the parent does, `retrain_delay` steps later
-        learner.law, learner._X, learner._Yd = law, X_new, Y_new
-        learner._used_upto = end
+        learner._adopt(law, X_new, Y_new, end)  # (the parent: `retrain_delay` steps later)
         if err is not None:  # the parent keeps the test error's summary only
             err = dataclasses.replace(err, err=err.err[:0])
         reply = (law.data, X_new, Y_new, p, wall, err, theta_d, end)
@@ -149,11 +146,8 @@ class RetrainProcess:
             raise ChildProcessError(f"the retrain process failed: {text}")
         (data, X_new, Y_new, p, wall, err, theta_d, end), state = reply[1], reply[2]
         L = self.learner
-        old = L.law
-        law = GPLaw(data, old.max_points, old.function(), old.prior)  # (as GPLaw.with_data)
-        law._var_fn = old._var_fn
         L.rng.bit_generator.state = state
-        return law, X_new, Y_new, p, wall, err, theta_d, end
+        return L.law.sibling(data), X_new, Y_new, p, wall, err, theta_d, end
 
     def close(self) -> None:
         """Stop the process (asked, then terminated if it does not go within 2 s)."""
