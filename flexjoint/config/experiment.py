@@ -254,15 +254,18 @@ class MPCConfig:
         "Hessian (multi-level RTI: the Hessian and rows L periods older, the gradient exact "
         "in every step); not with refresh_thread or variance_cost",
     )
-    background_worker: Literal["thread", "process"] | None = spec(
+    background_worker: Literal["thread", "process", "interleaved"] | None = spec(
         None,
         omit_if_none=True,
         doc="rti + background_refresh: where the refresh's prediction, rollout, propagation "
-        "and condensing run: a thread (default) or a forked worker process, which does not "
+        "and condensing run: a thread (default), a forked worker process, which does not "
         "share Python's GIL with the control thread (DAQP's factorisation stays on a helper "
         "thread here; a retrained GP's parameters go with every job, its variance with the "
-        "first job after the retrain); on a thread where no child process can be made (a "
-        "daemonic Dask worker)",
+        "first job after the retrain; on a thread where no child process can be made, as in "
+        "a daemonic Dask worker), or interleaved: on the control thread, in pieces "
+        "(prediction, rollout, propagation, condensing, factorisation, solve) run in the "
+        "periods' preparations after their own gradient steps, where the period has room "
+        "(one core, no lock shared; the same numbers as the thread)",
     )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,

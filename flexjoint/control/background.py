@@ -134,6 +134,61 @@ def _rollout_job(lin: Buffered, x0: np.ndarray, U: np.ndarray, p: np.ndarray, k:
     return roll, time.perf_counter() - t0
 
 
+def _exhaust(gen: Any) -> Any:
+    """Run a generator through; its return value."""
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+class Pieces:
+    """A background job run on the control thread one piece at a time
+    (``background_worker: interleaved``): :meth:`advance` runs the next piece of
+    :meth:`BackgroundRefresh._pieces` (each period's preparation runs one after its own
+    gradient step), :meth:`result` the rest. No second thread or core, no GIL shared: each
+    period holds its gradient step and one piece (the longest: the rollout with Jacobians
+    or the condensing) instead of a whole refresh. The numbers are the thread's bit for bit
+    (the same code on the inputs copied at submission)."""
+
+    def __init__(self, gen: Any, total: int):
+        self._gen = gen
+        self.total = total  # its pieces
+        self._done = False
+        self._value: Any = None
+        self._error: BaseException | None = None
+        self.work = 0.0  # [s] the pieces' time so far
+        self.pieces = 0  # pieces run so far
+
+    def done(self) -> bool:
+        return self._done
+
+    def advance(self) -> None:
+        """The job's next piece (nothing once it is done); an exception ends the job and is
+        raised by :meth:`result`."""
+        if self._done:
+            return
+        t0 = time.perf_counter()
+        try:
+            next(self._gen)
+        except StopIteration as stop:
+            self._done, self._value = True, stop.value
+        except Exception as e:  # noqa: BLE001 - raised at the take-up, as a Future does
+            self._done, self._error = True, e
+        self.pieces += 1
+        self.work += time.perf_counter() - t0
+
+    def result(self) -> tuple:
+        """(factorised, S, the propagation's time [s], the pieces' time [s]), the pieces not
+        run yet run now."""
+        while not self._done:
+            self.advance()
+        if self._error is not None:
+            raise self._error
+        return (*self._value, self.work)
+
+
 def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
     """Exchange the linearisation's matrices of two QPs of one problem (:data:`SWAPPED`)."""
     da, db = a.__dict__, b.__dict__
@@ -147,7 +202,9 @@ class BackgroundRefresh:
     :class:`~flexjoint.control.rti.RTIController` with every step prepared; ``lead``: L,
     the periods between a job's submission and its take-up (1 <= L < hessian_refresh)."""
 
-    def __init__(self, ctrl: Any, lin: Any, lead: int, process: bool = False):
+    WORKERS = ("thread", "process", "interleaved")
+
+    def __init__(self, ctrl: Any, lin: Any, lead: int, worker: str = "thread"):
         from ..model.integrators import discretize
 
         prob: Problem = ctrl.prob
@@ -164,11 +221,16 @@ class BackgroundRefresh:
         self._rollout.bind({3: self._tff}, {})
         F_dt = discretize(prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt")
         self._predict = Buffered(F_dt)
+        if worker not in self.WORKERS:
+            raise ValueError(f"background_worker must be one of {self.WORKERS}, got {worker!r}")
         self._pool: ThreadPoolExecutor | None = None
-        self._job: Future | None = None
+        self._job: Future | Pieces | None = None
         self.step: int | None = None  # the step the pending job is for (None: none)
-        self.process = bool(process)  # the condensing in a worker process (start())
-        self.kind = "process" if self.process else "thread"
+        self._submitted = -1  # the step whose preparation submitted the pending job
+        self.process = worker == "process"  # the condensing in a worker process (start())
+        self.interleaved = worker == "interleaved"  # the job in pieces on this thread
+        self._piece_time: dict[int, float] = {}  # [s] each piece's estimated time (advance)
+        self.kind = worker
         self._proc: Any = None  # its WorkerProcess, once started
         self._variance_data: Any = None  # a retrained GP's data, for the process's next job
 
@@ -194,6 +256,13 @@ class BackgroundRefresh:
         self._tff[:] = pr.T_ff.T
         p = pr.p.copy()
         pr.at_step(k)
+        self.step, self._submitted = k + L, k
+        if self.interleaved:  # its pieces run in the next preparations (advance())
+            var = ctrl._variance  # (as on the thread: the variance in use now)
+            total = 5 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
+            # condensing, factorisation, solve
+            self._job = Pieces(self._pieces(x_hat.copy(), taus, U, u_prev, p, var), total)
+            return
         self._start_helper()
         assert self._pool is not None
         if self.process:
@@ -204,7 +273,35 @@ class BackgroundRefresh:
         else:  # the variance in use now goes with the job (a retrain may replace the
             var = ctrl._variance  # controller's before the job reaches its propagation)
             self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p, var)
-        self.step = k + L
+
+    SLACK_MARGIN = 0.15  # of the control period kept free after the pieces (the loop's own
+    # work after the preparation, and the estimate's error)
+
+    def advance(self, k: int) -> None:
+        """``interleaved``: at the preparation of step k, after its own gradient step, the
+        pending job's next pieces while the period has room for them: a piece runs where
+        the period's work so far (the step's own time, ``ctrl.step_time``, and this
+        preparation's since ``ctrl.t_prepare``) plus that piece's estimated time (a decaying
+        maximum of its past times) stays within (1 - SLACK_MARGIN) Ts, and one piece in any
+        case where as many pieces are left as periods before the take-up (so that the
+        take-up's period is not left the whole job where no period has room); none in the
+        preparation that submitted the job. The schedule changes no number (the job's
+        inputs are copied at submission)."""
+        job = self._job
+        if not isinstance(job, Pieces) or k == self._submitted:
+            return
+        ctrl = self.ctrl
+        end = ctrl.t_prepare - ctrl.step_time + (1.0 - self.SLACK_MARGIN) * ctrl.prob.dt
+        est = self._piece_time
+        assert self.step is not None
+        while not job.done():
+            i = job.pieces
+            t0 = time.perf_counter()
+            due = job.total - i >= self.step - k  # pieces left >= periods left (this one too)
+            if t0 + est.get(i, 0.0) > end and not due:
+                return
+            job.advance()
+            est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
              variance: Any = None):  # fmt: skip
@@ -212,24 +309,47 @@ class BackgroundRefresh:
         solve once. Returns (factorised, the back-offs' standard deviations S (2n, N) or
         None, the propagation's time [s], the job's time [s])."""
         t0 = time.perf_counter()
-        S, t_prop = self._condense(x, taus, U, u_prev, p, variance)
-        return self._factorise(), S, t_prop, time.perf_counter() - t0
+        ok, S, t_prop = _exhaust(self._pieces(x, taus, U, u_prev, p, variance))
+        return ok, S, t_prop, time.perf_counter() - t0
+
+    def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
+                variance: Any = None):  # fmt: skip
+        """The whole job as a generator that yields between its pieces (prediction |
+        rollout | propagation | condensing | factorisation | solve): a worker thread runs it
+        through (:meth:`_run`), ``background_worker: interleaved`` one piece per period
+        (:class:`Pieces`). Returns (factorised, S or None, the propagation's time [s])."""
+        S, t_prop = yield from self._condense_pieces(x, taus, U, u_prev, p, variance)
+        yield
+        ok = self.backend.factorise(self.qp)
+        if ok:
+            yield
+            self.backend.solve(self.qp, False)  # (see _factorise)
+        return ok, S, t_prop
 
     def _condense(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
                   variance: Any = None):  # fmt: skip
-        """The job's first part: predict, roll out, propagate (with ``variance``, the GP's
-        variance evaluator at submission; None: the controller's), condense into
-        ``self.qp``. Returns (S or None, the propagation's time [s])."""
+        """The job's first part (a worker process runs it): predict, roll out, propagate
+        (with ``variance``, the GP's variance evaluator at submission; None: the
+        controller's), condense into ``self.qp``. Returns (S or None, the propagation's time
+        [s])."""
+        return _exhaust(self._condense_pieces(x, taus, U, u_prev, p, variance))
+
+    def _condense_pieces(self, x, taus, U, u_prev, p, variance):  # noqa: ANN001
+        """:meth:`_condense` as a generator, yielding after the prediction, the rollout and
+        the propagation."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
+        yield
         roll = tuple(self._rollout(x, U.T, p))
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
+            yield
             t1 = time.perf_counter()
             S = ctrl.propagate(x, U, rollout=roll, variance=variance)
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
+        yield
         self.qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev)
         return S, t_prop
 
@@ -250,7 +370,8 @@ class BackgroundRefresh:
         started (:func:`started_pool`)."""
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
-        self._start_helper()
+        if not self.interleaved:
+            self._start_helper()
 
     def _start_helper(self) -> None:
         """The helper thread, started once (:func:`started_pool`)."""
@@ -327,10 +448,12 @@ class BackgroundRefresh:
             self._wait(self._job)
         self._job, self.step = None, None
 
-    def _wait(self, job: Future) -> None:
+    def _wait(self, job: Future | Pieces) -> None:
         """Wait for ``job``; the time goes to the controller's ``worker_wait`` (the control
-        thread is off the CPU meanwhile, and the wait is the work's, not the machine's)."""
-        if not job.done():
+        thread is off the CPU meanwhile, and the wait is the work's, not the machine's). An
+        interleaved job is not waited for: its pieces left run in ``result()``, as the
+        preparation's own work (or not at all, where it is discarded)."""
+        if not isinstance(job, Pieces) and not job.done():
             t0 = time.perf_counter()
             wait([job])
             self.ctrl.worker_wait += time.perf_counter() - t0
@@ -349,6 +472,7 @@ class BackgroundRefresh:
 __all__ = [
     "started_pool",
     "BackgroundRefresh",
+    "Pieces",
     "RolloutThread",
     "StepReferences",
     "swap_matrices",

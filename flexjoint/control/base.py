@@ -93,6 +93,7 @@ class Controller:
         self.backoff: np.ndarray | None = None  # uncertainty-aware solvers set these
         self.backoff_time = 0.0
         self.worker_wait = 0.0  # [s] this step and its preparation waited for a worker thread
+        self.step_time = 0.0  # [s] the last step()'s own time (its solve and checks)
         self._armed: tuple[np.ndarray, SolveResult, float] | None = None  # see standby()
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
@@ -202,6 +203,7 @@ class Controller:
             u = np.zeros(self.prob.n)
             status = FALLBACK_GRAVITY
         self.u_prev = u
+        self.step_time = time.perf_counter() - t0
         return StepInfo(
             u_mpc=u,
             tau=u + self.prob.tau_ff,

@@ -147,6 +147,7 @@ class RTIController(Controller):
         self.background_time = 0.0  # [s] wall time of the job the last preparation took up
         self._rollout_thread = RolloutThread(self, lin) if self.refresh_thread else None
         self.preparation_failures = 0  # preparations that met bad numbers (see prepare())
+        self.t_prepare = 0.0  # [s] perf_counter at the start of the last prepare()
         self.preparation_error = ""
         # (k, x_hat, Ubar, rollout, its propagation's time, its back-off): a spread refresh
         self._ahead: tuple | None = None
@@ -178,15 +179,18 @@ class RTIController(Controller):
                 )
             if self.refresh_thread or self._var_g is not None:
                 raise ValueError("background_refresh excludes refresh_thread and variance_cost")
-            if background_worker not in ("thread", "process"):
-                raise ValueError(
-                    f"background_worker must be thread or process, got {background_worker!r}"
-                )
-            self._bg = BackgroundRefresh(self, lin, lead, process=background_worker == "process")
+            self._bg = BackgroundRefresh(self, lin, lead, worker=background_worker)
 
     @property
     def uses_worker(self) -> bool:
-        """A worker thread runs beside the loop (refresh_thread or background_refresh)."""
+        """A worker thread runs beside the loop (refresh_thread or background_refresh on a
+        thread or a process; not interleaved)."""
+        return self.refresh_thread or (self._bg is not None and not self._bg.interleaved)
+
+    @property
+    def logs_jobs(self) -> bool:
+        """Background jobs run (refresh_thread or background_refresh, on any worker): their
+        times are logged per step."""
         return self.refresh_thread or self._bg is not None
 
     LAPACK_INPUTS = 100  # from this many QP inputs (n N) on, LAPACK factorises for DAQP
@@ -363,7 +367,7 @@ class RTIController(Controller):
         refresh = self._since_refresh + 1 >= self.hessian_refresh
         if not refresh and not self.prepare_every_step:
             return 0.0  # a gradient step next: done at the measurement (it is cheap)
-        t0 = time.perf_counter()
+        self.t_prepare = t0 = time.perf_counter()
         try:
             self._prepare(k, refresh)
         except NUMERICAL_FAILURES as e:  # the measurement's step does it all instead
@@ -476,6 +480,7 @@ class RTIController(Controller):
             self._bg_resubmit = False
             bg.submit(k, x_hat, Ubar)  # (none where the run ends before its step)
         self._prepare_gradient(x_hat, Ubar)
+        bg.advance(k)  # interleaved: the pending job's next piece, after the step's own
 
     def _ahead_inputs(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> tuple:
         """The spread refresh's start for step k + 1: x_{k+1} predicted from x_hat with the

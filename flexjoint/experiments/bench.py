@@ -36,6 +36,7 @@ THREAD = ["mpc.refresh_thread=true"]
 CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
 BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
 PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
+INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
 RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
 
 
@@ -326,6 +327,10 @@ def bench_command(
                 "offline GP 100, near-limit, chained+background process",
                 [*EVERY, *CHAINED, *BACKGROUND, *PROCESS],
             ),
+            (
+                "offline GP 100, near-limit, chained+background interleaved",
+                [*EVERY, *CHAINED, *BACKGROUND, *INTERLEAVED],
+            ),
         ):
             gp_row([*nl_gp, *more], label)
         # the same data as a subset-of-regressors GP on 30 inducing points
@@ -345,6 +350,10 @@ def bench_command(
             (
                 "online GP near-limit, chained+background, retrain process",
                 [*BACKGROUND, RETRAIN_PROCESS],
+            ),
+            (
+                "online GP near-limit, chained+background interleaved, retrain process",
+                [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS],
             ),
         )
         taken_online = [(label, more) for label, more in online_rows if taken(label)]
@@ -396,6 +405,10 @@ def bench_command(
                             "zero-order GP 100, near-limit, chained+background process",
                             [*CHAINED, *BACKGROUND, *PROCESS],
                         ),
+                        (
+                            "zero-order GP 100, near-limit, chained+background interleaved",
+                            [*CHAINED, *BACKGROUND, *INTERLEAVED],
+                        ),
                     ):
                         gp_row([*sets, *EVERY, *more], label)
         # the same data with one kernel for both outputs (train.gp.shared_kernel): each
@@ -411,6 +424,10 @@ def bench_command(
             (
                 "zero-order GP 100 shared, near-limit, chained+background process",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *PROCESS],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background interleaved",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *INTERLEAVED],
             ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]

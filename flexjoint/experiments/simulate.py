@@ -179,8 +179,9 @@ class _Log:
             self.backoff_time = np.empty(steps)
         if split:  # split phases: the preparation done after each step, for the next
             self.preparation_time = np.zeros(steps)
-        if thread:  # a worker thread: its job's wall time, with the preparation that took
-            self.background_time = np.zeros(steps)  # it up, and the waits for it per step
+        if thread:  # background jobs: a job's time (wall on a worker, the pieces' own
+            # interleaved), with the preparation that took it up, and the waits per step
+            self.background_time = np.zeros(steps)
             self.worker_wait = np.zeros(steps)
         # each step's work (the step and its preparation of the next) on the wall clock and
         # in the control thread's CPU time: where the CPU time is short of the wall time the
@@ -254,7 +255,7 @@ def _closed_loop(
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
-    thread = bool(getattr(ctrl, "uses_worker", False))
+    thread = bool(getattr(ctrl, "logs_jobs", False))
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split, thread=thread)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees

@@ -306,7 +306,7 @@ def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, m
     from flexjoint.control import background
     from flexjoint.experiments.simulate import run
 
-    condense = background.BackgroundRefresh._condense
+    condense = background.BackgroundRefresh._condense_pieces  # (the process's and the thread's)
     calls = []
     parent = os.getpid()
 
@@ -314,12 +314,12 @@ def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, m
         calls.append(1)  # (the process's own copy counts its jobs)
         if len(calls) == 3 and os.getpid() != parent:
             os._exit(3)
-        return condense(self, *args)
+        return (yield from condense(self, *args))
 
     sets = ["sim.duration=0.15", "sim.plant_integrator=rk4", *EVERY, BG]
     base = configs_dir / "experiments" / "case1_nominal.yaml"
     thread = run(load(base, sets))
-    monkeypatch.setattr(background.BackgroundRefresh, "_condense", dying)
+    monkeypatch.setattr(background.BackgroundRefresh, "_condense_pieces", dying)
     res = run(load(base, [*sets, PROCESS]))
     assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
     assert res.solver.preparation_error == (
@@ -375,3 +375,87 @@ def test_the_worker_threads_run_before_the_clock(configs_dir):
         ctrl.standby(x0)
         assert getattr(ctrl, worker)._pool is not None  # (its thread started at arming)
         ctrl.close()
+
+
+INTERLEAVED = "mpc.background_worker=interleaved"
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])
+def test_interleaved_jobs_compute_what_the_thread_computes(
+    configs_dir, model_and_data, variant, monkeypatch
+):
+    """``background_worker: interleaved``: each job run on the control thread in pieces,
+    in the periods' preparations: the closed loop, the back-offs and every solver record
+    equal the thread's bit for bit (the same code on the inputs copied at submission), also
+    across retrains, whatever the schedule: with no period's slack used (only the pieces
+    due: one per period left) and with all of it (the whole job in the first period after
+    its submission); no helper thread is started; no piece is left to the take-up."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.control.rti import RTIController
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    threaded = run(load(base, sets))
+    left = []  # per take-up: the pieces not run before it
+    take_up = background.BackgroundRefresh.take_up
+
+    def counted(self, k):
+        if isinstance(self._job, background.Pieces) and self.step == k:
+            left.append(self._job.total - self._job.pieces)
+        return take_up(self, k)
+
+    monkeypatch.setattr(background.BackgroundRefresh, "take_up", counted)
+    closed = []
+    close = RTIController.close
+
+    def checked_close(self):
+        closed.append((self._bg.kind, self._bg._pool, self.uses_worker))
+        close(self)
+
+    monkeypatch.setattr(RTIController, "close", checked_close)
+    for margin in (1.0, -1e9):  # no slack used; all of it
+        monkeypatch.setattr(background.BackgroundRefresh, "SLACK_MARGIN", margin)
+        left.clear()
+        inter = run(load(base, [*sets, INTERLEAVED]))
+        assert_same_loop(threaded, inter)
+        np.testing.assert_array_equal(
+            threaded.solver.extra["background_time"] > 0,
+            inter.solver.extra["background_time"] > 0,
+        )
+        assert len(left) >= 2 and not any(left)
+        assert inter.metrics["n_preparation_fail"] == 0 and inter.metrics["n_solver_fail"] == 0
+    assert closed == [("interleaved", None, False)] * 2
+
+
+def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, monkeypatch):
+    """A piece that meets bad numbers ends its job; the take-up's preparation fails with
+    the message (that step refreshes at the measurement), and the loop goes on as with the
+    thread's failed job."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
+    pieces = background.BackgroundRefresh._pieces
+    calls = []
+
+    def failing(self, *args):
+        calls.append(1)
+        gen = pieces(self, *args)
+        yield next(gen)  # the rollout
+        if len(calls) == 3:
+            raise np.linalg.LinAlgError("injected")
+        return (yield from gen)
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG, INTERLEAVED],
+    )
+    clean = run(cfg)
+    monkeypatch.setattr(background.BackgroundRefresh, "_pieces", failing)
+    res = run(cfg)
+    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    assert res.solver.preparation_error == "LinAlgError: injected"
+    assert np.all(np.isfinite(res.trajectory.tau))
+    assert np.abs(res.trajectory.q - clean.trajectory.q).max() < NEAR_SPREAD
