@@ -282,7 +282,8 @@ class BackgroundRefresh:
         pending job's next pieces while the period has room for them: a piece runs where
         the period's work so far (the step's own time, ``ctrl.step_time``, and this
         preparation's since ``ctrl.t_prepare``) plus that piece's estimated time (a decaying
-        maximum of its past times) stays within (1 - SLACK_MARGIN) Ts, and one piece in any
+        maximum of its past times; one not timed yet only as the period's first) stays
+        within (1 - SLACK_MARGIN) Ts, and one piece in any
         case where as many pieces are left as periods before the take-up (so that the
         take-up's period is not left the whole job where no period has room); none in the
         preparation that submitted the job. The schedule changes no number (the job's
@@ -294,12 +295,13 @@ class BackgroundRefresh:
         end = ctrl.t_prepare - ctrl.step_time + (1.0 - self.SLACK_MARGIN) * ctrl.prob.dt
         est = self._piece_time
         assert self.step is not None
+        first = job.pieces
         while not job.done():
             i = job.pieces
             t0 = time.perf_counter()
             due = job.total - i >= self.step - k  # pieces left >= periods left (this one too)
-            if t0 + est.get(i, 0.0) > end and not due:
-                return
+            if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
+                return  # (a piece not timed yet: the first of the period only)
             job.advance()
             est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
 

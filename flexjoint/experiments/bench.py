@@ -260,6 +260,11 @@ def bench_command(
     try:
         # the gradient steps prepared too: at the measurement only the QP
         add(cfg.with_overrides(*EVERY), "report design, every step prepared")
+        # + the refresh in pieces in the periods' slack (its gradient steps are cheap)
+        add(
+            cfg.with_overrides(*EVERY, *BACKGROUND, *INTERLEAVED),
+            "report design, background interleaved",
+        )
         add(cfg.with_overrides("mpc.hessian_refresh=1"), "exact RTI (Hessian every step)")
         # the baseline of the row above: DAQP factorises H itself
         add(
@@ -288,9 +293,16 @@ def bench_command(
             "near-limit design, every step prepared",
             None,
         )
+        add(
+            load(root / "case1_nominal_near_limit.yaml", [*EVERY, *BACKGROUND, *INTERLEAVED]),
+            "near-limit design, background interleaved",
+            None,
+        )
         for label, sets in (  # issue 13: the 3R arm (90 inputs at N = 30), plain and prepared
             ("3R arm (N = 30)", []),
             ("3R arm, every step prepared", EVERY),
+            ("3R arm, background", [*EVERY, *BACKGROUND]),
+            ("3R arm, background interleaved", [*EVERY, *BACKGROUND, *INTERLEAVED]),
         ):
             add(load(root / "3r_nominal.yaml", sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
