@@ -91,6 +91,16 @@ class Buffered:
         assert flat.size == 0 or np.shares_memory(flat, a)
         return flat
 
+    def warm(self) -> None:
+        """Run the Function once on copies of its current inputs, into buffers of its own:
+        nothing this object's caller reads changes. Before the clock: the first call of a
+        compiled library's function faults its code pages in (the GP-laden gradient step's
+        first call in a loop took twice its time)."""
+        other = Buffered(self.fn)
+        for dst, src in zip(other.args, self.args):
+            dst[:] = src
+        other._trigger()
+
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self._copy_to, args):
             if dst is not None:  # (the method: np.ravel's wrapper costs 1 us a call)

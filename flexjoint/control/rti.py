@@ -556,6 +556,10 @@ class RTIController(Controller):
                 break
         self._since_refresh = 0
         self._need_init = not res.ok  # a failed first convergence is tried again next step
+        if self.split:  # the preparations' functions run once (on copies) before the clock
+            for fn in (self._grad, getattr(self, "_predict", None)):
+                if fn is not None:
+                    fn.warm()
         if self._bg is not None and res.ok:
             self._bg.warm(self.qp)
         if self._rollout_thread is not None:

@@ -264,13 +264,14 @@ def _closed_loop(
         pool, set_point = _retrain_pool(ctrl, learner, stack)
         stack.callback(ctrl.close)  # its worker threads and process, if any (also when
         ctrl.reset(xm)  # arming fails)
-        standby = ctrl.standby(xm)  # the first plan converges before the clock starts
-        p_history = [(0, np.array(ctrl.prob.p))]
         gc_was_on = gc.isenabled()
-        gc.collect()
-        gc.freeze()  # no collector pauses inside the loop (reference counting frees the
-        gc.disable()  # steps' arrays; cycles wait until the loop ends)
+        gc.collect()  # (before the standby: a collection walks every object, and the first
+        gc.freeze()  # preparation after it ran at twice its time, its caches cold)
+        gc.disable()  # no collector pauses inside the loop (reference counting frees the
+        # steps' arrays; cycles wait until the loop ends)
         try:
+            standby = ctrl.standby(xm)  # the first plan converges before the clock starts
+            p_history = [(0, np.array(ctrl.prob.p))]
             return _loop(
                 ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
                 sensing, pace, pool, set_point,

@@ -249,7 +249,12 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     )
     monkeypatch.setattr(bench, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
     summary = bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r ARM",))
-    assert ran == ["3R arm (N = 30)", "3R arm, every step prepared"]
+    assert ran == [
+        "3R arm (N = 30)",
+        "3R arm, every step prepared",
+        "3R arm, background",
+        "3R arm, background interleaved",
+    ]
     assert [r["label"] for r in summary["rows"]] == ran
     ran.clear()
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None)

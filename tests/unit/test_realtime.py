@@ -528,3 +528,22 @@ def test_buffered_bind_reads_and_writes_in_place_and_refuses_copies():
         f.bind({}, {0: np.zeros((3, 2), order="F")})
     with pytest.raises(ValueError, match="contiguous"):
         f.bind({0: np.zeros((6, 2))[:, 0]}, {})
+
+
+def test_buffered_warm_runs_the_function_on_copies_and_changes_nothing():
+    """``Buffered.warm`` (before the clock: the first call of a compiled function faults
+    its code in) evaluates on copies of the current inputs into buffers of its own: the
+    bound outputs keep what they held, and the next call gives what it gave before."""
+    import casadi as ca
+
+    from flexjoint.control.functions import Buffered
+
+    x = ca.MX.sym("x", 3)
+    f = Buffered(ca.Function("f", [x], [ca.sin(x) + 1]))
+    src, out = np.array([0.1, 0.2, 0.3]), np.full(3, 7.0)
+    f.bind({0: src}, {0: out})
+    f.warm()
+    np.testing.assert_array_equal(out, 7.0)  # (its own buffers were written, not these)
+    np.testing.assert_array_equal(src, [0.1, 0.2, 0.3])
+    f()
+    np.testing.assert_array_equal(out, np.sin(src) + 1)
