@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import time
 from collections.abc import Iterator
 from typing import Any
+
+# [s] a child that has not answered a message by then is taken for hung and terminated (its
+# jobs take milliseconds; a retrain that re-optimises the hyperparameters, seconds)
+REPLY_TIMEOUT = 60.0
 
 
 def can_fork() -> bool:
@@ -52,12 +57,19 @@ def _ended(proc: Any, what: str) -> ChildEnded:
 def receive(proc: Any, conn: Any, what: str) -> Any:
     """In the parent: the child's next message, waited for while the child lives; a child
     that has died (or dies while waited for) raises ChildEnded (a ChildProcessError) naming
-    ``what`` and its exit code, instead of a wait without end."""
+    ``what`` and its exit code, instead of a wait without end; so does one that has not
+    answered within REPLY_TIMEOUT seconds (hung: it is terminated)."""
+    limit = REPLY_TIMEOUT
+    t_end = time.monotonic() + limit
     while not conn.poll(0.05):
         if not proc.is_alive():
             if conn.poll():  # (its last message came just before it went)
                 break
             raise _ended(proc, what)
+        if time.monotonic() > t_end:
+            proc.terminate()
+            proc.join(timeout=2.0)  # (reaped: no zombie left)
+            raise ChildEnded(f"{what} did not answer within {limit:g} s (terminated)")
     try:
         return conn.recv()
     except (EOFError, OSError) as e:
@@ -99,4 +111,13 @@ def stop_child(proc: Any, conn: Any, timeout: float = 2.0) -> None:
     conn.close()
 
 
-__all__ = ["ChildEnded", "can_fork", "fork_child", "messages", "receive", "send", "stop_child"]
+__all__ = [
+    "REPLY_TIMEOUT",
+    "ChildEnded",
+    "can_fork",
+    "fork_child",
+    "messages",
+    "receive",
+    "send",
+    "stop_child",
+]

@@ -104,6 +104,7 @@ class OnlineLearner:
         # filled by an uncertainty-aware closed loop: back-offs (n, N) per model (0: initial)
         self.backoffs: list[np.ndarray] = []
         self.retrain_worker = "loop"  # where the retrains ran: loop, thread or process
+        self.retrain_worker_error = ""  # why a retrain process was lost mid-run (if it was)
         self._record_error()
 
     # --- data ---------------------------------------------------------------------------------
@@ -360,6 +361,8 @@ class OnlineLearner:
                 "final_Y": self.law.Y,
             }
         )
+        if self.retrain_worker_error:
+            out["retrain_worker_error"] = self.retrain_worker_error
         return out
 
 

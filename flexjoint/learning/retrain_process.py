@@ -13,6 +13,12 @@ parameters, the test error, the set point and the generator's state after its dr
 code and the same libraries in both processes (a fork): the runs equal the thread's bit for
 bit (test).
 
+A child that ends (killed, crashed) or hangs (no answer within ``io.child.REPLY_TIMEOUT``:
+it is terminated) mid-run costs time, not numbers: the retrain it had runs in this process
+(the learner's generator is still at its state of the submission) and the later ones on a
+thread; the learner records it (``retrain_worker: "process, then thread"`` and
+``retrain_worker_error`` in ``/learning``).
+
 Use it as the thread pool it replaces: ``submit(learner._retrain, end, set_point)`` returns
 a future whose ``result()`` is :meth:`_retrain`'s tuple (``OnlineLearner.start_retrain`` /
 ``finish_retrain``); one retrain at a time.
@@ -26,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from ..io.child import can_fork, fork_child, messages, receive, send, stop_child
+from ..io.child import ChildEnded, can_fork, fork_child, messages, receive, send, stop_child
 
 
 def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
@@ -104,10 +110,13 @@ class RetrainProcess:
         if not can_fork():
             raise RuntimeError("no child process can be made here (use the thread)")
         self.learner = learner
+        self._set_point = set_point
         self._sent = len(learner._Z)  # candidates the child has (the fork copies them)
         self._proc: Any
         self._proc, self._conn = fork_child(_child_loop, (learner, set_point), "retrain")
         self._pending: _Retrain | None = None
+        self._end = 0  # the pending retrain's snapshot
+        self._thread: Any = None  # the retrains' thread once the process is lost
 
     def submit(self, fn: Any, end: int, set_point: Any = None) -> _Retrain:
         """Start the retrain ``learner._retrain(end, set_point)`` in the process (``fn`` must
@@ -119,20 +128,32 @@ class RetrainProcess:
         L: Any = self.learner
         if self._pending is not None:
             raise RuntimeError("one retrain at a time: take the pending one first")
+        if self._thread is not None:  # the process was lost: the retrains go on on a thread
+            return self._thread.submit(fn, end, set_point)
         Z: Any = L._Z[self._sent : end]
         Y: Any = L._Y[self._sent : end]
         if Z:  # one array each (pickling 80 small arrays took 0.27 ms, the stack 0.12)
             Z, Y = np.vstack(Z), np.vstack(Y)
-        send(self._proc, self._conn, (Z, Y, end, L.rng.bit_generator.state), WHAT)
-        self._sent = end
+        self._end = end
         self._pending = _Retrain(self)
+        try:
+            send(self._proc, self._conn, (Z, Y, end, L.rng.bit_generator.state), WHAT)
+        except ChildEnded as e:  # (gone already: this retrain runs when it is taken)
+            self._lose(str(e))
+        self._sent = end
         return self._pending
 
     def _receive(self) -> tuple:
         """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it; the
         learner's generator moves on as the child's did."""
         self._pending = None
-        reply = receive(self._proc, self._conn, WHAT)
+        if self._thread is not None:  # lost at the submission
+            return self.learner._retrain(self._end, self._set_point)
+        try:
+            reply = receive(self._proc, self._conn, WHAT)
+        except ChildEnded as e:  # ended or hung: this retrain runs here, the next on a thread
+            self._lose(str(e))
+            return self.learner._retrain(self._end, self._set_point)
         if reply[0] != "ok":
             _, blob, text = reply
             exc = None
@@ -149,8 +170,25 @@ class RetrainProcess:
         L.rng.bit_generator.state = state
         return L.law.sibling(data), X_new, Y_new, p, wall, err, theta_d, end
 
+    def _lose(self, why: str) -> None:
+        """The child ended or hung mid-run: the retrain it had runs in this process (the
+        learner's generator is still at its state of the submission, so its numbers are the
+        child's) and the next ones on a thread; recorded in the learner
+        (``retrain_worker``, ``retrain_worker_error``)."""
+        from ..control.background import started_pool
+
+        L = self.learner
+        L.retrain_worker = "process, then thread"
+        L.retrain_worker_error = f"{why}; the retrains went on on a thread"
+        stop_child(self._proc, self._conn, timeout=0.0)
+        self._proc = None
+        self._thread = started_pool("retrain")
+
     def close(self) -> None:
         """Stop the process (asked, then terminated if it does not go within 2 s)."""
+        if self._thread is not None:
+            self._thread.shutdown(wait=True)
+            self._thread = None
         if self._proc is None:
             return
         # a retrain still running when the loop ends is not waited for (its reply could

@@ -296,23 +296,30 @@ def test_bad_numbers_in_the_worker_process_fail_a_preparation(configs_dir, monke
     assert res.solver.preparation_error == "LinAlgError: injected (in the worker process)"
 
 
-def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, monkeypatch):
-    """The worker process ends mid-run (here: it exits at its third job): the run goes on,
-    one failed preparation is recorded with why, the later jobs run on the thread, and the
-    closed loop stays within the spread's (no failure, finite torques)."""
+@pytest.mark.parametrize("how", ["dies", "hangs"])
+def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, monkeypatch, how):
+    """The worker process ends mid-run (here: it exits at its third job) or hangs (sleeps:
+    no answer within REPLY_TIMEOUT, then it is terminated): the run goes on, one failed
+    preparation is recorded with why, the later jobs run on the thread, and the closed loop
+    stays within the spread's (no failure, finite torques)."""
     import os
+    import time
 
     from flexjoint.config import load
     from flexjoint.control import background
     from flexjoint.experiments.simulate import run
+    from flexjoint.io import child
 
     condense = background.BackgroundRefresh._condense_pieces  # (the process's and the thread's)
     calls = []
     parent = os.getpid()
+    monkeypatch.setattr(child, "REPLY_TIMEOUT", 0.5)
 
     def dying(self, *args):
         calls.append(1)  # (the process's own copy counts its jobs)
         if len(calls) == 3 and os.getpid() != parent:
+            if how == "hangs":
+                time.sleep(60)
             os._exit(3)
         return (yield from condense(self, *args))
 
@@ -322,8 +329,9 @@ def test_a_worker_process_that_dies_leaves_the_jobs_to_the_thread(configs_dir, m
     monkeypatch.setattr(background.BackgroundRefresh, "_condense_pieces", dying)
     res = run(load(base, [*sets, PROCESS]))
     assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
+    why = "ended (exit code 3)" if how == "dies" else "did not answer within 0.5 s (terminated)"
     assert res.solver.preparation_error == (
-        "the background worker process ended (exit code 3); its jobs go on on a thread"
+        f"the background worker process {why}; its jobs go on on a thread"
     )
     assert calls  # the thread's jobs, in this process, after the child's end
     assert np.all(np.isfinite(res.trajectory.tau))

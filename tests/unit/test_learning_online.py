@@ -391,25 +391,101 @@ def test_no_retrain_process_where_none_may_be_made(configs_dir, model_and_data, 
     np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
 
 
-def test_a_retrain_process_that_died_is_an_error_not_a_wait(setting, robot):
-    """The child killed with a retrain pending: result() raises ChildProcessError with its
-    exit code (again at a second call), and so does the next submission."""
+def _same_retrain(a: tuple, b: tuple) -> None:
+    """Two results of OnlineLearner._retrain equal bit for bit (parameters, data, set point)."""
+    for i in (1, 2, 3):  # X_new, Y_new, p
+        np.testing.assert_array_equal(a[i], b[i])
+    assert a[7] == b[7]  # end
+
+
+@pytest.mark.parametrize("how", ["killed", "hung"])
+def test_a_retrain_process_that_ends_or_hangs_leaves_the_retrains_to_a_thread(
+    setting, robot, monkeypatch, how
+):
+    """The child killed with a retrain pending, or hung (no answer within REPLY_TIMEOUT: it
+    is terminated): that retrain runs in this process, with the numbers the child would have
+    given (the learner's generator is at its submission state), the next one on a thread,
+    and the learner says so (retrain_worker, retrain_worker_error)."""
     import signal
     import time
+
+    from flexjoint.io import child
 
     def _retrain(self, end, set_point=None):  # the child's copy (forked): a retrain that
         time.sleep(60)  # never ends by itself
 
+    monkeypatch.setattr(child, "REPLY_TIMEOUT", 0.5)
     lrn, worker = _worker_with(_retrain, setting, robot)
+    twin, _ = _worker_with(OnlineLearner._retrain, setting, robot)  # (its child unused)
+    _.close()
     with worker:
         fut = lrn.start_retrain(1.0, worker.submit)
-        worker._proc.kill()
-        died = f"retrain process ended \\(exit code {-signal.SIGKILL}\\)"
-        for _ in range(2):
-            with pytest.raises(ChildProcessError, match=died):
-                fut.result()
-        with pytest.raises(ChildProcessError, match=died):
-            lrn.start_retrain(2.0, worker.submit)
+        if how == "killed":
+            worker._proc.kill()
+        t0 = time.perf_counter()
+        got = fut.result()
+        _same_retrain(got, twin._retrain(20))
+        if how == "hung":
+            assert 0.5 <= time.perf_counter() - t0 < 5.0
+        why = (
+            f"the retrain process ended (exit code {-signal.SIGKILL})"
+            if how == "killed"
+            else "the retrain process did not answer within 0.5 s (terminated)"
+        )
+        assert lrn.retrain_worker == "process, then thread"
+        assert lrn.retrain_worker_error == f"{why}; the retrains went on on a thread"
+        assert worker._proc is None
+        lrn.finish_retrain(fut)
+        twin._take(twin._retrain(20), 1.0)
+        for k in range(20, 30):
+            for L in (lrn, twin):
+                L.observe(setting[1].x[k], setting[1].tau[k], setting[1].x[k + 1])
+        nxt = lrn.start_retrain(2.0, worker.submit)
+        assert nxt is not None and not isinstance(nxt, type(fut))  # a thread's future
+        _same_retrain(nxt.result(), twin._retrain(len(twin._Z)))
+    assert lrn.log()["retrain_worker_error"].startswith(why)
+
+
+def test_a_run_whose_retrain_process_dies_ends_with_the_threads_numbers(
+    configs_dir, model_and_data, monkeypatch
+):
+    """The retrain process exits at its third retrain mid-run: the run goes on, its closed
+    loop and retrains equal the thread's bit for bit, and the result says what happened."""
+    import os
+
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    model, _, _ = model_and_data
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    sets = [
+        "sim.duration=0.3",
+        f"scenario.predictor.model={model}",
+        "scenario.online.max_points=112",
+        "scenario.online.retrain_delay=3",
+    ]
+    thread = run(load(base, sets))
+    real = OnlineLearner._retrain
+    parent = os.getpid()
+    calls = []
+
+    def _retrain(self, end, set_point=None):  # (the name the process checks)
+        if os.getpid() != parent:  # (the child's own copy of the list counts its retrains)
+            calls.append(1)
+            if len(calls) == 3:
+                os._exit(3)
+        return real(self, end, set_point)
+
+    monkeypatch.setattr(OnlineLearner, "_retrain", _retrain)
+    proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
+    assert thread.learning["retrains_done"] >= 4
+    assert proc.learning["retrain_worker"] == "process, then thread"
+    assert proc.learning["retrain_worker_error"] == (
+        "the retrain process ended (exit code 3); the retrains went on on a thread"
+    )
+    np.testing.assert_array_equal(proc.trajectory.q, thread.trajectory.q)
+    for key in ("t_retrain", "dataset_size", "final_X"):
+        np.testing.assert_array_equal(proc.learning[key], thread.learning[key], err_msg=key)
 
 
 def test_a_retrain_and_a_refresh_process_together(configs_dir, model_and_data):
