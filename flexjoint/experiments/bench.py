@@ -398,6 +398,12 @@ def bench_command(
                     )
                 # every step prepared: the GP's cost leaves the latency
                 gp_row([*sets, *EVERY], f"zero-order GP {size}, {design}, every step")
+                if not (size == "100" and design == "near-limit"):  # (its rows: below)
+                    # + the refresh in pieces in the periods' slack
+                    gp_row(
+                        [*sets, *EVERY, *BACKGROUND, *INTERLEAVED],
+                        f"zero-order GP {size}, {design}, background interleaved",
+                    )
                 if size == "100" and design == "near-limit":
                     for label, more in (
                         (
