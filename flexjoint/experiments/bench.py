@@ -323,6 +323,10 @@ def bench_command(
         )
         add(gp_cfg, "offline GP, 100 points")
         add(gp_cfg.with_overrides(*EVERY), "offline GP 100, every step prepared")
+        add(
+            gp_cfg.with_overrides(*EVERY, *BACKGROUND, *INTERLEAVED),
+            "offline GP 100, background interleaved",
+        )
         near_limit = f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}"  # (a section:
         # first in the items, which the ones after it refine)
 
