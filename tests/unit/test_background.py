@@ -108,9 +108,7 @@ def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
     """Bad numbers in the worker's job surface in the preparation that takes it up: nothing
     prepared, that step refreshes at the measurement on the control thread, counted with
     its message; the loop goes on and settles as without the failure."""
-    from flexjoint.config import load
     from flexjoint.control import background
-    from flexjoint.experiments.simulate import run
 
     job = background.BackgroundRefresh._run
     calls = []
@@ -121,12 +119,23 @@ def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
             raise np.linalg.LinAlgError("injected")
         return job(self, *args)
 
+    _one_failed_preparation(configs_dir, monkeypatch, "_run", failing, [])
+
+
+def _one_failed_preparation(configs_dir, monkeypatch, method, failing, sets) -> None:
+    """A run whose BackgroundRefresh ``method`` is ``failing`` (its third job raises
+    LinAlgError "injected"): one failed preparation with the message, no solver failure,
+    finite torques, the closed loop next to the clean run's."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
     cfg = load(
         configs_dir / "experiments" / "case1_nominal.yaml",
-        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG],
+        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG, *sets],
     )
     clean = run(cfg)
-    monkeypatch.setattr(background.BackgroundRefresh, "_run", failing)
+    monkeypatch.setattr(background.BackgroundRefresh, method, failing)
     res = run(cfg)
     assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
     assert res.solver.preparation_error == "LinAlgError: injected"
@@ -441,9 +450,7 @@ def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, mon
     """A piece that meets bad numbers ends its job; the take-up's preparation fails with
     the message (that step refreshes at the measurement), and the loop goes on as with the
     thread's failed job."""
-    from flexjoint.config import load
     from flexjoint.control import background
-    from flexjoint.experiments.simulate import run
 
     pieces = background.BackgroundRefresh._pieces
     calls = []
@@ -451,19 +458,9 @@ def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, mon
     def failing(self, *args):
         calls.append(1)
         gen = pieces(self, *args)
-        yield next(gen)  # the rollout
+        yield next(gen)  # the prediction
         if len(calls) == 3:
             raise np.linalg.LinAlgError("injected")
         return (yield from gen)
 
-    cfg = load(
-        configs_dir / "experiments" / "case1_nominal.yaml",
-        ["sim.duration=0.1", "sim.plant_integrator=rk4", *EVERY, BG, INTERLEAVED],
-    )
-    clean = run(cfg)
-    monkeypatch.setattr(background.BackgroundRefresh, "_pieces", failing)
-    res = run(cfg)
-    assert res.metrics["n_preparation_fail"] == 1 and res.metrics["n_solver_fail"] == 0
-    assert res.solver.preparation_error == "LinAlgError: injected"
-    assert np.all(np.isfinite(res.trajectory.tau))
-    assert np.abs(res.trajectory.q - clean.trajectory.q).max() < NEAR_SPREAD
+    _one_failed_preparation(configs_dir, monkeypatch, "_pieces", failing, [INTERLEAVED])

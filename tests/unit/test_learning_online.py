@@ -300,6 +300,19 @@ def test_background_retrain_is_deterministic_and_delayed(configs_dir, model_and_
     assert np.all(np.isfinite(a.trajectory.tau)) and a.metrics["n_solver_fail"] == 0
 
 
+def _delayed_sets(model_and_data, *more: str) -> list[str]:
+    """--set items of a 0.3 s case-2 online run from the session's 12-point GP with the
+    retrains taken up 3 steps after they start (off the control path)."""
+    model, _, _ = model_and_data
+    return [
+        "sim.duration=0.3",
+        f"scenario.predictor.model={model}",
+        "scenario.online.max_points=112",
+        *more,
+        "scenario.online.retrain_delay=3",
+    ]
+
+
 @pytest.mark.parametrize("selection", ["spread", "random", "variance"])
 def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data, selection):
     """retrain_worker: process: the retrains in a forked child (its mirror of the learner,
@@ -309,15 +322,8 @@ def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
 
-    model, _, _ = model_and_data
     base = configs_dir / "experiments/case2_online_gp.yaml"
-    sets = [
-        "sim.duration=0.3",
-        f"scenario.predictor.model={model}",
-        "scenario.online.max_points=112",
-        f"scenario.online.selection={selection}",
-        "scenario.online.retrain_delay=3",
-    ]
+    sets = _delayed_sets(model_and_data, f"scenario.online.selection={selection}")
     thread = run(load(base, sets))
     proc = run(load(base, [*sets, "scenario.online.retrain_worker=process"]))
     assert thread.learning["retrains_done"] >= 3  # (enough retrains to compare)
@@ -456,14 +462,8 @@ def test_a_run_whose_retrain_process_dies_ends_with_the_threads_numbers(
     from flexjoint.config import load
     from flexjoint.experiments.simulate import run
 
-    model, _, _ = model_and_data
     base = configs_dir / "experiments/case2_online_gp.yaml"
-    sets = [
-        "sim.duration=0.3",
-        f"scenario.predictor.model={model}",
-        "scenario.online.max_points=112",
-        "scenario.online.retrain_delay=3",
-    ]
+    sets = _delayed_sets(model_and_data)
     thread = run(load(base, sets))
     real = OnlineLearner._retrain
     parent = os.getpid()
