@@ -1,14 +1,16 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
-Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L]
+Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L
+[--interleaved]]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
 max, ms) and the steps over the 1 ms period. ``--split`` adds the same rows with split phases
 (the feedback latency, and the preparation after the step), ``--every`` the same with every
 step prepared (``mpc.prepare_every_step``: the gradient steps too), ``--background L`` the
-same with each refresh built on a worker thread L periods ahead. The baseline row (N = 30, 2R, no
-GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the QP's Hessian by
+same with each refresh built on a worker thread L periods ahead (``--interleaved``: in pieces
+in the control thread's slack, ``mpc.background_worker: interleaved``). The baseline row
+(N = 30, 2R, no GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the QP's Hessian by
 default (``mpc.qp_factorization``), a row with DAQP's own factorisation follows as the
 baseline.
 """
@@ -62,6 +64,7 @@ def main() -> None:
     ap.add_argument("--split", action="store_true")
     ap.add_argument("--every", action="store_true")
     ap.add_argument("--background", type=int, default=0, metavar="L")
+    ap.add_argument("--interleaved", action="store_true")
     a = ap.parse_args()
     d = [f"sim.duration={a.duration}"]
     model = ROOT / "results" / "models" / "rich.h5"
@@ -72,11 +75,13 @@ def main() -> None:
         variants.append(
             ["mpc.split_phases=true", "mpc.prepare_every_step=true",
              f"mpc.background_refresh={a.background}"]
+            + (["mpc.background_worker=interleaved"] if a.interleaved else [])
         )  # fmt: skip
     print("RTI step time against the work (report design, case 1; ms)")
     for v in variants:
         tag = (" every step" if len(v) > 1 else " split") if v else ""
         tag = f" background {a.background}" if len(v) > 2 else tag
+        tag += " interleaved" if len(v) > 3 else ""
         for N in (10, 30, 60, 100):
             sets = [*d, f"mpc.horizon={N}", *v]
             row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets))
