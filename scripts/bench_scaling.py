@@ -10,9 +10,9 @@ max, ms) and the steps over the 1 ms period. ``--split`` adds the same rows with
 step prepared (``mpc.prepare_every_step``: the gradient steps too), ``--background L`` the
 same with each refresh built on a worker thread L periods ahead (``--interleaved``: in pieces
 in the control thread's slack, ``mpc.background_worker: interleaved``). The baseline row
-(N = 30, 2R, no GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the QP's Hessian by
-default (``mpc.qp_factorization``), a row with DAQP's own factorisation follows as the
-baseline.
+(N = 30, 2R, no GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the
+QP's Hessian by default (``mpc.qp_factorization``), a row with DAQP's own factorisation
+follows as the baseline.
 """
 
 from __future__ import annotations
