@@ -263,9 +263,9 @@ class MPCConfig:
         "thread here; a retrained GP's parameters go with every job, its variance with the "
         "first job after the retrain; on a thread where no child process can be made, as in "
         "a daemonic Dask worker), or interleaved: on the control thread, in pieces "
-        "(prediction, rollout, propagation, condensing, factorisation, solve) run in the "
-        "periods' preparations after their own gradient steps, where the period has room "
-        "(one core, no lock shared; the same numbers as the thread)",
+        "(prediction, rollout, propagation, condensing, sensitivities, factorisation, solve) "
+        "run in the periods' preparations after their own gradient steps, where the period "
+        "has room (one core, no lock shared; the same numbers as the thread)",
     )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,

@@ -259,8 +259,8 @@ class BackgroundRefresh:
         self.step, self._submitted = k + L, k
         if self.interleaved:  # its pieces run in the next preparations (advance())
             var = ctrl._variance  # (as on the thread: the variance in use now)
-            total = 5 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
-            # condensing, factorisation, solve
+            total = 6 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
+            # condensing, sensitivities, factorisation, solve
             self._job = Pieces(self._pieces(x_hat.copy(), taus, U, u_prev, p, var), total)
             return
         self._start_helper()
@@ -283,9 +283,9 @@ class BackgroundRefresh:
         the period's work so far (the step's own time, ``ctrl.step_time``, and this
         preparation's since ``ctrl.t_prepare``) plus that piece's estimated time (a decaying
         maximum of its past times; one not timed yet only as the period's first) stays
-        within (1 - SLACK_MARGIN) Ts, and one piece in any
-        case where as many pieces are left as periods before the take-up (so that the
-        take-up's period is not left the whole job where no period has room); none in the
+        within (1 - SLACK_MARGIN) Ts, and one piece in any case where more pieces are left
+        than periods up to the take-up's (so that the take-up's period is not left the whole
+        job where no period has room; it runs the last piece at most); none in the
         preparation that submitted the job. The schedule changes no number (the job's
         inputs are copied at submission)."""
         job = self._job
@@ -299,7 +299,8 @@ class BackgroundRefresh:
         while not job.done():
             i = job.pieces
             t0 = time.perf_counter()
-            due = job.total - i >= self.step - k  # pieces left >= periods left (this one too)
+            due = job.total - i > self.step - k  # pieces left > periods left (this one and
+            # the take-up's too, which runs what is left before it swaps)
             if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
                 return  # (a piece not timed yet: the first of the period only)
             job.advance()
@@ -317,7 +318,8 @@ class BackgroundRefresh:
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
                 variance: Any = None):  # fmt: skip
         """The whole job as a generator that yields between its pieces (prediction |
-        rollout | propagation | condensing | factorisation | solve): a worker thread runs it
+        rollout | propagation | condensing | sensitivities | factorisation | solve): a
+        worker thread runs it
         through (:meth:`_run`), ``background_worker: interleaved`` one piece per period
         (:class:`Pieces`). Returns (factorised, S or None, the propagation's time [s])."""
         S, t_prop = yield from self._condense_pieces(x, taus, U, u_prev, p, variance)
@@ -337,8 +339,8 @@ class BackgroundRefresh:
         return _exhaust(self._condense_pieces(x, taus, U, u_prev, p, variance))
 
     def _condense_pieces(self, x, taus, U, u_prev, p, variance):  # noqa: ANN001
-        """:meth:`_condense` as a generator, yielding after the prediction, the rollout and
-        the propagation."""
+        """:meth:`_condense` as a generator, yielding after the prediction, the rollout, the
+        propagation and the condensing (before its sensitivities to x_0)."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
@@ -352,7 +354,10 @@ class BackgroundRefresh:
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
         yield
-        self.qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev)
+        qp = self.qp
+        qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev, sensitivities=False)
+        yield
+        qp.keep_sensitivities()
         return S, t_prop
 
     def _factorise(self) -> bool:

@@ -75,6 +75,7 @@ class CondensedQP:
         self._Gx = np.zeros((N, nx, nx))
         self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
         self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
+        self._sens_args: tuple | None = None  # linearised(sensitivities=False)'s, kept for later
         # keep_prepared()'s copies: g and the rows' bounds of a prepared gradient step
         self._gp, self._lbap, self._ubap = np.zeros(n * N), np.zeros(ncon), np.zeros(ncon)
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
@@ -179,10 +180,18 @@ class CondensedQP:
         }
 
     def linearised(
-        self, X: np.ndarray, A: np.ndarray, B: np.ndarray, Ubar: np.ndarray, u_prev: np.ndarray
+        self,
+        X: np.ndarray,
+        A: np.ndarray,
+        B: np.ndarray,
+        Ubar: np.ndarray,
+        u_prev: np.ndarray,
+        sensitivities: bool = True,
     ) -> float:
         """Fill H, g, A and the bounds from the rollout X (4n, N) = x_1 .. x_N and the stage
-        Jacobians A (N, 4n, 4n), B (N, 4n, n) of Ubar (N, n); returns the cost at Ubar."""
+        Jacobians A (N, 4n, 4n), B (N, 4n, n) of Ubar (N, n); returns the cost at Ubar. With
+        ``sensitivity`` set, the sensitivities to x_0 are kept too (now, or with
+        ``sensitivities=False`` at the next :meth:`keep_sensitivities`: the same numbers)."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         nU = self.nU
@@ -233,8 +242,17 @@ class CondensedQP:
             self.A[r0 + m : r0 + 2 * m, :nU] = Gq
             self._link_bounds(X[pr.layout.q, :].T.reshape(-1))
         if self.sensitivity:
-            self._keep_sensitivities(A, Y, dX, X)
+            self._sens_args = (A, Y, dX, X)
+            if sensitivities:
+                self.keep_sensitivities()
         return cost0
+
+    def keep_sensitivities(self) -> None:
+        """The sensitivities of the last :meth:`linearised` (``sensitivities=False``), kept:
+        call before anything writes g or the stage matrices it read."""
+        args, self._sens_args = self._sens_args, None
+        if args is not None:
+            self._keep_sensitivities(*args)
 
     def _keep_sensitivities(self, A: np.ndarray, Y: np.ndarray, dX, X) -> None:
         """Gx[k] = d x_{k+1} / d x_0 = A_k ... A_0 and the rows of the residuals (Yx), the

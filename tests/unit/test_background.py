@@ -405,8 +405,8 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
     in the periods' preparations: the closed loop, the back-offs and every solver record
     equal the thread's bit for bit (the same code on the inputs copied at submission), also
     across retrains, whatever the schedule: with no period's slack used (only the pieces
-    due: one per period left) and with all of it (the whole job in the first period after
-    its submission); no helper thread is started; no piece is left to the take-up."""
+    due: one per period left, the take-up's included) and with all of it (the whole job in
+    the first period after its submission); no helper thread is started."""
     from flexjoint.config import load
     from flexjoint.control import background
     from flexjoint.control.rti import RTIController
@@ -441,7 +441,10 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
             threaded.solver.extra["background_time"] > 0,
             inter.solver.extra["background_time"] > 0,
         )
-        assert len(left) >= 2 and not any(left)
+        # the take-up runs the last piece at most; with all the slack none (from the second
+        # job on: the first job's pieces, not timed yet, run one per period)
+        assert len(left) >= 2 and all(n == (1 if margin > 0 else 0) for n in left[1:]), left
+        assert left[0] <= 1
         assert inter.metrics["n_preparation_fail"] == 0 and inter.metrics["n_solver_fail"] == 0
     assert closed == [("interleaved", None, False)] * 2
 
