@@ -413,6 +413,8 @@ def _steps(
                 if job is not None and k + 1 >= job_step:
                     p, theta_d = learner.finish_retrain(job)
                     job = None
+                elif job is not None and hasattr(job, "advance"):  # a retrain process's
+                    job.advance()  # reply taken in ahead, a stage a step
                 if job is None:
                     job = learner.start_retrain((k + 1) * dt, pool.submit, set_point)
                     job_step = k + 1 + delay

@@ -11,6 +11,7 @@ only the forking thread: fork before the loop's own threads start.
 from __future__ import annotations
 
 import multiprocessing as mp
+import pickle
 import signal
 import time
 from collections.abc import Iterator
@@ -77,9 +78,12 @@ def receive(proc: Any, conn: Any, what: str) -> Any:
 
 
 def send(proc: Any, conn: Any, msg: Any, what: str) -> None:
-    """In the parent: ``msg`` to the child; a child that has gone raises ChildEnded."""
+    """In the parent: ``msg`` to the child (plain pickle: the pipe's own ``send`` pickles
+    with multiprocessing's reducers, which took 0.14 ms for a retrain's message against
+    0.07 this way); a child that has gone raises ChildEnded."""
+    data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
     try:
-        conn.send(msg)
+        conn.send_bytes(data)
     except (BrokenPipeError, EOFError, OSError) as e:
         raise _ended(proc, what) from e
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import pickle
+import select
 from typing import Any
 
 import numpy as np
@@ -80,19 +81,42 @@ WHAT = "the retrain process"  # (in its errors)
 
 
 class _Retrain:
-    """The future of one retrain in the process: ``result()`` waits for it."""
+    """The future of one retrain in the process: ``result()`` waits for it. ``advance()``
+    (the loop calls it once a step until the model's step) takes the reply in ahead of
+    time, one stage a step once it has come: its bytes read, unpickled, its law built. The
+    hand-over step then only adopts it (the whole hand-over in one step cost 0.48-0.64 ms:
+    reading 0.05, unpickling 0.11-0.16 and the law 0.07 of it, plus 0.06 for the poll)."""
 
     def __init__(self, owner: RetrainProcess):
         self._owner = owner
         self._result: tuple | None = None
         self._error: BaseException | None = None
         self.t_retrain = 0.0  # set by OnlineLearner.start_retrain
+        self._stage = 0  # the reply: 0 not read, 1 its bytes read, 2 unpickled
+        self._data: Any = None  # its bytes, then the message
+
+    def advance(self) -> None:
+        """One stage of taking the reply in, where it has come (else nothing)."""
+        if self._result is not None or self._error is not None:
+            return
+        try:
+            if self._stage == 0:
+                if self._owner._readable():
+                    self._data, self._stage = self._owner._conn.recv_bytes(), 1
+            elif self._stage == 1:
+                self._data, self._stage = pickle.loads(self._data), 2
+            else:
+                self._result = self._owner._receive(self._data)
+        except BaseException as e:  # noqa: BLE001 - kept, raised by result()
+            self._error = e
 
     def result(self) -> tuple:
         """The retrain's result (waited for), or its exception raised (every call)."""
         if self._result is None and self._error is None:
             try:
-                self._result = self._owner._receive()
+                if self._stage == 1:
+                    self._data, self._stage = pickle.loads(self._data), 2
+                self._result = self._owner._receive(self._data if self._stage == 2 else None)
             except BaseException as e:  # noqa: BLE001 - kept, raised at each call
                 self._error = e
         if self._error is not None:
@@ -143,17 +167,24 @@ class RetrainProcess:
         self._sent = end
         return self._pending
 
-    def _receive(self) -> tuple:
-        """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it; the
-        learner's generator moves on as the child's did."""
+    def _readable(self) -> bool:
+        """The child's reply has come (a select without wait: 2-5 us, where the pipe's own
+        poll takes 20-60)."""
+        return self._thread is None and bool(select.select([self._conn], [], [], 0)[0])
+
+    def _receive(self, reply: tuple | None = None) -> tuple:
+        """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it, from
+        the child's ``reply`` (read and unpickled already) or waited for; the learner's
+        generator moves on as the child's did."""
         self._pending = None
         if self._thread is not None:  # lost at the submission
             return self.learner._retrain(self._end, self._set_point)
-        try:
-            reply = receive(self._proc, self._conn, WHAT)
-        except ChildEnded as e:  # ended or hung: this retrain runs here, the next on a thread
-            self._lose(str(e))
-            return self.learner._retrain(self._end, self._set_point)
+        if reply is None:
+            try:
+                reply = receive(self._proc, self._conn, WHAT)
+            except ChildEnded as e:  # ended or hung: this retrain runs here, the next on a
+                self._lose(str(e))  # thread
+                return self.learner._retrain(self._end, self._set_point)
         if reply[0] != "ok":
             _, blob, text = reply
             exc = None

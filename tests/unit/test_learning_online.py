@@ -540,3 +540,34 @@ def test_a_steps_label_is_motor_labels_bit_for_bit(setting, robot):
         z, y = lrn.label(motion.x[k], motion.tau[k], motion.x[k + 1])
         np.testing.assert_array_equal(z, Z[k])
         np.testing.assert_array_equal(y, Y[k])
+
+
+def test_a_retrain_process_reply_is_taken_in_ahead_a_stage_a_step(setting, robot, monkeypatch):
+    """advance() (once a step before the model's step) reads the reply's bytes, unpickles
+    them and builds the law, one stage per call, once the reply has come; result() then
+    only adopts it (no wait on the pipe), with the numbers a wait would give."""
+    import time
+
+    from flexjoint.learning import retrain_process
+
+    lrn, worker = _worker_with(OnlineLearner._retrain, setting, robot)
+    twin, other = _worker_with(OnlineLearner._retrain, setting, robot)
+    other.close()
+    with worker:
+        fut = lrn.start_retrain(1.0, worker.submit)
+        t_end = time.monotonic() + 10.0
+        while not worker._readable() and time.monotonic() < t_end:
+            fut.advance()  # (nothing until the reply has come)
+            time.sleep(0.001)
+        assert fut._stage == 0
+        for stage in (1, 2):
+            fut.advance()
+            assert fut._stage == stage
+        fut.advance()
+        assert fut._result is not None
+
+        def no_wait(*a, **k):
+            raise AssertionError("result() waited on the pipe")
+
+        monkeypatch.setattr(retrain_process, "receive", no_wait)
+        _same_retrain(fut.result(), twin._retrain(20))
