@@ -221,6 +221,9 @@ class BackgroundRefresh:
         self._rollout.bind({3: self._tff}, {})
         F_dt = discretize(prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt")
         self._predict = Buffered(F_dt)
+        # the propagation in buffers of its own: the loop propagates too while a job runs
+        # (the U3 record of an online run at each new model, simulate._steps)
+        self._zo = None if ctrl._zo is None else Buffered(ctrl._zo.fn)
         if worker not in self.WORKERS:
             raise ValueError(f"background_worker must be one of {self.WORKERS}, got {worker!r}")
         self._pool: ThreadPoolExecutor | None = None
@@ -350,7 +353,7 @@ class BackgroundRefresh:
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
             yield
             t1 = time.perf_counter()
-            S = ctrl.propagate(x, U, rollout=roll, variance=variance)
+            S = ctrl.propagate(x, U, rollout=roll, variance=variance, zo=self._zo)
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
         yield

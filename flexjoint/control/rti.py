@@ -273,12 +273,14 @@ class RTIController(Controller):
         Ubar: np.ndarray,
         rollout: tuple | None = None,
         variance: Any = None,
+        zo: Any = None,
     ) -> np.ndarray:
         """Standard deviations (2n, N) [rad] of q_k (rows 0..n-1) and theta_k (rows n..2n-1),
         k = 1 .. N, along the plan Ubar (N, n) from x0 with the current GP variance (or the
         evaluator ``variance``: Z (k, n) -> (k, n) [Nm^2]); ``rollout``: (Xf, Af, Bf, Gf) of
         ``rti_lin`` at this plan, computed here when not given. Changes nothing in the
-        controller."""
+        controller. ``zo``: the propagation function's caller's own buffers (a worker's: a
+        Buffered of the same function), else the controller's."""
         pr = self.prob
         n, N, nx = pr.n, pr.N, 4 * pr.n
         if rollout is None:
@@ -291,7 +293,7 @@ class RTIController(Controller):
         lay = pr.layout
         var = self._variance if variance is None else variance
         V = var((Xs[lay.q] - Xs[lay.theta]).T).T  # (n, N) [Nm^2] at z_0 .. z_{N-1}
-        (S,) = self._zo(Af, Bf, Gf, V)
+        (S,) = (self._zo if zo is None else zo)(Af, Bf, Gf, V)
         return S.reshape(N, 2 * n).T.copy()
 
     def tighten(self, x0: np.ndarray, Ubar: np.ndarray, rollout: tuple | None = None) -> None:

@@ -102,7 +102,10 @@ class _Retrain:
         try:
             if self._stage == 0:
                 if self._owner._readable():
-                    self._data, self._stage = self._owner._conn.recv_bytes(), 1
+                    try:
+                        self._data, self._stage = self._owner._conn.recv_bytes(), 1
+                    except (EOFError, OSError):  # the child has gone: result() finds out
+                        self._owner._gone = True
             elif self._stage == 1:
                 self._data, self._stage = pickle.loads(self._data), 2
             else:
@@ -141,6 +144,7 @@ class RetrainProcess:
         self._pending: _Retrain | None = None
         self._end = 0  # the pending retrain's snapshot
         self._thread: Any = None  # the retrains' thread once the process is lost
+        self._gone = False  # the pipe said the child has gone (advance(): result() raises)
 
     def submit(self, fn: Any, end: int, set_point: Any = None) -> _Retrain:
         """Start the retrain ``learner._retrain(end, set_point)`` in the process (``fn`` must
@@ -170,7 +174,9 @@ class RetrainProcess:
     def _readable(self) -> bool:
         """The child's reply has come (a select without wait: 2-5 us, where the pipe's own
         poll takes 20-60)."""
-        return self._thread is None and bool(select.select([self._conn], [], [], 0)[0])
+        if self._thread is not None or self._gone:
+            return False
+        return bool(select.select([self._conn], [], [], 0)[0])
 
     def _receive(self, reply: tuple | None = None) -> tuple:
         """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it, from

@@ -467,3 +467,29 @@ def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, mon
         return (yield from gen)
 
     _one_failed_preparation(configs_dir, monkeypatch, "_pieces", failing, [INTERLEAVED])
+
+
+def test_no_buffered_function_is_called_from_two_threads(configs_dir, model_and_data, monkeypatch):
+    """A Buffered function's buffers belong to one thread: the worker's job has its own
+    rollout, prediction and propagation (the loop propagates too while a job runs: the U3
+    record of an online zero-order run at each new model)."""
+    import threading
+
+    from flexjoint.config import load
+    from flexjoint.control import functions
+    from flexjoint.experiments.simulate import run
+
+    callers: dict[int, set] = {}
+    call = functions.Buffered.__call__
+
+    def recorded(self, *args):
+        callers.setdefault(id(self), set()).add(threading.get_ident())
+        return call(self, *args)
+
+    monkeypatch.setattr(functions.Buffered, "__call__", recorded)
+    sets = [*_sets("online", configs_dir, model_and_data), *EVERY, BG]
+    res = run(load(configs_dir / "experiments" / "case1_nominal.yaml", sets))
+    assert res.learning["retrains_done"] >= 3  # (each new model: a U3 record, below)
+    assert len(res.learning["backoff_first_plan"]) == res.learning["retrains_done"] + 1
+    assert len({t for ts in callers.values() for t in ts}) == 2  # the loop's and the worker's
+    assert all(len(ts) == 1 for ts in callers.values())

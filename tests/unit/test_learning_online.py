@@ -428,6 +428,9 @@ def test_a_retrain_process_that_ends_or_hangs_leaves_the_retrains_to_a_thread(
         fut = lrn.start_retrain(1.0, worker.submit)
         if how == "killed":
             worker._proc.kill()
+            worker._proc.join(2.0)
+            for _ in range(3):  # the loop's steps before the model's: the pipe's EOF seen
+                fut.advance()
         t0 = time.perf_counter()
         got = fut.result()
         _same_retrain(got, twin._retrain(20))
