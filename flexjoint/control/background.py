@@ -69,10 +69,17 @@ class StepReferences:
 
     def take(self) -> None:
         """Copy the problem's current references (call with the step's set)."""
+        self.put(self.copied())
+
+    def copied(self) -> tuple:
+        """Copies of the problem's current references (X_ref, stage_lb, stage_ub)."""
         p = self._prob
-        np.copyto(self.X_ref, p.X_ref)
-        np.copyto(self.stage_lb, p.stage_lb)
-        np.copyto(self.stage_ub, p.stage_ub)
+        return np.array(p.X_ref), np.array(p.stage_lb), np.array(p.stage_ub)
+
+    def put(self, refs: tuple) -> None:
+        """Take ``refs`` (as :meth:`copied` returns them)."""
+        for dst, src in zip((self.X_ref, self.stage_lb, self.stage_ub), refs):
+            np.copyto(dst, src)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._prob, name)
@@ -230,6 +237,7 @@ class BackgroundRefresh:
         self._job: Future | Pieces | None = None
         self.step: int | None = None  # the step the pending job is for (None: none)
         self._submitted = -1  # the step whose preparation submitted the pending job
+        self._draining: Pieces | None = None  # a discarded interleaved job, finishing
         self.process = worker == "process"  # the condensing in a worker process (start())
         self.interleaved = worker == "interleaved"  # the job in pieces on this thread
         self._piece_time: dict[int, float] = {}  # [s] each piece's estimated time (advance)
@@ -255,17 +263,21 @@ class BackgroundRefresh:
         u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
         U = ctrl.shifted(U)
         pr.at_step(k + L)
-        self.refs.take()
-        self._tff[:] = pr.T_ff.T
         p = pr.p.copy()
-        pr.at_step(k)
-        self.step, self._submitted = k + L, k
-        if self.interleaved:  # its pieces run in the next preparations (advance())
+        if self.interleaved:  # its pieces run in the next preparations (advance()); its
+            # references go with it (a discarded job may still be draining: it reads the
+            # worker's own)
+            refs, tff = self.refs.copied(), np.array(pr.T_ff.T)
+            pr.at_step(k)
             var = ctrl._variance  # (as on the thread: the variance in use now)
             total = 6 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
             # condensing, sensitivities, factorisation, solve
-            self._job = Pieces(self._pieces(x_hat.copy(), taus, U, u_prev, p, var), total)
+            gen = self._pieces(x_hat.copy(), taus, U, u_prev, p, var, (refs, tff))
+            self._job, self.step, self._submitted = Pieces(gen, total), k + L, k
             return
+        self.refs.take()
+        self._tff[:] = pr.T_ff.T
+        pr.at_step(k)
         self._start_helper()
         assert self._pool is not None
         if self.process:
@@ -273,41 +285,60 @@ class BackgroundRefresh:
         if self.process:  # the inputs go with the job (the child has its own buffers)
             msg = self._message(x_hat.copy(), taus, U, u_prev, p)
             self._job = self._pool.submit(self._proc.run, msg)
+            self.step, self._submitted = k + L, k
         else:  # the variance in use now goes with the job (a retrain may replace the
             var = ctrl._variance  # controller's before the job reaches its propagation)
             self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p, var)
+            self.step, self._submitted = k + L, k
 
     SLACK_MARGIN = 0.15  # of the control period kept free after the pieces (the loop's own
     # work after the preparation, and the estimate's error)
 
     def advance(self, k: int) -> None:
         """``interleaved``: at the preparation of step k, after its own gradient step, the
-        pending job's next pieces while the period has room for them: a piece runs where
-        the period's work so far (the step's own time, ``ctrl.step_time``, and this
-        preparation's since ``ctrl.t_prepare``) plus that piece's estimated time (a decaying
-        maximum of its past times; one not timed yet only as the period's first) stays
-        within (1 - SLACK_MARGIN) Ts, and one piece in any case where more pieces are left
-        than periods up to the take-up's (so that the take-up's period is not left the whole
-        job where no period has room; it runs the last piece at most); none in the
-        preparation that submitted the job. The schedule changes no number (the job's
-        inputs are copied at submission)."""
+        next pieces while the period has room for them (first those of a discarded job that
+        still drains, then the pending job's): a piece runs where the period's work so far
+        (the step's own time, ``ctrl.step_time``, and this preparation's since
+        ``ctrl.t_prepare``) plus that piece's estimated time (a decaying maximum of its past
+        times; one not timed yet only as the period's first) stays within
+        (1 - SLACK_MARGIN) Ts, and one piece in any case where more pieces are left than
+        periods up to the take-up's (so that the take-up's period is not left the whole job
+        where no period has room; it runs the last piece at most; with L < the pieces - 1
+        the surplus runs in the first period); none in the preparation that submitted the
+        job. The schedule changes no number (each job's inputs are copied at submission)."""
         job = self._job
-        if not isinstance(job, Pieces) or k == self._submitted:
+        if not self.interleaved or k == self._submitted:
+            return
+        queue = [j for j in (self._draining, job) if isinstance(j, Pieces) and not j.done()]
+        if not queue:
             return
         ctrl = self.ctrl
         end = ctrl.t_prepare - ctrl.step_time + (1.0 - self.SLACK_MARGIN) * ctrl.prob.dt
         est = self._piece_time
-        assert self.step is not None
-        first = job.pieces
-        while not job.done():
-            i = job.pieces
-            t0 = time.perf_counter()
-            due = job.total - i > self.step - k  # pieces left > periods left (this one and
-            # the take-up's too, which runs what is left before it swaps)
-            if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
-                return  # (a piece not timed yet: the first of the period only)
-            job.advance()
-            est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
+        first = queue[0].pieces
+        periods = (self.step - k) if self.step is not None else None  # up to the take-up's
+        for j in queue:
+            while not j.done():
+                i = j.pieces
+                t0 = time.perf_counter()
+                left = sum(q.total - q.pieces for q in queue if not q.done())
+                due = periods is not None and left > periods  # (this one and the take-up's)
+                if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
+                    return  # (a piece not timed yet: the first of the period only)
+                j.advance()
+                est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
+            first = -1  # (the next job's pieces: timed by index, as the first's)
+        if self._draining is not None and self._draining.done():
+            self._draining = None
+
+    def drain(self) -> None:
+        """A discarded interleaved job's pieces left, run now (before the take-up's swap, a
+        new submission's references or the run's end): the thread's discard waits for its
+        job, whose factorisation and solve move the worker's DAQP workspace on."""
+        if self._draining is not None:
+            while not self._draining.done():
+                self._draining.advance()
+            self._draining = None
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
              variance: Any = None):  # fmt: skip
@@ -319,13 +350,13 @@ class BackgroundRefresh:
         return ok, S, t_prop, time.perf_counter() - t0
 
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
-                variance: Any = None):  # fmt: skip
+                variance: Any = None, inputs: tuple | None = None):  # fmt: skip
         """The whole job as a generator that yields between its pieces (prediction |
         rollout | propagation | condensing | sensitivities | factorisation | solve): a
         worker thread runs it
         through (:meth:`_run`), ``background_worker: interleaved`` one piece per period
         (:class:`Pieces`). Returns (factorised, S or None, the propagation's time [s])."""
-        S, t_prop = yield from self._condense_pieces(x, taus, U, u_prev, p, variance)
+        S, t_prop = yield from self._condense_pieces(x, taus, U, u_prev, p, variance, inputs)
         yield
         ok = self.backend.factorise(self.qp)
         if ok:
@@ -341,13 +372,17 @@ class BackgroundRefresh:
         [s])."""
         return _exhaust(self._condense_pieces(x, taus, U, u_prev, p, variance))
 
-    def _condense_pieces(self, x, taus, U, u_prev, p, variance):  # noqa: ANN001
+    def _condense_pieces(self, x, taus, U, u_prev, p, variance, inputs=None):  # noqa: ANN001
         """:meth:`_condense` as a generator, yielding after the prediction, the rollout, the
-        propagation and the condensing (before its sensitivities to x_0)."""
+        propagation and the condensing (before its sensitivities to x_0). ``inputs``: the
+        job's (references, T_ff (N, n)), put into the worker's own where they are read
+        (interleaved); None: set there at submission."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
         yield
+        if inputs is not None:
+            self._tff[:] = inputs[1]
         roll = tuple(self._rollout(x, U.T, p))
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
@@ -357,6 +392,8 @@ class BackgroundRefresh:
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
         yield
+        if inputs is not None:
+            self.refs.put(inputs[0])
         qp = self.qp
         qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev, sensitivities=False)
         yield
@@ -423,11 +460,11 @@ class BackgroundRefresh:
         Returns (S, the propagation's time, the job's time [s]), or None where no job was
         for step k or it failed (the caller refreshes on the control thread)."""
         job, for_k = self._job, self.step
-        self._job, self.step = None, None
         if job is None or for_k != k:
-            if job is not None:
-                self._wait(job)
+            self.discard()
             return None
+        self._job, self.step = None, None
+        self.drain()  # (a discarded job first, as the thread's discard waited for it)
         self._wait(job)
         try:
             ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
@@ -453,9 +490,17 @@ class BackgroundRefresh:
         self.process, self.kind = False, "thread"
 
     def discard(self) -> None:
-        """Forget the pending job (waited for: its buffers are reused)."""
-        if self._job is not None:
-            self._wait(self._job)
+        """Forget the pending job (waited for: its buffers are reused). An interleaved job
+        drains instead: its pieces left run before the next job's (:meth:`advance`), so
+        that the worker's DAQP workspace moves on as with the thread, whatever the schedule
+        (its result is not used; an error in it is dropped, as the thread's)."""
+        job = self._job
+        if isinstance(job, Pieces):
+            if not job.done():
+                self.drain()  # (an older one first: they share the worker's buffers)
+                self._draining = job
+        elif job is not None:
+            self._wait(job)
         self._job, self.step = None, None
 
     def _wait(self, job: Future | Pieces) -> None:
@@ -471,6 +516,7 @@ class BackgroundRefresh:
     def close(self) -> None:
         """Let the helper thread and the worker process go (a later job starts them again)."""
         self.discard()
+        self.drain()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None

@@ -210,6 +210,7 @@ class RTIController(Controller):
         self.background_time = 0.0
         if self._bg is not None:
             self._bg.discard()
+            self._bg.drain()  # (an interleaved job's pieces left: now, as a thread's waited)
             self._bg.start(x0)  # a worker process forks now, before the loop's clock starts
         self._bg_resubmit = self._took_up = False
 
@@ -228,8 +229,8 @@ class RTIController(Controller):
         """Refresh: rollout of Ubar (N, n) from x0 with Jacobians (``rollout``: done already,
         by :meth:`rollout`), the whole QP rebuilt; returns the cost at Ubar."""
         self._age = 0
-        if self._bg is not None:  # a refresh here: a pending job (which shares the
-            self._bg.discard()  # zero-order functions) is finished and dropped first
+        if self._bg is not None:  # a refresh here: a pending job (older matrices than
+            self._bg.discard()  # these) is dropped first
         roll = rollout if rollout is not None else self.rollout(x0, Ubar)
         X, A, B = stage_matrices(roll, self.prob.n, self.prob.N)
         cost = self.qp.linearised(X, A, B, Ubar, self.u_prev)

@@ -112,6 +112,7 @@ class _Retrain:
                 self._result = self._owner._receive(self._data)
         except BaseException as e:  # noqa: BLE001 - kept, raised by result()
             self._error = e
+            self._owner._pending = None  # (done with, as after result())
 
     def result(self) -> tuple:
         """The retrain's result (waited for), or its exception raised (every call)."""
@@ -145,6 +146,7 @@ class RetrainProcess:
         self._end = 0  # the pending retrain's snapshot
         self._thread: Any = None  # the retrains' thread once the process is lost
         self._gone = False  # the pipe said the child has gone (advance(): result() raises)
+        self._poller: Any = None  # _readable()'s
 
     def submit(self, fn: Any, end: int, set_point: Any = None) -> _Retrain:
         """Start the retrain ``learner._retrain(end, set_point)`` in the process (``fn`` must
@@ -172,11 +174,14 @@ class RetrainProcess:
         return self._pending
 
     def _readable(self) -> bool:
-        """The child's reply has come (a select without wait: 2-5 us, where the pipe's own
+        """The child's reply has come (a poll without wait: a few us, where the pipe's own
         poll takes 20-60)."""
         if self._thread is not None or self._gone:
             return False
-        return bool(select.select([self._conn], [], [], 0)[0])
+        if self._poller is None:  # (select.poll: no limit on the descriptor's number)
+            self._poller = select.poll()
+            self._poller.register(self._conn.fileno(), select.POLLIN)
+        return bool(self._poller.poll(0))
 
     def _receive(self, reply: tuple | None = None) -> tuple:
         """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it, from

@@ -397,7 +397,9 @@ def test_the_worker_threads_run_before_the_clock(configs_dir):
 INTERLEAVED = "mpc.background_worker=interleaved"
 
 
-@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "tracking"])
+@pytest.mark.parametrize(
+    "variant", ["report_rk4", "zero_order", "online", "tracking", "online_discards"]
+)
 def test_interleaved_jobs_compute_what_the_thread_computes(
     configs_dir, model_and_data, variant, monkeypatch
 ):
@@ -413,7 +415,13 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
-    sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    if variant == "online_discards":  # retrains while a job is pending: it is discarded
+        # part-way (the thread's is waited for; an interleaved one drains before the next)
+        sets = [*_sets("online", configs_dir, model_and_data), *EVERY]
+        sets += ["scenario.online.retrain_delay=3", "mpc.hessian_refresh=9"]
+        sets += ["mpc.background_refresh=8"]
+    else:
+        sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
     threaded = run(load(base, sets))
     left = []  # per take-up: the pieces not run before it
     take_up = background.BackgroundRefresh.take_up
@@ -432,6 +440,15 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
         close(self)
 
     monkeypatch.setattr(RTIController, "close", checked_close)
+    drained = []
+    discard = background.BackgroundRefresh.discard
+
+    def counted_discard(self):
+        if isinstance(self._job, background.Pieces) and not self._job.done():
+            drained.append(self._job.pieces)
+        return discard(self)
+
+    monkeypatch.setattr(background.BackgroundRefresh, "discard", counted_discard)
     for margin in (1.0, -1e9):  # no slack used; all of it
         monkeypatch.setattr(background.BackgroundRefresh, "SLACK_MARGIN", margin)
         left.clear()
@@ -447,6 +464,8 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
         assert left[0] <= 1
         assert inter.metrics["n_preparation_fail"] == 0 and inter.metrics["n_solver_fail"] == 0
     assert closed == [("interleaved", None, False)] * 2
+    if variant == "online_discards":  # (the case this variant is for: jobs cut part-way)
+        assert any(0 < n for n in drained)
 
 
 def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, monkeypatch):
@@ -459,7 +478,7 @@ def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, mon
     calls = []
 
     def failing(self, *args):
-        calls.append(1)
+        calls.append(self.kind)  # (interleaved: not a silent fall back to the thread)
         gen = pieces(self, *args)
         yield next(gen)  # the prediction
         if len(calls) == 3:
@@ -467,6 +486,7 @@ def test_bad_numbers_in_an_interleaved_piece_fail_a_preparation(configs_dir, mon
         return (yield from gen)
 
     _one_failed_preparation(configs_dir, monkeypatch, "_pieces", failing, [INTERLEAVED])
+    assert set(calls) == {"interleaved"}
 
 
 def test_no_buffered_function_is_called_from_two_threads(configs_dir, model_and_data, monkeypatch):
