@@ -24,12 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from .background import BackgroundRefresh, RolloutThread
+from .background import BackgroundRefresh
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered, compiled, rti_functions, rti_grad_qp
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
+from .refresh_thread import RolloutThread
 from .zero_order import zo_function
 
 
@@ -140,7 +141,7 @@ class RTIController(Controller):
         # propagation) runs one period earlier than its condensing and factorisation
         self._spread = self.prepare_every_step and self.hessian_refresh >= 3
         # ... and that rollout on a second thread, beside the gradient step of the period
-        # (CasADi releases the GIL while a Function runs): background.RolloutThread
+        # (CasADi releases the GIL while a Function runs): refresh_thread.RolloutThread
         self.refresh_thread = bool(refresh_thread)
         if self.refresh_thread and not self._spread:
             raise ValueError("refresh_thread needs prepare_every_step and hessian_refresh >= 3")

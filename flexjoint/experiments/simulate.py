@@ -259,9 +259,11 @@ def _closed_loop(
     log = _Log(steps, ctrl.prob.n, backoff=ctrl.backoff is not None, split=split, thread=thread)
     X[0] = x
     xm = x if sensing is None else sensing.estimate(x)  # what the controller sees
+    from ..learning.retrain_process import retrain_pool
+
     with contextlib.ExitStack() as stack:
         # the retrain worker first: a process forked now copies only this thread
-        pool, set_point = _retrain_pool(ctrl, learner, stack)
+        pool, set_point = retrain_pool(ctrl, learner, stack)
         stack.callback(ctrl.close)  # its worker threads and process, if any (also when
         ctrl.reset(xm)  # arming fails)
         gc_was_on = gc.isenabled()
@@ -282,28 +284,6 @@ def _closed_loop(
                 gc.enable()
 
 
-def _retrain_pool(ctrl, learner, stack: contextlib.ExitStack) -> tuple[Any, Any]:
-    """(the retrain worker or None, the set-point solver p -> theta_d or None) of
-    ``scenario.online``, entered into ``stack``: with ``retrain_delay`` one worker thread, or
-    with ``retrain_worker: process`` a forked process (:mod:`flexjoint.learning.
-    retrain_process`; a thread where no child process may be made, as in a daemonic Dask
-    worker: the same numbers)."""
-    cfg = getattr(learner, "cfg", None)
-    if not getattr(cfg, "retrain_delay", None):
-        return None, None
-    solver = ctrl.prob.set_point_solver()
-    if getattr(cfg, "retrain_worker", None) == "process":
-        from ..learning.retrain_process import RetrainProcess, can_fork
-
-        if can_fork():
-            learner.retrain_worker = "process"
-            return stack.enter_context(RetrainProcess(learner, solver)), solver
-    from ..control.background import started_pool
-
-    learner.retrain_worker = "thread"
-    return stack.enter_context(started_pool("retrain")), solver  # (its thread running)
-
-
 GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs
 
 
@@ -313,7 +293,8 @@ def _loop(
 ):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in ``pool`` (a worker thread or
-    process, :func:`_retrain_pool`) with the set-point solver ``set_point``."""
+    process, :func:`~flexjoint.learning.retrain_process.retrain_pool`) with the set-point
+    solver ``set_point``."""
     delay = int(getattr(getattr(learner, "cfg", None), "retrain_delay", None) or 0)
     threads = bool(delay) or bool(getattr(ctrl, "uses_worker", False))
     with _switch_interval(GIL_SWITCH) if threads else contextlib.nullcontext():

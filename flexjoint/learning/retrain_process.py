@@ -217,7 +217,7 @@ class RetrainProcess:
         learner's generator is still at its state of the submission, so its numbers are the
         child's) and the next ones on a thread; recorded in the learner
         (``retrain_worker``, ``retrain_worker_error``)."""
-        from ..control.background import started_pool
+        from ..io.pool import started_pool
 
         L = self.learner
         L.retrain_worker = "process, then thread"
@@ -245,4 +245,23 @@ class RetrainProcess:
         self.close()
 
 
-__all__ = ["RetrainProcess", "can_fork"]
+def retrain_pool(ctrl: Any, learner: Any, stack: Any) -> tuple[Any, Any]:
+    """(the retrain worker or None, the set-point solver p -> theta_d or None) of a closed
+    loop's ``scenario.online``, entered into ``stack`` (a contextlib.ExitStack): with
+    ``retrain_delay`` one worker thread, or with ``retrain_worker: process`` a
+    :class:`RetrainProcess` (a thread where no child process may be made, as in a daemonic
+    Dask worker: the same numbers). Sets ``learner.retrain_worker``."""
+    from ..io.pool import started_pool
+
+    cfg = getattr(learner, "cfg", None)
+    if not getattr(cfg, "retrain_delay", None):
+        return None, None
+    solver = ctrl.prob.set_point_solver()
+    if getattr(cfg, "retrain_worker", None) == "process" and can_fork():
+        learner.retrain_worker = "process"
+        return stack.enter_context(RetrainProcess(learner, solver)), solver
+    learner.retrain_worker = "thread"
+    return stack.enter_context(started_pool("retrain")), solver  # (its thread running)
+
+
+__all__ = ["RetrainProcess", "can_fork", "retrain_pool"]

@@ -374,8 +374,8 @@ def test_the_worker_threads_run_before_the_clock(configs_dir):
     it): the background refresh's and the refresh thread's pools run once the controller is
     armed, before any job; started_pool's thread is alive at once."""
     from flexjoint.config import load
-    from flexjoint.control.background import started_pool
     from flexjoint.experiments.simulate import _build
+    from flexjoint.io.pool import started_pool
 
     with started_pool("t") as pool:
         assert len(pool._threads) == 1 and all(t.is_alive() for t in pool._threads)

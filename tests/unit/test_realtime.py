@@ -340,12 +340,12 @@ def test_a_failed_background_rollout_is_a_failed_preparation(configs_dir, monkey
     measurement, bit for bit the loop in which that preparation was skipped; counted and
     its message kept."""
     from flexjoint.config import load
-    from flexjoint.control import background
+    from flexjoint.control import refresh_thread
     from flexjoint.control.rti import RTIController
     from flexjoint.experiments.simulate import run
 
     k0 = 30  # a refresh step (every 10 from the first): its rollout launched preparing 29
-    job, prepare = background._rollout_job, RTIController.prepare
+    job, prepare = refresh_thread._rollout_job, RTIController.prepare
     state = {"skip": True}
 
     def failing_job(lin, x0, U, p, k):
@@ -356,7 +356,7 @@ def test_a_failed_background_rollout_is_a_failed_preparation(configs_dir, monkey
     def skipping(self, k):
         return 0.0 if state["skip"] and k == k0 - 1 else prepare(self, k)
 
-    monkeypatch.setattr(background, "_rollout_job", failing_job)
+    monkeypatch.setattr(refresh_thread, "_rollout_job", failing_job)
     monkeypatch.setattr(RTIController, "prepare", skipping)
     cfg = load(
         configs_dir / "experiments" / "case1_nominal.yaml",
