@@ -103,6 +103,8 @@ def _all_rows(summary: dict) -> list[dict]:
 
 def with_deadline_check(summary: dict, echo: Echo) -> dict:
     n = 1 + len(summary.get("rows", []))
+    summary["targets"] = targets_check(summary)
+    print_targets(summary["targets"], echo)
     missed = deadline_check(summary)
     summary["deadline_check"] = {"passed": not missed, "missed": missed}
     _verdict(echo, "deadline check", missed, n, "missed the period", "no step over the period")
@@ -125,6 +127,93 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
     return summary
 
 
+# The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
+# is split), each with the rows that may meet it: a target is met by a row within its limits
+# and with no step over the period.
+TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
+    ("report design, true law", lambda s: s.startswith("report design"),
+     {"p50": 0.05, "max": 0.5}),
+    ("near-limit design, true law", lambda s: s.startswith("near-limit design"),
+     {"p50": 0.05, "max": 0.5}),
+    ("report design, GP 100 points",
+     lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s,
+     {"p50": 0.1, "max": 1.0}),
+    ("near-limit design, GP 100 points",
+     lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0}),
+    ("online GP near-limit, retrains included", lambda s: s.startswith("online GP near-limit"),
+     {"max": 1.0}),
+    ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2}),
+    *(
+        (f"zero-order GP {m}, {d} (issue 12)",
+         lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s,
+         {"p50": 0.6, "p99": 1.0, "max": 1.0})
+        for m in ("20", "100") for d in ("report", "near-limit")
+    ),
+)  # fmt: skip
+
+
+def targets_check(summary: dict) -> list[dict]:
+    """Per target of :data:`TARGETS` with a row in ``summary``: its best row (one that meets
+    the target, else the fewest steps over the period, then the lowest p99) as {target,
+    limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met, met}."""
+    out = []
+    for name, takes, limits in TARGETS:
+        rows = [r for r in summary.get("rows", []) if "p50_ms" in r and takes(r["label"])]
+        if not rows:
+            continue
+
+        best = min(
+            rows,
+            key=lambda r: (
+                not (_within(r, limits) and not r.get("deadline_misses")),
+                r.get("deadline_misses", 0),
+                r["p99_ms"],
+            ),
+        )
+        ok = _within(best, limits)
+        out.append(
+            {
+                "target": name,
+                "limits": dict(limits),
+                "label": best["label"],
+                "p50_ms": best["p50_ms"],
+                "p99_ms": best["p99_ms"],
+                "max_ms": best["max_ms"],
+                "deadline_misses": int(best.get("deadline_misses", 0)),
+                "latency_met": ok,
+                "met": ok and not best.get("deadline_misses"),
+            }
+        )
+    return out
+
+
+def _within(row: dict, limits: dict[str, float]) -> bool:
+    """The row's p50 / p99 within their limits (<=) and its max under its (<)."""
+    return all(row[f"{k}_ms"] < v if k == "max" else row[f"{k}_ms"] <= v for k, v in limits.items())
+
+
+def _limits_text(limits: dict[str, float]) -> str:
+    return ", ".join(f"{k} {'<' if k == 'max' else '<='} {v:g}" for k, v in limits.items())
+
+
+def print_targets(targets: list[dict], echo: Echo) -> None:
+    """The targets' lines: the best row of each and whether it met the target."""
+    if not targets:
+        return
+    met = sum(t["met"] for t in targets)
+    n = len(targets)
+    echo(f"targets (issues 13 and 12; the best row of each in this run): {met} of {n} met")
+    for t in targets:
+        verdict = (
+            "met" if t["met"] else "latency met, period not" if t["latency_met"] else "not met"
+        )
+        echo(
+            f"  {t['target']} ({_limits_text(t['limits'])} ms): {t['label'].strip()}, p50 "
+            f"{t['p50_ms']:.3f} p99 {t['p99_ms']:.3f} max {t['max_ms']:.3f} ms, over Ts "
+            f"{t['deadline_misses']}: {verdict}"
+        )
+
+
 def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str) -> None:
     """One line: the check passed in all n rows, or FAILED with the rows that did not."""
     if bad:
@@ -134,6 +223,9 @@ def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str)
 
 
 __all__ = [
+    "TARGETS",
+    "targets_check",
+    "print_targets",
     "machine_stalls",
     "miss_counts",
     "off_cpu_note",

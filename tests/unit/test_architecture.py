@@ -330,3 +330,46 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     assert row["learning_max_ms"] == pytest.approx(0.7)
     res.learning = {}  # without learning: the solve alone, no miss
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
+
+
+def test_bench_targets_name_the_best_row_of_each_target():
+    """The bench's targets (issues 13 and 12): per target, of its rows the one that meets it
+    (limits and no step over Ts), else the fewest steps over, then the lowest p99; latency
+    and period judged apart; a target with no row in the run is left out."""
+    from flexjoint.experiments.deadlines import print_targets, targets_check
+
+    def row(label, p50, p99, mx, over):
+        return {"label": label, "p50_ms": p50, "p99_ms": p99, "max_ms": mx,
+                "deadline_misses": over}  # fmt: skip
+
+    summary = {
+        "rows": [
+            row("report design, every step prepared", 0.044, 0.07, 0.09, 2),
+            row("report design, background interleaved", 0.047, 0.08, 0.12, 0),
+            row("exact RTI, every step prepared", 0.05, 0.11, 0.17, 6),
+            row("exact RTI, split phases", 0.058, 0.12, 0.15, 1),
+            row("zero-order GP 100, near-limit, every step", 0.05, 0.12, 0.15, 100),
+            row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 1),
+            row("zero-order GP 100, report, every step", 0.06, 0.11, 1.2, 0),  # max over
+            {"label": "online retrain (100 points)", "median_ms": 0.3},  # (not a loop row)
+        ]
+    }
+    got = {t["target"]: t for t in targets_check(summary)}
+    assert set(got) == {
+        "report design, true law",
+        "exact RTI",
+        "zero-order GP 100, near-limit (issue 12)",
+        "zero-order GP 100, report (issue 12)",
+    }
+    rep = got["report design, true law"]
+    assert rep["label"] == "report design, background interleaved" and rep["met"]
+    ex = got["exact RTI"]  # none meets it: the fewest steps over
+    assert ex["label"] == "exact RTI, split phases" and ex["latency_met"] and not ex["met"]
+    zo = got["zero-order GP 100, near-limit (issue 12)"]
+    assert zo["label"].startswith("zero-order GP 100 shared") and not zo["met"]
+    rp = got["zero-order GP 100, report (issue 12)"]
+    assert not rp["latency_met"] and not rp["met"]  # max 1.2 ms is not < 1
+    lines = []
+    print_targets(targets_check(summary), lines.append)
+    assert lines[0].endswith("1 of 4 met")
+    assert any("exact RTI (p50 <= 0.09, p99 <= 0.2 ms)" in s and "period not" in s for s in lines)
