@@ -154,7 +154,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
 
 def targets_check(summary: dict) -> list[dict]:
     """Per target of :data:`TARGETS` with a row in ``summary``: its best row (one that meets
-    the target, else the fewest steps over the period, then the lowest p99) as {target,
+    the target, else one within its limits, then the fewest steps over the period, then the
+    lowest p99) as {target,
     limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met, met}."""
     out = []
     for name, takes, limits in TARGETS:
@@ -166,6 +167,7 @@ def targets_check(summary: dict) -> list[dict]:
             rows,
             key=lambda r: (
                 not (_within(r, limits) and not r.get("deadline_misses")),
+                not _within(r, limits),
                 r.get("deadline_misses", 0),
                 r["p99_ms"],
             ),

@@ -334,8 +334,9 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
 
 def test_bench_targets_name_the_best_row_of_each_target():
     """The bench's targets (issues 13 and 12): per target, of its rows the one that meets it
-    (limits and no step over Ts), else the fewest steps over, then the lowest p99; latency
-    and period judged apart; a target with no row in the run is left out."""
+    (limits and no step over Ts), else one within the limits, then the fewest steps over,
+    then the lowest p99; latency and period judged apart; a target with no row in the run is
+    left out."""
     from flexjoint.experiments.deadlines import print_targets, targets_check
 
     def row(label, p50, p99, mx, over):
@@ -348,6 +349,7 @@ def test_bench_targets_name_the_best_row_of_each_target():
             row("report design, background interleaved", 0.047, 0.08, 0.12, 0),
             row("exact RTI, every step prepared", 0.05, 0.11, 0.17, 6),
             row("exact RTI, split phases", 0.058, 0.12, 0.15, 1),
+            row("exact RTI (Hessian every step)", 0.36, 0.57, 0.9, 0),  # latency not met
             row("zero-order GP 100, near-limit, every step", 0.05, 0.12, 0.15, 100),
             row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 1),
             row("zero-order GP 100, report, every step", 0.06, 0.11, 1.2, 0),  # max over
@@ -363,7 +365,8 @@ def test_bench_targets_name_the_best_row_of_each_target():
     }
     rep = got["report design, true law"]
     assert rep["label"] == "report design, background interleaved" and rep["met"]
-    ex = got["exact RTI"]  # none meets it: the fewest steps over
+    ex = got["exact RTI"]  # none meets it: within the limits (not the unsplit row with no
+    # step over), the fewest steps over
     assert ex["label"] == "exact RTI, split phases" and ex["latency_met"] and not ex["met"]
     zo = got["zero-order GP 100, near-limit (issue 12)"]
     assert zo["label"].startswith("zero-order GP 100 shared") and not zo["met"]
