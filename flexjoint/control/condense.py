@@ -273,7 +273,7 @@ class CondensedQP:
             self._Yx = np.concatenate([Ys.reshape(-1, nx), cost.L @ Gx[-1]])
         else:
             self._Yx = cost.L @ Gx[-1]
-        self._Y = Y.copy()
+        self._Y = Y  # (a new array of linearised(): no copy needed)
         K = self.K
         if K:
             th = pr.layout.theta

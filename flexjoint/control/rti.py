@@ -161,7 +161,9 @@ class RTIController(Controller):
             from ..model.integrators import discretize
 
             self.qp.sensitivity = True
-            self.qp.prepared_steps = self.prepare_every_step  # (its feedback matrix too)
+            # (its feedback matrix too, where gradient steps are prepared: not with a
+            # Hessian every step, where every step is a refresh)
+            self.qp.prepared_steps = self.prepare_every_step and self.hessian_refresh > 1
             F_dt = discretize(
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
