@@ -162,8 +162,9 @@ class RetrainProcess:
             return self._thread.submit(fn, end, set_point)
         Z: Any = L._Z[self._sent : end]
         Y: Any = L._Y[self._sent : end]
-        if Z:  # one array each (pickling 80 small arrays took 0.27 ms, the stack 0.12)
-            Z, Y = np.vstack(Z), np.vstack(Y)
+        if Z:  # one array each (pickling 80 small arrays took 0.27 ms; np.array of the
+            # (n,) rows 25 us each, np.vstack 76: the same array)
+            Z, Y = np.array(Z), np.array(Y)
         self._end = end
         self._pending = _Retrain(self)
         try:
