@@ -252,15 +252,20 @@ class BackgroundRefresh:
         est = self._piece_time
         first = queue[0].pieces
         periods = (self.step - k) if self.step is not None else None  # up to the take-up's
+        ran = 0
         for j in queue:
             while not j.done():
                 i = j.pieces
                 t0 = time.perf_counter()
                 left = sum(q.total - q.pieces for q in queue if not q.done())
-                due = periods is not None and left > periods  # (this one and the take-up's)
+                # more pieces left than periods (this one and the take-up's); with no job
+                # pending, a draining one's piece a period (its estimates decay only when
+                # it runs: it would wait for the next submission and crowd its first period)
+                due = left > periods if periods is not None else ran == 0
                 if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
                     return  # (a piece not timed yet: the first of the period only)
                 j.advance()
+                ran += 1
                 est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
             first = -1  # (the next job's pieces: timed by index, as the first's)
         if self._draining is not None and self._draining.done():

@@ -128,25 +128,26 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
 
 
 # The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
-# is split), each with the rows that may meet it: a target is met by a row within its limits
-# and with no step over the period.
+# is split), each with the rows that may meet it (the GP-100 targets: the 100-point GP, full or
+# with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points): a
+# target is met by a row within its limits and with no step over the period.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}),
     ("near-limit design, true law", lambda s: s.startswith("near-limit design"),
      {"p50": 0.05, "max": 0.5}),
     ("report design, GP 100 points",
-     lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s,
-     {"p50": 0.1, "max": 1.0}),
-    ("near-limit design, GP 100 points",
+     lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
+     and "SoR" not in s, {"p50": 0.1, "max": 1.0}),
+    ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0}),
     ("online GP near-limit, retrains included", lambda s: s.startswith("online GP near-limit"),
      {"max": 1.0}),
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2}),
     *(
-        (f"zero-order GP {m}, {d} (issue 12)",
-         lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s,
-         {"p50": 0.6, "p99": 1.0, "max": 1.0})
+        (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
+         lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
+         and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0})
         for m in ("20", "100") for d in ("report", "near-limit")
     ),
 )  # fmt: skip

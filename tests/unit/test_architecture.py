@@ -353,6 +353,9 @@ def test_bench_targets_name_the_best_row_of_each_target():
             row("zero-order GP 100, near-limit, every step", 0.05, 0.12, 0.15, 100),
             row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 1),
             row("zero-order GP 100, report, every step", 0.06, 0.11, 1.2, 0),  # max over
+            # the subset-of-regressors GP (30 inducing points) is not the 100-point GP
+            row("offline GP, SoR 30 of 100 points", 0.09, 0.5, 0.6, 0),
+            row("zero-order GP 100 SoR 30, near-limit, every", 0.04, 0.08, 0.13, 0),
             {"label": "online retrain (100 points)", "median_ms": 0.3},  # (not a loop row)
         ]
     }
@@ -360,17 +363,17 @@ def test_bench_targets_name_the_best_row_of_each_target():
     assert set(got) == {
         "report design, true law",
         "exact RTI",
-        "zero-order GP 100, near-limit (issue 12)",
-        "zero-order GP 100, report (issue 12)",
+        "zero-order GP 100, near-limit (issue 12; full or shared kernel)",
+        "zero-order GP 100, report (issue 12; full or shared kernel)",
     }
     rep = got["report design, true law"]
     assert rep["label"] == "report design, background interleaved" and rep["met"]
     ex = got["exact RTI"]  # none meets it: within the limits (not the unsplit row with no
     # step over), the fewest steps over
     assert ex["label"] == "exact RTI, split phases" and ex["latency_met"] and not ex["met"]
-    zo = got["zero-order GP 100, near-limit (issue 12)"]
+    zo = got["zero-order GP 100, near-limit (issue 12; full or shared kernel)"]
     assert zo["label"].startswith("zero-order GP 100 shared") and not zo["met"]
-    rp = got["zero-order GP 100, report (issue 12)"]
+    rp = got["zero-order GP 100, report (issue 12; full or shared kernel)"]
     assert not rp["latency_met"] and not rp["met"]  # max 1.2 ms is not < 1
     lines = []
     print_targets(targets_check(summary), lines.append)
