@@ -38,6 +38,7 @@ from ..io.child import ChildEnded
 from ..io.pool import started_pool
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered
+from .pieces import Pieces, exhaust
 from .problem import Problem
 from .qp import DAQPBackend
 
@@ -58,10 +59,6 @@ class StepReferences:
         self.stage_lb = np.array(prob.stage_lb)
         self.stage_ub = np.array(prob.stage_ub)
 
-    def take(self) -> None:
-        """Copy the problem's current references (call with the step's set)."""
-        self.put(self.copied())
-
     def copied(self) -> tuple:
         """Copies of the problem's current references (X_ref, stage_lb, stage_ub)."""
         p = self._prob
@@ -74,61 +71,6 @@ class StepReferences:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._prob, name)
-
-
-def _exhaust(gen: Any) -> Any:
-    """Run a generator through; its return value."""
-    while True:
-        try:
-            next(gen)
-        except StopIteration as stop:
-            return stop.value
-
-
-class Pieces:
-    """A background job run on the control thread one piece at a time
-    (``background_worker: interleaved``): :meth:`advance` runs the next piece of
-    :meth:`BackgroundRefresh._pieces` (each period's preparation runs one after its own
-    gradient step), :meth:`result` the rest. No second thread or core, no GIL shared: each
-    period holds its gradient step and one piece (the longest: the rollout with Jacobians
-    or the condensing) instead of a whole refresh. The numbers are the thread's bit for bit
-    (the same code on the inputs copied at submission)."""
-
-    def __init__(self, gen: Any, total: int):
-        self._gen = gen
-        self.total = total  # its pieces
-        self._done = False
-        self._value: Any = None
-        self._error: BaseException | None = None
-        self.work = 0.0  # [s] the pieces' time so far
-        self.pieces = 0  # pieces run so far
-
-    def done(self) -> bool:
-        return self._done
-
-    def advance(self) -> None:
-        """The job's next piece (nothing once it is done); an exception ends the job and is
-        raised by :meth:`result`."""
-        if self._done:
-            return
-        t0 = time.perf_counter()
-        try:
-            next(self._gen)
-        except StopIteration as stop:
-            self._done, self._value = True, stop.value
-        except Exception as e:  # noqa: BLE001 - raised at the take-up, as a Future does
-            self._done, self._error = True, e
-        self.pieces += 1
-        self.work += time.perf_counter() - t0
-
-    def result(self) -> tuple:
-        """(factorised, S, the propagation's time [s], the pieces' time [s]), the pieces not
-        run yet run now."""
-        while not self._done:
-            self.advance()
-        if self._error is not None:
-            raise self._error
-        return (*self._value, self.work)
 
 
 def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
@@ -199,32 +141,28 @@ class BackgroundRefresh:
         U = ctrl.shifted(U)
         pr.at_step(k + L)
         p = pr.p.copy()
-        if self.interleaved:  # its pieces run in the next preparations (advance()); its
-            # references go with it (a discarded job may still be draining: it reads the
-            # worker's own)
-            refs, tff = self.refs.copied(), np.array(pr.T_ff.T)
-            pr.at_step(k)
-            var = ctrl._variance  # (as on the thread: the variance in use now)
+        # the job's references and feedforward, put into the worker's buffers where they are
+        # read (the loop moves the problem's on; a discarded interleaved job may still be
+        # draining, reading the worker's)
+        inputs = (self.refs.copied(), np.array(pr.T_ff.T))
+        pr.at_step(k)
+        x0 = x_hat.copy()
+        var = ctrl._variance  # the variance in use now goes with the job (a retrain may
+        # replace the controller's before the job reaches its propagation)
+        if self.interleaved:  # its pieces run in the next preparations (advance())
             total = 6 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
             # condensing, sensitivities, factorisation, solve
-            gen = self._pieces(x_hat.copy(), taus, U, u_prev, p, var, (refs, tff))
-            self._job, self.step, self._submitted = Pieces(gen, total), k + L, k
-            return
-        self.refs.take()
-        self._tff[:] = pr.T_ff.T
-        pr.at_step(k)
-        self._start_helper()
-        assert self._pool is not None
-        if self.process:
-            self.start()  # (normally done already, by the controller's reset)
-        if self.process:  # the inputs go with the job (the child has its own buffers)
-            msg = self._message(x_hat.copy(), taus, U, u_prev, p)
-            self._job = self._pool.submit(self._proc.run, msg)
-            self.step, self._submitted = k + L, k
-        else:  # the variance in use now goes with the job (a retrain may replace the
-            var = ctrl._variance  # controller's before the job reaches its propagation)
-            self._job = self._pool.submit(self._run, x_hat.copy(), taus, U, u_prev, p, var)
-            self.step, self._submitted = k + L, k
+            self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), total)
+        else:
+            self._start_helper()
+            assert self._pool is not None
+            if self.process:  # (the child has its own buffers and builds its own variance)
+                self.start()  # (normally done already, by the controller's reset)
+                msg = self._message(x0, taus, U, u_prev, p, inputs)
+                self._job = self._pool.submit(self._proc.run, msg)
+            else:
+                self._job = self._pool.submit(self._run, x0, taus, U, u_prev, p, var, inputs)
+        self.step, self._submitted = k + L, k
 
     SLACK_MARGIN = 0.15  # of the control period kept free after the pieces (the loop's own
     # work after the preparation, and the estimate's error)
@@ -281,16 +219,16 @@ class BackgroundRefresh:
             self._draining = None
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
-             variance: Any = None):  # fmt: skip
+             variance: Any, inputs: tuple):  # fmt: skip
         """The job (worker thread): predict, roll out, propagate, condense, factorise and
         solve once. Returns (factorised, the back-offs' standard deviations S (2n, N) or
         None, the propagation's time [s], the job's time [s])."""
         t0 = time.perf_counter()
-        ok, S, t_prop = _exhaust(self._pieces(x, taus, U, u_prev, p, variance))
+        ok, S, t_prop = exhaust(self._pieces(x, taus, U, u_prev, p, variance, inputs))
         return ok, S, t_prop, time.perf_counter() - t0
 
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
-                variance: Any = None, inputs: tuple | None = None):  # fmt: skip
+                variance: Any, inputs: tuple):  # fmt: skip
         """The whole job as a generator that yields between its pieces (prediction |
         rollout | propagation | condensing | sensitivities | factorisation | solve): a
         worker thread runs it
@@ -305,24 +243,22 @@ class BackgroundRefresh:
         return ok, S, t_prop
 
     def _condense(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
-                  variance: Any = None):  # fmt: skip
+                  variance: Any, inputs: tuple):  # fmt: skip
         """The job's first part (a worker process runs it): predict, roll out, propagate
         (with ``variance``, the GP's variance evaluator at submission; None: the
         controller's), condense into ``self.qp``. Returns (S or None, the propagation's time
         [s])."""
-        return _exhaust(self._condense_pieces(x, taus, U, u_prev, p, variance))
+        return exhaust(self._condense_pieces(x, taus, U, u_prev, p, variance, inputs))
 
-    def _condense_pieces(self, x, taus, U, u_prev, p, variance, inputs=None):  # noqa: ANN001
+    def _condense_pieces(self, x, taus, U, u_prev, p, variance, inputs):  # noqa: ANN001
         """:meth:`_condense` as a generator, yielding after the prediction, the rollout, the
         propagation and the condensing (before its sensitivities to x_0). ``inputs``: the
-        job's (references, T_ff (N, n)), put into the worker's own where they are read
-        (interleaved); None: set there at submission."""
+        job's (references, T_ff (N, n)), put into the worker's own where they are read."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
         yield
-        if inputs is not None:
-            self._tff[:] = inputs[1]
+        self._tff[:] = inputs[1]
         roll = tuple(self._rollout(x, U.T, p))
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
@@ -332,8 +268,7 @@ class BackgroundRefresh:
             t_prop = time.perf_counter() - t1
             ctrl.backoffs_into(self.qp, S)  # the worker's own rows, for its solve below
         yield
-        if inputs is not None:
-            self.refs.put(inputs[0])
+        self.refs.put(inputs[0])
         qp = self.qp
         qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev, sensitivities=False)
         yield
@@ -386,13 +321,11 @@ class BackgroundRefresh:
         if self.process:
             self._variance_data = data
 
-    def _message(self, x, taus, U, u_prev, p) -> tuple:
-        """A job for the worker process: its inputs, copies of the step's references and a
-        retrained GP's data (once, after a retrain; else None)."""
-        r = self.refs
+    def _message(self, x, taus, U, u_prev, p, inputs: tuple) -> tuple:
+        """A job for the worker process: its inputs (the step's references and feedforward
+        among them) and a retrained GP's data (once, after a retrain; else None)."""
         var, self._variance_data = self._variance_data, None
-        return (x, taus, U, u_prev, p, r.X_ref.copy(), r.stage_lb.copy(), r.stage_ub.copy(),
-                self._tff.copy(), var)  # fmt: skip
+        return x, taus, U, u_prev, p, inputs, var
 
     def take_up(self, k: int) -> tuple | None:
         """At the preparation of step k: the job for step k, waited for if still running,

@@ -93,7 +93,7 @@ class Controller:
         self.backoff: np.ndarray | None = None  # uncertainty-aware solvers set these
         self.backoff_time = 0.0
         self.worker_wait = 0.0  # [s] this step and its preparation waited for a worker thread
-        self.step_time = 0.0  # [s] the last step()'s own time (its solve and checks)
+        self.step_time = 0.0  # [s] the last step()'s solve time (its solve_time)
         self._armed: tuple[np.ndarray, SolveResult, float] | None = None  # see standby()
 
     def shifted(self, U: np.ndarray) -> np.ndarray:
@@ -177,7 +177,7 @@ class Controller:
                 res = self.solve(np.asarray(x, dtype=float))
             except NUMERICAL_FAILURES as e:  # bad numbers must never stop the robot
                 res = SolveResult(None, False, message=f"{type(e).__name__}: {e}")
-        elapsed = time.perf_counter() - t0
+        self.step_time = elapsed = time.perf_counter() - t0
         ok, message = res.ok, res.message
         violation = float("nan")
         if ok and res.U is not None and finite(res.U):
@@ -203,7 +203,6 @@ class Controller:
             u = np.zeros(self.prob.n)
             status = FALLBACK_GRAVITY
         self.u_prev = u
-        self.step_time = time.perf_counter() - t0
         return StepInfo(
             u_mpc=u,
             tau=u + self.prob.tau_ff,

@@ -76,8 +76,9 @@ class WorkerProcess:
             bg = self.bg
             pr = bg.ctrl.prob
             taus, u_prev = np.zeros((bg.lead, pr.n)), np.zeros(pr.n)
+            inputs = (bg.refs.copied(), np.array(pr.T_ff.T))
             parent.send(bg._message(np.array(x0, dtype=float), taus, bg.ctrl.U.copy(),
-                                    u_prev, pr.p.copy()))  # fmt: skip
+                                    u_prev, pr.p.copy(), inputs))  # fmt: skip
             parent.recv()  # (whatever it says: the loop's jobs report their own failures)
         return True
 
@@ -118,16 +119,12 @@ class WorkerProcess:
 def _condense_message(bg: Any, msg: tuple) -> tuple:
     """The child's part of a job: (the QP's arrays, S, the propagation's time), on its own
     copies of everything."""
-    x, taus, U, u_prev, p, X_ref, lb, ub, tff, var = msg
+    x, taus, U, u_prev, p, inputs, var = msg
     if var is not None:  # a retrained GP: its variance from here on (as the parent's)
         from ..learning.gp import variance_evaluator
 
         bg.ctrl._variance = variance_evaluator(var)
-    np.copyto(bg.refs.X_ref, X_ref)
-    np.copyto(bg.refs.stage_lb, lb)
-    np.copyto(bg.refs.stage_ub, ub)
-    bg._tff[:] = tff
-    S, t_prop = bg._condense(x, taus, U, u_prev, p)
+    S, t_prop = bg._condense(x, taus, U, u_prev, p, None, inputs)
     d = bg.qp.__dict__
     return {k: d[k] for k in TRANSFERRED if isinstance(d.get(k), np.ndarray)}, S, t_prop
 
