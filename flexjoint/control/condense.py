@@ -95,6 +95,9 @@ class CondensedQP:
             self.ubx[n * N :] = np.inf
         self.H = np.zeros((nv, nv))
         self._G = np.zeros((N, nx, n * N))
+        # the recursions' operand and result views of each buffer, made once (keyed by the
+        # buffer: a background refresh swaps the buffers of two QPs); 0.6 us a stage less
+        self._views: dict[int, tuple[np.ndarray, list]] = {}
         kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
         self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
         # stage cost rows: a diagonal selection (the report's design) or a general C
@@ -197,9 +200,9 @@ class CondensedQP:
         nU = self.nU
         G = self._G  # G[k] = d x_{k+1} / dU, causal: columns > k zero
         G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # G[k][:, block k] = B_k
-        for k in range(1, N):
-            c = k * n
-            np.matmul(A[k], G[k - 1, :, :c], out=G[k, :, :c])
+        mm = np.matmul  # G[k][:, :kn] = A_k G[k-1][:, :kn], on views made once
+        for a, (src, dst) in zip(A[1:], self._steps(G, True)):
+            mm(a, src, out=dst)
         dX = X - pr.X_ref  # the state reference of x_1 .. x_N
         cost = pr.cost
         Lt = cost.L
@@ -247,6 +250,19 @@ class CondensedQP:
                 self.keep_sensitivities()
         return cost0
 
+    def _steps(self, buf: np.ndarray, causal: bool) -> list:
+        """(operand, result) views of the recursion buf[k] = A_k buf[k-1], k = 1 .. N-1
+        (``causal``: the first k n columns only; the rest stay zero), made once per buffer."""
+        got = self._views.get(id(buf))
+        if got is None or got[0] is not buf:
+            n, N = self.prob.n, self.prob.N
+            if causal:
+                views = [(buf[k - 1, :, : k * n], buf[k, :, : k * n]) for k in range(1, N)]
+            else:
+                views = list(zip(buf[:-1], buf[1:]))
+            got = self._views[id(buf)] = (buf, views)
+        return got[1]
+
     def keep_sensitivities(self) -> None:
         """The sensitivities of the last :meth:`linearised` (``sensitivities=False``), kept:
         call before anything writes g or the stage matrices it read."""
@@ -262,8 +278,9 @@ class CondensedQP:
         N, nx, n = pr.N, 4 * pr.n, pr.n
         Gx = self._Gx
         Gx[0] = A[0]
-        for k in range(1, N):
-            np.matmul(A[k], Gx[k - 1], out=Gx[k])
+        mm = np.matmul
+        for a, (src, dst) in zip(A[1:], self._steps(Gx, False)):
+            mm(a, src, out=dst)
         cost = pr.cost
         if cost.has_stage and N > 1:
             if self._diag_stage:

@@ -513,3 +513,38 @@ def test_no_buffered_function_is_called_from_two_threads(configs_dir, model_and_
     assert len(res.learning["backoff_first_plan"]) == res.learning["retrains_done"] + 1
     assert len({t for ts in callers.values() for t in ts}) == 2  # the loop's and the worker's
     assert all(len(ts) == 1 for ts in callers.values())
+
+
+def test_condensing_after_a_swap_writes_the_buffers_it_now_holds(configs_dir):
+    """CondensedQP keeps views of its recursion buffers (G, Gx), made once; a background
+    refresh swaps those buffers between two QPs (swap_matrices). After a swap each QP must
+    fill the buffers it holds now: its H, G and sensitivities are a fresh QP's bit for bit."""
+    from flexjoint.config import load
+    from flexjoint.control import build_controller
+    from flexjoint.control.background import swap_matrices
+    from flexjoint.control.condense import CondensedQP, stage_matrices
+    from flexjoint.model import build_robot
+
+    cfg = load(configs_dir / "experiments/case1_nominal.yaml", ["mpc.link_limits.upper=[0.8, 1.0]"])
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+    pr = ctrl.prob
+    x0 = robot.rest_state(cfg.case.q_start)
+    qps = [CondensedQP(pr) for _ in range(3)]  # two swapped, one fresh as the reference
+    for qp in qps:
+        qp.sensitivity = qp.prepared_steps = True
+    rng = np.random.default_rng(0)
+    plans = [rng.uniform(-5.0, 5.0, (pr.N, pr.n)) for _ in range(2)]
+    a, b, fresh = qps
+    for U in plans:  # both QPs made their views, then swapped
+        stages = stage_matrices(ctrl.rollout(x0, U, copy=True), pr.n, pr.N)
+        a.linearised(*stages, U, ctrl.u_prev)
+        b.linearised(*stages, U, ctrl.u_prev)
+    swap_matrices(a, b)
+    U = plans[0]
+    stages = stage_matrices(ctrl.rollout(x0, U, copy=True), pr.n, pr.N)
+    for qp in (a, fresh):
+        qp.linearised(*stages, U, ctrl.u_prev)
+    for name in ("H", "g", "A", "_G", "_Gx", "_Wx", "_lb_all", "_ub_all"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(fresh, name), err_msg=name)
+    assert a._G is not b._G and not np.shares_memory(a._G, b._G)
