@@ -384,6 +384,21 @@ def bench_command(
         ]
         for label, more in taken_online:
             add(load(root / "case1_nominal.yaml", [*online, *more]), label)
+        # the same with the 20-point GP of one kernel for both outputs (train.gp.shared_kernel):
+        # each kernel value computed once in the NMPC's expression and in every retrain
+        online_shared = (
+            ("online GP near-limit shared, chained, retrain process", [RETRAIN_PROCESS]),
+            (
+                "online GP near-limit shared, chained+background interleaved, retrain process",
+                [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS],
+            ),
+        )
+        taken_shared_online = [(label, more) for label, more in online_shared if taken(label)]
+        if taken_shared_online:
+            small_shared = shared_model_for_bench(results_dir, tmp, echo, "small", 20)
+            online[2] = f"scenario.predictor.model={small_shared.resolve()}"
+            for label, more in taken_shared_online:
+                add(load(root / "case1_nominal.yaml", [*online, *more]), label)
         # the GP's variance in the loop: zero-order tightening of a link limit on joint 1
         # (5 mrad above q_d) and of the terminal box, 20- and 100-point GPs, both designs
         zo = ["mpc.uncertainty.mode=zero_order", "mpc.link_limits.upper=[0.7904, 3.1416]"]
@@ -466,21 +481,24 @@ def bench_command(
     return with_deadline_check(summary, echo)
 
 
-def shared_model_for_bench(results_dir: Path, tmp: Path, echo: Echo = print) -> Path:
-    """The 100-point GP of the study's rich dataset with one kernel for both outputs
-    (``train.gp.shared_kernel``), trained now in ``tmp`` (under a second) from
-    ``results_dir``/data/rich.h5 (collected in ``tmp`` first when missing)."""
+def shared_model_for_bench(
+    results_dir: Path, tmp: Path, echo: Echo = print, name: str = "rich", size: int = 100
+) -> Path:
+    """The ``size``-point GP of the study's dataset ``name`` (rich, small) with one kernel for
+    both outputs (``train.gp.shared_kernel``), trained now in ``tmp`` (under a second) from
+    ``results_dir``/data/<name>.h5 (collected in ``tmp`` first when missing)."""
     from ..learning.commands import collect, train
 
     root = packaged_configs() / "learning"
-    data = Path(results_dir) / "data" / "rich.h5"
+    data = Path(results_dir) / "data" / f"{name}.h5"
     if not data.exists():
-        data = tmp / "rich_data.h5"
+        data = tmp / f"{name}_data.h5"
         if not data.exists():
-            collect(root / "collect_rich.yaml", data, quiet=True)
-    out = tmp / "rich_shared.h5"
-    echo("  (training the 100-point GP with one kernel for both outputs: about a second)")
-    sets = ["train.gp.shared_kernel=true", "train.compare_structures=false", "train.sizes=[100]"]
+            collect(root / f"collect_{name}.yaml", data, quiet=True)
+    out = tmp / f"{name}_shared.h5"
+    echo(f"  (training the {size}-point GP with one kernel for both outputs: about a second)")
+    sets = ["train.gp.shared_kernel=true", "train.compare_structures=false"]
+    sets.append(f"train.sizes=[{size}]")
     train(root / "train.yaml", data, out, sets, quiet=True)  # (the full GP alone)
     return out
 

@@ -128,7 +128,7 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
 
 
 # The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
-# is split), each with the rows that may meet it (the GP-100 targets: the 100-point GP, full or
+# is split), each with the rows that may meet it (the GP-100 and online targets: the GP full or
 # with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points): a
 # target is met by a row within its limits and with no step over the period.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
@@ -141,8 +141,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
      and "SoR" not in s, {"p50": 0.1, "max": 1.0}),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0}),
-    ("online GP near-limit, retrains included", lambda s: s.startswith("online GP near-limit"),
-     {"max": 1.0}),
+    ("online GP near-limit, retrains included (full or shared kernel)",
+     lambda s: s.startswith("online GP near-limit"), {"max": 1.0}),
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2}),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
