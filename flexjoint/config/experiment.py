@@ -277,6 +277,15 @@ class MPCConfig:
         "a GP's kernel sums are neither differentiated once per direction nor evaluated "
         "twice; the same rollout bit for bit, derivatives a few ulp apart)",
     )
+    condensing: Literal["numpy", "compiled"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti: where a refresh condenses the QP (the sensitivities G, the Hessian, the "
+        "gradient, the sensitivities to x_0): numpy (the default) or compiled, a C kernel "
+        "built once per machine with -O3 -march=native (the Hessian by a backward recursion, "
+        "no Y'Y product; the same QP to rounding, 1e-15 relative: closed loops within 1e-11 "
+        "rad of numpy's; numpy again, said in jit_error, without a compiler)",
+    )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,
         omit_if_none=True,

@@ -95,7 +95,7 @@ class BackgroundRefresh:
         self.ctrl = ctrl
         self.lead = int(lead)
         self.refs = StepReferences(prob)
-        self.qp = CondensedQP(prob)  # the worker's QP: its references are the job's
+        self.qp = CondensedQP(prob, ctrl.qp.kernel)  # the worker's: the job's references
         self.qp.prob = self.refs  # type: ignore[assignment]
         self.qp.sensitivity = True
         self.qp.prepared_steps = True

@@ -11,9 +11,17 @@ G_k[:, block j] = A_k ... A_{j+1} B_j), so H = 2 Y'Y + smoothing + input weight 
 g = 2 Y'r + input gradient (Y = dr/dU). :class:`CondensedQP` owns every buffer (allocated once)
 and fills them in place: :meth:`CondensedQP.linearised` after a rollout with Jacobians (a
 "refresh"), :meth:`CondensedQP.gradient_only` with an exact gradient and unchanged H, A.
+
+With a ``kernel`` (``mpc.condensing: compiled``, :mod:`flexjoint.control.native`) the
+refresh's G, H, g and the sensitivities to x_0 come from C instead (``condense_kernel.c``):
+the Hessian by the backward recursion P_k = C'C + A_k' P_{k+1} A_k, block (i, j <= i) of Y'Y
+being B_i' P_{i+1} G_i[:, block j], so no Y is formed; the same QP to rounding (1e-15
+relative), not bit for bit the numpy one's.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -50,8 +58,11 @@ class CondensedQP:
 
     REG = 1e-9  # added to the Hessian's diagonal: dU-directions the cost does not see
 
-    def __init__(self, prob: Problem):
+    def __init__(self, prob: Problem, kernel: Any = None):
+        """``kernel``: the condensing kernel in C (:func:`~flexjoint.control.native.
+        condense_kernel`), None: numpy."""
         self.prob = prob
+        self.kernel = kernel
         n, N, nx = prob.n, prob.N, 4 * prob.n
         cost = prob.cost
         self.nU = n * N
@@ -76,6 +87,8 @@ class CondensedQP:
         self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
         self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
         self._sens_args: tuple | None = None  # linearised(sensitivities=False)'s, kept for later
+        self._Y: np.ndarray | None = None  # the residuals' Jacobians in dU and x_0 (numpy)
+        self._Yx: np.ndarray | None = None
         # keep_prepared()'s copies: g and the rows' bounds of a prepared gradient step
         self._gp, self._lbap, self._ubap = np.zeros(n * N), np.zeros(ncon), np.zeros(ncon)
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
@@ -98,6 +111,17 @@ class CondensedQP:
         # the recursions' operand and result views of each buffer, made once (keyed by the
         # buffer: a background refresh swaps the buffers of two QPs); 0.6 us a stage less
         self._views: dict[int, tuple[np.ndarray, list]] = {}
+        if kernel is not None:  # the kernel's weights and work buffers (module docstring)
+            C = np.asarray(cost.C, dtype=float)
+            has_stage = cost.has_stage and N > 1
+            self._Qs = np.ascontiguousarray(C.T @ C) if has_stage else np.zeros((nx, nx))
+            self._QN, self._q = np.zeros((nx, nx)), np.zeros((N, nx))
+            self._W, self._Pw, self._Tw = (
+                np.zeros((N, n, nx)),
+                np.zeros((nx, nx)),
+                np.zeros((nx, nx)),
+            )
+            self._ptrs: dict[int, tuple[np.ndarray, int]] = {}
         kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
         self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
         # stage cost rows: a diagonal selection (the report's design) or a general C
@@ -199,33 +223,40 @@ class CondensedQP:
         n, N, nx = pr.n, pr.N, 4 * pr.n
         nU = self.nU
         G = self._G  # G[k] = d x_{k+1} / dU, causal: columns > k zero
-        G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # G[k][:, block k] = B_k
-        mm = np.matmul  # G[k][:, :kn] = A_k G[k-1][:, :kn], on views made once
-        for a, (src, dst) in zip(A[1:], self._steps(G, True)):
-            mm(a, src, out=dst)
+        if self.kernel is None:  # (the kernel forms G itself)
+            G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # block k: B_k
+            mm = np.matmul  # G[k][:, :kn] = A_k G[k-1][:, :kn], on views made once
+            for a, (src, dst) in zip(A[1:], self._steps(G, True)):
+                mm(a, src, out=dst)
         dX = X - pr.X_ref  # the state reference of x_1 .. x_N
-        cost = pr.cost
-        Lt = cost.L
-        if cost.has_stage and N > 1:
-            if self._diag_stage:  # selection of state rows: fancy indexing, no products
-                Ys = G[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
-                rs = (dX[self._stage_rows, :-1] * self._stage_w[:, None]).T.reshape(-1)
-            else:
-                Ys = cost.C @ G[:-1]
-                rs = (cost.stage_residual(dX[:, :-1])).T.reshape(-1)
-            Y = np.concatenate([Ys.reshape(-1, nU), Lt @ G[-1]])
-            r = np.concatenate([rs, cost.terminal_residual(dX[:, -1])])
-        else:
-            Y, r = Lt @ G[-1], cost.terminal_residual(dX[:, -1])
-        u_flat = Ubar.reshape(-1)
         H, g = self.H, self.g
-        Hu = H[:nU, :nU]
-        np.matmul(Y.T, Y, out=Hu)
-        Hu *= 2.0
-        Hu += self._Hconst  # smoothness, input weight and the regularisation
-        np.matmul(Y.T, r, out=g[:nU])
-        g[:nU] *= 2.0
-        cost0 = float(r @ r) + self._input_terms(u_flat, u_prev)
+        Y: np.ndarray | None = None
+        if self.kernel is not None:  # G, H (constants included) and g in C
+            A = self._compiled(A, B, dX)  # (A: its contiguous stage-major form)
+            rr = self._rr
+        else:
+            cost = pr.cost
+            Lt = cost.L
+            if cost.has_stage and N > 1:
+                if self._diag_stage:  # selection of state rows: fancy indexing, no products
+                    Ys = G[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
+                    rs = (dX[self._stage_rows, :-1] * self._stage_w[:, None]).T.reshape(-1)
+                else:
+                    Ys = cost.C @ G[:-1]
+                    rs = (cost.stage_residual(dX[:, :-1])).T.reshape(-1)
+                Y = np.concatenate([Ys.reshape(-1, nU), Lt @ G[-1]])
+                r = np.concatenate([rs, cost.terminal_residual(dX[:, -1])])
+            else:
+                Y, r = Lt @ G[-1], cost.terminal_residual(dX[:, -1])
+            Hu = H[:nU, :nU]
+            np.matmul(Y.T, Y, out=Hu)
+            Hu *= 2.0
+            Hu += self._Hconst  # smoothness, input weight and the regularisation
+            np.matmul(Y.T, r, out=g[:nU])
+            g[:nU] *= 2.0
+            rr = float(r @ r)
+        u_flat = Ubar.reshape(-1)
+        cost0 = rr + self._input_terms(u_flat, u_prev)
         K = self.K
         if K:
             th = pr.layout.theta
@@ -263,6 +294,45 @@ class CondensedQP:
             got = self._views[id(buf)] = (buf, views)
         return got[1]
 
+    def _ptr(self, a: np.ndarray) -> int:
+        """The address of ``a``'s data (C-contiguous float64), looked up once per array."""
+        got = self._ptrs.get(id(a))
+        if got is None or got[0] is not a:
+            assert a.dtype == np.float64 and a.flags.c_contiguous
+            got = self._ptrs[id(a)] = (a, a.ctypes.data)
+        return got[1]
+
+    def _compiled(self, A: np.ndarray, B: np.ndarray, dX: np.ndarray) -> np.ndarray:
+        """The kernel's refresh (module docstring): G, H[:nU, :nU] with its constants and
+        g[:nU] filled, r'r into ``_rr``; returns A (N, 4n, 4n) stage-major and contiguous
+        (each stage A_k column-major, as ``rti_lin`` gives it), for the sensitivities."""
+        pr = self.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
+        cost = pr.cost
+        Lt = cost.L
+        kernel = self.kernel
+        Ak = np.ascontiguousarray(A.transpose(0, 2, 1))  # (views of rti_lin's outputs)
+        Bk = np.ascontiguousarray(B.transpose(0, 2, 1))
+        np.matmul(Lt.T, Lt, out=self._QN)
+        q = self._q  # q_k = C'C (x_{k+1} - x_ref), L'L (x_N - x_ref) last
+        rt = cost.terminal_residual(dX[:, -1])
+        rr = float(rt @ rt)
+        if cost.has_stage and N > 1:
+            rs = cost.stage_residual(dX[:, :-1])
+            rr += float(np.sum(rs * rs))
+            np.matmul(self._Qs, dX[:, :-1], out=q[:-1].T)
+        else:
+            q[:-1] = 0.0
+        np.matmul(Lt.T, rt, out=q[-1])
+        self._rr = rr
+        ptr = self._ptr
+        kernel.fj_condense(
+            N, nx, n, Ak.ctypes.data, Bk.ctypes.data, ptr(q), ptr(self._Qs), ptr(self._QN),
+            ptr(self._G), ptr(self.H), self.nv, ptr(self._Hconst), ptr(self.g),
+            ptr(self._W), ptr(self._Pw), ptr(self._Tw),
+        )  # fmt: skip
+        return Ak
+
     def keep_sensitivities(self) -> None:
         """The sensitivities of the last :meth:`linearised` (``sensitivities=False``), kept:
         call before anything writes g or the stage matrices it read."""
@@ -277,20 +347,26 @@ class CondensedQP:
         pr = self.prob
         N, nx, n = pr.N, 4 * pr.n, pr.n
         Gx = self._Gx
-        Gx[0] = A[0]
-        mm = np.matmul
-        for a, (src, dst) in zip(A[1:], self._steps(Gx, False)):
-            mm(a, src, out=dst)
         cost = pr.cost
-        if cost.has_stage and N > 1:
-            if self._diag_stage:
-                Ys = Gx[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
-            else:
-                Ys = cost.C @ Gx[:-1]
-            self._Yx = np.concatenate([Ys.reshape(-1, nx), cost.L @ Gx[-1]])
+        kernel = self.kernel
+        if kernel is not None:  # Gx and 2 Y'Yx = 2 W Gx in C (A: stage-major, contiguous)
+            ptr = self._ptr
+            kernel.fj_sensitivities(N, nx, n, A.ctypes.data, ptr(self._W), ptr(Gx), ptr(self._Wx))
+            self._Y = self._Yx = None
         else:
-            self._Yx = cost.L @ Gx[-1]
-        self._Y = Y  # (a new array of linearised(): no copy needed)
+            Gx[0] = A[0]
+            mm = np.matmul
+            for a, (src, dst) in zip(A[1:], self._steps(Gx, False)):
+                mm(a, src, out=dst)
+            if cost.has_stage and N > 1:
+                if self._diag_stage:
+                    Ys = Gx[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
+                else:
+                    Ys = cost.C @ Gx[:-1]
+                self._Yx = np.concatenate([Ys.reshape(-1, nx), cost.L @ Gx[-1]])
+            else:
+                self._Yx = cost.L @ Gx[-1]
+            self._Y = Y  # (a new array of linearised(): no copy needed)
         K = self.K
         if K:
             th = pr.layout.theta
@@ -311,7 +387,8 @@ class CondensedQP:
             r0, m = self.nbox, n * N
             Arx[r0 : r0 + m] = self._Gqx
             Arx[r0 + m : r0 + 2 * m] = self._Gqx
-        if self.prepared_steps:  # feedback_prepared's one product: [2 Y' Yx; Arx]
+        if self.prepared_steps and kernel is None:  # feedback_prepared's: [2 Y' Yx; Arx]
+            assert self._Yx is not None
             np.matmul(Y.T, self._Yx, out=self._Wx[: self.nU])
             self._Wx[: self.nU] *= 2.0
 
@@ -337,7 +414,11 @@ class CondensedQP:
         2 Y' Yx dx0, the box and link rows their sensitivities times dx0; H and A stay (so a
         solver keeps its factorisation). Needs ``sensitivity`` on before linearised."""
         nU = self.nU
-        self.g[:nU] = self._g0 + 2.0 * (self._Y.T @ (self._Yx @ dx0))
+        if self.kernel is not None:  # (2 Y'Yx kept as one matrix)
+            self.g[:nU] = self._g0 + self._Wx[:nU] @ dx0
+        else:
+            assert self._Y is not None and self._Yx is not None
+            self.g[:nU] = self._g0 + 2.0 * (self._Y.T @ (self._Yx @ dx0))
         if self.K:
             self._box_bounds(self._e0 + self._Gthx @ dx0)
         if self.nlink:

@@ -57,6 +57,7 @@ class RTIController(VarianceInTheLoop, Controller):
         stage_jacobians: str = "ad",
         background_refresh: int = 0,
         background_worker: str = "thread",
+        condensing: str = "numpy",
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -95,13 +96,23 @@ class RTIController(VarianceInTheLoop, Controller):
                 errors.append(f"zo_prop: {err}")
             self._zo = Buffered(native)
             self._variance = prob.law.variance_evaluator()
+        if condensing not in ("numpy", "compiled"):
+            raise ValueError(f"condensing must be numpy or compiled, got {condensing!r}")
+        kernel = None
+        if condensing == "compiled":  # the refresh's condensing in C (control/native.py)
+            from .native import condense_kernel
+
+            kernel, err = condense_kernel()
+            self.jit_used["condense_kernel"] = kernel is not None
+            if err:
+                errors.append(f"condense_kernel: {err} (condensing in numpy)")
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._rollout.bind({3: prob.T_ff.T}, {})  # T_ff read in place (see Problem)
         self._grad = Buffered(grad)
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
-        self.qp = CondensedQP(prob)
+        self.qp = CondensedQP(prob, kernel)
         self.qp_factorization = (  # (DAQP only: the conic plugins factorise themselves)
             (qp_factorization or self.auto_factorization(self.hessian_refresh, prob.n * prob.N))
             if qp_solver == "daqp"

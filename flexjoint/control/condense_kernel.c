@@ -1,0 +1,149 @@
+/* The condensing of one RTI refresh in C (flexjoint.control.condense, ``mpc.condensing:
+   compiled``; compiled once per machine by flexjoint.control.native). Every matrix is dense
+   and C order unless said otherwise; nU = n N.
+
+   fj_condense: the sensitivities G[k] = d x_{k+1} / dU (causal: columns beyond block k stay
+   as they are, zero), and, with P_N = L'L, P_k = C'C + A_k' P_{k+1} A_k and W_k = B_k' P_{k+1},
+   the Hessian's block (i, j <= i) of 2 Y'Y as 2 W_i G_i[:, block j] (mirrored; diagonal
+   blocks symmetrised) plus Hc, and g = 2 Y'r = 2 sum_k G_k' q_k (q_k = C'C (x_{k+1} - x_ref)
+   for k < N-1, L'L (x_N - x_ref) last). fj_sensitivities: Gx[k] = d x_{k+1} / d x_0 and
+   Wx = 2 Y' Yx = 2 W Gx (block row k: 2 W_k Gx[k]). */
+#include <string.h>
+
+/* A: N stages of nx*nx column-major; B: N of nx*n column-major; q: (N, nx) C order;
+   Q: (nx, nx) stage weight C'C, QN: terminal L'L, both C order (symmetric);
+   G: (N, nx, nU) C order, zero beyond the causal part on entry (kept so);
+   H: nU x nU block of a (ld x ld) C-order matrix: 2 Y'Y + Hc (Hc: (nU, nU) C order);
+   g: (nU,) 2 Y'r; W: (N, n, nx) work: B_k' P_{k+1}; P, T: (nx, nx) work. */
+void fj_condense(int N, int nx, int n, const double *A, const double *B, const double *q,
+                 const double *Q, const double *QN, double *G, double *H, int ld,
+                 const double *Hc, double *g, double *W, double *P, double *T)
+{
+    const int nU = n * N;
+    /* G[k][:, block k] = B_k; G[k][:, :kn] = A_k G[k-1][:, :kn] */
+    for (int k = 0; k < N; ++k) {
+        double *Gk = G + (size_t)k * nx * nU;
+        const double *Ak = A + (size_t)k * nx * nx, *Bk = B + (size_t)k * nx * n;
+        for (int r = 0; r < nx; ++r)
+            for (int c = 0; c < n; ++c) Gk[r * nU + k * n + c] = Bk[c * nx + r];
+        if (k == 0) continue;
+        const double *Gp = Gk - (size_t)nx * nU;
+        const int w = k * n;
+        for (int r = 0; r < nx; ++r) {
+            double *row = Gk + r * nU;
+            for (int c = 0; c < w; ++c) row[c] = 0.0;
+            for (int m = 0; m < nx; ++m) {
+                const double a = Ak[m * nx + r];
+                const double *src = Gp + m * nU;
+                for (int c = 0; c < w; ++c) row[c] += a * src[c];
+            }
+        }
+    }
+    /* backward: P = QN; W_i = B_i' P; P = Q + A_i' P A_i (symmetrised) */
+    memcpy(P, QN, sizeof(double) * nx * nx);
+    for (int i = N - 1; i >= 0; --i) {
+        const double *Ai = A + (size_t)i * nx * nx, *Bi = B + (size_t)i * nx * n;
+        double *Wi = W + (size_t)i * n * nx;
+        for (int a = 0; a < n; ++a)
+            for (int c = 0; c < nx; ++c) {
+                double s = 0.0;
+                for (int m = 0; m < nx; ++m) s += Bi[a * nx + m] * P[m * nx + c];
+                Wi[a * nx + c] = s;
+            }
+        if (i == 0) break;
+        /* T = P A_i */
+        for (int r = 0; r < nx; ++r)
+            for (int c = 0; c < nx; ++c) {
+                double s = 0.0;
+                for (int m = 0; m < nx; ++m) s += P[r * nx + m] * Ai[c * nx + m];
+                T[r * nx + c] = s;
+            }
+        /* P = Q + A_i' T */
+        for (int r = 0; r < nx; ++r)
+            for (int c = 0; c <= r; ++c) {
+                double s = 0.0;
+                for (int m = 0; m < nx; ++m) s += Ai[r * nx + m] * T[m * nx + c];
+                P[r * nx + c] = s;
+            }
+        /* symmetrise from the lower triangle (A'PA computed there) and add Q */
+        for (int r = 0; r < nx; ++r)
+            for (int c = 0; c <= r; ++c) {
+                const double v = P[r * nx + c] + Q[r * nx + c];
+                P[r * nx + c] = v;
+                P[c * nx + r] = v;
+            }
+    }
+    /* H rows of block i, columns <= block i: W_i G_i; mirrored; x2; + Hc */
+    for (int i = 0; i < N; ++i) {
+        const double *Wi = W + (size_t)i * n * nx, *Gi = G + (size_t)i * nx * nU;
+        const int w = (i + 1) * n;
+        for (int a = 0; a < n; ++a) {
+            double *row = H + (size_t)(i * n + a) * ld;
+            for (int c = 0; c < w; ++c) row[c] = 0.0;
+            for (int m = 0; m < nx; ++m) {
+                const double s = 2.0 * Wi[a * nx + m];
+                const double *src = Gi + m * nU;
+                for (int c = 0; c < w; ++c) row[c] += s * src[c];
+            }
+        }
+    }
+    for (int r = n; r < nU; ++r) {  /* the upper blocks from the lower */
+        const int w = (r / n) * n;
+        for (int c = 0; c < w; ++c) H[(size_t)c * ld + r] = H[(size_t)r * ld + c];
+    }
+    for (int i = 0; i < N; ++i)  /* diagonal blocks: (R + R')/2 */
+        for (int a = 0; a < n; ++a)
+            for (int b = 0; b < a; ++b) {
+                double *x = H + (size_t)(i * n + a) * ld + i * n + b;
+                double *y = H + (size_t)(i * n + b) * ld + i * n + a;
+                const double v = 0.5 * (*x + *y);
+                *x = v; *y = v;
+            }
+    for (int r = 0; r < nU; ++r) {
+        double *row = H + (size_t)r * ld;
+        const double *hc = Hc + (size_t)r * nU;
+        for (int c = 0; c < nU; ++c) row[c] += hc[c];
+    }
+    /* g = 2 sum_k G_k' q_k */
+    for (int c = 0; c < nU; ++c) g[c] = 0.0;
+    for (int k = 0; k < N; ++k) {
+        const double *Gk = G + (size_t)k * nx * nU;
+        const int w = (k + 1) * n;
+        for (int m = 0; m < nx; ++m) {
+            const double s = 2.0 * q[k * nx + m];
+            const double *src = Gk + m * nU;
+            for (int c = 0; c < w; ++c) g[c] += s * src[c];
+        }
+    }
+}
+
+/* sensitivities: Gx[0] = A_0, Gx[k] = A_k Gx[k-1] ((N, nx, nx) C order); Wx (nU, nx) = 2 W Gx */
+void fj_sensitivities(int N, int nx, int n, const double *A, const double *W, double *Gx,
+                      double *Wx)
+{
+    for (int r = 0; r < nx; ++r)
+        for (int c = 0; c < nx; ++c) Gx[r * nx + c] = A[c * nx + r];
+    for (int k = 1; k < N; ++k) {
+        const double *Ak = A + (size_t)k * nx * nx, *Gp = Gx + (size_t)(k - 1) * nx * nx;
+        double *Gk = Gx + (size_t)k * nx * nx;
+        for (int r = 0; r < nx; ++r) {
+            double *row = Gk + r * nx;
+            for (int c = 0; c < nx; ++c) row[c] = 0.0;
+            for (int m = 0; m < nx; ++m) {
+                const double a = Ak[m * nx + r];
+                for (int c = 0; c < nx; ++c) row[c] += a * Gp[m * nx + c];
+            }
+        }
+    }
+    for (int i = 0; i < N; ++i) {
+        const double *Wi = W + (size_t)i * n * nx, *Gi = Gx + (size_t)i * nx * nx;
+        for (int a = 0; a < n; ++a) {
+            double *row = Wx + (size_t)(i * n + a) * nx;
+            for (int c = 0; c < nx; ++c) row[c] = 0.0;
+            for (int m = 0; m < nx; ++m) {
+                const double s = 2.0 * Wi[a * nx + m];
+                for (int c = 0; c < nx; ++c) row[c] += s * Gi[m * nx + c];
+            }
+        }
+    }
+}

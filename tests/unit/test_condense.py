@@ -1,0 +1,156 @@
+"""``mpc.condensing: compiled``: the refresh's condensing in C (control/condense_kernel.c).
+
+What is checked: the kernel forms the numpy path's QP (Hessian, gradient, rows and their
+bounds, the sensitivities to x_0) to rounding, its closed loops stay next to numpy's, and
+where no kernel can be built the controller condenses in numpy and says why. Speed:
+``flexjoint bench`` (the exact RTI rows) and ``scripts/bench_scaling.py --compiled``.
+"""
+
+import numpy as np
+import pytest
+
+# The two paths sum the same products in other orders (numpy's BLAS against the kernel's
+# loops, the Hessian by the backward recursion instead of Y'Y): measured 4e-16 relative on
+# the report design, 2e-15 at N = 100; 1e-12 leaves room for the conditioning of larger
+# entries without letting a wrong index (an O(1) error) through
+QP_REL_TOL = 1e-12
+# The closed loops amplify those differences through the near-limit design's stiff plant:
+# measured 4e-12 rad at most over 19 configurations (link limits, zero-order back-offs,
+# background refresh on a thread, a process, interleaved)
+LOOP_TOL = 1e-9  # [rad]
+
+
+def _pair(configs_dir, design, sets):
+    """Two controllers of one config: numpy and compiled condensing."""
+    from flexjoint.config import load
+    from flexjoint.control import build_controller
+    from flexjoint.model import build_robot
+
+    out = []
+    for how in ("numpy", "compiled"):
+        cfg = load(configs_dir / "experiments" / design, [*sets, f"mpc.condensing={how}"])
+        robot = build_robot(cfg.robot)
+        q_d = np.asarray(cfg.case.q_goal)
+        out.append(build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, q_d))
+    return cfg, robot, out
+
+
+def _kernel_or_skip(ctrl):
+    if ctrl.qp.kernel is None:
+        pytest.skip(f"no condensing kernel here: {ctrl.jit_error}")
+
+
+def _rel(a, b):
+    """Largest difference relative to b's largest entry, over the finite entries (the
+    infinite bounds must be the same)."""
+    fin = np.isfinite(b)
+    np.testing.assert_array_equal(a[~fin], b[~fin])
+    return float(np.abs(a[fin] - b[fin]).max() / max(np.abs(b[fin]).max(), 1e-300))
+
+
+@pytest.mark.parametrize(
+    ("design", "sets"),
+    [
+        ("case1_nominal.yaml", []),  # the report's design: soft terminal box
+        ("case1_nominal.yaml", ["mpc.terminal_box.mode=hard", "mpc.horizon=12"]),
+        ("case1_nominal_near_limit.yaml", ["mpc.link_limits.upper=[0.8, 1.0]"]),
+        ("3r_nominal.yaml", ["mpc.weights.link=3.0"]),  # n = 3, a general stage weight
+    ],
+)
+def test_the_kernel_forms_the_numpy_qp(configs_dir, design, sets):
+    """At the same rollout both QPs (every array the solver or the feedback reads) agree to
+    QP_REL_TOL, and so do their first-order moves to another x_0 (feedback, and a prepared
+    gradient step's feedback_prepared)."""
+    from flexjoint.control.condense import stage_matrices
+
+    cfg, robot, (a, b) = _pair(configs_dir, design, sets)
+    _kernel_or_skip(b)
+    assert a.qp.kernel is None
+    pr = a.prob
+    x0 = robot.rest_state(cfg.case.q_start)
+    rng = np.random.default_rng(1)
+    U = rng.uniform(-20.0, 20.0, (pr.N, pr.n))
+    dx = 1e-3 * rng.standard_normal(4 * pr.n)
+    for ctrl in (a, b):
+        ctrl.qp.sensitivity = ctrl.qp.prepared_steps = True
+        stages = stage_matrices(ctrl.rollout(x0, U, copy=True), pr.n, pr.N)
+        ctrl.qp.cost0 = ctrl.qp.linearised(*stages, U, ctrl.u_prev)
+    qa, qb = a.qp, b.qp
+    assert qb.cost0 == pytest.approx(qa.cost0, rel=QP_REL_TOL)
+    np.testing.assert_array_equal(qb.H, qb.H.T)  # exactly symmetric, as DAQP's data must be
+    for name in ("H", "g", "A", "_lb_all", "_ub_all", "_G", "_Gx", "_Arx"):
+        assert _rel(getattr(qb, name), getattr(qa, name)) < QP_REL_TOL, name
+    for qp in (qa, qb):
+        qp.feedback(dx)
+    assert _rel(qb.g, qa.g) < QP_REL_TOL
+    assert _rel(qb._lb_all, qa._lb_all) < QP_REL_TOL
+    for qp in (qa, qb):
+        qp.keep_prepared()
+        qp.feedback_prepared(dx)
+    assert _rel(qb.g, qa.g) < QP_REL_TOL
+    assert _rel(qb._ub_all, qa._ub_all) < QP_REL_TOL
+
+
+@pytest.mark.parametrize(
+    ("design", "sets"),
+    [
+        ("case1_nominal.yaml", ["mpc.hessian_refresh=1", "mpc.split_phases=true",
+                                "mpc.prepare_every_step=true"]),
+        ("case1_nominal_near_limit.yaml", ["mpc.split_phases=true", "mpc.prepare_every_step=true",
+                                           "mpc.background_refresh=7",
+                                           "mpc.background_worker=interleaved"]),
+    ],
+)  # fmt: skip
+def test_compiled_condensing_keeps_the_closed_loop(configs_dir, design, sets):
+    """Exact RTI with every step prepared, and the near-limit design with the refresh
+    interleaved in the slack (the worker's own QP condenses with the kernel too): the closed
+    loop stays within LOOP_TOL of numpy's, with no solver failure."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / design
+    a = run(load(base, [*sets, "sim.duration=0.3"]))
+    b = run(load(base, [*sets, "sim.duration=0.3", "mpc.condensing=compiled"]))
+    if not b.solver.jit_used.get("condense_kernel"):
+        pytest.skip(f"no condensing kernel here: {b.solver.jit_error}")
+    assert np.abs(a.trajectory.q - b.trajectory.q).max() < LOOP_TOL
+    assert a.metrics["n_solver_fail"] == b.metrics["n_solver_fail"] == 0
+
+
+def test_without_a_compiler_the_refresh_condenses_in_numpy(configs_dir, monkeypatch):
+    """No C compiler: no kernel, the reason in jit_error, and the numpy path's numbers."""
+    from flexjoint.control import functions, native
+
+    monkeypatch.setattr(functions, "_compiler", lambda: None)
+    monkeypatch.setattr(native, "_loaded", {})
+    cfg, robot, (a, b) = _pair(configs_dir, "case1_nominal.yaml", ["mpc.jit=false"])
+    assert b.qp.kernel is None and b.jit_used["condense_kernel"] is False
+    assert "condense_kernel: no C compiler" in b.jit_error and "numpy" in b.jit_error
+    x0 = robot.rest_state(cfg.case.q_start)
+    for ctrl in (a, b):
+        ctrl.reset(x0)
+    for _ in range(3):  # arming, then refreshes (hessian_refresh 10: the first is one)
+        np.testing.assert_array_equal(a.step(x0).tau, b.step(x0).tau)
+    np.testing.assert_array_equal(a.U, b.U)
+
+
+def test_a_truncated_kernel_library_is_built_again(monkeypatch, tmp_path):
+    """A cached kernel cut off mid-write (its checksum no longer matches) is compiled again,
+    never loaded."""
+    from flexjoint.control import functions, native
+
+    if functions._compiler() is None:
+        pytest.skip("no C compiler here")
+    monkeypatch.setenv("FLEXJOINT_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_loaded", {})
+    lib, why = native.condense_kernel()
+    assert lib is not None, why
+    (so,) = tmp_path.glob("fj_condense_*.so")
+    size = so.stat().st_size
+    cut = tmp_path / "cut"  # (a new file renamed over it: this process maps the loaded one)
+    cut.write_bytes(so.read_bytes()[:512])
+    cut.replace(so)
+    monkeypatch.setattr(native, "_loaded", {})
+    again, why = native.condense_kernel()
+    assert again is not None, why
+    assert so.stat().st_size == size and functions._verified(so)
