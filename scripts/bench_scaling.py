@@ -1,7 +1,7 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
 Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L
-[--interleaved]]
+[--interleaved]] [--compiled]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
@@ -12,7 +12,8 @@ same with each refresh built on a worker thread L periods ahead (``--interleaved
 in the control thread's slack, ``mpc.background_worker: interleaved``). The baseline row
 (N = 30, 2R, no GP) comes first; from 100 inputs on (N >= 50), where LAPACK factorises the
 QP's Hessian by default (``mpc.qp_factorization``), a row with DAQP's own factorisation
-follows as the baseline.
+follows as the baseline. ``--compiled`` adds, after each 2R and 3R row, the same with the
+refresh's condensing in C (``mpc.condensing: compiled``; the row before is its baseline).
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ def main() -> None:
     ap.add_argument("--every", action="store_true")
     ap.add_argument("--background", type=int, default=0, metavar="L")
     ap.add_argument("--interleaved", action="store_true")
+    ap.add_argument("--compiled", action="store_true")
     a = ap.parse_args()
     d = [f"sim.duration={a.duration}"]
     model = ROOT / "results" / "models" / "rich.h5"
@@ -85,10 +87,16 @@ def main() -> None:
         for N in (10, 30, 60, 100):
             sets = [*d, f"mpc.horizon={N}", *v]
             row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets))
+            if a.compiled:  # the refresh's condensing in C (control/condense_kernel.c)
+                cc = [*sets, "mpc.condensing=compiled"]
+                row(f"2R, N = {N}{tag}, compiled", load(EXP / "case1_nominal.yaml", cc))
             if 2 * N >= RTIController.LAPACK_INPUTS:  # the baseline: DAQP factorises H itself
                 daqp = [*sets, "mpc.qp_factorization=daqp"]
                 row(f"2R, N = {N}{tag}, DAQP factorises", load(EXP / "case1_nominal.yaml", daqp))
         row(f"3R, N = 30{tag}", load(EXP / "3r_nominal.yaml", [*d, *v]))
+        if a.compiled:
+            cc = [*d, *v, "mpc.condensing=compiled"]
+            row(f"3R, N = 30{tag}, compiled", load(EXP / "3r_nominal.yaml", cc))
         if model.exists():
             for m in (20, 100):
                 cfg = load(

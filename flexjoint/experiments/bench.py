@@ -38,6 +38,7 @@ BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 pe
 PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
 INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
 RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
+COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/native.py)
 
 
 def packaged_configs() -> Path:
@@ -125,6 +126,11 @@ def bench_command(
         )
         # + the refresh's QP solved once at the predicted state
         add(cfg.with_overrides("mpc.hessian_refresh=1", *EVERY), "exact RTI, every step prepared")
+        # + the refresh's condensing in C (control/condense_kernel.c)
+        add(
+            cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED),
+            "exact RTI, every step prepared, compiled condensing",
+        )
         add(
             load(root / "case1_nominal_near_limit.yaml"),
             "near-limit design (30 x 10 ms, RK4)",
@@ -151,6 +157,10 @@ def bench_command(
             ("3R arm, every step prepared", EVERY),
             ("3R arm, background", [*EVERY, *BACKGROUND]),
             ("3R arm, background interleaved", [*EVERY, *BACKGROUND, *INTERLEAVED]),
+            (
+                "3R arm, background interleaved, compiled condensing",
+                [*EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED],
+            ),
         ):
             add(load(root / "3r_nominal.yaml", sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
