@@ -8,6 +8,7 @@
    blocks symmetrised) plus Hc, and g = 2 Y'r = 2 sum_k G_k' q_k (q_k = C'C (x_{k+1} - x_ref)
    for k < N-1, L'L (x_N - x_ref) last). fj_sensitivities: Gx[k] = d x_{k+1} / d x_0 and
    Wx = 2 Y' Yx = 2 W Gx (block row k: 2 W_k Gx[k]). */
+#include <math.h>
 #include <string.h>
 
 /* A: N stages of nx*nx column-major; B: N of nx*n column-major; q: (N, nx) C order;
@@ -146,4 +147,60 @@ void fj_sensitivities(int N, int nx, int n, const double *A, const double *W, do
             }
         }
     }
+}
+
+/* fj_factor: H (nv, nv) = U'U (Cholesky, U upper: L = U'), Li = L^-1 = (U^-1)' (lower), and
+   the rows of the QP in w = L'v: M = [L^-T; A L^-T] = [U^-1; A U^-1] ((nv + ncon, nv); A
+   (ncon, nv)). Only the lower triangle of H is read. Every inner loop runs along a row (an
+   axpy, which vectorises; a dot product's sum would not be reordered). U: (nv, nv) work.
+   Returns 0, or k + 1 when the k-th pivot is not positive (or NaN). */
+int fj_factor(int nv, int ncon, const double *H, const double *A, double *U, double *Li,
+              double *M)
+{
+    for (int i = 0; i < nv; ++i) {
+        double *Ur = U + (size_t)i * nv;
+        for (int k = 0; k < i; ++k) Ur[k] = 0.0;
+        for (int k = i; k < nv; ++k) Ur[k] = H[(size_t)k * nv + i];
+    }
+    for (int j = 0; j < nv; ++j) {
+        double *Uj = U + (size_t)j * nv;
+        const double d = Uj[j];
+        if (!(d > 0.0)) return j + 1;
+        const double r = sqrt(d), inv = 1.0 / r;
+        Uj[j] = r;
+        for (int k = j + 1; k < nv; ++k) Uj[k] *= inv;
+        for (int i = j + 1; i < nv; ++i) {  /* the trailing rows, upper parts */
+            const double a = Uj[i];
+            double *Ui = U + (size_t)i * nv;
+            for (int k = i; k < nv; ++k) Ui[k] -= a * Uj[k];
+        }
+    }
+    /* V = U^-1 (upper) into M[:nv], rows from the last: V[i] = (e_i - sum_{k>i} U[i][k] V[k]) / U[i][i] */
+    for (int i = nv - 1; i >= 0; --i) {
+        double *Vi = M + (size_t)i * nv;
+        const double *Ui = U + (size_t)i * nv;
+        for (int c = 0; c < nv; ++c) Vi[c] = 0.0;
+        Vi[i] = 1.0;
+        for (int k = i + 1; k < nv; ++k) {
+            const double a = Ui[k];
+            const double *Vk = M + (size_t)k * nv;
+            for (int c = k; c < nv; ++c) Vi[c] -= a * Vk[c];
+        }
+        const double inv = 1.0 / Ui[i];
+        for (int c = i; c < nv; ++c) Vi[c] *= inv;
+    }
+    for (int r = 0; r < nv; ++r)  /* Li = V' */
+        for (int c = 0; c < nv; ++c) Li[(size_t)r * nv + c] = M[(size_t)c * nv + r];
+    for (int r = 0; r < ncon; ++r) {  /* M[nv + r] = A[r] V */
+        const double *Ar = A + (size_t)r * nv;
+        double *Mr = M + (size_t)(nv + r) * nv;
+        for (int c = 0; c < nv; ++c) Mr[c] = 0.0;
+        for (int k = 0; k < nv; ++k) {
+            const double a = Ar[k];
+            if (a == 0.0) continue;  /* (the rows are sparse: a box row reads its theta rows) */
+            const double *Vk = M + (size_t)k * nv;
+            for (int c = k; c < nv; ++c) Mr[c] += a * Vk[c];
+        }
+    }
+    return 0;
 }

@@ -1,5 +1,11 @@
 """The condensing kernel in C (``mpc.condensing: compiled``; :mod:`flexjoint.control.condense`).
 
+Its functions: ``fj_condense`` and ``fj_sensitivities`` (the refresh's QP and its
+sensitivities to x_0, called by :class:`~flexjoint.control.condense.CondensedQP`) and
+``fj_factor`` (H = LL', L^-1 and the rows [L^-T; A L^-T] of the QP in w = L'v, called by
+:class:`~flexjoint.control.qp.DAQPBackend` with ``qp_factorization: lapack`` in place of
+LAPACK).
+
 :func:`condense_kernel` compiles ``condense_kernel.c`` (shipped with the package) once per
 machine with the system compiler into the cache folder of the CasADi functions
 (:func:`flexjoint.control.functions.cache_dir`), with ``-O3 -march=native``: the kernel's
@@ -48,6 +54,8 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fj_condense.restype = None
     lib.fj_sensitivities.argtypes = [i, i, i, p, p, p, p]
     lib.fj_sensitivities.restype = None
+    lib.fj_factor.argtypes = [i, i, p, p, p, p, p]
+    lib.fj_factor.restype = i
     return lib
 
 
@@ -99,7 +107,10 @@ def _build(cc: str, flags: list[str], src: str, lib: Path, cache: Path) -> str:
         check.unlink(missing_ok=True)
         c_path.write_text(src)
         r = subprocess.run(
-            [cc, *flags, str(c_path), "-o", str(part)], capture_output=True, text=True, timeout=120
+            [cc, *flags, str(c_path), "-o", str(part), "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         if r.returncode != 0:
             return f"{cc} failed: {r.stderr.strip()[:200]}"

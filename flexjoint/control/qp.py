@@ -59,6 +59,7 @@ class DAQPBackend:
             self._M = np.zeros((nv + ncon, nv))  # [L^-T; A L^-T]: every bound a row
             self._f = np.zeros(nv)  # L^-1 g
             self._eye = np.eye(nv)
+            self._L: np.ndarray | None = None  # the kernel's Cholesky factor (compiled)
         self._bu = np.empty(nv + ncon)
         self._bl = np.empty(nv + ncon)
         self._A1 = np.zeros((1, nv))  # DAQP wants at least one general row:
@@ -108,7 +109,16 @@ class DAQPBackend:
         return None
 
     def _factor(self, qp: CondensedQP, A: np.ndarray) -> bool:
-        """L^-1 and the rows [L^-T; A L^-T] of the transformed QP (False: H not PD)."""
+        """L^-1 and the rows [L^-T; A L^-T] of the transformed QP (False: H not PD); with
+        the QP's condensing kernel (``mpc.condensing: compiled``) in C, else by LAPACK."""
+        if qp.kernel is not None:
+            if self._L is None:
+                self._L = np.zeros_like(self._Li)
+            ptr = qp._ptr  # (H and A: the QP's own arrays, which a background refresh swaps)
+            info = qp.kernel.fj_factor(
+                qp.nv, qp.ncon, ptr(qp.H), ptr(qp.A), ptr(self._L), ptr(self._Li), ptr(self._M)
+            )
+            return info == 0 and bool(np.isfinite(self._Li).all())
         try:
             L = np.linalg.cholesky(qp.H)
         except np.linalg.LinAlgError:

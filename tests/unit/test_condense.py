@@ -154,3 +154,30 @@ def test_a_truncated_kernel_library_is_built_again(monkeypatch, tmp_path):
     again, why = native.condense_kernel()
     assert again is not None, why
     assert so.stat().st_size == size and functions._verified(so)
+
+
+def test_the_kernels_factorisation_is_lapacks(configs_dir):
+    """With the kernel, DAQPBackend's LAPACK step (H = LL', L^-1, the rows [L^-T; A L^-T])
+    runs in C: the same L^-1 and rows as LAPACK's to QP_REL_TOL on a refreshed QP, and a
+    Hessian that is not positive definite is refused as LAPACK's is."""
+    from flexjoint.control.condense import stage_matrices
+    from flexjoint.control.qp import DAQPBackend
+
+    cfg, robot, (_, b) = _pair(configs_dir, "case1_nominal.yaml", ["mpc.hessian_refresh=1"])
+    _kernel_or_skip(b)
+    pr, qp = b.prob, b.qp
+    x0 = robot.rest_state(cfg.case.q_start)
+    U = np.random.default_rng(2).uniform(-20.0, 20.0, (pr.N, pr.n))
+    qp.linearised(*stage_matrices(b.rollout(x0, U, copy=True), pr.n, pr.N), U, b.u_prev)
+    c, ref = DAQPBackend(qp, factorization="lapack"), DAQPBackend(qp, factorization="lapack")
+    assert c._factor(qp, qp.A)
+    kernel, qp.kernel = qp.kernel, None  # the same QP through LAPACK
+    try:
+        assert ref._factor(qp, qp.A)
+        assert _rel(c._Li, ref._Li) < QP_REL_TOL
+        assert _rel(c._M, ref._M) < QP_REL_TOL
+        qp.H[3, 3] = -1.0  # not positive definite
+        assert not ref._factor(qp, qp.A)
+    finally:
+        qp.kernel = kernel
+    assert not c._factor(qp, qp.A)
