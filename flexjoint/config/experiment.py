@@ -284,7 +284,8 @@ class MPCConfig:
         "gradient, the sensitivities to x_0): numpy (the default) or compiled, a C kernel "
         "built once per machine with -O3 -march=native (the Hessian by a backward recursion, "
         "no Y'Y product; the same QP to rounding, 1e-15 relative: closed loops within 1e-11 "
-        "rad of numpy's; numpy again, said in jit_error, without a compiler)",
+        "rad of numpy's, except with a cautious cost, whose gradient amplifies rounding to "
+        "1e-6-1e-5 rad; numpy again, said in jit_error, without a compiler)",
     )
     qp_factorization: Literal["daqp", "lapack"] | None = spec(
         None,

@@ -298,7 +298,8 @@ class CondensedQP:
         """The address of ``a``'s data (C-contiguous float64), looked up once per array."""
         got = self._ptrs.get(id(a))
         if got is None or got[0] is not a:
-            assert a.dtype == np.float64 and a.flags.c_contiguous
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise TypeError(f"the kernel needs C-contiguous float64, got {a.dtype} {a.shape}")
             got = self._ptrs[id(a)] = (a, a.ctypes.data)
         return got[1]
 
@@ -311,8 +312,8 @@ class CondensedQP:
         cost = pr.cost
         Lt = cost.L
         kernel = self.kernel
-        Ak = np.ascontiguousarray(A.transpose(0, 2, 1))  # (views of rti_lin's outputs)
-        Bk = np.ascontiguousarray(B.transpose(0, 2, 1))
+        Ak = np.ascontiguousarray(A.transpose(0, 2, 1), dtype=np.float64)  # (views: rti_lin's
+        Bk = np.ascontiguousarray(B.transpose(0, 2, 1), dtype=np.float64)  # flat outputs)
         np.matmul(Lt.T, Lt, out=self._QN)
         q = self._q  # q_k = C'C (x_{k+1} - x_ref), L'L (x_N - x_ref) last
         rt = cost.terminal_residual(dX[:, -1])

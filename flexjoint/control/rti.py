@@ -104,8 +104,9 @@ class RTIController(VarianceInTheLoop, Controller):
 
             kernel, err = condense_kernel()
             self.jit_used["condense_kernel"] = kernel is not None
-            if err:
-                errors.append(f"condense_kernel: {err} (condensing in numpy)")
+            if err:  # (with a kernel: a note, a build without -march=native)
+                fallback = " (condensing in numpy)" if kernel is None else ""
+                errors.append(f"condense_kernel: {err}{fallback}")
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._rollout.bind({3: prob.T_ff.T}, {})  # T_ff read in place (see Problem)

@@ -181,3 +181,69 @@ def test_the_kernels_factorisation_is_lapacks(configs_dir):
     finally:
         qp.kernel = kernel
     assert not c._factor(qp, qp.A)
+
+
+ARM_CPUINFO = """processor\t: 0
+BogoMIPS\t: 50.00
+Features\t: fp asimd evtstrm aes pmull sha1 sha2 crc32 atomics fphp asimdhp cpuid asimdrdm
+CPU implementer\t: 0x41
+CPU architecture: 8
+CPU variant\t: 0x3
+CPU part\t: 0xd0c
+CPU revision\t: 1
+"""
+
+
+def test_the_kernels_cpu_tag_names_x86_and_arm_cpus():
+    """The library's key holds the CPU (x86's model and flags, Arm's features and part), so a
+    -march=native build is never loaded on another CPU; with no CPU lines there is no tag
+    (and no -march=native build)."""
+    from flexjoint.control import native
+
+    arm = native._cpu_tag(ARM_CPUINFO)
+    assert "Features" in arm and "0xd0c" in arm
+    assert native._cpu_tag(ARM_CPUINFO.replace("0xd0c", "0xd40")) != arm  # another core
+    x86 = native._cpu_tag("model name\t: Some CPU\nflags\t\t: fpu sse2 avx2\nflags\t: again\n")
+    assert "avx2" in x86 and "again" not in x86
+    assert native._cpu_tag("processor\t: 0\n") == ""
+
+
+def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_path):
+    """A compiler that refuses -march=native: the kernel is built without it, its note (the
+    controller's jit_error) says so, and the failing build is not rerun in this process.
+    Nothing is deleted before a build: a library another process loads meanwhile stays
+    whole."""
+    import subprocess
+
+    from flexjoint.control import functions, native
+
+    if functions._compiler() is None:
+        pytest.skip("no C compiler here")
+    monkeypatch.setenv("FLEXJOINT_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_loaded", {})
+    monkeypatch.setattr(native, "_failed", {})
+    monkeypatch.setattr(native, "FLAGS", [*native.FALLBACK_FLAGS, "-mno-such-flag-here"])
+    calls = []
+    real = subprocess.run
+
+    def run(cmd, **kw):
+        calls.append(cmd)
+        return real(cmd, **kw)
+
+    monkeypatch.setattr(native.subprocess, "run", run)
+    lib, note = native.condense_kernel()
+    assert lib is not None and "built without -march=native" in note, note
+    assert len(calls) == 2  # the refused build, then the plain one
+    (so,) = tmp_path.glob("fj_condense_*.so")
+    so.with_name(so.name + ".sha256").unlink()  # as a reader sees a library mid-write
+    monkeypatch.setattr(native, "_loaded", {})
+
+    def run_checking(cmd, **kw):  # the library is still there while it is built again
+        assert so.is_file()
+        return run(cmd, **kw)
+
+    monkeypatch.setattr(native.subprocess, "run", run_checking)
+    again, note = native.condense_kernel()
+    assert again is not None and "built without -march=native" in note
+    assert len(calls) == 3  # only the plain build again: the refused one is remembered
+    assert functions._verified(so)
