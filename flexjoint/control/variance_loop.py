@@ -32,7 +32,7 @@ class VarianceInTheLoop:
     backoff: np.ndarray | None
     backoff_time: float
 
-    VAR_STEP = 1e-6  # [rad] central-difference step of the GP variance in z (smooth kernel)
+    VAR_STEP = 1e-6  # [rad] central-difference step of a variance without a closed-form gradient
 
     VAR_FLOOR = 1e-12  # [Nm^2] least variance in the residual sqrt(w v) (its Jacobian ~ 1/r)
 
@@ -42,18 +42,23 @@ class VarianceInTheLoop:
         J_k = w dv_k/dz G_z,k / (2 r_k) through the refresh's sensitivities, so H gains
         2 J'J (a first-order term alone overshoots: with a large w the plan left the data)
         and g the cost's gradient 2 J'r, which the gradient steps keep until the next
-        refresh. dv/dz by central differences of the evaluator. Returns the cost's value."""
+        refresh. dv/dz in closed form where the evaluator gives it (``trace_gradient``, a
+        GP's), else by central differences of the evaluator. Returns the cost's value."""
         pr = self.prob
         n, N = pr.n, pr.N
         lay = pr.layout
         Z = (X[lay.q] - X[lay.theta]).T  # (N, n) z_1 .. z_N
         w, h = pr.var_weight, self.VAR_STEP
         v = np.maximum(self._variance(Z).sum(1), self.VAR_FLOOR)  # (N,) trace per step
-        dv = np.empty((N, n))  # d trace Sigma / d z_k
-        for i in range(n):
-            e = np.zeros(n)
-            e[i] = h
-            dv[:, i] = (self._variance(Z + e).sum(1) - self._variance(Z - e).sum(1)) / (2 * h)
+        closed_form = getattr(self._variance, "trace_gradient", None)
+        if closed_form is not None:  # d trace Sigma / d z_k (N, n)
+            dv = closed_form(Z)
+        else:
+            dv = np.empty((N, n))
+            for i in range(n):
+                e = np.zeros(n)
+                e[i] = h
+                dv[:, i] = (self._variance(Z + e).sum(1) - self._variance(Z - e).sum(1)) / (2 * h)
         G = self.qp.state_sensitivity  # (N, 4n, nU): d x_{k+1} / dU of this refresh
         Gz = G[:, lay.q, :] - G[:, lay.theta, :]  # (N, n, nU)
         r = np.sqrt(w * v)

@@ -232,11 +232,77 @@ def variance_from_factors(data: GPData, factors: list, Z: np.ndarray) -> np.ndar
     return out
 
 
-def variance_evaluator(data: GPData):
+class VarianceEvaluator:
+    """Z (k, n) -> posterior variance (k, n) [Nm^2] of ``data`` with its Cholesky factors
+    computed once (:func:`variance_from_factors`); :meth:`trace_gradient`, the gradient of the
+    variance's trace in z in closed form."""
+
+    def __init__(self, data: GPData):
+        self.data = data
+        self.factors = cholesky_factors(data)
+
+    def __call__(self, Z: np.ndarray) -> np.ndarray:
+        return variance_from_factors(self.data, self.factors, Z)
+
+    def trace_gradient(self, Z: np.ndarray) -> np.ndarray:
+        """d/dz sum_j var_j(z) (k, n) [Nm^2/rad] at Z (k, n): with var_j = y_std_j^2 (s2_j -
+        |v|^2), v = L_j^-1 k_j(z), d var_j / dz_d = -2 y_std_j^2 v' L_j^-1 dk_j/dz_d (zero
+        where var_j is clipped at 0, as the variance is). Exact to rounding, where central
+        differences of the variance, a small difference of large numbers near the data, lose
+        up to 1e-3 relative at a step of 1e-6 rad (the cautious cost's Gauss-Newton terms
+        amplified that to 1e-6-1e-5 rad in the closed loop)."""
+        from scipy.linalg import lapack
+
+        d = self.data
+        Z = np.atleast_2d(np.asarray(Z, dtype=float))
+        out = np.zeros((Z.shape[0], d.n))
+        last: tuple | None = None  # (factor, unscaled gradient (k, dims), mask): shared
+        for j, fac in enumerate(self.factors):
+            if fac is None:  # no data: the prior's constant variance
+                continue
+            if last is not None and fac is last[0]:
+                g, keep = last[1], last[2]
+            else:
+                Xi, L = fac
+                s2 = d.signal_variance[j]
+                zi = d.inputs(j, Z)
+                ls = np.broadcast_to(np.asarray(d.lengthscales[j], dtype=float), (zi.shape[1],))
+                diff = zi[:, None, :] - Xi[None, :, :]  # (k, m, dims) [rad]
+                rho = np.sqrt(np.einsum("kmd,kmd->km", diff / ls, diff / ls))
+                if d.kernel == "rbf":  # dr/dz_d = -f(rho) (z_d - x_d) / l_d^2
+                    f = np.exp(-0.5 * rho**2)
+                    r = f
+                elif d.kernel == "matern32":
+                    a = np.sqrt(3.0) * rho
+                    r, f = (1.0 + a) * np.exp(-a), 3.0 * np.exp(-a)
+                else:  # matern52
+                    a = np.sqrt(5.0) * rho
+                    r = (1.0 + a + a**2 / 3.0) * np.exp(-a)
+                    f = (5.0 / 3.0) * (1.0 + a) * np.exp(-a)
+                V, info = lapack.dtrtrs(L, (s2 * r).T, lower=1)  # (m, k)
+                if info != 0:
+                    raise np.linalg.LinAlgError(f"dtrtrs failed ({info})")
+                keep = (s2 - np.einsum("ij,ij->j", V, V)) > 0.0
+                g = np.empty((Z.shape[0], zi.shape[1]))
+                for c in range(zi.shape[1]):
+                    dK = -s2 * f * diff[:, :, c] / ls[c] ** 2  # (k, m)
+                    W, info = lapack.dtrtrs(L, dK.T, lower=1)
+                    if info != 0:
+                        raise np.linalg.LinAlgError(f"dtrtrs failed ({info})")
+                    g[:, c] = -2.0 * np.einsum("ij,ij->j", V, W)
+                last = (fac, g, keep)
+            gj = d.y_std[j] ** 2 * g * keep[:, None]
+            if d.structure == "per_joint":
+                out[:, j] += gj[:, 0]
+            else:
+                out += gj
+        return out
+
+
+def variance_evaluator(data: GPData) -> VarianceEvaluator:
     """A callable Z (k, n) -> posterior variance (k, n) [Nm^2] of ``data`` with its Cholesky
-    factors computed once (:func:`variance_from_factors`)."""
-    factors = cholesky_factors(data)
-    return lambda Z: variance_from_factors(data, factors, Z)
+    factors computed once (:class:`VarianceEvaluator`)."""
+    return VarianceEvaluator(data)
 
 
 def gp_variance_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
@@ -513,6 +579,7 @@ __all__ = [
     "cholesky_factors",
     "variance_from_factors",
     "variance_evaluator",
+    "VarianceEvaluator",
     "ARRAYS",
     "variance_rounding_bound",
     "log_marginal_likelihood",

@@ -62,6 +62,84 @@ def test_variance_evaluator_equals_variance(gp):
     np.testing.assert_allclose(gp.variance_evaluator()(Z), gp.variance(Z), rtol=1e-12, atol=0)
 
 
+def _synthetic_gp(kernel, structure, n=2, m=15, seed=4):
+    """A GP of random numbers in the study's scale (no training): what the variance's
+    closed-form gradient must hold for, whatever the kernel and structure."""
+    from flexjoint.learning.gp import GPData, input_dims
+
+    rng = np.random.default_rng(seed)
+    d = input_dims(structure, n)
+    ls = rng.uniform(0.02, 0.08, (n, d))
+    sv, noise = rng.uniform(0.5, 2.0, n), rng.uniform(1e-4, 1e-2, n)
+    if structure == "shared":
+        ls[:], sv[:], noise[:] = ls[0], sv[0], noise[0]
+    X = rng.uniform(-0.1, 0.1, (m, n))
+    return GPData(structure, kernel, X, rng.standard_normal((m, n)), rng.standard_normal((m, n)),
+                  ls, sv, noise, np.zeros(n), rng.uniform(0.5, 3.0, n)).check()  # fmt: skip
+
+
+# central differences at h = 1e-5 rad of a smooth function of curvature ~ s2 y_std^2 / l^2:
+# truncation ~ h^2 times its third derivative, ~1e-7 relative; rounding ~ eps s2 y_std^2 / h,
+# ~1e-10 Nm^2/rad
+GRADIENT_FD_STEP = 1e-5  # [rad]
+GRADIENT_RTOL = 1e-5
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "matern32", "matern52"])
+@pytest.mark.parametrize("structure", ["full", "per_joint", "shared"])
+def test_variance_trace_gradient_is_its_derivative(kernel, structure):
+    """VarianceEvaluator.trace_gradient (closed form) against central differences of the
+    variance's trace, away from the data and next to a training input (where the variance is
+    smallest and its differences lose the most)."""
+    from flexjoint.learning.gp import variance_evaluator
+
+    data = _synthetic_gp(kernel, structure)
+    ev = variance_evaluator(data)
+    Z = np.random.default_rng(5).uniform(-0.12, 0.12, (12, data.n))
+    Z[0] = data.X[0] + 1e-3  # next to a training input
+    g = ev.trace_gradient(Z)
+    h = GRADIENT_FD_STEP
+    fd = np.empty_like(g)
+    for i in range(data.n):
+        e = np.zeros(data.n)
+        e[i] = h
+        fd[:, i] = (ev(Z + e).sum(1) - ev(Z - e).sum(1)) / (2 * h)
+    scale = np.abs(fd).max()
+    assert scale > 0
+    np.testing.assert_allclose(g, fd, rtol=0, atol=GRADIENT_RTOL * scale)
+
+
+# what is left is the variance's own rounding, cond(L) eps relative (variance_rounding_bound;
+# this GP's nearly linear data make L badly conditioned): measured 3e-7 here and 3e-6 on the
+# study's 20-point GP; with central differences at 1e-6 rad 1e-3 here and 0.12-0.19 there
+CAUTIOUS_SMOOTH_RTOL = 1e-5
+
+
+def test_the_cautious_cost_is_smooth_in_the_plan(gp, configs_dir):
+    """The cautious cost's Gauss-Newton terms at a refresh move continuously with the plan: a
+    1e-12 change of the torques changes its gradient by no more than the variance's own
+    rounding, not by the rounding of differenced variances (CAUTIOUS_SMOOTH_RTOL)."""
+    from flexjoint.control import build_controller
+    from flexjoint.control.condense import stage_matrices
+    from flexjoint.model import build_robot
+
+    sets = [GP_SCENARIO(configs_dir), "mpc.uncertainty={mode: none, variance_cost: 1.0e6}"]
+    cfg = load(configs_dir / "experiments/case1_nominal_near_limit.yaml", sets)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, gp, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+    pr = ctrl.prob
+    x0 = robot.rest_state(cfg.case.q_start)
+    U = np.full((pr.N, pr.n), 3.0)
+    grads = []
+    for dU in (0.0, 1e-12):
+        X = stage_matrices(ctrl.rollout(x0, U + dU, copy=True), pr.n, pr.N)[0]
+        ctrl.linearise(x0, U + dU)
+        ctrl.variance_gradient(X)
+        grads.append(ctrl._var_g.copy())
+    rel = np.abs(grads[1] - grads[0]).max() / np.abs(grads[0]).max()
+    assert rel < CAUTIOUS_SMOOTH_RTOL
+
+
 def test_casadi_variance_equals_numpy_and_follows_retrains(gp):
     """The CasADi expression (explicit inverse Cholesky factor) and the numpy one (triangular
     solve) agree within the variance's rounding bound: y_std^2 s2 m cond(L) eps. (This tiny
