@@ -150,9 +150,17 @@ def bench(
         help="run only the extra rows whose label contains this text (any case; repeatable; "
         "the fast-vs-reference row always runs, as the baseline)",
     ),
+    repeat: int = typer.Option(
+        1,
+        "--repeat",
+        min=1,
+        help="run the whole bench this many times, one after the other, and say in how many "
+        "runs each target held (a machine's speed changes between runs)",
+    ),
 ) -> None:
     """Fast solver vs converged reference on the same closed loop, in one process. Exits 1
-    when a row missed a deadline (a step over the control period), unless --no-check."""
+    when a row missed a deadline (a step over the control period), unless --no-check; with
+    --repeat K, when a row missed one in any run."""
     from .config import load
     from .experiments.bench import bench_command, packaged_configs
 
@@ -166,9 +174,26 @@ def bench(
                 cfg = cfg.with_overrides(f"sim.duration={duration!r}")
             except ConfigError as e:
                 raise ConfigError("--duration", e.field, e.message) from None
-    summary = bench_command(cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only))
-    typer.echo(json.dumps(summary))
-    if check and not summary["deadline_check"]["passed"]:
+    if repeat == 1:
+        summary = bench_command(
+            cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only)
+        )
+        typer.echo(json.dumps(summary))
+        if check and not summary["deadline_check"]["passed"]:
+            raise typer.Exit(1)
+        return
+    from .experiments.deadlines import print_targets_over_runs, targets_over_runs
+
+    runs = []
+    for i in range(repeat):
+        typer.echo(f"== bench run {i + 1} of {repeat}")
+        runs.append(
+            bench_command(cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only))
+        )
+    agg = targets_over_runs(runs)
+    print_targets_over_runs(agg, typer.echo)
+    typer.echo(json.dumps({"runs": runs, "targets_over_runs": agg}))
+    if check and not all(r["deadline_check"]["passed"] for r in runs):
         raise typer.Exit(1)
 
 

@@ -380,3 +380,46 @@ def test_bench_targets_name_the_best_row_of_each_target():
     print_targets(targets_check(summary), lines.append)
     assert lines[0].endswith("1 of 4 met")
     assert any("exact RTI (p50 <= 0.09, p99 <= 0.2 ms)" in s and "period not" in s for s in lines)
+
+
+def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
+    """``flexjoint bench --repeat K``: per target, how many of the K runs met it and its best
+    row's steps over Ts in each; the exit code fails if any run missed a deadline."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from flexjoint.cli import app
+    from flexjoint.experiments import bench
+    from flexjoint.experiments.deadlines import (
+        print_targets_over_runs,
+        targets_check,
+        targets_over_runs,
+    )
+
+    def run_summary(over):
+        rows = [{"label": "exact RTI, split phases", "p50_ms": 0.05, "p99_ms": 0.1,
+                 "max_ms": 0.2, "deadline_misses": over}]  # fmt: skip
+        s = {"rows": rows}
+        s["targets"] = targets_check(s)
+        s["deadline_check"] = {"passed": over == 0, "missed": []}
+        return s
+
+    agg = targets_over_runs([run_summary(0), run_summary(3), run_summary(0)])
+    (t,) = agg
+    assert t["target"] == "exact RTI" and t["runs"] == 3 and t["met_runs"] == 2
+    assert t["latency_met_runs"] == 3 and t["misses"] == [0, 3, 0]
+    lines = []
+    print_targets_over_runs(agg, lines.append)
+    assert lines[0] == "targets over 3 runs: 0 of 1 met in every run"
+    assert "met in 2 of 3 runs" in lines[1] and "0 / 3 / 0" in lines[1]
+
+    calls = iter([0, 2])
+    monkeypatch.setattr(bench, "bench_command", lambda *a, **k: run_summary(next(calls)))
+    res = CliRunner().invoke(app, ["bench", "--repeat", "2"])
+    assert res.exit_code == 1, res.output  # the second run missed a deadline
+    assert "== bench run 2 of 2" in res.output and "met in 1 of 2 runs" in res.output
+    out = json.loads(res.output.strip().splitlines()[-1])
+    assert len(out["runs"]) == 2 and out["targets_over_runs"][0]["misses"] == [0, 2]
+    bad = CliRunner().invoke(app, ["bench", "--repeat", "0"])
+    assert bad.exit_code == 2
