@@ -189,9 +189,9 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     check = lib.with_name(lib.name + ".sha256")
     part = cache / f"{tag}{lib.name}.tmp"
     try:
-        if not _verified(lib):
-            lib.unlink(missing_ok=True)
-            check.unlink(missing_ok=True)
+        if not _verified(lib):  # (nothing deleted first: the library appears by an atomic
+            # rename, complete, so a process loading it while another builds it again loads a
+            # whole library; the checksum follows it)
             r = subprocess.run(
                 [cc, *flags, str(src_path), "-o", str(part), "-lm"],
                 capture_output=True,
