@@ -114,11 +114,16 @@ class DAQPBackend:
         if qp.kernel is not None:
             if self._L is None:
                 self._L = np.zeros_like(self._Li)
-            ptr = qp._ptr  # (H and A: the QP's own arrays, which a background refresh swaps)
+            ptr = qp._ptr  # (H: the QP's own array, which a background refresh swaps)
+            nv = qp.nv  # the kernel: U'U = H, L^-1 and M[:nv] = L^-T; the rows A L^-T by BLAS
             info = qp.kernel.fj_factor(
-                qp.nv, qp.ncon, ptr(qp.H), ptr(qp.A), ptr(self._L), ptr(self._Li), ptr(self._M)
+                nv, 0, ptr(qp.H), ptr(qp.A), ptr(self._L), ptr(self._Li), ptr(self._M)
             )
-            return info == 0 and bool(np.isfinite(self._Li).all())
+            if info != 0 or not np.isfinite(self._Li).all():
+                return False
+            if qp.ncon:
+                np.matmul(A, self._M[:nv], out=self._M[nv:])
+            return True
         try:
             L = np.linalg.cholesky(qp.H)
         except np.linalg.LinAlgError:
