@@ -39,6 +39,9 @@ PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker pr
 INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
 RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
 COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/native.py)
+# LAPACK's Cholesky (in C with COMPILED) and DAQP given the QP with an identity Hessian: with
+# 130 link rows DAQP's own transform of them made the factorisation 0.36-0.54 against 0.25 ms
+LAPACK = ["mpc.qp_factorization=lapack"]
 
 
 def packaged_configs() -> Path:
@@ -281,6 +284,11 @@ def bench_command(
                         [*sets, *EVERY, *BACKGROUND, *INTERLEAVED],
                         f"zero-order GP {size}, {design}, background interleaved",
                     )
+                if size == "100" and design == "report":  # + its pieces in C and LAPACK
+                    gp_row(
+                        [*sets, *EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED, *LAPACK],
+                        "zero-order GP 100, report, background interleaved, compiled + lapack",
+                    )
                 if size == "100" and design == "near-limit":
                     for label, more in (
                         (
@@ -323,6 +331,11 @@ def bench_command(
             (
                 "zero-order GP 100 shared, near-limit, chained+background interleaved",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *INTERLEAVED],
+            ),
+            (  # + the refresh's condensing and factorisation in C, LAPACK's transform
+                "zero-order GP 100 shared, near-limit, chained+background interleaved, "
+                "compiled + lapack",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *INTERLEAVED, *COMPILED, *LAPACK],
             ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]
