@@ -2,7 +2,8 @@
 
 * :mod:`.schema`: the field/validation framework (``spec``, ``parse_section``, ``ConfigError``).
 * :mod:`.experiment`: one closed-loop experiment (robot, mpc, case, scenario, sim); its
-  robot section in :mod:`.robot`, the tracking reference in :mod:`.reference`.
+  robot section in :mod:`.robot`, its mpc section in :mod:`.mpc`, the tracking reference in
+  :mod:`.reference`.
 * :mod:`.learning`: ``collect`` and ``train`` configs.
 * :mod:`.study`: the study file of ``flexjoint reproduce``.
 """

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,14 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
+from .mpc import (  # the mpc section
+    MAX_ANGLE,
+    LinkLimitsConfig,
+    MPCConfig,
+    PDConfig,
+    StateWeights,
+    UncertaintyConfig,
+)
 from .reference import ReferenceConfig, reference_case, resolve_reference
 from .robot import (  # the robot section
     MAX_GP_POINTS,
@@ -44,269 +51,7 @@ from .schema import (
     weight_matrix,
 )
 
-PD_KP, PD_KD = 500.0, 80.0  # the baseline's default gains (tuned: see PDConfig's docstring)
-MAX_ANGLE = 4 * math.pi  # rad: set points within two turns either way
 MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
-
-
-@dataclass(frozen=True)
-class WeightsConfig:
-    """Stage-cost weights (report eq. 19 plus optional link terms)."""
-
-    theta: float = spec(1.0e3, ge=0, doc="alpha1, regulation |theta_d - theta|^2")
-    thetadot: float = spec(1.0, ge=0, doc="alpha2, motor velocity |thetadot|^2")
-    smooth: float = spec(1.0e-3, ge=0, doc="alpha3, input change |u_i - u_{i-1}|^2")
-    link: float = spec(0.0, ge=0, doc="link error |q - q_d|^2 (not in the report)")
-    linkdot: float = spec(0.0, ge=0, doc="link velocity |qdot|^2 (not in the report)")
-    lqr_stage: bool = spec(
-        False,
-        doc="add the LQR stage cost dx' Q dx + u' R u (then the "
-        "NMPC near the set point is the LQR)",
-    )
-
-
-@dataclass(frozen=True)
-class StateWeights:
-    """A diagonal state weight given per block of the state x = (q, theta, qdot, thetadot):
-    each block a scalar (every joint) or a list of n values, so one file serves any n."""
-
-    q: Vec = spec(10.0, ge=0, per_joint=True, unit="1/rad^2")
-    theta: Vec = spec(1.0, ge=0, per_joint=True, unit="1/rad^2")
-    qdot: Vec = spec(0.0, ge=0, per_joint=True, unit="s^2/rad^2")
-    thetadot: Vec = spec(0.0, ge=0, per_joint=True, unit="s^2/rad^2")
-
-    def diagonal(self) -> np.ndarray:
-        """(4n,) in state order."""
-        return np.concatenate(
-            [np.asarray(v, dtype=float) for v in (self.q, self.theta, self.qdot, self.thetadot)]
-        )
-
-
-@dataclass(frozen=True)
-class LQRConfig:
-    """Terminal cost (x_N - x_d)' S (x_N - x_d), S from the discrete Riccati equation."""
-
-    enabled: bool = True
-    Q: StateWeights | tuple = spec(
-        factory=StateWeights,
-        doc="state weight: per block {q, theta, qdot, thetadot} (each a "
-        "scalar or n values), or a diagonal of 4n, or a 4n x 4n matrix",
-    )
-    R: Vec = spec(
-        1.0,
-        per_joint=True,
-        matrix=True,
-        doc="input weight: a scalar, a diagonal of n, or an n x n matrix",
-    )
-    scale: float = spec(1.0, ge=0, doc="multiplies S in the NMPC cost")
-
-
-@dataclass(frozen=True)
-class TerminalBoxConfig:
-    """|theta_k - theta_d| <= eps on the last ``steps`` prediction steps (report eq. 23)."""
-
-    steps: int = spec(5, ge=0, doc="K; 0 disables the box")
-    eps: float = spec(0.05, gt=0, unit="rad")
-    mode: Literal["soft", "hard"] = "soft"
-    penalty_l1: float = spec(1.0e4, ge=0, doc="soft box: weight of sum(slack)")
-    penalty_l2: float = spec(1.0e4, ge=0, doc="soft box: weight of sum(slack^2)")
-
-
-@dataclass(frozen=True)
-class IpoptConfig:
-    tol: float = spec(1.0e-8, gt=0)
-    max_iter: int = spec(200, ge=1)
-    hessian: Literal["exact", "limited-memory"] = spec(
-        "exact", doc="limited-memory: IPOPT's L-BFGS"
-    )
-
-
-@dataclass(frozen=True)
-class LinkLimitsConfig:
-    """Link position limits lower <= q_k <= upper on every prediction step, soft: one slack
-    per joint (the largest violation over the horizon) with an exact penalty, so the QP is
-    always feasible and the limits hold whenever they can."""
-
-    lower: Vec = spec(-MAX_ANGLE, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
-    upper: Vec = spec(MAX_ANGLE, ge=-MAX_ANGLE, le=MAX_ANGLE, per_joint=True, unit="rad")
-    penalty_l1: float = spec(1.0e7, ge=0, doc="weight of sum(slack) [1/rad]")
-    penalty_l2: float = spec(1.0e7, ge=0, doc="weight of sum(slack^2) [1/rad^2]")
-
-
-@dataclass(frozen=True)
-class UncertaintyConfig:
-    """The GP's variance in the loop: zero-order tightening of the link limits and the
-    terminal box (covariance propagated along the previous plan, outside the QP)."""
-
-    mode: Literal["none", "zero_order"] = spec(
-        "zero_order", doc="none: the GP's mean only; zero_order: back-offs from its variance"
-    )
-    probability: float = spec(
-        0.95,
-        ge=0.5,
-        le=0.9999,
-        doc="each limit holds with this probability under the Gaussian propagation "
-        "(back-off = Phi^-1(probability) x standard deviation)",
-    )
-    feedback: Literal["none", "lqr"] = spec(
-        "none",
-        doc="propagate with the open-loop Jacobians (none) or with the LQR gain closing the "
-        "loop (lqr: A - B K, the ancillary feedback of tube MPC)",
-    )
-    correlation: Literal["independent", "persistent"] = spec(
-        "independent",
-        doc="independent: a new GP error at every prediction interval (zoRO's propagation); "
-        "persistent: one error for the whole horizon (a model error keeps its sign: the "
-        "standard deviations add up instead of their squares)",
-    )
-    variance_cost: float | None = spec(
-        None,
-        omit_if_none=True,
-        ge=0,
-        le=1e6,
-        unit="1/Nm^2",
-        doc="cautious cost w sum_k trace Sigma_GP(z_k) along the plan (first order in the "
-        "RTI: its gradient at each refresh, kept until the next); with mode none or zero_order",
-    )
-
-
-@dataclass(frozen=True)
-class PDConfig:
-    """Gains of the classical baseline (``solver: pd``): tau = kp (theta_d - theta) -
-    kd thetadot + g(q_d) (Tomei 1991). Defaults 500 Nm/rad and 80 Nm s/rad: the fastest
-    settling to 1e-3 rad of the Table-1 arm over kp in 100 .. 2000 and kd in 5 .. 320 (a grid,
-    3 s runs, the 100 Nm bound), the same pair for case 1 (1.085 s) and case 2 (1.823 s);
-    kp is far above the gravity gradient (~10 Nm/rad) that Tomei's stability condition needs."""
-
-    kp: Vec = spec(PD_KP, gt=0, per_joint=True, unit="Nm/rad", doc="motor-angle stiffness")
-    kd: Vec = spec(PD_KD, gt=0, per_joint=True, unit="Nm s/rad", doc="motor-velocity damping")
-
-
-@dataclass(frozen=True)
-class MPCConfig:
-    """NMPC set-point regulator (report sec. 3 and Table 2)."""
-
-    design: str = spec(
-        "report", name=True, doc="label of this NMPC design in reports (report, near_limit, ...)"
-    )
-    solver: Literal["rti", "ipopt", "pd"] = spec(
-        "rti",
-        doc="rti: one Gauss-Newton QP per step (daqp); ipopt: converged multiple shooting; "
-        "pd: the classical baseline (PD on the motor angle + gravity compensation, no "
-        "optimisation: the cost, horizon and box are not used)",
-    )
-    horizon: int = spec(30, ge=1, le=500, doc="prediction steps p")
-    dt_pred: float | None = spec(
-        None, gt=0, unit="s", doc="prediction interval; default the control period"
-    )
-    integrator: Literal["euler", "rk4"] = "euler"
-    u_max: Vec = spec(100.0, gt=0, per_joint=True, unit="Nm")
-    bound_on: Literal["mpc", "total"] = spec("mpc", doc="bound tau_MPC or tau = tau_MPC + g(q_d)")
-    gravity_compensation: bool = True
-    weights: WeightsConfig = spec(factory=WeightsConfig)
-    lqr: LQRConfig = spec(factory=LQRConfig)
-    terminal_box: TerminalBoxConfig = spec(factory=TerminalBoxConfig)
-    ipopt: IpoptConfig = spec(factory=IpoptConfig)
-    qp_solver: Literal["daqp", "qpoases", "osqp"] = spec(
-        "daqp",
-        doc="daqp: DAQP, its working set kept from the previous step; qpoases/osqp: "
-        "CasADi plugins (cold-started, slower; need hessian_refresh 1)",
-    )
-    qp_max_iter: int = spec(1000, ge=1, doc="iteration cap of the QP solver (rti)")
-    hessian_refresh: int = spec(
-        10,
-        ge=1,
-        le=1000,
-        doc="rti: rebuild the QP Hessian and constraint Jacobian every "
-        "k steps; in between, only the gradient and bounds change",
-    )
-    split_phases: bool | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti: prepare each refresh step (linearise at the predicted state, condense, "
-        "factorise) after the torque is applied; at the measurement only a first-order "
-        "correction and the QP solve remain (acados' rti_phase 1 / 2)",
-    )
-    prepare_every_step: bool | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + split_phases: prepare the gradient steps too (rollout and adjoint at the "
-        "predicted state after the torque is applied; at the measurement a first-order "
-        "correction from the last refresh's sensitivities and the QP): the latency no "
-        "longer grows with the model's cost (a GP inside RK4)",
-    )
-    refresh_thread: bool | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + prepare_every_step, hessian_refresh >= 3: a refresh's rollout with "
-        "Jacobians runs on a second thread, beside the gradient step of the period before "
-        "it, instead of after it on the control thread (the zero-order propagation stays in "
-        "the refresh's preparation); the same numbers, bit for bit (two cores: CasADi "
-        "releases the GIL while its functions run)",
-    )
-    background_refresh: int | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + prepare_every_step: L (1 <= L < hessian_refresh) builds each refresh on a "
-        "worker thread (prediction L periods ahead, rollout with Jacobians, zero-order "
-        "propagation, condensing, DAQP's factorisation and one solve there), taken up L "
-        "steps after it starts; the step that takes it up is a gradient step with the new "
-        "Hessian (multi-level RTI: the Hessian and rows L periods older, the gradient exact "
-        "in every step); not with refresh_thread or variance_cost",
-    )
-    background_worker: Literal["thread", "process", "interleaved"] | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + background_refresh: where the refresh's prediction, rollout, propagation "
-        "and condensing run: a thread (default), a forked worker process, which does not "
-        "share Python's GIL with the control thread (DAQP's factorisation stays on a helper "
-        "thread here; a retrained GP's parameters go with every job, its variance with the "
-        "first job after the retrain; on a thread where no child process can be made, as in "
-        "a daemonic Dask worker), or interleaved: on the control thread, in pieces "
-        "(prediction, rollout, propagation, condensing, sensitivities, factorisation, solve) "
-        "run in the periods' preparations after their own gradient steps, where the period "
-        "has room (one core, no lock shared; the same numbers as the thread)",
-    )
-    stage_jacobians: Literal["ad", "chained"] | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti: how the derivatives of a prediction step are formed: ad (CasADi's AD of "
-        "the whole step, the default) or chained (the elastic law's Jacobian formed once per "
-        "evaluation, with its value: a refresh's A, B (and the zero-order G) chained through "
-        "the integrator's stages, the gradient step's adjoint through the law's tangent, so "
-        "a GP's kernel sums are neither differentiated once per direction nor evaluated "
-        "twice; the same rollout bit for bit, derivatives a few ulp apart)",
-    )
-    condensing: Literal["numpy", "compiled"] | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti: where a refresh condenses the QP (the sensitivities G, the Hessian, the "
-        "gradient, the sensitivities to x_0): numpy (the default) or compiled, a C kernel "
-        "built once per machine with -O3 -march=native (the Hessian by a backward recursion, "
-        "no Y'Y product; the same QP to rounding, 1e-15 relative: closed loops within 1e-11 "
-        "rad of numpy's, except with a cautious cost, whose gradient amplifies rounding to "
-        "1e-6-1e-5 rad; numpy again, said in jit_error, without a compiler)",
-    )
-    qp_factorization: Literal["daqp", "lapack"] | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + daqp: who factorises the QP's Hessian at a refresh: daqp (its own "
-        "loops, O(nv^3)) or lapack (H = LL' by LAPACK, DAQP given the QP with an identity "
-        "Hessian; a few us more per solve in between); unset: lapack where refreshes "
-        "dominate (hessian_refresh 1, or n x horizon >= 100 inputs), else daqp",
-    )
-    jit: bool = spec(
-        True,
-        doc="compile the rti rollout and Jacobians to C (cached; falls "
-        "back to CasADi's virtual machine without a compiler)",
-    )
-    pd: PDConfig | None = spec(None, omit_if_none=True, doc="solver pd: its gains")
-    link_limits: LinkLimitsConfig | None = spec(
-        None, omit_if_none=True, doc="soft limits on the link positions over the horizon (rti)"
-    )
-    uncertainty: UncertaintyConfig | None = spec(
-        None, omit_if_none=True, doc="the GP's variance in the loop (rti, predictor law gp)"
-    )
 
 
 @dataclass(frozen=True)
