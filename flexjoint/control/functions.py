@@ -155,6 +155,56 @@ def _verified(lib: Path) -> bool:
         return False
 
 
+def compiler_and_cache() -> tuple[str, Path, str]:
+    """(the C compiler, the cache folder made and cleaned of dead writers' temp files, "") or
+    ("", the folder, why a library cannot be built)."""
+    cc = _compiler()
+    cache = cache_dir()
+    if cc is None:
+        return "", cache, "no C compiler found (gcc, cc or clang)"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        _clean_stale(cache)
+    except OSError as e:
+        return "", cache, f"cache folder {cache}: {e}"
+    return cc, cache, ""
+
+
+def build_library(
+    cc: str, flags: list[str], src_path: Path, lib: Path, tag: str, timeout: float = 300
+) -> str:
+    """Compile the C file ``src_path`` into the shared library ``lib`` unless a verified one
+    is there (its SHA-256 beside it matches); "" or why it failed. ``tag``: the writer's
+    temp-file prefix (its pid, for :func:`_clean_stale`). Nothing is deleted first: the
+    library appears by an atomic rename, complete, so a process loading it while another
+    builds it again loads a whole library; the checksum is written after it. The source and
+    the temp files are removed in any case."""
+    check = lib.with_name(lib.name + ".sha256")
+    part = lib.with_name(f"{tag}{lib.name}.tmp")
+    try:
+        if _verified(lib):
+            return ""
+        r = subprocess.run(
+            [cc, *flags, str(src_path), "-o", str(part), "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+        if r.returncode != 0:
+            return f"{cc} failed: {r.stderr.strip()[:200]}"
+        digest = _sha256(part)
+        os.replace(part, lib)
+        check_part = lib.with_name(f"{tag}{check.name}.tmp")
+        check_part.write_text(digest + "\n")
+        os.replace(check_part, check)  # the checksum exists only beside a whole library
+        return ""
+    except (OSError, subprocess.SubprocessError) as e:
+        return f"compilation failed: {e}"
+    finally:
+        src_path.unlink(missing_ok=True)
+        part.unlink(missing_ok=True)
+
+
 def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     """(native version of ``fn``, "") or (``fn`` itself, the reason it stays on the VM).
 
@@ -163,15 +213,9 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     (a kill mid-write, a truncated file) is compiled again, never loaded. Every temporary file
     is tagged with the pid of its writer and removed by the next compilation if that process
     is gone."""
-    cc = _compiler()
-    if cc is None:
-        return fn, "no C compiler found (gcc, cc or clang)"
-    cache = cache_dir()
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        _clean_stale(cache)
-    except OSError as e:
-        return fn, f"cache folder {cache}: {e}"
+    cc, cache, why = compiler_and_cache()
+    if why:
+        return fn, why
     tag = f".{os.getpid()}-"
     src_path = cache / f"{tag}{fn.name()}.c"
     try:
@@ -186,35 +230,14 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
     version = str(getattr(ca, "__version__", ""))
     key = hashlib.sha256((src + " ".join(flags) + version).encode()).hexdigest()[:20]
     lib = cache / f"{fn.name()}_{key}.so"
-    check = lib.with_name(lib.name + ".sha256")
-    part = cache / f"{tag}{lib.name}.tmp"
-    try:
-        if not _verified(lib):  # (nothing deleted first: the library appears by an atomic
-            # rename, complete, so a process loading it while another builds it again loads a
-            # whole library; the checksum follows it)
-            r = subprocess.run(
-                [cc, *flags, str(src_path), "-o", str(part), "-lm"],
-                capture_output=True,
-                text=True,
-                timeout=300,
-            )
-            if r.returncode != 0:
-                return fn, f"{cc} failed: {r.stderr.strip()[:200]}"
-            digest = _sha256(part)
-            os.replace(part, lib)
-            check_part = cache / f"{tag}{check.name}.tmp"
-            check_part.write_text(digest + "\n")
-            os.replace(check_part, check)  # the checksum exists only beside a whole library
-    except (OSError, subprocess.SubprocessError) as e:
-        return fn, f"compilation failed: {e}"
-    finally:
-        src_path.unlink(missing_ok=True)
-        part.unlink(missing_ok=True)
+    why = build_library(cc, flags, src_path, lib, tag)
+    if why:
+        return fn, why
     try:
         return ca.external(fn.name(), str(lib)), ""
     except RuntimeError as e:  # a foreign library: rebuild next time
         lib.unlink(missing_ok=True)
-        check.unlink(missing_ok=True)
+        lib.with_name(lib.name + ".sha256").unlink(missing_ok=True)
         return fn, f"loading {lib} failed: {e}"
 
 

@@ -32,7 +32,6 @@ import ctypes
 import hashlib
 import os
 import platform
-import subprocess
 from importlib import resources
 from pathlib import Path
 
@@ -86,18 +85,12 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
 def condense_kernel() -> tuple[ctypes.CDLL | None, str]:
     """(the loaded kernel, "") or (None, why there is none); (the kernel, a note) where it
     was built without -march=native (slower: the note says why)."""
-    from .functions import _clean_stale, _compiler, cache_dir
+    from .functions import compiler_and_cache
 
-    cc = _compiler()
-    if cc is None:
-        return None, "no C compiler found (gcc, cc or clang)"
+    cc, cache, why = compiler_and_cache()
+    if why:
+        return None, why
     src = (resources.files("flexjoint.control") / SOURCE).read_text()
-    cache = cache_dir()
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        _clean_stale(cache)
-    except OSError as e:
-        return None, f"cache folder {cache}: {e}"
     cpu = _cpu_tag()
     notes = [] if cpu else ["no CPU model to key a -march=native build by"]
     for flags in (FLAGS, FALLBACK_FLAGS) if cpu else (FALLBACK_FLAGS,):
@@ -121,37 +114,20 @@ def condense_kernel() -> tuple[ctypes.CDLL | None, str]:
 
 
 def _build(cc: str, flags: list[str], src: str, lib: Path, cache: Path) -> str:
-    """Compile ``src`` into ``lib`` unless a verified one is there; "" or why it failed.
-    Nothing is deleted first: the library appears by an atomic rename, complete, so a
-    process that loads it while another builds it again loads a whole library."""
-    from .functions import _sha256, _verified
+    """Compile ``src`` into ``lib`` unless a verified one is there; "" or why it failed
+    (:func:`~flexjoint.control.functions.build_library`: nothing deleted first, the library
+    renamed into place whole, its checksum last)."""
+    from .functions import _verified, build_library
 
     if _verified(lib):
         return ""
     tag = f".{os.getpid()}-"  # (the writer's pid, for _clean_stale) + the library's key
-    c_path, part = cache / f"{tag}{lib.stem}.c", cache / f"{tag}{lib.name}.tmp"
-    check = lib.with_name(lib.name + ".sha256")
+    c_path = cache / f"{tag}{lib.stem}.c"
     try:
         c_path.write_text(src)
-        r = subprocess.run(
-            [cc, *flags, str(c_path), "-o", str(part), "-lm"],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        if r.returncode != 0:
-            return f"{cc} failed: {r.stderr.strip()[:200]}"
-        digest = _sha256(part)
-        os.replace(part, lib)
-        check_part = cache / f"{tag}{check.name}.tmp"
-        check_part.write_text(digest + "\n")
-        os.replace(check_part, check)
-        return ""
-    except (OSError, subprocess.SubprocessError) as e:
+    except OSError as e:
         return f"compilation failed: {e}"
-    finally:
-        c_path.unlink(missing_ok=True)
-        part.unlink(missing_ok=True)
+    return build_library(cc, flags, c_path, lib, tag, timeout=120)
 
 
 __all__ = ["condense_kernel"]

@@ -230,7 +230,7 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
         calls.append(cmd)
         return real(cmd, **kw)
 
-    monkeypatch.setattr(native.subprocess, "run", run)
+    monkeypatch.setattr(functions.subprocess, "run", run)  # (the build: functions.build_library)
     lib, note = native.condense_kernel()
     assert lib is not None and "built without -march=native" in note, note
     assert len(calls) == 2  # the refused build, then the plain one
@@ -242,7 +242,7 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
         assert so.is_file()
         return run(cmd, **kw)
 
-    monkeypatch.setattr(native.subprocess, "run", run_checking)
+    monkeypatch.setattr(functions.subprocess, "run", run_checking)
     again, note = native.condense_kernel()
     assert again is not None and "built without -march=native" in note
     assert len(calls) == 3  # only the plain build again: the refused one is remembered
