@@ -181,6 +181,7 @@ def build_library(
     the temp files are removed in any case."""
     check = lib.with_name(lib.name + ".sha256")
     part = lib.with_name(f"{tag}{lib.name}.tmp")
+    check_part = lib.with_name(f"{tag}{check.name}.tmp")
     try:
         if _verified(lib):
             return ""
@@ -194,15 +195,14 @@ def build_library(
             return f"{cc} failed: {r.stderr.strip()[:200]}"
         digest = _sha256(part)
         os.replace(part, lib)
-        check_part = lib.with_name(f"{tag}{check.name}.tmp")
         check_part.write_text(digest + "\n")
         os.replace(check_part, check)  # the checksum exists only beside a whole library
         return ""
     except (OSError, subprocess.SubprocessError) as e:
         return f"compilation failed: {e}"
     finally:
-        src_path.unlink(missing_ok=True)
-        part.unlink(missing_ok=True)
+        for p in (src_path, part, check_part):
+            p.unlink(missing_ok=True)
 
 
 def compiled(fn: ca.Function) -> tuple[ca.Function, str]:

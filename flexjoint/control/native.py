@@ -103,7 +103,8 @@ def condense_kernel() -> tuple[ctypes.CDLL | None, str]:
         if not why:
             try:
                 loaded = _declare(ctypes.CDLL(str(lib)))
-            except OSError as e:  # left in place: the next build replaces it
+            except OSError as e:  # its checksum dropped: the next process builds it again
+                lib.with_name(lib.name + ".sha256").unlink(missing_ok=True)
                 why = f"loading {lib} failed: {e}"
             else:
                 _loaded[str(lib)] = loaded
@@ -125,7 +126,8 @@ def _build(cc: str, flags: list[str], src: str, lib: Path, cache: Path) -> str:
     c_path = cache / f"{tag}{lib.stem}.c"
     try:
         c_path.write_text(src)
-    except OSError as e:
+    except OSError as e:  # (a disk full part-way: no partial source left behind)
+        c_path.unlink(missing_ok=True)
         return f"compilation failed: {e}"
     return build_library(cc, flags, c_path, lib, tag, timeout=120)
 

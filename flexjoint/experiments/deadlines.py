@@ -219,24 +219,27 @@ def print_targets(targets: list[dict], echo: Echo) -> None:
 
 def targets_over_runs(summaries: list[dict]) -> list[dict]:
     """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
-    its ``targets``): per target, in TARGETS' order, {target, limits, runs (of the K in which
-    it had a row), met_runs, latency_met_runs, misses (the best row's steps over Ts, per
-    run), labels (the best row, per run)}. On a machine whose speed changes between runs one
-    run judges a target by one draw; K runs say how often it holds."""
+    its ``targets``): per target, in TARGETS' order, {target, limits, runs (K), met_runs,
+    latency_met_runs, misses (the best row's steps over Ts, per run), labels (the best row,
+    per run)}; a run in which the target had no row counts as not met and has None in both
+    lists. On a machine whose speed changes between runs one run judges a target by one draw;
+    K runs say how often it holds."""
     out = []
     for name, _, limits in TARGETS:
-        per_run = [t for s in summaries for t in s.get("targets", []) if t["target"] == name]
-        if not per_run:
+        per_run = [
+            next((t for t in s.get("targets", []) if t["target"] == name), None) for s in summaries
+        ]
+        if all(t is None for t in per_run):
             continue
         out.append(
             {
                 "target": name,
                 "limits": dict(limits),
-                "runs": len(per_run),
-                "met_runs": sum(bool(t["met"]) for t in per_run),
-                "latency_met_runs": sum(bool(t["latency_met"]) for t in per_run),
-                "misses": [int(t["deadline_misses"]) for t in per_run],
-                "labels": [t["label"] for t in per_run],
+                "runs": len(summaries),
+                "met_runs": sum(bool(t and t["met"]) for t in per_run),
+                "latency_met_runs": sum(bool(t and t["latency_met"]) for t in per_run),
+                "misses": [None if t is None else int(t["deadline_misses"]) for t in per_run],
+                "labels": [None if t is None else t["label"] for t in per_run],
             }
         )
     return out
@@ -251,7 +254,7 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
     held = sum(t["met_runs"] == t["runs"] for t in agg)
     echo(f"targets over {k} runs: {held} of {len(agg)} met in every run")
     for t in agg:
-        misses = " / ".join(str(m) for m in t["misses"])
+        misses = " / ".join("no row" if m is None else str(m) for m in t["misses"])
         echo(
             f"  {t['target']} ({_limits_text(t['limits'])} ms): met in {t['met_runs']} of "
             f"{t['runs']} runs, latency in {t['latency_met_runs']}; steps over Ts {misses}"

@@ -414,6 +414,12 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     assert lines[0] == "targets over 3 runs: 0 of 1 met in every run"
     assert "met in 2 of 3 runs" in lines[1] and "0 / 3 / 0" in lines[1]
 
+    gap = targets_over_runs([run_summary(0), {"targets": []}, run_summary(1)])
+    assert gap[0]["runs"] == 3 and gap[0]["met_runs"] == 1 and gap[0]["misses"] == [0, None, 1]
+    lines.clear()
+    print_targets_over_runs(gap, lines.append)
+    assert lines[0].startswith("targets over 3 runs") and "0 / no row / 1" in lines[1]
+
     calls = iter([0, 2])
     monkeypatch.setattr(bench, "bench_command", lambda *a, **k: run_summary(next(calls)))
     res = CliRunner().invoke(app, ["bench", "--repeat", "2"])

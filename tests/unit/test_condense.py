@@ -247,3 +247,45 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
     assert again is not None and "built without -march=native" in note
     assert len(calls) == 3  # only the plain build again: the refused one is remembered
     assert functions._verified(so)
+
+
+_KERNEL_PROBE = (
+    "from flexjoint.control.native import condense_kernel\n"
+    "lib, note = condense_kernel()\n"
+    "print(lib is not None, repr(note))\n"
+)
+
+
+def test_a_verified_kernel_that_does_not_load_is_built_again(tmp_path):
+    """A library whose checksum matches but which does not load (built elsewhere, damaged
+    after its checksum): that process falls back (and says why) and drops the checksum, so
+    the next process builds it again instead of failing on it forever. (Fresh processes: a
+    process that loaded a library gets it back from the loader by name.)"""
+    import os
+    import subprocess
+    import sys
+
+    from flexjoint.control import functions
+
+    if functions._compiler() is None:
+        pytest.skip("no C compiler here")
+    env = {**os.environ, "FLEXJOINT_CACHE": str(tmp_path)}
+
+    def probe():
+        r = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], env=env, capture_output=True,
+                           text=True, timeout=120)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        return r.stdout.strip()
+
+    assert probe() == "True ''"
+    libs = sorted(tmp_path.glob("fj_condense_*.so"))
+    assert len(libs) == 1
+    so = libs[0]
+    so.write_bytes(b"not a library" * 100)
+    so.with_name(so.name + ".sha256").write_text(functions._sha256(so) + "\n")
+    assert functions._verified(so)
+    out = probe()  # falls back to the build without -march=native, says why
+    assert out.startswith("True") and "loading" in out, out
+    assert not so.with_name(so.name + ".sha256").exists()
+    assert probe() == "True ''"  # the next process: built again and loaded
+    assert functions._verified(so)
