@@ -108,9 +108,9 @@ class CondensedQP:
             self.ubx[n * N :] = np.inf
         self.H = np.zeros((nv, nv))
         self._G = np.zeros((N, nx, n * N))
-        # the recursions' operand and result views of each buffer, made once (keyed by the
-        # buffer: a background refresh swaps the buffers of two QPs); 0.6 us a stage less
-        self._views: dict[int, tuple[np.ndarray, list]] = {}
+        # what is derived from a buffer once (the recursions' views, the kernel's addresses),
+        # keyed by the buffer: a background refresh swaps the buffers of two QPs
+        self._derived: dict[tuple[int, str], tuple[np.ndarray, Any]] = {}
         if kernel is not None:  # the kernel's weights and work buffers (module docstring)
             C = np.asarray(cost.C, dtype=float)
             has_stage = cost.has_stage and N > 1
@@ -121,7 +121,6 @@ class CondensedQP:
                 np.zeros((nx, nx)),
                 np.zeros((nx, nx)),
             )
-            self._ptrs: dict[int, tuple[np.ndarray, int]] = {}
         kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
         self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
         # stage cost rows: a diagonal selection (the report's design) or a general C
@@ -281,27 +280,29 @@ class CondensedQP:
                 self.keep_sensitivities()
         return cost0
 
+    def _once(self, buf: np.ndarray, what: str, make: Any) -> Any:
+        """``make(buf)``, made once per buffer (the entry keeps the buffer alive, so its id
+        is not reused while the entry stands; a buffer swapped in gets its own)."""
+        got = self._derived.get((id(buf), what))
+        if got is None or got[0] is not buf:
+            got = self._derived[(id(buf), what)] = (buf, make(buf))
+        return got[1]
+
     def _steps(self, buf: np.ndarray, causal: bool) -> list:
         """(operand, result) views of the recursion buf[k] = A_k buf[k-1], k = 1 .. N-1
         (``causal``: the first k n columns only; the rest stay zero), made once per buffer."""
-        got = self._views.get(id(buf))
-        if got is None or got[0] is not buf:
-            n, N = self.prob.n, self.prob.N
-            if causal:
-                views = [(buf[k - 1, :, : k * n], buf[k, :, : k * n]) for k in range(1, N)]
-            else:
-                views = list(zip(buf[:-1], buf[1:]))
-            got = self._views[id(buf)] = (buf, views)
-        return got[1]
+        n, N = self.prob.n, self.prob.N
+        if causal:
+            return self._once(
+                buf,
+                "causal",
+                lambda b: [(b[k - 1, :, : k * n], b[k, :, : k * n]) for k in range(1, N)],
+            )
+        return self._once(buf, "steps", lambda b: list(zip(b[:-1], b[1:])))
 
     def _ptr(self, a: np.ndarray) -> int:
         """The address of ``a``'s data (C-contiguous float64), looked up once per array."""
-        got = self._ptrs.get(id(a))
-        if got is None or got[0] is not a:
-            if a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise TypeError(f"the kernel needs C-contiguous float64, got {a.dtype} {a.shape}")
-            got = self._ptrs[id(a)] = (a, a.ctypes.data)
-        return got[1]
+        return self._once(a, "ptr", _address)
 
     def _compiled(self, A: np.ndarray, B: np.ndarray, dX: np.ndarray) -> np.ndarray:
         """The kernel's refresh (module docstring): G, H[:nU, :nU] with its constants and
@@ -525,6 +526,13 @@ class CondensedQP:
         viol = float(t.max())
         np.subtract(av, self._ub_all, out=t)
         return max(0.0, viol, float(t.max()))
+
+
+def _address(a: np.ndarray) -> int:
+    """The address of the data of ``a``, which the C kernel reads or writes."""
+    if a.dtype != np.float64 or not a.flags.c_contiguous:
+        raise TypeError(f"the kernel needs C-contiguous float64, got {a.dtype} {a.shape}")
+    return a.ctypes.data
 
 
 __all__ = ["CondensedQP", "smooth_matrices", "stage_matrices"]

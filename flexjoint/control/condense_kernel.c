@@ -149,13 +149,12 @@ void fj_sensitivities(int N, int nx, int n, const double *A, const double *W, do
     }
 }
 
-/* fj_factor: H (nv, nv) = U'U (Cholesky, U upper: L = U'), Li = L^-1 = (U^-1)' (lower), and
-   the rows of the QP in w = L'v: M = [L^-T; A L^-T] = [U^-1; A U^-1] ((nv + ncon, nv); A
-   (ncon, nv)). Only the lower triangle of H is read. Every inner loop runs along a row (an
-   axpy, which vectorises; a dot product's sum would not be reordered). U: (nv, nv) work.
-   Returns 0, or k + 1 when the k-th pivot is not positive (or NaN). */
-int fj_factor(int nv, int ncon, const double *H, const double *A, double *U, double *Li,
-              double *M)
+/* fj_factor: H (nv, nv) = U'U (Cholesky, U upper: L = U'), Li = L^-1 = (U^-1)' (lower) and
+   M (nv, nv) = U^-1 = L^-T, the bound rows of the QP in w = L'v (its other rows, A L^-T, are
+   a BLAS product on the Python side). Only the lower triangle of H is read. Every inner loop
+   runs along a row (an axpy, which vectorises; a dot product's sum would not be reordered).
+   U: (nv, nv) work. Returns 0, or k + 1 when the k-th pivot is not positive (or NaN). */
+int fj_factor(int nv, const double *H, double *U, double *Li, double *M)
 {
     for (int i = 0; i < nv; ++i) {
         double *Ur = U + (size_t)i * nv;
@@ -191,16 +190,5 @@ int fj_factor(int nv, int ncon, const double *H, const double *A, double *U, dou
     }
     for (int r = 0; r < nv; ++r)  /* Li = V' */
         for (int c = 0; c < nv; ++c) Li[(size_t)r * nv + c] = M[(size_t)c * nv + r];
-    for (int r = 0; r < ncon; ++r) {  /* M[nv + r] = A[r] V */
-        const double *Ar = A + (size_t)r * nv;
-        double *Mr = M + (size_t)(nv + r) * nv;
-        for (int c = 0; c < nv; ++c) Mr[c] = 0.0;
-        for (int k = 0; k < nv; ++k) {
-            const double a = Ar[k];
-            if (a == 0.0) continue;  /* (the rows are sparse: a box row reads its theta rows) */
-            const double *Vk = M + (size_t)k * nv;
-            for (int c = k; c < nv; ++c) Mr[c] += a * Vk[c];
-        }
-    }
     return 0;
 }

@@ -2,7 +2,7 @@
 
 Its functions: ``fj_condense`` and ``fj_sensitivities`` (the refresh's QP and its
 sensitivities to x_0, called by :class:`~flexjoint.control.condense.CondensedQP`) and
-``fj_factor`` (H = LL', L^-1 and the rows [L^-T; A L^-T] of the QP in w = L'v, called by
+``fj_factor`` (H = LL', L^-1 and L^-T, the bound rows of the QP in w = L'v, called by
 :class:`~flexjoint.control.qp.DAQPBackend` with ``qp_factorization: lapack`` in place of
 LAPACK).
 
@@ -77,7 +77,7 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fj_condense.restype = None
     lib.fj_sensitivities.argtypes = [i, i, i, p, p, p, p]
     lib.fj_sensitivities.restype = None
-    lib.fj_factor.argtypes = [i, i, p, p, p, p, p]
+    lib.fj_factor.argtypes = [i, p, p, p, p]
     lib.fj_factor.restype = i
     return lib
 

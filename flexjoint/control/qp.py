@@ -116,9 +116,7 @@ class DAQPBackend:
                 self._L = np.zeros_like(self._Li)
             ptr = qp._ptr  # (H: the QP's own array, which a background refresh swaps)
             nv = qp.nv  # the kernel: U'U = H, L^-1 and M[:nv] = L^-T; the rows A L^-T by BLAS
-            info = qp.kernel.fj_factor(
-                nv, 0, ptr(qp.H), ptr(qp.A), ptr(self._L), ptr(self._Li), ptr(self._M)
-            )
+            info = qp.kernel.fj_factor(nv, ptr(qp.H), ptr(self._L), ptr(self._Li), ptr(self._M))
             if info != 0 or not np.isfinite(self._Li).all():
                 return False
             if qp.ncon:

@@ -268,7 +268,8 @@ class VarianceEvaluator:
                 zi = d.inputs(j, Z)
                 ls = np.broadcast_to(np.asarray(d.lengthscales[j], dtype=float), (zi.shape[1],))
                 diff = zi[:, None, :] - Xi[None, :, :]  # (k, m, dims) [rad]
-                rho = np.sqrt(np.einsum("kmd,kmd->km", diff / ls, diff / ls))
+                scaled = diff / ls
+                rho = np.sqrt(np.einsum("kmd,kmd->km", scaled, scaled))
                 if d.kernel == "rbf":  # dr/dz_d = -f(rho) (z_d - x_d) / l_d^2
                     f = np.exp(-0.5 * rho**2)
                     r = f
