@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .native import CompiledCondensing, address
 from .problem import Problem
 
 
@@ -111,16 +112,9 @@ class CondensedQP:
         # what is derived from a buffer once (the recursions' views, the kernel's addresses),
         # keyed by the buffer: a background refresh swaps the buffers of two QPs
         self._derived: dict[tuple[int, str], tuple[np.ndarray, Any]] = {}
-        if kernel is not None:  # the kernel's weights and work buffers (module docstring)
-            C = np.asarray(cost.C, dtype=float)
-            has_stage = cost.has_stage and N > 1
-            self._Qs = np.ascontiguousarray(C.T @ C) if has_stage else np.zeros((nx, nx))
-            self._QN, self._q = np.zeros((nx, nx)), np.zeros((N, nx))
-            self._W, self._Pw, self._Tw = (
-                np.zeros((N, n, nx)),
-                np.zeros((nx, nx)),
-                np.zeros((nx, nx)),
-            )
+        self._compiled: Any = None  # the kernel's side: its weights, work buffers, calls
+        if kernel is not None:
+            self._compiled = CompiledCondensing(kernel, prob)
         kk, jj = np.meshgrid(np.arange(N), np.arange(n), indexing="ij")
         self._bk, self._bj = kk.ravel(), (kk * n + jj).ravel()
         # stage cost rows: a diagonal selection (the report's design) or a general C
@@ -231,8 +225,7 @@ class CondensedQP:
         H, g = self.H, self.g
         Y: np.ndarray | None = None
         if self.kernel is not None:  # G, H (constants included) and g in C
-            A = self._compiled(A, B, dX)  # (A: its contiguous stage-major form)
-            rr = self._rr
+            A, rr = self._compiled.condense(self, A, B, dX)  # (A: stage-major, contiguous)
         else:
             cost = pr.cost
             Lt = cost.L
@@ -302,38 +295,7 @@ class CondensedQP:
 
     def _ptr(self, a: np.ndarray) -> int:
         """The address of ``a``'s data (C-contiguous float64), looked up once per array."""
-        return self._once(a, "ptr", _address)
-
-    def _compiled(self, A: np.ndarray, B: np.ndarray, dX: np.ndarray) -> np.ndarray:
-        """The kernel's refresh (module docstring): G, H[:nU, :nU] with its constants and
-        g[:nU] filled, r'r into ``_rr``; returns A (N, 4n, 4n) stage-major and contiguous
-        (each stage A_k column-major, as ``rti_lin`` gives it), for the sensitivities."""
-        pr = self.prob
-        n, N, nx = pr.n, pr.N, 4 * pr.n
-        cost = pr.cost
-        Lt = cost.L
-        kernel = self.kernel
-        Ak = np.ascontiguousarray(A.transpose(0, 2, 1), dtype=np.float64)  # (views: rti_lin's
-        Bk = np.ascontiguousarray(B.transpose(0, 2, 1), dtype=np.float64)  # flat outputs)
-        np.matmul(Lt.T, Lt, out=self._QN)
-        q = self._q  # q_k = C'C (x_{k+1} - x_ref), L'L (x_N - x_ref) last
-        rt = cost.terminal_residual(dX[:, -1])
-        rr = float(rt @ rt)
-        if cost.has_stage and N > 1:
-            rs = cost.stage_residual(dX[:, :-1])
-            rr += float(np.sum(rs * rs))
-            np.matmul(self._Qs, dX[:, :-1], out=q[:-1].T)
-        else:
-            q[:-1] = 0.0
-        np.matmul(Lt.T, rt, out=q[-1])
-        self._rr = rr
-        ptr = self._ptr
-        kernel.fj_condense(
-            N, nx, n, Ak.ctypes.data, Bk.ctypes.data, ptr(q), ptr(self._Qs), ptr(self._QN),
-            ptr(self._G), ptr(self.H), self.nv, ptr(self._Hconst), ptr(self.g),
-            ptr(self._W), ptr(self._Pw), ptr(self._Tw),
-        )  # fmt: skip
-        return Ak
+        return self._once(a, "ptr", address)
 
     def keep_sensitivities(self) -> None:
         """The sensitivities of the last :meth:`linearised` (``sensitivities=False``), kept:
@@ -352,8 +314,7 @@ class CondensedQP:
         cost = pr.cost
         kernel = self.kernel
         if kernel is not None:  # Gx and 2 Y'Yx = 2 W Gx in C (A: stage-major, contiguous)
-            ptr = self._ptr
-            kernel.fj_sensitivities(N, nx, n, A.ctypes.data, ptr(self._W), ptr(Gx), ptr(self._Wx))
+            self._compiled.sensitivities(self, A)
             self._Y = self._Yx = None
         else:
             Gx[0] = A[0]
@@ -526,13 +487,6 @@ class CondensedQP:
         viol = float(t.max())
         np.subtract(av, self._ub_all, out=t)
         return max(0.0, viol, float(t.max()))
-
-
-def _address(a: np.ndarray) -> int:
-    """The address of the data of ``a``, which the C kernel reads or writes."""
-    if a.dtype != np.float64 or not a.flags.c_contiguous:
-        raise TypeError(f"the kernel needs C-contiguous float64, got {a.dtype} {a.shape}")
-    return a.ctypes.data
 
 
 __all__ = ["CondensedQP", "smooth_matrices", "stage_matrices"]

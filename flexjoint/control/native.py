@@ -34,6 +34,9 @@ import os
 import platform
 from importlib import resources
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 SOURCE = "condense_kernel.c"
 FLAGS = ["-O3", "-march=native", "-fPIC", "-shared", "-w"]
@@ -132,4 +135,66 @@ def _build(cc: str, flags: list[str], src: str, lib: Path, cache: Path) -> str:
     return build_library(cc, flags, c_path, lib, tag, timeout=120)
 
 
-__all__ = ["condense_kernel"]
+def address(a: np.ndarray) -> int:
+    """The address of the data of ``a``, which the C kernel reads or writes."""
+    if a.dtype != np.float64 or not a.flags.c_contiguous:
+        raise TypeError(f"the kernel needs C-contiguous float64, got {a.dtype} {a.shape}")
+    return a.ctypes.data
+
+
+class CompiledCondensing:
+    """The kernel's side of a :class:`~flexjoint.control.condense.CondensedQP` of ``prob``:
+    its weights (C'C), its work buffers (P, W_k = B_k' P_{k+1}, the gradient's q_k) and the
+    calls, on the QP's own buffers (whose addresses the QP looks up, :meth:`CondensedQP._ptr`:
+    a background refresh swaps them between two QPs, each with one of these)."""
+
+    def __init__(self, lib: ctypes.CDLL, prob: Any):
+        self.lib = lib
+        n, N, nx = prob.n, prob.N, 4 * prob.n
+        cost = prob.cost
+        C = np.asarray(cost.C, dtype=float)
+        has_stage = cost.has_stage and N > 1
+        self._Qs = np.ascontiguousarray(C.T @ C) if has_stage else np.zeros((nx, nx))
+        self._QN, self._q = np.zeros((nx, nx)), np.zeros((N, nx))
+        self._W = np.zeros((N, n, nx))
+        self._Pw, self._Tw = np.zeros((nx, nx)), np.zeros((nx, nx))
+
+    def condense(self, qp: Any, A: np.ndarray, B: np.ndarray, dX: np.ndarray) -> tuple:
+        """The refresh (``fj_condense``): qp's G, H[:nU, :nU] with its constants and g[:nU]
+        filled; returns (A (N, 4n, 4n) stage-major and contiguous, each stage A_k
+        column-major as ``rti_lin`` gives it, for :meth:`sensitivities`; r'r)."""
+        pr = qp.prob
+        n, N, nx = pr.n, pr.N, 4 * pr.n
+        cost = pr.cost
+        Lt = cost.L
+        Ak = np.ascontiguousarray(A.transpose(0, 2, 1), dtype=np.float64)  # (views: rti_lin's
+        Bk = np.ascontiguousarray(B.transpose(0, 2, 1), dtype=np.float64)  # flat outputs)
+        np.matmul(Lt.T, Lt, out=self._QN)
+        q = self._q  # q_k = C'C (x_{k+1} - x_ref), L'L (x_N - x_ref) last
+        rt = cost.terminal_residual(dX[:, -1])
+        rr = float(rt @ rt)
+        if cost.has_stage and N > 1:
+            rs = cost.stage_residual(dX[:, :-1])
+            rr += float(np.sum(rs * rs))
+            np.matmul(self._Qs, dX[:, :-1], out=q[:-1].T)
+        else:
+            q[:-1] = 0.0
+        np.matmul(Lt.T, rt, out=q[-1])
+        ptr = qp._ptr
+        self.lib.fj_condense(
+            N, nx, n, Ak.ctypes.data, Bk.ctypes.data, ptr(q), ptr(self._Qs), ptr(self._QN),
+            ptr(qp._G), ptr(qp.H), qp.nv, ptr(qp._Hconst), ptr(qp.g),
+            ptr(self._W), ptr(self._Pw), ptr(self._Tw),
+        )  # fmt: skip
+        return Ak, rr
+
+    def sensitivities(self, qp: Any, Ak: np.ndarray) -> None:
+        """Gx and 2 Y'Yx = 2 W Gx (``fj_sensitivities``) into qp's buffers, from the A of
+        the last :meth:`condense` (stage-major) and its W."""
+        pr, ptr = qp.prob, qp._ptr
+        self.lib.fj_sensitivities(
+            pr.N, 4 * pr.n, pr.n, Ak.ctypes.data, ptr(self._W), ptr(qp._Gx), ptr(qp._Wx)
+        )
+
+
+__all__ = ["condense_kernel", "CompiledCondensing", "address"]
