@@ -89,7 +89,6 @@ class BackgroundRefresh:
     WORKERS = ("thread", "process", "interleaved")
 
     def __init__(self, ctrl: Any, lin: Any, lead: int, worker: str = "thread"):
-        from ..model.integrators import discretize
 
         prob: Problem = ctrl.prob
         self.ctrl = ctrl
@@ -103,8 +102,7 @@ class BackgroundRefresh:
         self._rollout = Buffered(lin)  # the worker's own buffers and functions
         self._tff = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
         self._rollout.bind({3: self._tff}, {})
-        F_dt = discretize(prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt")
-        self._predict = Buffered(F_dt)
+        self._predict = Buffered(ctrl._predict.fn)  # (the controller's F_dt, compiled or not)
         # the propagation in buffers of its own: the loop propagates too while a job runs
         # (the U3 record of an online run at each new model, simulate._steps)
         self._zo = None if ctrl._zo is None else Buffered(ctrl._zo.fn)

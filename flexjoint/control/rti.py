@@ -180,7 +180,13 @@ class RTIController(VarianceInTheLoop, Controller):
             F_dt = discretize(
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
-            self._predict = Buffered(F_dt)  # one control period ahead, the applied torque
+            # compiled as the rollout is (a GP inside RK4: 34 -> 8 us a call, bit for bit
+            # the VM's numbers, test); a worker's predictor is a Buffered of the same
+            native, err = compiled(F_dt) if jit else (F_dt, "jit off")
+            self.jit_used["F_dt"] = native is not F_dt
+            if err:
+                self.jit_error = "; ".join(e for e in (self.jit_error, f"F_dt: {err}") if e)
+            self._predict = Buffered(native)  # one control period ahead, the applied torque
         # the whole refresh on a worker thread, taken up L steps after it starts
         self._bg: BackgroundRefresh | None = None
         self._bg_resubmit = False  # a new model: submit a job at the next preparation

@@ -547,3 +547,36 @@ def test_buffered_warm_runs_the_function_on_copies_and_changes_nothing():
     np.testing.assert_array_equal(src, [0.1, 0.2, 0.3])
     f()
     np.testing.assert_array_equal(out, np.sin(src) + 1)
+
+
+def test_the_compiled_predictor_is_the_vm_one_bit_for_bit(model_and_data, configs_dir):
+    """With split phases the one-period predictor F_dt (the GP inside RK4 here) is compiled
+    as the rollout is (``jit_used['F_dt']``), and its numbers are CasADi's VM's bit for bit
+    at random states and torques; a background worker's predictor is the same function. With
+    ``mpc.jit: false`` it stays on the VM and ``jit_error`` says so."""
+    from flexjoint.config import load
+    from flexjoint.control import build_controller
+    from flexjoint.control.functions import Buffered
+    from flexjoint.learning.models import load_law
+    from flexjoint.model import build_robot
+    from flexjoint.model.integrators import discretize
+
+    gp_law = load_law(model_and_data[0], "gp")
+    sets = [*EVERY, "mpc.background_refresh=3"]
+    cfg = load(configs_dir / "experiments/case1_nominal_near_limit.yaml", sets)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, gp_law, cfg.mpc, cfg.sim.dt, np.asarray(cfg.case.q_goal))
+    if not ctrl.jit_used.get("F_dt"):
+        pytest.skip(f"no compiled code here: {ctrl.jit_error}")
+    pr = ctrl.prob
+    vm = Buffered(discretize(pr.robot.dynamics(pr.law), pr.dt, pr.integrator, 1, name="F_dt"))
+    assert ctrl._bg is not None and ctrl._bg._predict.fn is ctrl._predict.fn
+    rng = np.random.default_rng(3)
+    x0 = robot.rest_state(cfg.case.q_start)
+    for _ in range(50):
+        x = x0 + 0.1 * rng.standard_normal(x0.size)
+        tau = 5.0 * rng.standard_normal(pr.n)
+        np.testing.assert_array_equal(ctrl._predict(x, tau, pr.p)[0], vm(x, tau, pr.p)[0])
+    off = load(configs_dir / "experiments/case1_nominal_near_limit.yaml", [*sets, "mpc.jit=false"])
+    ctrl = build_controller(robot, gp_law, off.mpc, off.sim.dt, np.asarray(off.case.q_goal))
+    assert ctrl.jit_used["F_dt"] is False and "F_dt: jit off" in ctrl.jit_error
