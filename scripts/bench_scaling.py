@@ -1,7 +1,7 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
 Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L
-[--interleaved]] [--compiled]
+[--interleaved]] [--compiled] [--repeat K]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
@@ -14,6 +14,9 @@ in the control thread's slack, ``mpc.background_worker: interleaved``). The base
 QP's Hessian by default (``mpc.qp_factorization``), a row with DAQP's own factorisation
 follows as the baseline. ``--compiled`` adds, after each 2R and 3R row, the same with the
 refresh's condensing in C (``mpc.condensing: compiled``; the row before is its baseline).
+``--repeat K`` runs all the rows K times, one pass after the other, and ends with the median
+of each number over the K passes and each pass's steps over Ts (on a VM whose speed changes
+from minute to minute one pass is one draw).
 """
 
 from __future__ import annotations
@@ -48,6 +51,8 @@ def row(label: str, cfg) -> dict:
     if prep is not None:
         p = np.asarray(prep)[np.asarray(prep) > 0] * 1e3
         extra = f"  preparation p50 {np.median(p):.3f} max {p.max():.3f} ms" if p.size else ""
+        if p.size:
+            out["prep_p50"], out["prep_max"] = float(np.median(p)), float(p.max())
     print(
         f"  {label:34s} p50 {out['p50']:.3f}  p99 {out['p99']:.3f}  max {out['max']:.3f} ms"
         f"  over Ts {out['over']} (CPU time over Ts {out['cpu_over']}){extra}",
@@ -57,9 +62,6 @@ def row(label: str, cfg) -> dict:
 
 
 def main() -> None:
-    from flexjoint.config import load
-    from flexjoint.control.rti import RTIController
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=0.5)
     ap.add_argument("--split", action="store_true")
@@ -67,7 +69,44 @@ def main() -> None:
     ap.add_argument("--background", type=int, default=0, metavar="L")
     ap.add_argument("--interleaved", action="store_true")
     ap.add_argument("--compiled", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, metavar="K")
     a = ap.parse_args()
+    passes: list[list[dict]] = []
+    for k in range(max(1, a.repeat)):
+        if a.repeat > 1:
+            print(f"== pass {k + 1} of {a.repeat}", flush=True)
+        passes.append(one_pass(a))
+    if a.repeat > 1:
+        print_medians(passes)
+
+
+def print_medians(passes: list[list[dict]]) -> None:
+    """Per row (by label, in the first pass's order): the median of p50 / p99 / max (and the
+    preparation's p50 / max) over the passes, and each pass's steps over Ts."""
+    print(f"medians over {len(passes)} passes (ms; steps over Ts in each pass):")
+    by: dict[str, list[dict]] = {}
+    for rows in passes:
+        for r in rows:
+            by.setdefault(r["label"], []).append(r)
+    for label, rs in by.items():
+        med = {k: float(np.median([r[k] for r in rs])) for k in ("p50", "p99", "max")}
+        prep = ""
+        if all("prep_p50" in r for r in rs):
+            pp = np.median([r["prep_p50"] for r in rs]), np.median([r["prep_max"] for r in rs])
+            prep = f"  preparation p50 {pp[0]:.3f} max {pp[1]:.2f}"
+        over = " / ".join(str(r["over"]) for r in rs)
+        print(
+            f"  {label:34s} p50 {med['p50']:.3f}  p99 {med['p99']:.3f}  max {med['max']:.3f}"
+            f"  over Ts {over}{prep}"
+        )
+
+
+def one_pass(a: argparse.Namespace) -> list[dict]:
+    """All the rows once (the options ``a``); their numbers, in order."""
+    from flexjoint.config import load
+    from flexjoint.control.rti import RTIController
+
+    out: list[dict] = []
     d = [f"sim.duration={a.duration}"]
     model = ROOT / "results" / "models" / "rich.h5"
     variants = [[]] + ([["mpc.split_phases=true"]] if a.split else [])
@@ -86,17 +125,18 @@ def main() -> None:
         tag += " interleaved" if len(v) > 3 else ""
         for N in (10, 30, 60, 100):
             sets = [*d, f"mpc.horizon={N}", *v]
-            row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets))
+            out.append(row(f"2R, N = {N}{tag}", load(EXP / "case1_nominal.yaml", sets)))
             if a.compiled:  # the refresh's condensing in C (control/condense_kernel.c)
                 cc = [*sets, "mpc.condensing=compiled"]
-                row(f"2R, N = {N}{tag}, compiled", load(EXP / "case1_nominal.yaml", cc))
+                out.append(row(f"2R, N = {N}{tag}, compiled", load(EXP / "case1_nominal.yaml", cc)))
             if 2 * N >= RTIController.LAPACK_INPUTS:  # the baseline: DAQP factorises H itself
                 daqp = [*sets, "mpc.qp_factorization=daqp"]
-                row(f"2R, N = {N}{tag}, DAQP factorises", load(EXP / "case1_nominal.yaml", daqp))
-        row(f"3R, N = 30{tag}", load(EXP / "3r_nominal.yaml", [*d, *v]))
+                cfg = load(EXP / "case1_nominal.yaml", daqp)
+                out.append(row(f"2R, N = {N}{tag}, DAQP factorises", cfg))
+        out.append(row(f"3R, N = 30{tag}", load(EXP / "3r_nominal.yaml", [*d, *v])))
         if a.compiled:
             cc = [*d, *v, "mpc.condensing=compiled"]
-            row(f"3R, N = 30{tag}, compiled", load(EXP / "3r_nominal.yaml", cc))
+            out.append(row(f"3R, N = 30{tag}, compiled", load(EXP / "3r_nominal.yaml", cc)))
         if model.exists():
             for m in (20, 100):
                 cfg = load(
@@ -108,7 +148,8 @@ def main() -> None:
                         *v,
                     ],
                 )
-                row(f"2R, N = 30, GP {m} points{tag}", cfg)
+                out.append(row(f"2R, N = 30, GP {m} points{tag}", cfg))
+    return out
 
 
 if __name__ == "__main__":
