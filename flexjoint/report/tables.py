@@ -129,7 +129,8 @@ def write_table(rows: list[dict], columns: list[tuple[str, str]], stem: Path) ->
         w.writerow(keys)
         for r in rows:
             w.writerow(["" if r.get(k) is None else r.get(k) for k in keys])
-    lines = ["| " + " | ".join(h for _, h in columns) + " |", "|" + "---|" * len(columns)]
+    head = " | ".join(h.replace("|", "\\|") for _, h in columns)  # (|q| in a header: escaped)
+    lines = ["| " + head + " |", "|" + "---|" * len(columns)]
     for r in rows:
         lines.append("| " + " | ".join(_fmt(r.get(k)).replace("|", "\\|") for k in keys) + " |")
     Path(f"{stem}.md").write_text("\n".join(lines) + "\n")

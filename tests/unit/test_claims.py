@@ -138,3 +138,22 @@ def test_tracking_claims_from_known_numbers():
     }
     assert t2["pd"].verdict == "partly"
     assert t2["slow"].verdict == "not measured"  # the exact-state run never came to rest
+
+
+def test_a_pipe_in_a_table_header_is_escaped(tmp_path):
+    """A column header with '|' (a norm: RMS ||q - q_ref||) is escaped in the Markdown table,
+    so that its header row has as many cells as its rows (the tracking table had 19 against
+    13); the CSV keeps the keys."""
+    import re
+
+    from flexjoint.report.tables import write_table
+
+    cols = [("a", "RMS ||q - q_ref|| [mrad]"), ("b", "max |tau| [Nm]")]
+    write_table([{"a": 1.0, "b": "x|y"}], cols, tmp_path / "t")
+    head, _, row = (tmp_path / "t.md").read_text().splitlines()
+
+    def cells(line):
+        return len(re.split(r"(?<!\\)\|", line)) - 2
+
+    assert cells(head) == cells(row) == 2
+    assert (tmp_path / "t.csv").read_text().splitlines()[0] == "a,b"
