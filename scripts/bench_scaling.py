@@ -1,7 +1,7 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
 Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L
-[--interleaved]] [--compiled] [--repeat K]
+[--interleaved]] [--compiled] [--repeat K] [--paced]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
@@ -16,7 +16,9 @@ follows as the baseline. ``--compiled`` adds, after each 2R and 3R row, the same
 refresh's condensing in C (``mpc.condensing: compiled``; the row before is its baseline).
 ``--repeat K`` runs all the rows K times, one pass after the other, and ends with the median
 of each number over the K passes and each pass's steps over Ts (on a VM whose speed changes
-from minute to minute one pass is one draw).
+from minute to minute one pass is one draw). ``--paced`` runs every row on the wall clock
+(``sim.realtime`` with ``realtime_wait: spin``): each step starts at its sample instant, so
+that a background worker has its L periods of 1 ms (unpaced they pass in tenths of that).
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ def main() -> None:
     ap.add_argument("--interleaved", action="store_true")
     ap.add_argument("--compiled", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, metavar="K")
+    ap.add_argument("--paced", action="store_true")
     a = ap.parse_args()
     passes: list[list[dict]] = []
     for k in range(max(1, a.repeat)):
@@ -108,6 +111,8 @@ def one_pass(a: argparse.Namespace) -> list[dict]:
 
     out: list[dict] = []
     d = [f"sim.duration={a.duration}"]
+    if a.paced:  # on the wall clock, a busy wait to each sample instant (as on a robot)
+        d += ["sim.realtime=true", "sim.realtime_wait=spin"]
     model = ROOT / "results" / "models" / "rich.h5"
     variants = [[]] + ([["mpc.split_phases=true"]] if a.split else [])
     if a.every:

@@ -163,6 +163,14 @@ class SimConfig:
         doc="pace the loop on the wall clock: each step sleeps until its sample instant "
         "k Ts, as on a robot (idle time between steps as there); the numbers are the same",
     )
+    realtime_wait: Literal["sleep", "spin"] | None = spec(
+        None,
+        omit_if_none=True,
+        doc="how a paced loop (sim.realtime) waits for the sample instant: sleep (the "
+        "default; the CPU idles, and on a VM it wakes with cold caches) or spin (a busy "
+        "wait that keeps the control thread on its CPU, as a real-time controller on its own "
+        "core does); the numbers are the same",
+    )
 
 
 SECTIONS = {
@@ -402,6 +410,10 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
     if dt_pred < sim.dt * (1 - 1e-9):
         raise ctx.error(
             "mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s", other="sim.dt"
+        )
+    if sim.realtime_wait is not None and not sim.realtime:
+        raise ctx.error(
+            "sim.realtime_wait", "needs a paced loop (sim.realtime: true)", other="sim.realtime"
         )
     if mpc.horizon * dt_pred > sim.duration + 1e-12:
         raise ctx.error(

@@ -42,6 +42,12 @@ COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/n
 # LAPACK's Cholesky (in C with COMPILED) and DAQP given the QP with an identity Hessian: with
 # 130 link rows DAQP's own transform of them made the factorisation 0.36-0.54 against 0.25 ms
 LAPACK = ["mpc.qp_factorization=lapack"]
+# paced on the wall clock as on a robot, waiting for each sample instant by a busy wait
+# (sim.realtime_wait: spin: the control thread keeps its CPU and caches, where the sleep's
+# wake-up cost the report design 0.015-0.02 ms of latency): a background worker then has its
+# L periods of 1 ms, where unpaced ones pass in a few tenths of that each (the N = 100 job,
+# 4-5 ms, was waited for 2.3-3.9 ms at its take-up unpaced, not at all paced)
+PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
 
 
 def packaged_configs() -> Path:
@@ -343,6 +349,10 @@ def bench_command(
             shared = shared_model_for_bench(results_dir, tmp, echo)
             for label, more in taken_shared:
                 gp_row([near_limit, f"scenario.predictor.model={shared.resolve()}", *more], label)
+        # the same, paced (PACED): the background rows as a robot would run them
+        if any(taken(label) for label in PACED_LABELS):
+            paced_block(add, taken, root, model, nl_gp, near_limit, zo, online,
+                        gp_model_for_bench(results_dir, tmp, echo, "small"), duration)  # fmt: skip
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:
@@ -350,6 +360,84 @@ def bench_command(
     summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
     return with_deadline_check(summary, echo)
+
+
+PACED_LABELS = (
+    "report design, background, paced (spin)",
+    "near-limit design, background, paced (spin)",
+    "3R arm, background, paced (spin)",
+    "exact RTI, every step prepared, compiled condensing, paced (spin)",
+    "offline GP 100, background, paced (spin)",
+    "offline GP 100, near-limit, chained+background, paced (spin)",
+    "online GP near-limit, chained+background, retrain process, paced (spin)",
+    "zero-order GP 20, report, background, paced (spin)",
+    "zero-order GP 20, near-limit, chained+background, paced (spin)",
+    "zero-order GP 100, report, background, paced (spin)",
+    "zero-order GP 100, near-limit, chained+background, paced (spin)",
+)
+
+
+def paced_block(add, taken, root: Path, model: Path, nl_gp: list[str], near_limit: str,
+                zo: list[str], online: list[str], small_m: Path, duration) -> None:  # fmt: skip
+    """The rows of :data:`PACED_LABELS` (those ``taken``) through ``add``: the best
+    background row of each target, paced on the wall clock with a busy wait (PACED)."""
+    from ..config import load
+
+    zo20 = [f"scenario.predictor.model={small_m.resolve()}", *zo]
+    zo100 = [f"scenario.predictor.model={model.resolve()}", *zo]
+    bg = [*EVERY, *BACKGROUND, *PACED]
+    paced_rows: tuple[tuple[str, Path, list[str]], ...] = (
+        ("report design, background, paced (spin)", root / "case1_nominal.yaml", bg),
+        (
+            "near-limit design, background, paced (spin)",
+            root / "case1_nominal_near_limit.yaml",
+            bg,
+        ),
+        ("3R arm, background, paced (spin)", root / "3r_nominal.yaml", bg),
+        (
+            "exact RTI, every step prepared, compiled condensing, paced (spin)",
+            root / "case1_nominal.yaml",
+            ["mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED],
+        ),
+        (
+            "offline GP 100, background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [f"scenario.predictor.model={model.resolve()}", *bg],
+        ),
+        (
+            "offline GP 100, near-limit, chained+background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [*nl_gp, *CHAINED, *bg],
+        ),
+        (
+            "zero-order GP 20, report, background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [*zo20, *bg],
+        ),
+        (
+            "zero-order GP 20, near-limit, chained+background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [near_limit, *zo20, *CHAINED, *bg],
+        ),
+        (
+            "zero-order GP 100, report, background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [*zo100, *bg],
+        ),
+        (
+            "zero-order GP 100, near-limit, chained+background, paced (spin)",
+            root / "case1_offline_gp_rich.yaml",
+            [near_limit, *zo100, *CHAINED, *bg],
+        ),
+    )
+    for label, path, sets in paced_rows:
+        if taken(label):
+            add(load(path, sets), label, duration if "near-limit design" not in label else None)
+    online_paced = "online GP near-limit, chained+background, retrain process, paced (spin)"
+    if taken(online_paced):
+        sets = [*online, *BACKGROUND, RETRAIN_PROCESS, *PACED]
+        sets[2] = f"scenario.predictor.model={small_m.resolve()}"  # (the full 20-point GP)
+        add(load(root / "case1_nominal.yaml", sets), online_paced)
 
 
 def shared_model_for_bench(

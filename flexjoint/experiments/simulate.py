@@ -244,7 +244,7 @@ def _closed_loop(
     dt: float,
     progress,
     sensing=None,
-    pace: bool = False,
+    pace: bool | str = False,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
@@ -289,7 +289,7 @@ GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrai
 
 def _loop(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pace: bool = False, pool: Any = None, set_point: Any = None,
+    pace: bool | str = False, pool: Any = None, set_point: Any = None,
 ):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in ``pool`` (a worker thread or
@@ -318,10 +318,19 @@ def _switch_interval(seconds: float) -> Iterator[None]:
         sys.setswitchinterval(old)
 
 
-def _wait_until(t: float) -> None:
+def _wait_until(t: float, spin: bool = False) -> None:
     """Return at wall-clock time t (time.perf_counter), or at once if it has passed: a sleep,
-    which frees the GIL for a worker thread (a spin would hold it; the sleep may overrun by
-    tens of microseconds, which moves the sample instant, not the measured work)."""
+    which frees the GIL for a worker thread (the sleep may overrun by tens of microseconds,
+    which moves the sample instant, not the measured work), or with ``spin`` a busy wait
+    (``sim.realtime_wait: spin``): the thread keeps its CPU and caches, where a vCPU that
+    slept woke with cold ones (the report design's latency p50 0.065-0.071 ms paced by sleep,
+    0.049-0.050 by a spin, 0.04-0.05 unpaced). Each turn of the spin is a ``sleep(0)``, which
+    returns at once and lets a worker thread take the GIL: a pure Python spin held it
+    between switch intervals and slowed a background thread's job 1.4 -> 2.5 ms."""
+    if spin:
+        while time.perf_counter() < t:
+            time.sleep(0)
+        return
     left = t - time.perf_counter()
     if left > 0:
         time.sleep(left)
@@ -338,12 +347,12 @@ def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
 
 def _steps(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pool=None, delay: int = 0, pace: bool = False, set_point: Any = None,
+    pool=None, delay: int = 0, pace: bool | str = False, set_point: Any = None,
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
-    from the worker). With ``pace`` each step starts at its sample instant k dt of the wall
-    clock (``sim.realtime``), as on a robot."""
+    from the worker). With ``pace`` ("sleep" or "spin": how it waits) each step starts at its
+    sample instant k dt of the wall clock (``sim.realtime``), as on a robot."""
     learn_time = np.zeros(steps if learner is not None else 0)
     job: Any = None
     job_step = 0
@@ -356,7 +365,7 @@ def _steps(
     t_wall = time.perf_counter()
     for k in range(steps):
         if pace:
-            _wait_until(t_wall + k * dt)
+            _wait_until(t_wall + k * dt, spin=pace == "spin")
         w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
@@ -437,7 +446,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         dt,
         progress,
         sensing,
-        pace=bool(cfg.sim.realtime),
+        pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else False,
     )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
