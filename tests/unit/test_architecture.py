@@ -255,6 +255,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background",
         "3R arm, background interleaved",
         "3R arm, background interleaved, compiled condensing",
+        "3R arm, background, paced (spin)",  # (the paced rows come last)
     ]
     assert [r["label"] for r in summary["rows"]] == ran
     ran.clear()
