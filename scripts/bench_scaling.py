@@ -74,6 +74,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, metavar="K")
     ap.add_argument("--paced", action="store_true")
     a = ap.parse_args()
+    if a.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {a.repeat}")
     passes: list[list[dict]] = []
     for k in range(max(1, a.repeat)):
         if a.repeat > 1:
@@ -86,7 +88,7 @@ def main() -> None:
 def print_medians(passes: list[list[dict]]) -> None:
     """Per row (by label, in the first pass's order): the median of p50 / p99 / max (and the
     preparation's p50 / max) over the passes, and each pass's steps over Ts."""
-    print(f"medians over {len(passes)} passes (ms; steps over Ts in each pass):")
+    print(f"medians over {len(passes)} passes (ms; steps over Ts in each pass it ran in):")
     by: dict[str, list[dict]] = {}
     for rows in passes:
         for r in rows:
@@ -96,7 +98,7 @@ def print_medians(passes: list[list[dict]]) -> None:
         prep = ""
         if all("prep_p50" in r for r in rs):
             pp = np.median([r["prep_p50"] for r in rs]), np.median([r["prep_max"] for r in rs])
-            prep = f"  preparation p50 {pp[0]:.3f} max {pp[1]:.2f}"
+            prep = f"  preparation p50 {pp[0]:.3f} max {pp[1]:.3f} ms"
         over = " / ".join(str(r["over"]) for r in rs)
         print(
             f"  {label:34s} p50 {med['p50']:.3f}  p99 {med['p99']:.3f}  max {med['max']:.3f}"
@@ -123,7 +125,8 @@ def one_pass(a: argparse.Namespace) -> list[dict]:
              f"mpc.background_refresh={a.background}"]
             + (["mpc.background_worker=interleaved"] if a.interleaved else [])
         )  # fmt: skip
-    print("RTI step time against the work (report design, case 1; ms)")
+    paced = ", paced on the wall clock (spin)" if a.paced else ""
+    print(f"RTI step time against the work (report design, case 1; ms{paced})")
     for v in variants:
         tag = (" every step" if len(v) > 1 else " split") if v else ""
         tag = f" background {a.background}" if len(v) > 2 else tag

@@ -160,8 +160,9 @@ class SimConfig:
     realtime: bool | None = spec(
         None,
         omit_if_none=True,
-        doc="pace the loop on the wall clock: each step sleeps until its sample instant "
-        "k Ts, as on a robot (idle time between steps as there); the numbers are the same",
+        doc="pace the loop on the wall clock: each step waits until its sample instant "
+        "k Ts (sim.realtime_wait: how), as on a robot (idle time between steps as there); "
+        "the numbers are the same",
     )
     realtime_wait: Literal["sleep", "spin"] | None = spec(
         None,

@@ -89,7 +89,6 @@ class BackgroundRefresh:
     WORKERS = ("thread", "process", "interleaved")
 
     def __init__(self, ctrl: Any, lin: Any, lead: int, worker: str = "thread"):
-
         prob: Problem = ctrl.prob
         self.ctrl = ctrl
         self.lead = int(lead)

@@ -42,7 +42,10 @@ from .zero_order import disturbed_step
 # C), in one process, outputs identical bit for bit: -O1 1.08 ms, -O2 1.10, -O1 with the
 # flag 0.97, -O2 with it 0.65 ms; the report design's 100-point GP 0.224 -> 0.130 ms;
 # functions without a GP inside unchanged (their calls are few).
-FLAGS = ["-fPIC", "-shared", "-w", "-fno-semantic-interposition"]
+# -ffp-contract=off: no fused multiply-adds, where a target has them (aarch64 by default; x86-64
+# without -march has none, so its code is unchanged): the native functions keep CasADi VM's
+# rounding (the predictor's test checks it bit for bit)
+FLAGS = ["-fPIC", "-shared", "-w", "-fno-semantic-interposition", "-ffp-contract=off"]
 BIG_SOURCE = 1_000_000  # bytes of C: above this, -O1 (-O2 doubled the compile time of a
 # 1.35 MB rollout with Jacobians, 22 -> 39 s, for 10 % of its time)
 

@@ -65,6 +65,8 @@ def gp_model_for_bench(
     p = Path(results_dir) / "models" / f"{name}.h5"
     if p.exists():
         return p
+    if (tmp / f"{name}.h5").exists():  # (trained by an earlier row of this bench run)
+        return tmp / f"{name}.h5"
     root = packaged_configs() / "learning"
     echo(f"  (no {p}: collecting and training the {name} GP in a temporary folder)")
     collect(root / f"collect_{name}.yaml", tmp / f"{name}_data.h5", quiet=True)
@@ -351,8 +353,11 @@ def bench_command(
                 gp_row([near_limit, f"scenario.predictor.model={shared.resolve()}", *more], label)
         # the same, paced (PACED): the background rows as a robot would run them
         if any(taken(label) for label in PACED_LABELS):
-            paced_block(add, taken, root, model, nl_gp, near_limit, zo, online,
-                        gp_model_for_bench(results_dir, tmp, echo, "small"), duration)  # fmt: skip
+            small_m = gp_model_for_bench(results_dir, tmp, echo, "small")
+            rows_p = paced_rows(cfg, root, model, small_m, near_limit, zo, online, duration)
+            for label, c, dur in rows_p:
+                if taken(label):
+                    add(c, label, dur)
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
     finally:
@@ -362,7 +367,78 @@ def bench_command(
     return with_deadline_check(summary, echo)
 
 
-PACED_LABELS = (
+def paced_rows(
+    cfg: Config,
+    root: Path,
+    model: Path,
+    small: Path,
+    near_limit: str,
+    zo: list[str],
+    online: list[str],
+    duration: float | None = None,
+) -> list[tuple[str, Config, float | None]]:
+    """The paced rows (PACED: on the wall clock with a busy wait) as (label, config, duration):
+    the background variant of each target's rows (the report design's on the bench's own
+    config ``cfg``, as its unpaced rows), for :func:`bench_command`; :data:`PACED_LABELS`
+    lists their labels. ``model`` / ``small``: the 100- and 20-point GPs; ``online``: the
+    online rows' --set items, whose model item is replaced by ``small`` (the full GP)."""
+    from ..config import load
+
+    gp = f"scenario.predictor.model={model.resolve()}"
+    zo20 = [f"scenario.predictor.model={small.resolve()}", *zo]
+    zo100 = [gp, *zo]
+    bg = [*EVERY, *BACKGROUND, *PACED]
+    on = [f"scenario.predictor.model={small.resolve()}" if i.startswith(
+        "scenario.predictor.model=") else i for i in online]  # fmt: skip
+    gp_cfg = root / "case1_offline_gp_rich.yaml"
+    return [
+        ("report design, background, paced (spin)", cfg.with_overrides(*bg), duration),
+        (
+            "near-limit design, background, paced (spin)",
+            load(root / "case1_nominal_near_limit.yaml", bg),
+            None,  # (its own duration, as its unpaced rows)
+        ),
+        ("3R arm, background, paced (spin)", load(root / "3r_nominal.yaml", bg), duration),
+        (
+            "exact RTI, every step prepared, compiled condensing, paced (spin)",
+            cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED),
+            duration,
+        ),
+        ("offline GP 100, background, paced (spin)", load(gp_cfg, [gp, *bg]), duration),
+        (
+            "offline GP 100, near-limit, chained+background, paced (spin)",
+            load(gp_cfg, [near_limit, gp, *CHAINED, *bg]),
+            duration,
+        ),
+        (
+            "online GP near-limit, chained+background, retrain process, paced (spin)",
+            load(root / "case1_nominal.yaml", [*on, *BACKGROUND, RETRAIN_PROCESS, *PACED]),
+            duration,
+        ),
+        (
+            "zero-order GP 20, report, background, paced (spin)",
+            load(gp_cfg, [*zo20, *bg]),
+            duration,
+        ),
+        (
+            "zero-order GP 20, near-limit, chained+background, paced (spin)",
+            load(gp_cfg, [near_limit, *zo20, *CHAINED, *bg]),
+            duration,
+        ),
+        (
+            "zero-order GP 100, report, background, paced (spin)",
+            load(gp_cfg, [*zo100, *bg]),
+            duration,
+        ),
+        (
+            "zero-order GP 100, near-limit, chained+background, paced (spin)",
+            load(gp_cfg, [near_limit, *zo100, *CHAINED, *bg]),
+            duration,
+        ),
+    ]
+
+
+PACED_LABELS = (  # (paced_rows' labels, without building their configs: --only's filter)
     "report design, background, paced (spin)",
     "near-limit design, background, paced (spin)",
     "3R arm, background, paced (spin)",
@@ -375,69 +451,6 @@ PACED_LABELS = (
     "zero-order GP 100, report, background, paced (spin)",
     "zero-order GP 100, near-limit, chained+background, paced (spin)",
 )
-
-
-def paced_block(add, taken, root: Path, model: Path, nl_gp: list[str], near_limit: str,
-                zo: list[str], online: list[str], small_m: Path, duration) -> None:  # fmt: skip
-    """The rows of :data:`PACED_LABELS` (those ``taken``) through ``add``: the best
-    background row of each target, paced on the wall clock with a busy wait (PACED)."""
-    from ..config import load
-
-    zo20 = [f"scenario.predictor.model={small_m.resolve()}", *zo]
-    zo100 = [f"scenario.predictor.model={model.resolve()}", *zo]
-    bg = [*EVERY, *BACKGROUND, *PACED]
-    paced_rows: tuple[tuple[str, Path, list[str]], ...] = (
-        ("report design, background, paced (spin)", root / "case1_nominal.yaml", bg),
-        (
-            "near-limit design, background, paced (spin)",
-            root / "case1_nominal_near_limit.yaml",
-            bg,
-        ),
-        ("3R arm, background, paced (spin)", root / "3r_nominal.yaml", bg),
-        (
-            "exact RTI, every step prepared, compiled condensing, paced (spin)",
-            root / "case1_nominal.yaml",
-            ["mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED],
-        ),
-        (
-            "offline GP 100, background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [f"scenario.predictor.model={model.resolve()}", *bg],
-        ),
-        (
-            "offline GP 100, near-limit, chained+background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [*nl_gp, *CHAINED, *bg],
-        ),
-        (
-            "zero-order GP 20, report, background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [*zo20, *bg],
-        ),
-        (
-            "zero-order GP 20, near-limit, chained+background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [near_limit, *zo20, *CHAINED, *bg],
-        ),
-        (
-            "zero-order GP 100, report, background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [*zo100, *bg],
-        ),
-        (
-            "zero-order GP 100, near-limit, chained+background, paced (spin)",
-            root / "case1_offline_gp_rich.yaml",
-            [near_limit, *zo100, *CHAINED, *bg],
-        ),
-    )
-    for label, path, sets in paced_rows:
-        if taken(label):
-            add(load(path, sets), label, duration if "near-limit design" not in label else None)
-    online_paced = "online GP near-limit, chained+background, retrain process, paced (spin)"
-    if taken(online_paced):
-        sets = [*online, *BACKGROUND, RETRAIN_PROCESS, *PACED]
-        sets[2] = f"scenario.predictor.model={small_m.resolve()}"  # (the full 20-point GP)
-        add(load(root / "case1_nominal.yaml", sets), online_paced)
 
 
 def shared_model_for_bench(

@@ -131,6 +131,9 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
 # is split), each with the rows that may meet it (the GP-100 and online targets: the GP full or
 # with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points): a
 # target is met by a row within its limits and with no step over the period.
+# Since stop 25 the paced rows (`..., paced (spin)`: on the wall clock, the background worker
+# given its L periods of 1 ms, as on a robot) take part like any other: the best row's label
+# says which kind met a target.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}),

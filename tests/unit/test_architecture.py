@@ -259,8 +259,40 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     ]
     assert [r["label"] for r in summary["rows"]] == ran
     ran.clear()
-    bench.bench_command(_cfg(configs_dir), echo=lambda s: None)
+    said: list[str] = []
+    monkeypatch.setattr(bench, "refit_row", lambda m, echo: {"label": "online retrain"})
+    monkeypatch.setattr(bench, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
+    bench.bench_command(_cfg(configs_dir), echo=said.append)
     assert len(ran) > 10 and "3R arm (N = 30)" in ran  # no filter: every row
+    assert set(bench.PACED_LABELS) <= set(ran)  # the paced rows too, each built
+    assert not any("skipped" in s for s in said), said
+
+
+def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
+    """Each paced bench row is a background row with sim.realtime and a spinning wait; the
+    report design's and the exact RTI's are built on the bench's own config (its --set items
+    reach them, as the unpaced rows'), and PACED_LABELS names exactly the rows built."""
+    from flexjoint.experiments import bench
+
+    cfg = _cfg(configs_dir).with_overrides("mpc.horizon=20")
+    root = bench.packaged_configs() / "experiments"
+    near = f"mpc={bench.packaged_configs() / 'mpc' / 'near_limit.yaml'}"
+    online = [  # (as bench_command's online rows)
+        f"scenario={bench.packaged_configs() / 'scenarios' / 'online_gp.yaml'}",
+        near,
+        "scenario.predictor.model=",
+        "scenario.online.retrain_delay=10",
+        *bench.EVERY,
+        *bench.CHAINED,
+    ]
+    rows = bench.paced_rows(cfg, root, tmp_path / "m.h5", tmp_path / "s.h5", near, [], online)
+    assert tuple(label for label, _, _ in rows) == bench.PACED_LABELS
+    for label, c, _ in rows:
+        assert c.sim.realtime and c.sim.realtime_wait == "spin", label
+        assert c.mpc.split_phases and c.mpc.prepare_every_step, label
+    by = {label: c for label, c, _ in rows}
+    assert by["report design, background, paced (spin)"].mpc.horizon == 20
+    assert by["exact RTI, every step prepared, compiled condensing, paced (spin)"].mpc.horizon == 20
 
 
 def test_bench_deadline_check_names_the_rows_that_missed():

@@ -398,20 +398,28 @@ def test_a_paced_loop_keeps_the_clock_and_the_numbers(configs_dir):
     assert b.metrics["wall_time"] >= 99e-3  # step 99 of 100 starts at 99 ms of the clock
 
 
-def test_a_spinning_paced_loop_keeps_the_clock_and_the_numbers(configs_dir):
+def test_a_spinning_paced_loop_keeps_the_clock_and_the_numbers(configs_dir, monkeypatch):
     """``sim.realtime_wait: spin``: the paced loop busy-waits for each sample instant, with
     a background refresh on a worker thread beside it (each turn of the spin lets the worker
     take the GIL): the same closed loop bit for bit as unpaced, the clock kept; without
     ``sim.realtime`` the field is refused with one line."""
     from flexjoint.config import ConfigError, load
+    from flexjoint.experiments import simulate
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
     bg = ["sim.duration=0.1", *EVERY, "mpc.background_refresh=3"]
     a = run(load(base, bg))
+    waits = []
+    wait = simulate._wait_until
+    monkeypatch.setattr(
+        simulate, "_wait_until", lambda t, spin=False: waits.append(spin) or wait(t, spin)
+    )
     b = run(load(base, [*bg, "sim.realtime=true", "sim.realtime_wait=spin"]))
+    assert len(waits) == 100 and all(waits)  # every step waited, by the spin
     np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
     assert b.metrics["wall_time"] >= 99e-3
+    assert "realtime_wait" not in load(base).text  # unset: not in the resolved config (digest)
     assert "realtime_wait: spin" in b.provenance["config"]  # (in the result file)
     with pytest.raises(ConfigError, match="sim.realtime_wait: needs a paced loop"):
         load(base, ["sim.realtime_wait=spin"])
