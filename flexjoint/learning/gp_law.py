@@ -43,14 +43,13 @@ from .gp import (
     STRUCTURES,
     GPData,
     cholesky_factors,
-    export_sklearn,
-    fit_sklearn,
     gp_mean_numpy,
     gp_variance_numpy,
     input_dims,
     solve_alpha,
     variance_evaluator,
 )
+from .gp_sklearn import export_sklearn, fit_sklearn
 
 
 def fit_gp(

@@ -147,8 +147,8 @@ EXPORT_TOL = 1e-9
 @pytest.fixture(scope="module")
 def residual_gp():
     from flexjoint.config.learning import GPConfig
-    from flexjoint.learning.gp import fit_sklearn, sklearn_predict
     from flexjoint.learning.gp_law import fit_gp
+    from flexjoint.learning.gp_sklearn import fit_sklearn, sklearn_predict
 
     rng = np.random.default_rng(3)
     X = rng.uniform(-0.15, 0.15, (40, 2))

@@ -22,13 +22,11 @@ from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.dataset import collect_dataset
 from flexjoint.learning.gp import (
     cholesky_factors,
-    export_sklearn,
-    fit_sklearn,
     log_marginal_likelihood,
     mean_rounding_bound,
-    sklearn_predict,
 )
 from flexjoint.learning.gp_law import GPLaw, fit_gp
+from flexjoint.learning.gp_sklearn import export_sklearn, fit_sklearn, sklearn_predict
 from flexjoint.learning.models import load_law, read_model, write_model
 from flexjoint.learning.nn import fit_nn
 from flexjoint.model import build_robot

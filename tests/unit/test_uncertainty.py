@@ -29,7 +29,7 @@ def test_variance_equals_sklearn(gp):
     """sklearn's predictive variance is the latent variance plus the label noise."""
     from sklearn.gaussian_process import GaussianProcessRegressor
 
-    from flexjoint.learning.gp import sk_kernel
+    from flexjoint.learning.gp_sklearn import sk_kernel
 
     d = gp.data
     Z = np.random.default_rng(1).uniform(-0.05, 0.05, (9, d.n))
