@@ -174,6 +174,22 @@ def bench_command(
             ),
         ):
             add(load(root / "3r_nominal.yaml", sets), label)
+        # issue 13's "p99 <= 1 ms at N = 100" (2R, report design, horizon 100: 200 inputs):
+        # every step prepared (each refresh's 4-9 ms in its period), the refresh on a worker
+        # thread 9 periods ahead with the condensing in C, and the same paced (spin)
+        n100 = ["mpc.horizon=100", *EVERY]
+        for label, sets in (
+            ("2R, N = 100, every step prepared", n100),
+            (
+                "2R, N = 100, background 9, compiled condensing",
+                [*n100, "mpc.background_refresh=9", *COMPILED],
+            ),
+            (
+                "2R, N = 100, background 9, compiled condensing, paced (spin)",
+                [*n100, "mpc.background_refresh=9", *COMPILED, *PACED],
+            ),
+        ):
+            add(cfg.with_overrides(*sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
         circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
         enc = ["sim.sensors={counts_per_rev: 131072}"]

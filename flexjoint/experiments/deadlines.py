@@ -147,6 +147,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
     ("online GP near-limit, retrains included (full or shared kernel)",
      lambda s: s.startswith("online GP near-limit"), {"max": 1.0}),
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2}),
+    ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0}),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
