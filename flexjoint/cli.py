@@ -174,25 +174,21 @@ def bench(
                 cfg = cfg.with_overrides(f"sim.duration={duration!r}")
             except ConfigError as e:
                 raise ConfigError("--duration", e.field, e.message) from None
-    if repeat == 1:
-        summary = bench_command(
-            cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only)
-        )
-        typer.echo(json.dumps(summary))
-        if check and not summary["deadline_check"]["passed"]:
-            raise typer.Exit(1)
-        return
     from .experiments.deadlines import print_targets_over_runs, targets_over_runs
 
     runs = []
     for i in range(repeat):
-        typer.echo(f"== bench run {i + 1} of {repeat}")
+        if repeat > 1:
+            typer.echo(f"== bench run {i + 1} of {repeat}")
         runs.append(
             bench_command(cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only))
         )
-    agg = targets_over_runs(runs)
-    print_targets_over_runs(agg, typer.echo)
-    typer.echo(json.dumps({"runs": runs, "targets_over_runs": agg}))
+    if repeat == 1:  # (the JSON as it always was: one run's summary)
+        typer.echo(json.dumps(runs[0]))
+    else:
+        agg = targets_over_runs(runs)
+        print_targets_over_runs(agg, typer.echo)
+        typer.echo(json.dumps({"runs": runs, "targets_over_runs": agg}))
     if check and not all(r["deadline_check"]["passed"] for r in runs):
         raise typer.Exit(1)
 

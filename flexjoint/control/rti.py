@@ -96,6 +96,19 @@ class RTIController(VarianceInTheLoop, Controller):
                 errors.append(f"zo_prop: {err}")
             self._zo = Buffered(native)
             self._variance = prob.law.variance_evaluator()
+        # split phases' one-period predictor F_dt, compiled as the rollout is (a GP inside
+        # RK4: 34 -> 8 us a call, bit for bit the VM's, test); a worker's is a Buffered of it
+        predict: Any = None
+        if split_phases:
+            from ..model.integrators import discretize
+
+            F_dt = discretize(
+                prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
+            )
+            predict, err = compiled(F_dt) if jit else (F_dt, "jit off")
+            self.jit_used["F_dt"] = predict is not F_dt
+            if err:
+                errors.append(f"F_dt: {err}")
         if condensing not in ("numpy", "compiled"):
             raise ValueError(f"condensing must be numpy or compiled, got {condensing!r}")
         kernel = None
@@ -171,22 +184,11 @@ class RTIController(VarianceInTheLoop, Controller):
         self._prep_backoff_time = 0.0
         self._x_last: np.ndarray | None = None
         if self.split:
-            from ..model.integrators import discretize
-
             self.qp.sensitivity = True
             # (its feedback matrix too, where gradient steps are prepared: not with a
             # Hessian every step, where every step is a refresh)
             self.qp.prepared_steps = self.prepare_every_step and self.hessian_refresh > 1
-            F_dt = discretize(
-                prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
-            )
-            # compiled as the rollout is (a GP inside RK4: 34 -> 8 us a call, bit for bit
-            # the VM's numbers, test); a worker's predictor is a Buffered of the same
-            native, err = compiled(F_dt) if jit else (F_dt, "jit off")
-            self.jit_used["F_dt"] = native is not F_dt
-            if err:
-                self.jit_error = "; ".join(e for e in (self.jit_error, f"F_dt: {err}") if e)
-            self._predict = Buffered(native)  # one control period ahead, the applied torque
+            self._predict = Buffered(predict)  # one control period ahead, the applied torque
         # the whole refresh on a worker thread, taken up L steps after it starts
         self._bg: BackgroundRefresh | None = None
         self._bg_resubmit = False  # a new model: submit a job at the next preparation

@@ -4,7 +4,8 @@ Every row runs in one process, one after the other, so their timings compare on 
 machine state. Prints per-step solve-time statistics, their ratio, the real-time factor and
 the largest link-position difference between the two closed loops; then more rows of the fast
 solver (exact RTI, the near-limit design, the GP predictor). The default configs ship with the
-package (:func:`packaged_configs`), so ``flexjoint bench`` works from any installation. This
+package (:func:`~flexjoint.experiments.bench_models.packaged_configs`), so ``flexjoint bench``
+works from any installation, and its GP rows find or train their models there. This
 module is the catalogue (which rows, with which configs); a row's measurement is in
 :mod:`flexjoint.experiments.bench_rows` (its functions are looked up here, by name).
 """
@@ -13,11 +14,11 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from ..config import Config
+from .bench_models import gp_model_for_bench, packaged_configs, shared_model_for_bench
 from .bench_rows import fast_row, refit_row, run_bench
 from .deadlines import (
     Echo,
@@ -48,30 +49,6 @@ LAPACK = ["mpc.qp_factorization=lapack"]
 # L periods of 1 ms, where unpaced ones pass in a few tenths of that each (the N = 100 job,
 # 4-5 ms, was waited for 2.3-3.9 ms at its take-up unpaced, not at all paced)
 PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
-
-
-def packaged_configs() -> Path:
-    """The ``configs/`` folder shipped with the package."""
-    return Path(str(resources.files("flexjoint") / "configs"))
-
-
-def gp_model_for_bench(
-    results_dir: Path, tmp: Path, echo: Echo = print, name: str = "rich"
-) -> Path:
-    """The GP model ``name`` (rich: 100 points, small: 20) of the report's study:
-    ``results_dir``/models/<name>.h5, or trained now in ``tmp`` (which the caller removes)."""
-    from ..learning.commands import collect, train
-
-    p = Path(results_dir) / "models" / f"{name}.h5"
-    if p.exists():
-        return p
-    if (tmp / f"{name}.h5").exists():  # (trained by an earlier row of this bench run)
-        return tmp / f"{name}.h5"
-    root = packaged_configs() / "learning"
-    echo(f"  (no {p}: collecting and training the {name} GP in a temporary folder)")
-    collect(root / f"collect_{name}.yaml", tmp / f"{name}_data.h5", quiet=True)
-    train(root / "train.yaml", tmp / f"{name}_data.h5", tmp / f"{name}.h5", quiet=True)
-    return tmp / f"{name}.h5"
 
 
 def bench_command(
@@ -407,51 +384,36 @@ def paced_rows(
     on = [f"scenario.predictor.model={small.resolve()}" if i.startswith(
         "scenario.predictor.model=") else i for i in online]  # fmt: skip
     gp_cfg = root / "case1_offline_gp_rich.yaml"
-    return [
+    rows: list[tuple[str, Config, float | None]] = [
         ("report design, background, paced (spin)", cfg.with_overrides(*bg), duration),
-        (
-            "near-limit design, background, paced (spin)",
-            load(root / "case1_nominal_near_limit.yaml", bg),
-            None,  # (its own duration, as its unpaced rows)
-        ),
+        # (its own duration, as its unpaced rows)
+        ("near-limit design, background, paced (spin)",
+         load(root / "case1_nominal_near_limit.yaml", bg), None),
         ("3R arm, background, paced (spin)", load(root / "3r_nominal.yaml", bg), duration),
-        (
-            "exact RTI, every step prepared, compiled condensing, paced (spin)",
-            cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED),
-            duration,
-        ),
-        ("offline GP 100, background, paced (spin)", load(gp_cfg, [gp, *bg]), duration),
-        (
-            "offline GP 100, near-limit, chained+background, paced (spin)",
-            load(gp_cfg, [near_limit, gp, *CHAINED, *bg]),
-            duration,
-        ),
-        (
-            "online GP near-limit, chained+background, retrain process, paced (spin)",
-            load(root / "case1_nominal.yaml", [*on, *BACKGROUND, RETRAIN_PROCESS, *PACED]),
-            duration,
-        ),
-        (
-            "zero-order GP 20, report, background, paced (spin)",
-            load(gp_cfg, [*zo20, *bg]),
-            duration,
-        ),
-        (
-            "zero-order GP 20, near-limit, chained+background, paced (spin)",
-            load(gp_cfg, [near_limit, *zo20, *CHAINED, *bg]),
-            duration,
-        ),
-        (
-            "zero-order GP 100, report, background, paced (spin)",
-            load(gp_cfg, [*zo100, *bg]),
-            duration,
-        ),
-        (
-            "zero-order GP 100, near-limit, chained+background, paced (spin)",
-            load(gp_cfg, [near_limit, *zo100, *CHAINED, *bg]),
-            duration,
-        ),
-    ]
+        ("exact RTI, every step prepared, compiled condensing, paced (spin)",
+         cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED), duration),
+    ]  # fmt: skip
+    on_gp = (  # the rows on the GP study config (label, --set items)
+        ("offline GP 100, background, paced (spin)", [gp, *bg]),
+        ("offline GP 100, near-limit, chained+background, paced (spin)",
+         [near_limit, gp, *CHAINED, *bg]),
+    )  # fmt: skip
+    rows += [(label, load(gp_cfg, sets), duration) for label, sets in on_gp]
+    online_sets = [*on, *BACKGROUND, RETRAIN_PROCESS, *PACED]
+    rows.append(
+        ("online GP near-limit, chained+background, retrain process, paced (spin)",
+         load(root / "case1_nominal.yaml", online_sets), duration)
+    )  # fmt: skip
+    zero_order = (
+        ("zero-order GP 20, report, background, paced (spin)", [*zo20, *bg]),
+        ("zero-order GP 20, near-limit, chained+background, paced (spin)",
+         [near_limit, *zo20, *CHAINED, *bg]),
+        ("zero-order GP 100, report, background, paced (spin)", [*zo100, *bg]),
+        ("zero-order GP 100, near-limit, chained+background, paced (spin)",
+         [near_limit, *zo100, *CHAINED, *bg]),
+    )  # fmt: skip
+    rows += [(label, load(gp_cfg, sets), duration) for label, sets in zero_order]
+    return rows
 
 
 PACED_LABELS = (  # (paced_rows' labels, without building their configs: --only's filter)
@@ -467,28 +429,6 @@ PACED_LABELS = (  # (paced_rows' labels, without building their configs: --only'
     "zero-order GP 100, report, background, paced (spin)",
     "zero-order GP 100, near-limit, chained+background, paced (spin)",
 )
-
-
-def shared_model_for_bench(
-    results_dir: Path, tmp: Path, echo: Echo = print, name: str = "rich", size: int = 100
-) -> Path:
-    """The ``size``-point GP of the study's dataset ``name`` (rich, small) with one kernel for
-    both outputs (``train.gp.shared_kernel``), trained now in ``tmp`` (under a second) from
-    ``results_dir``/data/<name>.h5 (collected in ``tmp`` first when missing)."""
-    from ..learning.commands import collect, train
-
-    root = packaged_configs() / "learning"
-    data = Path(results_dir) / "data" / f"{name}.h5"
-    if not data.exists():
-        data = tmp / f"{name}_data.h5"
-        if not data.exists():
-            collect(root / f"collect_{name}.yaml", data, quiet=True)
-    out = tmp / f"{name}_shared.h5"
-    echo(f"  (training the {size}-point GP with one kernel for both outputs: about a second)")
-    sets = ["train.gp.shared_kernel=true", "train.compare_structures=false"]
-    sets.append(f"train.sizes=[{size}]")
-    train(root / "train.yaml", data, out, sets, quiet=True)  # (the full GP alone)
-    return out
 
 
 __all__ = [

@@ -178,7 +178,7 @@ def _closed_loop(
     dt: float,
     progress,
     sensing=None,
-    pace: bool | str = False,
+    pace: str | None = None,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
@@ -223,7 +223,7 @@ GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrai
 
 def _loop(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pace: bool | str = False, pool: Any = None, set_point: Any = None,
+    pace: str | None = None, pool: Any = None, set_point: Any = None,
 ):  # fmt: skip
     """The body of :func:`_closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in ``pool`` (a worker thread or
@@ -281,12 +281,13 @@ def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
 
 def _steps(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pool=None, delay: int = 0, pace: bool | str = False, set_point: Any = None,
+    pool=None, delay: int = 0, pace: str | None = None, set_point: Any = None,
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
-    from the worker). With ``pace`` ("sleep" or "spin": how it waits) each step starts at its
-    sample instant k dt of the wall clock (``sim.realtime``), as on a robot."""
+    from the worker). With ``pace`` ("sleep" or "spin": how it waits; None: unpaced) each
+    step starts at its sample instant k dt of the wall clock (``sim.realtime``), as on a
+    robot."""
     learn_time = np.zeros(steps if learner is not None else 0)
     job: Any = None
     job_step = 0
@@ -296,10 +297,11 @@ def _steps(
     split_log = getattr(log, "preparation_time", None)
     bg_log = getattr(log, "background_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
+    spin = pace == "spin"  # (how a paced loop waits)
     t_wall = time.perf_counter()
     for k in range(steps):
         if pace:
-            _wait_until(t_wall + k * dt, spin=pace == "spin")
+            _wait_until(t_wall + k * dt, spin)
         w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
@@ -380,7 +382,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         dt,
         progress,
         sensing,
-        pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else False,
+        pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None,
     )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
