@@ -142,7 +142,16 @@ def bench(
         True, "--extra/--no-extra", help="also time exact RTI, the near-limit design and the GP"
     ),
     check: bool = typer.Option(
-        True, "--check/--no-check", help="exit 1 if a step of any row ran over the period"
+        True,
+        "--check/--no-check",
+        help="exit 1 if a step of a target's recommended row ran over the period (with no "
+        "recommended row in the run: of any row)",
+    ),
+    targets: bool = typer.Option(
+        False,
+        "--targets",
+        help="run only the targets' recommended rows (and the baseline row): the real-time "
+        "check of this machine, in about a quarter of the bench's time",
     ),
     only: list[str] = typer.Option(
         [],
@@ -158,9 +167,10 @@ def bench(
         "runs each target held (a machine's speed changes between runs)",
     ),
 ) -> None:
-    """Fast solver vs converged reference on the same closed loop, in one process. Exits 1
-    when a row missed a deadline (a step over the control period), unless --no-check; with
-    --repeat K, when a row missed one in any run."""
+    """Fast solver vs converged reference on the same closed loop, in one process, then the
+    bench's rows and the targets of issues 13 and 12, each judged on its recommended row.
+    Exits 1 when a recommended row missed a deadline (a step over the control period),
+    unless --no-check; with --repeat K, when one missed in any run."""
     from .config import load
     from .experiments.bench import bench_command, packaged_configs
 
@@ -181,7 +191,14 @@ def bench(
         if repeat > 1:
             typer.echo(f"== bench run {i + 1} of {repeat}")
         runs.append(
-            bench_command(cfg, duration=duration, extra=extra, echo=typer.echo, only=tuple(only))
+            bench_command(
+                cfg,
+                duration=duration,
+                extra=extra,
+                echo=typer.echo,
+                only=tuple(only),
+                targets=targets,
+            )  # fmt: skip
         )
     if repeat == 1:  # (the JSON as it always was: one run's summary)
         typer.echo(json.dumps(runs[0]))

@@ -21,6 +21,7 @@ from ..config import Config
 from .bench_models import gp_model_for_bench, packaged_configs, shared_model_for_bench
 from .bench_rows import fast_row, refit_row, run_bench
 from .deadlines import (
+    RECOMMENDED,
     Echo,
     deadline_check,
     machine_stalls,
@@ -58,11 +59,13 @@ def bench_command(
     echo: Echo = print,
     results_dir: Path = Path("results"),
     only: tuple[str, ...] = (),
+    targets: bool = False,
 ) -> dict[str, Any]:
     """The body of ``flexjoint bench``: the fast-vs-reference rows of ``cfg``, then (with
     ``extra``) exact RTI, the near-limit design and the 100-point GP; ``only``: of those,
     the rows whose label holds one of these strings (any case; the first row always runs,
-    as the baseline). Leaves no files."""
+    as the baseline); ``targets``: of those, only the targets' recommended rows
+    (:data:`~flexjoint.experiments.deadlines.RECOMMENDED`). Leaves no files."""
     from ..config import ConfigError, load
     from ..io.h5 import FileFormatError
 
@@ -84,7 +87,9 @@ def bench_command(
 
     rows: list[dict] = []
 
-    def taken(label: str) -> bool:  # by ``only``
+    def taken(label: str) -> bool:  # by ``only`` and ``targets``
+        if targets and label not in RECOMMENDED:
+            return False
         return not wanted or any(t in label.lower() for t in wanted)
 
     def add(c: Config, label: str, dur: float | None = duration) -> None:

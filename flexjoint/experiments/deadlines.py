@@ -7,7 +7,10 @@ the control thread's CPU time over the loop's window of each step (``/solver/wor
 waiting for the GIL behind a worker), or work whose CPU time alone exceeds the period.
 :func:`machine_stalls` measures the machine's own gaps with a loop that only reads the
 clocks. :func:`deadline_check` and :func:`work_check` name the rows of a bench summary that
-missed; :func:`with_deadline_check` adds both verdicts to it and prints them.
+missed; :data:`TARGETS` are the issues' targets, each judged on one recommended row named in
+advance (:func:`targets_check`); :func:`with_deadline_check` adds the verdicts to a summary
+and prints them: the deadline check covers the recommended rows (the configurations that
+claim real time), the other rows' misses are printed beside it.
 """
 
 from __future__ import annotations
@@ -68,12 +71,15 @@ def off_cpu_note(row: dict) -> str:
     return f" ({k} off-CPU)" if k else ""
 
 
-def deadline_check(summary: dict) -> list[str]:
+def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list[str]:
     """The rows of a bench ``summary`` (as :func:`bench_command` returns it) with a step over
     the control period, as "label (k steps)" or "label (k steps, j off-CPU)"; empty: every
-    row kept every deadline."""
+    row kept every deadline. ``labels``: only the rows of these labels (None: every row, the
+    fast row included)."""
     missed = []
     for r in _all_rows(summary):
+        if labels is not None and r["label"].strip() not in labels:
+            continue
         k = r.get("deadline_misses")
         if k:
             j = r.get("off_cpu_misses", 0)
@@ -102,12 +108,37 @@ def _all_rows(summary: dict) -> list[dict]:
 
 
 def with_deadline_check(summary: dict, echo: Echo) -> dict:
+    """The bench's verdicts added to ``summary`` and printed: the targets (each judged on its
+    recommended row), the deadline check (the recommended rows in the run: no step over the
+    period; with none of them in the run, every row), every row's misses (for information:
+    the other rows are comparisons, the configs as they were and modes whose work exceeds the
+    period by design) and the work check (every row: a step whose CPU time exceeds Ts)."""
     n = 1 + len(summary.get("rows", []))
     summary["targets"] = targets_check(summary)
     print_targets(summary["targets"], echo)
-    missed = deadline_check(summary)
-    summary["deadline_check"] = {"passed": not missed, "missed": missed}
-    _verdict(echo, "deadline check", missed, n, "missed the period", "no step over the period")
+    present = {r["label"].strip() for r in _all_rows(summary)}
+    checked = tuple(lab for lab in RECOMMENDED if lab in present)
+    every = deadline_check(summary)
+    if checked:
+        missed = deadline_check(summary, checked)
+        summary["deadline_check"] = {"passed": not missed, "missed": missed,
+                                     "rows": list(checked), "scope": "recommended"}  # fmt: skip
+        k = len(checked)
+        _verdict(echo, f"deadline check (the targets' {k} recommended row{'s' * (k > 1)})",
+                 missed, k, "missed the period", "no step over the period")  # fmt: skip
+        summary["every_row"] = {"missed": every}
+        if every:
+            echo(
+                f"every row (the others are comparisons): {len(every)} of {n} had a step over "
+                "the period: " + "; ".join(every)
+            )
+        else:
+            echo(f"every row: no step over the period in {n} rows")
+    else:
+        summary["deadline_check"] = {"passed": not every, "missed": every, "rows": None,
+                                     "scope": "every row"}  # fmt: skip
+        _verdict(echo, "deadline check (no recommended row in this run: every row)", every, n,
+                 "missed the period", "no step over the period")  # fmt: skip
     over = work_check(summary)
     summary["work_check"] = {"passed": not over, "over": over}
     _verdict(
@@ -129,47 +160,80 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
 
 # The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
 # is split), each with the rows that may meet it (the GP-100 and online targets: the GP full or
-# with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points): a
-# target is met by a row within its limits and with no step over the period.
-# Since stop 25 the paced rows (`..., paced (spin)`: on the wall clock, the background worker
-# given its L periods of 1 ms, as on a robot) take part like any other: the best row's label
-# says which kind met a target.
-TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float]], ...] = (
+# with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points) and
+# its RECOMMENDED row: the configuration flexjoint names for that target, which judges it. A
+# target is met by its recommended row within its limits and with no step over the period.
+# The recommended rows were chosen once, at stop 26, from the 30 bench runs of stops 23-26
+# (fast and slow VM spells): per target the row that met it in the most runs (the 3R arm,
+# which has no latency limits: the row with no step over Ts in every run it had). They are
+# fixed: a bad run does not re-choose them (until stop 25 the best of a target's rows in each
+# run judged it, a best-of-many that flatters the machine's luck); the best of the others is
+# printed beside each, for information.
+TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
-     {"p50": 0.05, "max": 0.5}),
+     {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
     ("near-limit design, true law", lambda s: s.startswith("near-limit design"),
-     {"p50": 0.05, "max": 0.5}),
+     {"p50": 0.05, "max": 0.5}, "near-limit design, background interleaved"),
     ("report design, GP 100 points",
      lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
-     and "SoR" not in s, {"p50": 0.1, "max": 1.0}),
+     and "SoR" not in s, {"p50": 0.1, "max": 1.0}, "offline GP 100, background, paced (spin)"),
     ("near-limit design, GP 100 points (full or shared kernel)",
-     lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0}),
+     lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
+     "offline GP 100 shared, near-limit, every, chained"),
     ("online GP near-limit, retrains included (full or shared kernel)",
-     lambda s: s.startswith("online GP near-limit"), {"max": 1.0}),
-    ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2}),
-    ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0}),
+     lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
+     "online GP near-limit shared, chained+background interleaved, retrain process"),
+    ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
+     "exact RTI, every step prepared, compiled condensing"),
+    ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
+     "2R, N = 100, background 9, compiled condensing, paced (spin)"),
+    ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
+     "3R arm, background, paced (spin)"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
-         and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0})
-        for m in ("20", "100") for d in ("report", "near-limit")
+         and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0}, rec)
+        for m, d, rec in (
+            ("20", "report", "zero-order GP 20, report, background, paced (spin)"),
+            ("20", "near-limit", "zero-order GP 20, near-limit, chained+background, paced (spin)"),
+            ("100", "report", "zero-order GP 100, report, background, paced (spin)"),
+            ("100", "near-limit", "zero-order GP 100 shared, near-limit, chained+background "
+             "interleaved, compiled + lapack"),
+        )
     ),
 )  # fmt: skip
 
+RECOMMENDED: tuple[str, ...] = tuple(t[3] for t in TARGETS)  # the rows that judge the targets
+
+
+def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
+    ok = _within(row, limits)
+    return {
+        "label": row["label"].strip(),
+        "p50_ms": row["p50_ms"],
+        "p99_ms": row["p99_ms"],
+        "max_ms": row["max_ms"],
+        "deadline_misses": int(row.get("deadline_misses", 0)),
+        "latency_met": ok,
+        "met": ok and not row.get("deadline_misses"),
+    }
+
 
 def targets_check(summary: dict) -> list[dict]:
-    """Per target of :data:`TARGETS` with a row in ``summary``: its best row (one that meets
-    the target, else one within its limits, then the fewest steps over the period, then the
-    lowest p99) as {target,
-    limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met, met}."""
+    """Per target of :data:`TARGETS` whose recommended row is in ``summary``: that row's
+    verdict as {target, limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met,
+    met}, and ``best``: the best of the target's other rows in the run (one that meets the
+    target, else one within its limits, then the fewest steps over the period, then the
+    lowest p99), the same fields, or None when it has none or the recommended row is best."""
     out = []
-    for name, takes, limits in TARGETS:
-        rows = [r for r in summary.get("rows", []) if "p50_ms" in r and takes(r["label"])]
-        if not rows:
+    rows = [r for r in summary.get("rows", []) if "p50_ms" in r]
+    for name, takes, limits, rec in TARGETS:
+        mine = next((r for r in rows if r["label"].strip() == rec), None)
+        if mine is None:
             continue
-
+        cands = [r for r in rows if takes(r["label"].strip())]
         best = min(
-            rows,
+            cands or [mine],
             key=lambda r: (
                 not (_within(r, limits) and not r.get("deadline_misses")),
                 not _within(r, limits),
@@ -177,20 +241,9 @@ def targets_check(summary: dict) -> list[dict]:
                 r["p99_ms"],
             ),
         )
-        ok = _within(best, limits)
-        out.append(
-            {
-                "target": name,
-                "limits": dict(limits),
-                "label": best["label"],
-                "p50_ms": best["p50_ms"],
-                "p99_ms": best["p99_ms"],
-                "max_ms": best["max_ms"],
-                "deadline_misses": int(best.get("deadline_misses", 0)),
-                "latency_met": ok,
-                "met": ok and not best.get("deadline_misses"),
-            }
-        )
+        other = None if best is mine else _row_verdict(best, limits)
+        out.append({"target": name, "limits": dict(limits), **_row_verdict(mine, limits),
+                    "best": other})  # fmt: skip
     return out
 
 
@@ -200,36 +253,46 @@ def _within(row: dict, limits: dict[str, float]) -> bool:
 
 
 def _limits_text(limits: dict[str, float]) -> str:
-    return ", ".join(f"{k} {'<' if k == 'max' else '<='} {v:g}" for k, v in limits.items())
+    text = ", ".join(f"{k} {'<' if k == 'max' else '<='} {v:g}" for k, v in limits.items())
+    return f"{text} ms" if text else "period only"
+
+
+def _verdict_word(t: dict) -> str:
+    return "met" if t["met"] else "latency met, period not" if t["latency_met"] else "not met"
 
 
 def print_targets(targets: list[dict], echo: Echo) -> None:
-    """The targets' lines: the best row of each and whether it met the target."""
+    """The targets' lines: each recommended row's numbers and verdict, and where another of
+    the target's rows did better in this run, that one (for information)."""
     if not targets:
         return
     met = sum(t["met"] for t in targets)
     n = len(targets)
-    echo(f"targets (issues 13 and 12; the best row of each in this run): {met} of {n} met")
+    echo(f"targets (issues 13 and 12, each judged on its recommended row): {met} of {n} met")
     for t in targets:
-        verdict = (
-            "met" if t["met"] else "latency met, period not" if t["latency_met"] else "not met"
-        )
-        echo(
-            f"  {t['target']} ({_limits_text(t['limits'])} ms): {t['label'].strip()}, p50 "
+        line = (
+            f"  {t['target']} ({_limits_text(t['limits'])}): {t['label']}, p50 "
             f"{t['p50_ms']:.3f} p99 {t['p99_ms']:.3f} max {t['max_ms']:.3f} ms, over Ts "
-            f"{t['deadline_misses']}: {verdict}"
+            f"{t['deadline_misses']}: {_verdict_word(t)}"
         )
+        b = t.get("best")
+        if b is not None:
+            line += (
+                f" (better in this run: {b['label']}, p99 {b['p99_ms']:.3f} max "
+                f"{b['max_ms']:.3f} ms, over Ts {b['deadline_misses']}: {_verdict_word(b)})"
+            )
+        echo(line)
 
 
 def targets_over_runs(summaries: list[dict]) -> list[dict]:
     """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
-    its ``targets``): per target, in TARGETS' order, {target, limits, runs (K), met_runs,
-    latency_met_runs, misses (the best row's steps over Ts, per run), labels (the best row,
-    per run)}; a run in which the target had no row counts as not met and has None in both
-    lists. On a machine whose speed changes between runs one run judges a target by one draw;
-    K runs say how often it holds."""
+    its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
+    row), runs (K), met_runs, latency_met_runs, misses (the recommended row's steps over Ts,
+    per run)}; a run without that row counts as not met and has None in ``misses``. On a
+    machine whose speed changes between runs one run judges a target by one draw; K runs say
+    how often it holds."""
     out = []
-    for name, _, limits in TARGETS:
+    for name, _, limits, rec in TARGETS:
         per_run = [
             next((t for t in s.get("targets", []) if t["target"] == name), None) for s in summaries
         ]
@@ -239,11 +302,11 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
             {
                 "target": name,
                 "limits": dict(limits),
+                "label": rec,
                 "runs": len(summaries),
                 "met_runs": sum(bool(t and t["met"]) for t in per_run),
                 "latency_met_runs": sum(bool(t and t["latency_met"]) for t in per_run),
                 "misses": [None if t is None else int(t["deadline_misses"]) for t in per_run],
-                "labels": [None if t is None else t["label"] for t in per_run],
             }
         )
     return out
@@ -251,7 +314,7 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
 
 def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
     """The lines of :func:`targets_over_runs`: how many runs met each target, and the steps
-    over Ts of its best row in each run."""
+    over Ts of its recommended row in each run."""
     if not agg:
         return
     k = max(t["runs"] for t in agg)
@@ -260,7 +323,7 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
     for t in agg:
         misses = " / ".join("no row" if m is None else str(m) for m in t["misses"])
         echo(
-            f"  {t['target']} ({_limits_text(t['limits'])} ms): met in {t['met_runs']} of "
+            f"  {t['target']} ({_limits_text(t['limits'])}): met in {t['met_runs']} of "
             f"{t['runs']} runs, latency in {t['latency_met_runs']}; steps over Ts {misses}"
         )
 
@@ -275,6 +338,7 @@ def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str)
 
 __all__ = [
     "TARGETS",
+    "RECOMMENDED",
     "targets_check",
     "print_targets",
     "targets_over_runs",

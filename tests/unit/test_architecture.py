@@ -266,6 +266,12 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     assert len(ran) > 10 and "3R arm (N = 30)" in ran  # no filter: every row
     assert set(bench.PACED_LABELS) <= set(ran)  # the paced rows too, each built
     assert not any("skipped" in s for s in said), said
+    assert set(bench.RECOMMENDED) <= set(ran)  # every target's recommended row is a row
+    every = list(ran)
+    ran.clear()  # --targets: only the recommended rows, in the catalogue's order
+    bench.bench_command(_cfg(configs_dir), echo=lambda s: None, targets=True)
+    assert ran == [label for label in every if label in bench.RECOMMENDED]
+    assert len(ran) == len(bench.RECOMMENDED)
 
 
 def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
@@ -366,12 +372,15 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
 
 
-def test_bench_targets_name_the_best_row_of_each_target():
-    """The bench's targets (issues 13 and 12): per target, of its rows the one that meets it
-    (limits and no step over Ts), else one within the limits, then the fewest steps over,
-    then the lowest p99; latency and period judged apart; a target with no row in the run is
-    left out."""
-    from flexjoint.experiments.deadlines import print_targets, targets_check
+def test_bench_targets_are_judged_on_their_recommended_rows():
+    """The bench's targets (issues 13 and 12): each judged on its recommended row, named in
+    advance (limits and no step over Ts; latency and period apart), with the best of the
+    target's other rows beside it when one did better; a target whose recommended row did
+    not run is left out; each recommended row is one of its own target's rows."""
+    from flexjoint.experiments.deadlines import TARGETS, print_targets, targets_check
+
+    for name, takes, _, rec in TARGETS:
+        assert takes(rec), name
 
     def row(label, p50, p99, mx, over):
         return {"label": label, "p50_ms": p50, "p99_ms": p99, "max_ms": mx,
@@ -379,17 +388,17 @@ def test_bench_targets_name_the_best_row_of_each_target():
 
     summary = {
         "rows": [
-            row("report design, every step prepared", 0.044, 0.07, 0.09, 2),
-            row("report design, background interleaved", 0.047, 0.08, 0.12, 0),
-            row("exact RTI, every step prepared", 0.05, 0.11, 0.17, 6),
+            row("report design, every step prepared", 0.044, 0.07, 0.09, 0),
+            # the recommended row: 2 steps over, so not met, though another row met it
+            row("report design, background interleaved ", 0.047, 0.08, 0.12, 2),
             row("exact RTI, split phases", 0.058, 0.12, 0.15, 1),
-            row("exact RTI (Hessian every step)", 0.36, 0.57, 0.9, 0),  # latency not met
-            row("zero-order GP 100, near-limit, every step", 0.05, 0.12, 0.15, 100),
-            row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 1),
-            row("zero-order GP 100, report, every step", 0.06, 0.11, 1.2, 0),  # max over
-            # the subset-of-regressors GP (30 inducing points) is not the 100-point GP
-            row("offline GP, SoR 30 of 100 points", 0.09, 0.5, 0.6, 0),
-            row("zero-order GP 100 SoR 30, near-limit, every", 0.04, 0.08, 0.13, 0),
+            row("exact RTI, every step prepared, compiled condensing", 0.05, 0.11, 0.17, 0),
+            row("zero-order GP 100, report, every step", 0.06, 0.11, 0.2, 0),
+            # the recommended row: its max is not < 1 ms
+            row("zero-order GP 100, report, background, paced (spin)", 0.06, 0.11, 1.2, 0),
+            # a target's rows without its recommended row: not judged
+            row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 0),
+            row("3R arm, background, paced (spin)", 0.07, 0.2, 0.3, 0),  # no latency limits
             {"label": "online retrain (100 points)", "median_ms": 0.3},  # (not a loop row)
         ]
     }
@@ -397,27 +406,62 @@ def test_bench_targets_name_the_best_row_of_each_target():
     assert set(got) == {
         "report design, true law",
         "exact RTI",
-        "zero-order GP 100, near-limit (issue 12; full or shared kernel)",
         "zero-order GP 100, report (issue 12; full or shared kernel)",
+        "3R arm, N = 30 (90 inputs)",
     }
     rep = got["report design, true law"]
-    assert rep["label"] == "report design, background interleaved" and rep["met"]
-    ex = got["exact RTI"]  # none meets it: within the limits (not the unsplit row with no
-    # step over), the fewest steps over
-    assert ex["label"] == "exact RTI, split phases" and ex["latency_met"] and not ex["met"]
-    zo = got["zero-order GP 100, near-limit (issue 12; full or shared kernel)"]
-    assert zo["label"].startswith("zero-order GP 100 shared") and not zo["met"]
+    assert rep["label"] == "report design, background interleaved"
+    assert rep["latency_met"] and not rep["met"] and rep["deadline_misses"] == 2
+    assert rep["best"]["label"] == "report design, every step prepared" and rep["best"]["met"]
+    ex = got["exact RTI"]  # the recommended row is the best: nothing beside it
+    assert ex["met"] and ex["best"] is None
     rp = got["zero-order GP 100, report (issue 12; full or shared kernel)"]
     assert not rp["latency_met"] and not rp["met"]  # max 1.2 ms is not < 1
+    assert rp["best"]["label"] == "zero-order GP 100, report, every step"
+    assert got["3R arm, N = 30 (90 inputs)"]["met"]
     lines = []
     print_targets(targets_check(summary), lines.append)
-    assert lines[0].endswith("1 of 4 met")
-    assert any("exact RTI (p50 <= 0.09, p99 <= 0.2 ms)" in s and "period not" in s for s in lines)
+    assert lines[0].endswith("2 of 4 met")
+    (r,) = [s for s in lines if s.startswith("  report design")]
+    assert "background interleaved, p50 0.047" in r and "over Ts 2: latency met, period not" in r
+    assert "(better in this run: report design, every step prepared" in r
+    assert any("(period only)" in s and s.endswith(": met") for s in lines)
+
+
+def test_bench_deadline_check_covers_the_recommended_rows():
+    """The bench's deadline check (and its exit code) covers the recommended rows that ran;
+    the other rows' misses are printed beside it; with none of them in the run, every row."""
+    from flexjoint.experiments.deadlines import RECOMMENDED, with_deadline_check
+
+    def row(label, over):
+        return {"label": label, "p50_ms": 0.05, "p99_ms": 0.1, "max_ms": 0.2,
+                "deadline_misses": over}  # fmt: skip
+
+    rec = RECOMMENDED[0]
+    lines: list[str] = []
+    s = with_deadline_check(
+        {"fast_deadline_misses": 3, "rows": [row(rec, 0), row("a comparison", 9)]}, lines.append
+    )
+    assert s["deadline_check"] == {"passed": True, "missed": [], "rows": [rec],
+                                   "scope": "recommended"}  # fmt: skip
+    assert s["every_row"]["missed"] == ["fast (rti) (3 steps)", "a comparison (9 steps)"]
+    assert any(
+        x.startswith("deadline check (the targets' 1 recommended row) passed") for x in lines
+    )
+    assert any(x.startswith("every row (the others are comparisons): 2 of 3") for x in lines)
+    s = with_deadline_check({"rows": [row(rec, 1)]}, lines.append)
+    assert s["deadline_check"]["missed"] == [f"{rec} (1 steps)"]
+    assert not s["deadline_check"]["passed"]
+    lines.clear()
+    s = with_deadline_check({"rows": [row("a comparison", 4)]}, lines.append)
+    assert s["deadline_check"]["scope"] == "every row" and not s["deadline_check"]["passed"]
+    assert lines[0].startswith("deadline check (no recommended row in this run: every row) FAILED")
 
 
 def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
-    """``flexjoint bench --repeat K``: per target, how many of the K runs met it and its best
-    row's steps over Ts in each; the exit code fails if any run missed a deadline."""
+    """``flexjoint bench --repeat K``: per target, how many of the K runs met it and its
+    recommended row's steps over Ts in each; the exit code fails if any run missed a
+    deadline."""
     import json
 
     from typer.testing import CliRunner
@@ -431,8 +475,8 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     )
 
     def run_summary(over):
-        rows = [{"label": "exact RTI, split phases", "p50_ms": 0.05, "p99_ms": 0.1,
-                 "max_ms": 0.2, "deadline_misses": over}]  # fmt: skip
+        rows = [{"label": "exact RTI, every step prepared, compiled condensing", "p50_ms": 0.05,
+                 "p99_ms": 0.1, "max_ms": 0.2, "deadline_misses": over}]  # fmt: skip
         s = {"rows": rows}
         s["targets"] = targets_check(s)
         s["deadline_check"] = {"passed": over == 0, "missed": []}
@@ -441,6 +485,7 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     agg = targets_over_runs([run_summary(0), run_summary(3), run_summary(0)])
     (t,) = agg
     assert t["target"] == "exact RTI" and t["runs"] == 3 and t["met_runs"] == 2
+    assert t["label"] == "exact RTI, every step prepared, compiled condensing"
     assert t["latency_met_runs"] == 3 and t["misses"] == [0, 3, 0]
     lines = []
     print_targets_over_runs(agg, lines.append)
