@@ -222,9 +222,10 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
 def targets_check(summary: dict) -> list[dict]:
     """Per target of :data:`TARGETS` whose recommended row is in ``summary``: that row's
     verdict as {target, limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met,
-    met}, and ``best``: the best of the target's other rows in the run (one that meets the
-    target, else one within its limits, then the fewest steps over the period, then the
-    lowest p99), the same fields, or None when it has none or the recommended row is best."""
+    met}, and ``best``: where another of the target's rows in the run had a better verdict
+    (met where the recommended row was not, or within the limits where it was not), the
+    best of them (one that meets the target, else one within its limits, then the fewest
+    steps over the period, then the lowest p99) with the same fields; else None."""
     out = []
     rows = [r for r in summary.get("rows", []) if "p50_ms" in r]
     for name, takes, limits, rec in TARGETS:
@@ -232,19 +233,22 @@ def targets_check(summary: dict) -> list[dict]:
         if mine is None:
             continue
         cands = [r for r in rows if takes(r["label"].strip())]
+
         best = min(
             cands or [mine],
-            key=lambda r: (
-                not (_within(r, limits) and not r.get("deadline_misses")),
-                not _within(r, limits),
-                r.get("deadline_misses", 0),
-                r["p99_ms"],
-            ),
+            key=lambda r: (*_rank(r, limits), r.get("deadline_misses", 0), r["p99_ms"]),
         )
-        other = None if best is mine else _row_verdict(best, limits)
+        better = _rank(best, limits) < _rank(mine, limits)
+        other = _row_verdict(best, limits) if better else None
         out.append({"target": name, "limits": dict(limits), **_row_verdict(mine, limits),
                     "best": other})  # fmt: skip
     return out
+
+
+def _rank(row: dict, limits: dict[str, float]) -> tuple[bool, bool]:
+    """A row's verdict as a sort key (first: met, then within the limits)."""
+    within = _within(row, limits)
+    return (not (within and not row.get("deadline_misses")), not within)
 
 
 def _within(row: dict, limits: dict[str, float]) -> bool:

@@ -399,6 +399,9 @@ def test_bench_targets_are_judged_on_their_recommended_rows():
             # a target's rows without its recommended row: not judged
             row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 0),
             row("3R arm, background, paced (spin)", 0.07, 0.2, 0.3, 0),  # no latency limits
+            # both met: the recommended row judges, the other's lower p99 is not "better"
+            row("near-limit design, every step prepared", 0.03, 0.04, 0.05, 0),
+            row("near-limit design, background interleaved", 0.03, 0.06, 0.1, 0),
             {"label": "online retrain (100 points)", "median_ms": 0.3},  # (not a loop row)
         ]
     }
@@ -408,7 +411,10 @@ def test_bench_targets_are_judged_on_their_recommended_rows():
         "exact RTI",
         "zero-order GP 100, report (issue 12; full or shared kernel)",
         "3R arm, N = 30 (90 inputs)",
+        "near-limit design, true law",
     }
+    assert got["near-limit design, true law"]["met"]
+    assert got["near-limit design, true law"]["best"] is None
     rep = got["report design, true law"]
     assert rep["label"] == "report design, background interleaved"
     assert rep["latency_met"] and not rep["met"] and rep["deadline_misses"] == 2
@@ -421,7 +427,7 @@ def test_bench_targets_are_judged_on_their_recommended_rows():
     assert got["3R arm, N = 30 (90 inputs)"]["met"]
     lines = []
     print_targets(targets_check(summary), lines.append)
-    assert lines[0].endswith("2 of 4 met")
+    assert lines[0].endswith("3 of 5 met")
     (r,) = [s for s in lines if s.startswith("  report design")]
     assert "background interleaved, p50 0.047" in r and "over Ts 2: latency met, period not" in r
     assert "(better in this run: report design, every step prepared" in r
