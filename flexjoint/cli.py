@@ -150,14 +150,17 @@ def bench(
     targets: bool = typer.Option(
         False,
         "--targets",
-        help="run only the targets' recommended rows (and the baseline row): the real-time "
-        "check of this machine, in about a quarter of the bench's time",
+        help="run only the targets' recommended rows (and the first row, RTI against IPOPT): "
+        "the real-time check of this machine, about a quarter of the bench's time once the "
+        "study's GP models exist (results/models; else they are trained first); with --only, "
+        "the recommended rows whose label holds the text",
     ),
     only: list[str] = typer.Option(
         [],
         "--only",
         help="run only the extra rows whose label contains this text (any case; repeatable; "
-        "the fast-vs-reference row always runs, as the baseline)",
+        "the fast-vs-reference row always runs, as the baseline; with --targets, of the "
+        "recommended rows)",
     ),
     repeat: int = typer.Option(
         1,
@@ -169,8 +172,9 @@ def bench(
 ) -> None:
     """Fast solver vs converged reference on the same closed loop, in one process, then the
     bench's rows and the targets of issues 13 and 12, each judged on its recommended row.
-    Exits 1 when a recommended row missed a deadline (a step over the control period),
-    unless --no-check; with --repeat K, when one missed in any run."""
+    Exits 1 when a recommended row missed a deadline (a step over the control period; with
+    no recommended row in the run, any row), unless --no-check; with --repeat K, when one
+    missed in any run."""
     from .config import load
     from .experiments.bench import bench_command, packaged_configs
 
@@ -184,6 +188,12 @@ def bench(
                 cfg = cfg.with_overrides(f"sim.duration={duration!r}")
             except ConfigError as e:
                 raise ConfigError("--duration", e.field, e.message) from None
+        if targets and not extra:
+            from .config import ConfigError
+
+            raise ConfigError(
+                "--targets", "--no-extra", "the recommended rows are extra rows: not both"
+            )
     from .experiments.deadlines import print_targets_over_runs, targets_over_runs
 
     runs = []

@@ -119,6 +119,7 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
     present = {r["label"].strip() for r in _all_rows(summary)}
     checked = tuple(lab for lab in RECOMMENDED if lab in present)
     every = deadline_check(summary)
+    summary["every_row"] = {"missed": every}
     if checked:
         missed = deadline_check(summary, checked)
         summary["deadline_check"] = {"passed": not missed, "missed": missed,
@@ -126,14 +127,13 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
         k = len(checked)
         _verdict(echo, f"deadline check (the targets' {k} recommended row{'s' * (k > 1)})",
                  missed, k, "missed the period", "no step over the period")  # fmt: skip
-        summary["every_row"] = {"missed": every}
         if every:
             echo(
-                f"every row (the others are comparisons): {len(every)} of {n} had a step over "
-                "the period: " + "; ".join(every)
+                f"all {n} rows, the recommended ones included (information: not in the exit "
+                f"code): {len(every)} had a step over the period: " + "; ".join(every)
             )
         else:
-            echo(f"every row: no step over the period in {n} rows")
+            echo(f"all {n} rows: no step over the period")
     else:
         summary["deadline_check"] = {"passed": not every, "missed": every, "rows": None,
                                      "scope": "every row"}  # fmt: skip
@@ -142,8 +142,8 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
     over = work_check(summary)
     summary["work_check"] = {"passed": not over, "over": over}
     _verdict(
-        echo, "work check", over, n, "had a step with more CPU time than Ts",
-        "no step's own CPU time over the period",
+        echo, "work check (information: not in the exit code)", over, n,
+        "had a step with more CPU time than Ts", "no step's own CPU time over the period",
     )  # fmt: skip
     stalls = summary.get("machine_stalls")
     if stalls:

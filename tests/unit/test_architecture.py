@@ -454,7 +454,7 @@ def test_bench_deadline_check_covers_the_recommended_rows():
     assert any(
         x.startswith("deadline check (the targets' 1 recommended row) passed") for x in lines
     )
-    assert any(x.startswith("every row (the others are comparisons): 2 of 3") for x in lines)
+    assert any(x.startswith("all 3 rows, the recommended ones included") for x in lines)
     s = with_deadline_check({"rows": [row(rec, 1)]}, lines.append)
     assert s["deadline_check"]["missed"] == [f"{rec} (1 steps)"]
     assert not s["deadline_check"]["passed"]
@@ -513,3 +513,42 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     assert len(out["runs"]) == 2 and out["targets_over_runs"][0]["misses"] == [0, 2]
     bad = CliRunner().invoke(app, ["bench", "--repeat", "0"])
     assert bad.exit_code == 2
+
+
+def test_bench_targets_flag_reaches_the_bench_and_refuses_no_extra(monkeypatch):
+    """``flexjoint bench --targets`` runs the bench with ``targets=True``; with --no-extra
+    (no extra rows, so no recommended row) it is refused: one line, exit 2, nothing run."""
+    from typer.testing import CliRunner
+
+    from flexjoint.cli import app
+    from flexjoint.experiments import bench
+
+    seen: list[dict] = []
+
+    def fake(*a, **k):
+        seen.append(k)
+        return {"rows": [], "deadline_check": {"passed": True, "missed": []}}
+
+    monkeypatch.setattr(bench, "bench_command", fake)
+    res = CliRunner().invoke(app, ["bench", "--targets"])
+    assert res.exit_code == 0, res.output
+    assert seen[-1]["targets"] is True and seen[-1]["extra"] is True
+    res = CliRunner().invoke(app, ["bench"])
+    assert seen[-1]["targets"] is False
+    n = len(seen)
+    res = CliRunner().invoke(app, ["bench", "--targets", "--no-extra"])
+    assert res.exit_code == 2 and len(seen) == n  # refused before any row
+    (line,) = res.output.strip().splitlines()
+    assert "--targets" in line and "--no-extra" in line
+
+
+def test_bench_deadline_check_reads_padded_labels():
+    """A row's label as printed (padded) still counts as its recommended row."""
+    from flexjoint.experiments.deadlines import RECOMMENDED, with_deadline_check
+
+    row = {"label": RECOMMENDED[-1] + "   ", "p50_ms": 0.05, "p99_ms": 0.1, "max_ms": 0.2,
+           "deadline_misses": 2}  # fmt: skip
+    s = with_deadline_check({"rows": [row]}, lambda line: None)
+    assert s["deadline_check"]["scope"] == "recommended"
+    assert s["deadline_check"]["missed"] == [f"{RECOMMENDED[-1]} (2 steps)"]
+    assert s["every_row"]["missed"] == s["deadline_check"]["missed"]
