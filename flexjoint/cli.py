@@ -147,6 +147,12 @@ def bench(
         help="exit 1 if a step of a target's recommended row ran over the period (with no "
         "recommended row in the run: of any row)",
     ),
+    out: Path | None = typer.Option(
+        None,
+        "--out",
+        help="also write the JSON summary (the last line printed, with its provenance: config, "
+        "versions, git revision, machine) to this file, atomically",
+    ),
     targets: bool = typer.Option(
         False,
         "--targets",
@@ -194,6 +200,11 @@ def bench(
             raise ConfigError(
                 "--targets", "--no-extra", "the recommended rows are extra rows: not both"
             )
+    if out is not None:
+        from .io.h5 import check_output_file
+
+        with _cli_errors("file"):
+            check_output_file(out)  # before any row runs
     from .experiments.deadlines import print_targets_over_runs, targets_over_runs
 
     runs = []
@@ -211,11 +222,18 @@ def bench(
             )  # fmt: skip
         )
     if repeat == 1:  # (the JSON as it always was: one run's summary)
-        typer.echo(json.dumps(runs[0]))
+        text = json.dumps(runs[0])
     else:
         agg = targets_over_runs(runs)
         print_targets_over_runs(agg, typer.echo)
-        typer.echo(json.dumps({"runs": runs, "targets_over_runs": agg}))
+        text = json.dumps({"runs": runs, "targets_over_runs": agg})
+    typer.echo(text)
+    if out is not None:
+        from .io.h5 import atomic_text
+
+        with _cli_errors("file", out):
+            atomic_text(out, text + "\n")
+        typer.echo(f"wrote {out}", err=True)
     if check and not all(r["deadline_check"]["passed"] for r in runs):
         raise typer.Exit(1)
 

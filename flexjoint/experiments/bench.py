@@ -24,6 +24,7 @@ from .deadlines import (
     RECOMMENDED,
     Echo,
     deadline_check,
+    machine_info,
     machine_stalls,
     miss_counts,
     with_deadline_check,
@@ -65,12 +66,20 @@ def bench_command(
     ``extra``) exact RTI, the near-limit design and the 100-point GP; ``only``: of those,
     the rows whose label holds one of these strings (any case; the first row always runs,
     as the baseline); ``targets``: of those, only the targets' recommended rows
-    (:data:`~flexjoint.experiments.deadlines.RECOMMENDED`). Leaves no files."""
+    (:data:`~flexjoint.experiments.deadlines.RECOMMENDED`). The summary carries its
+    ``provenance`` (the config, versions, git revision, time and the machine). Leaves no
+    files."""
     from ..config import ConfigError, load
     from ..io.h5 import FileFormatError
+    from .results import provenance
 
+    prov = provenance(  # (the config text, versions, git revision, time, the machine)
+        cfg.text, seed=cfg.sim.seed, config_source=str(cfg.source), bench_extra=extra,
+        bench_only=list(only), bench_targets=targets, **machine_info(),
+    )  # fmt: skip
     probe = [machine_stalls(dt=cfg.sim.dt)]
     summary = run_bench(cfg, duration=duration, echo=echo)
+    summary["provenance"] = prov
     summary["machine_stalls"] = probe
     if not extra:
         return with_deadline_check(summary, echo)

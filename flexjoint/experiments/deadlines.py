@@ -43,6 +43,32 @@ def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
     return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
 
 
+def machine_info() -> dict[str, Any]:
+    """The machine a bench ran on, for its provenance: the CPU's model name (Linux'
+    /proc/cpuinfo, else ``platform.processor()``), the logical CPUs and those this process
+    may use, the platform and Python."""
+    import os
+    import platform
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "machine_cpu": cpu,
+        "machine_logical_cpus": os.cpu_count(),
+        "machine_usable_cpus": usable,
+        "machine_platform": platform.platform(),
+        "machine_python": platform.python_version(),
+    }
+
+
 def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
     """Steps whose work ``wall_ms`` (from step ``first`` on) exceeds the period, and, from
     the run ``res``'s per-step work on the wall clock and in CPU time (/solver/work_time,
@@ -341,6 +367,7 @@ def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str)
 
 
 __all__ = [
+    "machine_info",
     "TARGETS",
     "RECOMMENDED",
     "targets_check",

@@ -109,7 +109,7 @@ def check_output_dir(path: str | Path) -> Path:
     return path
 
 
-_TMP = re.compile(r"\.(\d+)-[^/]*\.tmp\.h5$")
+_TMP = re.compile(r"\.(\d+)-[^/]*\.tmp\.(h5|txt)$")
 
 
 def process_alive(pid: int) -> bool:
@@ -125,7 +125,7 @@ def process_alive(pid: int) -> bool:
 def clean_stale_temporaries(folder: Path) -> list[Path]:
     """Remove the temporary files that killed writers left in folder (their pid is gone)."""
     removed = []
-    for p in folder.glob(".*.tmp.h5"):
+    for p in [*folder.glob(".*.tmp.h5"), *folder.glob(".*.tmp.txt")]:
         m = _TMP.search(p.name)
         if m and int(m.group(1)) != os.getpid() and not process_alive(int(m.group(1))):
             with contextlib.suppress(OSError):
@@ -192,6 +192,31 @@ def atomic_h5(
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def atomic_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (a temporary file in the same folder, synced,
+    then renamed under the folder's lock, as :func:`atomic_h5`); returns the path. A text
+    result (``flexjoint bench --out``) either appears whole or not at all."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    folder.mkdir(parents=True, exist_ok=True)
+    clean_stale_temporaries(folder)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name[:80]}.{os.getpid()}-", suffix=".tmp.txt", dir=folder
+    )
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        with _folder_lock(folder):
+            os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
 
 
 @contextlib.contextmanager

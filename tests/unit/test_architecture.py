@@ -258,6 +258,10 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background, paced (spin)",  # (the paced rows come last)
     ]
     assert [r["label"] for r in summary["rows"]] == ran
+    prov = summary["provenance"]  # where and on what the numbers were measured
+    assert prov["bench_only"] == ["3r ARM"] and prov["bench_targets"] is False
+    assert prov["git_revision"] and prov["version_numpy"] and prov["config"]
+    assert prov["machine_logical_cpus"] >= 1 and prov["machine_cpu"]
     ran.clear()
     said: list[str] = []
     monkeypatch.setattr(bench, "refit_row", lambda m, echo: {"label": "online retrain"})
@@ -552,3 +556,31 @@ def test_bench_deadline_check_reads_padded_labels():
     assert s["deadline_check"]["scope"] == "recommended"
     assert s["deadline_check"]["missed"] == [f"{RECOMMENDED[-1]} (2 steps)"]
     assert s["every_row"]["missed"] == s["deadline_check"]["missed"]
+
+
+def test_bench_out_writes_the_summary_atomically(monkeypatch, tmp_path):
+    """``flexjoint bench --out FILE``: the JSON summary printed last, also in FILE (whole);
+    an output path that cannot take a file is refused before any row runs (exit 2)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from flexjoint.cli import app
+    from flexjoint.experiments import bench
+
+    calls: list[int] = []
+
+    def fake(*a, **k):
+        calls.append(1)
+        return {"rows": [], "deadline_check": {"passed": True, "missed": []},
+                "provenance": {"git_revision": "abc"}}  # fmt: skip
+
+    monkeypatch.setattr(bench, "bench_command", fake)
+    out = tmp_path / "sub" / "bench.json"
+    res = CliRunner().invoke(app, ["bench", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text()) == fake()
+    assert not [p for p in out.parent.iterdir() if p.name != "bench.json"]  # no temporaries
+    res = CliRunner().invoke(app, ["bench", "--out", str(tmp_path), "--repeat", "2"])
+    assert res.exit_code == 2 and len(calls) == 2  # (the first run's call, and fake() above)
+    assert "is a directory" in res.output
