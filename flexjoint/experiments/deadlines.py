@@ -24,23 +24,41 @@ import numpy as np
 Echo = Callable[[str], None]
 
 
-def machine_stalls(seconds: float = 1.0, dt: float = 1e-3) -> dict:
-    """The machine's own deadline misses: a loop that only reads the clocks for ``seconds``,
-    counting the gaps over the period ``dt`` [s] (the thread descheduled: its CPU time did not
-    advance with the wall clock). No controller on this machine can keep every deadline of a
-    run that meets such a gap. Returns {stalls, max_gap_ms, seconds}."""
+HICCUP = 2e-4  # [s] a clock loop's gap counted as the machine's (its loop turns take < 1 us)
+
+
+def clock_gaps(seconds: float = 1.0, hiccup: float = HICCUP) -> tuple[list, float]:
+    """A loop that only reads the wall and the thread's CPU clock for ``seconds``: its gaps
+    over ``hiccup`` [s] as (time since the start, gap, CPU time advanced) [s], and the
+    largest gap [s]."""
     wall, cpu = time.perf_counter, time.thread_time
     t0 = last = wall()
     c_last = cpu()
-    stalls, worst = 0, 0.0
+    out, worst = [], 0.0
     while last - t0 < seconds:
         now, c_now = wall(), cpu()
         gap = now - last
-        if gap > dt and c_now - c_last < 0.5 * gap:
-            stalls += 1
+        if gap > hiccup:
+            out.append((now - t0, gap, c_now - c_last))
         worst = max(worst, gap)
         last, c_last = now, c_now
-    return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds}
+    return out, worst
+
+
+def machine_stalls(seconds: float = 1.0, dt: float = 1e-3, hiccup: float = HICCUP) -> dict:
+    """The machine's own gaps (:func:`clock_gaps`). A stall: a gap over the period ``dt`` [s]
+    with the thread descheduled (its CPU time advanced by under half the gap); no controller
+    on this machine keeps every deadline of a run that meets one. ``gaps``: every gap over
+    ``hiccup`` [s], of which ``gaps_charged`` advanced the thread's CPU time by at least half
+    the gap: time the machine took (the host, an interrupt) that the thread's CPU clock
+    cannot tell from its own work, so that a step meeting one looks like work over Ts to the
+    work check. Returns {stalls, max_gap_ms, seconds, gaps, gaps_charged, gap_ms (the
+    ``hiccup`` threshold in ms)}."""
+    gaps, worst = clock_gaps(seconds, hiccup)
+    charged = [g for g in gaps if g[2] >= 0.5 * g[1]]
+    stalls = sum(1 for g in gaps if g[1] > dt and g[2] < 0.5 * g[1])
+    return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds, "gaps": len(gaps),
+            "gaps_charged": len(charged), "gap_ms": hiccup * 1e3}  # fmt: skip
 
 
 def machine_info() -> dict[str, Any]:
@@ -177,7 +195,9 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
             "the machine itself (a loop reading the clocks, before and after the rows): "
             + ", ".join(
                 f"{m['stalls']} stalls over the period in {m['seconds']:g} s (max gap "
-                f"{m['max_gap_ms']:.2f} ms)"
+                f"{m['max_gap_ms']:.2f} ms; {m.get('gaps', 0)} gaps over "
+                f"{m.get('gap_ms', HICCUP * 1e3):g} ms, {m.get('gaps_charged', 0)} of them "
+                "charged as CPU time)"
                 for m in stalls
             )
         )
@@ -375,6 +395,7 @@ __all__ = [
     "targets_over_runs",
     "print_targets_over_runs",
     "machine_stalls",
+    "clock_gaps",
     "miss_counts",
     "off_cpu_note",
     "deadline_check",

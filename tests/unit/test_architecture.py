@@ -350,6 +350,32 @@ def test_machine_probe_counts_gaps_of_a_clock_loop():
 
     m = machine_stalls(seconds=0.05)
     assert m["seconds"] == 0.05 and m["stalls"] >= 0 and m["max_gap_ms"] > 0
+    assert 0 <= m["gaps_charged"] <= m["gaps"] and m["gap_ms"] == pytest.approx(0.2)
+
+
+def test_machine_probe_tells_charged_gaps_from_stalls(monkeypatch):
+    """On scripted clocks [s]: a 0.5 ms gap whose CPU time advanced with it is a gap
+    *charged* as CPU time (no stall: it is under the period, and the thread's clock ran); a
+    2 ms gap without CPU time is a stall; a 0.1 ms gap is under the threshold (0.2 ms)."""
+    from flexjoint.experiments import deadlines
+
+    wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
+    cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
+    monkeypatch.setattr(deadlines.time, "perf_counter", lambda: next(wall))
+    monkeypatch.setattr(deadlines.time, "thread_time", lambda: next(cpu))
+    gaps, worst = deadlines.clock_gaps(seconds=0.5)
+    # (the last turn: a 0.9968 s gap off the CPU ends the loop)
+    assert [round(g[1] * 1e4) for g in gaps] == [5, 20, 4, 9968]
+    assert worst == pytest.approx(1.0 - 0.0032)
+
+    wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
+    cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
+    m = deadlines.machine_stalls(seconds=0.5, dt=1e-3)
+    # charged: the 0.5 ms and the 0.4 ms gaps; stalls: the 2 ms gap and the last one
+    assert (m["gaps"], m["gaps_charged"], m["stalls"]) == (4, 2, 2)
+    lines: list[str] = []
+    deadlines.with_deadline_check({"rows": [], "machine_stalls": [m]}, lines.append)
+    assert "4 gaps over 0.2 ms, 2 of them charged as CPU time" in lines[-1]
 
 
 def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
@@ -584,3 +610,23 @@ def test_bench_out_writes_the_summary_atomically(monkeypatch, tmp_path):
     res = CliRunner().invoke(app, ["bench", "--out", str(tmp_path), "--repeat", "2"])
     assert res.exit_code == 2 and len(calls) == 2  # (the first run's call, and fake() above)
     assert "is a directory" in res.output
+
+
+def test_the_machine_probe_script_prints_its_counts():
+    """scripts/machine_probe.py: a short loop prints the counts, the bins and the rates;
+    bad arguments are refused (exit 2)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "scripts" / "machine_probe.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--seconds", "0.2"], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("0.2 s of a clock loop: ") and "charged as CPU time" in out.stdout
+    assert "0.2-0.3 ms: " in out.stdout and "times a second" in out.stdout
+    bad = subprocess.run(
+        [sys.executable, str(script), "--seconds", "0"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "must be positive" in bad.stderr

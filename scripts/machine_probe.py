@@ -1,0 +1,57 @@
+"""The machine's own gaps, measured by a loop that only reads the clocks (issue 13).
+
+Usage: python scripts/machine_probe.py [--seconds 60] [--gap-ms 0.2] [--period-ms 1]
+
+A thread that reads the wall clock and its own CPU clock in a loop (each turn < 1 us) sees a
+gap wherever the machine took the CPU from it: the host, an interrupt, another thread. Each
+gap over ``--gap-ms`` is counted, in bins of its length, as *charged* (the thread's CPU time
+advanced by at least half the gap: the thread's CPU clock cannot tell it from work) or *off
+the CPU*. A controller whose worst period holds w ms of work misses its deadline where a gap
+over (period - w) lands in that period; ``flexjoint bench`` runs the same loop for 1 s
+before and after its rows (``machine_stalls``). Prints the counts, the rate per second and
+the largest gaps; the baseline is the loop itself (a gap-free machine shows none).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from flexjoint.experiments.deadlines import clock_gaps
+
+BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="how long the loop runs [s]")
+    ap.add_argument("--gap-ms", type=float, default=0.2, help="the smallest gap counted [ms]")
+    ap.add_argument("--period-ms", type=float, default=1.0, help="the control period [ms]")
+    a = ap.parse_args()
+    if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0:
+        ap.error("--seconds, --gap-ms and --period-ms must be positive")
+    gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
+    charged = [g for g in gaps if g[2] >= 0.5 * g[1]]
+    print(
+        f"{a.seconds:g} s of a clock loop: {len(gaps)} gaps over {a.gap_ms:g} ms "
+        f"({len(gaps) / a.seconds:.2f} per second), {len(charged)} of them charged as CPU "
+        f"time; largest {worst * 1e3:.2f} ms"
+    )
+    edges = [b for b in BINS_MS if b >= a.gap_ms]
+    if edges[0] > a.gap_ms:
+        edges.insert(0, a.gap_ms)
+    for lo, hi in zip(edges, edges[1:]):
+        sel = [g for g in gaps if lo < g[1] * 1e3 <= hi]
+        on = sum(1 for g in sel if g[2] >= 0.5 * g[1])
+        print(f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU)")
+    for w in (0.25, 0.5, 0.75):
+        over = sum(1 for g in gaps if g[1] * 1e3 > a.period_ms * (1 - w))
+        print(
+            f"  a loop with {w * a.period_ms:g} ms of work in a period would meet a gap over the "
+            f"rest of it {over / a.seconds:.3f} times a second (if every period held that work)"
+        )
+    largest = sorted(g[1] * 1e3 for g in gaps)[-5:]
+    print(f"  largest: {', '.join(f'{x:.2f}' for x in largest)} ms")
+
+
+if __name__ == "__main__":
+    main()
