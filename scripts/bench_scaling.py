@@ -33,28 +33,24 @@ EXP = ROOT / "configs" / "experiments"
 
 
 def row(label: str, cfg) -> dict:
-    from flexjoint.experiments.deadlines import miss_counts
-    from flexjoint.experiments.simulate import run
+    """One row, measured as the bench measures its rows (``fast_row``: the latency, the
+    preparation after it, the steps whose feedback + preparation exceed the period), printed
+    on one short line; returns {label, p50, p99, max, over, cpu_over[, prep_p50, prep_max]}."""
+    from flexjoint.experiments.bench_rows import fast_row
 
-    res = run(cfg)
-    st = res.solver.solve_time[1:] * 1e3
-    prep = res.solver.extra.get("preparation_time")
-    work = st + (np.asarray(prep)[1 : st.size + 1] * 1e3 if prep is not None else 0.0)
-    m = miss_counts(work, cfg.sim.dt * 1e3, res)  # (the bench's attribution, see bench.py)
+    r = fast_row(cfg, label, echo=lambda line: None)
     out = {
         "label": label,
-        "p50": float(np.median(st)),
-        "p99": float(np.percentile(st, 99)),
-        "max": float(st.max()),
-        "over": m["deadline_misses"],
-        "cpu_over": m.get("cpu_over", 0),
+        "p50": r["p50_ms"],
+        "p99": r["p99_ms"],
+        "max": r["max_ms"],
+        "over": r["deadline_misses"],
+        "cpu_over": r.get("cpu_over", 0),
     }
     extra = ""
-    if prep is not None:
-        p = np.asarray(prep)[np.asarray(prep) > 0] * 1e3
-        extra = f"  preparation p50 {np.median(p):.3f} max {p.max():.3f} ms" if p.size else ""
-        if p.size:
-            out["prep_p50"], out["prep_max"] = float(np.median(p)), float(p.max())
+    if r.get("prep_max_ms", 0.0) > 0:
+        out["prep_p50"], out["prep_max"] = r["prep_p50_ms"], r["prep_max_ms"]
+        extra = f"  preparation p50 {out['prep_p50']:.3f} max {out['prep_max']:.3f} ms"
     print(
         f"  {label:34s} p50 {out['p50']:.3f}  p99 {out['p99']:.3f}  max {out['max']:.3f} ms"
         f"  over Ts {out['over']} (CPU time over Ts {out['cpu_over']}){extra}",
