@@ -149,6 +149,19 @@ def _folder_lock(folder: Path) -> Iterator[None]:
         os.close(fd)
 
 
+def _temporary_beside(path: Path, suffix: str) -> tuple[Path, int, str]:
+    """(folder, fd, name) of a new temporary file ``.<name>.<pid>-<random><suffix>`` in
+    ``path``'s folder (made if missing), after removing the temporaries of killed writers."""
+    folder = path.parent if str(path.parent) else Path(".")
+    folder.mkdir(parents=True, exist_ok=True)
+    clean_stale_temporaries(folder)
+    # the name is shortened in the prefix: a legal 250-character name must stay legal here
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.name[:80]}.{os.getpid()}-", suffix=suffix, dir=folder
+    )
+    return folder, fd, tmp
+
+
 @contextlib.contextmanager
 def atomic_h5(
     path: str | Path, kind: str, replace_ok: Callable[[Path], bool] | None = None
@@ -164,13 +177,7 @@ def atomic_h5(
     import h5py
 
     path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    clean_stale_temporaries(folder)
-    # the name is shortened in the prefix: a legal 250-character name must stay legal here
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name[:80]}.{os.getpid()}-", suffix=".tmp.h5", dir=folder
-    )
+    folder, fd, tmp = _temporary_beside(path, ".tmp.h5")
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
@@ -199,12 +206,7 @@ def atomic_text(path: str | Path, text: str) -> Path:
     then renamed under the folder's lock, as :func:`atomic_h5`); returns the path. A text
     result (``flexjoint bench --out``) either appears whole or not at all."""
     path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    clean_stale_temporaries(folder)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name[:80]}.{os.getpid()}-", suffix=".tmp.txt", dir=folder
-    )
+    folder, fd, tmp = _temporary_beside(path, ".tmp.txt")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
