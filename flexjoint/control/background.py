@@ -174,8 +174,11 @@ class BackgroundRefresh:
         (1 - SLACK_MARGIN) Ts, and one piece in any case where more pieces are left than
         periods up to the take-up's (so that the take-up's period is not left the whole job
         where no period has room; it runs the last piece at most; with L < the pieces - 1
-        the surplus runs in the first period); none in the preparation that submitted the
-        job. The schedule changes no number (each job's inputs are copied at submission)."""
+        the surplus runs in the first period); never more than ceil(pieces left / periods
+        left) in one period (spread evenly, since stop 26: before, a period took every piece
+        that fit, and the report design's whole job, 0.6-0.7 ms, ran in one period of ten);
+        none in the preparation that submitted the job. The schedule changes no number (each
+        job's inputs are copied at submission)."""
         job = self._job
         if not self.interleaved or k == self._submitted:
             return
@@ -187,9 +190,16 @@ class BackgroundRefresh:
         est = self._piece_time
         first = queue[0].pieces
         periods = (self.step - k) if self.step is not None else None  # up to the take-up's
+        left = sum(q.total - q.pieces for q in queue)
+        # the pieces spread evenly over the periods left (at most ceil(left / periods) in
+        # this one): a period packed up to the slack margin has no room for the machine's
+        # own gaps (0.2-0.6 ms about once a second here, scripts/machine_probe.py)
+        quota = -(-left // periods) if periods else left
         ran = 0
         for j in queue:
             while not j.done():
+                if ran >= quota:
+                    return
                 i = j.pieces
                 t0 = time.perf_counter()
                 left = sum(q.total - q.pieces for q in queue if not q.done())
@@ -201,10 +211,14 @@ class BackgroundRefresh:
                     return  # (a piece not timed yet: the first of the period only)
                 j.advance()
                 ran += 1
-                est[i] = max(time.perf_counter() - t0, 0.8 * est.get(i, 0.0))
+                self._timed(i, time.perf_counter() - t0)
             first = -1  # (the next job's pieces: timed by index, as the first's)
         if self._draining is not None and self._draining.done():
             self._draining = None
+
+    def _timed(self, i: int, seconds: float) -> None:
+        """Piece i's estimated time [s]: a decaying maximum of its times."""
+        self._piece_time[i] = max(seconds, 0.8 * self._piece_time.get(i, 0.0))
 
     def drain(self) -> None:
         """A discarded interleaved job's pieces left, run now (before the take-up's swap, a
@@ -335,6 +349,11 @@ class BackgroundRefresh:
             return None
         self._job, self.step = None, None
         self.drain()  # (a discarded job first, as the thread's discard waited for it)
+        if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
+            while not job.done():  # piece never timed would wait for the take-up forever)
+                i, t0 = job.pieces, time.perf_counter()
+                job.advance()
+                self._timed(i, time.perf_counter() - t0)
         self._wait(job)
         try:
             ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)

@@ -407,8 +407,10 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
     in the periods' preparations: the closed loop, the back-offs and every solver record
     equal the thread's bit for bit (the same code on the inputs copied at submission), also
     across retrains, whatever the schedule: with no period's slack used (only the pieces
-    due: one per period left, the take-up's included) and with all of it (the whole job in
-    the first period after its submission); no helper thread is started."""
+    due: one per period left, the take-up's included) and with all of it (the pieces spread
+    evenly over the periods up to the take-up, none left for it once each piece was timed;
+    never more than ceil(pieces left / periods left) in one period); no helper thread is
+    started."""
     from flexjoint.config import load
     from flexjoint.control import background
     from flexjoint.control.rti import RTIController
@@ -449,6 +451,20 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
         return discard(self)
 
     monkeypatch.setattr(background.BackgroundRefresh, "discard", counted_discard)
+    per_period = []  # (pieces run in a preparation, at most ceil(left / periods left))
+    advance = background.BackgroundRefresh.advance
+
+    def counted_advance(self, k):
+        job = self._job
+        if isinstance(job, background.Pieces) and self._draining is None and self.step:
+            before = job.pieces
+            advance(self, k)
+            quota = -(-(job.total - before) // (self.step - k))
+            per_period.append((job.pieces - before, quota))
+        else:
+            advance(self, k)
+
+    monkeypatch.setattr(background.BackgroundRefresh, "advance", counted_advance)
     for margin in (1.0, -1e9):  # no slack used; all of it
         monkeypatch.setattr(background.BackgroundRefresh, "SLACK_MARGIN", margin)
         left.clear()
@@ -462,6 +478,10 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
         # job on: the first job's pieces, not timed yet, run one per period)
         assert len(left) >= 2 and all(n == (1 if margin > 0 else 0) for n in left[1:]), left
         assert left[0] <= 1
+        assert per_period and all(n <= quota for n, quota in per_period), per_period
+        if margin < 0 and max(q for _, q in per_period) >= 2:  # all the slack: the quota
+            assert max(n for n, _ in per_period) >= 2  # is what limits (L = 4: 2-3 a period)
+        per_period.clear()
         assert inter.metrics["n_preparation_fail"] == 0 and inter.metrics["n_solver_fail"] == 0
     assert closed == [("interleaved", None, False)] * 2
     if variant == "online_discards":  # (the case this variant is for: jobs cut part-way)
