@@ -88,7 +88,9 @@ class BackgroundRefresh:
 
     WORKERS = ("thread", "process", "interleaved")
 
-    def __init__(self, ctrl: Any, lin: Any, lead: int, worker: str = "thread"):
+    def __init__(
+        self, ctrl: Any, lin: Any, lead: int, worker: str = "thread", parts: list | None = None
+    ):
         prob: Problem = ctrl.prob
         self.ctrl = ctrl
         self.lead = int(lead)
@@ -101,6 +103,22 @@ class BackgroundRefresh:
         self._rollout = Buffered(lin)  # the worker's own buffers and functions
         self._tff = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
         self._rollout.bind({3: self._tff}, {})
+        # ``parts`` (interleaved): the rollout as two pieces, the horizon's first M1 stages
+        # and the rest from x_{M1}, each part writing its stages' slices of the whole
+        # rollout's outputs (stage-major: each stage's x+, A, B, G contiguous)
+        self._parts: list[tuple[Buffered, int, int]] | None = None
+        if parts is not None:
+            N = prob.N
+            M1 = int(parts[0].size2_in(1))
+            full = self._rollout.res
+            self._parts = []
+            for fn, lo, hi in ((parts[0], 0, M1), (parts[1], M1, N)):
+                b = Buffered(fn)
+                b.bind(
+                    {3: self._tff[lo:hi]},
+                    {i: r[lo * (r.size // N) : hi * (r.size // N)] for i, r in enumerate(full)},
+                )
+                self._parts.append((b, lo, hi))
         self._predict = Buffered(ctrl._predict.fn)  # (the controller's F_dt, compiled or not)
         # the propagation in buffers of its own: the loop propagates too while a job runs
         # (the U3 record of an online run at each new model, simulate._steps)
@@ -147,8 +165,10 @@ class BackgroundRefresh:
         var = ctrl._variance  # the variance in use now goes with the job (a retrain may
         # replace the controller's before the job reaches its propagation)
         if self.interleaved:  # its pieces run in the next preparations (advance())
-            total = 6 + (ctrl._zo is not None)  # prediction, rollout, (propagation,)
-            # condensing, sensitivities, factorisation, solve
+            split = 0 if self._parts is None else 1 + (self.qp.kernel is None)
+            total = 6 + (ctrl._zo is not None) + split  # prediction, rollout (in two
+            # parts), (propagation,) condensing (numpy: in two), sensitivities,
+            # factorisation, solve
             self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), total)
         else:
             self._start_helper()
@@ -241,10 +261,11 @@ class BackgroundRefresh:
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
                 variance: Any, inputs: tuple):  # fmt: skip
         """The whole job as a generator that yields between its pieces (prediction |
-        rollout | propagation | condensing | sensitivities | factorisation | solve): a
-        worker thread runs it
-        through (:meth:`_run`), ``background_worker: interleaved`` one piece per period
-        (:class:`Pieces`). Returns (factorised, S or None, the propagation's time [s])."""
+        rollout | propagation | condensing | sensitivities | factorisation | solve; with
+        ``background_worker: interleaved`` the rollout in two halves and the numpy
+        condensing in two, G then the rest): a worker thread runs it through
+        (:meth:`_run`), ``interleaved`` its pieces spread over the periods (:class:`Pieces`,
+        :meth:`advance`). Returns (factorised, S or None, the propagation's time [s])."""
         S, t_prop = yield from self._condense_pieces(x, taus, U, u_prev, p, variance, inputs)
         yield
         ok = self.backend.factorise(self.qp)
@@ -270,7 +291,16 @@ class BackgroundRefresh:
             x = self._predict(x, tau, p)[0].copy()
         yield
         self._tff[:] = inputs[1]
-        roll = tuple(self._rollout(x, U.T, p))
+        if self._parts is None:
+            roll = tuple(self._rollout(x, U.T, p))
+        else:  # (two pieces: x_{M1}, the first part's last state, starts the second)
+            (first, _, m1), (second, _, _) = self._parts
+            first(x, U.T[:, :m1], p)
+            yield
+            X = self._rollout.res[0]
+            nx = X.size // pr.N
+            second(X[(m1 - 1) * nx : m1 * nx], U.T[:, m1:], p)
+            roll = tuple(self._rollout.res)
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)
             yield
@@ -281,7 +311,12 @@ class BackgroundRefresh:
         yield
         self.refs.put(inputs[0])
         qp = self.qp
-        qp.linearised(*stage_matrices(roll, pr.n, pr.N), U, u_prev, sensitivities=False)
+        X, A, B = stage_matrices(roll, pr.n, pr.N)
+        g_first = self._parts is not None and qp.kernel is None  # (numpy condensing in two)
+        if g_first:
+            qp.form_G(A, B)
+            yield
+        qp.linearised(X, A, B, U, u_prev, sensitivities=False, g_formed=g_first)
         yield
         qp.keep_sensitivities()
         return S, t_prop
@@ -303,6 +338,8 @@ class BackgroundRefresh:
         started (:func:`started_pool`)."""
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
+        for part, _, _ in self._parts or ():  # (their code pages faulted in, on copies)
+            part.warm()
         if not self.interleaved:
             self._start_helper()
 

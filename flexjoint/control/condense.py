@@ -207,20 +207,19 @@ class CondensedQP:
         Ubar: np.ndarray,
         u_prev: np.ndarray,
         sensitivities: bool = True,
+        g_formed: bool = False,
     ) -> float:
         """Fill H, g, A and the bounds from the rollout X (4n, N) = x_1 .. x_N and the stage
         Jacobians A (N, 4n, 4n), B (N, 4n, n) of Ubar (N, n); returns the cost at Ubar. With
         ``sensitivity`` set, the sensitivities to x_0 are kept too (now, or with
-        ``sensitivities=False`` at the next :meth:`keep_sensitivities`: the same numbers)."""
+        ``sensitivities=False`` at the next :meth:`keep_sensitivities`: the same numbers).
+        ``g_formed``: :meth:`form_G` ran already on these A, B (numpy condensing)."""
         pr = self.prob
-        n, N, nx = pr.n, pr.N, 4 * pr.n
+        n, N = pr.n, pr.N
         nU = self.nU
         G = self._G  # G[k] = d x_{k+1} / dU, causal: columns > k zero
-        if self.kernel is None:  # (the kernel forms G itself)
-            G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # block k: B_k
-            mm = np.matmul  # G[k][:, :kn] = A_k G[k-1][:, :kn], on views made once
-            for a, (src, dst) in zip(A[1:], self._steps(G, True)):
-                mm(a, src, out=dst)
+        if self.kernel is None and not g_formed:  # (the kernel forms G itself)
+            self.form_G(A, B)
         dX = X - pr.X_ref  # the state reference of x_1 .. x_N
         H, g = self.H, self.g
         Y: np.ndarray | None = None
@@ -272,6 +271,17 @@ class CondensedQP:
             if sensitivities:
                 self.keep_sensitivities()
         return cost0
+
+    def form_G(self, A: np.ndarray, B: np.ndarray) -> None:
+        """G[k] = d x_{k+1} / dU (N, 4n, nU) from the stage Jacobians A (N, 4n, 4n), B (N,
+        4n, n): the numpy condensing's first part (:meth:`linearised` runs it, or the
+        interleaved refresh as a piece of its own before ``linearised(g_formed=True)``)."""
+        nx = 4 * self.prob.n
+        G = self._G
+        G[self._bk, :, self._bj] = B.transpose(0, 2, 1).reshape(-1, nx)  # block k: B_k
+        mm = np.matmul  # G[k][:, :kn] = A_k G[k-1][:, :kn], on views made once
+        for a, (src, dst) in zip(A[1:], self._steps(G, True)):
+            mm(a, src, out=dst)
 
     def _once(self, buf: np.ndarray, what: str, make: Any) -> Any:
         """``make(buf)``, made once per buffer (the entry keeps the buffer alive, so its id

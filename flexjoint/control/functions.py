@@ -244,11 +244,9 @@ def compiled(fn: ca.Function) -> tuple[ca.Function, str]:
         return fn, f"loading {lib} failed: {e}"
 
 
-def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca.Function]:
-    """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM); with
-    ``chained`` the stage Jacobians of rti_lin are chained through the integrator with the
-    law's Jacobian formed once per evaluation (:mod:`flexjoint.control.sensitivity`)."""
-    n, N, nx = prob.n, prob.N, 4 * prob.n
+def _rti_stage(prob: Problem, chained: bool) -> ca.Function:
+    """One stage of ``rti_lin``: (x, u, p) -> (x+, A, B[, G])."""
+    n, nx = prob.n, 4 * prob.n
     xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
     if chained:
         from .sensitivity import chained_stage
@@ -260,12 +258,36 @@ def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca
     else:
         xn = prob.F(xs, us, ps)
         outs = [xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)]
-    stage = ca.Function("stage", [xs, us, ps], outs)
-    acc = stage.mapaccum("rollout", N)
+    return ca.Function("stage", [xs, us, ps], outs)
+
+
+def _rti_lin_over(prob: Problem, stage: ca.Function, M: int, name: str) -> ca.Function:
+    """``rti_lin`` over M stages: (x0, U (n, M), p, T_ff (n, M)) -> the rollout and its
+    stage Jacobians, M stages side by side (a mapaccum of ``stage``)."""
+    n, nx = prob.n, 4 * prob.n
+    acc = stage.mapaccum("rollout", M)
+    x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, M), ca.MX.sym("p", stage.numel_in(2))
+    tgm = ca.MX.sym("T_ff", n, M)
+    res = acc(x0m, Um + tgm, ca.repmat(pm, 1, M))
+    return ca.Function(name, [x0m, Um, pm, tgm], [ca.densify(r) for r in res])
+
+
+def rti_lin_part(prob: Problem, M: int, chained: bool = False) -> ca.Function:
+    """``rti_lin`` over the first M stages (``rti_lin_<M>``): the same stage code, so the
+    two parts of a horizon, the second from the first's last state, give the whole
+    horizon's rollout bit for bit (the interleaved refresh's rollout in two pieces)."""
+    return _rti_lin_over(prob, _rti_stage(prob, chained), M, f"rti_lin_{M}")
+
+
+def rti_functions(prob: Problem, chained: bool = False) -> tuple[ca.Function, ca.Function]:
+    """(rti_lin, rti_grad) of the module docstring for ``prob`` (on CasADi's VM); with
+    ``chained`` the stage Jacobians of rti_lin are chained through the integrator with the
+    law's Jacobian formed once per evaluation (:mod:`flexjoint.control.sensitivity`)."""
+    n, N, nx = prob.n, prob.N, 4 * prob.n
+    xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", n), ca.SX.sym("p", prob.F.size1_in(2))
+    lin = _rti_lin_over(prob, _rti_stage(prob, chained), N, "rti_lin")
     x0m, Um, pm = ca.MX.sym("x0", nx), ca.MX.sym("U", n, N), ca.MX.sym("p", ps.numel())
     tgm = ca.MX.sym("T_ff", n, N)
-    res = acc(x0m, Um + tgm, ca.repmat(pm, 1, N))
-    lin = ca.Function("rti_lin", [x0m, Um, pm, tgm], [ca.densify(r) for r in res])
     tgs = ca.SX.sym("tg", n)
     Fst = ca.Function("Fst", [xs, us, ps, tgs], [prob.F(xs, us + tgs, ps)])
     lam, ws = ca.SX.sym("lam", nx), ca.SX.sym("w", nx)

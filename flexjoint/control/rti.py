@@ -27,7 +27,7 @@ import numpy as np
 from .background import BackgroundRefresh
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP, stage_matrices
-from .functions import Buffered, compiled, rti_functions, rti_grad_qp
+from .functions import Buffered, compiled, rti_functions, rti_grad_qp, rti_lin_part
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
 from .refresh_thread import RolloutThread
@@ -120,6 +120,20 @@ class RTIController(VarianceInTheLoop, Controller):
             if err:  # (with a kernel: a note, a build without -march=native)
                 fallback = " (condensing in numpy)" if kernel is None else ""
                 errors.append(f"condense_kernel: {err}{fallback}")
+        # the interleaved refresh's rollout in two pieces: each half of the horizon by the
+        # same stage code (together the whole horizon's rollout, bit for bit; test)
+        parts: list | None = None
+        if background_refresh and background_worker == "interleaved" and prob.N >= 2:
+            M1 = (prob.N + 1) // 2
+            fns: dict[int, Any] = {}
+            for M in sorted({M1, prob.N - M1}):
+                part = rti_lin_part(prob, M, chained=stage_jacobians == "chained")
+                native, err = compiled(part) if jit else (part, "jit off")
+                self.jit_used[part.name()] = native is not part
+                if err:
+                    errors.append(f"{part.name()}: {err}")
+                fns[M] = native
+            parts = [fns[M1], fns[prob.N - M1]]
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._rollout.bind({3: prob.T_ff.T}, {})  # T_ff read in place (see Problem)
@@ -203,7 +217,7 @@ class RTIController(VarianceInTheLoop, Controller):
                 )
             if self.refresh_thread or self._var_g is not None:
                 raise ValueError("background_refresh excludes refresh_thread and variance_cost")
-            self._bg = BackgroundRefresh(self, lin, lead, worker=background_worker)
+            self._bg = BackgroundRefresh(self, lin, lead, worker=background_worker, parts=parts)
 
     @property
     def uses_worker(self) -> bool:
