@@ -181,22 +181,18 @@ def bench(
     Exits 1 when a recommended row missed a deadline (a step over the control period; with
     no recommended row in the run, any row), unless --no-check; with --repeat K, when one
     missed in any run."""
-    from .config import load
+    from .config import ConfigError, load
     from .experiments.bench import bench_command, packaged_configs
 
     path = config or packaged_configs() / "experiments" / "case1_nominal.yaml"
     with _cli_errors("file"):
         cfg = load(path, set_)
         if duration is not None:  # validated like the config field it sets
-            from .config import ConfigError
-
             try:
                 cfg = cfg.with_overrides(f"sim.duration={duration!r}")
             except ConfigError as e:
                 raise ConfigError("--duration", e.field, e.message) from None
         if targets and not extra:
-            from .config import ConfigError
-
             raise ConfigError(
                 "--targets", "--no-extra", "the recommended rows are extra rows: not both"
             )
@@ -205,7 +201,7 @@ def bench(
 
         with _cli_errors("file"):
             check_output_file(out)  # before any row runs
-    from .experiments.deadlines import print_targets_over_runs, targets_over_runs
+    from .experiments.targets import print_targets_over_runs, targets_over_runs
 
     runs = []
     for i in range(repeat):

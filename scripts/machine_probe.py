@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from flexjoint.experiments.deadlines import clock_gaps
+from flexjoint.experiments.deadlines import charged, clock_gaps
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -30,10 +30,10 @@ def main() -> None:
     if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0:
         ap.error("--seconds, --gap-ms and --period-ms must be positive")
     gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
-    charged = [g for g in gaps if g[2] >= 0.5 * g[1]]
+    n_charged = sum(map(charged, gaps))
     print(
         f"{a.seconds:g} s of a clock loop: {len(gaps)} gaps over {a.gap_ms:g} ms "
-        f"({len(gaps) / a.seconds:.2f} per second), {len(charged)} of them charged as CPU "
+        f"({len(gaps) / a.seconds:.2f} per second), {n_charged} of them charged as CPU "
         f"time; largest {worst * 1e3:.2f} ms"
     )
     edges = [b for b in BINS_MS if b >= a.gap_ms]
@@ -41,7 +41,7 @@ def main() -> None:
         edges.insert(0, a.gap_ms)
     for lo, hi in zip(edges, edges[1:]):
         sel = [g for g in gaps if lo < g[1] * 1e3 <= hi]
-        on = sum(1 for g in sel if g[2] >= 0.5 * g[1])
+        on = sum(map(charged, sel))
         print(f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU)")
     for w in (0.25, 0.5, 0.75):
         over = sum(1 for g in gaps if g[1] * 1e3 > a.period_ms * (1 - w))

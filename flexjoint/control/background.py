@@ -229,16 +229,20 @@ class BackgroundRefresh:
                 due = left > periods if periods is not None else ran == 0
                 if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
                     return  # (a piece not timed yet: the first of the period only)
-                j.advance()
+                self._advance_timed(j, t0)
                 ran += 1
-                self._timed(i, time.perf_counter() - t0)
             first = -1  # (the next job's pieces: timed by index, as the first's)
         if self._draining is not None and self._draining.done():
             self._draining = None
 
-    def _timed(self, i: int, seconds: float) -> None:
-        """Piece i's estimated time [s]: a decaying maximum of its times."""
-        self._piece_time[i] = max(seconds, 0.8 * self._piece_time.get(i, 0.0))
+    def _advance_timed(self, job: Pieces, t0: float | None = None) -> None:
+        """``job``'s next piece, its time (from ``t0``, else from now) kept in its index's
+        estimate: a decaying maximum of its times."""
+        i = job.pieces
+        t0 = time.perf_counter() if t0 is None else t0
+        job.advance()
+        dt = time.perf_counter() - t0
+        self._piece_time[i] = max(dt, 0.8 * self._piece_time.get(i, 0.0))
 
     def drain(self) -> None:
         """A discarded interleaved job's pieces left, run now (before the take-up's swap, a
@@ -388,9 +392,7 @@ class BackgroundRefresh:
         self.drain()  # (a discarded job first, as the thread's discard waited for it)
         if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
             while not job.done():  # piece never timed would wait for the take-up forever)
-                i, t0 = job.pieces, time.perf_counter()
-                job.advance()
-                self._timed(i, time.perf_counter() - t0)
+                self._advance_timed(job)
         self._wait(job)
         try:
             ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)

@@ -71,17 +71,18 @@ class RTIController(VarianceInTheLoop, Controller):
         fused = rti_grad_qp(prob, grad)  # the gradient step's QP data in the same call
         self._fused = fused is not None
         grad = fused if fused is not None else grad
-        errors = []
-        for name in ("rti_lin", "rti_grad"):
-            fn = lin if name == "rti_lin" else grad
-            native, err = compiled(fn) if jit else (fn, "jit off")
-            self.jit_used[name] = native is not fn
+        errors: list[str] = []
+
+        def native(fn: Any, name: str) -> Any:
+            """``fn`` compiled (``jit``) or on CasADi's VM; which in ``jit_used[name]``, why
+            not compiled in ``errors``."""
+            out, err = compiled(fn) if jit else (fn, "jit off")
+            self.jit_used[name] = out is not fn
             if err:
                 errors.append(f"{name}: {err}")
-            if name == "rti_lin":
-                lin = native
-            else:
-                grad = native
+            return out
+
+        lin, grad = native(lin, "rti_lin"), native(grad, "rti_grad")
         self._zo = None
         self._variance: Any = None  # the GP's variance evaluator (cautious cost, zero-order)
         self._var_g: np.ndarray | None = None  # the cautious cost's gradient (var_weight > 0)
@@ -89,12 +90,7 @@ class RTIController(VarianceInTheLoop, Controller):
             self._variance = prob.law.variance_evaluator()
             self._var_g = np.zeros(prob.n * prob.N)
         if prob.zo_gamma > 0:  # the GP's variance in the loop (zero-order tightening)
-            zo = zo_function(prob)
-            native, err = compiled(zo) if jit else (zo, "jit off")
-            self.jit_used["zo_prop"] = native is not zo
-            if err:
-                errors.append(f"zo_prop: {err}")
-            self._zo = Buffered(native)
+            self._zo = Buffered(native(zo_function(prob), "zo_prop"))
             self._variance = prob.law.variance_evaluator()
         # split phases' one-period predictor F_dt, compiled as the rollout is (a GP inside
         # RK4: 34 -> 8 us a call, bit for bit the VM's, test); a worker's is a Buffered of it
@@ -105,10 +101,7 @@ class RTIController(VarianceInTheLoop, Controller):
             F_dt = discretize(
                 prob.robot.dynamics(prob.law), prob.dt, prob.integrator, 1, name="F_dt"
             )
-            predict, err = compiled(F_dt) if jit else (F_dt, "jit off")
-            self.jit_used["F_dt"] = predict is not F_dt
-            if err:
-                errors.append(f"F_dt: {err}")
+            predict = native(F_dt, "F_dt")
         if condensing not in ("numpy", "compiled"):
             raise ValueError(f"condensing must be numpy or compiled, got {condensing!r}")
         kernel = None
@@ -128,11 +121,7 @@ class RTIController(VarianceInTheLoop, Controller):
             fns: dict[int, Any] = {}
             for M in sorted({M1, prob.N - M1}):
                 part = rti_lin_part(prob, M, chained=stage_jacobians == "chained")
-                native, err = compiled(part) if jit else (part, "jit off")
-                self.jit_used[part.name()] = native is not part
-                if err:
-                    errors.append(f"{part.name()}: {err}")
-                fns[M] = native
+                fns[M] = native(part, part.name())
             parts = [fns[M1], fns[prob.N - M1]]
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)

@@ -21,15 +21,15 @@ from ..config import Config
 from .bench_models import gp_model_for_bench, packaged_configs, shared_model_for_bench
 from .bench_rows import fast_row, refit_row, run_bench
 from .deadlines import (
-    RECOMMENDED,
     Echo,
     deadline_check,
-    machine_info,
     machine_stalls,
     miss_counts,
     with_deadline_check,
     work_check,
 )
+from .results import machine_info
+from .targets import RECOMMENDED
 
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
 # + a refresh's rollout on a second thread, beside the gradient step of the same preparation
@@ -66,7 +66,7 @@ def bench_command(
     ``extra``) exact RTI, the near-limit design and the 100-point GP; ``only``: of those,
     the rows whose label holds one of these strings (any case; the first row always runs,
     as the baseline); ``targets``: of those, only the targets' recommended rows
-    (:data:`~flexjoint.experiments.deadlines.RECOMMENDED`). The summary carries its
+    (:data:`~flexjoint.experiments.targets.RECOMMENDED`). The summary carries its
     ``provenance`` (the config, versions, git revision, time and the machine). Leaves no
     files."""
     from ..config import ConfigError, load

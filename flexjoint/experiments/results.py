@@ -137,6 +137,32 @@ def provenance(config_text: str = "", seed: int | None = None, **extra: Any) -> 
     return prov
 
 
+def machine_info() -> dict[str, Any]:
+    """The machine a bench ran on, for its provenance: the CPU's model name (Linux'
+    /proc/cpuinfo, else ``platform.processor()``), the logical CPUs and those this process
+    may use, the platform and Python."""
+    import os
+    import platform
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return {
+        "machine_cpu": cpu,
+        "machine_logical_cpus": os.cpu_count(),
+        "machine_usable_cpus": usable,
+        "machine_platform": platform.platform(),
+        "machine_python": platform.python_version(),
+    }
+
+
 def write_run(
     path: str | Path, res: RunResult, replace_ok: Callable[[Path], bool] | None = None
 ) -> Path:

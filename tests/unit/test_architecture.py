@@ -407,7 +407,7 @@ def test_bench_targets_are_judged_on_their_recommended_rows():
     advance (limits and no step over Ts; latency and period apart), with the best of the
     target's other rows beside it when one did better; a target whose recommended row did
     not run is left out; each recommended row is one of its own target's rows."""
-    from flexjoint.experiments.deadlines import TARGETS, print_targets, targets_check
+    from flexjoint.experiments.targets import TARGETS, print_targets, targets_check
 
     for name, takes, _, rec in TARGETS:
         assert takes(rec), name
@@ -504,7 +504,7 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
 
     from flexjoint.cli import app
     from flexjoint.experiments import bench
-    from flexjoint.experiments.deadlines import (
+    from flexjoint.experiments.targets import (
         print_targets_over_runs,
         targets_check,
         targets_over_runs,

@@ -1,0 +1,197 @@
+"""The bench's targets (issues 13 and 12): each judged on one recommended row named in
+advance (:data:`TARGETS`, :data:`RECOMMENDED`), with the best of the target's other rows
+beside it where that did better (:func:`targets_check`), and over the runs of ``flexjoint
+bench --repeat K`` (:func:`targets_over_runs`). The deadline accounting that uses them is
+:mod:`flexjoint.experiments.deadlines`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+Echo = Callable[[str], None]
+
+
+# The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
+# is split), each with the rows that may meet it (the GP-100 and online targets: the GP full or
+# with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points) and
+# its RECOMMENDED row: the configuration flexjoint names for that target, which judges it. A
+# target is met by its recommended row within its limits and with no step over the period.
+# The recommended rows were chosen once, at stop 26, from the 30 bench runs of stops 23-26
+# (fast and slow VM spells): per target the row that met it in the most runs (the 3R arm,
+# which has no latency limits: the row with no step over Ts in every run it had). They are
+# fixed: a bad run does not re-choose them (until stop 25 the best of a target's rows in each
+# run judged it, a best-of-many that flatters the machine's luck); the best of the others is
+# printed beside each, for information.
+TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
+    ("report design, true law", lambda s: s.startswith("report design"),
+     {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
+    ("near-limit design, true law", lambda s: s.startswith("near-limit design"),
+     {"p50": 0.05, "max": 0.5}, "near-limit design, background interleaved"),
+    ("report design, GP 100 points",
+     lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
+     and "SoR" not in s, {"p50": 0.1, "max": 1.0}, "offline GP 100, background, paced (spin)"),
+    ("near-limit design, GP 100 points (full or shared kernel)",
+     lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
+     "offline GP 100 shared, near-limit, every, chained"),
+    ("online GP near-limit, retrains included (full or shared kernel)",
+     lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
+     "online GP near-limit shared, chained+background interleaved, retrain process"),
+    ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
+     "exact RTI, every step prepared, compiled condensing"),
+    ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
+     "2R, N = 100, background 9, compiled condensing, paced (spin)"),
+    ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
+     "3R arm, background, paced (spin)"),
+    *(
+        (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
+         lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
+         and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0}, rec)
+        for m, d, rec in (
+            ("20", "report", "zero-order GP 20, report, background, paced (spin)"),
+            ("20", "near-limit", "zero-order GP 20, near-limit, chained+background, paced (spin)"),
+            ("100", "report", "zero-order GP 100, report, background, paced (spin)"),
+            ("100", "near-limit", "zero-order GP 100 shared, near-limit, chained+background "
+             "interleaved, compiled + lapack"),
+        )
+    ),
+)  # fmt: skip
+
+RECOMMENDED: tuple[str, ...] = tuple(t[3] for t in TARGETS)  # the rows that judge the targets
+
+
+def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
+    ok = _within(row, limits)
+    return {
+        "label": row["label"].strip(),
+        "p50_ms": row["p50_ms"],
+        "p99_ms": row["p99_ms"],
+        "max_ms": row["max_ms"],
+        "deadline_misses": int(row.get("deadline_misses", 0)),
+        "latency_met": ok,
+        "met": ok and not row.get("deadline_misses"),
+    }
+
+
+def targets_check(summary: dict) -> list[dict]:
+    """Per target of :data:`TARGETS` whose recommended row is in ``summary``: that row's
+    verdict as {target, limits, label, p50_ms, p99_ms, max_ms, deadline_misses, latency_met,
+    met}, and ``best``: where another of the target's rows in the run had a better verdict
+    (met where the recommended row was not, or within the limits where it was not), the
+    best of them (one that meets the target, else one within its limits, then the fewest
+    steps over the period, then the lowest p99) with the same fields; else None."""
+    out = []
+    rows = [r for r in summary.get("rows", []) if "p50_ms" in r]
+    for name, takes, limits, rec in TARGETS:
+        mine = next((r for r in rows if r["label"].strip() == rec), None)
+        if mine is None:
+            continue
+        cands = [r for r in rows if takes(r["label"].strip())]
+
+        best = min(
+            cands or [mine],
+            key=lambda r: (*_rank(r, limits), r.get("deadline_misses", 0), r["p99_ms"]),
+        )
+        better = _rank(best, limits) < _rank(mine, limits)
+        other = _row_verdict(best, limits) if better else None
+        out.append({"target": name, "limits": dict(limits), **_row_verdict(mine, limits),
+                    "best": other})  # fmt: skip
+    return out
+
+
+def _rank(row: dict, limits: dict[str, float]) -> tuple[bool, bool]:
+    """A row's verdict as a sort key (first: met, then within the limits)."""
+    within = _within(row, limits)
+    return (not (within and not row.get("deadline_misses")), not within)
+
+
+def _within(row: dict, limits: dict[str, float]) -> bool:
+    """The row's p50 / p99 within their limits (<=) and its max under its (<)."""
+    return all(row[f"{k}_ms"] < v if k == "max" else row[f"{k}_ms"] <= v for k, v in limits.items())
+
+
+def _limits_text(limits: dict[str, float]) -> str:
+    text = ", ".join(f"{k} {'<' if k == 'max' else '<='} {v:g}" for k, v in limits.items())
+    return f"{text} ms" if text else "period only"
+
+
+def _verdict_word(t: dict) -> str:
+    return "met" if t["met"] else "latency met, period not" if t["latency_met"] else "not met"
+
+
+def print_targets(targets: list[dict], echo: Echo) -> None:
+    """The targets' lines: each recommended row's numbers and verdict, and where another of
+    the target's rows did better in this run, that one (for information)."""
+    if not targets:
+        return
+    met = sum(t["met"] for t in targets)
+    n = len(targets)
+    echo(f"targets (issues 13 and 12, each judged on its recommended row): {met} of {n} met")
+    for t in targets:
+        line = (
+            f"  {t['target']} ({_limits_text(t['limits'])}): {t['label']}, p50 "
+            f"{t['p50_ms']:.3f} p99 {t['p99_ms']:.3f} max {t['max_ms']:.3f} ms, over Ts "
+            f"{t['deadline_misses']}: {_verdict_word(t)}"
+        )
+        b = t.get("best")
+        if b is not None:
+            line += (
+                f" (better in this run: {b['label']}, p99 {b['p99_ms']:.3f} max "
+                f"{b['max_ms']:.3f} ms, over Ts {b['deadline_misses']}: {_verdict_word(b)})"
+            )
+        echo(line)
+
+
+def targets_over_runs(summaries: list[dict]) -> list[dict]:
+    """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
+    its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
+    row), runs (K), met_runs, latency_met_runs, misses (the recommended row's steps over Ts,
+    per run)}; a run without that row counts as not met and has None in ``misses``. On a
+    machine whose speed changes between runs one run judges a target by one draw; K runs say
+    how often it holds."""
+    out = []
+    for name, _, limits, rec in TARGETS:
+        per_run = [
+            next((t for t in s.get("targets", []) if t["target"] == name), None) for s in summaries
+        ]
+        if all(t is None for t in per_run):
+            continue
+        out.append(
+            {
+                "target": name,
+                "limits": dict(limits),
+                "label": rec,
+                "runs": len(summaries),
+                "met_runs": sum(bool(t and t["met"]) for t in per_run),
+                "latency_met_runs": sum(bool(t and t["latency_met"]) for t in per_run),
+                "misses": [None if t is None else int(t["deadline_misses"]) for t in per_run],
+            }
+        )
+    return out
+
+
+def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
+    """The lines of :func:`targets_over_runs`: how many runs met each target, and the steps
+    over Ts of its recommended row in each run."""
+    if not agg:
+        return
+    k = max(t["runs"] for t in agg)
+    held = sum(t["met_runs"] == t["runs"] for t in agg)
+    echo(f"targets over {k} runs: {held} of {len(agg)} met in every run")
+    for t in agg:
+        misses = " / ".join("no row" if m is None else str(m) for m in t["misses"])
+        echo(
+            f"  {t['target']} ({_limits_text(t['limits'])}): met in {t['met_runs']} of "
+            f"{t['runs']} runs, latency in {t['latency_met_runs']}; steps over Ts {misses}"
+        )
+
+
+__all__ = [
+    "Echo",
+    "TARGETS",
+    "RECOMMENDED",
+    "targets_check",
+    "print_targets",
+    "targets_over_runs",
+    "print_targets_over_runs",
+]
