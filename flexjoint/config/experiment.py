@@ -172,6 +172,14 @@ class SimConfig:
         "wait that keeps the control thread on its CPU, as a real-time controller on its own "
         "core does); the numbers are the same",
     )
+    pin_threads: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="while the loop runs, pin the control thread to the CPU it is on and its helper "
+        "threads and processes (a background refresh, a retrain worker) to the other usable "
+        "CPUs, restored after (Linux; one loop per machine: loops in parallel may share a "
+        "CPU); the numbers are the same",
+    )
 
 
 SECTIONS = {

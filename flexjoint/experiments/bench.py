@@ -51,6 +51,11 @@ LAPACK = ["mpc.qp_factorization=lapack"]
 # L periods of 1 ms, where unpaced ones pass in a few tenths of that each (the N = 100 job,
 # 4-5 ms, was waited for 2.3-3.9 ms at its take-up unpaced, not at all paced)
 PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
+# + the control thread pinned to its CPU and the helpers (the background worker, a retrain
+# process) to the other (sim.pin_threads): a worker woken by the job's submission ran on the
+# control thread's CPU first, and the gradient step after it came back 0.3-1 ms late
+# (io/affinity.py); rows "..., pinned", the paced rows' twins
+PINNED = ["sim.pin_threads=true"]
 
 
 def bench_command(
@@ -178,6 +183,10 @@ def bench_command(
             (
                 "2R, N = 100, background 9, compiled condensing, paced (spin)",
                 [*n100, "mpc.background_refresh=9", *COMPILED, *PACED],
+            ),
+            (
+                "2R, N = 100, background 9, compiled condensing, paced (spin), pinned",
+                [*n100, "mpc.background_refresh=9", *COMPILED, *PACED, *PINNED],
             ),
         ):
             add(cfg.with_overrides(*sets), label)
@@ -427,10 +436,13 @@ def paced_rows(
          [near_limit, *zo100, *CHAINED, *bg]),
     )  # fmt: skip
     rows += [(label, load(gp_cfg, sets), duration) for label, sets in zero_order]
+    # their twins with the threads pinned apart (PINNED), after them: the rows above as before
+    rows += [(f"{label}, pinned", c.with_overrides(*PINNED), d) for label, c, d in list(rows)]
     return rows
 
 
-PACED_LABELS = (  # (paced_rows' labels, without building their configs: --only's filter)
+# (paced_rows' labels, without building their configs: --only's filter)
+PACED_LABELS: tuple[str, ...] = (
     "report design, background, paced (spin)",
     "near-limit design, background, paced (spin)",
     "3R arm, background, paced (spin)",
@@ -443,6 +455,7 @@ PACED_LABELS = (  # (paced_rows' labels, without building their configs: --only'
     "zero-order GP 100, report, background, paced (spin)",
     "zero-order GP 100, near-limit, chained+background, paced (spin)",
 )
+PACED_LABELS += tuple(f"{label}, pinned" for label in PACED_LABELS)  # (their twins)
 
 
 __all__ = [

@@ -179,13 +179,16 @@ def _closed_loop(
     progress,
     sensing=None,
     pace: str | None = None,
+    pin_threads: bool = False,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
     [s], the time the plant diverged (None; else the arrays end before it) [s] and the
     standby time [s] (the first plan, converged before the clock starts). The garbage
     collector is off during the loop (restored after). With ``sensing`` the controller and
-    the learner see its estimates, the plant the true state."""
+    the learner see its estimates, the plant the true state. With ``pin_threads`` the
+    control thread and its helpers run on separate CPUs from the standby on
+    (:func:`~flexjoint.io.affinity.pinned_threads`; its CPU in ``log.control_cpu``)."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
@@ -200,6 +203,10 @@ def _closed_loop(
         pool, set_point = retrain_pool(ctrl, learner, stack)
         stack.callback(ctrl.close)  # its worker threads and process, if any (also when
         ctrl.reset(xm)  # arming fails)
+        if pin_threads:  # (every helper thread and process exists by now)
+            from ..io.affinity import pinned_threads
+
+            log.control_cpu = stack.enter_context(pinned_threads())
         gc_was_on = gc.isenabled()
         gc.collect()  # (before the standby: a collection walks every object, and the first
         gc.freeze()  # preparation after it ran at twice its time, its caches cold)
@@ -383,6 +390,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         progress,
         sensing,
         pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None,
+        pin_threads=bool(cfg.sim.pin_threads),
     )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
@@ -422,6 +430,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     )
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
     metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
+    if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
+        metrics["control_cpu"] = int(log.control_cpu)
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)

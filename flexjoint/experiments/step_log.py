@@ -39,6 +39,7 @@ class StepLog:
         self.cost = np.empty(steps)
         self.message = np.full(steps, "", dtype=object)
         self.bound_violation = np.empty(steps)
+        self.control_cpu = -1  # the CPU the loop pinned the control thread to (-1: none)
 
     def record(self, k: int, info: Any) -> None:
         self.tau[k], self.tau_mpc[k] = info.tau, info.u_mpc
@@ -58,7 +59,8 @@ class StepLog:
     def head(self, k: int) -> StepLog:
         """The first k steps only (a run that ended early)."""
         for name, v in vars(self).items():
-            setattr(self, name, v[:k])
+            if isinstance(v, np.ndarray):
+                setattr(self, name, v[:k])
         return self
 
     def solver_log(self, ctrl: Any) -> SolverLog:

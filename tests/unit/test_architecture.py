@@ -256,6 +256,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background interleaved",
         "3R arm, background interleaved, compiled condensing",
         "3R arm, background, paced (spin)",  # (the paced rows come last)
+        "3R arm, background, paced (spin), pinned",  # (and their pinned twins after them)
     ]
     assert [r["label"] for r in summary["rows"]] == ran
     prov = summary["provenance"]  # where and on what the numbers were measured
@@ -299,6 +300,7 @@ def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
     assert tuple(label for label, _, _ in rows) == bench.PACED_LABELS
     for label, c, _ in rows:
         assert c.sim.realtime and c.sim.realtime_wait == "spin", label
+        assert bool(c.sim.pin_threads) == label.endswith(", pinned"), label  # (the twins)
         assert c.mpc.split_phases and c.mpc.prepare_every_step, label
     by = {label: c for label, c, _ in rows}
     assert by["report design, background, paced (spin)"].mpc.horizon == 20
