@@ -179,16 +179,13 @@ def _closed_loop(
     progress,
     sensing=None,
     pace: str | None = None,
-    pin_threads: bool = False,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
     [s], the time the plant diverged (None; else the arrays end before it) [s] and the
     standby time [s] (the first plan, converged before the clock starts). The garbage
     collector is off during the loop (restored after). With ``sensing`` the controller and
-    the learner see its estimates, the plant the true state. With ``pin_threads`` the
-    control thread and its helpers run on separate CPUs from the standby on
-    (:func:`~flexjoint.io.affinity.pinned_threads`; its CPU in ``log.control_cpu``)."""
+    the learner see its estimates, the plant the true state."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
@@ -203,10 +200,6 @@ def _closed_loop(
         pool, set_point = retrain_pool(ctrl, learner, stack)
         stack.callback(ctrl.close)  # its worker threads and process, if any (also when
         ctrl.reset(xm)  # arming fails)
-        if pin_threads:  # (every helper thread and process exists by now)
-            from ..io.affinity import pinned_threads
-
-            log.control_cpu = stack.enter_context(pinned_threads())
         gc_was_on = gc.isenabled()
         gc.collect()  # (before the standby: a collection walks every object, and the first
         gc.freeze()  # preparation after it ran at twice its time, its caches cold)
@@ -370,28 +363,35 @@ def _steps(
 
 
 def _run(cfg: Config, progress, law, learner) -> RunResult:
-    robot, law, ctrl, learner = _build(cfg, law, learner)
-    q_d = np.asarray(cfg.case.q_goal, dtype=float)
-    q_s = np.asarray(cfg.case.q_start, dtype=float)
-    dt = cfg.sim.dt
-    steps = int(round(cfg.sim.duration / dt))
-    sensing = None
-    if cfg.sim.sensors is not None:
-        from .sensing import Sensing
+    # sim.pin_threads: from the controller's build on, so that its helpers start on their CPUs
+    # (io/affinity.py: pinned only at the loop's start, the rows stalled 6-12x as often)
+    pin: Any = contextlib.nullcontext(-1)
+    if cfg.sim.pin_threads:
+        from ..io.affinity import pinned_threads
 
-        sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps, jit=cfg.mpc.jit)
-    X, log, p_history, wall, diverged, standby = _closed_loop(
-        ctrl,
-        plant_step(robot, cfg),
-        learner,
-        robot.rest_state(q_s),
-        steps,
-        dt,
-        progress,
-        sensing,
-        pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None,
-        pin_threads=bool(cfg.sim.pin_threads),
-    )
+        pin = pinned_threads()
+    with pin as control_cpu:
+        robot, law, ctrl, learner = _build(cfg, law, learner)
+        q_d = np.asarray(cfg.case.q_goal, dtype=float)
+        q_s = np.asarray(cfg.case.q_start, dtype=float)
+        dt = cfg.sim.dt
+        steps = int(round(cfg.sim.duration / dt))
+        sensing = None
+        if cfg.sim.sensors is not None:
+            from .sensing import Sensing
+
+            sensing = Sensing(cfg.sim, robot, law, np.asarray(ctrl.prob.p), steps, jit=cfg.mpc.jit)
+        X, log, p_history, wall, diverged, standby = _closed_loop(
+            ctrl,
+            plant_step(robot, cfg),
+            learner,
+            robot.rest_state(q_s),
+            steps,
+            dt,
+            progress,
+            sensing,
+            pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None,
+        )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
     traj = Trajectory(
@@ -431,7 +431,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["theta_d_predictor_error"] = float(np.abs(ctrl.prob.theta_d - traj.theta_d).max())
     metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
     if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
-        metrics["control_cpu"] = int(log.control_cpu)
+        metrics["control_cpu"] = int(control_cpu)
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)

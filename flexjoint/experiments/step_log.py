@@ -39,7 +39,6 @@ class StepLog:
         self.cost = np.empty(steps)
         self.message = np.full(steps, "", dtype=object)
         self.bound_violation = np.empty(steps)
-        self.control_cpu = -1  # the CPU the loop pinned the control thread to (-1: none)
 
     def record(self, k: int, info: Any) -> None:
         self.tau[k], self.tau_mpc[k] = info.tau, info.u_mpc
@@ -59,8 +58,7 @@ class StepLog:
     def head(self, k: int) -> StepLog:
         """The first k steps only (a run that ended early)."""
         for name, v in vars(self).items():
-            if isinstance(v, np.ndarray):
-                setattr(self, name, v[:k])
+            setattr(self, name, v[:k])
         return self
 
     def solver_log(self, ctrl: Any) -> SolverLog:

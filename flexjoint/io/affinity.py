@@ -1,15 +1,18 @@
-"""The control thread on a CPU of its own while a loop runs (``sim.pin_threads``).
+"""The control thread on a CPU of its own during a run (``sim.pin_threads``).
 
 A background refresh hands the worker thread its job at a preparation; on a 2-core VM the
-kernel often wakes that thread on the control thread's own CPU (it was woken from there)
-and lets it run first, so the control thread's next call came back 0.3-1 ms late though it
-needed the GIL for microseconds: in three runs of the bench's paced rows 20-26 of the 1150
-gradient steps that followed a submission stalled over 0.3 ms (wall time less CPU time),
-against 0-4 with the threads pinned apart. :func:`pinned_threads` pins the calling (control)
-thread to the CPU it runs on and every other thread of this process, and of its child
-processes (a background worker, a retrain process), to the other usable CPUs; it restores
-every affinity it changed when the loop ends. One loop per machine: two loops pinned at
-once (a sweep's workers) may share their CPU.
+kernel often woke that thread on the control thread's own CPU (it was woken from there), and
+the control thread's next step came back 0.3-1 ms late (in three runs of the bench's paced
+rows 20-26 of the 1150 gradient steps right after a submission stalled over 0.3 ms, wall
+time less CPU time, against 0-4 with the threads pinned apart from their start).
+:func:`pinned_threads` pins the calling (control) thread to the CPU it runs on, the threads
+and child processes that exist to the other usable CPUs, and, while it is active, each helper
+that starts (:func:`as_helper`: a pool's thread, io/pool.py, and a forked child, io/child.py)
+as well; it restores every affinity it changed when the block ends. Entered before the
+controller is built (experiments/simulate.py): pinned only at the loop's start, the same rows
+stalled 12-24 times in 1150 (each row's first job among them: the control thread waited for
+the worker's whole job, 1.0-1.4 ms), against 2 pinned from the start, in runs alternated.
+One run per machine: two runs pinned at once (a sweep's workers) may share their CPU.
 
 Linux only (``os.sched_setaffinity`` on thread ids); elsewhere, or with one usable CPU,
 nothing is pinned and :func:`pinned_threads` yields -1.
@@ -59,6 +62,24 @@ def _children() -> list[int]:
     return out
 
 
+_helpers: set[int] | None = None  # while a pinning is active: the helpers' CPUs
+_placed: dict[int, set[int]] = {}  # the helpers placed meanwhile (thread id: old affinity)
+
+
+def as_helper() -> None:
+    """The calling thread onto the helpers' CPUs where a pinning is active (nothing else):
+    called by each helper thread and forked child as it starts."""
+    if _helpers is None or not hasattr(os, "sched_setaffinity"):
+        return
+    tid = threading.get_native_id()
+    try:
+        old = os.sched_getaffinity(tid)
+        os.sched_setaffinity(tid, _helpers)
+    except OSError:
+        return
+    _placed.setdefault(tid, old)
+
+
 def plan(usable: set[int], current: int | None) -> tuple[int, set[int]] | None:
     """The control thread's CPU and the helpers' CPUs from the ``usable`` set and the CPU
     the control thread is on (None: unknown, the highest usable is taken); None with fewer
@@ -88,6 +109,7 @@ def pinned_threads() -> Iterator[int]:
     others = [t for t in _threads("self") if t != me]
     for child in _children():
         others += _threads(child)
+    global _helpers
     saved: dict[int, set[int]] = {}
     try:
         for tid, cpus in [(me, {control})] + [(t, helpers) for t in others]:
@@ -96,11 +118,17 @@ def pinned_threads() -> Iterator[int]:
                 os.sched_setaffinity(tid, cpus)
             except OSError:  # (ended meanwhile, or not ours to move)
                 saved.pop(tid, None)
+        _placed.clear()
+        _helpers = helpers  # (the helpers that start from now on: as_helper)
         yield control
     finally:
-        for tid, cpus in saved.items():
+        _helpers = None
+        live = set(_threads("self"))  # (a helper thread that ended: its id is not ours now)
+        restore = {**{t: c for t, c in _placed.items() if t in live}, **saved}
+        _placed.clear()
+        for tid, cpus in restore.items():
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(tid, cpus)
 
 
-__all__ = ["pinned_threads", "plan"]
+__all__ = ["pinned_threads", "as_helper", "plan"]

@@ -29,8 +29,13 @@ def can_fork() -> bool:
 
 
 def _main(target: Any, *args: Any) -> None:
-    """The child's first act: Ctrl-C is the parent's to handle (it stops the child)."""
+    """The child's first act: Ctrl-C is the parent's to handle (it stops the child); in a
+    run with ``sim.pin_threads``, onto the helpers' CPUs (it was forked on the control
+    thread's: :func:`~flexjoint.io.affinity.as_helper`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from .affinity import as_helper
+
+    as_helper()
     target(*args)
 
 

@@ -11,8 +11,10 @@ def started_pool(prefix: str) -> ThreadPoolExecutor:
     pool starts its thread and waits for it to run, which cost the control step that did
     it ~0.7-0.9 ms (the first job's preparation 1.1-1.3 ms against 0.4-0.5); call this before
     the clock starts."""
+    from .affinity import as_helper
+
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=prefix)
-    pool.submit(int).result()
+    pool.submit(as_helper).result()  # (onto the helpers' CPUs in a pinned run)
     return pool
 
 

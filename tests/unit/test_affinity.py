@@ -51,6 +51,33 @@ def test_threads_and_children_pinned_apart_and_restored():
 
 
 @linux_2cpu
+def test_helpers_that_start_inside_go_to_the_other_cpus():
+    """A pool started (io/pool.py) and a child forked (io/child.py) while the pinning is on
+    run on the helpers' CPUs, not on the control thread's, which they would inherit; outside
+    a pinning as_helper changes nothing."""
+    from flexjoint.io.child import fork_child
+    from flexjoint.io.pool import started_pool
+
+    before = os.sched_getaffinity(0)
+    with started_pool("outside") as pool:
+        assert pool.submit(os.sched_getaffinity, 0).result() == before
+    with pinned_threads() as cpu:
+        with started_pool("inside") as pool:
+            assert pool.submit(os.sched_getaffinity, 0).result() == before - {cpu}
+        proc, conn = fork_child(_report_affinity, (), "t-affinity")
+        try:
+            assert conn.recv() == before - {cpu}
+        finally:
+            proc.join(timeout=10)
+    assert os.sched_getaffinity(0) == before
+
+
+def _report_affinity(conn) -> None:  # (a forked child's target)
+    conn.send(os.sched_getaffinity(0))
+    conn.close()
+
+
+@linux_2cpu
 def test_restored_after_an_exception():
     before = os.sched_getaffinity(0)
     with pytest.raises(RuntimeError), pinned_threads():
