@@ -22,7 +22,12 @@ Echo = Callable[[str], None]
 # which has no latency limits: the row with no step over Ts in every run it had). They are
 # fixed: a bad run does not re-choose them (until stop 25 the best of a target's rows in each
 # run judged it, a best-of-many that flatters the machine's luck); the best of the others is
-# printed beside each, for information.
+# printed beside each, for information. At stop 27 a new option came with new rows: each paced
+# row's twin with the threads pinned apart (sim.pin_threads, "..., pinned"). In 8 runs of both
+# (`bench --only paced --repeat 4`, twice) the twin met its target in more runs than the paced
+# row for five targets (GP 100 report 5 / 2, 3R arm 6 / 2, zero-order GP 20 report 5 / 0 and
+# near-limit 5 / 3, zero-order GP 100 report 3 / 1), which it now judges; N = 100's twin met
+# in 1 against 0 of 8 with more steps over (127 against 57): not taken (docs/realtime.md).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -30,7 +35,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
      {"p50": 0.05, "max": 0.5}, "near-limit design, background interleaved"),
     ("report design, GP 100 points",
      lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
-     and "SoR" not in s, {"p50": 0.1, "max": 1.0}, "offline GP 100, background, paced (spin)"),
+     and "SoR" not in s, {"p50": 0.1, "max": 1.0},
+     "offline GP 100, background, paced (spin), pinned"),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
      "offline GP 100 shared, near-limit, every, chained"),
@@ -42,15 +48,16 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
      "2R, N = 100, background 9, compiled condensing, paced (spin)"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
-     "3R arm, background, paced (spin)"),
+     "3R arm, background, paced (spin), pinned"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
          and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0}, rec)
         for m, d, rec in (
-            ("20", "report", "zero-order GP 20, report, background, paced (spin)"),
-            ("20", "near-limit", "zero-order GP 20, near-limit, chained+background, paced (spin)"),
-            ("100", "report", "zero-order GP 100, report, background, paced (spin)"),
+            ("20", "report", "zero-order GP 20, report, background, paced (spin), pinned"),
+            ("20", "near-limit",
+             "zero-order GP 20, near-limit, chained+background, paced (spin), pinned"),
+            ("100", "report", "zero-order GP 100, report, background, paced (spin), pinned"),
             ("100", "near-limit", "zero-order GP 100 shared, near-limit, chained+background "
              "interleaved, compiled + lapack"),
         )
