@@ -327,6 +327,16 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             "where the background refresh runs: needs background_refresh",
             other="mpc.background_refresh",
         )
+    if mpc.background_resolve and (
+        mpc.background_refresh is None
+        or mpc.background_refresh < 4
+        or (mpc.background_worker or "thread") != "thread"
+    ):
+        raise ctx.error(
+            "mpc.background_resolve",
+            "needs background_refresh >= 4 on a thread (background_worker: thread)",
+            other="mpc.background_refresh",
+        )
     if mpc.pd is not None and mpc.solver != "pd":
         raise ctx.error(
             "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"

@@ -238,6 +238,16 @@ class MPCConfig:
         "run in the periods' preparations after their own gradient steps, where the period "
         "has room (one core, no lock shared; the same numbers as the thread)",
     )
+    background_resolve: bool | None = spec(
+        None,
+        omit_if_none=True,
+        doc="rti + background_refresh on a thread (L >= 4): 3 periods before a take-up, the "
+        "worker solves its new QP once more, at the state and plan the loop has then (the "
+        "gradient step's data, predicted 3 periods ahead), so that the take-up's feedback "
+        "starts from that working set, not from the job's own solve, L periods old (N = 100: "
+        "6 DAQP iterations there -> 2); the same QPs from another working set: closed loops "
+        "equal to rounding; not with an input-weighted cost (no fused gradient step)",
+    )
     stage_jacobians: Literal["ad", "chained"] | None = spec(
         None,
         omit_if_none=True,

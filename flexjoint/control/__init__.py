@@ -68,6 +68,7 @@ def build_controller(
             stage_jacobians=cfg.stage_jacobians or "ad",
             background_refresh=int(cfg.background_refresh or 0),
             background_worker=cfg.background_worker or "thread",
+            background_resolve=bool(cfg.background_resolve),
             qp_factorization=cfg.qp_factorization,
             condensing=cfg.condensing or "numpy",
         )

@@ -29,6 +29,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -386,4 +387,36 @@ def rti_grad_qp(prob: Problem, grad: ca.Function) -> ca.Function | None:
     return ca.Function("rti_grad", ins, [ca.densify(o) for o in outs])
 
 
-__all__ = ["Buffered", "compiled", "cache_dir", "rti_functions", "rti_grad_qp"]
+def bind_fused_gradient(
+    fn: Buffered, L: np.ndarray, tff: np.ndarray, refs: Any, qp: Any, varg: np.ndarray
+) -> None:
+    """Bind the fused gradient step (functions.rti_grad_qp) ``fn`` to read the feedforward
+    ``tff`` (the flat layout of T_ff), the references and stage bounds of ``refs`` (a
+    Problem, or a worker's StepReferences), the rows' limits of ``qp`` and the cautious
+    cost's gradient ``varg`` in place, and to write g and the bounds into ``qp``'s buffers;
+    L: the cost's factor, flat (constant)."""
+    fn.args[8][:] = L
+    fn.bind(
+        {
+            4: tff,  # (column-major arrays: their .T is the flat layout)
+            5: refs.X_ref.T,
+            6: refs.stage_lb,  # (N, n) row-major: (k, joint), the same layout
+            7: refs.stage_ub,
+            9: qp.box_lo,
+            10: qp.box_hi,
+            11: qp.link_lo,
+            12: qp.link_hi,
+            13: varg,
+        },
+        qp.fused_outputs(),
+    )
+
+
+__all__ = [
+    "Buffered",
+    "compiled",
+    "cache_dir",
+    "rti_functions",
+    "rti_grad_qp",
+    "bind_fused_gradient",
+]

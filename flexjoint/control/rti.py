@@ -27,7 +27,14 @@ import numpy as np
 from .background import BackgroundRefresh
 from .base import NUMERICAL_FAILURES, Controller, SolveResult, finite
 from .condense import CondensedQP, stage_matrices
-from .functions import Buffered, compiled, rti_functions, rti_grad_qp, rti_lin_part
+from .functions import (
+    Buffered,
+    bind_fused_gradient,
+    compiled,
+    rti_functions,
+    rti_grad_qp,
+    rti_lin_part,
+)
 from .problem import Problem
 from .qp import DAQPBackend, make_backend
 from .refresh_thread import RolloutThread
@@ -58,6 +65,7 @@ class RTIController(VarianceInTheLoop, Controller):
         background_refresh: int = 0,
         background_worker: str = "thread",
         condensing: str = "numpy",
+        background_resolve: bool = False,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -137,23 +145,8 @@ class RTIController(VarianceInTheLoop, Controller):
         )
         L = np.ravel(prob.cost.L, order="F")  # constant: set once
         if self._fused:  # it reads the rows' limits and writes g and the bounds in place
-            qp = self.qp
             varg = self._var_g if self._var_g is not None else np.zeros(0)
-            self._grad.args[8][:] = L
-            self._grad.bind(
-                {
-                    4: prob.T_ff.T,  # (column-major arrays: their .T is the flat layout)
-                    5: prob.X_ref.T,
-                    6: prob.stage_lb,  # (N, n) row-major: (k, joint), the same layout
-                    7: prob.stage_ub,
-                    9: qp.box_lo,
-                    10: qp.box_hi,
-                    11: qp.link_lo,
-                    12: qp.link_hi,
-                    13: varg,
-                },
-                qp.fused_outputs(),
-            )
+            bind_fused_gradient(self._grad, L, prob.T_ff.T, prob, self.qp, varg)
         else:
             self._grad.args[5][:] = L
         self.backend = make_backend(qp_solver, self.qp, qp_max_iter, self.qp_factorization)
@@ -206,7 +199,13 @@ class RTIController(VarianceInTheLoop, Controller):
                 )
             if self.refresh_thread or self._var_g is not None:
                 raise ValueError("background_refresh excludes refresh_thread and variance_cost")
-            self._bg = BackgroundRefresh(self, lin, lead, worker=background_worker, parts=parts)
+            if background_resolve and not self._fused:
+                raise ValueError(
+                    "background_resolve needs the fused gradient step (no input weight)"
+                )
+            self._bg = BackgroundRefresh(
+                self, lin, lead, worker=background_worker, parts=parts, resolve=background_resolve
+            )
 
     @property
     def uses_worker(self) -> bool:

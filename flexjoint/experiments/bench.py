@@ -188,6 +188,16 @@ def bench_command(
                 "2R, N = 100, background 9, compiled condensing, paced (spin), pinned",
                 [*n100, "mpc.background_refresh=9", *COMPILED, *PACED, *PINNED],
             ),
+            (  # + the worker's second solve at the loop's plan 3 periods before each take-up
+                "2R, N = 100, background 9, compiled condensing, paced (spin), re-solved",
+                [
+                    *n100,
+                    "mpc.background_refresh=9",
+                    *COMPILED,
+                    *PACED,
+                    "mpc.background_resolve=true",
+                ],
+            ),
         ):
             add(cfg.with_overrides(*sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF

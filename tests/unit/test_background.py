@@ -568,3 +568,44 @@ def test_condensing_after_a_swap_writes_the_buffers_it_now_holds(configs_dir):
     for name in ("H", "g", "A", "_G", "_Gx", "_Wx", "_lb_all", "_ub_all"):
         np.testing.assert_array_equal(getattr(a, name), getattr(fresh, name), err_msg=name)
     assert a._G is not b._G and not np.shares_memory(a._G, b._G)
+
+
+def test_the_worker_solves_again_before_the_take_up(configs_dir, monkeypatch):
+    """``mpc.background_resolve``: 3 periods before each take-up the worker solves its new
+    QP again at the loop's state and plan then (BackgroundRefresh._resolve, on the worker
+    thread), so that the take-up's feedback starts from that working set: at N = 100 (2R,
+    where from the job's own working set, 9 periods old, the later take-ups need 2-7 DAQP
+    iterations) those take-ups need fewer in sum; the closed loop is the same QPs solved from
+    another working set: equal to rounding (1e-9 rad). Refused without a thread worker of
+    L >= 4."""
+    from flexjoint.config import ConfigError, load
+    from flexjoint.control.background import BackgroundRefresh
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.3", *EVERY, "mpc.background_refresh=9", "mpc.horizon=100",
+            "mpc.condensing=compiled", "sim.realtime=true", "sim.realtime_wait=spin"]  # fmt: skip
+    solved: list[int] = []  # the steps whose take-up a second solve prepared
+    resolve = BackgroundRefresh._resolve
+
+    def spy(self, *a):
+        solved.append(self.step)
+        return resolve(self, *a)
+
+    monkeypatch.setattr(BackgroundRefresh, "_resolve", spy)
+    a = run(load(base, sets))
+    assert not solved  # (off by default)
+    b = run(load(base, [*sets, "mpc.background_resolve=true"]))
+    np.testing.assert_allclose(b.trajectory.q, a.trajectory.q, rtol=0, atol=1e-9)
+    assert len(solved) >= 10  # paced: the jobs are done 3 periods before their take-ups
+    took = np.array(solved)  # (the take-up's feedback is that step's solve)
+    took = took[took < a.solver.iterations.size]
+    assert b.solver.iterations[took].sum() < a.solver.iterations[took].sum()
+    for bad in (
+        ["mpc.background_resolve=true"],
+        [*EVERY, "mpc.background_refresh=3", "mpc.background_resolve=true"],
+        [*EVERY, "mpc.background_refresh=7", "mpc.background_worker=process",
+         "mpc.background_resolve=true"],
+    ):  # fmt: skip
+        with pytest.raises(ConfigError, match="mpc.background_resolve: needs background_refresh"):
+            load(base, bad)
