@@ -28,6 +28,10 @@ Echo = Callable[[str], None]
 # row for five targets (GP 100 report 5 / 2, 3R arm 6 / 2, zero-order GP 20 report 5 / 0 and
 # near-limit 5 / 3, zero-order GP 100 report 3 / 1), which it now judges; N = 100's twin met
 # in 1 against 0 of 8 with more steps over (127 against 57): not taken (docs/realtime.md).
+# N = 100 moved later in stop 27 to a second new row, the worker's second solve before each
+# take-up (mpc.background_resolve, "..., re-solved"): in 10 runs of the three N = 100 paced
+# rows (`bench --only "N = 100, background 9, compiled condensing, paced" --repeat 5`,
+# twice) met in 6 against 5 (paced) and 3 (pinned), 15 steps over against 43 and 26.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -46,7 +50,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
-     "2R, N = 100, background 9, compiled condensing, paced (spin)"),
+     "2R, N = 100, background 9, compiled condensing, paced (spin), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
      "3R arm, background, paced (spin), pinned"),
     *(
