@@ -161,17 +161,9 @@ class BackgroundRefresh:
         periods between are the plan's (plus each step's feedforward)."""
         ctrl, pr, L = self.ctrl, self.ctrl.prob, self.lead
         self.discard()
-        taus = np.empty((L, pr.n))
-        U = Ubar
         if not pr.covers_step(k + L):  # the run ends before that step: no job
             return
-        for j in range(L):
-            pr.at_step(k + j)
-            taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)
-            if j < L - 1:
-                U = ctrl.shifted(U)
-        u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
-        U = ctrl.shifted(U)
+        taus, u_prev, U = self._ahead(k, Ubar, L)
         pr.at_step(k + L)
         p = pr.p.copy()
         # the job's references and feedforward, put into the worker's buffers where they are
@@ -255,6 +247,22 @@ class BackgroundRefresh:
         if self._draining is not None and self._draining.done():
             self._draining = None
 
+    def _ahead(self, k: int, U: np.ndarray, L: int) -> tuple:
+        """The torques the loop applies over the L periods from step k with the plan U of
+        step k (each period the plan's first, clipped, plus the step's feedforward; the plan
+        shifted each period), the last of them clipped without the feedforward (u_prev of
+        step k + L) and the plan shifted L times: (taus (L, n), u_prev (n,), U (N, n)). The
+        problem is left at step k + L - 1's references."""
+        ctrl, pr = self.ctrl, self.ctrl.prob
+        taus = np.empty((L, pr.n))
+        for j in range(L):
+            pr.at_step(k + j)
+            taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)
+            if j < L - 1:
+                U = ctrl.shifted(U)
+        u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
+        return taus, u_prev, ctrl.shifted(U)
+
     def _submit_resolve(self, k: int) -> None:
         """``resolve``: at the preparation of step k = the take-up's - RESOLVE_LEAD, with
         the pending job done (factorised, solved once at its own QP) and the step's gradient
@@ -265,16 +273,8 @@ class BackgroundRefresh:
             return
         if not (isinstance(job, Future) and job.done() and job.exception() is None):
             return
-        pr, R = ctrl.prob, self.RESOLVE_LEAD
-        x_hat, U = ctrl._prepared[0], ctrl._prepared[1]
-        taus = np.empty((R, pr.n))
-        for j in range(R):  # (as submit: the plan's first torque each period, shifted)
-            pr.at_step(k + j)
-            taus[j] = ctrl.clip(U[0]) + pr.tau_ff
-            if j < R - 1:
-                U = ctrl.shifted(U)
-        u_prev = ctrl.clip(U[0])
-        U = ctrl.shifted(U)
+        pr, x_hat = ctrl.prob, ctrl._prepared[0]
+        taus, u_prev, U = self._ahead(k, ctrl._prepared[1], self.RESOLVE_LEAD)
         pr.at_step(k)
         assert self._pool is not None
         self._resolved = self._pool.submit(
