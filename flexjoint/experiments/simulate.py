@@ -13,15 +13,17 @@ from __future__ import annotations
 import contextlib
 import gc
 import hashlib
-import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from ..config import Config
 from ..model.elastic import law_from_config
+from .pacing import GIL_SWITCH, pinned
+from .pacing import switch_interval as _switch_interval
+from .pacing import wait_until as _wait_until  # (a module global: tests spy on it)
 from .results import RunResult, Trajectory, provenance
 from .step_log import StepLog
 
@@ -218,9 +220,6 @@ def _closed_loop(
                 gc.enable()
 
 
-GIL_SWITCH = 5e-5  # [s] the interpreter's thread switch interval while a retrain worker runs
-
-
 def _loop(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
     pace: str | None = None, pool: Any = None, set_point: Any = None,
@@ -236,38 +235,6 @@ def _loop(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
             pool=pool, delay=delay, pace=pace, set_point=set_point,
         )  # fmt: skip
-
-
-@contextlib.contextmanager
-def _switch_interval(seconds: float) -> Iterator[None]:
-    """The interpreter's thread switch interval set while a worker thread runs: a worker's
-    Python holds the GIL for up to that interval (5 ms by default) when the loop wants it
-    back, and a control step waited ~1 ms behind a retrain; 50 us bounds that (the retrain
-    worker's Python, the refresh thread's glue around its CasADi call). Restored after."""
-    old = sys.getswitchinterval()
-    sys.setswitchinterval(seconds)
-    try:
-        yield
-    finally:
-        sys.setswitchinterval(old)
-
-
-def _wait_until(t: float, spin: bool = False) -> None:
-    """Return at wall-clock time t (time.perf_counter), or at once if it has passed: a sleep,
-    which frees the GIL for a worker thread (the sleep may overrun by tens of microseconds,
-    which moves the sample instant, not the measured work), or with ``spin`` a busy wait
-    (``sim.realtime_wait: spin``): the thread keeps its CPU and caches, where a vCPU that
-    slept woke with cold ones (the report design's latency p50 0.065-0.071 ms paced by sleep,
-    0.049-0.050 by a spin, 0.04-0.05 unpaced). Each turn of the spin is a ``sleep(0)``, which
-    returns at once and lets a worker thread take the GIL: a pure Python spin held it
-    between switch intervals and slowed a background thread's job 1.4 -> 2.5 ms."""
-    if spin:
-        while time.perf_counter() < t:
-            time.sleep(0)
-        return
-    left = t - time.perf_counter()
-    if left > 0:
-        time.sleep(left)
 
 
 def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
@@ -365,12 +332,7 @@ def _steps(
 def _run(cfg: Config, progress, law, learner) -> RunResult:
     # sim.pin_threads: from the controller's build on, so that its helpers start on their CPUs
     # (io/affinity.py: pinned only at the loop's start, the rows stalled 6-12x as often)
-    pin: Any = contextlib.nullcontext(-1)
-    if cfg.sim.pin_threads:
-        from ..io.affinity import pinned_threads
-
-        pin = pinned_threads()
-    with pin as control_cpu:
+    with pinned(bool(cfg.sim.pin_threads)) as control_cpu:
         robot, law, ctrl, learner = _build(cfg, law, learner)
         q_d = np.asarray(cfg.case.q_goal, dtype=float)
         q_s = np.asarray(cfg.case.q_start, dtype=float)
