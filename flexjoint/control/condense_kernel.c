@@ -7,9 +7,11 @@
    the Hessian's block (i, j <= i) of 2 Y'Y as 2 W_i G_i[:, block j] (mirrored; diagonal
    blocks symmetrised) plus Hc, and g = 2 Y'r = 2 sum_k G_k' q_k (q_k = C'C (x_{k+1} - x_ref)
    for k < N-1, L'L (x_N - x_ref) last). fj_sensitivities: Gx[k] = d x_{k+1} / d x_0 and
-   Wx = 2 Y' Yx = 2 W Gx (block row k: 2 W_k Gx[k]). */
+   Wx = 2 Y' Yx = 2 W Gx (block row k: 2 W_k Gx[k]). fj_factor: below. fj_spin_for: the
+   paced loop's wait, at the end (not the condensing's; it shares this library's build). */
 #include <math.h>
 #include <string.h>
+#include <time.h>
 
 /* A: N stages of nx*nx column-major; B: N of nx*n column-major; q: (N, nx) C order;
    Q: (nx, nx) stage weight C'C, QN: terminal L'L, both C order (symmetric);
@@ -191,4 +193,20 @@ int fj_factor(int nv, const double *H, double *U, double *Li, double *M)
     for (int r = 0; r < nv; ++r)  /* Li = V' */
         for (int c = 0; c < nv; ++c) Li[(size_t)r * nv + c] = M[(size_t)c * nv + r];
     return 0;
+}
+
+/* The paced loop's busy wait (sim.realtime_wait: spin_c; flexjoint.experiments.pacing):
+   returns after `seconds` of the monotonic clock. Each turn only reads the clock (the vDSO on
+   Linux: no system call), so the CPU enters no kernel and keeps the loop's caches and branch
+   history (a Python spin of time.sleep(0) calls arms a timer in each: on a VM, an exit to the
+   host each time). Called through ctypes, which releases Python's GIL for the call: a worker
+   thread runs meanwhile. No PAUSE instruction: on a VM a loop of them exits to the host too
+   (pause-loop exiting). */
+void fj_spin_for(double seconds)
+{
+    struct timespec t0, t;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    do {
+        clock_gettime(CLOCK_MONOTONIC, &t);
+    } while ((double)(t.tv_sec - t0.tv_sec) + 1e-9 * (double)(t.tv_nsec - t0.tv_nsec) < seconds);
 }

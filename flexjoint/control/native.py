@@ -4,7 +4,8 @@ Its functions: ``fj_condense`` and ``fj_sensitivities`` (the refresh's QP and it
 sensitivities to x_0, called by :class:`~flexjoint.control.condense.CondensedQP`) and
 ``fj_factor`` (H = LL', L^-1 and L^-T, the bound rows of the QP in w = L'v, called by
 :class:`~flexjoint.control.qp.DAQPBackend` with ``qp_factorization: lapack`` in place of
-LAPACK).
+LAPACK); and, not the condensing's but built with it, ``fj_spin_for`` (the paced loop's busy
+wait with the GIL released, ``sim.realtime_wait: spin_c``, :mod:`flexjoint.experiments.pacing`).
 
 :func:`condense_kernel` compiles ``condense_kernel.c`` (shipped with the package) once per
 machine with the system compiler into the cache folder of the CasADi functions
@@ -82,6 +83,8 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fj_sensitivities.restype = None
     lib.fj_factor.argtypes = [i, p, p, p, p]
     lib.fj_factor.restype = i
+    lib.fj_spin_for.argtypes = [ctypes.c_double]
+    lib.fj_spin_for.restype = None
     return lib
 
 

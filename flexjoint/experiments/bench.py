@@ -56,6 +56,10 @@ PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
 # control thread's CPU first, and the gradient step after it came back 0.3-1 ms late
 # (io/affinity.py); rows "..., pinned", the paced rows' twins
 PINNED = ["sim.pin_threads=true"]
+# + the wait in C with the GIL released (sim.realtime_wait: spin_c): each time.sleep(0) of the
+# spin arms a timer (on this VM an exit to the host) and cost the step after the wait 0.02-0.05
+# ms of its median; rows "... paced (spin_c) ...", the pinned rows' twins (stop 28)
+SPIN_C = ["sim.realtime_wait=spin_c"]
 
 
 def bench_command(
@@ -196,6 +200,17 @@ def bench_command(
                     *COMPILED,
                     *PACED,
                     "mpc.background_resolve=true",
+                ],
+            ),
+            (  # + the wait in C (SPIN_C)
+                "2R, N = 100, background 9, compiled condensing, paced (spin_c), re-solved",
+                [
+                    *n100,
+                    "mpc.background_refresh=9",
+                    *COMPILED,
+                    *PACED,
+                    "mpc.background_resolve=true",
+                    *SPIN_C,
                 ],
             ),
         ):
@@ -448,7 +463,18 @@ def paced_rows(
     rows += [(label, load(gp_cfg, sets), duration) for label, sets in zero_order]
     # their twins with the threads pinned apart (PINNED), after them: the rows above as before
     rows += [(f"{label}, pinned", c.with_overrides(*PINNED), d) for label, c, d in list(rows)]
+    # and the pinned ones' twins with the wait in C (SPIN_C), after them
+    rows += [
+        (spin_c_label(label), c.with_overrides(*SPIN_C), d)
+        for label, c, d in list(rows)
+        if label.endswith(", pinned")
+    ]
     return rows
+
+
+def spin_c_label(label: str) -> str:
+    """A paced row's label with the wait in C (SPIN_C): "paced (spin)" -> "paced (spin_c)"."""
+    return label.replace("paced (spin)", "paced (spin_c)")
 
 
 # (paced_rows' labels, without building their configs: --only's filter)
@@ -466,6 +492,7 @@ PACED_LABELS: tuple[str, ...] = (
     "zero-order GP 100, near-limit, chained+background, paced (spin)",
 )
 PACED_LABELS += tuple(f"{label}, pinned" for label in PACED_LABELS)  # (their twins)
+PACED_LABELS += tuple(spin_c_label(lab) for lab in PACED_LABELS if lab.endswith(", pinned"))
 
 
 __all__ = [

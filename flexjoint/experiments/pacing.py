@@ -27,16 +27,59 @@ def switch_interval(seconds: float) -> Iterator[None]:
         sys.setswitchinterval(old)
 
 
-def wait_until(t: float, spin: bool = False) -> None:
-    """Return at wall-clock time t (time.perf_counter), or at once if it has passed: a sleep,
-    which frees the GIL for a worker thread (the sleep may overrun by tens of microseconds,
-    which moves the sample instant, not the measured work), or with ``spin`` a busy wait
-    (``sim.realtime_wait: spin``): the thread keeps its CPU and caches, where a vCPU that
-    slept woke with cold ones (the report design's latency p50 0.065-0.071 ms paced by sleep,
-    0.049-0.050 by a spin, 0.04-0.05 unpaced). Each turn of the spin is a ``sleep(0)``, which
-    returns at once and lets a worker thread take the GIL: a pure Python spin held it
-    between switch intervals and slowed a background thread's job 1.4 -> 2.5 ms."""
-    if spin:
+REACQUIRE = 1e-4  # [s] spin_c: the C wait ends this long before the instant (the GIL back)
+
+_c_spin: dict[str, Any] = {}  # the C wait (fj_spin_for), or why there is none: looked up once
+
+
+def c_spin() -> tuple[Any, str]:
+    """The C kernel's busy wait ``fj_spin_for(seconds)`` (:mod:`flexjoint.control.native`,
+    built once per machine) as (function, ""), or (None, why there is none: no compiler, a
+    failed build)."""
+    if not _c_spin:
+        from ..control.native import condense_kernel
+
+        lib, why = condense_kernel()
+        _c_spin["fn"] = None if lib is None else lib.fj_spin_for
+        _c_spin["why"] = "" if lib is not None else why or "no C kernel"
+    return _c_spin["fn"], _c_spin["why"]
+
+
+def resolved_wait(how: str | None) -> tuple[str | None, str]:
+    """The wait a paced loop asked for (``sim.realtime_wait``; None: unpaced) as it will run,
+    and a note: spin_c becomes spin where there is no C kernel (the note says why); the
+    others as they are."""
+    if how != "spin_c":
+        return how, ""
+    fn, why = c_spin()
+    return ("spin_c", "") if fn is not None else ("spin", f"spin_c unavailable ({why}): spin")
+
+
+def wait_until(t: float, how: str = "sleep") -> None:
+    """Return at wall-clock time t (time.perf_counter), or at once if it has passed. ``how``
+    (``sim.realtime_wait``): sleep, which frees the GIL for a worker thread (the sleep may
+    overrun by tens of microseconds, which moves the sample instant, not the measured work);
+    spin, a busy wait: the thread keeps its CPU and caches, where a vCPU that slept woke with
+    cold ones (the report design's latency p50 0.065-0.071 ms paced by sleep, 0.049-0.050 by
+    a spin, 0.04-0.05 unpaced), each turn a ``sleep(0)``, which returns at once and lets a
+    worker thread take the GIL (a pure Python spin held it between switch intervals and
+    slowed a background thread's job 1.4 -> 2.5 ms); or spin_c, the busy wait in C
+    (``fj_spin_for``, :func:`c_spin`; stop 28) with the GIL released all through, then the
+    last :data:`REACQUIRE` in Python, so that the loop holds the GIL at the instant: each
+    ``sleep(0)`` arms a timer, on this VM an exit to the host, and cost the step after the
+    wait 0.02-0.05 ms of its median (docs/realtime.md). Without the C kernel spin_c spins as
+    spin (:func:`resolved_wait` says so before the loop)."""
+    if how == "spin_c":
+        fn = _c_spin.get("fn") or c_spin()[0]
+        if fn is not None:
+            left = t - REACQUIRE - time.perf_counter()
+            if left > 0:
+                fn(left)
+            while time.perf_counter() < t:
+                pass
+            return
+        how = "spin"
+    if how == "spin":
         while time.perf_counter() < t:
             time.sleep(0)
         return
@@ -56,4 +99,12 @@ def pinned(enabled: bool) -> Any:
     return pinned_threads()
 
 
-__all__ = ["GIL_SWITCH", "switch_interval", "wait_until", "pinned"]
+__all__ = [
+    "GIL_SWITCH",
+    "REACQUIRE",
+    "switch_interval",
+    "c_spin",
+    "resolved_wait",
+    "wait_until",
+    "pinned",
+]

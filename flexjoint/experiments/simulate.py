@@ -21,7 +21,7 @@ import numpy as np
 
 from ..config import Config
 from ..model.elastic import law_from_config
-from .pacing import GIL_SWITCH, pinned
+from .pacing import GIL_SWITCH, pinned, resolved_wait
 from .pacing import switch_interval as _switch_interval
 from .pacing import wait_until as _wait_until  # (a module global: tests spy on it)
 from .results import RunResult, Trajectory, provenance
@@ -252,7 +252,7 @@ def _steps(
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
-    from the worker). With ``pace`` ("sleep" or "spin": how it waits; None: unpaced) each
+    from the worker). With ``pace`` ("sleep", "spin", "spin_c": how it waits; None: unpaced) each
     step starts at its sample instant k dt of the wall clock (``sim.realtime``), as on a
     robot."""
     learn_time = np.zeros(steps if learner is not None else 0)
@@ -264,11 +264,10 @@ def _steps(
     split_log = getattr(log, "preparation_time", None)
     bg_log = getattr(log, "background_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
-    spin = pace == "spin"  # (how a paced loop waits)
     t_wall = time.perf_counter()
     for k in range(steps):
         if pace:
-            _wait_until(t_wall + k * dt, spin)
+            _wait_until(t_wall + k * dt, pace)
         w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
@@ -330,6 +329,11 @@ def _steps(
 
 
 def _run(cfg: Config, progress, law, learner) -> RunResult:
+    # the paced loop's wait as it will run (spin_c: its C kernel found or built now, before
+    # the clock starts; without one, spin, with the reason in the run's metrics)
+    pace, wait_note = resolved_wait(
+        (cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None
+    )
     # sim.pin_threads: from the controller's build on, so that its helpers start on their CPUs
     # (io/affinity.py: pinned only at the loop's start, the rows stalled 6-12x as often)
     with pinned(bool(cfg.sim.pin_threads)) as control_cpu:
@@ -352,7 +356,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             dt,
             progress,
             sensing,
-            pace=(cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None,
+            pace=pace,
         )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
@@ -394,6 +398,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
     if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
         metrics["control_cpu"] = int(control_cpu)
+    if cfg.sim.realtime and cfg.sim.realtime_wait == "spin_c":  # the wait that ran (and why)
+        metrics["realtime_wait"] = f"{pace}{f': {wait_note}' if wait_note else ''}"
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)

@@ -257,6 +257,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background interleaved, compiled condensing",
         "3R arm, background, paced (spin)",  # (the paced rows come last)
         "3R arm, background, paced (spin), pinned",  # (and their pinned twins after them)
+        "3R arm, background, paced (spin_c), pinned",  # (then those with the wait in C)
     ]
     assert [r["label"] for r in summary["rows"]] == ran
     prov = summary["provenance"]  # where and on what the numbers were measured
@@ -299,10 +300,15 @@ def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
     rows = bench.paced_rows(cfg, root, tmp_path / "m.h5", tmp_path / "s.h5", near, [], online)
     assert tuple(label for label, _, _ in rows) == bench.PACED_LABELS
     for label, c, _ in rows:
-        assert c.sim.realtime and c.sim.realtime_wait == "spin", label
+        wait = "spin_c" if "paced (spin_c)" in label else "spin"  # (the pinned rows' twins)
+        assert c.sim.realtime and c.sim.realtime_wait == wait, label
         assert bool(c.sim.pin_threads) == label.endswith(", pinned"), label  # (the twins)
         assert c.mpc.split_phases and c.mpc.prepare_every_step, label
     by = {label: c for label, c, _ in rows}
+    for label, c in by.items():  # each spin_c row: its pinned row with the wait in C, no more
+        if "paced (spin_c)" in label:
+            twin = by[label.replace("paced (spin_c)", "paced (spin)")]
+            assert c.with_overrides("sim.realtime_wait=spin").text == twin.text, label
     assert by["report design, background, paced (spin)"].mpc.horizon == 20
     assert by["exact RTI, every step prepared, compiled condensing, paced (spin)"].mpc.horizon == 20
 

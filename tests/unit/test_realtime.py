@@ -413,16 +413,92 @@ def test_a_spinning_paced_loop_keeps_the_clock_and_the_numbers(configs_dir, monk
     waits = []
     wait = simulate._wait_until
     monkeypatch.setattr(
-        simulate, "_wait_until", lambda t, spin=False: waits.append(spin) or wait(t, spin)
+        simulate, "_wait_until", lambda t, how="sleep": waits.append(how) or wait(t, how)
     )
     b = run(load(base, [*bg, "sim.realtime=true", "sim.realtime_wait=spin"]))
-    assert len(waits) == 100 and all(waits)  # every step waited, by the spin
+    assert waits == ["spin"] * 100  # every step waited, by the spin
     np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
     assert b.metrics["wall_time"] >= 99e-3
     assert "realtime_wait" not in load(base).text  # unset: not in the resolved config (digest)
     assert "realtime_wait: spin" in b.provenance["config"]  # (in the result file)
     with pytest.raises(ConfigError, match="sim.realtime_wait: needs a paced loop"):
         load(base, ["sim.realtime_wait=spin"])
+
+
+def _largest_gap_beside(wait) -> float:
+    """The largest gap [s] between the turns of a Python thread that only reads the clock,
+    while the main thread runs ``wait()``, with a 50 ms switch interval: a wait that holds the
+    GIL keeps that thread out for a whole interval, one that releases it does not."""
+    import sys
+    import threading
+    import time
+
+    gaps, stop = [0.0], threading.Event()
+
+    def turns() -> None:
+        last = time.perf_counter()
+        while not stop.is_set():
+            now = time.perf_counter()
+            gaps[0] = max(gaps[0], now - last)
+            last = now
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(0.05)
+    th = threading.Thread(target=turns)
+    try:
+        th.start()
+        time.sleep(0.01)  # (the thread running)
+        wait()
+    finally:
+        stop.set()
+        th.join()
+        sys.setswitchinterval(old)
+    return gaps[0]
+
+
+def test_the_c_spin_frees_the_gil_and_keeps_the_numbers(configs_dir, monkeypatch):
+    """``sim.realtime_wait: spin_c``: the busy wait in C (the package's kernel) releases the
+    GIL all through, so that a worker thread runs while the loop waits (a Python spin that
+    holds it, the contrast, keeps the thread out for a whole switch interval); a paced loop
+    with it is the unpaced one bit for bit, the clock kept, the wait that ran in its metrics;
+    without the C kernel it spins as ``spin`` and says why."""
+    import time
+
+    from flexjoint.config import load
+    from flexjoint.experiments import pacing
+    from flexjoint.experiments.simulate import run
+
+    fn, why = pacing.c_spin()
+    if fn is None:
+        pytest.skip(f"no C kernel here: {why}")
+
+    def held() -> None:  # a spin holding the GIL (the contrast)
+        t = time.perf_counter() + 0.12
+        while time.perf_counter() < t:
+            pass
+
+    # 0.12 s of waiting beside a 50 ms switch interval: held, the thread is kept out ~50 ms at
+    # a time; released, its gaps are the machine's (a loaded 2-core CI machine: a few ms)
+    assert _largest_gap_beside(held) > 0.04
+    assert (
+        _largest_gap_beside(lambda: pacing.wait_until(time.perf_counter() + 0.12, "spin_c")) < 0.02
+    )
+    t = time.perf_counter() + 0.01
+    pacing.wait_until(t, "spin_c")
+    assert time.perf_counter() >= t  # (returns at the instant, not before)
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    bg = ["sim.duration=0.1", *EVERY, "mpc.background_refresh=3"]
+    a = run(load(base, bg))
+    b = run(load(base, [*bg, "sim.realtime=true", "sim.realtime_wait=spin_c"]))
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    assert b.metrics["wall_time"] >= 99e-3
+    assert b.metrics["realtime_wait"] == "spin_c"
+    assert "realtime_wait" not in a.metrics  # (only where spin_c was asked for)
+    monkeypatch.setattr(pacing, "_c_spin", {"fn": None, "why": "no compiler"})
+    assert pacing.resolved_wait("spin_c") == ("spin", "spin_c unavailable (no compiler): spin")
+    c = run(load(base, ["sim.duration=0.04", "sim.realtime=true", "sim.realtime_wait=spin_c"]))
+    assert c.metrics["realtime_wait"] == "spin: spin_c unavailable (no compiler): spin"
 
 
 def test_split_phases_need_daqp(configs_dir):
