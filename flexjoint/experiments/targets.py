@@ -32,6 +32,13 @@ Echo = Callable[[str], None]
 # take-up (mpc.background_resolve, "..., re-solved"): in 10 runs of the three N = 100 paced
 # rows (`bench --only "N = 100, background 9, compiled condensing, paced" --repeat 5`,
 # twice) met in 6 against 5 (paced) and 3 (pinned), 15 steps over against 43 and 26.
+# At stop 28 the paced rows' wait in C came (sim.realtime_wait: spin_c, the GIL released, no
+# system call; each time.sleep(0) of the spin had cost the next step 0.02-0.05 ms), with a
+# twin of each pinned row and of N = 100's re-solved one ("paced (spin_c)"). In 7 runs of
+# both (`bench --only pinned --only re-solved --repeat 3`, then 4 runs alternating each pair
+# row by row) the twin met its target in more runs for all six targets judged on such a row:
+# GP 100 report 6 / 2, N = 100 4 / 1, 3R arm 6 / 5, zero-order GP 20 report 4 / 2 and
+# near-limit 6 / 5, zero-order GP 100 report 5 / 2; it judges them since (docs/realtime.md).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -40,7 +47,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("report design, GP 100 points",
      lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
      and "SoR" not in s, {"p50": 0.1, "max": 1.0},
-     "offline GP 100, background, paced (spin), pinned"),
+     "offline GP 100, background, paced (spin_c), pinned"),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
      "offline GP 100 shared, near-limit, every, chained"),
@@ -50,18 +57,18 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
-     "2R, N = 100, background 9, compiled condensing, paced (spin), re-solved"),
+     "2R, N = 100, background 9, compiled condensing, paced (spin_c), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
-     "3R arm, background, paced (spin), pinned"),
+     "3R arm, background, paced (spin_c), pinned"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
          and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0}, rec)
         for m, d, rec in (
-            ("20", "report", "zero-order GP 20, report, background, paced (spin), pinned"),
+            ("20", "report", "zero-order GP 20, report, background, paced (spin_c), pinned"),
             ("20", "near-limit",
-             "zero-order GP 20, near-limit, chained+background, paced (spin), pinned"),
-            ("100", "report", "zero-order GP 100, report, background, paced (spin), pinned"),
+             "zero-order GP 20, near-limit, chained+background, paced (spin_c), pinned"),
+            ("100", "report", "zero-order GP 100, report, background, paced (spin_c), pinned"),
             ("100", "near-limit", "zero-order GP 100 shared, near-limit, chained+background "
              "interleaved, compiled + lapack"),
         )

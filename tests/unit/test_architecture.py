@@ -410,6 +410,10 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
 
 
+ZO100_REPORT = "zero-order GP 100, report, background, paced (spin_c), pinned"  # (recommended
+ARM_3R = "3R arm, background, paced (spin_c), pinned"  # rows, test_bench_targets_are_judged...)
+
+
 def test_bench_targets_are_judged_on_their_recommended_rows():
     """The bench's targets (issues 13 and 12): each judged on its recommended row, named in
     advance (limits and no step over Ts; latency and period apart), with the best of the
@@ -433,10 +437,10 @@ def test_bench_targets_are_judged_on_their_recommended_rows():
             row("exact RTI, every step prepared, compiled condensing", 0.05, 0.11, 0.17, 0),
             row("zero-order GP 100, report, every step", 0.06, 0.11, 0.2, 0),
             # the recommended row: its max is not < 1 ms
-            row("zero-order GP 100, report, background, paced (spin), pinned", 0.06, 0.11, 1.2, 0),
+            row(ZO100_REPORT, 0.06, 0.11, 1.2, 0),
             # a target's rows without its recommended row: not judged
             row("zero-order GP 100 shared, near-limit, chained", 0.05, 0.10, 0.48, 0),
-            row("3R arm, background, paced (spin), pinned", 0.07, 0.2, 0.3, 0),  # no latency limits
+            row(ARM_3R, 0.07, 0.2, 0.3, 0),  # no latency limits
             # both met: the recommended row judges, the other's lower p99 is not "better"
             row("near-limit design, every step prepared", 0.03, 0.04, 0.05, 0),
             row("near-limit design, background interleaved", 0.03, 0.06, 0.1, 0),

@@ -590,6 +590,10 @@ def test_the_worker_solves_again_before_the_take_up(configs_dir, monkeypatch):
     submit = BackgroundRefresh._submit_resolve
 
     def spy(self, k):  # (recorded at the submission: the worker may run it late, under load)
+        job = self._job
+        if self.step is not None and k == self.step - self.RESOLVE_LEAD and hasattr(job, "result"):
+            job.result()  # the job done first, whatever the machine's load (a test of what the
+            # second solve does, not of timing: a job not done in time gets none, by design)
         before = self._resolved
         submit(self, k)
         if self._resolved is not None and self._resolved is not before:
@@ -600,9 +604,7 @@ def test_the_worker_solves_again_before_the_take_up(configs_dir, monkeypatch):
     assert not solved  # (off by default)
     b = run(load(base, [*sets, "mpc.background_resolve=true"]))
     np.testing.assert_allclose(b.trajectory.q, a.trajectory.q, rtol=0, atol=1e-9)
-    # paced, the jobs (4-5 ms) are done 3 periods before most of the 29 take-ups (fewer on a
-    # loaded machine: a job not done gets no second solve)
-    assert len(solved) >= 5
+    assert len(solved) >= 25  # (30 take-ups, each job done 3 periods before it: above)
     took = np.array(solved)  # (the take-up's feedback is that step's solve)
     took = took[took < a.solver.iterations.size]
     ia, ib = a.solver.iterations[took], b.solver.iterations[took]
