@@ -23,6 +23,7 @@ import numpy as np
 from .targets import RECOMMENDED, Echo, print_targets, targets_check
 
 HICCUP = 2e-4  # [s] a clock loop's gap counted as the machine's (its loop turns take < 1 us)
+OVER_STEPS_KEPT = 100  # a row's steps over the period named in its summary (the first ones)
 
 
 def clock_gaps(seconds: float = 1.0, hiccup: float = HICCUP) -> tuple[list, float]:
@@ -73,9 +74,14 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     misses whose thread ran for under half that window (descheduled by the machine, or
     waiting for the GIL behind a worker thread) and ``cpu_over``: the steps whose CPU time
     alone exceeds the period (the work does not fit, whatever the machine does). A wait
-    for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time."""
+    for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time.
+    ``over_steps``: the steps over the period (their index k in the run; the first
+    :data:`OVER_STEPS_KEPT`), so that runs of the same row can be compared step by step
+    (:func:`~flexjoint.experiments.targets.targets_over_runs`: the closed loop is the same in
+    each run, so work that does not fit misses at the same steps, the machine's gaps not)."""
     over = wall_ms > dt_ms
-    out = {"deadline_misses": int(np.count_nonzero(over))}
+    out: dict[str, Any] = {"deadline_misses": int(np.count_nonzero(over))}
+    out["over_steps"] = [int(k) + first for k in np.flatnonzero(over)[:OVER_STEPS_KEPT]]
     ex = {} if res is None else res.solver.extra
     if "cpu_time" in ex and "work_time" in ex:
         n = wall_ms.size
@@ -193,6 +199,7 @@ def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str)
 
 __all__ = [
     "Echo",
+    "OVER_STEPS_KEPT",
     "machine_stalls",
     "clock_gaps",
     "charged",

@@ -86,6 +86,7 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "p99_ms": row["p99_ms"],
         "max_ms": row["max_ms"],
         "deadline_misses": int(row.get("deadline_misses", 0)),
+        "over_steps": list(row.get("over_steps", [])),
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -164,9 +165,13 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
     """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
     its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
     row), runs (K), met_runs, latency_met_runs, misses (the recommended row's steps over Ts,
-    per run)}; a run without that row counts as not met and has None in ``misses``. On a
+    per run), repeated (the steps k over Ts in more than one run, as [k, runs], most runs
+    first)}; a run without that row counts as not met and has None in ``misses``. On a
     machine whose speed changes between runs one run judges a target by one draw; K runs say
-    how often it holds."""
+    how often it holds. The closed loop is the same in every run (same config and seed), so
+    work that does not fit its period misses at the same steps in each; a gap of the machine
+    falls on a step by chance: ``repeated`` tells them apart (a background row's jobs fall at
+    fixed steps, so two runs may still share a step by chance; all K runs hardly)."""
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -174,6 +179,13 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
         ]
         if all(t is None for t in per_run):
             continue
+        seen: dict[int, int] = {}
+        for t in per_run:
+            for k in set(t.get("over_steps", [])) if t else ():
+                seen[k] = seen.get(k, 0) + 1
+        repeated = sorted(
+            ([k, n] for k, n in seen.items() if n > 1), key=lambda kn: (-kn[1], kn[0])
+        )
         out.append(
             {
                 "target": name,
@@ -183,6 +195,7 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
                 "met_runs": sum(bool(t and t["met"]) for t in per_run),
                 "latency_met_runs": sum(bool(t and t["latency_met"]) for t in per_run),
                 "misses": [None if t is None else int(t["deadline_misses"]) for t in per_run],
+                "repeated": repeated,
             }
         )
     return out
@@ -198,10 +211,16 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
     echo(f"targets over {k} runs: {held} of {len(agg)} met in every run")
     for t in agg:
         misses = " / ".join("no row" if m is None else str(m) for m in t["misses"])
-        echo(
+        line = (
             f"  {t['target']} ({_limits_text(t['limits'])}): met in {t['met_runs']} of "
             f"{t['runs']} runs, latency in {t['latency_met_runs']}; steps over Ts {misses}"
         )
+        if k > 1 and any(t["misses"]):
+            rep = t.get("repeated", [])
+            line += "; the same step over in 2+ runs: " + (
+                ", ".join(f"k = {s} ({n} runs)" for s, n in rep[:5]) if rep else "none"
+            )
+        echo(line)
 
 
 __all__ = [

@@ -343,10 +343,13 @@ def test_misses_split_by_the_control_thread_cpu_time():
     }
     res = SimpleNamespace(solver=SimpleNamespace(extra=ex))
     m = miss_counts(wall, 1.0, res)
-    assert m == {"deadline_misses": 3, "off_cpu_misses": 1, "cpu_over": 2}
-    assert miss_counts(wall, 1.0) == {"deadline_misses": 3}
+    steps = [2, 3, 4]  # (the steps k over the period: wall[0] is step 1's)
+    assert m == {"deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 1, "cpu_over": 2}
+    assert miss_counts(wall, 1.0) == {"deadline_misses": 3, "over_steps": steps}
     ex["worker_wait"] = np.array([0.0, 0.0, 0.0, 1.5, 0.0]) * 1e-3  # step 3 waited on a job
-    assert miss_counts(wall, 1.0, res) == {"deadline_misses": 3, "off_cpu_misses": 0, "cpu_over": 3}
+    assert miss_counts(wall, 1.0, res) == {
+        "deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 0, "cpu_over": 3,
+    }  # fmt: skip
     summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
     assert work_check(summary) == ["a (2 steps)"]
 
@@ -522,23 +525,34 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
         targets_over_runs,
     )
 
-    def run_summary(over):
+    def run_summary(over, steps=()):
         rows = [{"label": "exact RTI, every step prepared, compiled condensing", "p50_ms": 0.05,
-                 "p99_ms": 0.1, "max_ms": 0.2, "deadline_misses": over}]  # fmt: skip
+                 "p99_ms": 0.1, "max_ms": 0.2, "deadline_misses": over,
+                 "over_steps": list(steps)}]  # fmt: skip
         s = {"rows": rows}
         s["targets"] = targets_check(s)
         s["deadline_check"] = {"passed": over == 0, "missed": []}
         return s
 
-    agg = targets_over_runs([run_summary(0), run_summary(3), run_summary(0)])
+    agg = targets_over_runs([run_summary(0), run_summary(3, [5, 9, 40]), run_summary(0)])
     (t,) = agg
     assert t["target"] == "exact RTI" and t["runs"] == 3 and t["met_runs"] == 2
     assert t["label"] == "exact RTI, every step prepared, compiled condensing"
     assert t["latency_met_runs"] == 3 and t["misses"] == [0, 3, 0]
+    assert t["repeated"] == []  # (one run missed: no step over in two)
     lines = []
     print_targets_over_runs(agg, lines.append)
     assert lines[0] == "targets over 3 runs: 0 of 1 met in every run"
     assert "met in 2 of 3 runs" in lines[1] and "0 / 3 / 0" in lines[1]
+    assert lines[1].endswith("the same step over in 2+ runs: none")
+    # work that does not fit misses at the same steps in each run, the machine's gaps not
+    again = [run_summary(2, [9, 40]), run_summary(1, [40]), run_summary(2, [9, 40]),
+             run_summary(1, [7])]  # fmt: skip
+    (t,) = targets_over_runs(again)
+    assert t["repeated"] == [[40, 3], [9, 2]]
+    lines.clear()
+    print_targets_over_runs(targets_over_runs(again), lines.append)
+    assert lines[1].endswith("the same step over in 2+ runs: k = 40 (3 runs), k = 9 (2 runs)")
 
     gap = targets_over_runs([run_summary(0), {"targets": []}, run_summary(1)])
     assert gap[0]["runs"] == 3 and gap[0]["met_runs"] == 1 and gap[0]["misses"] == [0, None, 1]
