@@ -170,9 +170,10 @@ class SimConfig:
         doc="how a paced loop (sim.realtime) waits for the sample instant: sleep (the "
         "default; the CPU idles, and on a VM it wakes with cold caches), spin (a busy "
         "wait that keeps the control thread on its CPU, as a real-time controller on its own "
-        "core does; each turn a time.sleep(0), which lets a worker thread take the GIL) or "
-        "spin_c (the busy wait in compiled C with the GIL released, no system call; spin "
-        "where no C compiler is found, said in the run's metrics); the numbers are the same",
+        "core does; each turn a time.sleep(0), which lets a worker thread take the GIL but "
+        "sleeps for the timer slack, ~0.05-0.15 ms) or spin_c (the busy wait in compiled C "
+        "with the GIL released, no system call; spin where no C compiler is found, said in "
+        "the run's metrics); the numbers are the same",
     )
     pin_threads: bool | None = spec(
         None,

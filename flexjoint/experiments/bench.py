@@ -57,8 +57,9 @@ PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
 # (io/affinity.py); rows "..., pinned", the paced rows' twins
 PINNED = ["sim.pin_threads=true"]
 # + the wait in C with the GIL released (sim.realtime_wait: spin_c): each time.sleep(0) of the
-# spin arms a timer (on this VM an exit to the host) and cost the step after the wait 0.02-0.05
-# ms of its median; rows "... paced (spin_c) ...", the pinned rows' twins (stop 28)
+# spin is a clock_nanosleep that sleeps for the timer slack (72-154 us here), and cost the step
+# after the wait 0.008-0.069 ms of its median; rows "... paced (spin_c) ...", the pinned rows'
+# twins and N = 100 re-solved's (stop 28)
 SPIN_C = ["sim.realtime_wait=spin_c"]
 
 

@@ -59,16 +59,17 @@ def wait_until(t: float, how: str = "sleep") -> None:
     """Return at wall-clock time t (time.perf_counter), or at once if it has passed. ``how``
     (``sim.realtime_wait``): sleep, which frees the GIL for a worker thread (the sleep may
     overrun by tens of microseconds, which moves the sample instant, not the measured work);
-    spin, a busy wait: the thread keeps its CPU and caches, where a vCPU that slept woke with
-    cold ones (the report design's latency p50 0.065-0.071 ms paced by sleep, 0.049-0.050 by
-    a spin, 0.04-0.05 unpaced), each turn a ``sleep(0)``, which returns at once and lets a
-    worker thread take the GIL (a pure Python spin held it between switch intervals and
-    slowed a background thread's job 1.4 -> 2.5 ms); or spin_c, the busy wait in C
-    (``fj_spin_for``, :func:`c_spin`; stop 28) with the GIL released all through, then the
-    last :data:`REACQUIRE` in Python, so that the loop holds the GIL at the instant: each
-    ``sleep(0)`` arms a timer, on this VM an exit to the host, and cost the step after the
-    wait 0.02-0.05 ms of its median (docs/realtime.md). Without the C kernel spin_c spins as
-    spin (:func:`resolved_wait` says so before the loop)."""
+    spin, meant as a busy wait that keeps the thread's CPU and caches (a vCPU that slept woke
+    with cold ones: the report design's latency p50 0.065-0.071 ms paced by sleep, 0.04-0.05
+    unpaced), each turn a ``sleep(0)``, which lets a worker thread take the GIL (a pure
+    Python spin held it between switch intervals and slowed a background thread's job 1.4 ->
+    2.5 ms) but is a ``clock_nanosleep`` that sleeps for the timer slack (72-154 us on the
+    VM of stop 28: the spin is a train of short sleeps); or spin_c (stop 28), the busy wait
+    in C (``fj_spin_for``, :func:`c_spin`) with the GIL released all through and no system
+    call, then the last :data:`REACQUIRE` in Python, so that the loop holds the GIL at the
+    instant: latency p50 0.008-0.069 ms lower than spin in the 12 paced rows of the bench
+    (docs/realtime.md, *The wait in C*). Without the C kernel spin_c spins as spin
+    (:func:`resolved_wait` says so before the loop)."""
     if how == "spin_c":
         fn = _c_spin.get("fn") or c_spin()[0]
         if fn is not None:
