@@ -1,7 +1,7 @@
 """How the RTI step grows with the work: horizon N, links n, GP points (issue 13).
 
 Usage: python scripts/bench_scaling.py [--duration 0.5] [--split] [--every] [--background L
-[--interleaved]] [--compiled] [--repeat K] [--paced]
+[--interleaved]] [--compiled] [--repeat K] [--paced [--wait spin|spin_c]]
 
 One process, one row after the other (same machine state), report design, case 1, the
 default Hessian refresh every 10 steps; each row prints the per-step solve time (p50 / p99 /
@@ -17,8 +17,9 @@ refresh's condensing in C (``mpc.condensing: compiled``; the row before is its b
 ``--repeat K`` runs all the rows K times, one pass after the other, and ends with the median
 of each number over the K passes and each pass's steps over Ts (on a VM whose speed changes
 from minute to minute one pass is one draw). ``--paced`` runs every row on the wall clock
-(``sim.realtime`` with ``realtime_wait: spin``): each step starts at its sample instant, so
-that a background worker has its L periods of 1 ms (unpaced they pass in tenths of that).
+(``sim.realtime`` with ``realtime_wait: spin``; ``--wait spin_c``: the wait in C with the GIL
+released, stop 28): each step starts at its sample instant, so that a background worker has
+its L periods of 1 ms (unpaced they pass in tenths of that).
 """
 
 from __future__ import annotations
@@ -69,9 +70,12 @@ def main() -> None:
     ap.add_argument("--compiled", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, metavar="K")
     ap.add_argument("--paced", action="store_true")
+    ap.add_argument("--wait", choices=("spin", "spin_c"), default="spin")  # (with --paced)
     a = ap.parse_args()
     if a.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {a.repeat}")
+    if a.wait != "spin" and not a.paced:
+        ap.error("--wait is how a paced run waits: it needs --paced")
     passes: list[list[dict]] = []
     for k in range(max(1, a.repeat)):
         if a.repeat > 1:
@@ -110,7 +114,7 @@ def one_pass(a: argparse.Namespace) -> list[dict]:
     out: list[dict] = []
     d = [f"sim.duration={a.duration}"]
     if a.paced:  # on the wall clock, a busy wait to each sample instant (as on a robot)
-        d += ["sim.realtime=true", "sim.realtime_wait=spin"]
+        d += ["sim.realtime=true", f"sim.realtime_wait={a.wait}"]
     model = ROOT / "results" / "models" / "rich.h5"
     variants = [[]] + ([["mpc.split_phases=true"]] if a.split else [])
     if a.every:
@@ -121,7 +125,7 @@ def one_pass(a: argparse.Namespace) -> list[dict]:
              f"mpc.background_refresh={a.background}"]
             + (["mpc.background_worker=interleaved"] if a.interleaved else [])
         )  # fmt: skip
-    paced = ", paced on the wall clock (spin)" if a.paced else ""
+    paced = f", paced on the wall clock ({a.wait})" if a.paced else ""
     print(f"RTI step time against the work (report design, case 1; ms{paced})")
     for v in variants:
         tag = (" every step" if len(v) > 1 else " split") if v else ""
