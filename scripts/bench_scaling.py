@@ -70,12 +70,13 @@ def main() -> None:
     ap.add_argument("--compiled", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, metavar="K")
     ap.add_argument("--paced", action="store_true")
-    ap.add_argument("--wait", choices=("spin", "spin_c"), default="spin")  # (with --paced)
+    ap.add_argument("--wait", choices=("spin", "spin_c"), default=None)  # (with --paced)
     a = ap.parse_args()
     if a.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {a.repeat}")
-    if a.wait != "spin" and not a.paced:
+    if a.wait is not None and not a.paced:
         ap.error("--wait is how a paced run waits: it needs --paced")
+    a.wait = a.wait or "spin"
     passes: list[list[dict]] = []
     for k in range(max(1, a.repeat)):
         if a.repeat > 1:

@@ -173,7 +173,7 @@ class SimConfig:
         "core does; each turn a time.sleep(0), which lets a worker thread take the GIL but "
         "sleeps for the timer slack, ~0.05-0.15 ms) or spin_c (the busy wait in compiled C "
         "with the GIL released, no system call; spin where no C compiler is found, said in "
-        "the run's metrics); the numbers are the same",
+        "the run's provenance); the numbers are the same",
     )
     pin_threads: bool | None = spec(
         None,

@@ -144,6 +144,10 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         extra += f"  (thread p50 {row['thread_p50_ms']:.3f} max {row['thread_max_ms']:.3f} ms)"
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
+    note = (getattr(res, "provenance", None) or {}).get("realtime_wait_note")
+    if note:  # spin_c asked for, spin run (no C kernel): said in the row and its line
+        row["realtime_wait_note"] = str(note)
+        extra += f"  (the wait ran as spin: {note})"
     if "learning_p50_ms" in row:
         extra += (
             f"  (learning in the loop p50 {row['learning_p50_ms']:.3f} max "

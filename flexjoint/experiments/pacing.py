@@ -40,19 +40,21 @@ def c_spin() -> tuple[Any, str]:
         from ..control.native import condense_kernel
 
         lib, why = condense_kernel()
-        _c_spin["fn"] = None if lib is None else lib.fj_spin_for
-        _c_spin["why"] = "" if lib is not None else why or "no C kernel"
+        _c_spin.update(  # (both at once: a reader sees the pair or nothing)
+            fn=None if lib is None else lib.fj_spin_for,
+            why="" if lib is not None else why or "no C kernel",
+        )
     return _c_spin["fn"], _c_spin["why"]
 
 
 def resolved_wait(how: str | None) -> tuple[str | None, str]:
     """The wait a paced loop asked for (``sim.realtime_wait``; None: unpaced) as it will run,
-    and a note: spin_c becomes spin where there is no C kernel (the note says why); the
-    others as they are."""
+    and a note: spin_c becomes spin where there is no C kernel (the note says why: the run's
+    provenance keeps it, ``realtime_wait_note``); the others as they are."""
     if how != "spin_c":
         return how, ""
     fn, why = c_spin()
-    return ("spin_c", "") if fn is not None else ("spin", f"spin_c unavailable ({why}): spin")
+    return ("spin_c", "") if fn is not None else ("spin", f"spin_c unavailable ({why})")
 
 
 def wait_until(t: float, how: str = "sleep") -> None:

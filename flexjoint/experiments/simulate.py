@@ -330,7 +330,7 @@ def _steps(
 
 def _run(cfg: Config, progress, law, learner) -> RunResult:
     # the paced loop's wait as it will run (spin_c: its C kernel found or built now, before
-    # the clock starts; without one, spin, with the reason in the run's metrics)
+    # the clock starts; without one, spin, with the reason in the run's provenance)
     pace, wait_note = resolved_wait(
         (cfg.sim.realtime_wait or "sleep") if cfg.sim.realtime else None
     )
@@ -398,8 +398,6 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
     if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
         metrics["control_cpu"] = int(control_cpu)
-    if cfg.sim.realtime and cfg.sim.realtime_wait == "spin_c":  # the wait that ran (and why)
-        metrics["realtime_wait"] = f"{pace}{f': {wait_note}' if wait_note else ''}"
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
@@ -451,12 +449,17 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             # (R+1, n): the largest back-off of each joint along the FIRST plan, with the GP
             # of each retrain (0: the initial one): what the data take off the tightening
             learning["backoff_first_plan"] = np.array([b.max(axis=1) for b in learner.backoffs])
+    prov = _provenance(cfg, law, learner)
+    if cfg.sim.realtime and cfg.sim.realtime_wait == "spin_c":  # the wait that ran (and why)
+        prov["realtime_wait"] = pace
+        if wait_note:
+            prov["realtime_wait_note"] = wait_note
     return RunResult(
         name=cfg.name,
         trajectory=traj,
         solver=log.solver_log(ctrl),
         metrics=metrics,
-        provenance=_provenance(cfg, law, learner),
+        provenance=prov,
         learning=learning,
         extra={
             "controller": {

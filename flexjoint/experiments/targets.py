@@ -33,12 +33,13 @@ Echo = Callable[[str], None]
 # rows (`bench --only "N = 100, background 9, compiled condensing, paced" --repeat 5`,
 # twice) met in 6 against 5 (paced) and 3 (pinned), 15 steps over against 43 and 26.
 # At stop 28 the paced rows' wait in C came (sim.realtime_wait: spin_c, the GIL released, no
-# system call; each time.sleep(0) of the spin had cost the next step 0.02-0.05 ms), with a
-# twin of each pinned row and of N = 100's re-solved one ("paced (spin_c)"). In 7 runs of
-# both (`bench --only pinned --only re-solved --repeat 3`, then 4 runs alternating each pair
-# row by row) the twin met its target in more runs for all six targets judged on such a row:
-# GP 100 report 6 / 2, N = 100 4 / 1, 3R arm 6 / 5, zero-order GP 20 report 4 / 2 and
-# near-limit 6 / 5, zero-order GP 100 report 5 / 2; it judges them since (docs/realtime.md).
+# system call; each time.sleep(0) of the spin sleeps for the timer slack, and the latency p50
+# was 0.008-0.069 ms higher with it in the 12 paced rows), with a twin of each pinned row and
+# of N = 100's re-solved one ("paced (spin_c)"). In 7 runs of both (`bench --only pinned
+# --only re-solved --repeat 3`, then 4 runs alternating each pair row by row) the twin met
+# its target in more runs for all six targets judged on such a row (spin_c / spin): GP 100
+# report 6 / 2, N = 100 4 / 1, 3R arm 6 / 5, zero-order GP 20 report 4 / 2 and near-limit
+# 6 / 5, zero-order GP 100 report 5 / 2; it judges them since (docs/realtime.md).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -86,7 +87,7 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "p99_ms": row["p99_ms"],
         "max_ms": row["max_ms"],
         "deadline_misses": int(row.get("deadline_misses", 0)),
-        "over_steps": list(row.get("over_steps", [])),
+        **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -166,12 +167,13 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
     its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
     row), runs (K), met_runs, latency_met_runs, misses (the recommended row's steps over Ts,
     per run), repeated (the steps k over Ts in more than one run, as [k, runs], most runs
-    first)}; a run without that row counts as not met and has None in ``misses``. On a
-    machine whose speed changes between runs one run judges a target by one draw; K runs say
-    how often it holds. The closed loop is the same in every run (same config and seed), so
-    work that does not fit its period misses at the same steps in each; a gap of the machine
-    falls on a step by chance: ``repeated`` tells them apart (a background row's jobs fall at
-    fixed steps, so two runs may still share a step by chance; all K runs hardly)."""
+    first; None where no run recorded its steps)}; a run without that row counts as not met
+    and has None in ``misses``. On a machine whose speed changes between runs one run judges
+    a target by one draw; K runs say how often it holds. The closed loop is the same in every
+    run (same config and seed), so work that does not fit its period misses at the same steps
+    in each; a gap of the machine falls on a step by chance: ``repeated`` tells them apart (a
+    background row's jobs fall at fixed steps, so two runs may still share a step by chance;
+    all K runs hardly)."""
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -183,8 +185,11 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
         for t in per_run:
             for k in set(t.get("over_steps", [])) if t else ():
                 seen[k] = seen.get(k, 0) + 1
-        repeated = sorted(
-            ([k, n] for k, n in seen.items() if n > 1), key=lambda kn: (-kn[1], kn[0])
+        recorded = any(t is not None and "over_steps" in t for t in per_run)
+        repeated = (
+            sorted(([k, n] for k, n in seen.items() if n > 1), key=lambda kn: (-kn[1], kn[0]))
+            if recorded
+            else None  # (summaries from before the steps were recorded)
         )
         out.append(
             {
@@ -202,8 +207,10 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
 
 
 def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
-    """The lines of :func:`targets_over_runs`: how many runs met each target, and the steps
-    over Ts of its recommended row in each run."""
+    """The lines of :func:`targets_over_runs`: how many runs met each target, the steps
+    over Ts of its recommended row in each run and (K > 1, some step over) the steps over in
+    more than one run; then, over the targets that missed, in how many a step missed in
+    more than one run."""
     if not agg:
         return
     k = max(t["runs"] for t in agg)
@@ -216,11 +223,21 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             f"{t['runs']} runs, latency in {t['latency_met_runs']}; steps over Ts {misses}"
         )
         if k > 1 and any(t["misses"]):
-            rep = t.get("repeated", [])
+            rep = t.get("repeated")
             line += "; the same step over in 2+ runs: " + (
-                ", ".join(f"k = {s} ({n} runs)" for s, n in rep[:5]) if rep else "none"
+                "n/a (no steps recorded)"
+                if rep is None
+                else ", ".join(f"k = {s} ({n} runs)" for s, n in rep[:5]) or "none"
             )
         echo(line)
+    missed = [t for t in agg if any(t["misses"]) and t.get("repeated") is not None]
+    if k > 1 and missed:
+        again = [t["target"] for t in missed if t.get("repeated")]
+        echo(
+            f"the same step over Ts in 2+ runs: in {len(again) or 'none'} of the {len(missed)} "
+            f"targets that missed{': ' + '; '.join(again) if again else ''} (the closed loop "
+            "is the same in each run: work that does not fit misses at the same steps)"
+        )
 
 
 __all__ = [

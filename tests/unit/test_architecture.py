@@ -545,6 +545,7 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     assert lines[0] == "targets over 3 runs: 0 of 1 met in every run"
     assert "met in 2 of 3 runs" in lines[1] and "0 / 3 / 0" in lines[1]
     assert lines[1].endswith("the same step over in 2+ runs: none")
+    assert lines[2].startswith("the same step over Ts in 2+ runs: in none of the 1 targets")
     # work that does not fit misses at the same steps in each run, the machine's gaps not
     again = [run_summary(2, [9, 40]), run_summary(1, [40]), run_summary(2, [9, 40]),
              run_summary(1, [7])]  # fmt: skip
@@ -553,7 +554,18 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     lines.clear()
     print_targets_over_runs(targets_over_runs(again), lines.append)
     assert lines[1].endswith("the same step over in 2+ runs: k = 40 (3 runs), k = 9 (2 runs)")
+    assert lines[2].startswith("the same step over Ts in 2+ runs: in 1 of the 1 targets that "
+                               "missed: exact RTI (")  # fmt: skip
 
+    old = run_summary(2)  # a summary from before the steps were recorded: n/a, not "none"
+    del old["rows"][0]["over_steps"]
+    old["targets"] = targets_check(old)
+    (t,) = targets_over_runs([old, old])
+    assert t["repeated"] is None
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    assert lines[1].endswith("the same step over in 2+ runs: n/a (no steps recorded)")
+    assert len(lines) == 2  # (no summary line: nothing recorded to judge)
     gap = targets_over_runs([run_summary(0), {"targets": []}, run_summary(1)])
     assert gap[0]["runs"] == 3 and gap[0]["met_runs"] == 1 and gap[0]["misses"] == [0, None, 1]
     lines.clear()

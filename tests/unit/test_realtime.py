@@ -425,10 +425,14 @@ def test_a_spinning_paced_loop_keeps_the_clock_and_the_numbers(configs_dir, monk
         load(base, ["sim.realtime_wait=spin"])
 
 
+SWITCH = 0.2  # [s] the switch interval while a wait's GIL is judged (_largest_gap_beside)
+
+
 def _largest_gap_beside(wait) -> float:
     """The largest gap [s] between the turns of a Python thread that only reads the clock,
-    while the main thread runs ``wait()``, with a 50 ms switch interval: a wait that holds the
-    GIL keeps that thread out for a whole interval, one that releases it does not."""
+    while the main thread runs ``wait()``, with the switch interval SWITCH: a wait that holds
+    the GIL keeps that thread out for a whole interval, one that releases it does not (its
+    gaps are then the machine's time slices: 5-10 ms measured on a loaded 2-core machine)."""
     import sys
     import threading
     import time
@@ -443,7 +447,7 @@ def _largest_gap_beside(wait) -> float:
             last = now
 
     old = sys.getswitchinterval()
-    sys.setswitchinterval(0.05)
+    sys.setswitchinterval(SWITCH)
     th = threading.Thread(target=turns)
     try:
         th.start()
@@ -456,16 +460,17 @@ def _largest_gap_beside(wait) -> float:
     return gaps[0]
 
 
-def test_the_c_spin_frees_the_gil_and_keeps_the_numbers(configs_dir, monkeypatch):
+def test_the_c_spin_frees_the_gil_and_keeps_the_numbers(configs_dir, tmp_path):
     """``sim.realtime_wait: spin_c``: the busy wait in C (the package's kernel) releases the
     GIL all through, so that a worker thread runs while the loop waits (a Python spin that
     holds it, the contrast, keeps the thread out for a whole switch interval); a paced loop
-    with it is the unpaced one bit for bit, the clock kept, the wait that ran in its metrics;
-    without the C kernel it spins as ``spin`` and says why."""
+    with it is the unpaced one bit for bit, the clock kept, the wait that ran in its
+    provenance, through a result file and back."""
     import time
 
     from flexjoint.config import load
     from flexjoint.experiments import pacing
+    from flexjoint.experiments.results import read_run, write_run
     from flexjoint.experiments.simulate import run
 
     fn, why = pacing.c_spin()
@@ -473,16 +478,15 @@ def test_the_c_spin_frees_the_gil_and_keeps_the_numbers(configs_dir, monkeypatch
         pytest.skip(f"no C kernel here: {why}")
 
     def held() -> None:  # a spin holding the GIL (the contrast)
-        t = time.perf_counter() + 0.12
+        t = time.perf_counter() + 0.5
         while time.perf_counter() < t:
             pass
 
-    # 0.12 s of waiting beside a 50 ms switch interval: held, the thread is kept out ~50 ms at
-    # a time; released, its gaps are the machine's (a loaded 2-core CI machine: a few ms)
-    assert _largest_gap_beside(held) > 0.04
-    assert (
-        _largest_gap_beside(lambda: pacing.wait_until(time.perf_counter() + 0.12, "spin_c")) < 0.02
-    )
+    # 0.5 s of waiting beside a 0.2 s switch interval: held, the thread is kept out ~0.2 s at
+    # a time; released, its gaps are the machine's (5-10 ms on a loaded 2-core machine)
+    assert _largest_gap_beside(held) > 0.75 * SWITCH
+    free = _largest_gap_beside(lambda: pacing.wait_until(time.perf_counter() + 0.5, "spin_c"))
+    assert free < 0.4 * SWITCH
     t = time.perf_counter() + 0.01
     pacing.wait_until(t, "spin_c")
     assert time.perf_counter() >= t  # (returns at the instant, not before)
@@ -493,12 +497,40 @@ def test_the_c_spin_frees_the_gil_and_keeps_the_numbers(configs_dir, monkeypatch
     b = run(load(base, [*bg, "sim.realtime=true", "sim.realtime_wait=spin_c"]))
     np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
     assert b.metrics["wall_time"] >= 99e-3
-    assert b.metrics["realtime_wait"] == "spin_c"
-    assert "realtime_wait" not in a.metrics  # (only where spin_c was asked for)
+    assert "realtime_wait" not in a.provenance  # (only where spin_c was asked for)
+    write_run(tmp_path / "b.h5", b)
+    back = read_run(tmp_path / "b.h5")
+    assert back.provenance["realtime_wait"] == "spin_c"
+    assert "realtime_wait_note" not in back.provenance
+
+
+def test_the_c_spin_without_a_kernel_spins_as_spin_and_says_so(configs_dir, tmp_path, monkeypatch):
+    """Where the C kernel cannot be built (no compiler), ``spin_c`` waits as ``spin``: the run
+    goes on, the same numbers, and its provenance (through a result file) says which wait ran
+    and why; a bench row says it on its line."""
+    from flexjoint.config import load
+    from flexjoint.experiments import pacing
+    from flexjoint.experiments.bench_rows import fast_row
+    from flexjoint.experiments.results import read_run, write_run
+    from flexjoint.experiments.simulate import run
+
     monkeypatch.setattr(pacing, "_c_spin", {"fn": None, "why": "no compiler"})
-    assert pacing.resolved_wait("spin_c") == ("spin", "spin_c unavailable (no compiler): spin")
-    c = run(load(base, ["sim.duration=0.04", "sim.realtime=true", "sim.realtime_wait=spin_c"]))
-    assert c.metrics["realtime_wait"] == "spin: spin_c unavailable (no compiler): spin"
+    assert pacing.resolved_wait("spin_c") == ("spin", "spin_c unavailable (no compiler)")
+    assert pacing.resolved_wait("spin") == ("spin", "") and pacing.resolved_wait(None) == (None, "")
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.04", "sim.realtime=true"]
+    c = run(load(base, [*sets, "sim.realtime_wait=spin_c"]))
+    np.testing.assert_array_equal(
+        c.trajectory.q, run(load(base, ["sim.duration=0.04"])).trajectory.q
+    )
+    write_run(tmp_path / "c.h5", c)
+    prov = read_run(tmp_path / "c.h5").provenance
+    assert prov["realtime_wait"] == "spin"
+    assert prov["realtime_wait_note"] == "spin_c unavailable (no compiler)"
+    lines: list[str] = []
+    row = fast_row(load(base, [*sets, "sim.realtime_wait=spin_c"]), "paced (spin_c)", lines.append)
+    assert row["realtime_wait_note"] == "spin_c unavailable (no compiler)"
+    assert "(the wait ran as spin: spin_c unavailable (no compiler))" in lines[-1]
 
 
 def test_split_phases_need_daqp(configs_dir):
