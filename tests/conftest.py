@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,12 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 # as flexjoint.cli.main() does: figures go to files (in-process CLI tests call `app` directly)
 os.environ.setdefault("MPLBACKEND", "Agg")
+# the Ctrl-C tests send SIGINT to a child as a terminal does: a test run started in the
+# background of a non-interactive shell ignores SIGINT, and an ignored signal stays ignored
+# across exec, so its children would never see it (Python installs its KeyboardInterrupt
+# handler only where SIGINT is not ignored); caught here, it is the default again in a child
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from typer.testing import CliRunner, Result  # noqa: E402
 
