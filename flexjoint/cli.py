@@ -204,6 +204,7 @@ def bench(
     from .experiments.targets import print_targets_over_runs, targets_over_runs
 
     runs = []
+    step_work: dict[str, list] = {}  # (per recommended row, each run's per-step work)
     for i in range(repeat):
         if repeat > 1:
             typer.echo(f"== bench run {i + 1} of {repeat}")
@@ -215,12 +216,13 @@ def bench(
                 echo=typer.echo,
                 only=tuple(only),
                 targets=targets,
+                step_work=step_work,
             )  # fmt: skip
         )
     if repeat == 1:  # (the JSON as it always was: one run's summary)
         text = json.dumps(runs[0])
     else:
-        agg = targets_over_runs(runs)
+        agg = targets_over_runs(runs, step_work)
         print_targets_over_runs(agg, typer.echo)
         text = json.dumps({"runs": runs, "targets_over_runs": agg})
     typer.echo(text)

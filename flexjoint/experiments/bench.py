@@ -71,14 +71,17 @@ def bench_command(
     results_dir: Path = Path("results"),
     only: tuple[str, ...] = (),
     targets: bool = False,
+    step_work: dict[str, list] | None = None,
 ) -> dict[str, Any]:
     """The body of ``flexjoint bench``: the fast-vs-reference rows of ``cfg``, then (with
     ``extra``) exact RTI, the near-limit design and the 100-point GP; ``only``: of those,
     the rows whose label holds one of these strings (any case; the first row always runs,
     as the baseline); ``targets``: of those, only the targets' recommended rows
-    (:data:`~flexjoint.experiments.targets.RECOMMENDED`). The summary carries its
-    ``provenance`` (the config, versions, git revision, time and the machine). Leaves no
-    files."""
+    (:data:`~flexjoint.experiments.targets.RECOMMENDED`); ``step_work``: a dict that gets,
+    per recommended row (label), this run's per-step work [ms] appended (``flexjoint bench
+    --repeat K``: the worst period at best over the runs, :func:`targets_over_runs`). The
+    summary carries its ``provenance`` (the config, versions, git revision, time and the
+    machine). Leaves no files."""
     from ..config import ConfigError, load
     from ..io.h5 import FileFormatError
     from .results import provenance
@@ -113,8 +116,14 @@ def bench_command(
 
     def add(c: Config, label: str, dur: float | None = duration) -> None:
         """The row of config c (over ``dur``; None: the config's own duration)."""
-        if taken(label):
+        if not taken(label):
+            return
+        if step_work is None or label not in RECOMMENDED:
             rows.append(fast_row(c, label, echo, dur))
+            return
+        sink: list = []
+        rows.append(fast_row(c, label, echo, dur, sink))
+        step_work.setdefault(label, []).extend(sink)
 
     root = packaged_configs() / "experiments"
     tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))

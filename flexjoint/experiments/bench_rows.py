@@ -81,8 +81,17 @@ def _finite_or_none(v: float | None) -> float | None:
     return None if v is None or v != v else float(v)
 
 
-def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None = None) -> dict:
-    """Solve-time statistics of one more configuration (fast solver only)."""
+def fast_row(
+    cfg: Config,
+    label: str,
+    echo: Echo = print,
+    duration: float | None = None,
+    work_out: list | None = None,
+) -> dict:
+    """Solve-time statistics of one more configuration (fast solver only). ``work_out``: a
+    list that gets the row's per-step work (steps - 1,) [ms] (what the period holds, from
+    step 1: the numbers the row's misses count), for a comparison across runs
+    (:func:`~flexjoint.experiments.targets.targets_over_runs`)."""
     from .simulate import run
 
     cfg = _timed(cfg, duration)
@@ -122,6 +131,8 @@ def fast_row(cfg: Config, label: str, echo: Echo = print, duration: float | None
         row["learning_max_ms"] = float(learn.max())
         work = work + learn
     row.update(miss_counts(work, cfg.sim.dt * 1e3, res))
+    if work_out is not None:
+        work_out.append(np.array(work, dtype=float))
     bt = res.solver.extra.get("backoff_time")
     if bt is not None and np.any(bt > 0):
         row["propagation_p50_ms"] = float(np.median(bt[bt > 0]) * 1e3)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
 Echo = Callable[[str], None]
 
 
@@ -162,7 +164,9 @@ def print_targets(targets: list[dict], echo: Echo) -> None:
         echo(line)
 
 
-def targets_over_runs(summaries: list[dict]) -> list[dict]:
+def targets_over_runs(
+    summaries: list[dict], step_work: dict[str, list] | None = None
+) -> list[dict]:
     """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
     its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
     row), runs (K), met_runs, latency_met_runs, misses (the recommended row's steps over Ts,
@@ -173,7 +177,13 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
     run (same config and seed), so work that does not fit its period misses at the same steps
     in each; a gap of the machine falls on a step by chance: ``repeated`` tells them apart (a
     background row's jobs fall at fixed steps, so two runs may still share a step by chance;
-    all K runs hardly)."""
+    all K runs hardly). With ``step_work`` (per recommended row, each run's per-step work
+    [ms], :func:`~flexjoint.experiments.bench.bench_command`), also ``best_of_runs``: {ms,
+    step}, the largest over the steps of a step's least work over the runs, and where it
+    was: the row's own worst period with the machine's transient gaps left out (a gap has
+    to hit the same step in every run to count), for 2+ runs. Where a refresh runs in pieces
+    in the slack (interleaved) the pieces' places follow the clock, so a step's work differs
+    between runs by design: there it is a lower bound of the schedule's worst period."""
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -201,16 +211,28 @@ def targets_over_runs(summaries: list[dict]) -> list[dict]:
                 "latency_met_runs": sum(bool(t and t["latency_met"]) for t in per_run),
                 "misses": [None if t is None else int(t["deadline_misses"]) for t in per_run],
                 "repeated": repeated,
+                "best_of_runs": _best_of_runs((step_work or {}).get(rec, [])),
             }
         )
     return out
 
 
+def _best_of_runs(works: list) -> dict | None:
+    """{ms, step}: max over k of min over the runs of work[k] (each run's (steps - 1,) [ms]
+    from step 1; cut to the shortest run); None with under 2 runs."""
+    if len(works) < 2:
+        return None
+    n = min(len(w) for w in works)
+    least = np.min(np.vstack([np.asarray(w[:n], dtype=float) for w in works]), axis=0)
+    k = int(np.argmax(least))
+    return {"ms": float(least[k]), "step": k + 1}
+
+
 def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
     """The lines of :func:`targets_over_runs`: how many runs met each target, the steps
     over Ts of its recommended row in each run and (K > 1, some step over) the steps over in
-    more than one run; then, over the targets that missed, in how many a step missed in
-    more than one run."""
+    more than one run, and (with per-step work) the worst period at best of the runs; then,
+    over the targets that missed, in how many a step missed in more than one run."""
     if not agg:
         return
     k = max(t["runs"] for t in agg)
@@ -229,6 +251,9 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
                 if rep is None
                 else ", ".join(f"k = {s} ({n} runs)" for s, n in rep[:5]) or "none"
             )
+        best = t.get("best_of_runs")
+        if best is not None:
+            line += f"; worst period at best of the runs {best['ms']:.3f} ms (k = {best['step']})"
         echo(line)
     missed = [t for t in agg if any(t["misses"]) and t.get("repeated") is not None]
     if k > 1 and missed:

@@ -406,8 +406,11 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     )
     monkeypatch.setattr(simulate, "run", lambda cfg: res)
     cfg = SimpleNamespace(name="x", sim=SimpleNamespace(dt=1e-3))
-    row = bench.fast_row(cfg, "online", echo=lambda s: None)  # type: ignore[arg-type]
+    sink: list = []
+    row = bench.fast_row(cfg, "online", lambda s: None, None, sink)  # type: ignore[arg-type]
     assert row["deadline_misses"] == 1
+    (work,) = sink  # the per-step work the misses count, from step 1 [ms]
+    np.testing.assert_allclose(work, [0.5, 1.2, 0.35])
     assert row["learning_max_ms"] == pytest.approx(0.7)
     res.learning = {}  # without learning: the solve alone, no miss
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
@@ -554,6 +557,18 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     lines.clear()
     print_targets_over_runs(targets_over_runs(again), lines.append)
     assert lines[1].endswith("the same step over in 2+ runs: k = 40 (3 runs), k = 9 (2 runs)")
+    # each run's per-step work (step 1 on): the row's worst period with the machine's
+    # transient gaps left out is the largest of each step's least work over the runs
+    rec = "exact RTI, every step prepared, compiled condensing"
+    work = {
+        rec: [np.array([0.2, 1.5, 0.3]), np.array([0.2, 0.4, 1.2]), np.array([0.3, 0.5, 0.35, 9.0])]
+    }
+    (t,) = targets_over_runs(again[:3], work)
+    assert t["best_of_runs"] == {"ms": pytest.approx(0.4), "step": 2}  # (cut to 3 steps)
+    assert targets_over_runs(again[:1], {rec: work[rec][:1]})[0]["best_of_runs"] is None
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    assert lines[1].endswith("; worst period at best of the runs 0.400 ms (k = 2)")
     assert lines[2].startswith("the same step over Ts in 2+ runs: in 1 of the 1 targets that "
                                "missed: exact RTI (")  # fmt: skip
 
