@@ -38,7 +38,7 @@ from ..io.child import ChildEnded
 from ..io.pool import started_pool
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered, bind_fused_gradient
-from .pieces import Pieces, exhaust
+from .pieces import Pieces, PieceSchedule, exhaust
 from .problem import Problem
 from .qp import DAQPBackend
 
@@ -137,10 +137,10 @@ class BackgroundRefresh:
         self._job: Future | Pieces | None = None
         self.step: int | None = None  # the step the pending job is for (None: none)
         self._submitted = -1  # the step whose preparation submitted the pending job
-        self._draining: Pieces | None = None  # a discarded interleaved job, finishing
         self.process = worker == "process"  # the condensing in a worker process (start())
         self.interleaved = worker == "interleaved"  # the job in pieces on this thread
-        self._piece_time: dict[int, float] = {}  # [s] each piece's estimated time (advance)
+        self.schedule = PieceSchedule()  # interleaved: where the pieces run (and a
+        # discarded job draining)
         self.kind = worker
         self._proc: Any = None  # its WorkerProcess, once started
         self._variance_data: Any = None  # a retrained GP's data, for the process's next job
@@ -195,57 +195,21 @@ class BackgroundRefresh:
     # work after the preparation, and the estimate's error)
 
     def advance(self, k: int) -> None:
-        """``interleaved``: at the preparation of step k, after its own gradient step, the
-        next pieces while the period has room for them (first those of a discarded job that
-        still drains, then the pending job's): a piece runs where the period's work so far
-        (the step's own time, ``ctrl.step_time``, and this preparation's since
-        ``ctrl.t_prepare``) plus that piece's estimated time (a decaying maximum of its past
-        times; one not timed yet only as the period's first) stays within
-        (1 - SLACK_MARGIN) Ts, and one piece in any case where more pieces are left than
-        periods up to the take-up's (so that the take-up's period is not left the whole job
-        where no period has room; it runs the last piece at most; with L < the pieces - 1
-        the surplus runs in the first period); never more than ceil(pieces left / periods
-        left) in one period (spread evenly, since stop 26: before, a period took every piece
-        that fit, and the report design's whole job, 0.6-0.7 ms, ran in one period of ten);
-        none in the preparation that submitted the job. The schedule changes no number (each
-        job's inputs are copied at submission)."""
-        job = self._job
+        """At the preparation of step k, after its own gradient step: with ``resolve``, the
+        second solve's submission (:meth:`_submit_resolve`); ``interleaved``, the next pieces
+        of the draining and the pending job while the period has room for them
+        (:meth:`PieceSchedule.advance`: within (1 - SLACK_MARGIN) Ts of the period's work so
+        far, the step's own time ``ctrl.step_time`` and this preparation's since
+        ``ctrl.t_prepare``, spread evenly over the periods up to the take-up's); none in the
+        preparation that submitted the job."""
         if self.resolve:
             self._submit_resolve(k)
         if not self.interleaved or k == self._submitted:
             return
-        queue = [j for j in (self._draining, job) if isinstance(j, Pieces) and not j.done()]
-        if not queue:
-            return
         ctrl = self.ctrl
         end = ctrl.t_prepare - ctrl.step_time + (1.0 - self.SLACK_MARGIN) * ctrl.prob.dt
-        est = self._piece_time
-        first = queue[0].pieces
         periods = (self.step - k) if self.step is not None else None  # up to the take-up's
-        left = sum(q.total - q.pieces for q in queue)
-        # the pieces spread evenly over the periods left (at most ceil(left / periods) in
-        # this one): a period packed up to the slack margin has no room for the machine's
-        # own gaps (0.2-0.6 ms about once a second here, scripts/machine_probe.py)
-        quota = -(-left // periods) if periods else left
-        ran = 0
-        for j in queue:
-            while not j.done():
-                if ran >= quota:
-                    return
-                i = j.pieces
-                t0 = time.perf_counter()
-                left = sum(q.total - q.pieces for q in queue if not q.done())
-                # more pieces left than periods (this one and the take-up's); with no job
-                # pending, a draining one's piece a period (its estimates decay only when
-                # it runs: it would wait for the next submission and crowd its first period)
-                due = left > periods if periods is not None else ran == 0
-                if not due and (t0 + est.get(i, 0.0) > end or (i not in est and i > first)):
-                    return  # (a piece not timed yet: the first of the period only)
-                self._advance_timed(j, t0)
-                ran += 1
-            first = -1  # (the next job's pieces: timed by index, as the first's)
-        if self._draining is not None and self._draining.done():
-            self._draining = None
+        self.schedule.advance(self._job, periods, end)
 
     def _ahead(self, k: int, U: np.ndarray, L: int) -> tuple:
         """The torques the loop applies over the L periods from step k with the plan U of
@@ -295,23 +259,11 @@ class BackgroundRefresh:
         self._grad(x, U.T, p, u_prev)
         return self.backend.solve(self.qp, False).iterations
 
-    def _advance_timed(self, job: Pieces, t0: float | None = None) -> None:
-        """``job``'s next piece, its time (from ``t0``, else from now) kept in its index's
-        estimate: a decaying maximum of its times."""
-        i = job.pieces
-        t0 = time.perf_counter() if t0 is None else t0
-        job.advance()
-        dt = time.perf_counter() - t0
-        self._piece_time[i] = max(dt, 0.8 * self._piece_time.get(i, 0.0))
-
     def drain(self) -> None:
         """A discarded interleaved job's pieces left, run now (before the take-up's swap, a
         new submission's references or the run's end): the thread's discard waits for its
         job, whose factorisation and solve move the worker's DAQP workspace on."""
-        if self._draining is not None:
-            while not self._draining.done():
-                self._draining.advance()
-            self._draining = None
+        self.schedule.drain()
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
              variance: Any, inputs: tuple):  # fmt: skip
@@ -452,7 +404,7 @@ class BackgroundRefresh:
         self.drain()  # (a discarded job first, as the thread's discard waited for it)
         if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
             while not job.done():  # piece never timed would wait for the take-up forever)
-                self._advance_timed(job)
+                self.schedule.run_timed(job)
         self._wait(job)
         self._wait_resolved()
         try:
@@ -485,9 +437,7 @@ class BackgroundRefresh:
         (its result is not used; an error in it is dropped, as the thread's)."""
         job = self._job
         if isinstance(job, Pieces):
-            if not job.done():
-                self.drain()  # (an older one first: they share the worker's buffers)
-                self._draining = job
+            self.schedule.discard(job)  # (an older one first: they share the worker's buffers)
         elif job is not None:
             self._wait(job)
         self._wait_resolved()  # (the worker's workspace: the next job's)

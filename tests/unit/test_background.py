@@ -456,7 +456,7 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
 
     def counted_advance(self, k):
         job = self._job
-        if isinstance(job, background.Pieces) and self._draining is None and self.step:
+        if isinstance(job, background.Pieces) and self.schedule.draining is None and self.step:
             before = job.pieces
             advance(self, k)
             quota = -(-(job.total - before) // (self.step - k))
