@@ -179,11 +179,12 @@ def targets_over_runs(
     background row's jobs fall at fixed steps, so two runs may still share a step by chance;
     all K runs hardly). With ``step_work`` (per recommended row, each run's per-step work
     [ms], :func:`~flexjoint.experiments.bench.bench_command`), also ``best_of_runs``: {ms,
-    step}, the largest over the steps of a step's least work over the runs, and where it
-    was: the row's own worst period with the machine's transient gaps left out (a gap has
-    to hit the same step in every run to count), for 2+ runs. Where a refresh runs in pieces
-    in the slack (interleaved) the pieces' places follow the clock, so a step's work differs
-    between runs by design: there it is a lower bound of the schedule's worst period."""
+    step, runs, steps}, the largest over the steps of a step's least work over the runs,
+    where it was and over how many runs and steps: the row's own worst period with the
+    machine's transient gaps left out (a gap has to hit the same step in every run to
+    count), for 2+ runs. Where a refresh runs in pieces in the slack (interleaved) the
+    pieces' places follow the clock, so a step's work differs between runs by design: there
+    it is a lower bound of the schedule's worst period."""
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -218,14 +219,20 @@ def targets_over_runs(
 
 
 def _best_of_runs(works: list) -> dict | None:
-    """{ms, step}: max over k of min over the runs of work[k] (each run's (steps - 1,) [ms]
-    from step 1; cut to the shortest run); None with under 2 runs."""
+    """{ms, step, runs, steps}: max over k of min over the runs of work[k] (each run's
+    (steps - 1,) [ms] from step 1), at step k, over ``runs`` runs (those the row ran in) and
+    their first ``steps`` steps (cut to the shortest run: one that ended early); None with
+    under 2 runs or where it is not a number."""
     if len(works) < 2:
         return None
     n = min(len(w) for w in works)
+    if n == 0:
+        return None
     least = np.min(np.vstack([np.asarray(w[:n], dtype=float) for w in works]), axis=0)
     k = int(np.argmax(least))
-    return {"ms": float(least[k]), "step": k + 1}
+    if not np.isfinite(least[k]):
+        return None
+    return {"ms": float(least[k]), "step": k + 1, "runs": len(works), "steps": n}
 
 
 def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
@@ -253,7 +260,10 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             )
         best = t.get("best_of_runs")
         if best is not None:
-            line += f"; worst period at best of the runs {best['ms']:.3f} ms (k = {best['step']})"
+            line += f"; worst period at best of the runs {best['ms']:.3f} ms (k = {best['step']}"
+            if best.get("runs", t["runs"]) < t["runs"]:  # (a run without the row)
+                line += f"; of {best['runs']} runs"
+            line += ")"
         echo(line)
     missed = [t for t in agg if any(t["misses"]) and t.get("repeated") is not None]
     if k > 1 and missed:

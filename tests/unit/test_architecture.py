@@ -564,11 +564,16 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
         rec: [np.array([0.2, 1.5, 0.3]), np.array([0.2, 0.4, 1.2]), np.array([0.3, 0.5, 0.35, 9.0])]
     }
     (t,) = targets_over_runs(again[:3], work)
-    assert t["best_of_runs"] == {"ms": pytest.approx(0.4), "step": 2}  # (cut to 3 steps)
+    assert t["best_of_runs"] == {"ms": pytest.approx(0.4), "step": 2, "runs": 3, "steps": 3}
     assert targets_over_runs(again[:1], {rec: work[rec][:1]})[0]["best_of_runs"] is None
     lines.clear()
     print_targets_over_runs([t], lines.append)
     assert lines[1].endswith("; worst period at best of the runs 0.400 ms (k = 2)")
+    # a run without the row (its rows skipped): the figure says of how many runs it is
+    (t4,) = targets_over_runs([*again[:3], {"targets": []}], work)
+    lines.clear()
+    print_targets_over_runs([t4], lines.append)
+    assert lines[1].endswith("; worst period at best of the runs 0.400 ms (k = 2; of 3 runs)")
     assert lines[2].startswith("the same step over Ts in 2+ runs: in 1 of the 1 targets that "
                                "missed: exact RTI (")  # fmt: skip
 
@@ -596,6 +601,63 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
     assert len(out["runs"]) == 2 and out["targets_over_runs"][0]["misses"] == [0, 2]
     bad = CliRunner().invoke(app, ["bench", "--repeat", "0"])
     assert bad.exit_code == 2
+
+
+def test_bench_hands_each_recommended_rows_work_across_the_runs(configs_dir, monkeypatch, tmp_path):
+    """``bench_command(step_work=...)`` gets one per-step work array per run for each
+    recommended row that ran, and none for the others; ``flexjoint bench --repeat K``
+    passes the same dict to each of its K runs, and its summary has the worst period at
+    best of the runs."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from flexjoint.cli import app
+    from flexjoint.experiments import bench
+    from flexjoint.experiments.targets import RECOMMENDED
+
+    def row(c, label, echo=None, dur=None, work_out=None):
+        if work_out is not None:
+            work_out.append(np.full(3, 0.25))
+        return {"label": label}
+
+    monkeypatch.setattr(bench, "fast_row", row)
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: {"rows": []})
+    monkeypatch.setattr(bench, "refit_row", lambda m, echo: {"label": "online retrain"})
+    monkeypatch.setattr(bench, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
+    monkeypatch.setattr(bench, "gp_model_for_bench", lambda *a, **k: tmp_path / "m.h5")
+    monkeypatch.setattr(bench, "machine_stalls", lambda **k: {})
+    monkeypatch.setattr(bench, "with_deadline_check", lambda s, echo: s)
+    monkeypatch.setattr("flexjoint.experiments.simulate.run", lambda c: None)
+    got: dict[str, list] = {}
+    for _ in range(2):
+        bench.bench_command(_cfg(configs_dir), echo=lambda s: None, step_work=got)
+    assert set(got) == set(RECOMMENDED)  # every recommended row, no other
+    assert all(len(v) == 2 for v in got.values())  # one array a run
+
+    seen: list = []
+
+    def fake(*a, **k):
+        seen.append(k["step_work"])
+        rec = "exact RTI, every step prepared, compiled condensing"
+        k["step_work"].setdefault(rec, []).append(np.array([0.2, 0.3 + 0.1 * len(seen)]))
+        rows = [{"label": rec, "p50_ms": 0.05, "p99_ms": 0.1, "max_ms": 0.2,
+                 "deadline_misses": 0, "over_steps": []}]  # fmt: skip
+        from flexjoint.experiments.targets import targets_check
+
+        s = {"rows": rows}
+        s["targets"] = targets_check(s)
+        s["deadline_check"] = {"passed": True, "missed": []}
+        return s
+
+    monkeypatch.setattr(bench, "bench_command", fake)
+    res = CliRunner().invoke(app, ["bench", "--repeat", "2"])
+    assert res.exit_code == 0, res.output
+    assert seen[0] is seen[1]  # the same dict across the runs
+    out = json.loads(res.output.strip().splitlines()[-1])
+    (t,) = out["targets_over_runs"]
+    assert t["best_of_runs"] == {"ms": pytest.approx(0.4), "step": 2, "runs": 2, "steps": 2}
+    assert "worst period at best of the runs 0.400 ms (k = 2)" in res.output
 
 
 def test_bench_targets_flag_reaches_the_bench_and_refuses_no_extra(monkeypatch):
