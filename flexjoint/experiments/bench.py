@@ -188,41 +188,17 @@ def bench_command(
         # every step prepared (each refresh's 4-9 ms in its period), the refresh on a worker
         # thread 9 periods ahead with the condensing in C, and the same paced (spin)
         n100 = ["mpc.horizon=100", *EVERY]
+        bg9 = [*n100, "mpc.background_refresh=9", *COMPILED]
+        # + the worker's second solve at the loop's plan 3 periods before each take-up
+        resolved = [*bg9, *PACED, "mpc.background_resolve=true"]
+        bg9_label = "2R, N = 100, background 9, compiled condensing"
         for label, sets in (
             ("2R, N = 100, every step prepared", n100),
-            (
-                "2R, N = 100, background 9, compiled condensing",
-                [*n100, "mpc.background_refresh=9", *COMPILED],
-            ),
-            (
-                "2R, N = 100, background 9, compiled condensing, paced (spin)",
-                [*n100, "mpc.background_refresh=9", *COMPILED, *PACED],
-            ),
-            (
-                "2R, N = 100, background 9, compiled condensing, paced (spin), pinned",
-                [*n100, "mpc.background_refresh=9", *COMPILED, *PACED, *PINNED],
-            ),
-            (  # + the worker's second solve at the loop's plan 3 periods before each take-up
-                "2R, N = 100, background 9, compiled condensing, paced (spin), re-solved",
-                [
-                    *n100,
-                    "mpc.background_refresh=9",
-                    *COMPILED,
-                    *PACED,
-                    "mpc.background_resolve=true",
-                ],
-            ),
-            (  # + the wait in C (SPIN_C)
-                "2R, N = 100, background 9, compiled condensing, paced (spin_c), re-solved",
-                [
-                    *n100,
-                    "mpc.background_refresh=9",
-                    *COMPILED,
-                    *PACED,
-                    "mpc.background_resolve=true",
-                    *SPIN_C,
-                ],
-            ),
+            (bg9_label, bg9),
+            (f"{bg9_label}, paced (spin)", [*bg9, *PACED]),
+            (f"{bg9_label}, paced (spin), pinned", [*bg9, *PACED, *PINNED]),
+            (f"{bg9_label}, paced (spin), re-solved", resolved),
+            (f"{bg9_label}, paced (spin_c), re-solved", [*resolved, *SPIN_C]),  # (the wait in C)
         ):
             add(cfg.with_overrides(*sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF

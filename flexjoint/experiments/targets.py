@@ -7,6 +7,7 @@ bench --repeat K`` (:func:`targets_over_runs`). The deadline accounting that use
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -192,10 +193,7 @@ def targets_over_runs(
         ]
         if all(t is None for t in per_run):
             continue
-        seen: dict[int, int] = {}
-        for t in per_run:
-            for k in set(t.get("over_steps", [])) if t else ():
-                seen[k] = seen.get(k, 0) + 1
+        seen = Counter(k for t in per_run if t for k in set(t.get("over_steps", [])))
         recorded = any(t is not None and "over_steps" in t for t in per_run)
         repeated = (
             sorted(([k, n] for k, n in seen.items() if n > 1), key=lambda kn: (-kn[1], kn[0]))
