@@ -7,7 +7,9 @@ solver (exact RTI, the near-limit design, the GP predictor). The default configs
 package (:func:`~flexjoint.experiments.bench_models.packaged_configs`), so ``flexjoint bench``
 works from any installation, and its GP rows find or train their models there. This
 module is the catalogue (which rows, with which configs); a row's measurement is in
-:mod:`flexjoint.experiments.bench_rows` (its functions are looked up here, by name).
+:mod:`flexjoint.experiments.bench_rows` (its functions are looked up here, by name), the
+option sets of the rows in :mod:`flexjoint.experiments.bench_options`, the paced rows in
+:mod:`flexjoint.experiments.bench_paced`.
 """
 
 from __future__ import annotations
@@ -19,6 +21,21 @@ from typing import Any
 
 from ..config import Config
 from .bench_models import gp_model_for_bench, packaged_configs, shared_model_for_bench
+from .bench_options import (
+    BACKGROUND,
+    CHAINED,
+    COMPILED,
+    EVERY,
+    INTERLEAVED,
+    LAPACK,
+    PACED,
+    PINNED,
+    PROCESS,
+    RETRAIN_PROCESS,
+    SPIN_C,
+    THREAD,
+)
+from .bench_paced import PACED_LABELS, paced_rows, spin_c_label
 from .bench_rows import fast_row, refit_row, run_bench
 from .deadlines import (
     Echo,
@@ -30,37 +47,6 @@ from .deadlines import (
 )
 from .results import machine_info
 from .targets import RECOMMENDED
-
-EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
-# + a refresh's rollout on a second thread, beside the gradient step of the same preparation
-# (unpaced: on this VM a loop that sleeps to each sample instant, sim.realtime, ran its
-# preparations 15-25 % slower, cold caches after each sleep)
-THREAD = ["mpc.refresh_thread=true"]
-CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
-BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
-PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
-INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
-RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
-COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/native.py)
-# LAPACK's Cholesky (in C with COMPILED) and DAQP given the QP with an identity Hessian: with
-# 130 link rows DAQP's own transform of them made the factorisation 0.36-0.54 against 0.25 ms
-LAPACK = ["mpc.qp_factorization=lapack"]
-# paced on the wall clock as on a robot, waiting for each sample instant by a busy wait
-# (sim.realtime_wait: spin: the control thread keeps its CPU and caches, where the sleep's
-# wake-up cost the report design 0.015-0.02 ms of latency): a background worker then has its
-# L periods of 1 ms, where unpaced ones pass in a few tenths of that each (the N = 100 job,
-# 4-5 ms, was waited for 2.3-3.9 ms at its take-up unpaced, not at all paced)
-PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
-# + the control thread pinned to its CPU and the helpers (the background worker, a retrain
-# process) to the other (sim.pin_threads): a worker woken by the job's submission ran on the
-# control thread's CPU first, and the gradient step after it came back 0.3-1 ms late
-# (io/affinity.py); rows "..., pinned", the paced rows' twins
-PINNED = ["sim.pin_threads=true"]
-# + the wait in C with the GIL released (sim.realtime_wait: spin_c): each time.sleep(0) of the
-# spin is a clock_nanosleep that sleeps for the timer slack (72-154 us here), and cost the step
-# after the wait 0.008-0.069 ms of its median; rows "... paced (spin_c) ...", the pinned rows'
-# twins and N = 100 re-solved's (stop 28)
-SPIN_C = ["sim.realtime_wait=spin_c"]
 
 
 def bench_command(
@@ -394,93 +380,6 @@ def bench_command(
     return with_deadline_check(summary, echo)
 
 
-def paced_rows(
-    cfg: Config,
-    root: Path,
-    model: Path,
-    small: Path,
-    near_limit: str,
-    zo: list[str],
-    online: list[str],
-    duration: float | None = None,
-) -> list[tuple[str, Config, float | None]]:
-    """The paced rows (PACED: on the wall clock with a busy wait) as (label, config, duration):
-    the background variant of each target's rows (the report design's on the bench's own
-    config ``cfg``, as its unpaced rows), for :func:`bench_command`; :data:`PACED_LABELS`
-    lists their labels. ``model`` / ``small``: the 100- and 20-point GPs; ``online``: the
-    online rows' --set items, whose model item is replaced by ``small`` (the full GP)."""
-    from ..config import load
-
-    gp = f"scenario.predictor.model={model.resolve()}"
-    zo20 = [f"scenario.predictor.model={small.resolve()}", *zo]
-    zo100 = [gp, *zo]
-    bg = [*EVERY, *BACKGROUND, *PACED]
-    on = [f"scenario.predictor.model={small.resolve()}" if i.startswith(
-        "scenario.predictor.model=") else i for i in online]  # fmt: skip
-    gp_cfg = root / "case1_offline_gp_rich.yaml"
-    rows: list[tuple[str, Config, float | None]] = [
-        ("report design, background, paced (spin)", cfg.with_overrides(*bg), duration),
-        # (its own duration, as its unpaced rows)
-        ("near-limit design, background, paced (spin)",
-         load(root / "case1_nominal_near_limit.yaml", bg), None),
-        ("3R arm, background, paced (spin)", load(root / "3r_nominal.yaml", bg), duration),
-        ("exact RTI, every step prepared, compiled condensing, paced (spin)",
-         cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED, *PACED), duration),
-    ]  # fmt: skip
-    on_gp = (  # the rows on the GP study config (label, --set items)
-        ("offline GP 100, background, paced (spin)", [gp, *bg]),
-        ("offline GP 100, near-limit, chained+background, paced (spin)",
-         [near_limit, gp, *CHAINED, *bg]),
-    )  # fmt: skip
-    rows += [(label, load(gp_cfg, sets), duration) for label, sets in on_gp]
-    online_sets = [*on, *BACKGROUND, RETRAIN_PROCESS, *PACED]
-    rows.append(
-        ("online GP near-limit, chained+background, retrain process, paced (spin)",
-         load(root / "case1_nominal.yaml", online_sets), duration)
-    )  # fmt: skip
-    zero_order = (
-        ("zero-order GP 20, report, background, paced (spin)", [*zo20, *bg]),
-        ("zero-order GP 20, near-limit, chained+background, paced (spin)",
-         [near_limit, *zo20, *CHAINED, *bg]),
-        ("zero-order GP 100, report, background, paced (spin)", [*zo100, *bg]),
-        ("zero-order GP 100, near-limit, chained+background, paced (spin)",
-         [near_limit, *zo100, *CHAINED, *bg]),
-    )  # fmt: skip
-    rows += [(label, load(gp_cfg, sets), duration) for label, sets in zero_order]
-    # their twins with the threads pinned apart (PINNED), after them: the rows above as before
-    rows += [(f"{label}, pinned", c.with_overrides(*PINNED), d) for label, c, d in list(rows)]
-    # and the pinned ones' twins with the wait in C (SPIN_C), after them
-    rows += [
-        (spin_c_label(label), c.with_overrides(*SPIN_C), d)
-        for label, c, d in list(rows)
-        if label.endswith(", pinned")
-    ]
-    return rows
-
-
-def spin_c_label(label: str) -> str:
-    """A paced row's label with the wait in C (SPIN_C): "paced (spin)" -> "paced (spin_c)"."""
-    return label.replace("paced (spin)", "paced (spin_c)")
-
-
-# (paced_rows' labels, without building their configs: --only's filter)
-PACED_LABELS: tuple[str, ...] = (
-    "report design, background, paced (spin)",
-    "near-limit design, background, paced (spin)",
-    "3R arm, background, paced (spin)",
-    "exact RTI, every step prepared, compiled condensing, paced (spin)",
-    "offline GP 100, background, paced (spin)",
-    "offline GP 100, near-limit, chained+background, paced (spin)",
-    "online GP near-limit, chained+background, retrain process, paced (spin)",
-    "zero-order GP 20, report, background, paced (spin)",
-    "zero-order GP 20, near-limit, chained+background, paced (spin)",
-    "zero-order GP 100, report, background, paced (spin)",
-    "zero-order GP 100, near-limit, chained+background, paced (spin)",
-)
-PACED_LABELS += tuple(f"{label}, pinned" for label in PACED_LABELS)  # (their twins)
-PACED_LABELS += tuple(spin_c_label(lab) for lab in PACED_LABELS if lab.endswith(", pinned"))
-
-
 __all__ = [
     "run_bench",
     "fast_row",
@@ -492,4 +391,7 @@ __all__ = [
     "packaged_configs",
     "gp_model_for_bench",
     "shared_model_for_bench",
+    "paced_rows",
+    "spin_c_label",
+    "PACED_LABELS",
 ]

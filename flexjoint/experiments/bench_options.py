@@ -1,0 +1,52 @@
+"""The bench's option sets (``--set`` items), by what each adds to a row: the vocabulary of
+the catalogue (:mod:`flexjoint.experiments.bench`) and of its paced rows
+(:mod:`flexjoint.experiments.bench_paced`); each with what it was measured to do."""
+
+from __future__ import annotations
+
+EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
+# + a refresh's rollout on a second thread, beside the gradient step of the same preparation
+# (unpaced: on this VM a loop that sleeps to each sample instant, sim.realtime, ran its
+# preparations 15-25 % slower, cold caches after each sleep)
+THREAD = ["mpc.refresh_thread=true"]
+CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluation
+BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
+PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
+INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
+RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
+COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/native.py)
+# LAPACK's Cholesky (in C with COMPILED) and DAQP given the QP with an identity Hessian: with
+# 130 link rows DAQP's own transform of them made the factorisation 0.36-0.54 against 0.25 ms
+LAPACK = ["mpc.qp_factorization=lapack"]
+# paced on the wall clock as on a robot, waiting for each sample instant by a busy wait
+# (sim.realtime_wait: spin: the control thread keeps its CPU and caches, where the sleep's
+# wake-up cost the report design 0.015-0.02 ms of latency): a background worker then has its
+# L periods of 1 ms, where unpaced ones pass in a few tenths of that each (the N = 100 job,
+# 4-5 ms, was waited for 2.3-3.9 ms at its take-up unpaced, not at all paced)
+PACED = ["sim.realtime=true", "sim.realtime_wait=spin"]
+# + the control thread pinned to its CPU and the helpers (the background worker, a retrain
+# process) to the other (sim.pin_threads): a worker woken by the job's submission ran on the
+# control thread's CPU first, and the gradient step after it came back 0.3-1 ms late
+# (io/affinity.py); rows "..., pinned", the paced rows' twins
+PINNED = ["sim.pin_threads=true"]
+# + the wait in C with the GIL released (sim.realtime_wait: spin_c): each time.sleep(0) of the
+# spin is a clock_nanosleep that sleeps for the timer slack (72-154 us here), and cost the step
+# after the wait 0.008-0.069 ms of its median; rows "... paced (spin_c) ...", the pinned rows'
+# twins and N = 100 re-solved's (stop 28)
+SPIN_C = ["sim.realtime_wait=spin_c"]
+
+
+__all__ = [
+    "EVERY",
+    "THREAD",
+    "CHAINED",
+    "BACKGROUND",
+    "PROCESS",
+    "INTERLEAVED",
+    "RETRAIN_PROCESS",
+    "COMPILED",
+    "LAPACK",
+    "PACED",
+    "PINNED",
+    "SPIN_C",
+]
