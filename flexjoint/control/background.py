@@ -129,7 +129,7 @@ class BackgroundRefresh:
                 self._parts.append((b, lo, hi))
         self._predict = Buffered(ctrl._predict.fn)  # (the controller's F_dt, compiled or not)
         # the propagation in buffers of its own: the loop propagates too while a job runs
-        # (the U3 record of an online run at each new model, simulate._steps)
+        # (the U3 record of an online run at each new model, loop._steps)
         self._zo = None if ctrl._zo is None else Buffered(ctrl._zo.fn)
         if worker not in self.WORKERS:
             raise ValueError(f"background_worker must be one of {self.WORKERS}, got {worker!r}")

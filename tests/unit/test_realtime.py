@@ -404,16 +404,16 @@ def test_a_spinning_paced_loop_keeps_the_clock_and_the_numbers(configs_dir, monk
     take the GIL): the same closed loop bit for bit as unpaced, the clock kept; without
     ``sim.realtime`` the field is refused with one line."""
     from flexjoint.config import ConfigError, load
-    from flexjoint.experiments import simulate
+    from flexjoint.experiments import loop
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
     bg = ["sim.duration=0.1", *EVERY, "mpc.background_refresh=3"]
     a = run(load(base, bg))
     waits = []
-    wait = simulate._wait_until
+    wait = loop._wait_until
     monkeypatch.setattr(
-        simulate, "_wait_until", lambda t, how="sleep": waits.append(how) or wait(t, how)
+        loop, "_wait_until", lambda t, how="sleep": waits.append(how) or wait(t, how)
     )
     b = run(load(base, [*bg, "sim.realtime=true", "sim.realtime_wait=spin"]))
     assert waits == ["spin"] * 100  # every step waited, by the spin
