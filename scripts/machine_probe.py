@@ -1,6 +1,7 @@
 """The machine's own gaps, measured by a loop that only reads the clocks (issue 13).
 
 Usage: python scripts/machine_probe.py [--seconds 60] [--gap-ms 0.2] [--period-ms 1]
+                                       [--speed-seconds 20]
 
 A thread that reads the wall clock and its own CPU clock in a loop (each turn < 1 us) sees a
 gap wherever the machine took the CPU from it: the host, an interrupt, another thread. Each
@@ -10,13 +11,24 @@ the CPU*. A controller whose worst period holds w ms of work misses its deadline
 over (period - w) lands in that period; ``flexjoint bench`` runs the same loop for 1 s
 before and after its rows (``machine_stalls``). Prints the counts, the rate per second and
 the largest gaps; the baseline is the loop itself (a gap-free machine shows none).
+
+Then, for ``--speed-seconds`` (0: not), the machine's speed: a fixed piece of work
+(``machine_speed``: matrix products of a condensed QP's size and a Python loop) timed back
+to back, the CPU kept busy as by a control loop. On a VM the same work can take twice as
+long in a slow spell (the host's other load on the same core): the share of the samples
+over 1.5x the fastest says how much of the time the machine runs slow (``flexjoint bench``
+times the same work before and after each row and names the rows that ran in a slow
+spell).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
-from flexjoint.experiments.deadlines import charged, clock_gaps
+import numpy as np
+
+from flexjoint.experiments.deadlines import SLOW_SPELL, charged, clock_gaps, machine_speed
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -26,9 +38,12 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="how long the loop runs [s]")
     ap.add_argument("--gap-ms", type=float, default=0.2, help="the smallest gap counted [ms]")
     ap.add_argument("--period-ms", type=float, default=1.0, help="the control period [ms]")
+    ap.add_argument(
+        "--speed-seconds", type=float, default=20.0, help="how long the speed is sampled [s]"
+    )
     a = ap.parse_args()
-    if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0:
-        ap.error("--seconds, --gap-ms and --period-ms must be positive")
+    if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0 or a.speed_seconds < 0:
+        ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
     gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
     n_charged = sum(map(charged, gaps))
     print(
@@ -50,7 +65,35 @@ def main() -> None:
             f"rest of it {over / a.seconds:.3f} times a second (if every period held that work)"
         )
     largest = sorted(g[1] * 1e3 for g in gaps)[-5:]
-    print(f"  largest: {', '.join(f'{x:.2f}' for x in largest)} ms")
+    print(f"  largest: {', '.join(f'{x:.2f}' for x in largest) + ' ms' if largest else 'none'}")
+    if a.speed_seconds > 0:
+        speed(a.speed_seconds)
+
+
+def speed(seconds: float) -> None:
+    """The machine's speed over ``seconds``: machine_speed (one try each) back to back, as a
+    control loop keeps the CPU busy; its spread, the share of slow samples and, a character
+    per 0.1 s (its samples' median), the sequence (f: fast, s: slow)."""
+    t0 = time.perf_counter()
+    at, ms = [], []
+    while (now := time.perf_counter()) - t0 < seconds:
+        at.append(now - t0)
+        ms.append(machine_speed(1))
+    x, t = np.array(ms), np.array(at)
+    fastest = x.min()
+    slow = x > SLOW_SPELL * fastest
+    print(
+        f"{seconds:g} s of the machine's speed ({x.size} back-to-back samples of a fixed piece "
+        f"of work): fastest {fastest:.2f} ms, median {np.median(x):.2f}, p90 "
+        f"{np.percentile(x, 90):.2f}, slowest {x.max():.2f} ms; {slow.mean():.0%} of the "
+        f"samples over {SLOW_SPELL:g}x the fastest (a slow spell); each 0.1 s (f fast, s slow):"
+    )
+    bins = np.floor(t / 0.1).astype(int)
+    line = "".join(
+        "s" if np.median(x[bins == b]) > SLOW_SPELL * fastest else "f" for b in np.unique(bins)
+    )
+    for i in range(0, len(line), 100):
+        print("  " + line[i : i + 100])
 
 
 if __name__ == "__main__":

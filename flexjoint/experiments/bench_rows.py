@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config
-from .deadlines import Echo, miss_counts, off_cpu_note
+from .deadlines import Echo, machine_speed, miss_counts, off_cpu_note
 
 
 def _timed(cfg: Config, duration: float | None) -> Config:
@@ -27,7 +27,9 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
     from .simulate import run
 
     cfg = _timed(cfg, duration)
+    before = machine_speed()
     fast = run(cfg.with_overrides("mpc.solver=rti"))
+    after = machine_speed()
     ref = run(cfg.with_overrides("mpc.solver=ipopt"))
     f_st = fast.solver.solve_time[1:] * 1e3  # the first step iterates to convergence
     f_work = f_st  # what the period holds (+ the preparation with split phases)
@@ -51,6 +53,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         "fast_failures": int(fast.metrics["n_solver_fail"]),
         "ref_failures": int(ref.metrics["n_solver_fail"]),
         "jit_used": bool(all(fast.solver.jit_used.values())),
+        "machine_ms": [before, after],  # the machine's speed around the fast run
     }
     echo(
         f"benchmark: {cfg.name}, {out['steps']} steps of {cfg.sim.dt * 1e3:g} ms, "
@@ -91,11 +94,15 @@ def fast_row(
     """Solve-time statistics of one more configuration (fast solver only). ``work_out``: a
     list that gets the row's per-step work (steps - 1,) [ms] (what the period holds, from
     step 1: the numbers the row's misses count), for a comparison across runs
-    (:func:`~flexjoint.experiments.targets.targets_over_runs`)."""
+    (:func:`~flexjoint.experiments.targets.targets_over_runs`). ``machine_ms``: the machine's
+    speed before and after the run (:func:`~flexjoint.experiments.deadlines.machine_speed`,
+    [ms]), which tells a row run in a slow spell of the machine."""
     from .simulate import run
 
     cfg = _timed(cfg, duration)
+    before = machine_speed()
     res = run(cfg)
+    machine_ms = [before, machine_speed()]
     st = res.solver.solve_time[1:] * 1e3
     work = st  # what the period holds: the solve (+ the estimator, + the preparation)
     row = {
@@ -107,6 +114,7 @@ def fast_row(
         "rtf": float(res.metrics["real_time_factor"]),
         "failures": int(res.metrics["n_solver_fail"]),
         "settling_time": _finite_or_none(res.metrics["settling_time"]),
+        "machine_ms": machine_ms,  # deadlines.machine_speed before and after the run [ms]
     }
     if "estimator" in res.extra:  # the estimator's work joins the controller's in the step
         step = st + np.asarray(res.extra["estimator"]["time"])[1 : st.size + 1] * 1e3

@@ -6,11 +6,13 @@ the control thread's CPU time over the loop's window of each step (``/solver/wor
 ``cpu_time``, ``worker_wait``): off the CPU for most of it (descheduled by the machine, or
 waiting for the GIL behind a worker), or work whose CPU time alone exceeds the period.
 :func:`machine_stalls` measures the machine's own gaps with a loop that only reads the
-clocks. :func:`deadline_check` and :func:`work_check` name the rows of a bench summary that
-missed; :func:`with_deadline_check` adds the verdicts to a summary and prints them, the
-targets' (:mod:`flexjoint.experiments.targets`) first: the deadline check covers the
-targets' recommended rows (the configurations that claim real time), the other rows' misses
-are printed beside it.
+clocks, :func:`machine_speed` its speed (a fixed piece of work timed: on a VM the speed
+changes by spells, the host's other load on the same core). :func:`deadline_check` and
+:func:`work_check` name the rows of a bench summary that missed; :func:`with_deadline_check`
+adds the verdicts to a summary and prints them, the targets'
+(:mod:`flexjoint.experiments.targets`) first: the deadline check covers the targets'
+recommended rows (the configurations that claim real time), the other rows' misses are
+printed beside it, and the rows that ran in a slow spell of the machine.
 """
 
 from __future__ import annotations
@@ -24,6 +26,11 @@ from .targets import RECOMMENDED, Echo, print_targets, targets_check
 
 HICCUP = 2e-4  # [s] a clock loop's gap counted as the machine's (its loop turns take < 1 us)
 OVER_STEPS_KEPT = 100  # a row's steps over the period named in its summary (the first ones)
+# a row "in a slow spell": the machine's fixed work around it over this factor of the fastest
+# in the bench (on the 2-core VM of stop 30 the work took 3.2-3.4 ms fast, 5-7 ms slow)
+SLOW_SPELL = 1.5
+_SPEED_A = np.random.default_rng(0).standard_normal((60, 60))  # a condensed QP's size (nU)
+_SPEED_OUT = np.empty((60, 60))
 
 
 def clock_gaps(seconds: float = 1.0, hiccup: float = HICCUP) -> tuple[list, float]:
@@ -65,6 +72,49 @@ def machine_stalls(seconds: float = 1.0, dt: float = 1e-3, hiccup: float = HICCU
     stalls = sum(1 for g in gaps if g[1] > dt and not charged(g))
     return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds, "gaps": len(gaps),
             "gaps_charged": n_charged, "gap_ms": hiccup * 1e3}  # fmt: skip
+
+
+def machine_speed(tries: int = 3) -> float:
+    """The machine's speed now: the time [ms] of a fixed piece of work like a control step's
+    (200 products of 60 x 60 matrices, a condensed QP's size, then 20,000 turns of a Python
+    loop, the glue), the least of ``tries`` back to back (a gap inside one try does not
+    count). A few ms; the same work on the same machine, so two times differ by the
+    machine's state: on the 2-core VM of stop 30, 3.2-3.4 ms in a fast spell, 5-7 ms in a
+    slow one (most of the time)."""
+    best = float("inf")
+    for _ in range(max(1, int(tries))):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            np.matmul(_SPEED_A, _SPEED_A, out=_SPEED_OUT)
+        acc = 0
+        for i in range(20000):
+            acc += i
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+def slow_spell(machine_ms: list | None, fastest_ms: float) -> bool:
+    """A row's machine times ``machine_ms`` (:func:`machine_speed` before and after it [ms])
+    say it ran in a slow spell: the slower of them over :data:`SLOW_SPELL` x ``fastest_ms``
+    (the fastest in the bench or over its runs)."""
+    return (
+        machine_ms is not None and len(machine_ms) > 0 and max(machine_ms) > SLOW_SPELL * fastest_ms
+    )
+
+
+def speed_summary(summary: dict) -> dict | None:
+    """{fastest_ms, median_ms, slowest_ms, rows (with a machine time), slow (the labels of
+    the rows in a slow spell, :func:`slow_spell`)} over the rows of a bench ``summary``
+    (the baseline's ``machine_ms`` included); None where no row has one."""
+    rows = [(r["label"].strip(), r["machine_ms"]) for r in _all_rows(summary)
+            if r.get("machine_ms")]  # fmt: skip
+    if not rows:
+        return None
+    times = [t for _, ms in rows for t in ms]
+    fastest = min(times)
+    return {"fastest_ms": fastest, "median_ms": float(np.median(times)),
+            "slowest_ms": max(times), "rows": len(rows),
+            "slow": [lab for lab, ms in rows if slow_spell(ms, fastest)]}  # fmt: skip
 
 
 def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int = 1) -> dict:
@@ -127,12 +177,15 @@ def work_check(summary: dict) -> list[str]:
 
 
 def _all_rows(summary: dict) -> list[dict]:
-    """The fast row (its miss counts under the rows' names), then the other rows."""
+    """The fast row (its miss counts and the machine's times around it under the rows'
+    names), then the other rows."""
     fast = {
         k[5:]: summary[k]
         for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
         if k in summary
     }
+    if "machine_ms" in summary:
+        fast["machine_ms"] = summary["machine_ms"]
     return [{"label": "fast (rti)", **fast}, *summary.get("rows", [])]
 
 
@@ -186,7 +239,32 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
                 for m in stalls
             )
         )
+    _print_speed(summary, checked, echo)
     return summary
+
+
+def _print_speed(summary: dict, checked: tuple[str, ...], echo: Echo) -> None:
+    """The machine's speed around the rows (:func:`speed_summary`, into ``summary`` as
+    ``machine_speed``) and which of the ``checked`` rows that missed ran in a slow spell."""
+    speed = speed_summary(summary)
+    if speed is None:
+        return
+    summary["machine_speed"] = speed
+    slow = speed["slow"]
+    echo(
+        "the machine's speed (a fixed piece of work, before and after each row): "
+        f"{speed['fastest_ms']:.2f} ms at its fastest, median {speed['median_ms']:.2f}, slowest "
+        f"{speed['slowest_ms']:.2f} ms; {len(slow)} of {speed['rows']} rows in a slow spell "
+        f"(over {SLOW_SPELL:g}x the fastest)" + (": " + "; ".join(slow) if slow else "")
+    )
+    missed = [r["label"].strip() for r in _all_rows(summary)
+              if r["label"].strip() in checked and r.get("deadline_misses")]  # fmt: skip
+    if missed:
+        in_slow = [lab for lab in missed if lab in slow]
+        echo(
+            f"  of the {len(missed)} recommended rows with a step over the period, "
+            f"{len(in_slow)} ran in a slow spell"
+        )
 
 
 def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str) -> None:
@@ -200,7 +278,11 @@ def _verdict(echo: Echo, check: str, bad: list[str], n: int, fail: str, ok: str)
 __all__ = [
     "Echo",
     "OVER_STEPS_KEPT",
+    "SLOW_SPELL",
     "machine_stalls",
+    "machine_speed",
+    "slow_spell",
+    "speed_summary",
     "clock_gaps",
     "charged",
     "miss_counts",

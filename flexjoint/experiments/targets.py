@@ -91,6 +91,7 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "max_ms": row["max_ms"],
         "deadline_misses": int(row.get("deadline_misses", 0)),
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
+        **({"machine_ms": list(row["machine_ms"])} if row.get("machine_ms") else {}),
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -185,7 +186,15 @@ def targets_over_runs(
     machine's transient gaps left out (a gap has to hit the same step in every run to
     count), for 2+ runs. Where a refresh runs in pieces in the slack (interleaved) the
     pieces' places follow the clock, so a step's work differs between runs by design: there
-    it is a lower bound of the schedule's worst period."""
+    it is a lower bound of the schedule's worst period. Where the rows carry the machine's
+    speed around them (``machine_ms``, :func:`~flexjoint.experiments.deadlines.machine_speed`),
+    also ``machine_ms`` (per run, the slower of the two times around the recommended row;
+    None: no time) and ``slow_runs`` (per run, whether that row ran in a slow spell: over
+    :data:`~flexjoint.experiments.deadlines.SLOW_SPELL` x the fastest time in all the runs)."""
+    from .deadlines import slow_spell, speed_summary
+
+    speeds = [sp for sp in map(speed_summary, summaries) if sp is not None]
+    fastest = min((sp["fastest_ms"] for sp in speeds), default=None)
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -213,6 +222,10 @@ def targets_over_runs(
                 "best_of_runs": _best_of_runs((step_work or {}).get(rec, [])),
             }
         )
+        if fastest is not None:
+            ms = [t.get("machine_ms") if t else None for t in per_run]
+            out[-1]["machine_ms"] = [max(m) if m else None for m in ms]
+            out[-1]["slow_runs"] = [None if not m else slow_spell(m, fastest) for m in ms]
     return out
 
 
@@ -262,7 +275,17 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             if best.get("runs", t["runs"]) < t["runs"]:  # (a run without the row)
                 line += f"; of {best['runs']} runs"
             line += ")"
+        slow = t.get("slow_runs")
+        if slow is not None and any(slow):
+            runs = [str(i + 1) for i, s in enumerate(slow) if s]
+            over = sum(m or 0 for m, s in zip(t["misses"], slow) if s)
+            line += (
+                f"; in a slow spell of the machine in run{'s' * (len(runs) > 1)} "
+                f"{', '.join(runs)} ({over} of its {sum(m or 0 for m in t['misses'])} steps "
+                "over Ts there)"
+            )
         echo(line)
+    _print_spells(agg, echo)
     missed = [t for t in agg if any(t["misses"]) and t.get("repeated") is not None]
     if k > 1 and missed:
         again = [t["target"] for t in missed if t.get("repeated")]
@@ -271,6 +294,27 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             f"targets that missed{': ' + '; '.join(again) if again else ''} (the closed loop "
             "is the same in each run: work that does not fit misses at the same steps)"
         )
+
+
+def _print_spells(agg: list[dict], echo: Echo) -> None:
+    """Over the targets' recommended rows and runs with the machine's speed: the steps over
+    Ts in runs at the machine's full speed against those in its slow spells."""
+    pairs = [(m or 0, s) for t in agg if t.get("slow_runs") is not None
+             for m, s in zip(t["misses"], t["slow_runs"]) if s is not None]  # fmt: skip
+    if not pairs:
+        return
+    from .deadlines import SLOW_SPELL
+
+    n_slow = sum(s for _, s in pairs)
+    fast_over = sum(m for m, s in pairs if not s)
+    slow_over = sum(m for m, s in pairs if s)
+    fast_missed = sum(1 for m, s in pairs if not s and m)
+    echo(
+        f"the machine's speed around the recommended rows: {len(pairs) - n_slow} row runs at "
+        f"full speed, {fast_over} steps over Ts in {fast_missed} of them; {n_slow} in a slow "
+        f"spell, {slow_over} steps over Ts (a slow spell: the machine's fixed work over "
+        f"{SLOW_SPELL:g}x its fastest in these runs)"
+    )
 
 
 __all__ = [

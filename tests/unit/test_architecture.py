@@ -728,19 +728,25 @@ def test_bench_out_writes_the_summary_atomically(monkeypatch, tmp_path):
 
 
 def test_the_machine_probe_script_prints_its_counts():
-    """scripts/machine_probe.py: a short loop prints the counts, the bins and the rates;
-    bad arguments are refused (exit 2)."""
+    """scripts/machine_probe.py: a short loop prints the counts, the bins and the rates,
+    then the machine's speed (its samples and a character per 0.1 s); bad arguments are
+    refused (exit 2)."""
     import subprocess
     import sys
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[2] / "scripts" / "machine_probe.py"
     out = subprocess.run(
-        [sys.executable, str(script), "--seconds", "0.2"], capture_output=True, text=True
+        [sys.executable, str(script), "--seconds", "0.2", "--speed-seconds", "0.3"],
+        capture_output=True,
+        text=True,
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("0.2 s of a clock loop: ") and "charged as CPU time" in out.stdout
     assert "0.2-0.3 ms: " in out.stdout and "times a second" in out.stdout
+    speed = out.stdout.splitlines()[-2:]
+    assert speed[0].startswith("0.3 s of the machine's speed (") and "fastest" in speed[0]
+    assert set(speed[1].strip()) <= {"f", "s"} and 3 <= len(speed[1].strip()) <= 4
     bad = subprocess.run(
         [sys.executable, str(script), "--seconds", "0"], capture_output=True, text=True
     )
