@@ -222,7 +222,7 @@ def bench(
     if repeat == 1:  # (the JSON as it always was: one run's summary)
         text = json.dumps(runs[0])
     else:
-        agg = targets_over_runs(runs, step_work)
+        agg = targets_over_runs(runs, step_work, cfg.sim.dt * 1e3)
         print_targets_over_runs(agg, typer.echo)
         text = json.dumps({"runs": runs, "targets_over_runs": agg})
     typer.echo(text)

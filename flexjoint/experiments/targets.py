@@ -167,7 +167,7 @@ def print_targets(targets: list[dict], echo: Echo) -> None:
 
 
 def targets_over_runs(
-    summaries: list[dict], step_work: dict[str, list] | None = None
+    summaries: list[dict], step_work: dict[str, list] | None = None, dt_ms: float = 1.0
 ) -> list[dict]:
     """The targets of several bench runs (``flexjoint bench --repeat K``, each summary with
     its ``targets``): per target, in TARGETS' order, {target, limits, label (its recommended
@@ -186,15 +186,11 @@ def targets_over_runs(
     machine's transient gaps left out (a gap has to hit the same step in every run to
     count), for 2+ runs. Where a refresh runs in pieces in the slack (interleaved) the
     pieces' places follow the clock, so a step's work differs between runs by design: there
-    it is a lower bound of the schedule's worst period. Where the rows carry the machine's
-    speed around them (``machine_ms``, :func:`~flexjoint.experiments.deadlines.machine_speed`),
-    also ``machine_ms`` (per run, the slower of the two times around the recommended row;
-    None: no time) and ``slow_runs`` (per run, whether that row ran in a slow spell: over
-    :data:`~flexjoint.experiments.deadlines.SLOW_SPELL` x the fastest time in all the runs)."""
-    from .deadlines import slow_spell, speed_summary
-
-    speeds = [sp for sp in map(speed_summary, summaries) if sp is not None]
-    fastest = min((sp["fastest_ms"] for sp in speeds), default=None)
+    it is a lower bound of the schedule's worst period. With ``step_work`` of 2+ runs, also
+    ``spells`` (:func:`_spells`): the row's steps over ``dt_ms`` split into those in a slow
+    spell of the machine (the row's own work, the same in every run, ran over
+    :data:`~flexjoint.experiments.deadlines.SLOW_SPELL` x its best of the runs there) and
+    those at full speed."""
     out = []
     for name, _, limits, rec in TARGETS:
         per_run = [
@@ -222,11 +218,45 @@ def targets_over_runs(
                 "best_of_runs": _best_of_runs((step_work or {}).get(rec, [])),
             }
         )
-        if fastest is not None:
-            ms = [t.get("machine_ms") if t else None for t in per_run]
-            out[-1]["machine_ms"] = [max(m) if m else None for m in ms]
-            out[-1]["slow_runs"] = [None if not m else slow_spell(m, fastest) for m in ms]
+        spells = _spells((step_work or {}).get(rec, []), dt_ms)
+        if spells is not None:
+            out[-1]["spells"] = spells
     return out
+
+
+SPELL_WINDOW = 50  # [steps] the windows in which a run's work is compared with the others'
+
+
+def _spells(works: list, dt_ms: float, window: int = SPELL_WINDOW) -> dict | None:
+    """The steps over ``dt_ms`` of each run's per-step work (``works``, as for
+    :func:`_best_of_runs`) split by the machine's speed there: per window of ``window``
+    steps, a run whose median work is over SLOW_SPELL x the least median of that window over
+    the runs ran it in a slow spell (the closed loop, so the work, is the same in every run:
+    the machine was slower). {over (per run, the steps over), in_slow (per run, those in a
+    slow spell), slow_share (per run, the share of its windows in a slow spell), window};
+    None with under 2 runs or under one window of steps."""
+    from .deadlines import SLOW_SPELL
+
+    if len(works) < 2:
+        return None
+    n = min(len(w) for w in works)
+    if n < window:
+        return None
+    W = np.vstack([np.asarray(w[:n], dtype=float) for w in works])  # (runs, steps)
+    starts = list(range(0, n, window))
+    if len(starts) > 1 and n - starts[-1] < window // 2:  # a short tail joins the window before
+        starts.pop()
+    ends = [*starts[1:], n]
+    med = np.column_stack([np.median(W[:, a:b], axis=1) for a, b in zip(starts, ends)])
+    slow = med > SLOW_SPELL * med.min(axis=0)  # (runs, windows)
+    slow_step = np.repeat(slow, np.diff([*starts, n]), axis=1)
+    over = W > dt_ms
+    return {
+        "over": [int(o.sum()) for o in over],
+        "in_slow": [int((o & sl).sum()) for o, sl in zip(over, slow_step)],
+        "slow_share": [float(x) for x in slow.mean(axis=1)],
+        "window": window,
+    }
 
 
 def _best_of_runs(works: list) -> dict | None:
@@ -275,14 +305,11 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             if best.get("runs", t["runs"]) < t["runs"]:  # (a run without the row)
                 line += f"; of {best['runs']} runs"
             line += ")"
-        slow = t.get("slow_runs")
-        if slow is not None and any(slow):
-            runs = [str(i + 1) for i, s in enumerate(slow) if s]
-            over = sum(m or 0 for m, s in zip(t["misses"], slow) if s)
+        sp = t.get("spells")
+        if sp is not None and any(sp["over"]):
             line += (
-                f"; in a slow spell of the machine in run{'s' * (len(runs) > 1)} "
-                f"{', '.join(runs)} ({over} of its {sum(m or 0 for m in t['misses'])} steps "
-                "over Ts there)"
+                f"; of its steps over Ts {sum(sp['in_slow'])} of {sum(sp['over'])} in a slow "
+                "spell of the machine"
             )
         echo(line)
     _print_spells(agg, echo)
@@ -297,23 +324,21 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
 
 
 def _print_spells(agg: list[dict], echo: Echo) -> None:
-    """Over the targets' recommended rows and runs with the machine's speed: the steps over
-    Ts in runs at the machine's full speed against those in its slow spells."""
-    pairs = [(m or 0, s) for t in agg if t.get("slow_runs") is not None
-             for m, s in zip(t["misses"], t["slow_runs"]) if s is not None]  # fmt: skip
-    if not pairs:
+    """Over the targets' recommended rows (with their per-step work over 2+ runs): the steps
+    over Ts in a slow spell of the machine against those at full speed (:func:`_spells`)."""
+    sps = [t["spells"] for t in agg if t.get("spells") is not None]
+    if not sps:
         return
     from .deadlines import SLOW_SPELL
 
-    n_slow = sum(s for _, s in pairs)
-    fast_over = sum(m for m, s in pairs if not s)
-    slow_over = sum(m for m, s in pairs if s)
-    fast_missed = sum(1 for m, s in pairs if not s and m)
+    over = sum(sum(sp["over"]) for sp in sps)
+    slow = sum(sum(sp["in_slow"]) for sp in sps)
+    share = np.mean([x for sp in sps for x in sp["slow_share"]])
     echo(
-        f"the machine's speed around the recommended rows: {len(pairs) - n_slow} row runs at "
-        f"full speed, {fast_over} steps over Ts in {fast_missed} of them; {n_slow} in a slow "
-        f"spell, {slow_over} steps over Ts (a slow spell: the machine's fixed work over "
-        f"{SLOW_SPELL:g}x its fastest in these runs)"
+        f"the machine's slow spells (a recommended row's median work over {sps[0]['window']} "
+        f"steps over {SLOW_SPELL:g}x the least of the runs there; {share:.0%} of the rows' "
+        f"windows): {slow} of the {over} steps over Ts fell in them, {over - slow} at full "
+        "speed"
     )
 
 

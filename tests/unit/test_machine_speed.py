@@ -4,6 +4,7 @@ and after each row, the rows run in a slow spell of the machine named, and over 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from flexjoint.experiments import deadlines
@@ -73,33 +74,39 @@ def test_the_bench_names_the_rows_run_in_a_slow_spell():
 
 
 def test_over_the_runs_the_misses_split_into_full_speed_and_slow_spells():
-    """Two runs: the recommended row at full speed with no step over, then in a slow spell
-    (6.2 ms against the fastest 3.4 of both runs) with 5 steps over Ts."""
+    """Three runs of the same closed loop (the same work per step), 1000 steps: run 2 ran
+    steps 100-299 at twice the speed's cost (a slow spell: its windows' median over 1.5x the
+    least of the runs there), with a step over Ts at 150 in it; run 3 a step over at 700 at
+    full speed, run 1 none. The tail of 1000 - 999 steps cut to the shortest run (999)."""
     assert REC in RECOMMENDED
+    base = 0.3 + 0.05 * np.random.default_rng(0).random(1000)  # [ms] per step
+    w1, w2, w3 = base.copy(), base.copy(), base[:999].copy()
+    w2[100:300] *= 2.0
+    w2[150] = 1.2
+    w3[700] = 1.1
 
-    def run(misses, ms):
-        s = _summary([_row(REC, misses, ms)])
+    def run(steps):
+        s = _summary([_row(REC, len(steps), (3.4, 3.4))])
+        s["rows"][0]["over_steps"] = list(steps)
         s["targets"] = targets_check(s)
         return s
 
-    agg = targets_over_runs([run(0, (3.5, 3.6)), run(5, (3.6, 6.2))])
+    agg = targets_over_runs([run([]), run([151]), run([701])], {REC: [w1, w2, w3]}, 1.0)
     (t,) = agg
-    assert t["machine_ms"] == [pytest.approx(3.6), pytest.approx(6.2)]
-    assert t["slow_runs"] == [False, True] and t["misses"] == [0, 5]
+    sp = t["spells"]
+    assert sp["over"] == [0, 1, 1] and sp["in_slow"] == [0, 1, 0] and sp["window"] == 50
+    assert sp["slow_share"] == [0.0, pytest.approx(4 / 20), 0.0]  # (4 of its 20 windows)
     lines: list[str] = []
     print_targets_over_runs(agg, lines.append)
-    assert "; in a slow spell of the machine in run 2 (5 of its 5 steps over Ts there)" in lines[1]
+    assert "; of its steps over Ts 1 of 2 in a slow spell of the machine" in lines[1]
     assert lines[2] == (
-        "the machine's speed around the recommended rows: 1 row runs at full speed, 0 steps "
-        "over Ts in 0 of them; 1 in a slow spell, 5 steps over Ts (a slow spell: the "
-        "machine's fixed work over 1.5x its fastest in these runs)"
+        "the machine's slow spells (a recommended row's median work over 50 steps over 1.5x "
+        "the least of the runs there; 7% of the rows' windows): 1 of the 2 steps over Ts fell "
+        "in them, 1 at full speed"
     )
-    # summaries without the machine's times: the fields and lines as before
-    old = run(1, (3.4, 3.4))
-    del old["machine_ms"], old["rows"][0]["machine_ms"]
-    old["targets"] = targets_check(old)
-    (t,) = targets_over_runs([old, old])
-    assert "slow_runs" not in t and "machine_ms" not in t
+    # without the per-step work (one run, or summaries read back): no split, no line
+    (t,) = targets_over_runs([run([]), run([151])])
+    assert "spells" not in t
     lines.clear()
     print_targets_over_runs([t], lines.append)
     assert not any("slow spell" in x for x in lines)
