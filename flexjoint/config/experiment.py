@@ -330,15 +330,6 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
             "where the background refresh runs: needs background_refresh",
             other="mpc.background_refresh",
         )
-    if mpc.rollout_pieces is not None and (
-        mpc.background_worker != "interleaved" or not 1 <= mpc.rollout_pieces <= mpc.horizon
-    ):
-        raise ctx.error(
-            "mpc.rollout_pieces",
-            "the interleaved refresh's rollout in K pieces: needs background_worker: "
-            f"interleaved and 1 <= K <= horizon ({mpc.horizon}), got {mpc.rollout_pieces}",
-            other="mpc.background_worker",
-        )
     if mpc.background_resolve and (
         mpc.background_refresh is None
         or mpc.background_refresh < 4

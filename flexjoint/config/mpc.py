@@ -238,16 +238,6 @@ class MPCConfig:
         "run in the periods' preparations after their own gradient steps, where the period "
         "has room (one core, no lock shared; the same numbers as the thread)",
     )
-    rollout_pieces: int | None = spec(
-        None,
-        omit_if_none=True,
-        doc="rti + background_worker: interleaved: the refresh's rollout with Jacobians in "
-        "this many pieces (1 <= K <= horizon; 2 when not given), each a consecutive part of "
-        "the horizon by the same stage code, so that together they are the whole horizon's "
-        "rollout bit for bit; more pieces, a smaller largest piece in a period's slack (a "
-        "GP inside RK4: each half of a 30-step rollout 0.33 ms on the 2-core VM of stop "
-        "30); each part length a compiled function of its own",
-    )
     background_resolve: bool | None = spec(
         None,
         omit_if_none=True,

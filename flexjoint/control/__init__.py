@@ -69,7 +69,6 @@ def build_controller(
             background_refresh=int(cfg.background_refresh or 0),
             background_worker=cfg.background_worker or "thread",
             background_resolve=bool(cfg.background_resolve),
-            rollout_pieces=int(cfg.rollout_pieces or 2),
             qp_factorization=cfg.qp_factorization,
             condensing=cfg.condensing or "numpy",
         )

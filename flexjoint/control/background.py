@@ -111,19 +111,16 @@ class BackgroundRefresh:
         self._rollout = Buffered(lin)  # the worker's own buffers and functions
         self._tff = np.array(prob.T_ff.T)  # (N, n) C order: the flat layout of T_ff
         self._rollout.bind({3: self._tff}, {})
-        # ``parts`` (interleaved): the rollout as K pieces, consecutive parts of the
-        # horizon, each from the last state of the one before, each writing its stages'
-        # slices of the whole rollout's outputs (stage-major: each stage's x+, A, B, G
-        # contiguous)
+        # ``parts`` (interleaved): the rollout as two pieces, the horizon's first M1 stages
+        # and the rest from x_{M1}, each part writing its stages' slices of the whole
+        # rollout's outputs (stage-major: each stage's x+, A, B, G contiguous)
         self._parts: list[tuple[Buffered, int, int]] | None = None
         if parts is not None:
             N = prob.N
+            M1 = int(parts[0].size2_in(1))
             full = self._rollout.res
             self._parts = []
-            bounds = [int(b) for b in np.cumsum([0, *(fn.size2_in(1) for fn in parts)])]
-            if bounds[-1] != N:
-                raise ValueError(f"the rollout's parts cover {bounds[-1]} of {N} stages")
-            for fn, lo, hi in zip(parts, bounds[:-1], bounds[1:]):
+            for fn, lo, hi in ((parts[0], 0, M1), (parts[1], M1, N)):
                 b = Buffered(fn)
                 b.bind(
                     {3: self._tff[lo:hi]},
@@ -178,8 +175,8 @@ class BackgroundRefresh:
         var = ctrl._variance  # the variance in use now goes with the job (a retrain may
         # replace the controller's before the job reaches its propagation)
         if self.interleaved:  # its pieces run in the next preparations (advance())
-            split = 0 if self._parts is None else len(self._parts) - 1 + (self.qp.kernel is None)
-            total = 6 + (ctrl._zo is not None) + split  # prediction, rollout (in K
+            split = 0 if self._parts is None else 1 + (self.qp.kernel is None)
+            total = 6 + (ctrl._zo is not None) + split  # prediction, rollout (in two
             # parts), (propagation,) condensing (numpy: in two), sensitivities,
             # factorisation, solve
             self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), total)
@@ -281,7 +278,7 @@ class BackgroundRefresh:
                 variance: Any, inputs: tuple):  # fmt: skip
         """The whole job as a generator that yields between its pieces (prediction |
         rollout | propagation | condensing | sensitivities | factorisation | solve; with
-        ``background_worker: interleaved`` the rollout in K parts and the numpy
+        ``background_worker: interleaved`` the rollout in two halves and the numpy
         condensing in two, G then the rest): a worker thread runs it through
         (:meth:`_run`), ``interleaved`` its pieces spread over the periods (:class:`Pieces`,
         :meth:`advance`). Returns (factorised, S or None, the propagation's time [s])."""
@@ -312,13 +309,13 @@ class BackgroundRefresh:
         self._tff[:] = inputs[1]
         if self._parts is None:
             roll = tuple(self._rollout(x, U.T, p))
-        else:  # (K pieces: each part's last state x_{hi} starts the next)
+        else:  # (two pieces: x_{M1}, the first part's last state, starts the second)
+            (first, _, m1), (second, _, _) = self._parts
+            first(x, U.T[:, :m1], p)
+            yield
             X = self._rollout.res[0]
             nx = X.size // pr.N
-            for i, (part, lo, hi) in enumerate(self._parts):
-                if i:
-                    yield
-                part(x if lo == 0 else X[(lo - 1) * nx : lo * nx], U.T[:, lo:hi], p)
+            second(X[(m1 - 1) * nx : m1 * nx], U.T[:, m1:], p)
             roll = tuple(self._rollout.res)
         S, t_prop = None, 0.0
         if ctrl._zo is not None:  # numpy (it holds the GIL in short pieces)

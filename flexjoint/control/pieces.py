@@ -24,7 +24,7 @@ class Pieces:
     (``background_worker: interleaved``): :meth:`advance` runs the next piece of
     :meth:`BackgroundRefresh._pieces` (each period's preparation runs one after its own
     gradient step), :meth:`result` the rest. No second thread or core, no GIL shared: each
-    period holds its gradient step and a piece or two (the longest: a part of the rollout
+    period holds its gradient step and a piece or two (the longest: a half of the rollout
     with Jacobians, or a part of the condensing) instead of a whole refresh. The numbers
     are the thread's bit for bit (the same code on the inputs copied at submission)."""
 

@@ -66,7 +66,6 @@ class RTIController(VarianceInTheLoop, Controller):
         background_worker: str = "thread",
         condensing: str = "numpy",
         background_resolve: bool = False,
-        rollout_pieces: int = 2,
     ):
         super().__init__(prob)
         self.hessian_refresh = max(1, int(hessian_refresh))
@@ -122,18 +121,16 @@ class RTIController(VarianceInTheLoop, Controller):
             if err:  # (with a kernel: a note, a build without -march=native)
                 fallback = " (condensing in numpy)" if kernel is None else ""
                 errors.append(f"condense_kernel: {err}{fallback}")
-        # the interleaved refresh's rollout in K pieces (rollout_pieces, 2 by default):
-        # consecutive parts of the horizon by the same stage code (together the whole
-        # horizon's rollout, bit for bit; test), the longer parts first
+        # the interleaved refresh's rollout in two pieces: each half of the horizon by the
+        # same stage code (together the whole horizon's rollout, bit for bit; test)
         parts: list | None = None
-        K = min(max(1, int(rollout_pieces)), prob.N)
-        if background_refresh and background_worker == "interleaved" and K >= 2:
-            sizes = [prob.N // K + (i < prob.N % K) for i in range(K)]
+        if background_refresh and background_worker == "interleaved" and prob.N >= 2:
+            M1 = (prob.N + 1) // 2
             fns: dict[int, Any] = {}
-            for M in sorted(set(sizes)):
+            for M in sorted({M1, prob.N - M1}):
                 part = rti_lin_part(prob, M, chained=stage_jacobians == "chained")
                 fns[M] = native(part, part.name())
-            parts = [fns[M] for M in sizes]
+            parts = [fns[M1], fns[prob.N - M1]]
         self.jit_error = "; ".join(errors)
         self._rollout = Buffered(lin)
         self._rollout.bind({3: prob.T_ff.T}, {})  # T_ff read in place (see Problem)

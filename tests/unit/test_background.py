@@ -151,14 +151,8 @@ def _one_failed_preparation(configs_dir, monkeypatch, method, failing, sets) -> 
         ([*EVERY, "mpc.background_refresh=0"], "1 <= L < hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
         ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),
-        # the rollout in K pieces: only interleaved, and 1 <= K <= horizon (30)
-        ([*EVERY, BG, "mpc.rollout_pieces=3"], "needs background_worker: interleaved"),
-        ([*EVERY, BG, "mpc.background_worker=interleaved", "mpc.rollout_pieces=31"],
-         r"1 <= K <= horizon \(30\), got 31"),
-        ([*EVERY, BG, "mpc.background_worker=interleaved", "mpc.rollout_pieces=0"],
-         "got 0"),
     ],
-)  # fmt: skip
+)
 def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
     from flexjoint.config import ConfigError, load
 
@@ -404,8 +398,7 @@ INTERLEAVED = "mpc.background_worker=interleaved"
 
 
 @pytest.mark.parametrize(
-    "variant",
-    ["report_rk4", "zero_order", "online", "tracking", "online_discards", "report_rk4_pieces"],
+    "variant", ["report_rk4", "zero_order", "online", "tracking", "online_discards"]
 )
 def test_interleaved_jobs_compute_what_the_thread_computes(
     configs_dir, model_and_data, variant, monkeypatch
@@ -417,8 +410,7 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
     due: one per period left, the take-up's included) and with all of it (the pieces spread
     evenly over the periods up to the take-up, none left for it once each piece was timed;
     never more than ceil(pieces left / periods left) in one period); no helper thread is
-    started. ``report_rk4_pieces``: the rollout in 7 pieces of 5 and 4 stages
-    (``mpc.rollout_pieces``, horizon 30), the same numbers."""
+    started."""
     from flexjoint.config import load
     from flexjoint.control import background
     from flexjoint.control.rti import RTIController
@@ -431,10 +423,8 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
         sets += ["scenario.online.retrain_delay=3", "mpc.hessian_refresh=9"]
         sets += ["mpc.background_refresh=8"]
     else:
-        sets = [*_sets(variant.removesuffix("_pieces"), configs_dir, model_and_data), *EVERY, BG]
+        sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
     threaded = run(load(base, sets))
-    if variant.endswith("_pieces"):  # (the thread's rollout is one piece: only interleaved)
-        sets.append("mpc.rollout_pieces=7")
     left = []  # per take-up: the pieces not run before it
     take_up = background.BackgroundRefresh.take_up
 
