@@ -89,6 +89,11 @@ class BackgroundRefresh:
     WORKERS = ("thread", "process", "interleaved")
 
     RESOLVE_LEAD = 3  # ``resolve``: the periods before the take-up the worker solves again
+    # ... or, where the job is not done by then, at the first preparation after it that finds
+    # it done, up to RESOLVE_LAST periods before the take-up (on a VM 1.5-2x slower N = 100's
+    # jobs took 7-9.6 ms, not done 3 periods before the take-up in most: those take-ups then
+    # started from the job's own working set, 9 periods old)
+    RESOLVE_LAST = 2
 
     def __init__(
         self,
@@ -228,17 +233,21 @@ class BackgroundRefresh:
         return taus, u_prev, ctrl.shifted(U)
 
     def _submit_resolve(self, k: int) -> None:
-        """``resolve``: at the preparation of step k = the take-up's - RESOLVE_LEAD, with
-        the pending job done (factorised, solved once at its own QP) and the step's gradient
-        step prepared, hand the worker the loop's predicted state and plan of step k and the
-        torques they apply up to the take-up (:meth:`_resolve`)."""
+        """``resolve``: at the preparation of step k = the take-up's - RESOLVE_LEAD (or a
+        later one, up to the take-up's - RESOLVE_LAST, where the job was not done then), with
+        the pending job done (factorised, solved once at its own QP), no second solve
+        submitted for it yet and the step's gradient step prepared, hand the worker the
+        loop's predicted state and plan of step k and the torques they apply up to the
+        take-up (:meth:`_resolve`)."""
         ctrl, job = self.ctrl, self._job
-        if self.step is None or k != self.step - self.RESOLVE_LEAD or ctrl._prepared is None:
+        if self.step is None or self._resolved is not None or ctrl._prepared is None:
+            return
+        if not self.RESOLVE_LAST <= self.step - k <= self.RESOLVE_LEAD:
             return
         if not (isinstance(job, Future) and job.done() and job.exception() is None):
             return
         pr, x_hat = ctrl.prob, ctrl._prepared[0]
-        taus, u_prev, U = self._ahead(k, ctrl._prepared[1], self.RESOLVE_LEAD)
+        taus, u_prev, U = self._ahead(k, ctrl._prepared[1], self.step - k)
         pr.at_step(k)
         assert self._pool is not None
         self._resolved = self._pool.submit(
@@ -250,9 +259,10 @@ class BackgroundRefresh:
         """The worker's second solve (thread): x predicted over the periods up to the
         take-up with ``taus``, the fused gradient step at (x, U) into the worker's QP (its
         g and bounds; the job's references), one DAQP solve from the job's working set.
-        The take-up's feedback then starts from this working set, RESOLVE_LEAD periods old
-        (the job's: L periods), in the same QP: N = 100, the take-up's iterations 6 -> 2
-        (p50), its feedback 0.36 -> 0.26-0.31 ms; here 0.37 ms. Returns DAQP's iterations."""
+        The take-up's feedback then starts from this working set, RESOLVE_LEAD (to
+        RESOLVE_LAST) periods old (the job's: L periods), in the same QP: N = 100, the
+        take-up's iterations 6 -> 2 (p50), its feedback 0.36 -> 0.26-0.31 ms; here 0.37 ms.
+        Returns DAQP's iterations."""
         for tau in taus:
             x = self._predict(x, tau, p)[0].copy()
         assert self._grad is not None

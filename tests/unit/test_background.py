@@ -619,3 +619,43 @@ def test_the_worker_solves_again_before_the_take_up(configs_dir, monkeypatch):
     ):  # fmt: skip
         with pytest.raises(ConfigError, match="mpc.background_resolve: needs background_refresh"):
             load(base, bad)
+
+
+def test_a_job_done_late_is_solved_again_up_to_two_periods_before_its_take_up(
+    configs_dir, monkeypatch
+):
+    """``mpc.background_resolve`` where a job is not done 3 periods before its take-up (a
+    slow machine: N = 100's jobs took 7-9.6 ms of the 9 periods): its second solve is
+    submitted at the first preparation that finds it done, up to 2 periods before the
+    take-up, once; the closed loop the same QPs from another working set (1e-9 rad)."""
+    from flexjoint.config import load
+    from flexjoint.control.background import BackgroundRefresh
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.3", *EVERY, "mpc.background_refresh=9", "mpc.horizon=100",
+            "mpc.condensing=compiled", "sim.realtime=true", "sim.realtime_wait=spin"]  # fmt: skip
+    a = run(load(base, sets))
+    leads: list[int] = []  # per second solve: the periods before its take-up
+    submit = BackgroundRefresh._submit_resolve
+
+    def spy(self, k):
+        job, before = self._job, self._resolved
+        late = self.step is not None and k == self.step - self.RESOLVE_LEAD
+        if late and hasattr(job, "result"):
+            job.result()  # done, but seen as not done yet 3 periods before the take-up
+            job.done = lambda: False
+        if self.step is not None and k == self.step - self.RESOLVE_LAST and hasattr(job, "result"):
+            job.result()  # (done by now whatever the machine's load: what it does, not timing)
+        try:
+            submit(self, k)
+        finally:
+            if late and hasattr(job, "result"):
+                del job.done
+        if self._resolved is not None and self._resolved is not before:
+            leads.append(self.step - k)
+
+    monkeypatch.setattr(BackgroundRefresh, "_submit_resolve", spy)
+    b = run(load(base, [*sets, "mpc.background_resolve=true"]))
+    assert len(leads) >= 25 and set(leads) == {BackgroundRefresh.RESOLVE_LAST}  # (30 jobs)
+    np.testing.assert_allclose(b.trajectory.q, a.trajectory.q, rtol=0, atol=1e-9)
