@@ -22,13 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from .targets import RECOMMENDED, Echo, print_targets, targets_check
+from .targets import RECOMMENDED, SLOW_SPELL, Echo, print_targets, targets_check
 
 HICCUP = 2e-4  # [s] a clock loop's gap counted as the machine's (its loop turns take < 1 us)
 OVER_STEPS_KEPT = 100  # a row's steps over the period named in its summary (the first ones)
-# a row "in a slow spell": the machine's fixed work around it over this factor of the fastest
-# in the bench (on the 2-core VM of stop 30 the work took 3.2-3.4 ms fast, 5-7 ms slow)
-SLOW_SPELL = 1.5
 _SPEED_A = np.random.default_rng(0).standard_normal((60, 60))  # a condensed QP's size (nU)
 _SPEED_OUT = np.empty((60, 60))
 
@@ -97,9 +94,7 @@ def slow_spell(machine_ms: list | None, fastest_ms: float) -> bool:
     """A row's machine times ``machine_ms`` (:func:`machine_speed` before and after it [ms])
     say it ran in a slow spell: the slower of them over :data:`SLOW_SPELL` x ``fastest_ms``
     (the fastest in the bench or over its runs)."""
-    return (
-        machine_ms is not None and len(machine_ms) > 0 and max(machine_ms) > SLOW_SPELL * fastest_ms
-    )
+    return bool(machine_ms) and max(machine_ms or [0.0]) > SLOW_SPELL * fastest_ms
 
 
 def speed_summary(summary: dict) -> dict | None:

@@ -13,6 +13,10 @@ from collections.abc import Callable
 import numpy as np
 
 Echo = Callable[[str], None]
+# a slow spell of the machine: its work over this factor of the fastest (the fixed work around
+# a row, deadlines.machine_speed; a row's own work against its best of the runs, _spells). On
+# the 2-core VM of stop 30 the fixed work took 3.2-3.4 ms fast, 5-7 ms slow
+SLOW_SPELL = 1.5
 
 
 # The targets of issues 13 and 12 (ms; the row's p50 / p99 / max: the latency where the row
@@ -91,7 +95,6 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "max_ms": row["max_ms"],
         "deadline_misses": int(row.get("deadline_misses", 0)),
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
-        **({"machine_ms": list(row["machine_ms"])} if row.get("machine_ms") else {}),
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -189,7 +192,7 @@ def targets_over_runs(
     it is a lower bound of the schedule's worst period. With ``step_work`` of 2+ runs, also
     ``spells`` (:func:`_spells`): the row's steps over ``dt_ms`` split into those in a slow
     spell of the machine (the row's own work, the same in every run, ran over
-    :data:`~flexjoint.experiments.deadlines.SLOW_SPELL` x its best of the runs there) and
+    :data:`SLOW_SPELL` x its best of the runs there) and
     those at full speed."""
     out = []
     for name, _, limits, rec in TARGETS:
@@ -235,14 +238,10 @@ def _spells(works: list, dt_ms: float, window: int = SPELL_WINDOW) -> dict | Non
     the machine was slower). {over (per run, the steps over), in_slow (per run, those in a
     slow spell), slow_share (per run, the share of its windows in a slow spell), window};
     None with under 2 runs or under one window of steps."""
-    from .deadlines import SLOW_SPELL
-
-    if len(works) < 2:
+    W = _aligned(works)  # (runs, steps)
+    if W is None or W.shape[1] < window:
         return None
-    n = min(len(w) for w in works)
-    if n < window:
-        return None
-    W = np.vstack([np.asarray(w[:n], dtype=float) for w in works])  # (runs, steps)
+    n = W.shape[1]
     starts = list(range(0, n, window))
     if len(starts) > 1 and n - starts[-1] < window // 2:  # a short tail joins the window before
         starts.pop()
@@ -264,16 +263,25 @@ def _best_of_runs(works: list) -> dict | None:
     (steps - 1,) [ms] from step 1), at step k, over ``runs`` runs (those the row ran in) and
     their first ``steps`` steps (cut to the shortest run: one that ended early); None with
     under 2 runs or where it is not a number."""
+    W = _aligned(works)
+    if W is None:
+        return None
+    least = np.min(W, axis=0)
+    k = int(np.argmax(least))
+    if not np.isfinite(least[k]):
+        return None
+    return {"ms": float(least[k]), "step": k + 1, "runs": len(works), "steps": W.shape[1]}
+
+
+def _aligned(works: list) -> np.ndarray | None:
+    """The runs' per-step work (each (steps - 1,) [ms] from step 1) as (runs, steps), cut to
+    the shortest run; None with under 2 runs or an empty one."""
     if len(works) < 2:
         return None
     n = min(len(w) for w in works)
     if n == 0:
         return None
-    least = np.min(np.vstack([np.asarray(w[:n], dtype=float) for w in works]), axis=0)
-    k = int(np.argmax(least))
-    if not np.isfinite(least[k]):
-        return None
-    return {"ms": float(least[k]), "step": k + 1, "runs": len(works), "steps": n}
+    return np.vstack([np.asarray(w[:n], dtype=float) for w in works])
 
 
 def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
@@ -329,8 +337,6 @@ def _print_spells(agg: list[dict], echo: Echo) -> None:
     sps = [t["spells"] for t in agg if t.get("spells") is not None]
     if not sps:
         return
-    from .deadlines import SLOW_SPELL
-
     over = sum(sum(sp["over"]) for sp in sps)
     slow = sum(sum(sp["in_slow"]) for sp in sps)
     share = np.mean([x for sp in sps for x in sp["slow_share"]])
@@ -344,6 +350,7 @@ def _print_spells(agg: list[dict], echo: Echo) -> None:
 
 __all__ = [
     "Echo",
+    "SLOW_SPELL",
     "TARGETS",
     "RECOMMENDED",
     "targets_check",
