@@ -218,12 +218,15 @@ class MPCConfig:
     background_refresh: int | None = spec(
         None,
         omit_if_none=True,
-        doc="rti + prepare_every_step: L (1 <= L < hessian_refresh) builds each refresh on a "
+        doc="rti + prepare_every_step: L (1 <= L <= hessian_refresh) builds each refresh on a "
         "worker thread (prediction L periods ahead, rollout with Jacobians, zero-order "
         "propagation, condensing, DAQP's factorisation and one solve there), taken up L "
         "steps after it starts; the step that takes it up is a gradient step with the new "
         "Hessian (multi-level RTI: the Hessian and rows L periods older, the gradient exact "
-        "in every step); not with refresh_thread or variance_cost",
+        "in every step); L = hessian_refresh: each job submitted by the preparation that "
+        "takes the last one up (a period more for the job, around the plan a step older; "
+        "N = 100 on a slow VM: its second solve in time at 85-91 of 100 take-ups against "
+        "2-4 with L = 9); not with refresh_thread or variance_cost",
     )
     background_worker: Literal["thread", "process", "interleaved"] | None = spec(
         None,

@@ -84,7 +84,8 @@ def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
 class BackgroundRefresh:
     """The worker's side of a background refresh (module docstring) for ``ctrl``, an
     :class:`~flexjoint.control.rti.RTIController` with every step prepared; ``lead``: L,
-    the periods between a job's submission and its take-up (1 <= L < hessian_refresh)."""
+    the periods between a job's submission and its take-up (1 <= L <= hessian_refresh; at
+    L = hessian_refresh the preparation that takes a job up submits the next)."""
 
     WORKERS = ("thread", "process", "interleaved")
 

@@ -192,9 +192,9 @@ class RTIController(VarianceInTheLoop, Controller):
         self._age = 0  # steps since the QP's matrices were built (a refresh or a take-up)
         if background_refresh:
             lead = int(background_refresh)
-            if not (self.prepare_every_step and 1 <= lead < self.hessian_refresh):
+            if not (self.prepare_every_step and 1 <= lead <= self.hessian_refresh):
                 raise ValueError(
-                    "background_refresh L needs prepare_every_step and 1 <= L < "
+                    "background_refresh L needs prepare_every_step and 1 <= L <= "
                     f"hessian_refresh (got L = {lead}, hessian_refresh = {self.hessian_refresh})"
                 )
             if self.refresh_thread or self._var_g is not None:
@@ -409,7 +409,8 @@ class RTIController(VarianceInTheLoop, Controller):
             self._prepare_refresh(x_hat, Ubar)
             return
         due = self._bg_resubmit or self._since_refresh + 1 + bg.lead >= self.hessian_refresh
-        if due and bg.step is None and not self._took_up:
+        # (L = hessian_refresh: the next job from the preparation that takes one up)
+        if due and bg.step is None and (not self._took_up or bg.lead >= self.hessian_refresh):
             self._bg_resubmit = False
             bg.submit(k, x_hat, Ubar)  # (none where the run ends before its step)
         self._prepare_gradient(x_hat, Ubar)

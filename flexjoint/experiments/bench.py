@@ -185,6 +185,11 @@ def bench_command(
             (f"{bg9_label}, paced (spin), pinned", [*bg9, *PACED, *PINNED]),
             (f"{bg9_label}, paced (spin), re-solved", resolved),
             (f"{bg9_label}, paced (spin_c), re-solved", [*resolved, *SPIN_C]),  # (the wait in C)
+            # L = hessian_refresh: each job from the take-up's preparation, a period more
+            (
+                "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved",
+                [*resolved, *SPIN_C, "mpc.background_refresh=10"],
+            ),
         ):
             add(cfg.with_overrides(*sets), label)
         # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF

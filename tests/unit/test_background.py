@@ -104,6 +104,48 @@ def test_the_loop_stays_next_to_the_spread(configs_dir, model_and_data, variant)
             assert bg.metrics[key] == spread.metrics[key]
 
 
+def test_a_lead_of_hessian_refresh_submits_each_job_where_the_last_is_taken_up(
+    configs_dir, monkeypatch
+):
+    """L = hessian_refresh (here 4): each job after the first is submitted at the
+    preparation that takes the last one up, for the step hessian_refresh later (one period
+    more for the job than L = hessian_refresh - 1, whose jobs start a period after the
+    take-up); the worker's numbers those of the same jobs run inline, bit for bit; the loop
+    next to L = 3's (the job linearised around the plan one step older)."""
+    from flexjoint.config import load
+    from flexjoint.control import background
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.3", *EVERY, "mpc.hessian_refresh=4"]
+    cfg = load(base, [*sets, "mpc.background_refresh=4"])
+    jobs: list[tuple[int, int, int | None]] = []  # (k, the job's step, the one taken up)
+    submit, take_up = background.BackgroundRefresh.submit, background.BackgroundRefresh.take_up
+    taken: list[int] = []
+
+    def spy_submit(self, k, x_hat, Ubar):
+        submit(self, k, x_hat, Ubar)
+        jobs.append((k, self.step, taken[-1] if taken else None))
+
+    def spy_take_up(self, k):
+        got = take_up(self, k)
+        if got is not None:
+            taken.append(k)
+        return got
+
+    monkeypatch.setattr(background.BackgroundRefresh, "submit", spy_submit)
+    monkeypatch.setattr(background.BackgroundRefresh, "take_up", spy_take_up)
+    threaded = run(cfg)
+    assert len(taken) >= 70  # (300 steps, a take-up every 4th after arming: 74)
+    later = [(k, step, last) for k, step, last in jobs if last is not None]
+    assert later and all(step == k + 4 and k == last for k, step, last in later)
+    monkeypatch.setattr(background, "ThreadPoolExecutor", InlineExecutor)
+    assert_same_loop(threaded, run(cfg))
+    lead3 = run(load(base, [*sets, "mpc.background_refresh=3"]))
+    dq = np.abs(threaded.trajectory.q - lead3.trajectory.q).max()
+    assert 0 < dq < NEAR_SPREAD  # (0: the lead did nothing)
+
+
 def test_a_failed_job_is_a_failed_preparation(configs_dir, monkeypatch):
     """Bad numbers in the worker's job surface in the preparation that takes it up: nothing
     prepared, that step refreshes at the measurement on the control thread, counted with
@@ -147,8 +189,8 @@ def _one_failed_preparation(configs_dir, monkeypatch, method, failing, sets) -> 
     ("sets", "match"),
     [
         (["mpc.split_phases=true", BG], "needs prepare_every_step"),
-        ([*EVERY, "mpc.hessian_refresh=4", BG], "1 <= L < hessian_refresh"),
-        ([*EVERY, "mpc.background_refresh=0"], "1 <= L < hessian_refresh"),
+        ([*EVERY, "mpc.hessian_refresh=3", BG], "1 <= L <= hessian_refresh"),
+        ([*EVERY, "mpc.background_refresh=0"], "1 <= L <= hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
         ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),
     ],
