@@ -47,6 +47,12 @@ SLOW_SPELL = 1.5
 # its target in more runs for all six targets judged on such a row (spin_c / spin): GP 100
 # report 6 / 2, N = 100 4 / 1, 3R arm 6 / 5, zero-order GP 20 report 4 / 2 and near-limit
 # 6 / 5, zero-order GP 100 report 5 / 2; it judges them since (docs/realtime.md).
+# At stop 31 a lead of hessian_refresh came (mpc.background_refresh: 10 at N = 100: each job
+# submitted by the take-up's preparation, a period more for it) with a new N = 100 row. In 12
+# runs of both (`bench --only "N = 100, background" --repeat 3`, 5 pairs alternated in one
+# process, `bench --only re-solved --repeat 4`) it met in 4 against 1 (0 / 0, 1 / 0, 3 / 1),
+# 136 steps over against 291 (its second solve in time at 85-91 of 100 take-ups against 2-4):
+# it judges N = 100 since.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -65,7 +71,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
-     "2R, N = 100, background 9, compiled condensing, paced (spin_c), re-solved"),
+     "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
      "3R arm, background, paced (spin_c), pinned"),
     *(
