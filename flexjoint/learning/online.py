@@ -101,6 +101,7 @@ class OnlineLearner:
             "dataset_size": [self.law.n_points],
         }
         self._errs: list[tuple[np.ndarray, float, float]] = []
+        self._unscored: list[GPLaw] = []  # adopted GPs whose test error is not taken yet
         # filled by an uncertainty-aware closed loop: back-offs (n, N) per model (0: initial)
         self.backoffs: list[np.ndarray] = []
         self.retrain_worker = "loop"  # where the retrains ran: loop, thread or process
@@ -260,10 +261,14 @@ class OnlineLearner:
         return p
 
     def _retrain(self, end: int, set_point: Any = None) -> tuple:
-        """Selection among the candidates before ``end``, refit, test error and (with
-        ``set_point``: p -> theta_d) the new set point; changes nothing of the learner but its
-        random generator (the selection's draws, then the refit's seed: the same order in the
-        loop and in a worker), so it may run in a worker thread."""
+        """Selection among the candidates before ``end``, refit and (with ``set_point``: p ->
+        theta_d) the new set point; changes nothing of the learner but its random generator
+        (the selection's draws, then the refit's seed: the same order in the loop and in a
+        worker), so it may run in a worker thread. The test error is not part of it: a
+        record, not the control's, computed for each adopted GP when the records are read
+        (:meth:`history`), off the control path (in a retrain process it had taken 0.5-1.9
+        of the 3.4-6.1 ms before the reply on a slow VM, the hand-over's model arriving
+        late). Returns (law, X_new, Y_new, p, wall [s], theta_d or None, end)."""
         sel = self._select(self.cfg.points_per_retrain, end)
         Z = np.vstack([self._Z[i] for i in sel])
         Y = np.vstack([self._Y[i] for i in sel])
@@ -277,20 +282,19 @@ class OnlineLearner:
         )
         p = law.params()
         wall = time.perf_counter() - t0  # the refit and its packing
-        err = None if self._test is None else prediction_error(law, *self._test)
         theta_d = None if set_point is None else set_point(p)
-        return law, X_new, Y_new, p, wall, err, theta_d, end
+        return law, X_new, Y_new, p, wall, theta_d, end
 
     def _take(self, result: tuple, t: float) -> tuple[np.ndarray, Any]:
         """Adopt a :meth:`_retrain` result started at time t: (p, theta_d or None)."""
-        law, X_new, Y_new, p, wall, err, theta_d, end = result
+        law, X_new, Y_new, p, wall, theta_d, end = result
         self._rec["t_retrain"].append(t)
         self._rec["retrain_time_s"].append(wall)
         self._rec["candidates"].append(end - self._used_upto)
         self._rec["dataset_size"].append(law.n_points)
         self._adopt(law, X_new, Y_new, end)
-        if err is not None:
-            self._errs.append((err.rmse, err.rmse_norm, err.relative))
+        if self._test is not None:  # its test error when the records are read
+            self._unscored.append(law)
         return p, theta_d
 
     def _adopt(self, law: GPLaw, X: np.ndarray, Y: np.ndarray, end: int) -> None:
@@ -317,11 +321,18 @@ class OnlineLearner:
         """Wait for a background retrain and take its model: (p, theta_d or None)."""
         return self._take(fut.result(), fut.t_retrain)
 
-    def _record_error(self) -> None:
+    def _record_error(self, law: GPLaw | None = None) -> None:
+        """The test error of ``law`` (default: the learner's) appended to the records."""
         if self._test is None:
             return
-        ev = prediction_error(self.law, *self._test)
+        ev = prediction_error(self.law if law is None else law, *self._test)
         self._errs.append((ev.rmse, ev.rmse_norm, ev.relative))
+
+    def _score(self) -> None:
+        """The test errors of the GPs adopted since the last call, in their order."""
+        for law in self._unscored:
+            self._record_error(law)
+        self._unscored.clear()
 
     def history(self) -> dict[str, np.ndarray]:
         """Arrays for the /learning group. R = retrains done, n joints:
@@ -329,6 +340,7 @@ class OnlineLearner:
         included, test evaluation excluded); candidates (R,) points available at each
         retrain; dataset_size (R+1,) GP training points, [0] = initial; test_rmse (R+1, n)
         [Nm], test_rmse_norm (R+1,) [Nm], test_relative (R+1,) (only with a test set)."""
+        self._score()
         out = {
             k: np.asarray(v, dtype=float if k != "dataset_size" else np.int64)
             for k, v in self._rec.items()

@@ -9,7 +9,7 @@ the candidates gathered since the last one, the index of the snapshot and the ra
 generator's state; the child runs the same :meth:`OnlineLearner._retrain
 <flexjoint.learning.online.OnlineLearner._retrain>`, adopts its result into its mirror (as
 the loop adopts it ``retrain_delay`` steps later) and sends back the new GP's data, its
-parameters, the test error, the set point and the generator's state after its draws. Same
+parameters, the set point and the generator's state after its draws. Same
 code and the same libraries in both processes (a fork): the runs equal the thread's bit for
 bit (test).
 
@@ -26,7 +26,6 @@ a future whose ``result()`` is :meth:`_retrain`'s tuple (``OnlineLearner.start_r
 
 from __future__ import annotations
 
-import dataclasses
 import pickle
 import select
 from typing import Any
@@ -46,7 +45,7 @@ def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
         learner._Y.extend(Y)
         learner.rng.bit_generator.state = state
         try:
-            law, X_new, Y_new, p, wall, err, theta_d, end = learner._retrain(end, set_point)
+            law, X_new, Y_new, p, wall, theta_d, end = learner._retrain(end, set_point)
         except Exception as e:  # noqa: BLE001 - raised in the parent
             try:
                 conn.send(("error", pickle.dumps(e), f"{type(e).__name__}: {e}"))
@@ -54,9 +53,7 @@ def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
                 conn.send(("error", None, f"{type(e).__name__}: {e}"))
             continue
         learner._adopt(law, X_new, Y_new, end)  # (the parent: `retrain_delay` steps later)
-        if err is not None:  # the parent keeps the test error's summary only
-            err = dataclasses.replace(err, err=err.err[:0])
-        reply = (law.data, X_new, Y_new, p, wall, err, theta_d, end)
+        reply = (law.data, X_new, Y_new, p, wall, theta_d, end)
         conn.send(("ok", reply, learner.rng.bit_generator.state))
 
 
@@ -64,13 +61,9 @@ def _warm_up(learner: Any, set_point: Any) -> None:
     """A retrain's work once, its result dropped, while the parent arms its controller: a
     forked child's first writes copy the pages it shares with its parent (without this the
     first retrains' results came 1.5-2.4 ms after the 5 steps they had). The refit on the
-    learner's own data, the test error and the set point; nothing of the mirror changes."""
-    from .evaluate import prediction_error
-
+    learner's own data and the set point; nothing of the mirror changes."""
     try:
         law = learner.law.with_data(learner._X, learner._Yd)
-        if learner._test is not None:
-            prediction_error(law, *learner._test)
         if set_point is not None:
             set_point(law.params())
     except Exception:  # noqa: BLE001 - the real retrains report their own failures
@@ -208,10 +201,10 @@ class RetrainProcess:
             if isinstance(exc, BaseException):
                 raise exc
             raise ChildProcessError(f"the retrain process failed: {text}")
-        (data, X_new, Y_new, p, wall, err, theta_d, end), state = reply[1], reply[2]
+        (data, X_new, Y_new, p, wall, theta_d, end), state = reply[1], reply[2]
         L = self.learner
         L.rng.bit_generator.state = state
-        return L.law.sibling(data), X_new, Y_new, p, wall, err, theta_d, end
+        return L.law.sibling(data), X_new, Y_new, p, wall, theta_d, end
 
     def _lose(self, why: str) -> None:
         """The child ended or hung mid-run: the retrain it had runs in this process (the

@@ -401,7 +401,7 @@ def _same_retrain(a: tuple, b: tuple) -> None:
     """Two results of OnlineLearner._retrain equal bit for bit (parameters, data, set point)."""
     for i in (1, 2, 3):  # X_new, Y_new, p
         np.testing.assert_array_equal(a[i], b[i])
-    assert a[7] == b[7]  # end
+    assert a[6] == b[6]  # end
 
 
 @pytest.mark.parametrize("how", ["killed", "hung"])
