@@ -574,3 +574,41 @@ def test_a_retrain_process_reply_is_taken_in_ahead_a_stage_a_step(setting, robot
 
         monkeypatch.setattr(retrain_process, "receive", no_wait)
         _same_retrain(fut.result(), twin._retrain(20))
+
+
+def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
+    configs_dir, model_and_data, monkeypatch
+):
+    """Problem.set_point_solver (the set point a retrain worker computes, numpy only): Newton
+    with a batched forward-difference Jacobian, the equilibrium of the GP packed in p to
+    SET_POINT_TOL of the CasADi-based solve the loop uses (robot.theta_d), for the model's
+    own parameters and for perturbed ones (a retrain's), without scipy's root finder; where
+    Newton does not get there (no iterations allowed) hybr gives it, within the same."""
+    import scipy.optimize
+
+    from flexjoint.config import load
+    from flexjoint.control.problem import Problem
+    from flexjoint.experiments.simulate import _build
+
+    SET_POINT_TOL = 1e-9  # [rad] both within 1e-6 of the torque's scale in residual, a GP's
+    # rounding floor 1e-10-1e-8 Nm at a stiffness of ~1e3 Nm/rad: 1e-11-1e-13 rad apart
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        [f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+         f"scenario.predictor.model={model_and_data[0]}"],
+    )  # fmt: skip
+    robot, law, prob, _ = _build(cfg, None, None, solver=False)
+    solve = prob.set_point_solver()
+    p0 = law.params()
+    rng = np.random.default_rng(3)
+    ps = (p0, p0 * (1.0 + 1e-5 * rng.standard_normal(p0.size)))  # (1e-3: no equilibrium near)
+    want = [robot.theta_d(prob.q_d, law, p) for p in ps]  # (the loop's solve: CasADi + hybr)
+    roots = []
+    root = scipy.optimize.root
+    monkeypatch.setattr(scipy.optimize, "root", lambda *a, **k: roots.append(1) or root(*a, **k))
+    for p, w in zip(ps, want):
+        np.testing.assert_allclose(solve(p), w, rtol=0, atol=SET_POINT_TOL)
+    assert not roots  # (Newton got there: no hybr)
+    monkeypatch.setattr(Problem, "NEWTON_STEPS", 0)
+    np.testing.assert_allclose(solve(ps[1]), want[1], rtol=0, atol=SET_POINT_TOL)
+    assert roots
