@@ -217,7 +217,8 @@ class Problem:
         return self.box_steps if self.box_eps > 0 else 0
 
     NEWTON_STEPS = 8  # the set point's Newton iterations before hybr takes over
-    FD_STEP = 1e-7  # [rad] its finite-difference step (relative to 1 + |z|)
+    FD_STEP = 1e-5  # [rad] its finite-difference step (relative to 1 + |z|; at 1e-7 a GP's
+    # rounding, 1e-10-1e-8 Nm, made the Jacobian noise in retrains: Newton did not converge)
 
     def set_point_solver(self) -> Any:
         """A callable p -> theta_d (n,) (or None where it finds none) in numpy and scipy only,
@@ -226,10 +227,11 @@ class Problem:
 
         Newton's method from the initial deflection, each iteration one batched evaluation
         of the law at z and at z + h e_i (the Jacobian by forward differences), until the
-        residual is within 1e-9 of the torque's scale or the step below 1e-12 rad (MINPACK's
+        residual is within 1e-9 of the torque's scale or the step below 1e-10 rad (MINPACK's
         hybr without a Jacobian took 12 evaluations, 0.54 ms for a 20-point GP, 1.7-3.8 ms in
-        a retrain process on a slow VM; this 0.23-0.26 ms); hybr where Newton does not get
-        there. Accepted, as before, where the residual is within 1e-6 of the scale."""
+        a retrain process on a slow VM; this 0.23-0.26 and 0.53-0.79 ms); hybr where Newton
+        does not get there. Accepted, as before, where the residual is within 1e-6 of the
+        scale."""
         import scipy.optimize
 
         law = self.law
@@ -255,8 +257,9 @@ class Problem:
                 except np.linalg.LinAlgError:
                     return None
                 z = z - dz
-                if np.abs(dz).max() <= 1e-12 * (1.0 + float(np.abs(z).max())):
-                    return z  # (the residual's floor reached: judged below)
+                if np.abs(dz).max() <= 1e-10 * (1.0 + float(np.abs(z).max())):
+                    return z  # (a retrained GP's rounding floor, 1e-8-3e-7 Nm, reached: the
+                    # step 1e-10 rad or less, 1e-7 Nm at 1e3 Nm/rad; judged below)
             return None
 
         def solve(p: np.ndarray) -> np.ndarray | None:
