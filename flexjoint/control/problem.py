@@ -227,11 +227,10 @@ class Problem:
 
         Newton's method from the initial deflection, each iteration one batched evaluation
         of the law at z and at z + h e_i (the Jacobian by forward differences), until the
-        residual is within 1e-9 of the torque's scale or the step below 1e-10 rad (MINPACK's
-        hybr without a Jacobian took 12 evaluations, 0.54 ms for a 20-point GP, 1.7-3.8 ms in
-        a retrain process on a slow VM; this 0.23-0.26 and 0.53-0.79 ms); hybr where Newton
-        does not get there. Accepted, as before, where the residual is within 1e-6 of the
-        scale."""
+        residual is within 1e-9 of the torque's scale or stops halving (MINPACK's hybr without
+        a Jacobian took 12 evaluations, 0.54 ms for a 20-point GP, 1.7-3.8 ms in a retrain
+        process on a slow VM; this 0.23-0.26 and 0.5-0.8 ms); hybr where Newton does not get
+        there. Accepted, as before, where the residual is within 1e-6 of the scale."""
         import scipy.optimize
 
         law = self.law
@@ -244,22 +243,23 @@ class Problem:
         steps = np.vstack([np.zeros(n), np.eye(n)])  # (n + 1, n): z, then z + h e_i
 
         def newton(p: np.ndarray) -> np.ndarray | None:
-            z = z0.copy()
+            z, last = z0.copy(), np.inf
+            best = z
             for _ in range(self.NEWTON_STEPS):
                 h = self.FD_STEP * (1.0 + float(np.abs(z).max()))
                 F = law.numpy_with(z + h * steps, p) - target  # (n + 1, n)
                 if not np.all(np.isfinite(F)):
                     return None
-                if np.abs(F[0]).max() <= 1e-9 * scale:  # (a GP's own rounding: 1e-10-1e-8)
+                res = float(np.abs(F[0]).max())
+                if res <= 1e-9 * scale:  # (a GP's own rounding: 1e-10-1e-8 Nm)
                     return z
+                if res > 0.5 * last:  # no more Newton's progress: a retrained GP's rounding
+                    return best  # floor (1e-8-3e-7 Nm) reached; the best iterate (judged below)
+                best, last = z, res
                 try:
-                    dz = np.linalg.solve((F[1:] - F[0]).T / h, F[0])
+                    z = z - np.linalg.solve((F[1:] - F[0]).T / h, F[0])
                 except np.linalg.LinAlgError:
                     return None
-                z = z - dz
-                if np.abs(dz).max() <= 1e-10 * (1.0 + float(np.abs(z).max())):
-                    return z  # (a retrained GP's rounding floor, 1e-8-3e-7 Nm, reached: the
-                    # step 1e-10 rad or less, 1e-7 Nm at 1e3 Nm/rad; judged below)
             return None
 
         def solve(p: np.ndarray) -> np.ndarray | None:
