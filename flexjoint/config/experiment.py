@@ -303,11 +303,16 @@ def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) 
         )
     if mpc.background_refresh is not None:
         L = mpc.background_refresh
-        if L < 1 or not mpc.prepare_every_step or L > mpc.hessian_refresh:
+        if (
+            L < 1
+            or not mpc.prepare_every_step
+            or L > mpc.hessian_refresh
+            or mpc.hessian_refresh < 2
+        ):
             raise ctx.error(
                 "mpc.background_refresh",
                 f"a refresh built on a worker L = {L} steps ahead needs prepare_every_step: "
-                f"true and 1 <= L <= hessian_refresh (got hessian_refresh = "
+                f"true and 1 <= L <= hessian_refresh >= 2 (got hessian_refresh = "
                 f"{mpc.hessian_refresh})",
                 other="mpc.prepare_every_step",
             )

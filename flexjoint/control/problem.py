@@ -243,19 +243,24 @@ class Problem:
         steps = np.vstack([np.zeros(n), np.eye(n)])  # (n + 1, n): z, then z + h e_i
 
         def newton(p: np.ndarray) -> np.ndarray | None:
+            """The root by Newton (None: hybr's turn): its best iterate once the residual is
+            within 1e-9 of the scale, or once it stops halving (a retrained GP's rounding
+            floor, 1e-8-3e-7 Nm) with the best within the acceptance (1e-6 of the scale)."""
             z, last = z0.copy(), np.inf
-            best = z
+            best, best_res = z, np.inf
             for _ in range(self.NEWTON_STEPS):
                 h = self.FD_STEP * (1.0 + float(np.abs(z).max()))
                 F = law.numpy_with(z + h * steps, p) - target  # (n + 1, n)
                 if not np.all(np.isfinite(F)):
                     return None
                 res = float(np.abs(F[0]).max())
+                if res < best_res:
+                    best, best_res = z, res
                 if res <= 1e-9 * scale:  # (a GP's own rounding: 1e-10-1e-8 Nm)
                     return z
-                if res > 0.5 * last:  # no more Newton's progress: a retrained GP's rounding
-                    return best  # floor (1e-8-3e-7 Nm) reached; the best iterate (judged below)
-                best, last = z, res
+                if res > 0.5 * last:  # no more Newton's progress: the floor, or a stall
+                    return best if best_res <= 1e-6 * scale else None
+                last = res
                 try:
                     z = z - np.linalg.solve((F[1:] - F[0]).T / h, F[0])
                 except np.linalg.LinAlgError:

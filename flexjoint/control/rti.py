@@ -192,10 +192,11 @@ class RTIController(VarianceInTheLoop, Controller):
         self._age = 0  # steps since the QP's matrices were built (a refresh or a take-up)
         if background_refresh:
             lead = int(background_refresh)
-            if not (self.prepare_every_step and 1 <= lead <= self.hessian_refresh):
+            if not (self.prepare_every_step and 1 <= lead <= self.hessian_refresh >= 2):
                 raise ValueError(
                     "background_refresh L needs prepare_every_step and 1 <= L <= "
-                    f"hessian_refresh (got L = {lead}, hessian_refresh = {self.hessian_refresh})"
+                    f"hessian_refresh >= 2 (got L = {lead}, hessian_refresh = "
+                    f"{self.hessian_refresh})"
                 )
             if self.refresh_thread or self._var_g is not None:
                 raise ValueError("background_refresh excludes refresh_thread and variance_cost")
@@ -386,10 +387,12 @@ class RTIController(VarianceInTheLoop, Controller):
         """``background_refresh``: :meth:`_prepare` with the refreshes built on the worker
         (:mod:`~flexjoint.control.background`). The step a job is for takes it up and is a
         gradient step with the new matrices; a job is submitted once one is due (L steps
-        before a refresh, or at once after a new model) and none is pending; a refresh step
-        whose job comes later (submitted late) waits for it as a gradient step. Where no job
-        is pending at a refresh step (the first refresh after arming ran its own, a failure
-        dropped it) the step refreshes on this thread as without the worker."""
+        before a refresh, or at once after a new model; with L = hessian_refresh by the
+        preparation that takes the last one up) and none is pending; a refresh step whose
+        job comes later (submitted late: with L = hessian_refresh the first after arming,
+        taken up at step L + 1) waits for it as a gradient step. Where no job is pending at a
+        refresh step (a failure dropped it) the step refreshes on this thread as without the
+        worker."""
         bg = self._bg
         assert bg is not None
         self.background_time = 0.0

@@ -52,7 +52,8 @@ class OnlineLearner:
     robot: the robot (B and D_m for the labels); dt: sampling period [s]; rng: a
     ``numpy.random.Generator`` (selection ``random`` and hyperparameter restarts).
     test: a Dataset (X, psi_true) or a pair (X (k, n), psi (k, n)) for the fixed test error
-    recorded after each retrain; None records no test error.
+    of the initial GP and of each retrained one (computed when the records are read,
+    :meth:`history`, off the control path); None records no test error.
     """
 
     def __init__(
@@ -330,9 +331,8 @@ class OnlineLearner:
 
     def _score(self) -> None:
         """The test errors of the GPs adopted since the last call, in their order."""
-        for law in self._unscored:
-            self._record_error(law)
-        self._unscored.clear()
+        while self._unscored:  # (one at a time: an error midway leaves the rest to score)
+            self._record_error(self._unscored.pop(0))
 
     def history(self) -> dict[str, np.ndarray]:
         """Arrays for the /learning group. R = retrains done, n joints:

@@ -19,12 +19,17 @@ NEAR_SPREAD = 1e-5  # [rad] the loop with Hessians 4 periods older against the s
 
 
 class InlineExecutor:
-    """A ThreadPoolExecutor stand-in that runs each job at submission, on the caller's thread."""
+    """A ThreadPoolExecutor stand-in that runs each job at submission, on the caller's thread
+    (``background.started_pool`` patched to make one: the worker's pool). ``jobs``: the
+    submissions of all of them (that the stand-in was used)."""
+
+    jobs = 0
 
     def __init__(self, *args, **kwargs):
         pass
 
     def submit(self, fn, *args):
+        InlineExecutor.jobs += 1
         f: Future = Future()
         try:
             f.set_result(fn(*args))
@@ -68,9 +73,11 @@ def test_the_worker_computes_what_the_jobs_compute_inline(
             front.append(1)
         return lin(self, *a, **k)
 
-    monkeypatch.setattr(background, "ThreadPoolExecutor", InlineExecutor)
+    monkeypatch.setattr(background, "started_pool", lambda prefix: InlineExecutor())
     monkeypatch.setattr(condense.CondensedQP, "linearised", counted)
+    before = InlineExecutor.jobs
     inline = run(cfg)
+    assert InlineExecutor.jobs > before  # (the jobs ran inline: the stand-in was the pool)
     assert_same_loop(threaded, inline)
     if "backoff" in inline.solver.extra:
         assert np.count_nonzero(inline.solver.extra["backoff_time"]) > 0
@@ -139,8 +146,11 @@ def test_a_lead_of_hessian_refresh_submits_each_job_where_the_last_is_taken_up(
     assert len(taken) >= 70  # (300 steps, a take-up every 4th after arming: 74)
     later = [(k, step, last) for k, step, last in jobs if last is not None]
     assert later and all(step == k + 4 and k == last for k, step, last in later)
-    monkeypatch.setattr(background, "ThreadPoolExecutor", InlineExecutor)
-    assert_same_loop(threaded, run(cfg))
+    monkeypatch.setattr(background, "started_pool", lambda prefix: InlineExecutor())
+    before = InlineExecutor.jobs
+    inline = run(cfg)
+    assert InlineExecutor.jobs > before  # (the jobs ran inline)
+    assert_same_loop(threaded, inline)
     lead3 = run(load(base, [*sets, "mpc.background_refresh=3"]))
     dq = np.abs(threaded.trajectory.q - lead3.trajectory.q).max()
     assert 0 < dq < NEAR_SPREAD  # (0: the lead did nothing)
@@ -190,6 +200,7 @@ def _one_failed_preparation(configs_dir, monkeypatch, method, failing, sets) -> 
     [
         (["mpc.split_phases=true", BG], "needs prepare_every_step"),
         ([*EVERY, "mpc.hessian_refresh=3", BG], "1 <= L <= hessian_refresh"),
+        ([*EVERY, "mpc.hessian_refresh=1", "mpc.background_refresh=1"], "hessian_refresh >= 2"),
         ([*EVERY, "mpc.background_refresh=0"], "1 <= L <= hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
         ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),

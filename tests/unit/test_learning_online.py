@@ -612,3 +612,25 @@ def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
     monkeypatch.setattr(Problem, "NEWTON_STEPS", 0)
     np.testing.assert_allclose(solve(ps[1]), want[1], rtol=0, atol=SET_POINT_TOL)
     assert roots
+
+
+def test_a_stalled_set_point_newton_leaves_it_to_hybr(configs_dir, model_and_data):
+    """Where Newton stalls far from the root (here a law 50 atan(s (z - root)), started 2 / s
+    from it, where Newton overshoots), the worker's set point is hybr's: the root, not None."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import _build
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        [f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+         f"scenario.predictor.model={model_and_data[0]}"],
+    )  # fmt: skip
+    robot, law, prob, _ = _build(cfg, None, None, solver=False)
+    target = -robot.gravity(prob.q_d)
+    z0 = prob.q_d - prob.theta_d
+    s = 50.0  # [1/rad]
+    root = z0 + 2.0 / s  # (atan's Newton overshoots from over 1.39 / s away)
+    law.numpy_with = lambda z, p: target + 50.0 * np.arctan(s * (np.atleast_2d(z) - root))
+    theta_d = prob.set_point_solver()(law.params())
+    assert theta_d is not None
+    np.testing.assert_allclose(theta_d, prob.q_d - root, rtol=0, atol=1e-9)
