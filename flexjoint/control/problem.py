@@ -271,11 +271,11 @@ class Problem:
             def r(z: np.ndarray) -> np.ndarray:
                 return law.numpy_with(z[None, :], p)[0] - target
 
-            z = newton(p)
+            z = newton(p)  # (its root is within the acceptance and finite already)
             if z is None:
                 z = scipy.optimize.root(r, z0, method="hybr").x
-            if not np.all(np.isfinite(z)) or np.abs(r(z)).max() > 1e-6 * scale:
-                return None
+                if not np.all(np.isfinite(z)) or np.abs(r(z)).max() > 1e-6 * scale:
+                    return None
             return q_d - z
 
         return solve

@@ -576,6 +576,21 @@ def test_a_retrain_process_reply_is_taken_in_ahead_a_stage_a_step(setting, robot
         _same_retrain(fut.result(), twin._retrain(20))
 
 
+def _online_problem(configs_dir, model):
+    """(robot, the predictor's GP law, the problem) of the online scenario with ``model``,
+    nothing compiled."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import _build
+
+    cfg = load(
+        configs_dir / "experiments" / "case1_nominal.yaml",
+        [f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
+         f"scenario.predictor.model={model}"],
+    )  # fmt: skip
+    robot, law, prob, _ = _build(cfg, None, None, solver=False)
+    return robot, law, prob
+
+
 def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
     configs_dir, model_and_data, monkeypatch
 ):
@@ -586,18 +601,11 @@ def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
     Newton does not get there (no iterations allowed) hybr gives it, within the same."""
     import scipy.optimize
 
-    from flexjoint.config import load
     from flexjoint.control.problem import Problem
-    from flexjoint.experiments.simulate import _build
 
     SET_POINT_TOL = 1e-9  # [rad] both within 1e-6 of the torque's scale in residual, a GP's
     # rounding floor 1e-10-1e-8 Nm at a stiffness of ~1e3 Nm/rad: 1e-11-1e-13 rad apart
-    cfg = load(
-        configs_dir / "experiments" / "case1_nominal.yaml",
-        [f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
-         f"scenario.predictor.model={model_and_data[0]}"],
-    )  # fmt: skip
-    robot, law, prob, _ = _build(cfg, None, None, solver=False)
+    robot, law, prob = _online_problem(configs_dir, model_and_data[0])
     solve = prob.set_point_solver()
     p0 = law.params()
     rng = np.random.default_rng(3)
@@ -617,15 +625,8 @@ def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
 def test_a_stalled_set_point_newton_leaves_it_to_hybr(configs_dir, model_and_data):
     """Where Newton stalls far from the root (here a law 50 atan(s (z - root)), started 2 / s
     from it, where Newton overshoots), the worker's set point is hybr's: the root, not None."""
-    from flexjoint.config import load
-    from flexjoint.experiments.simulate import _build
 
-    cfg = load(
-        configs_dir / "experiments" / "case1_nominal.yaml",
-        [f"scenario={configs_dir / 'scenarios' / 'online_gp.yaml'}",
-         f"scenario.predictor.model={model_and_data[0]}"],
-    )  # fmt: skip
-    robot, law, prob, _ = _build(cfg, None, None, solver=False)
+    robot, law, prob = _online_problem(configs_dir, model_and_data[0])
     target = -robot.gravity(prob.q_d)
     z0 = prob.q_d - prob.theta_d
     s = 50.0  # [1/rad]
