@@ -216,67 +216,23 @@ class Problem:
         """K: prediction steps under the terminal box (0 without a box)."""
         return self.box_steps if self.box_eps > 0 else 0
 
-    NEWTON_STEPS = 8  # the set point's Newton iterations before hybr takes over
-    FD_STEP = 1e-5  # [rad] its finite-difference step (relative to 1 + |z|; at 1e-7 a GP's
-    # rounding, 1e-10-1e-8 Nm, made the Jacobian noise in retrains: Newton did not converge)
-
     def set_point_solver(self) -> Any:
         """A callable p -> theta_d (n,) (or None where it finds none) in numpy and scipy only,
         no CasADi: safe in a worker thread (a background retrain computes the new set point
-        off the control path). None if the law has no numpy evaluation with parameters.
-
-        Newton's method from the initial deflection, each iteration one batched evaluation
-        of the law at z and at z + h e_i (the Jacobian by forward differences), until the
-        residual is within 1e-9 of the torque's scale or stops halving (MINPACK's hybr without
-        a Jacobian took 12 evaluations, 0.54 ms for a 20-point GP, 1.7-3.8 ms in a retrain
-        process on a slow VM; this 0.23-0.26 and 0.5-0.8 ms); hybr where Newton does not get
-        there. Accepted, as before, where the residual is within 1e-6 of the scale."""
-        import scipy.optimize
+        off the control path). None if the law has no numpy evaluation with parameters. The
+        root of psi(z) = -g(q_d) from the initial deflection:
+        :func:`~flexjoint.model.equilibrium.numpy_deflection` (Newton, then hybr)."""
+        from ..model.equilibrium import numpy_deflection
 
         law = self.law
         if self.robot is None or law is None or not hasattr(law, "numpy_with"):
             return None
         target = -self.robot.gravity(self.q_d)  # psi(q_d - theta_d) must equal -g(q_d)
         q_d, z0 = self.q_d.copy(), (self.q_d - self.theta_d).copy()
-        scale = max(1.0, float(np.abs(target).max()))
-        n = z0.size
-        steps = np.vstack([np.zeros(n), np.eye(n)])  # (n + 1, n): z, then z + h e_i
-
-        def newton(p: np.ndarray) -> np.ndarray | None:
-            """The root by Newton (None: hybr's turn): its best iterate once the residual is
-            within 1e-9 of the scale, or once it stops halving (a retrained GP's rounding
-            floor, 1e-8-3e-7 Nm) with the best within the acceptance (1e-6 of the scale)."""
-            z, last = z0.copy(), np.inf
-            best, best_res = z, np.inf
-            for _ in range(self.NEWTON_STEPS):
-                h = self.FD_STEP * (1.0 + float(np.abs(z).max()))
-                F = law.numpy_with(z + h * steps, p) - target  # (n + 1, n)
-                if not np.all(np.isfinite(F)):
-                    return None
-                res = float(np.abs(F[0]).max())
-                if res < best_res:
-                    best, best_res = z, res
-                if res <= 1e-9 * scale:  # (a GP's own rounding: 1e-10-1e-8 Nm)
-                    return z
-                if res > 0.5 * last:  # no more Newton's progress: the floor, or a stall
-                    return best if best_res <= 1e-6 * scale else None
-                last = res
-                try:
-                    z = z - np.linalg.solve((F[1:] - F[0]).T / h, F[0])
-                except np.linalg.LinAlgError:
-                    return None
-            return None
 
         def solve(p: np.ndarray) -> np.ndarray | None:
-            def r(z: np.ndarray) -> np.ndarray:
-                return law.numpy_with(z[None, :], p)[0] - target
-
-            z = newton(p)  # (its root is within the acceptance and finite already)
-            if z is None:
-                z = scipy.optimize.root(r, z0, method="hybr").x
-                if not np.all(np.isfinite(z)) or np.abs(r(z)).max() > 1e-6 * scale:
-                    return None
-            return q_d - z
+            z = numpy_deflection(lambda Z: law.numpy_with(Z, p), target, z0)
+            return None if z is None else q_d - z
 
         return solve
 

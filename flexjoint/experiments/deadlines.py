@@ -94,7 +94,9 @@ def slow_spell(machine_ms: list | None, fastest_ms: float) -> bool:
     """A row's machine times ``machine_ms`` (:func:`machine_speed` before and after it [ms])
     say it ran in a slow spell: the slower of them over :data:`SLOW_SPELL` x ``fastest_ms``
     (the fastest in the bench or over its runs)."""
-    return bool(machine_ms) and max(machine_ms) > SLOW_SPELL * fastest_ms
+    if not machine_ms:
+        return False
+    return max(machine_ms) > SLOW_SPELL * fastest_ms
 
 
 def speed_summary(summary: dict) -> dict | None:

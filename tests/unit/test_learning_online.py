@@ -601,7 +601,7 @@ def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
     Newton does not get there (no iterations allowed) hybr gives it, within the same."""
     import scipy.optimize
 
-    from flexjoint.control.problem import Problem
+    from flexjoint.model import equilibrium
 
     SET_POINT_TOL = 1e-9  # [rad] both within 1e-6 of the torque's scale in residual, a GP's
     # rounding floor 1e-10-1e-8 Nm at a stiffness of ~1e3 Nm/rad: 1e-11-1e-13 rad apart
@@ -617,7 +617,7 @@ def test_the_worker_set_point_is_the_equilibrium_of_the_retrained_gp(
     for p, w in zip(ps, want):
         np.testing.assert_allclose(solve(p), w, rtol=0, atol=SET_POINT_TOL)
     assert not roots  # (Newton got there: no hybr)
-    monkeypatch.setattr(Problem, "NEWTON_STEPS", 0)
+    monkeypatch.setattr(equilibrium, "NEWTON_STEPS", 0)
     np.testing.assert_allclose(solve(ps[1]), want[1], rtol=0, atol=SET_POINT_TOL)
     assert roots
 
