@@ -279,6 +279,10 @@ def bench_command(
                 "online GP near-limit shared, chained+background interleaved, retrain process",
                 [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS],
             ),
+            (  # + the refresh on a worker thread, its condensing in C (stop 32)
+                "online GP near-limit shared, chained+background, compiled, retrain process",
+                [*BACKGROUND, *COMPILED, RETRAIN_PROCESS],
+            ),
         )
         taken_shared_online = [(label, more) for label, more in online_shared if taken(label)]
         if taken_shared_online:
@@ -344,6 +348,10 @@ def bench_command(
         # kernel value computed once in the NMPC's expression
         shared_rows: tuple[tuple[str, list[str]], ...] = (
             ("offline GP 100 shared, near-limit, every, chained", [*EVERY, *CHAINED]),
+            (  # the refresh on a worker thread, its condensing in C (stop 32)
+                "offline GP 100 shared, near-limit, chained+background, compiled",
+                [*EVERY, *CHAINED, *BACKGROUND, *COMPILED],
+            ),
             ("zero-order GP 100 shared, near-limit, every step", [*zo, *EVERY]),
             ("zero-order GP 100 shared, near-limit, chained", [*zo, *EVERY, *CHAINED]),
             (
@@ -362,6 +370,10 @@ def bench_command(
                 "zero-order GP 100 shared, near-limit, chained+background interleaved, "
                 "compiled + lapack",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *INTERLEAVED, *COMPILED, *LAPACK],
+            ),
+            (  # the refresh on a worker thread, its condensing in C (stop 32)
+                "zero-order GP 100 shared, near-limit, chained+background, compiled",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *COMPILED],
             ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]

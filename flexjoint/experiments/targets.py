@@ -53,6 +53,14 @@ SLOW_SPELL = 1.5
 # process, `bench --only re-solved --repeat 4`) it met in 4 against 1 (0 / 0, 1 / 0, 3 / 1),
 # 136 steps over against 291 (its second solve in time at 85-91 of 100 take-ups against 2-4):
 # it judges N = 100 since.
+# At stop 32 (the slow VM of stops 30-31) the near-limit GP 100 targets moved to new rows with
+# the refresh on a worker thread and its condensing in C ("..., chained+background,
+# compiled"): the in-line row's spread refresh doubles the work of 2 steps in 10 (0.51 and
+# 0.32-0.45 ms of preparation against 0.25), which a slow spell pushes over Ts, while the
+# worker leaves each step its gradient step. In 9 standalone runs of each (3 sets alternated,
+# one in the reverse order) and 3 `bench --only ... --repeat 3` runs: offline 56 against 504
+# and 19 against 199 steps over Ts (met in 1 against 1 of the bench's 3), zero-order 129
+# against 386 and 12 against 729 (met in 1 against 0) (docs/realtime.md, stop 32).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -64,7 +72,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
      "offline GP 100, background, paced (spin_c), pinned"),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
-     "offline GP 100 shared, near-limit, every, chained"),
+     "offline GP 100 shared, near-limit, chained+background, compiled"),
     ("online GP near-limit, retrains included (full or shared kernel)",
      lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
      "online GP near-limit shared, chained+background interleaved, retrain process"),
@@ -83,8 +91,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
             ("20", "near-limit",
              "zero-order GP 20, near-limit, chained+background, paced (spin_c), pinned"),
             ("100", "report", "zero-order GP 100, report, background, paced (spin_c), pinned"),
-            ("100", "near-limit", "zero-order GP 100 shared, near-limit, chained+background "
-             "interleaved, compiled + lapack"),
+            ("100", "near-limit",
+             "zero-order GP 100 shared, near-limit, chained+background, compiled"),
         )
     ),
 )  # fmt: skip
