@@ -141,6 +141,9 @@ class BackgroundRefresh:
             raise ValueError(f"background_worker must be one of {self.WORKERS}, got {worker!r}")
         self._pool: ThreadPoolExecutor | None = None
         self._job: Future | Pieces | None = None
+        # discarded jobs (and second solves) of the thread or the process, not waited for:
+        # the one worker thread runs them out before the next job, in order (drain() waits)
+        self._discarded: list[Future] = []
         self.step: int | None = None  # the step the pending job is for (None: none)
         self._submitted = -1  # the step whose preparation submitted the pending job
         self.process = worker == "process"  # the condensing in a worker process (start())
@@ -271,10 +274,14 @@ class BackgroundRefresh:
         return self.backend.solve(self.qp, False).iterations
 
     def drain(self) -> None:
-        """A discarded interleaved job's pieces left, run now (before the take-up's swap, a
-        new submission's references or the run's end): the thread's discard waits for its
-        job, whose factorisation and solve move the worker's DAQP workspace on."""
+        """The discarded jobs finished now (before the take-up's swap, a reset or the run's
+        end): an interleaved job's pieces left run, the thread's (or process's) discarded
+        jobs are waited for; each one's factorisation and solve move the worker's DAQP
+        workspace on, as where it had been taken up."""
         self.schedule.drain()
+        for job in self._discarded:
+            self._wait(job)
+        self._discarded.clear()
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
              variance: Any, inputs: tuple):  # fmt: skip
@@ -412,7 +419,7 @@ class BackgroundRefresh:
             self.discard()
             return None
         self._job, self.step = None, None
-        self.drain()  # (a discarded job first, as the thread's discard waited for it)
+        self.drain()  # (the discarded jobs first: the thread runs them before this one)
         if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
             while not job.done():  # piece never timed would wait for the take-up forever)
                 self.schedule.run_timed(job)
@@ -442,17 +449,22 @@ class BackgroundRefresh:
         self.process, self.kind = False, "thread"
 
     def discard(self) -> None:
-        """Forget the pending job (waited for: its buffers are reused). An interleaved job
-        drains instead: its pieces left run before the next job's (:meth:`advance`), so
-        that the worker's DAQP workspace moves on as with the thread, whatever the schedule
-        (its result is not used; an error in it is dropped, as the thread's)."""
+        """Forget the pending job and its second solve. Neither is waited for (until stop 32
+        the thread's was, and a retrain's hand-over waited ~1 ms for the job it dropped): the
+        one worker thread runs them out before the next job, which alone writes what the
+        loop takes up, so the numbers are those of a wait (:meth:`drain` waits, before a
+        take-up, a reset, the end). An interleaved job drains likewise: its pieces left run
+        before the next job's (:meth:`advance`), so that the worker's DAQP workspace moves on
+        as with the thread, whatever the schedule. A discarded job's result is not used; an
+        error in it is dropped."""
         job = self._job
         if isinstance(job, Pieces):
             self.schedule.discard(job)  # (an older one first: they share the worker's buffers)
-        elif job is not None:
-            self._wait(job)
-        self._wait_resolved()  # (the worker's workspace: the next job's)
-        self._job, self.step = None, None
+        elif job is not None and not job.done():
+            self._discarded.append(job)
+        if self._resolved is not None and not self._resolved.done():
+            self._discarded.append(self._resolved)  # (the worker's workspace: the next job's)
+        self._job, self.step, self._resolved = None, None, None
 
     def _wait(self, job: Future | Pieces) -> None:
         """Wait for ``job``; the time goes to the controller's ``worker_wait`` (the control

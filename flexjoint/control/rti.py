@@ -237,7 +237,7 @@ class RTIController(VarianceInTheLoop, Controller):
         self.background_time = 0.0
         if self._bg is not None:
             self._bg.discard()
-            self._bg.drain()  # (an interleaved job's pieces left: now, as a thread's waited)
+            self._bg.drain()  # (the discarded jobs finished first)
             self._bg.start(x0)  # a worker process forks now, before the loop's clock starts
         self._bg_resubmit = self._took_up = False
 

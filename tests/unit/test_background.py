@@ -447,6 +447,37 @@ def test_the_worker_threads_run_before_the_clock(configs_dir):
         ctrl.close()
 
 
+def test_a_discarded_job_is_not_waited_for_until_the_next_take_up(configs_dir):
+    """A new model discards the pending job (``set_params``): the control thread goes on at
+    once (until stop 32 it waited for the job, ~1 ms at a retrain's hand-over), the job (and
+    its second solve) still runs out on the worker, and ``drain`` (a take-up, a reset, the
+    end) waits for it. A job held on an event stands in for a long one."""
+    import threading
+
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import _build
+
+    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", ["sim.duration=0.1", *EVERY, BG])
+    robot, _, ctrl, _ = _build(cfg, None, None)
+    x0 = robot.rest_state(np.asarray(cfg.case.q_start, dtype=float))
+    ctrl.reset(x0)
+    ctrl.standby(x0)
+    bg = ctrl._bg
+    go = threading.Event()
+    job = bg._pool.submit(go.wait, 30.0)  # (the worker busy until go)
+    after = bg._pool.submit(lambda: 1)  # a second solve queued behind it
+    bg._job, bg.step, bg._resolved = job, 7, after
+    ctrl.set_params(ctrl.prob.p.copy())  # a new model: the pending job discarded
+    assert bg._job is None and bg.step is None and bg._resolved is None
+    assert not job.done() and not go.is_set()  # the control thread did not wait for it
+    assert bg._discarded == [job, after]
+    assert ctrl._bg_resubmit  # the next preparation submits the new model's job
+    go.set()
+    bg.drain()  # waits for both
+    assert job.done() and after.done() and bg._discarded == []
+    ctrl.close()
+
+
 INTERLEAVED = "mpc.background_worker=interleaved"
 
 
