@@ -61,6 +61,13 @@ SLOW_SPELL = 1.5
 # one in the reverse order) and 3 `bench --only ... --repeat 3` runs: offline 56 against 504
 # and 19 against 199 steps over Ts (met in 1 against 1 of the bench's 3), zero-order 129
 # against 386 and 12 against 729 (met in 1 against 0) (docs/realtime.md, stop 32).
+# At stop 33 the zero-order GP 100 report target moved to its interleaved row with the pieces
+# in C and LAPACK ("zero-order GP 100, report, background interleaved, compiled + lapack"):
+# its paced worker-thread row missed at k = 3 mod 10, the period after each submission, where
+# the worker's numpy GP variance holds the GIL (a Python loop beside it ran at 0.13-0.16 of
+# its speed); the interleaved row's pieces run on the control thread, in the slack. In 6 runs
+# of both (`bench --only "zero-order GP 100, report" --repeat 3`, then the two rows alone
+# --repeat 3): 0 steps over Ts in all 6 against 16 / 5 / 11 / 9 / 13 / 13 (met 6 against 0).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -90,7 +97,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
             ("20", "report", "zero-order GP 20, report, background, paced (spin_c), pinned"),
             ("20", "near-limit",
              "zero-order GP 20, near-limit, chained+background, paced (spin_c), pinned"),
-            ("100", "report", "zero-order GP 100, report, background, paced (spin_c), pinned"),
+            ("100", "report",
+             "zero-order GP 100, report, background interleaved, compiled + lapack"),
             ("100", "near-limit",
              "zero-order GP 100 shared, near-limit, chained+background, compiled"),
         )

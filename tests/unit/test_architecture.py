@@ -416,8 +416,9 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
 
 
-ZO100_REPORT = "zero-order GP 100, report, background, paced (spin_c), pinned"  # (recommended
-ARM_3R = "3R arm, background, paced (spin_c), pinned"  # rows, test_bench_targets_are_judged...)
+# (recommended rows, test_bench_targets_are_judged_on_their_recommended_rows)
+ZO100_REPORT = "zero-order GP 100, report, background interleaved, compiled + lapack"
+ARM_3R = "3R arm, background, paced (spin_c), pinned"
 
 
 def test_bench_targets_are_judged_on_their_recommended_rows():
