@@ -25,7 +25,8 @@ from .experiment import (
     state_weight,
     validate_robot,
 )
-from .schema import ConfigError, Context, read_yaml
+from .files import read_yaml
+from .schema import ConfigError, Context
 
 __all__ = [
     "Config",

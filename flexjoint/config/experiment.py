@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
+from .files import apply_overrides, read_sections
 from .mpc import (  # the mpc section
     MAX_ANGLE,
     LinkLimitsConfig,
@@ -41,12 +42,10 @@ from .schema import (
     ConfigError,
     Context,
     Vec,
-    apply_overrides,
     broadcast,
     check_name,
     parse_section,
     plain,
-    read_sections,
     spec,
     weight_matrix,
 )

@@ -31,6 +31,7 @@ from typing import Any, Literal
 import yaml
 
 from .experiment import MAX_ANGLE, MAX_STEPS
+from .files import read_sections
 from .robot import MAX_GP_POINTS, PriorConfig, RobotConfig, resolve_law, validate_robot
 from .schema import (
     ConfigError,
@@ -40,7 +41,6 @@ from .schema import (
     check_name,
     parse_section,
     plain,
-    read_sections,
     spec,
 )
 

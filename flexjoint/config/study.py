@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .schema import ConfigError, read_yaml
+from .files import read_yaml
+from .schema import ConfigError
 from .sweep import Point, Sweep, load_sweep, parse_sweep
 
 STUDY_KEYS = (

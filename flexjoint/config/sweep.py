@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from .schema import ConfigError, describe, read_yaml
+from .files import read_yaml
+from .schema import ConfigError, describe
 
 SECTION_AXES = ("robot", "mpc", "case", "scenario", "sim")
 SWEEP_KEYS = ("name", "base", "set", "run_name", "axes", "combine")

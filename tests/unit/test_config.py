@@ -5,7 +5,7 @@ import math
 import pytest
 
 from flexjoint.config import ConfigError, load
-from flexjoint.config.schema import parse_override
+from flexjoint.config.files import parse_override
 
 
 def test_default_experiment_loads(configs_dir):
