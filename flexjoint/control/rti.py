@@ -192,7 +192,11 @@ class RTIController(VarianceInTheLoop, Controller):
         self._age = 0  # steps since the QP's matrices were built (a refresh or a take-up)
         if background_refresh:
             lead = int(background_refresh)
-            if not (self.prepare_every_step and 1 <= lead <= self.hessian_refresh >= 2):
+            if not (
+                self.prepare_every_step
+                and 1 <= lead <= self.hessian_refresh
+                and self.hessian_refresh >= 2
+            ):
                 raise ValueError(
                     "background_refresh L needs prepare_every_step and 1 <= L <= "
                     f"hessian_refresh >= 2 (got L = {lead}, hessian_refresh = "
