@@ -36,6 +36,7 @@ import numpy as np
 
 from ..config.learning import GPConfig
 from ..config.robot import MAX_GP_POINTS
+from . import gp_expression
 from .gp import (
     ARRAYS,
     EPS_R2,
@@ -45,9 +46,13 @@ from .gp import (
     cholesky_factors,
     gp_mean_numpy,
     gp_variance_numpy,
-    input_dims,
     solve_alpha,
     variance_evaluator,
+)
+from .gp_expression import (
+    KERNEL_SCALE,
+    param_size,
+    unpack_params,
 )
 from .gp_sklearn import export_sklearn, fit_sklearn
 
@@ -79,110 +84,6 @@ def residual(prior: Any, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     if prior is None or Y.shape[0] == 0:
         return Y
     return Y - prior.numpy(np.atleast_2d(np.asarray(X, dtype=float)))
-
-
-_SCALE = {"rbf": 1.0 / np.sqrt(2.0), "matern32": np.sqrt(3.0), "matern52": np.sqrt(5.0)}
-
-
-def _rho(kernel: str, r2):
-    """The kernel's correlation rho of the module docstring at squared scaled distances r2
-    (a CasADi SX or MX row)."""
-    import casadi as ca
-
-    if kernel == "rbf":
-        return ca.exp(-r2)
-    a = ca.sqrt(r2 + EPS_R2)
-    return (1 + a) * ca.exp(-a) if kernel == "matern32" else (1 + a + a**2 / 3) * ca.exp(-a)
-
-
-def _build_function(structure: str, kernel: str, n: int, M: int):
-    """SX Function psi(z (n,), p (n_params,)) -> (n,) for the folded layout of the module
-    docstring."""
-    import casadi as ca
-
-    d = input_dims(structure, n)
-    z = ca.SX.sym("z", n)
-    p = ca.SX.sym("p", param_size(structure, n, M))
-    off = 0
-    Xw = []  # per output: (d, M), column i = scaled training input i
-    for _ in range(n):
-        Xw.append(ca.reshape(p[off : off + M * d], d, M))
-        off += M * d
-    beta = []
-    for _ in range(n):
-        beta.append(p[off : off + M])
-        off += M
-    w = ca.reshape(p[off : off + n * d], d, n)  # column j = input scale of output j
-    off += n * d
-    ym = p[off : off + n]
-    outs = []
-    k: Any = None
-    for j in range(n):
-        if k is None or structure != "shared":  # shared: output 0's kernel row serves all
-            zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]  # (d,)
-            r2 = (zj[0] - Xw[j][0, :]) ** 2
-            for r in range(1, d):
-                r2 = r2 + (zj[r] - Xw[j][r, :]) ** 2  # (1, M)
-            k = _rho(kernel, r2)
-        outs.append(ca.mtimes(k, beta[j]) + ym[j])
-    return ca.Function(
-        f"gp_{structure}_{kernel}_{M}", [z, p], [ca.vertcat(*outs)], ["z", "p"], ["psi"]
-    )
-
-
-def _build_variance_function(structure: str, kernel: str, n: int, M: int):
-    """MX Function var(z, p, pv) -> (n,) of :meth:`GPLaw.variance_function`."""
-    import casadi as ca
-
-    d = input_dims(structure, n)
-    z = ca.MX.sym("z", n)
-    p = ca.MX.sym("p", param_size(structure, n, M))
-    pv = ca.MX.sym("pv", n * M * M + 2 * n)
-    wo = M * n * d + M * n  # offset of the input scales in p
-    w = ca.reshape(p[wo : wo + n * d], d, n)
-    outs = []
-    quad: Any = None
-    for j in range(n):
-        a_j, b_j = pv[n * M * M + j], pv[n * M * M + n + j]
-        if quad is not None and structure == "shared":  # one kernel: the same |V k|^2
-            outs.append(ca.fmax(a_j - b_j * quad, 0))
-            continue
-        Xw = ca.reshape(p[j * M * d : (j + 1) * M * d], d, M)  # column i: scaled input i
-        zj = z[j] * w[0, j] if structure == "per_joint" else z * w[:, j]
-        diff = ca.repmat(zj, 1, M) - Xw
-        r2 = ca.sum1(diff * diff)  # (1, M)
-        k = _rho(kernel, r2)
-        V = ca.reshape(pv[j * M * M : (j + 1) * M * M], M, M)
-        v = ca.mtimes(V, k.T)
-        quad = ca.dot(v, v)
-        outs.append(ca.fmax(a_j - b_j * quad, 0))
-    return ca.Function(
-        f"gpvar_{structure}_{kernel}_{M}",
-        [z, p, pv],
-        [ca.vertcat(*outs)],
-        ["z", "p", "pv"],
-        ["var"],
-    )
-
-
-def param_size(structure: str, n: int, max_points: int) -> int:
-    """n_params of a GPLaw: M n d (inputs) + M n (weights) + n d (scales) + n (means)."""
-    d = input_dims(structure, n)
-    return max_points * n * d + max_points * n + n * d + n
-
-
-def _unpack(p: np.ndarray, structure: str, n: int, M: int):
-    d = input_dims(structure, n)
-    off = 0
-    Xw = []
-    for _ in range(n):
-        Xw.append(p[off : off + M * d].reshape(M, d))
-        off += M * d
-    beta = p[off : off + n * M].reshape(n, M)
-    off += n * M
-    w = p[off : off + n * d].reshape(n, d)
-    off += n * d
-    return Xw, beta, w, p[off : off + n]
 
 
 class GPLaw:
@@ -247,7 +148,7 @@ class GPLaw:
     def function(self):
         """The CasADi Function psi(z, p) (built once, shared by retrained copies)."""
         if self._fn is None:
-            self._fn = _build_function(
+            self._fn = gp_expression.mean_function(
                 self.data.structure, self.data.kernel, self.n, self.max_points
             )
         return self._fn
@@ -281,7 +182,7 @@ class GPLaw:
         if p.size != self.n_params:
             raise ValueError(f"p must have {self.n_params} entries, got {p.size}")
         d0, n = self.data, self.n
-        Xw, beta, w, ym = _unpack(p, d0.structure, n, self.max_points)
+        Xw, beta, w, ym = unpack_params(p, d0.structure, n, self.max_points)
         z = np.asarray(z, dtype=float)
         Z = np.atleast_2d(z)
         out = np.empty((Z.shape[0], n))
@@ -348,7 +249,7 @@ class GPLaw:
         scaled training inputs) and :meth:`variance_params` pv. MX (dense matrix products):
         an SX graph would have M^2 nodes per output. Built once per GPLaw family."""
         if getattr(self, "_var_fn", None) is None:
-            self._var_fn = _build_variance_function(
+            self._var_fn = gp_expression.variance_function(
                 self.data.structure, self.data.kernel, self.n, self.max_points
             )
         return self._var_fn
@@ -428,7 +329,7 @@ class GPLaw:
     # --- internals ----------------------------------------------------------------------------
     def _pack(self) -> np.ndarray:
         d, M, n = self.data, self.max_points, self.data.n
-        w = _SCALE[d.kernel] / d.lengthscales  # (n, d)
+        w = KERNEL_SCALE[d.kernel] / d.lengthscales  # (n, d)
         blocks = []
         for j in range(n):
             Xj = np.zeros((M, d.d))
