@@ -68,6 +68,14 @@ SLOW_SPELL = 1.5
 # its speed); the interleaved row's pieces run on the control thread, in the slack. In 6 runs
 # of both (`bench --only "zero-order GP 100, report" --repeat 3`, then the two rows alone
 # --repeat 3): 0 steps over Ts in all 6 against 16 / 5 / 11 / 9 / 13 / 13 (met 6 against 0).
+# At stop 34 the two zero-order GP 20 targets moved to their interleaved rows ("zero-order GP
+# 20, <design>, background interleaved"), for the same reason: their paced worker-thread rows
+# missed at k = 3 mod 10 too. In 6 runs of the four rows (`bench --only` the four, --repeat 3,
+# twice; the machine 2.7-3.0 ms at its fastest, one run in a slow spell): report 0 steps over
+# Ts in all 6 against 1 / 3 / 0 / 3 / 0 / 0 (met 6 against 3), near-limit 0 in all 6 against
+# 2 / 0 / 3 / 12 / 0 / 1 (met 6 against 2; stop 33's 3 runs: 0 / 0 / 0 against 4 / 0 / 0);
+# the interleaved rows' latency p99 0.08-0.15 ms, max 0.12-0.23 (the paced rows' 0.12-0.56,
+# 0.42-2.04).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -94,9 +102,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
          and "SoR" not in s, {"p50": 0.6, "p99": 1.0, "max": 1.0}, rec)
         for m, d, rec in (
-            ("20", "report", "zero-order GP 20, report, background, paced (spin_c), pinned"),
-            ("20", "near-limit",
-             "zero-order GP 20, near-limit, chained+background, paced (spin_c), pinned"),
+            ("20", "report", "zero-order GP 20, report, background interleaved"),
+            ("20", "near-limit", "zero-order GP 20, near-limit, background interleaved"),
             ("100", "report",
              "zero-order GP 100, report, background interleaved, compiled + lapack"),
             ("100", "near-limit",
