@@ -75,7 +75,11 @@ SLOW_SPELL = 1.5
 # Ts in all 6 against 1 / 3 / 0 / 3 / 0 / 0 (met 6 against 3), near-limit 0 in all 6 against
 # 2 / 0 / 3 / 12 / 0 / 1 (met 6 against 2; stop 33's 3 runs: 0 / 0 / 0 against 4 / 0 / 0);
 # the interleaved rows' latency p99 0.08-0.15 ms, max 0.12-0.23 (the paced rows' 0.12-0.56,
-# 0.42-2.04).
+# 0.42-2.04). The GP 100 report target moved to its interleaved row ("offline GP 100,
+# background interleaved") too: in 7 runs of both (`bench --only` the two, --repeat 3, then
+# --repeat 4) 0 steps over Ts in all 7 against 0 / 1 / 0 / 0 / 0 / 0 / 0 (met 7 against 6;
+# the paced row had 2 / 0 / 0 in the stop's `--targets --repeat 3`), latency max 0.12-0.22 ms
+# against 0.16-0.55 (lower in 7 of 7).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -84,7 +88,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("report design, GP 100 points",
      lambda s: s.startswith("offline GP") and "100" in s and "near-limit" not in s
      and "SoR" not in s, {"p50": 0.1, "max": 1.0},
-     "offline GP 100, background, paced (spin_c), pinned"),
+     "offline GP 100, background interleaved"),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
      "offline GP 100 shared, near-limit, chained+background, compiled"),
