@@ -375,6 +375,16 @@ def bench_command(
                 "zero-order GP 100 shared, near-limit, chained+background, compiled",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *COMPILED],
             ),
+            # the two worker-thread rows with the threads pinned apart (stop 34: their misses
+            # at the job's first periods, the control thread off its CPU)
+            (
+                "offline GP 100 shared, near-limit, chained+background, compiled, pinned",
+                [*EVERY, *CHAINED, *BACKGROUND, *COMPILED, *PINNED],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background, compiled, pinned",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *COMPILED, *PINNED],
+            ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]
         if taken_shared:
