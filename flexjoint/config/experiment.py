@@ -29,6 +29,7 @@ from .mpc import (  # the mpc section
     PDConfig,
     StateWeights,
     UncertaintyConfig,
+    validate_mpc,
 )
 from .reference import ReferenceConfig, reference_case, resolve_reference
 from .robot import (  # the robot section
@@ -261,115 +262,6 @@ def input_weight(R: Any, n: int, ctx: Context | None = None, path: str = "") -> 
     return weight_matrix(R, n, ctx, path, definite=True)
 
 
-def _validate_limits(mpc: MPCConfig, case: CaseConfig, pred: Any, ctx: Context) -> None:
-    """Link limits and the uncertainty mode: what they need and where the robot starts."""
-    lim = mpc.link_limits
-    if lim is not None:
-        if mpc.solver != "rti":
-            raise ctx.error("mpc.link_limits", "link limits need solver rti", other="mpc.solver")
-        for i, (lo, hi) in enumerate(zip(lim.lower, lim.upper)):
-            if not lo < hi:
-                raise ctx.error(
-                    "mpc.link_limits.lower",
-                    f"joint {i + 1}: lower {lo:g} rad must be below upper {hi:g} rad",
-                )
-        for key, q in (("q_start", case.q_start), ("q_goal", case.q_goal)):
-            for i, (lo, hi, v) in enumerate(zip(lim.lower, lim.upper, q)):
-                if not lo <= v <= hi:
-                    raise ctx.error(
-                        f"case.{key}",
-                        f"joint {i + 1}: {v:g} rad is outside the link limits [{lo:g}, {hi:g}]",
-                        other="mpc.link_limits.lower",
-                    )
-    if mpc.split_phases and (mpc.solver != "rti" or mpc.qp_solver != "daqp"):
-        raise ctx.error(
-            "mpc.split_phases",
-            "split phases need solver rti with qp_solver daqp (its factorisation is kept)",
-            other="mpc.solver",
-        )
-    if mpc.prepare_every_step and not mpc.split_phases:
-        raise ctx.error(
-            "mpc.prepare_every_step",
-            "preparing every step needs split_phases: true",
-            other="mpc.split_phases",
-        )
-    if mpc.refresh_thread and not (mpc.prepare_every_step and mpc.hessian_refresh >= 3):
-        raise ctx.error(
-            "mpc.refresh_thread",
-            "a refresh's rollout on a second thread needs prepare_every_step: true and "
-            f"hessian_refresh >= 3 (got {mpc.hessian_refresh})",
-            other="mpc.prepare_every_step",
-        )
-    if mpc.background_refresh is not None:
-        L = mpc.background_refresh
-        if (
-            L < 1
-            or not mpc.prepare_every_step
-            or L > mpc.hessian_refresh
-            or mpc.hessian_refresh < 2
-        ):
-            raise ctx.error(
-                "mpc.background_refresh",
-                f"a refresh built on a worker L = {L} steps ahead needs prepare_every_step: "
-                f"true and 1 <= L <= hessian_refresh >= 2 (got hessian_refresh = "
-                f"{mpc.hessian_refresh})",
-                other="mpc.prepare_every_step",
-            )
-        if mpc.refresh_thread:
-            raise ctx.error(
-                "mpc.background_refresh",
-                "background_refresh builds the whole refresh on the worker: drop "
-                "refresh_thread (its rollout only)",
-                other="mpc.refresh_thread",
-            )
-        if mpc.uncertainty is not None and (mpc.uncertainty.variance_cost or 0) > 0:
-            raise ctx.error(
-                "mpc.background_refresh",
-                "background_refresh does not take the cautious cost (variance_cost > 0)",
-                other="mpc.uncertainty.variance_cost",
-            )
-    if mpc.background_worker is not None and mpc.background_refresh is None:
-        raise ctx.error(
-            "mpc.background_worker",
-            "where the background refresh runs: needs background_refresh",
-            other="mpc.background_refresh",
-        )
-    if mpc.background_resolve and (
-        mpc.background_refresh is None
-        or mpc.background_refresh < 4
-        or (mpc.background_worker or "thread") != "thread"
-    ):
-        raise ctx.error(
-            "mpc.background_resolve",
-            "needs background_refresh >= 4 on a thread (background_worker: thread)",
-            other="mpc.background_refresh",
-        )
-    if mpc.pd is not None and mpc.solver != "pd":
-        raise ctx.error(
-            "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"
-        )
-    unc = mpc.uncertainty
-    if unc is not None and unc.variance_cost:
-        if mpc.solver != "rti":
-            raise ctx.error("mpc.uncertainty.variance_cost", "needs solver rti", other="mpc.solver")
-        if pred is None or pred.law != "gp":
-            raise ctx.error(
-                "mpc.uncertainty.variance_cost",
-                "needs a GP predictor (scenario.predictor.law: gp): its variance is the cost",
-            )
-    if unc is not None and unc.mode == "zero_order":
-        if mpc.solver != "rti":
-            raise ctx.error(
-                "mpc.uncertainty.mode", "zero_order needs solver rti", other="mpc.solver"
-            )
-        if pred is None or pred.law != "gp":
-            raise ctx.error(
-                "mpc.uncertainty.mode",
-                "zero_order needs a GP predictor (scenario.predictor.law: gp): its variance "
-                "is what is propagated",
-            )
-
-
 def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config:
     n = cfg.robot.n_links
     robot = validate_robot(cfg.robot, ctx)
@@ -430,7 +322,7 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
             f"must be 1 with qp_solver {mpc.qp_solver} (the fixed-Hessian steps need daqp)",
             other="mpc.qp_solver",
         )
-    _validate_limits(mpc, case, pred, ctx)
+    validate_mpc(mpc, case, pred, ctx)
     sim = cfg.sim
     dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
     if dt_pred < sim.dt * (1 - 1e-9):

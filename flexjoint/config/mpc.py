@@ -3,18 +3,19 @@
 Its classes (:class:`MPCConfig` and the parts it holds: weights, the LQR terminal cost, the
 terminal box, link limits, the GP's variance in the loop, IPOPT's and the PD baseline's
 settings) are read by :func:`flexjoint.config.experiment.load` like every section, and checked
-against the rest of the experiment there (``_validate``).
+against each other and the rest of the experiment by :func:`validate_mpc` (which the
+experiment's validation calls).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
-from .schema import Vec, spec
+from .schema import Context, Vec, spec
 
 MAX_ANGLE = 4 * math.pi  # rad: set points and limits within two turns either way
 PD_KP, PD_KD = 500.0, 80.0  # the baseline's default gains (tuned: see PDConfig's docstring)
@@ -291,3 +292,116 @@ class MPCConfig:
     uncertainty: UncertaintyConfig | None = spec(
         None, omit_if_none=True, doc="the GP's variance in the loop (rti, predictor law gp)"
     )
+
+
+def validate_mpc(mpc: MPCConfig, case: Any, pred: Any, ctx: Context) -> None:
+    """The ``mpc`` section checked against itself and the rest of the experiment (ConfigError,
+    one line): link limits (ordered, holding the case's start and goal: ``case`` with q_start
+    and q_goal), the real-time options and what each needs (split phases, every step
+    prepared, the refresh's thread, the background refresh, its worker and second solve),
+    the PD gains, and the GP's variance in the loop (a GP predictor ``pred``, solver rti)."""
+    lim = mpc.link_limits
+    if lim is not None:
+        if mpc.solver != "rti":
+            raise ctx.error("mpc.link_limits", "link limits need solver rti", other="mpc.solver")
+        for i, (lo, hi) in enumerate(zip(lim.lower, lim.upper)):
+            if not lo < hi:
+                raise ctx.error(
+                    "mpc.link_limits.lower",
+                    f"joint {i + 1}: lower {lo:g} rad must be below upper {hi:g} rad",
+                )
+        for key, q in (("q_start", case.q_start), ("q_goal", case.q_goal)):
+            for i, (lo, hi, v) in enumerate(zip(lim.lower, lim.upper, q)):
+                if not lo <= v <= hi:
+                    raise ctx.error(
+                        f"case.{key}",
+                        f"joint {i + 1}: {v:g} rad is outside the link limits [{lo:g}, {hi:g}]",
+                        other="mpc.link_limits.lower",
+                    )
+    if mpc.split_phases and (mpc.solver != "rti" or mpc.qp_solver != "daqp"):
+        raise ctx.error(
+            "mpc.split_phases",
+            "split phases need solver rti with qp_solver daqp (its factorisation is kept)",
+            other="mpc.solver",
+        )
+    if mpc.prepare_every_step and not mpc.split_phases:
+        raise ctx.error(
+            "mpc.prepare_every_step",
+            "preparing every step needs split_phases: true",
+            other="mpc.split_phases",
+        )
+    if mpc.refresh_thread and not (mpc.prepare_every_step and mpc.hessian_refresh >= 3):
+        raise ctx.error(
+            "mpc.refresh_thread",
+            "a refresh's rollout on a second thread needs prepare_every_step: true and "
+            f"hessian_refresh >= 3 (got {mpc.hessian_refresh})",
+            other="mpc.prepare_every_step",
+        )
+    if mpc.background_refresh is not None:
+        L = mpc.background_refresh
+        if (
+            L < 1
+            or not mpc.prepare_every_step
+            or L > mpc.hessian_refresh
+            or mpc.hessian_refresh < 2
+        ):
+            raise ctx.error(
+                "mpc.background_refresh",
+                f"a refresh built on a worker L = {L} steps ahead needs prepare_every_step: "
+                f"true and 1 <= L <= hessian_refresh >= 2 (got hessian_refresh = "
+                f"{mpc.hessian_refresh})",
+                other="mpc.prepare_every_step",
+            )
+        if mpc.refresh_thread:
+            raise ctx.error(
+                "mpc.background_refresh",
+                "background_refresh builds the whole refresh on the worker: drop "
+                "refresh_thread (its rollout only)",
+                other="mpc.refresh_thread",
+            )
+        if mpc.uncertainty is not None and (mpc.uncertainty.variance_cost or 0) > 0:
+            raise ctx.error(
+                "mpc.background_refresh",
+                "background_refresh does not take the cautious cost (variance_cost > 0)",
+                other="mpc.uncertainty.variance_cost",
+            )
+    if mpc.background_worker is not None and mpc.background_refresh is None:
+        raise ctx.error(
+            "mpc.background_worker",
+            "where the background refresh runs: needs background_refresh",
+            other="mpc.background_refresh",
+        )
+    if mpc.background_resolve and (
+        mpc.background_refresh is None
+        or mpc.background_refresh < 4
+        or (mpc.background_worker or "thread") != "thread"
+    ):
+        raise ctx.error(
+            "mpc.background_resolve",
+            "needs background_refresh >= 4 on a thread (background_worker: thread)",
+            other="mpc.background_refresh",
+        )
+    if mpc.pd is not None and mpc.solver != "pd":
+        raise ctx.error(
+            "mpc.pd", "gains of the baseline: only solver pd takes them", other="mpc.solver"
+        )
+    unc = mpc.uncertainty
+    if unc is not None and unc.variance_cost:
+        if mpc.solver != "rti":
+            raise ctx.error("mpc.uncertainty.variance_cost", "needs solver rti", other="mpc.solver")
+        if pred is None or pred.law != "gp":
+            raise ctx.error(
+                "mpc.uncertainty.variance_cost",
+                "needs a GP predictor (scenario.predictor.law: gp): its variance is the cost",
+            )
+    if unc is not None and unc.mode == "zero_order":
+        if mpc.solver != "rti":
+            raise ctx.error(
+                "mpc.uncertainty.mode", "zero_order needs solver rti", other="mpc.solver"
+            )
+        if pred is None or pred.law != "gp":
+            raise ctx.error(
+                "mpc.uncertainty.mode",
+                "zero_order needs a GP predictor (scenario.predictor.law: gp): its variance "
+                "is what is propagated",
+            )
