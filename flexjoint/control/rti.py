@@ -14,7 +14,10 @@ The state machine of :class:`RTIController`:
 
 The QP lives in :class:`~flexjoint.control.condense.CondensedQP` and is solved by a backend
 of :mod:`flexjoint.control.qp`; every solution is checked for feasibility here (solvers
-differ in what they report).
+differ in what they report). With ``split_phases`` each step is prepared after the torque of
+the one before and finished at the measurement (:class:`~.split_phases.SplitPhases`); the
+GP's variance in the loop is :class:`~.variance_loop.VarianceInTheLoop`'s. Both are mixed
+into the controller.
 """
 
 from __future__ import annotations
