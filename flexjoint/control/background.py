@@ -38,6 +38,7 @@ from ..io.child import ChildEnded
 from ..io.pool import started_pool
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered, bind_fused_gradient
+from .pages import touch_pages
 from .pieces import Pieces, PieceSchedule, exhaust
 from .problem import Problem
 from .qp import DAQPBackend
@@ -369,11 +370,20 @@ class BackgroundRefresh:
         """After arming (before the clock): the worker's DAQP workspace set up and its working
         set factorised on the loop's converged QP, so that the first job's solve is warm
         (cold, the first job took 5.6-7.8 ms against ~3 for the others); the helper thread
-        started (:func:`started_pool`)."""
+        started (:func:`started_pool`). The worker's own compiled functions run once
+        (:meth:`Buffered.warm`: their code, work memory and outputs faulted in) and its QP's
+        and backend's buffers are written once (:func:`touch_pages`), nothing changed: the
+        first job's pieces took 30-40 page faults each before (0.3-0.4 ms against 0.2)."""
+        for job in (*self._discarded, self._job, self._resolved):  # (a re-arming mid-run:
+            if isinstance(job, Future):  # no job of the thread may write these meanwhile)
+                wait([job])
+        touch_pages(self.qp, self.backend)
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
-        for part, _, _ in self._parts or ():  # (their code pages faulted in, on copies)
-            part.warm()
+        rollout = [part for part, _, _ in self._parts] if self._parts else [self._rollout]
+        for fn in (*rollout, self._predict, self._zo):
+            if fn is not None:
+                fn.warm()
         if not self.interleaved:
             self._start_helper()
 

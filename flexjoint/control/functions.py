@@ -96,14 +96,18 @@ class Buffered:
         return flat
 
     def warm(self) -> None:
-        """Run the Function once on copies of its current inputs, into buffers of its own:
+        """Run the Function once on its current inputs, its outputs put back as they were:
         nothing this object's caller reads changes. Before the clock: the first call of a
         compiled library's function faults its code pages in (the GP-laden gradient step's
-        first call in a loop took twice its time)."""
-        other = Buffered(self.fn)
-        for dst, src in zip(other.args, self.args):
-            dst[:] = src
-        other._trigger()
+        first call in a loop took twice its time), and the first call of this object its
+        own work memory and outputs (until stop 35 the call ran in a second object's
+        buffers: a background job's first rollout pieces then took 30-40 page faults each,
+        0.30-0.37 ms against 0.17-0.18 with the call here). Not while another thread
+        evaluates this object (they would share its work memory)."""
+        saved = [r.copy() for r in self.res]
+        self._trigger()
+        for r, s in zip(self.res, saved):
+            r[:] = s
 
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self._copy_to, args):

@@ -665,10 +665,11 @@ def test_buffered_bind_reads_and_writes_in_place_and_refuses_copies():
         f.bind({0: np.zeros((6, 2))[:, 0]}, {})
 
 
-def test_buffered_warm_runs_the_function_on_copies_and_changes_nothing():
+def test_buffered_warm_runs_the_function_and_changes_nothing():
     """``Buffered.warm`` (before the clock: the first call of a compiled function faults
-    its code in) evaluates on copies of the current inputs into buffers of its own: the
-    bound outputs keep what they held, and the next call gives what it gave before."""
+    its code and its work memory in) evaluates on the current inputs and puts the outputs
+    back: the bound outputs keep what they held, and the next call gives what it gave
+    before."""
     import casadi as ca
 
     from flexjoint.control.functions import Buffered
@@ -678,10 +679,38 @@ def test_buffered_warm_runs_the_function_on_copies_and_changes_nothing():
     src, out = np.array([0.1, 0.2, 0.3]), np.full(3, 7.0)
     f.bind({0: src}, {0: out})
     f.warm()
-    np.testing.assert_array_equal(out, 7.0)  # (its own buffers were written, not these)
+    np.testing.assert_array_equal(out, 7.0)  # (written by the call, then put back)
     np.testing.assert_array_equal(src, [0.1, 0.2, 0.3])
     f()
     np.testing.assert_array_equal(out, np.sin(src) + 1)
+
+
+def test_touch_pages_writes_every_page_and_changes_no_number():
+    """``touch_pages`` (before the clock: a buffer's pages mapped at their first write, not
+    in the loop) covers the arrays an object holds and those of the flexjoint objects it
+    holds, leaves read-only arrays and strided views alone, and changes no value."""
+    from flexjoint.control.condense import CondensedQP
+    from flexjoint.control.pages import PAGE, touch_pages
+
+    class Holder:
+        pass
+
+    rng = np.random.default_rng(0)
+    h = Holder()
+    h.big = rng.standard_normal(3 * PAGE)  # 24 pages' worth of float64
+    h.view = h.big[::2]  # strided: its base is the one touched
+    h.frozen = np.arange(10.0)
+    h.frozen.flags.writeable = False
+    h.qp = CondensedQP.__new__(CondensedQP)  # a flexjoint object one level down
+    h.qp.H = rng.standard_normal((40, 40))
+    before = {k: np.array(getattr(h, k)) for k in ("big", "view", "frozen")}
+    H0 = h.qp.H.copy()
+    covered = touch_pages(h)
+    assert covered == h.big.nbytes + h.qp.H.nbytes  # (not the view, not the read-only one)
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(h, k), v)
+    np.testing.assert_array_equal(h.qp.H, H0)
+    assert touch_pages(h, depth=0) == h.big.nbytes  # depth 0: the object's own arrays only
 
 
 def test_the_compiled_predictor_is_the_vm_one_bit_for_bit(model_and_data, configs_dir):
