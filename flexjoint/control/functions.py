@@ -105,9 +105,13 @@ class Buffered:
         0.30-0.37 ms against 0.17-0.18 with the call here). Not while another thread
         evaluates this object (they would share its work memory)."""
         saved = [r.copy() for r in self.res]
-        self._trigger()
-        for r, s in zip(self.res, saved):
-            r[:] = s
+        try:
+            self._trigger()
+        except RuntimeError:  # (CasADi's: a warm-up on inputs not set yet may fail; the
+            pass  # loop's own calls report their failures)
+        finally:
+            for r, s in zip(self.res, saved):
+                r[:] = s
 
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self._copy_to, args):
