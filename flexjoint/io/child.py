@@ -86,7 +86,16 @@ def send(proc: Any, conn: Any, msg: Any, what: str) -> None:
     """In the parent: ``msg`` to the child (plain pickle: the pipe's own ``send`` pickles
     with multiprocessing's reducers, which took 0.14 ms for a retrain's message against
     0.07 this way); a child that has gone raises ChildEnded."""
-    data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+    send_packed(proc, conn, pack(msg), what)
+
+
+def pack(msg: Any) -> bytes:
+    """A message as :func:`send` writes it (for :func:`send_packed`, a step later)."""
+    return pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def send_packed(proc: Any, conn: Any, data: bytes, what: str) -> None:
+    """:func:`send` of a message packed already (:func:`pack`)."""
     try:
         conn.send_bytes(data)
     except (BrokenPipeError, EOFError, OSError) as e:

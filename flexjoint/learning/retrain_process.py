@@ -32,7 +32,16 @@ from typing import Any
 
 import numpy as np
 
-from ..io.child import ChildEnded, can_fork, fork_child, messages, receive, send, stop_child
+from ..io.child import (
+    ChildEnded,
+    can_fork,
+    fork_child,
+    messages,
+    pack,
+    receive,
+    send_packed,
+    stop_child,
+)
 
 
 def _child_loop(learner: Any, set_point: Any, conn: Any) -> None:
@@ -75,24 +84,48 @@ WHAT = "the retrain process"  # (in its errors)
 
 class _Retrain:
     """The future of one retrain in the process: ``result()`` waits for it. ``advance()``
-    (the loop calls it once a step until the model's step) takes the reply in ahead of
-    time, one stage a step once it has come: its bytes read, unpickled, its law built. The
-    hand-over step then only adopts it (the whole hand-over in one step cost 0.48-0.64 ms:
-    reading 0.05, unpickling 0.11-0.16 and the law 0.07 of it, plus 0.06 for the poll)."""
+    (the loop calls it once a step until the model's step) sends the retrain, one stage a
+    step (the candidates stacked and pickled, then written to the pipe: 0.3 ms in the
+    submission's step until stop 35, each part 5-13x its time when warm), then takes the
+    reply in ahead of time, one stage a step once it has come: its bytes read, unpickled,
+    its law built. The hand-over step then only adopts it (the whole hand-over in one step
+    cost 0.48-0.64 ms: reading 0.05, unpickling 0.11-0.16 and the law 0.07 of it, plus 0.06
+    for the poll). The child gets the same message, two steps later: the same numbers."""
 
-    def __init__(self, owner: RetrainProcess):
+    def __init__(self, owner: RetrainProcess, message: tuple):
         self._owner = owner
         self._result: tuple | None = None
         self._error: BaseException | None = None
         self.t_retrain = 0.0  # set by OnlineLearner.start_retrain
+        self._out: tuple | bytes | None = message  # the retrain, not sent yet: (candidate
+        # rows Z, label rows Y, the snapshot's end, the generator's state), then packed
         self._stage = 0  # the reply: 0 not read, 1 its bytes read, 2 unpickled
         self._data: Any = None  # its bytes, then the message
 
+    def _post(self) -> bool:
+        """The next stage of sending the retrain, where it is not sent yet (True: one ran)."""
+        out = self._out
+        if out is None:
+            return False
+        if isinstance(out, tuple):
+            Z, Y, end, state = out
+            if Z:  # one array each (pickling 80 small arrays took 0.27 ms; np.array of
+                # the (n,) rows 25 us each, np.vstack 76: the same array)
+                Z, Y = np.array(Z), np.array(Y)
+            self._out = pack((Z, Y, end, state))
+            return True
+        self._out = None
+        self._owner._post(out)
+        return True
+
     def advance(self) -> None:
-        """One stage of taking the reply in, where it has come (else nothing)."""
+        """One stage of sending the retrain, or of taking the reply in where it has come
+        (else nothing)."""
         if self._result is not None or self._error is not None:
             return
         try:
+            if self._post():
+                return
             if self._stage == 0:
                 if self._owner._readable():
                     try:
@@ -111,6 +144,8 @@ class _Retrain:
         """The retrain's result (waited for), or its exception raised (every call)."""
         if self._result is None and self._error is None:
             try:
+                while self._post():  # (not sent yet: sent now)
+                    pass
                 if self._stage == 1:
                     self._data, self._stage = pickle.loads(self._data), 2
                 self._result = self._owner._receive(self._data if self._stage == 2 else None)
@@ -153,19 +188,23 @@ class RetrainProcess:
             raise RuntimeError("one retrain at a time: take the pending one first")
         if self._thread is not None:  # the process was lost: the retrains go on on a thread
             return self._thread.submit(fn, end, set_point)
-        Z: Any = L._Z[self._sent : end]
-        Y: Any = L._Y[self._sent : end]
-        if Z:  # one array each (pickling 80 small arrays took 0.27 ms; np.array of the
-            # (n,) rows 25 us each, np.vstack 76: the same array)
-            Z, Y = np.array(Z), np.array(Y)
+        # the candidates since the last retrain and the generator's state, taken now; the
+        # message is packed and sent by the future's next advance() calls (or its result())
+        message = (L._Z[self._sent : end], L._Y[self._sent : end], end, L.rng.bit_generator.state)
         self._end = end
-        self._pending = _Retrain(self)
-        try:
-            send(self._proc, self._conn, (Z, Y, end, L.rng.bit_generator.state), WHAT)
-        except ChildEnded as e:  # (gone already: this retrain runs when it is taken)
-            self._lose(str(e))
+        self._pending = _Retrain(self, message)
         self._sent = end
         return self._pending
+
+    def _post(self, data: bytes) -> None:
+        """A retrain's packed message to the child; a child that has gone leaves the
+        retrain to this process when it is taken (:meth:`_lose`)."""
+        if self._thread is not None or self._proc is None:
+            return  # (lost already: the pending retrain runs here)
+        try:
+            send_packed(self._proc, self._conn, data, WHAT)
+        except ChildEnded as e:
+            self._lose(str(e))
 
     def _readable(self) -> bool:
         """The child's reply has come (a poll without wait: a few us, where the pipe's own

@@ -546,9 +546,11 @@ def test_a_steps_label_is_motor_labels_bit_for_bit(setting, robot):
 
 
 def test_a_retrain_process_reply_is_taken_in_ahead_a_stage_a_step(setting, robot, monkeypatch):
-    """advance() (once a step before the model's step) reads the reply's bytes, unpickles
-    them and builds the law, one stage per call, once the reply has come; result() then
-    only adopts it (no wait on the pipe), with the numbers a wait would give."""
+    """advance() (once a step before the model's step) first sends the retrain (packed in
+    one call, written to the pipe in the next: nothing is sent at the submission), then
+    reads the reply's bytes, unpickles them and builds the law, one stage per call, once
+    the reply has come; result() then only adopts it (no wait on the pipe), with the
+    numbers a wait would give."""
     import time
 
     from flexjoint.learning import retrain_process
@@ -558,6 +560,11 @@ def test_a_retrain_process_reply_is_taken_in_ahead_a_stage_a_step(setting, robot
     other.close()
     with worker:
         fut = lrn.start_retrain(1.0, worker.submit)
+        assert isinstance(fut._out, tuple)  # (the submission: the message's parts only)
+        fut.advance()
+        assert isinstance(fut._out, bytes)  # packed
+        fut.advance()
+        assert fut._out is None and fut._stage == 0  # written to the pipe
         t_end = time.monotonic() + 10.0
         while not worker._readable() and time.monotonic() < t_end:
             fut.advance()  # (nothing until the reply has come)
