@@ -374,9 +374,8 @@ class BackgroundRefresh:
         (:meth:`Buffered.warm`: their code, work memory and outputs faulted in) and its QP's
         and backend's buffers are written once (:func:`touch_pages`), nothing changed: the
         first job's pieces took 30-40 page faults each before (0.3-0.4 ms against 0.2)."""
-        for job in (*self._discarded, self._job, self._resolved):  # (a re-arming mid-run:
-            if isinstance(job, Future):  # no job of the thread may write these meanwhile)
-                wait([job])
+        # (a re-arming mid-run: no job of the thread may write these meanwhile)
+        wait([j for j in (*self._discarded, self._job, self._resolved) if isinstance(j, Future)])
         touch_pages(self.qp, self.backend)
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)

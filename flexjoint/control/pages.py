@@ -34,7 +34,7 @@ def _touch(obj: Any, depth: int, seen: set[int]) -> int:
     if fields is None:
         return 0
     covered = 0
-    for v in list(fields.values()):
+    for v in fields.values():
         if isinstance(v, np.ndarray):
             if id(v) not in seen:
                 seen.add(id(v))

@@ -115,7 +115,7 @@ class _Retrain:
             self._out = pack((Z, Y, end, state))
             return True
         self._out = None
-        self._owner._post(out)
+        self._owner._write(out)
         return True
 
     def advance(self) -> None:
@@ -196,7 +196,7 @@ class RetrainProcess:
         self._sent = end
         return self._pending
 
-    def _post(self, data: bytes) -> None:
+    def _write(self, data: bytes) -> None:
         """A retrain's packed message to the child; a child that has gone leaves the
         retrain to this process when it is taken (:meth:`_lose`)."""
         if self._thread is not None or self._proc is None:
