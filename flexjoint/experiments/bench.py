@@ -385,6 +385,19 @@ def bench_command(
                 "zero-order GP 100 shared, near-limit, chained+background, compiled, pinned",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *COMPILED, *PINNED],
             ),
+            # ... with their condensing in a worker process (its own interpreter lock; the
+            # factorisation stays on the helper thread). Stop 36, `bench --only` these and the
+            # worker-thread rows `--repeat 3`: steps over Ts offline 2 / 3 / 1 against 1 / 1 /
+            # 0, zero-order 15 / 14 / 3 against 0 / 0 / 0 (unpaced, the job 1.0-1.9 ms p50
+            # against the thread's 0.5-1.4: a late job is waited for at its take-up)
+            (
+                "offline GP 100 shared, near-limit, chained+background process, compiled",
+                [*EVERY, *CHAINED, *BACKGROUND, *PROCESS, *COMPILED],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background process, compiled",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *PROCESS, *COMPILED],
+            ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]
         if taken_shared:
