@@ -333,6 +333,13 @@ def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config
         raise ctx.error(
             "sim.realtime_wait", "needs a paced loop (sim.realtime: true)", other="sim.realtime"
         )
+    if mpc.background_worker == "idle" and not sim.realtime:
+        raise ctx.error(
+            "mpc.background_worker",
+            "idle runs the jobs while the loop waits for its sample instants: needs a paced "
+            "loop (sim.realtime: true)",
+            other="sim.realtime",
+        )
     if mpc.horizon * dt_pred > sim.duration + 1e-12:
         raise ctx.error(
             "mpc.horizon",

@@ -229,7 +229,7 @@ class MPCConfig:
         "N = 100 on a slow VM: its second solve in time at 85-91 of 100 take-ups against "
         "2-4 with L = 9); not with refresh_thread or variance_cost",
     )
-    background_worker: Literal["thread", "process", "interleaved"] | None = spec(
+    background_worker: Literal["thread", "process", "interleaved", "idle"] | None = spec(
         None,
         omit_if_none=True,
         doc="rti + background_refresh: where the refresh's prediction, rollout, propagation "
@@ -240,7 +240,10 @@ class MPCConfig:
         "a daemonic Dask worker), or interleaved: on the control thread, in pieces "
         "(prediction, rollout, propagation, condensing, sensitivities, factorisation, solve) "
         "run in the periods' preparations after their own gradient steps, where the period "
-        "has room (one core, no lock shared; the same numbers as the thread)",
+        "has room (one core, no lock shared; the same numbers as the thread), or idle: on "
+        "the thread in the same pieces, each started only while the paced loop waits for "
+        "its next sample instant and where it fits there (needs sim.realtime; the control "
+        "thread never waits for Python's GIL behind the worker; the same numbers)",
     )
     background_resolve: bool | None = spec(
         None,

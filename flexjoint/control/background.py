@@ -23,11 +23,14 @@ The price against the plain spread: the Hessian and the rows are L periods older
 take effect (the gradient is exact in every step, so a fixed point is still the exact KKT
 point while no box row is active). The worker's numerical work is compiled CasADi, BLAS,
 LAPACK and DAQP, which release the GIL; its Python glue holds it for microseconds at a
-time (the loop sets the switch interval to 50 us while it runs).
+time (the loop sets the switch interval to 50 us while it runs). With ``background_worker:
+idle`` the thread runs the job's pieces only while the control thread waits for its next
+sample instant (:mod:`.idle_gate`), and never holds the lock while the control thread works.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from typing import Any
@@ -38,6 +41,7 @@ from ..io.child import ChildEnded
 from ..io.pool import started_pool
 from .condense import CondensedQP, stage_matrices
 from .functions import Buffered, bind_fused_gradient
+from .idle_gate import IdleGate
 from .pages import touch_pages
 from .pieces import Pieces, PieceSchedule, exhaust
 from .problem import Problem
@@ -88,7 +92,7 @@ class BackgroundRefresh:
     the periods between a job's submission and its take-up (1 <= L <= hessian_refresh; at
     L = hessian_refresh the preparation that takes a job up submits the next)."""
 
-    WORKERS = ("thread", "process", "interleaved")
+    WORKERS = ("thread", "process", "interleaved", "idle")
 
     RESOLVE_LEAD = 3  # ``resolve``: the periods before the take-up the worker solves again
     # ... or, where the job is not done by then, at the first preparation after it that finds
@@ -149,6 +153,10 @@ class BackgroundRefresh:
         self._submitted = -1  # the step whose preparation submitted the pending job
         self.process = worker == "process"  # the condensing in a worker process (start())
         self.interleaved = worker == "interleaved"  # the job in pieces on this thread
+        # idle: the job in pieces on the thread, each in a window of the control thread's
+        # wait for its sample instant (the loop opens and closes the gate)
+        self.idle = worker == "idle"
+        self.gate: IdleGate | None = IdleGate() if self.idle else None
         self.schedule = PieceSchedule()  # interleaved: where the pieces run (and a
         # discarded job draining)
         self.kind = worker
@@ -185,11 +193,7 @@ class BackgroundRefresh:
         var = ctrl._variance  # the variance in use now goes with the job (a retrain may
         # replace the controller's before the job reaches its propagation)
         if self.interleaved:  # its pieces run in the next preparations (advance())
-            split = 0 if self._parts is None else 1 + (self.qp.kernel is None)
-            total = 6 + (ctrl._zo is not None) + split  # prediction, rollout (in two
-            # parts), (propagation,) condensing (numpy: in two), sensitivities,
-            # factorisation, solve
-            self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), total)
+            self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), self._total())
         else:
             self._start_helper()
             assert self._pool is not None
@@ -198,8 +202,20 @@ class BackgroundRefresh:
                 msg = self._message(x0, taus, U, u_prev, p, inputs)
                 self._job = self._pool.submit(self._proc.run, msg)
             else:
-                self._job = self._pool.submit(self._run, x0, taus, U, u_prev, p, var, inputs)
+                run = self._run_idle if self.idle else self._run
+                self._job = self._pool.submit(run, x0, taus, U, u_prev, p, var, inputs)
         self.step, self._submitted = k + L, k
+
+    def _total(self) -> int:
+        """A job's pieces: prediction, rollout (in two parts), (propagation,) condensing
+        (numpy: in two), sensitivities, factorisation, solve."""
+        split = 0 if self._parts is None else 1 + (self.qp.kernel is None)
+        return 6 + (self.ctrl._zo is not None) + split
+
+    def _needed(self) -> contextlib.AbstractContextManager:
+        """While inside, the control thread waits for the worker's jobs: an idle worker's
+        run whatever the windows (:meth:`IdleGate.forced`)."""
+        return self.gate.forced() if self.gate is not None else contextlib.nullcontext()
 
     SLACK_MARGIN = 0.15  # of the control period kept free after the pieces (the loop's own
     # work after the preparation, and the estimate's error)
@@ -280,8 +296,9 @@ class BackgroundRefresh:
         jobs are waited for; each one's factorisation and solve move the worker's DAQP
         workspace on, as where it had been taken up."""
         self.schedule.drain()
-        for job in self._discarded:
-            self._wait(job)
+        with self._needed():
+            for job in self._discarded:
+                self._wait(job)
         self._discarded.clear()
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
@@ -291,6 +308,21 @@ class BackgroundRefresh:
         None, the propagation's time [s], the job's time [s])."""
         t0 = time.perf_counter()
         ok, S, t_prop = exhaust(self._pieces(x, taus, U, u_prev, p, variance, inputs))
+        return ok, S, t_prop, time.perf_counter() - t0
+
+    def _run_idle(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
+                  p, variance: Any, inputs: tuple):  # fmt: skip
+        """:meth:`_run` of ``background_worker: idle`` (worker thread): each piece started
+        where the gate has room for its estimated time (:meth:`IdleGate.wait_room`; the
+        estimates: :class:`PieceSchedule`'s, kept on this thread). The same numbers."""
+        t0 = time.perf_counter()
+        assert self.gate is not None
+        job = Pieces(self._pieces(x, taus, U, u_prev, p, variance, inputs), self._total())
+        est = self.schedule.piece_time
+        while not job.done():
+            self.gate.wait_room(est.get(job.pieces, 0.0))
+            self.schedule.run_timed(job)
+        ok, S, t_prop, _ = job.result()
         return ok, S, t_prop, time.perf_counter() - t0
 
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
@@ -374,8 +406,12 @@ class BackgroundRefresh:
         (:meth:`Buffered.warm`: their code, work memory and outputs faulted in) and its QP's
         and backend's buffers are written once (:func:`touch_pages`), nothing changed: the
         first job's pieces took 30-40 page faults each before (0.3-0.4 ms against 0.2)."""
+        if self.gate is not None:  # (open without an end until the loop's clock starts)
+            self.gate.release()
         # (a re-arming mid-run: no job of the thread may write these meanwhile)
-        wait([j for j in (*self._discarded, self._job, self._resolved) if isinstance(j, Future)])
+        jobs = [j for j in (*self._discarded, self._job, self._resolved) if isinstance(j, Future)]
+        with self._needed():
+            wait(jobs)
         touch_pages(self.qp, self.backend)
         if self.backend.factorise(qp):
             self.backend.solve(qp, False)
@@ -432,7 +468,8 @@ class BackgroundRefresh:
         if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
             while not job.done():  # piece never timed would wait for the take-up forever)
                 self.schedule.run_timed(job)
-        self._wait(job)
+        with self._needed():
+            self._wait(job)
         self._wait_resolved()
         try:
             ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
@@ -497,7 +534,8 @@ class BackgroundRefresh:
         self.discard()
         self.drain()
         if self._pool is not None:
-            self._pool.shutdown(wait=True)
+            with self._needed():
+                self._pool.shutdown(wait=True)
             self._pool = None
         if self._proc is not None:
             self._proc.close()

@@ -124,10 +124,10 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
             if err:  # (with a kernel: a note, a build without -march=native)
                 fallback = " (condensing in numpy)" if kernel is None else ""
                 errors.append(f"condense_kernel: {err}{fallback}")
-        # the interleaved refresh's rollout in two pieces: each half of the horizon by the
-        # same stage code (together the whole horizon's rollout, bit for bit; test)
+        # the interleaved (or idle) refresh's rollout in two pieces: each half of the horizon
+        # by the same stage code (together the whole horizon's rollout, bit for bit; test)
         parts: list | None = None
-        if background_refresh and background_worker == "interleaved" and prob.N >= 2:
+        if background_refresh and background_worker in ("interleaved", "idle") and prob.N >= 2:
             M1 = (prob.N + 1) // 2
             fns: dict[int, Any] = {}
             for M in sorted({M1, prob.N - M1}):
@@ -220,6 +220,12 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
         """A worker thread runs beside the loop (refresh_thread or background_refresh on a
         thread or a process; not interleaved)."""
         return self.refresh_thread or (self._bg is not None and not self._bg.interleaved)
+
+    @property
+    def idle_gate(self) -> Any:
+        """The gate of an idle worker (``background_worker: idle``: the paced loop opens it
+        while it waits for each sample instant), else None."""
+        return None if self._bg is None else self._bg.gate
 
     @property
     def logs_jobs(self) -> bool:

@@ -26,6 +26,7 @@ from .bench_options import (
     CHAINED,
     COMPILED,
     EVERY,
+    IDLE,
     INTERLEAVED,
     LAPACK,
     PACED,
@@ -346,6 +347,7 @@ def bench_command(
                         gp_row([*sets, *EVERY, *more], label)
         # the same data with one kernel for both outputs (train.gp.shared_kernel): each
         # kernel value computed once in the NMPC's expression
+        BG_10 = ["mpc.background_refresh=10"]  # (L = hessian_refresh)
         shared_rows: tuple[tuple[str, list[str]], ...] = (
             ("offline GP 100 shared, near-limit, every, chained", [*EVERY, *CHAINED]),
             (  # the refresh on a worker thread, its condensing in C (stop 32)
@@ -397,6 +399,39 @@ def bench_command(
             (
                 "zero-order GP 100 shared, near-limit, chained+background process, compiled",
                 [*zo, *EVERY, *CHAINED, *BACKGROUND, *PROCESS, *COMPILED],
+            ),
+            # paced as on a robot (stop 36): the worker thread's rows, and their twins with
+            # the job's pieces only in the control thread's waits for its sample instants
+            # (IDLE), also with L = 10 (ten waits for a job, not seven)
+            (
+                "offline GP 100 shared, near-limit, chained+background, compiled, paced (spin_c), "
+                "pinned",
+                [*EVERY, *CHAINED, *BACKGROUND, *COMPILED, *PACED, *PINNED, *SPIN_C],
+            ),
+            (
+                "offline GP 100 shared, near-limit, chained+background idle, compiled, paced "
+                "(spin_c), pinned",
+                [*EVERY, *CHAINED, *BACKGROUND, *IDLE, *COMPILED, *PACED, *PINNED, *SPIN_C],
+            ),
+            (
+                "offline GP 100 shared, near-limit, chained+background 10 idle, compiled, paced "
+                "(spin_c), pinned",
+                [*EVERY, *CHAINED, *BG_10, *IDLE, *COMPILED, *PACED, *PINNED, *SPIN_C],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background, compiled, paced "
+                "(spin_c), pinned",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *COMPILED, *PACED, *PINNED, *SPIN_C],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background idle, compiled, paced "
+                "(spin_c), pinned",
+                [*zo, *EVERY, *CHAINED, *BACKGROUND, *IDLE, *COMPILED, *PACED, *PINNED, *SPIN_C],
+            ),
+            (
+                "zero-order GP 100 shared, near-limit, chained+background 10 idle, compiled, "
+                "paced (spin_c), pinned",
+                [*zo, *EVERY, *CHAINED, *BG_10, *IDLE, *COMPILED, *PACED, *PINNED, *SPIN_C],
             ),
         )
         taken_shared = [(label, more) for label, more in shared_rows if taken(label)]

@@ -13,6 +13,9 @@ CHAINED = ["mpc.stage_jacobians=chained"]  # the law's Jacobian once per evaluat
 BACKGROUND = ["mpc.background_refresh=7"]  # the whole refresh on a worker, 7 periods ahead
 PROCESS = ["mpc.background_worker=process"]  # ... its condensing in a worker process
 INTERLEAVED = ["mpc.background_worker=interleaved"]  # ... in pieces on the control thread
+# ... in pieces on the thread, each only while the paced loop waits for its sample instant
+# (control/idle_gate.py; with PACED): the control thread never waits for the GIL behind it
+IDLE = ["mpc.background_worker=idle"]
 RETRAIN_PROCESS = "scenario.online.retrain_worker=process"  # online retrains in a process
 COMPILED = ["mpc.condensing=compiled"]  # a refresh's condensing in C (control/native.py)
 # LAPACK's Cholesky (in C with COMPILED) and DAQP given the QP with an identity Hessian: with
@@ -43,6 +46,7 @@ __all__ = [
     "BACKGROUND",
     "PROCESS",
     "INTERLEAVED",
+    "IDLE",
     "RETRAIN_PROCESS",
     "COMPILED",
     "LAPACK",

@@ -86,7 +86,12 @@ def _loop(
     solver ``set_point``."""
     delay = int(getattr(getattr(learner, "cfg", None), "retrain_delay", None) or 0)
     threads = bool(delay) or bool(getattr(ctrl, "uses_worker", False))
-    with _switch_interval(GIL_SWITCH) if threads else contextlib.nullcontext():
+    gate = getattr(ctrl, "idle_gate", None)
+    with contextlib.ExitStack() as stack:
+        if threads:
+            stack.enter_context(_switch_interval(GIL_SWITCH))
+        if gate is not None:  # an idle worker's: open for good when the loop ends
+            stack.callback(gate.release)
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
             pool=pool, delay=delay, pace=pace, set_point=set_point,
@@ -120,10 +125,16 @@ def _steps(
     split_log = getattr(log, "preparation_time", None)
     bg_log = getattr(log, "background_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
+    # an idle worker's gate (mpc.background_worker: idle): open while the loop waits
+    gate = getattr(ctrl, "idle_gate", None) if pace else None
     t_wall = time.perf_counter()
     for k in range(steps):
         if pace:
+            if gate is not None:
+                gate.open(t_wall + k * dt)
             _wait_until(t_wall + k * dt, pace)
+            if gate is not None:
+                gate.close()
         w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:

@@ -204,6 +204,7 @@ def _one_failed_preparation(configs_dir, monkeypatch, method, failing, sets) -> 
         ([*EVERY, "mpc.background_refresh=0"], "1 <= L <= hessian_refresh"),
         ([*EVERY, BG, "mpc.refresh_thread=true"], "drop refresh_thread"),
         ([*EVERY, "mpc.background_worker=process"], "needs background_refresh"),
+        ([*EVERY, BG, "mpc.background_worker=idle"], "needs a paced loop"),
     ],
 )
 def test_background_refresh_refuses_what_it_cannot_do(configs_dir, sets, match):
@@ -743,3 +744,113 @@ def test_a_job_done_late_is_solved_again_up_to_two_periods_before_its_take_up(
     b = run(load(base, [*sets, "mpc.background_resolve=true"]))
     assert len(leads) >= 25 and set(leads) == {BackgroundRefresh.RESOLVE_LAST}  # (30 jobs)
     np.testing.assert_allclose(b.trajectory.q, a.trajectory.q, rtol=0, atol=1e-9)
+
+
+IDLE = ["mpc.background_worker=idle", "sim.realtime=true", "sim.realtime_wait=spin_c"]
+
+
+@pytest.mark.parametrize("variant", ["report_rk4", "zero_order", "online", "online_discards"])
+def test_idle_jobs_compute_what_the_thread_computes(
+    configs_dir, model_and_data, variant, monkeypatch
+):
+    """``background_worker: idle``: each job's pieces on the worker thread, each started in
+    a window of the paced loop's wait for its sample instant (or at a take-up or drain that
+    needs it, forced): the closed loop, the back-offs and every solver record equal the
+    (unpaced) thread's bit for bit, also across retrains and with jobs discarded part-way;
+    pieces start in windows, not only forced; after the loop the gate is open for good."""
+    from flexjoint.config import load
+    from flexjoint.control import idle_gate
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    if variant == "online_discards":
+        sets = [*_sets("online", configs_dir, model_and_data), *EVERY]
+        sets += ["scenario.online.retrain_delay=3", "mpc.hessian_refresh=9"]
+        sets += ["mpc.background_refresh=8"]
+    else:
+        sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    threaded = run(load(base, sets))
+    starts = []  # per piece: started in a window (True) or forced / released (False)
+    gates = []
+    wait_room = idle_gate.IdleGate.wait_room
+
+    def recorded(self, estimate):
+        wait_room(self, estimate)
+        gates.append(self)
+        starts.append(not self._forced and self._end != float("inf"))
+
+    monkeypatch.setattr(idle_gate.IdleGate, "wait_room", recorded)
+    idle = run(load(base, [*sets, *IDLE]))
+    assert_same_loop(threaded, idle)
+    np.testing.assert_array_equal(
+        threaded.solver.extra["background_time"] > 0, idle.solver.extra["background_time"] > 0
+    )
+    assert idle.metrics["n_preparation_fail"] == 0 and idle.metrics["n_solver_fail"] == 0
+    # (each job's first piece waits for the window after its submission's step; how many
+    # of the others find room there is the machine's: not asserted)
+    assert len(starts) > 20 and any(starts)
+    gate = gates[-1]
+    assert gate._open and gate._end == float("inf")  # (released when the loop ended)
+
+
+def _in_thread(fn, *args):
+    """fn(*args) on a new thread, started; the thread and a list that gets True once fn
+    has returned."""
+    import threading
+
+    done: list[bool] = []
+
+    def run():
+        fn(*args)
+        done.append(True)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t, done
+
+
+WAKE = 0.5  # [s] the longest a test waits for a worker thread to see a change (it polls
+# every IdleGate.POLL = 5 ms and is notified at once: far less where the machine is not stalled)
+
+
+def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
+    """Released (before and after the loop), a piece starts at once; closed, it waits; a
+    window with room for its estimate lets it start; one opened while it waited lets it start
+    at its start whatever the room; one without room, looked at after a piece ended, does
+    not; forced, it starts while the gate is closed."""
+    import time
+
+    from flexjoint.control.idle_gate import IdleGate
+
+    gate = IdleGate()
+    t, done = _in_thread(gate.wait_room, 1.0)
+    t.join(WAKE)
+    assert done  # released: at once, whatever the estimate
+    gate.close()
+    t, done = _in_thread(gate.wait_room, 1e-4)
+    time.sleep(0.05)
+    assert not done  # closed: held
+    gate.open(time.perf_counter() + 10.0)  # a window with room
+    t.join(WAKE)
+    assert done
+    # a window without room for 1 s, open before the piece looks: held until the next one,
+    # which it starts whatever the room (a piece waits for one window at most)
+    gate.open(time.perf_counter() + 0.01)
+    t, done = _in_thread(gate.wait_room, 1.0)
+    time.sleep(0.05)
+    assert not done
+    gate.close()
+    gate.open(time.perf_counter() + 0.01)
+    t.join(WAKE)
+    assert done
+    gate.close()
+    t, done = _in_thread(gate.wait_room, 1e-4)
+    time.sleep(0.05)
+    assert not done
+    with gate.forced():  # a take-up waiting for the job
+        t.join(WAKE)
+        assert done
+    assert gate.waited > 0.0
+    gate.release()
+    assert gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY + IdleGate.MARGIN)
+    assert not gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY)
