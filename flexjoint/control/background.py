@@ -201,9 +201,13 @@ class BackgroundRefresh:
                 self.start()  # (normally done already, by the controller's reset)
                 msg = self._message(x0, taus, U, u_prev, p, inputs)
                 self._job = self._pool.submit(self._proc.run, msg)
+            elif self.idle:  # (its windows: the loop's waits before steps k + 1 .. k + L)
+                assert self.gate is not None
+                last = self.gate.window + L
+                args = (x0, taus, U, u_prev, p, var, inputs, last)
+                self._job = self._pool.submit(self._run_idle, *args)
             else:
-                run = self._run_idle if self.idle else self._run
-                self._job = self._pool.submit(run, x0, taus, U, u_prev, p, var, inputs)
+                self._job = self._pool.submit(self._run, x0, taus, U, u_prev, p, var, inputs)
         self.step, self._submitted = k + L, k
 
     def _total(self) -> int:
@@ -311,16 +315,18 @@ class BackgroundRefresh:
         return ok, S, t_prop, time.perf_counter() - t0
 
     def _run_idle(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
-                  p, variance: Any, inputs: tuple):  # fmt: skip
+                  p, variance: Any, inputs: tuple, last: int):  # fmt: skip
         """:meth:`_run` of ``background_worker: idle`` (worker thread): each piece started
         where the gate has room for its estimated time (:meth:`IdleGate.wait_room`; the
-        estimates: :class:`PieceSchedule`'s, kept on this thread). The same numbers."""
+        estimates: :class:`PieceSchedule`'s, kept on this thread), or at once where more
+        pieces are left than windows up to ``last`` (the last before its take-up). The
+        same numbers."""
         t0 = time.perf_counter()
         assert self.gate is not None
         job = Pieces(self._pieces(x, taus, U, u_prev, p, variance, inputs), self._total())
         est = self.schedule.piece_time
         while not job.done():
-            self.gate.wait_room(est.get(job.pieces, 0.0))
+            self.gate.wait_room(est.get(job.pieces, 0.0), job.total - job.pieces, last)
             self.schedule.run_timed(job)
         ok, S, t_prop, _ = job.result()
         return ok, S, t_prop, time.perf_counter() - t0

@@ -48,6 +48,7 @@ class IdleGate:
         self._window = 0  # windows opened so far
         self._forced = 0  # nested forced() contexts
         self.waited = 0.0  # [s] the worker's time waiting for room (its job's wall time)
+        self.late = 0  # pieces started at once, their job behind its windows (wait_room)
 
     def open(self, end: float) -> None:
         """The control thread is idle from now until ``end`` [s] (time.perf_counter)."""
@@ -84,11 +85,21 @@ class IdleGate:
         """A piece of ``estimate`` [s] started at ``now`` ends in time for ``end``."""
         return now + self.SAFETY * estimate + self.MARGIN <= end
 
-    def wait_room(self, estimate: float) -> None:
+    @property
+    def window(self) -> int:
+        """The windows opened so far (the one open now included)."""
+        return self._window
+
+    def wait_room(self, estimate: float, left: int = 1, last: int | None = None) -> None:
         """In the worker, before a piece estimated to take ``estimate`` [s]: return once it
         may start: in a window with room left for it, else at the start of the next window
         (the first look at a window that opened while it waited), or at once while forced
-        (or released)."""
+        (or released). ``left``: the job's pieces left, this one included, and ``last``: the
+        last window before the job's take-up (None: no such limit); where more pieces are
+        left than windows up to it (this one included), in the open window whatever the
+        room (``late`` counts these): one piece a window is all the rule above promises, and
+        a job not done at its take-up is waited for there (a step over Ts for sure, where a
+        piece past its window's end may cost the control thread only a wait for the GIL)."""
         t0 = time.perf_counter()
         with self._cv:
             seen = self._window  # (the window open now, if any, is not one's start)
@@ -96,6 +107,9 @@ class IdleGate:
                 if self._forced:
                     break
                 if self._open:
+                    if last is not None and left > last - self._window + 1:
+                        self.late += 1  # (behind: this window and the ones up to last)
+                        break
                     if seen != self._window:
                         break  # a window opened while it waited: its start (fit or not)
                     if self.fits(estimate, time.perf_counter(), self._end):

@@ -169,6 +169,12 @@ def bench_command(
                 "3R arm, background interleaved, compiled condensing",
                 [*EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED],
             ),
+            # the job's pieces only in the paced loop's waits (stop 36; the recommended
+            # row's twin, "3R arm, background, paced (spin_c), pinned")
+            (
+                "3R arm, background idle, paced (spin_c), pinned",
+                [*EVERY, *BACKGROUND, *IDLE, *PACED, *PINNED, *SPIN_C],
+            ),
         ):
             add(load(root / "3r_nominal.yaml", sets), label)
         # issue 13's "p99 <= 1 ms at N = 100" (2R, report design, horizon 100: 200 inputs):
@@ -190,6 +196,10 @@ def bench_command(
             (
                 "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved",
                 [*resolved, *SPIN_C, "mpc.background_refresh=10"],
+            ),
+            (  # (stop 36: the job's pieces only in the paced loop's waits; no second solve)
+                "2R, N = 100, background 10 idle, compiled condensing, paced (spin_c), pinned",
+                [*n100, "mpc.background_refresh=10", *COMPILED, *IDLE, *PACED, *PINNED, *SPIN_C],
             ),
         ):
             add(cfg.with_overrides(*sets), label)

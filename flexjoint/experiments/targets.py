@@ -80,6 +80,17 @@ SLOW_SPELL = 1.5
 # --repeat 4) 0 steps over Ts in all 7 against 0 / 1 / 0 / 0 / 0 / 0 / 0 (met 7 against 6;
 # the paced row had 2 / 0 / 0 in the stop's `--targets --repeat 3`), latency max 0.12-0.22 ms
 # against 0.16-0.55 (lower in 7 of 7).
+# At stop 36 the near-limit GP 100 pair and the 3R arm moved to paced rows whose worker runs
+# the job's pieces only while the loop waits for its sample instant (background_worker: idle,
+# control/idle_gate.py): on the worker-thread rows the control thread was blocked 0.2-0.5 ms
+# in the worst steps after each submission, waiting for the GIL behind the worker. The pair
+# with L = 10 (ten waits for a job; L = 7 had jobs late at their take-up before the gate let a
+# job behind its windows run whatever the room). In 10 runs of each (`bench --only` the rows,
+# --repeat 5, twice): offline 0 steps over Ts in all 10 against 0 / 0 / 1 / 1 / 0 / 0 / 0 /
+# 0 / 1 / 0 (the worker-thread row), zero-order 0 / 2 / 0 / 0 / 0 / 0 / 0 / 0 / 0 / 2 against
+# 1 / 1 / 0 / 1 / 0 / 0 / 0 / 1 / 1 / 0, latency p99 0.08-0.21 ms against 0.10-0.39 and max
+# 0.12-0.36 against 0.15-2.23; the 3R arm 0 in 8 of 8 either way, latency max 0.13-0.29 ms
+# against 0.18-0.55.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -91,7 +102,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
      "offline GP 100, background interleaved"),
     ("near-limit design, GP 100 points (full or shared kernel)",
      lambda s: s.startswith("offline GP 100") and "near-limit" in s, {"p50": 0.2, "max": 1.0},
-     "offline GP 100 shared, near-limit, chained+background, compiled"),
+     "offline GP 100 shared, near-limit, chained+background 10 idle, compiled, paced (spin_c), "
+     "pinned"),
     ("online GP near-limit, retrains included (full or shared kernel)",
      lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
      "online GP near-limit shared, chained+background interleaved, retrain process"),
@@ -100,7 +112,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
      "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
-     "3R arm, background, paced (spin_c), pinned"),
+     "3R arm, background idle, paced (spin_c), pinned"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
@@ -111,7 +123,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
             ("100", "report",
              "zero-order GP 100, report, background interleaved, compiled + lapack"),
             ("100", "near-limit",
-             "zero-order GP 100 shared, near-limit, chained+background, compiled"),
+             "zero-order GP 100 shared, near-limit, chained+background 10 idle, compiled, "
+             "paced (spin_c), pinned"),
         )
     ),
 )  # fmt: skip

@@ -255,6 +255,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background",
         "3R arm, background interleaved",
         "3R arm, background interleaved, compiled condensing",
+        "3R arm, background idle, paced (spin_c), pinned",
         "3R arm, background, paced (spin)",  # (the paced rows come last)
         "3R arm, background, paced (spin), pinned",  # (and their pinned twins after them)
         "3R arm, background, paced (spin_c), pinned",  # (then those with the wait in C)
@@ -418,7 +419,7 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
 
 # (recommended rows, test_bench_targets_are_judged_on_their_recommended_rows)
 ZO100_REPORT = "zero-order GP 100, report, background interleaved, compiled + lapack"
-ARM_3R = "3R arm, background, paced (spin_c), pinned"
+ARM_3R = "3R arm, background idle, paced (spin_c), pinned"
 
 
 def test_bench_targets_are_judged_on_their_recommended_rows():

@@ -774,8 +774,8 @@ def test_idle_jobs_compute_what_the_thread_computes(
     gates = []
     wait_room = idle_gate.IdleGate.wait_room
 
-    def recorded(self, estimate):
-        wait_room(self, estimate)
+    def recorded(self, estimate, *behind):
+        wait_room(self, estimate, *behind)
         gates.append(self)
         starts.append(not self._forced and self._end != float("inf"))
 
@@ -817,7 +817,8 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
     """Released (before and after the loop), a piece starts at once; closed, it waits; a
     window with room for its estimate lets it start; one opened while it waited lets it start
     at its start whatever the room; one without room, looked at after a piece ended, does
-    not; forced, it starts while the gate is closed."""
+    not; forced, it starts while the gate is closed; a job behind its windows starts its
+    piece in the open window."""
     import time
 
     from flexjoint.control.idle_gate import IdleGate
@@ -851,6 +852,18 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
         t.join(WAKE)
         assert done
     assert gate.waited > 0.0
+    # behind: more pieces left (3) than windows up to the take-up's last (this one and the
+    # next): it starts in the open window whatever the room, and is counted
+    gate.open(time.perf_counter() + 0.01)
+    t, done = _in_thread(gate.wait_room, 1.0, 3, gate.window + 1)
+    t.join(WAKE)
+    assert done and gate.late == 1
+    t, done = _in_thread(gate.wait_room, 1.0, 2, gate.window + 1)  # not behind: held
+    time.sleep(0.05)
+    assert not done and gate.late == 1
+    gate.close()
     gate.release()
+    t.join(WAKE)
+    assert done
     assert gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY + IdleGate.MARGIN)
     assert not gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY)
