@@ -175,6 +175,10 @@ def bench_command(
                 "3R arm, background idle, paced (spin_c), pinned",
                 [*EVERY, *BACKGROUND, *IDLE, *PACED, *PINNED, *SPIN_C],
             ),
+            (
+                "3R arm, background 10 idle, paced (spin_c), pinned",
+                [*EVERY, "mpc.background_refresh=10", *IDLE, *PACED, *PINNED, *SPIN_C],
+            ),
         ):
             add(load(root / "3r_nominal.yaml", sets), label)
         # issue 13's "p99 <= 1 ms at N = 100" (2R, report design, horizon 100: 200 inputs):

@@ -256,6 +256,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background interleaved",
         "3R arm, background interleaved, compiled condensing",
         "3R arm, background idle, paced (spin_c), pinned",
+        "3R arm, background 10 idle, paced (spin_c), pinned",
         "3R arm, background, paced (spin)",  # (the paced rows come last)
         "3R arm, background, paced (spin), pinned",  # (and their pinned twins after them)
         "3R arm, background, paced (spin_c), pinned",  # (then those with the wait in C)
