@@ -89,8 +89,8 @@ SLOW_SPELL = 1.5
 # --repeat 5, twice): offline 0 steps over Ts in all 10 against 0 / 0 / 1 / 1 / 0 / 0 / 0 /
 # 0 / 1 / 0 (the worker-thread row), zero-order 0 / 2 / 0 / 0 / 0 / 0 / 0 / 0 / 0 / 2 against
 # 1 / 1 / 0 / 1 / 0 / 0 / 0 / 1 / 1 / 0, latency p99 0.08-0.21 ms against 0.10-0.39 and max
-# 0.12-0.36 against 0.15-2.23; the 3R arm 0 in 8 of 8 either way, latency max 0.13-0.29 ms
-# against 0.18-0.55.
+# 0.12-0.36 against 0.15-2.23; the 3R arm 0 in 13 of 13 either way, latency max 0.13-0.29 ms
+# against 0.18-0.66 (docs/realtime.md, "In the loop's waits").
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
