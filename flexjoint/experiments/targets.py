@@ -80,7 +80,7 @@ SLOW_SPELL = 1.5
 # --repeat 4) 0 steps over Ts in all 7 against 0 / 1 / 0 / 0 / 0 / 0 / 0 (met 7 against 6;
 # the paced row had 2 / 0 / 0 in the stop's `--targets --repeat 3`), latency max 0.12-0.22 ms
 # against 0.16-0.55 (lower in 7 of 7).
-# At stop 36 the near-limit GP 100 pair and the 3R arm moved to paced rows whose worker runs
+# At stop 36 the near-limit GP 100 pair moved to paced rows whose worker runs
 # the job's pieces only while the loop waits for its sample instant (background_worker: idle,
 # control/idle_gate.py): on the worker-thread rows the control thread was blocked 0.2-0.5 ms
 # in the worst steps after each submission, waiting for the GIL behind the worker. The pair
@@ -89,8 +89,12 @@ SLOW_SPELL = 1.5
 # --repeat 5, twice): offline 0 steps over Ts in all 10 against 0 / 0 / 1 / 1 / 0 / 0 / 0 /
 # 0 / 1 / 0 (the worker-thread row), zero-order 0 / 2 / 0 / 0 / 0 / 0 / 0 / 0 / 0 / 2 against
 # 1 / 1 / 0 / 1 / 0 / 0 / 0 / 1 / 1 / 0, latency p99 0.08-0.21 ms against 0.10-0.39 and max
-# 0.12-0.36 against 0.15-2.23; the 3R arm 0 in 13 of 13 either way, latency max 0.13-0.29 ms
-# against 0.18-0.66 (docs/realtime.md, "In the loop's waits").
+# 0.12-0.36 against 0.15-2.23 (docs/realtime.md, "In the loop's waits"). The 3R arm's idle row
+# had 0 in 13 of 13 (`bench --only`) like its recommended row, latency max 0.13-0.29 ms against
+# 0.18-0.66, and judged it for two `--targets --repeat 5`: 1-2 steps over Ts in 3 of the 10
+# runs, each at a take-up (its job late there, the machine slower than in the 13), where its
+# recommended row had missed in 1 of the 18 `--targets` runs earlier in the stop (plain and
+# under SCHED_FIFO): its target (the period only) stays on the thread's row.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -112,7 +116,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
      "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
-     "3R arm, background idle, paced (spin_c), pinned"),
+     "3R arm, background, paced (spin_c), pinned"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s
