@@ -141,7 +141,10 @@ def test_a_killed_worker_does_not_lose_the_sweep(tmp_path):
 def test_ctrl_c_keeps_the_manifest_and_prints_no_worker_tracebacks(tmp_path):
     """Ctrl-C reaches the whole process group (driver and workers): exit 130, one line, the
     manifest of the finished points written, no KeyboardInterrupt tracebacks of the workers."""
-    p = _sweep(tmp_path, TINY.replace("0.03", "0.3") + "axes: {sim.seed: {seeds: 12}}\n")
+    # (200 points, not 12: still running at the interrupt whatever the machine's speed; with
+    # 12 this test failed in 2 of 6 full-suite runs at stop 36, message not kept, and passed
+    # in every run alone)
+    p = _sweep(tmp_path, TINY.replace("0.03", "0.3") + "axes: {sim.seed: {seeds: 200}}\n")
     out = tmp_path / "out"
     script = Path(sys.executable).with_name("flexjoint")
     cmd = [str(script)] if script.exists() else [sys.executable, "-m", "flexjoint.cli"]
