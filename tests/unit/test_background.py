@@ -482,6 +482,18 @@ def test_a_discarded_job_is_not_waited_for_until_the_next_take_up(configs_dir):
 INTERLEAVED = "mpc.background_worker=interleaved"
 
 
+def _piece_sets(variant, configs_dir, model_and_data):
+    """The --set items of a loop whose jobs run in pieces (interleaved, idle) against the
+    thread's: a loop variant with the background refresh, or ``online_discards``: retrains
+    while a job is pending, which discard it part-way (the thread's is waited for; a job in
+    pieces drains before the next)."""
+    if variant == "online_discards":
+        sets = [*_sets("online", configs_dir, model_and_data), *EVERY]
+        return [*sets, "scenario.online.retrain_delay=3", "mpc.hessian_refresh=9",
+                "mpc.background_refresh=8"]  # fmt: skip
+    return [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+
+
 @pytest.mark.parametrize(
     "variant", ["report_rk4", "zero_order", "online", "tracking", "online_discards"]
 )
@@ -502,13 +514,7 @@ def test_interleaved_jobs_compute_what_the_thread_computes(
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
-    if variant == "online_discards":  # retrains while a job is pending: it is discarded
-        # part-way (the thread's is waited for; an interleaved one drains before the next)
-        sets = [*_sets("online", configs_dir, model_and_data), *EVERY]
-        sets += ["scenario.online.retrain_delay=3", "mpc.hessian_refresh=9"]
-        sets += ["mpc.background_refresh=8"]
-    else:
-        sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    sets = _piece_sets(variant, configs_dir, model_and_data)
     threaded = run(load(base, sets))
     left = []  # per take-up: the pieces not run before it
     take_up = background.BackgroundRefresh.take_up
@@ -763,12 +769,7 @@ def test_idle_jobs_compute_what_the_thread_computes(
     from flexjoint.experiments.simulate import run
 
     base = configs_dir / "experiments" / "case1_nominal.yaml"
-    if variant == "online_discards":
-        sets = [*_sets("online", configs_dir, model_and_data), *EVERY]
-        sets += ["scenario.online.retrain_delay=3", "mpc.hessian_refresh=9"]
-        sets += ["mpc.background_refresh=8"]
-    else:
-        sets = [*_sets(variant, configs_dir, model_and_data), *EVERY, BG]
+    sets = _piece_sets(variant, configs_dir, model_and_data)
     threaded = run(load(base, sets))
     starts = []  # per piece: started in a window (True) or forced / released (False)
     gates = []
