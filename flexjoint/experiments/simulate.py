@@ -255,6 +255,9 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         bg = log.background_time[log.background_time > 0]
         metrics["background_time_p50"] = float(np.median(bg)) if bg.size else float("nan")
         metrics["background_time_max"] = float(bg.max()) if bg.size else float("nan")
+    gate = getattr(ctrl, "idle_gate", None)
+    if gate is not None:  # an idle worker's pieces started whatever the room, their job
+        metrics["n_idle_late_pieces"] = int(gate.late)  # behind its windows (idle_gate.py)
     if hasattr(log, "backoff_time"):
         bt = log.backoff_time
         ran = bt[bt > 0]

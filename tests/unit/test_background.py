@@ -792,6 +792,8 @@ def test_idle_jobs_compute_what_the_thread_computes(
     assert len(starts) > 20 and any(starts)
     gate = gates[-1]
     assert gate._open and gate._end == float("inf")  # (released when the loop ended)
+    assert idle.metrics["n_idle_late_pieces"] == gate.late  # (recorded with the run)
+    assert "n_idle_late_pieces" not in threaded.metrics
 
 
 def _in_thread(fn, *args):
