@@ -217,8 +217,9 @@ class BackgroundRefresh:
         return 6 + (self.ctrl._zo is not None) + split
 
     def _needed(self) -> contextlib.AbstractContextManager:
-        """While inside, the control thread waits for the worker's jobs: an idle worker's
-        run whatever the windows (:meth:`IdleGate.forced`)."""
+        """While inside, the control thread waits for the worker's jobs (:meth:`_wait`, a
+        re-arming, the close): an idle worker's run whatever the windows
+        (:meth:`IdleGate.forced`)."""
         return self.gate.forced() if self.gate is not None else contextlib.nullcontext()
 
     SLACK_MARGIN = 0.15  # of the control period kept free after the pieces (the loop's own
@@ -300,9 +301,8 @@ class BackgroundRefresh:
         jobs are waited for; each one's factorisation and solve move the worker's DAQP
         workspace on, as where it had been taken up."""
         self.schedule.drain()
-        with self._needed():
-            for job in self._discarded:
-                self._wait(job)
+        for job in self._discarded:
+            self._wait(job)
         self._discarded.clear()
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
@@ -474,8 +474,7 @@ class BackgroundRefresh:
         if isinstance(job, Pieces):  # its pieces left run now, timed for the schedule (a
             while not job.done():  # piece never timed would wait for the take-up forever)
                 self.schedule.run_timed(job)
-        with self._needed():
-            self._wait(job)
+        self._wait(job)
         self._wait_resolved()
         try:
             ok, S, t_prop, t_job = job.result()  # (its exception: a failed preparation)
@@ -522,10 +521,12 @@ class BackgroundRefresh:
         """Wait for ``job``; the time goes to the controller's ``worker_wait`` (the control
         thread is off the CPU meanwhile, and the wait is the work's, not the machine's). An
         interleaved job is not waited for: its pieces left run in ``result()``, as the
-        preparation's own work (or not at all, where it is discarded)."""
+        preparation's own work (or not at all, where it is discarded). An idle worker's runs
+        whatever the windows meanwhile (:meth:`_needed`)."""
         if not isinstance(job, Pieces) and not job.done():
             t0 = time.perf_counter()
-            wait([job])
+            with self._needed():
+                wait([job])
             self.ctrl.worker_wait += time.perf_counter() - t0
 
     def _wait_resolved(self) -> None:

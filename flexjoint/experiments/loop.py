@@ -94,7 +94,7 @@ def _loop(
             stack.callback(gate.release)
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-            pool=pool, delay=delay, pace=pace, set_point=set_point,
+            pool=pool, delay=delay, pace=pace, set_point=set_point, gate=gate if pace else None,
         )  # fmt: skip
 
 
@@ -109,13 +109,13 @@ def _apply_model(ctrl, learner, sensing, p, theta_d=None) -> None:
 
 def _steps(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
-    pool=None, delay: int = 0, pace: str | None = None, set_point: Any = None,
+    pool=None, delay: int = 0, pace: str | None = None, set_point: Any = None, gate: Any = None,
 ):  # fmt: skip
     """The steps of :func:`_loop`. ``learn_time`` (steps,) [s]: the loop's own time spent on
     learning after each step (observe, and a retrain in the loop or the hand-over of one
     from the worker). With ``pace`` ("sleep", "spin", "spin_c": how it waits; None: unpaced) each
     step starts at its sample instant k dt of the wall clock (``sim.realtime``), as on a
-    robot."""
+    robot; ``gate``: an idle worker's (mpc.background_worker: idle), opened while it waits."""
     learn_time = np.zeros(steps if learner is not None else 0)
     job: Any = None
     job_step = 0
@@ -125,8 +125,6 @@ def _steps(
     split_log = getattr(log, "preparation_time", None)
     bg_log = getattr(log, "background_time", None)
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
-    # an idle worker's gate (mpc.background_worker: idle): open while the loop waits
-    gate = getattr(ctrl, "idle_gate", None) if pace else None
     t_wall = time.perf_counter()
     for k in range(steps):
         if pace:
