@@ -40,12 +40,13 @@ import numpy as np
 from ..io.child import ChildEnded
 from ..io.pool import started_pool
 from .condense import CondensedQP, stage_matrices
-from .functions import Buffered, bind_fused_gradient
+from .functions import Buffered
 from .idle_gate import IdleGate
 from .pages import touch_pages
 from .pieces import Pieces, PieceSchedule, exhaust
 from .problem import Problem
 from .qp import DAQPBackend
+from .second_solve import SecondSolve
 
 # the per-linearisation matrices of a CondensedQP (the rest: g, the bounds and the rows'
 # limits, which the gradient steps write in the loop's QP, stay)
@@ -86,20 +87,13 @@ def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
             da[name], db[name] = db.get(name), da.get(name)
 
 
-class BackgroundRefresh:
+class BackgroundRefresh(SecondSolve):
     """The worker's side of a background refresh (module docstring) for ``ctrl``, an
     :class:`~flexjoint.control.rti.RTIController` with every step prepared; ``lead``: L,
     the periods between a job's submission and its take-up (1 <= L <= hessian_refresh; at
     L = hessian_refresh the preparation that takes a job up submits the next)."""
 
     WORKERS = ("thread", "process", "interleaved", "idle")
-
-    RESOLVE_LEAD = 3  # ``resolve``: the periods before the take-up the worker solves again
-    # ... or, where the job is not done by then, at the first preparation after it that finds
-    # it done, up to RESOLVE_LAST periods before the take-up (on a VM 1.5-2x slower N = 100's
-    # jobs took 7-9.6 ms, not done 3 periods before the take-up in most: those take-ups then
-    # started from the job's own working set, 9 periods old)
-    RESOLVE_LAST = 2
 
     def __init__(
         self,
@@ -115,7 +109,7 @@ class BackgroundRefresh:
         self.lead = int(lead)
         self.refs = StepReferences(prob)
         self.qp = CondensedQP(prob, ctrl.qp.kernel)  # the worker's: the job's references
-        self.qp.prob = self.refs  # type: ignore[assignment]
+        self.qp.prob = self.refs
         self.qp.sensitivity = True
         self.qp.prepared_steps = True
         self.backend = DAQPBackend(self.qp, ctrl.backend.max_iter, ctrl.qp_factorization)
@@ -162,16 +156,7 @@ class BackgroundRefresh:
         self.kind = worker
         self._proc: Any = None  # its WorkerProcess, once started
         self._variance_data: Any = None  # a retrained GP's data, for the process's next job
-        # ``resolve`` (a thread, L > RESOLVE_LEAD): RESOLVE_LEAD periods before a take-up the
-        # worker solves its QP again at the loop's state and plan then (:meth:`_resolve`),
-        # with the fused gradient step bound to its own QP and references
-        self.resolve = bool(resolve) and worker == "thread" and self.lead > self.RESOLVE_LEAD
-        self._resolved: Future | None = None
-        self._grad: Buffered | None = None
-        if self.resolve:
-            self._grad = Buffered(ctrl._grad.fn)
-            L = np.array(ctrl._grad.args[8])
-            bind_fused_gradient(self._grad, L, self._tff, self.refs, self.qp, np.zeros(0))
+        self._init_second_solve(bool(resolve) and worker == "thread")
 
     def submit(self, k: int, x_hat: np.ndarray, Ubar: np.ndarray) -> None:
         """At the preparation of step k (its references set): a job for step k + L from the
@@ -257,43 +242,6 @@ class BackgroundRefresh:
                 U = ctrl.shifted(U)
         u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
         return taus, u_prev, ctrl.shifted(U)
-
-    def _submit_resolve(self, k: int) -> None:
-        """``resolve``: at the preparation of step k = the take-up's - RESOLVE_LEAD (or a
-        later one, up to the take-up's - RESOLVE_LAST, where the job was not done then), with
-        the pending job done (factorised, solved once at its own QP), no second solve
-        submitted for it yet and the step's gradient step prepared, hand the worker the
-        loop's predicted state and plan of step k and the torques they apply up to the
-        take-up (:meth:`_resolve`)."""
-        ctrl, job = self.ctrl, self._job
-        if self.step is None or self._resolved is not None or ctrl._prepared is None:
-            return
-        if not self.RESOLVE_LAST <= self.step - k <= self.RESOLVE_LEAD:
-            return
-        if not (isinstance(job, Future) and job.done() and job.exception() is None):
-            return
-        pr, x_hat = ctrl.prob, ctrl._prepared[0]
-        taus, u_prev, U = self._ahead(k, ctrl._prepared[1], self.step - k)
-        pr.at_step(k)
-        assert self._pool is not None
-        self._resolved = self._pool.submit(
-            self._resolve, x_hat.copy(), taus, np.array(U), u_prev, pr.p.copy()
-        )
-
-    def _resolve(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
-                 p: np.ndarray) -> int:  # fmt: skip
-        """The worker's second solve (thread): x predicted over the periods up to the
-        take-up with ``taus``, the fused gradient step at (x, U) into the worker's QP (its
-        g and bounds; the job's references), one DAQP solve from the job's working set.
-        The take-up's feedback then starts from this working set, RESOLVE_LEAD (to
-        RESOLVE_LAST) periods old (the job's: L periods), in the same QP: N = 100, the
-        take-up's iterations 6 -> 2 (p50), its feedback 0.36 -> 0.26-0.31 ms; here 0.37 ms.
-        Returns DAQP's iterations."""
-        for tau in taus:
-            x = self._predict(x, tau, p)[0].copy()
-        assert self._grad is not None
-        self._grad(x, U.T, p, u_prev)
-        return self.backend.solve(self.qp, False).iterations
 
     def drain(self) -> None:
         """The discarded jobs finished now (before the take-up's swap, a reset or the run's
@@ -528,13 +476,6 @@ class BackgroundRefresh:
             with self._needed():
                 wait([job])
             self.ctrl.worker_wait += time.perf_counter() - t0
-
-    def _wait_resolved(self) -> None:
-        """A second solve of ``resolve`` (:meth:`_resolve`) waited for, its error dropped
-        (the workspace then starts the take-up from wherever DAQP left it)."""
-        if self._resolved is not None:
-            self._wait(self._resolved)
-            self._resolved = None
 
     def close(self) -> None:
         """Let the helper thread and the worker process go (a later job starts them again)."""
