@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,11 +45,11 @@ def finite(a: np.ndarray) -> bool:
     return math.isfinite(float(np.add.reduce(a, axis=None)))
 
 
-@dataclass(frozen=True)
-class SolveResult:
+class SolveResult(NamedTuple):
     """One solve. U: the new plan (N, n) of tau_MPC [Nm], or None; ok: the solver reports
     success; iterations: QP or NLP iterations; cost: the solver's cost; message: why it
-    failed (empty on success)."""
+    failed (empty on success). (Immutable; a NamedTuple, not a frozen dataclass: made in
+    every step's latency, 0.24 against 0.61 us.)"""
 
     U: np.ndarray | None
     ok: bool

@@ -87,6 +87,7 @@ class CondensedQP:
         self._Gx = np.zeros((N, nx, nx))
         self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
         self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
+        self._dW = np.zeros(n * N + ncon)  # feedback_prepared's _Wx dx0
         self._sens_args: tuple | None = None  # linearised(sensitivities=False)'s, kept for later
         self._Y: np.ndarray | None = None  # the residuals' Jacobians in dU and x_0 (numpy)
         self._Yx: np.ndarray | None = None
@@ -101,7 +102,7 @@ class CondensedQP:
             self._Hconst += 2.0 * self._Ru
         # the bounds and the rows' bounds in one buffer each (lbx, lba, ... are views)
         self._lb_all, self._ub_all = np.zeros(nv + ncon), np.zeros(nv + ncon)
-        self._av, self._vbuf = np.zeros(nv + ncon), np.zeros(nv + ncon)  # violation()
+        self._av, self._vbuf = np.zeros(nv + ncon), np.zeros((2, nv + ncon))  # violation()
         self.lbx, self.ubx = self._lb_all[:nv], self._ub_all[:nv]
         self.lba, self.uba = self._lb_all[nv:], self._ub_all[nv:]
         if self.nslack:
@@ -410,8 +411,8 @@ class CondensedQP:
         the sensitivities of the last :meth:`linearised` (as :meth:`feedback`): g gains
         2 Y' Yx dx0, each row's bounds lose the row's value change (d row / d x_0) dx0; the
         bounds on dU do not depend on x_0. Needs ``sensitivity`` on before linearised."""
-        nU = self.nU
-        d = self._Wx @ dx0  # (nU + ncon,): g's change, then each row's value change
+        nU, d = self.nU, self._dW  # (nU + ncon,): g's change, then each row's value change
+        np.dot(self._Wx, dx0, out=d)
         np.add(self._gp, d[:nU], out=self.g[:nU])
         if self.ncon:
             np.subtract(self._lbap, d[nU:], out=self.lba)
@@ -487,16 +488,16 @@ class CondensedQP:
         return cost
 
     def violation(self, v: np.ndarray) -> float:
-        """Largest violation of the QP's bounds and rows by the solution v (nv,) (0 inside;
-        ufunc reductions on preallocated buffers: this runs every step)."""
+        """Largest violation of the QP's bounds and rows by the solution v (nv,), finite (0
+        inside). Ufunc reductions on preallocated buffers, one maximum over both sides of
+        every bound and row (two until stop 37): this runs every step."""
         nv, av, t = self.nv, self._av, self._vbuf  # av = (v, A v) against (lb, ub) stacked
         av[:nv] = v
         if self.ncon:
             np.dot(self.A, v, out=av[nv:])
-        np.subtract(self._lb_all, av, out=t)
-        viol = float(t.max())
-        np.subtract(av, self._ub_all, out=t)
-        return max(0.0, viol, float(t.max()))
+        np.subtract(self._lb_all, av, out=t[0])
+        np.subtract(av, self._ub_all, out=t[1])
+        return max(0.0, float(t.max()))
 
 
 __all__ = ["CondensedQP", "smooth_matrices", "stage_matrices"]

@@ -16,8 +16,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack
@@ -27,10 +26,10 @@ from .condense import CondensedQP
 BIG = 1e30  # DAQP's stand-in for an infinite bound
 
 
-@dataclass(frozen=True)
-class QPResult:
+class QPResult(NamedTuple):
     """x (nv,): the solution (NaN when unusable); cost: 1/2 x'Hx + g'x; ok: the solver
-    reports success; iterations; message: why it failed (empty on success)."""
+    reports success; iterations; message: why it failed (empty on success). (A NamedTuple
+    as :class:`~flexjoint.control.base.SolveResult` is: made in every step's latency.)"""
 
     x: np.ndarray
     cost: float

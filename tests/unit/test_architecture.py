@@ -59,6 +59,40 @@ def test_programming_errors_raise_numerical_failures_are_recorded(configs_dir):
         ctrl.step(x)
 
 
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        (np.nan, "non-finite"),
+        (np.inf, "non-finite"),
+        (-np.inf, "non-finite"),
+        (1e3, "violates constraints by"),  # finite, far outside |u| <= 100 Nm
+        (None, ""),  # the QP's own solution: accepted
+    ],
+)
+def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why):
+    """The RTI step's check of a QP solution that its solver called a success (its
+    violation one maximum over both sides of every bound and row since stop 37): a
+    non-finite or violating solution is a failure with its reason, the QP's own is
+    accepted."""
+    from flexjoint.control.qp import QPResult
+
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    assert ctrl.step(x).status == OK
+    Ubar = ctrl.shifted(ctrl.U)
+    ctrl.gradient(x, Ubar)
+    res = ctrl.backend.solve(ctrl.qp, False)
+    assert res.ok
+    sol = res.x.copy()
+    if bad is not None:
+        sol[3] = bad  # (an input of the first stages: a box bound, and rows of the box)
+    out = ctrl._finish(QPResult(sol, res.cost, True, res.iterations), Ubar, 0.0)
+    assert out.ok == (bad is None) and why in out.message
+
+
 @pytest.mark.parametrize("jit", [False, True])
 def test_jit_use_is_recorded_per_function(configs_dir, tmp_path, jit):
     res = run(_cfg(configs_dir, "sim.duration=0.03", f"mpc.jit={str(jit).lower()}"))
