@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from .base import finite
 from .native import CompiledCondensing, address
 from .problem import Problem
 
@@ -103,6 +104,8 @@ class CondensedQP:
         # the bounds and the rows' bounds in one buffer each (lbx, lba, ... are views)
         self._lb_all, self._ub_all = np.zeros(nv + ncon), np.zeros(nv + ncon)
         self._av, self._vbuf = np.zeros(nv + ncon), np.zeros((2, nv + ncon))  # violation()
+        self._check: Any = None  # the kernel's fj_violation (use_violation_check)
+        self._check_ptrs: tuple = ()
         self.lbx, self.ubx = self._lb_all[:nv], self._ub_all[:nv]
         self.lba, self.uba = self._lb_all[nv:], self._ub_all[nv:]
         if self.nslack:
@@ -487,12 +490,28 @@ class CondensedQP:
         np.subtract(pr.stage_ub.reshape(-1), u_flat, out=self.ubx[:nU])
         return cost
 
+    def use_violation_check(self, check: Any) -> None:
+        """:meth:`violation` by the kernel's ``fj_violation`` (``check``:
+        :func:`~flexjoint.control.native.violation_check`) from now on."""
+        self._check = check
+        self._check_ptrs = (address(self._av), address(self._lb_all), address(self._ub_all))
+
     def violation(self, v: np.ndarray) -> float:
-        """Largest violation of the QP's bounds and rows by the solution v (nv,), finite (0
-        inside). Ufunc reductions on preallocated buffers, one maximum over both sides of
-        every bound and row (two until stop 37): this runs every step."""
-        nv, av, t = self.nv, self._av, self._vbuf  # av = (v, A v) against (lb, ub) stacked
+        """Largest violation of the QP's bounds and rows by the solution v (nv,) (0 inside;
+        NaN where v is not finite). This runs every step, in its latency: by the kernel's
+        one C call where :meth:`use_violation_check` gave it (``mpc.jit``: 2.3 against 7.2
+        us measured alone, 4 of the report design's 30 us of latency in the loop, stop 37),
+        else ufunc reductions on preallocated buffers, one maximum over both sides of every
+        bound and row (two until stop 37). The two agree to rounding (A v summed in another
+        order): a check, not the controller's numbers."""
+        nv, av = self.nv, self._av  # av = (v, A v) against (lb, ub) stacked
         av[:nv] = v
+        if self._check is not None:
+            pav, plb, pub = self._check_ptrs
+            return float(self._check(nv, self.ncon, self._ptr(self.A), pav, plb, pub))
+        if not finite(v):
+            return float("nan")
+        t = self._vbuf
         if self.ncon:
             np.dot(self.A, v, out=av[nv:])
         np.subtract(self._lb_all, av, out=t[0])

@@ -195,6 +195,34 @@ int fj_factor(int nv, const double *H, double *U, double *Li, double *M)
     return 0;
 }
 
+/* fj_violation: the largest violation of the QP's bounds and rows by its solution v, the
+   check of every RTI step before its torque is applied (CondensedQP.violation): av (nv +
+   ncon) holds v in its first nv entries and gets the rows' values A v after them; lb, ub
+   (nv + ncon) the bounds and the rows' bounds (+-inf where there is none). Returns 0 inside,
+   NaN where an entry of v or of A v is not finite. Called through ctypes with
+   the GIL kept (a few microseconds: releasing it would hand a worker thread the GIL). */
+double fj_violation(int nv, int ncon, const double *A, double *av, const double *lb,
+                    const double *ub)
+{
+    double m = 0.0;
+    for (int i = 0; i < nv; ++i) {
+        const double v = av[i];
+        if (!isfinite(v)) return NAN;
+        if (lb[i] - v > m) m = lb[i] - v;
+        if (v - ub[i] > m) m = v - ub[i];
+    }
+    for (int j = 0; j < ncon; ++j) {
+        const double *r = A + (size_t)j * nv;
+        double s = 0.0;
+        for (int i = 0; i < nv; ++i) s += r[i] * av[i];
+        av[nv + j] = s;
+        if (!isfinite(s)) return NAN;  /* (an overflow) */
+        if (lb[nv + j] - s > m) m = lb[nv + j] - s;
+        if (s - ub[nv + j] > m) m = s - ub[nv + j];
+    }
+    return m;
+}
+
 /* The paced loop's busy wait (sim.realtime_wait: spin_c; flexjoint.experiments.pacing):
    returns after `seconds` of the monotonic clock. Each turn only reads the clock (the vDSO on
    Linux: no system call), so the CPU enters no kernel and keeps the loop's caches and branch

@@ -5,7 +5,9 @@ sensitivities to x_0, called by :class:`~flexjoint.control.condense.CondensedQP`
 ``fj_factor`` (H = LL', L^-1 and L^-T, the bound rows of the QP in w = L'v, called by
 :class:`~flexjoint.control.qp.DAQPBackend` with ``qp_factorization: lapack`` in place of
 LAPACK); and, not the condensing's but built with it, ``fj_spin_for`` (the paced loop's busy
-wait with the GIL released, ``sim.realtime_wait: spin_c``, :mod:`flexjoint.experiments.pacing`).
+wait with the GIL released, ``sim.realtime_wait: spin_c``, :mod:`flexjoint.experiments.pacing`)
+and ``fj_violation`` (each RTI step's check of its QP solution, with ``mpc.jit``:
+:func:`violation_check`).
 
 :func:`condense_kernel` compiles ``condense_kernel.c`` (shipped with the package) once per
 machine with the system compiler into the cache folder of the CasADi functions
@@ -86,6 +88,17 @@ def _declare(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.fj_spin_for.argtypes = [ctypes.c_double]
     lib.fj_spin_for.restype = None
     return lib
+
+
+def violation_check(lib: ctypes.CDLL) -> Any:
+    """The kernel's ``fj_violation`` (:meth:`CondensedQP.violation`), called with the GIL
+    kept: a ctypes call of a CDLL releases it and takes it back, where a worker thread
+    waiting for it would take it (a few microseconds of work here)."""
+    fn = ctypes.PyDLL(lib._name).fj_violation
+    i, p = ctypes.c_int, ctypes.c_void_p
+    fn.argtypes = [i, i, p, p, p, p]
+    fn.restype = ctypes.c_double
+    return fn
 
 
 def condense_kernel() -> tuple[ctypes.CDLL | None, str]:

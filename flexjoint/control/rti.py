@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .background import BackgroundRefresh
-from .base import Controller, SolveResult, finite
+from .base import Controller, SolveResult
 from .condense import CondensedQP, stage_matrices
 from .functions import (
     Buffered,
@@ -141,6 +141,12 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
         if self._zo is not None:  # the largest back-off of each joint's link rows [rad]
             self.backoff = np.zeros(prob.n)
         self.qp = CondensedQP(prob, kernel)
+        if jit:  # each step's check of its QP solution in C (no number changes with it)
+            from .native import condense_kernel, violation_check
+
+            lib = kernel if kernel is not None else condense_kernel()[0]
+            if lib is not None:  # (else in numpy; no compiler: jit_error says so already)
+                self.qp.use_violation_check(violation_check(lib))
         self.qp_factorization = (  # (DAQP only: the conic plugins factorise themselves)
             (qp_factorization or self.auto_factorization(self.hessian_refresh, prob.n * prob.N))
             if qp_solver == "daqp"
@@ -300,12 +306,12 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
         """The checked plan of a QP solution around Ubar."""
         ok, msg, sol = res.ok, res.message, res.x
         pr = self.prob
-        if ok and not finite(sol):
-            ok, msg = False, "QP returned non-finite numbers"
         if ok:
-            viol = self.qp.violation(sol)
+            viol = self.qp.violation(sol)  # (NaN: sol is not finite)
             tol = self.FEAS_TOL  # (the scaled test only when the plain one fails: it costs 3 us)
-            if viol > tol and viol > tol * max(1.0, float(np.abs(pr.u_ub).max())):
+            if viol != viol:
+                ok, msg = False, "QP returned non-finite numbers"
+            elif viol > tol and viol > tol * max(1.0, float(np.abs(pr.u_ub).max())):
                 ok, msg = False, f"QP solution violates constraints by {viol:.2e}"
         U = Ubar + sol[: self.qp.nU].reshape(pr.N, pr.n)
         return SolveResult(U, ok, res.iterations, cost0 + res.cost, msg)

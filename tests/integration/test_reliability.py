@@ -55,8 +55,9 @@ def test_truncated_cached_library_is_compiled_again(tiny_experiment, tmp_path):
     assert first.returncode == 0, first.stderr
     if not first.stdout.startswith("True"):
         pytest.skip(f"no C compiler here: {first.stdout}")
-    libs = sorted(cache.glob("*.so"))
-    assert len(libs) == 2 and all(lib.with_name(lib.name + ".sha256").exists() for lib in libs)
+    libs = sorted(cache.glob("*.so"))  # rti_lin, rti_grad and (since stop 37: each step's
+    # QP check in C with mpc.jit) the condensing kernel's library
+    assert len(libs) == 3 and all(lib.with_name(lib.name + ".sha256").exists() for lib in libs)
     for lib in libs:  # a library cut off mid-write (it used to give a Bus error on load)
         data = lib.read_bytes()
         lib.write_bytes(data[:1024])

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import numpy as np
 import pytest
@@ -69,16 +70,21 @@ def test_programming_errors_raise_numerical_failures_are_recorded(configs_dir):
         (None, ""),  # the QP's own solution: accepted
     ],
 )
-def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why):
-    """The RTI step's check of a QP solution that its solver called a success (its
-    violation one maximum over both sides of every bound and row since stop 37): a
-    non-finite or violating solution is a failure with its reason, the QP's own is
-    accepted."""
+@pytest.mark.parametrize("jit", [True, False])
+def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why, jit):
+    """The RTI step's check of a QP solution that its solver called a success (since stop
+    37 in C with ``mpc.jit``, the kernel's fj_violation, else in numpy with one maximum
+    over both sides of every bound and row): a non-finite or violating solution is a
+    failure with its reason, the QP's own is accepted; no warning either way."""
     from flexjoint.control.qp import QPResult
 
-    cfg = _cfg(configs_dir)
+    cfg = _cfg(configs_dir, f"mpc.jit={str(jit).lower()}")
     robot = build_robot(cfg.robot)
     ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    if jit and ctrl.jit_error == "":  # (a machine with a C compiler: the kernel's check)
+        assert ctrl.qp._check is not None
+    if not jit:
+        assert ctrl.qp._check is None
     x = robot.rest_state(cfg.case.q_start)
     ctrl.reset(x)
     assert ctrl.step(x).status == OK
@@ -89,8 +95,38 @@ def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why):
     sol = res.x.copy()
     if bad is not None:
         sol[3] = bad  # (an input of the first stages: a box bound, and rows of the box)
-    out = ctrl._finish(QPResult(sol, res.cost, True, res.iterations), Ubar, 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # (inf - inf in a bound's check would warn)
+        out = ctrl._finish(QPResult(sol, res.cost, True, res.iterations), Ubar, 0.0)
     assert out.ok == (bad is None) and why in out.message
+
+
+def test_the_kernels_violation_is_numpys(configs_dir):
+    """fj_violation (the check with ``mpc.jit``) against the numpy check on the same QP
+    and solutions inside, on and outside the bounds and rows: equal to rounding (A v
+    summed in another order; 1e-12 relative to the rows' values, about 1e3 ulps)."""
+    from flexjoint.control.native import condense_kernel
+
+    if condense_kernel()[0] is None:
+        pytest.skip("no C compiler: no kernel")
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    ctrl.step(x)
+    qp = ctrl.qp
+    assert qp._check is not None and qp.ncon > 0
+    check = qp._check
+    rng = np.random.default_rng(0)
+    for scale in (0.0, 1e-3, 10.0, 300.0):  # inside, near and far outside |u| <= 100 Nm
+        v = scale * rng.standard_normal(qp.nv)
+        qp._check = check
+        c = qp.violation(v)
+        qp._check = None
+        n = qp.violation(v)
+        assert c == pytest.approx(n, rel=1e-12, abs=1e-12)
+    assert scale > 0 and n > 1.0  # (the last one outside)
 
 
 @pytest.mark.parametrize("jit", [False, True])
