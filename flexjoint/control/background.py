@@ -235,6 +235,14 @@ class BackgroundRefresh(SecondSolve):
         problem is left at step k + L - 1's references."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         taus = np.empty((L, pr.n))
+        if pr.tracking is None and abs(ctrl._shift - 1.0) < 1e-12:
+            # a set point (the bounds and feedforward the same at every step) and a shift
+            # that copies rows: the L periods at once, the loop's numbers (58 -> 27-33 us in
+            # the report design's loop, L = 7: its submission 80 -> 40-50 us)
+            N = U.shape[0]
+            first = ctrl.clip(U[np.minimum(np.arange(L), N - 1)])  # (L, n)
+            np.add(first, pr.tau_ff, out=taus)
+            return taus, first[L - 1].copy(), U[np.minimum(np.arange(N) + L, N - 1)]
         for j in range(L):
             pr.at_step(k + j)
             taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)

@@ -870,3 +870,28 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
     assert done
     assert gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY + IdleGate.MARGIN)
     assert not gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY)
+
+
+@pytest.mark.parametrize("L", [1, 4, 30, 33])  # (30, 33: up to and past the horizon N = 30)
+def test_the_torques_ahead_of_a_job_are_the_loops(configs_dir, L):
+    """A job's torques over its L periods (``_ahead``; for a set point with a plan shifted
+    by whole rows all at once since stop 37) equal those of the loop that applies the plan's
+    first, clipped, plus the feedforward and shifts the plan each period, bit for bit; with
+    the clipping at work (a plan beyond the bounds)."""
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import _build
+
+    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", [*EVERY, BG])
+    _, _, ctrl, _ = _build(cfg, None, None)
+    pr = ctrl.prob
+    U = 150.0 * np.random.default_rng(1).standard_normal((pr.N, pr.n))  # |u| <= 100 Nm
+    taus, u_prev, U_L = ctrl._bg._ahead(0, U, L)
+    want, V = [], U
+    for j in range(L):
+        want.append(ctrl.clip(V[0]) + pr.tau_ff)
+        if j < L - 1:
+            V = ctrl.shifted(V)
+    assert np.array_equal(taus, np.array(want)) and np.abs(taus - pr.tau_ff).max() <= 100.0
+    assert np.array_equal(u_prev, ctrl.clip(V[0]))
+    assert np.array_equal(U_L, ctrl.shifted(V))
+    ctrl.close()
