@@ -23,7 +23,7 @@ from scipy.linalg import lapack
 
 from .condense import CondensedQP
 
-BIG = 1e30  # DAQP's stand-in for an infinite bound
+BIG = 1e30  # DAQP's bound for none (the free dummy row's)
 
 
 class QPResult(NamedTuple):
@@ -59,8 +59,6 @@ class DAQPBackend:
             self._f = np.zeros(nv)  # L^-1 g
             self._eye = np.eye(nv)
             self._L: np.ndarray | None = None  # the kernel's Cholesky factor (compiled)
-        self._bu = np.empty(nv + ncon)
-        self._bl = np.empty(nv + ncon)
         self._A1 = np.zeros((1, nv))  # DAQP wants at least one general row:
         self._bu1 = np.full(nv + 1, BIG)  # a free dummy row when the QP has none
         self._bl1 = np.full(nv + 1, -BIG)
@@ -136,12 +134,15 @@ class DAQPBackend:
         return True
 
     def _rows(self, qp: CondensedQP):
+        """DAQP's rows and their bounds: the QP's bounds and rows' bounds as they are, +-inf
+        where there is none (DAQP takes a bound beyond its 1e30 for none: until stop 37
+        they were clipped to +-1e30 first, two ufuncs a step; the closed loops, iterations
+        and verdicts of nine configurations bit for bit either way, DAQP writes nothing
+        into them); with no row, the bounds and a free dummy row."""
         nv = qp.nv
-        np.minimum(qp._ub_all, BIG, out=self._bu)  # bounds and rows' bounds in one go
-        np.maximum(qp._lb_all, -BIG, out=self._bl)
         if qp.ncon or self.lapack:  # (transformed, every bound is a row)
-            return qp.A, self._bu, self._bl
-        self._bu1[:nv], self._bl1[:nv] = self._bu[:nv], self._bl[:nv]
+            return qp.A, qp._ub_all, qp._lb_all
+        self._bu1[:nv], self._bl1[:nv] = qp._ub_all[:nv], qp._lb_all[:nv]
         return self._A1, self._bu1, self._bl1
 
     def solve(self, qp: CondensedQP, refresh: bool = True) -> QPResult:

@@ -101,6 +101,34 @@ def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why, ji
     assert out.ok == (bad is None) and why in out.message
 
 
+@pytest.mark.parametrize("factorization", ["daqp", "lapack"])
+def test_daqp_takes_infinite_bounds_as_none(configs_dir, factorization):
+    """DAQP gets the QP's bounds as they are, +-inf where there is none (the soft box's other
+    half, the slacks' upper bounds; unclipped since stop 37): the same solution, bit for
+    bit, and the same iterations as with those bounds at DAQP's +-1e30, cold and warm."""
+    import copy
+
+    from flexjoint.control.qp import BIG, DAQPBackend
+
+    cfg = _cfg(configs_dir)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    ctrl.step(x)
+    qp = ctrl.qp
+    assert np.isinf(qp._ub_all).any() and np.isinf(qp._lb_all).any()
+    clipped = copy.copy(qp)  # (its own bound buffers, clipped; the rest shared)
+    clipped._lb_all = np.maximum(qp._lb_all, -BIG)
+    clipped._ub_all = np.minimum(qp._ub_all, BIG)
+    a, b = (DAQPBackend(qp, factorization=factorization) for _ in range(2))
+    for refresh in (True, False):  # a cold solve, then one warm from its working set
+        ra, rb = a.solve(qp, refresh), b.solve(clipped, refresh)
+        assert ra.ok and rb.ok and ra.iterations == rb.iterations
+        assert np.array_equal(ra.x, rb.x)
+        qp.g[:2] += 5.0  # (another gradient, in the array both share: work for the warm one)
+
+
 def test_the_kernels_violation_is_numpys(configs_dir):
     """fj_violation (the check with ``mpc.jit``) against the numpy check on the same QP
     and solutions inside, on and outside the bounds and rows: equal to rounding (A v
