@@ -137,7 +137,7 @@ class DAQPBackend:
         """DAQP's rows and their bounds: the QP's bounds and rows' bounds as they are, +-inf
         where there is none (DAQP takes a bound beyond its 1e30 for none: until stop 37
         they were clipped to +-1e30 first, two ufuncs a step; the closed loops, iterations
-        and verdicts of nine configurations bit for bit either way, DAQP writes nothing
+        and verdicts of 13 configurations bit for bit either way, DAQP writes nothing
         into them); with no row, the bounds and a free dummy row."""
         nv = qp.nv
         if qp.ncon or self.lapack:  # (transformed, every bound is a row)
