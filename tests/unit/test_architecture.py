@@ -60,6 +60,18 @@ def test_programming_errors_raise_numerical_failures_are_recorded(configs_dir):
         ctrl.step(x)
 
 
+def _stepped(configs_dir, *sets):
+    """An RTI controller of case 1 (``sets`` applied) reset at the start and stepped once:
+    (ctrl, x)."""
+    cfg = _cfg(configs_dir, *sets)
+    robot = build_robot(cfg.robot)
+    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    x = robot.rest_state(cfg.case.q_start)
+    ctrl.reset(x)
+    assert ctrl.step(x).status == OK
+    return ctrl, x
+
+
 @pytest.mark.parametrize(
     "bad, why",
     [
@@ -78,16 +90,11 @@ def test_a_qp_solution_is_checked_before_it_is_applied(configs_dir, bad, why, ji
     failure with its reason, the QP's own is accepted; no warning either way."""
     from flexjoint.control.qp import QPResult
 
-    cfg = _cfg(configs_dir, f"mpc.jit={str(jit).lower()}")
-    robot = build_robot(cfg.robot)
-    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
+    ctrl, x = _stepped(configs_dir, f"mpc.jit={str(jit).lower()}")
     if jit and ctrl.jit_error == "":  # (a machine with a C compiler: the kernel's check)
         assert ctrl.qp._check is not None
     if not jit:
         assert ctrl.qp._check is None
-    x = robot.rest_state(cfg.case.q_start)
-    ctrl.reset(x)
-    assert ctrl.step(x).status == OK
     Ubar = ctrl.shifted(ctrl.U)
     ctrl.gradient(x, Ubar)
     res = ctrl.backend.solve(ctrl.qp, False)
@@ -110,13 +117,7 @@ def test_daqp_takes_infinite_bounds_as_none(configs_dir, factorization):
 
     from flexjoint.control.qp import BIG, DAQPBackend
 
-    cfg = _cfg(configs_dir)
-    robot = build_robot(cfg.robot)
-    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
-    x = robot.rest_state(cfg.case.q_start)
-    ctrl.reset(x)
-    ctrl.step(x)
-    qp = ctrl.qp
+    qp = _stepped(configs_dir)[0].qp
     assert np.isinf(qp._ub_all).any() and np.isinf(qp._lb_all).any()
     clipped = copy.copy(qp)  # (its own bound buffers, clipped; the rest shared)
     clipped._lb_all = np.maximum(qp._lb_all, -BIG)
@@ -137,13 +138,7 @@ def test_the_kernels_violation_is_numpys(configs_dir):
 
     if condense_kernel()[0] is None:
         pytest.skip("no C compiler: no kernel")
-    cfg = _cfg(configs_dir)
-    robot = build_robot(cfg.robot)
-    ctrl = build_controller(robot, robot.law, cfg.mpc, cfg.sim.dt, cfg.case.q_goal)
-    x = robot.rest_state(cfg.case.q_start)
-    ctrl.reset(x)
-    ctrl.step(x)
-    qp = ctrl.qp
+    qp = _stepped(configs_dir)[0].qp
     assert qp._check is not None and qp.ncon > 0
     check = qp._check
     rng = np.random.default_rng(0)
