@@ -57,6 +57,7 @@ CPU_KEYS = (
 
 _loaded: dict[str, ctypes.CDLL] = {}
 _failed: dict[str, str] = {}  # this process's failed builds (by library name): not rerun
+_checks: dict[str, Any] = {}  # violation_check's functions, by library name
 
 
 def _cpu_tag(cpuinfo: str | None = None) -> str:
@@ -94,10 +95,12 @@ def violation_check(lib: ctypes.CDLL) -> Any:
     """The kernel's ``fj_violation`` (:meth:`CondensedQP.violation`), called with the GIL
     kept: a ctypes call of a CDLL releases it and takes it back, where a worker thread
     waiting for it would take it (a few microseconds of work here)."""
-    fn = ctypes.PyDLL(lib._name).fj_violation
-    i, p = ctypes.c_int, ctypes.c_void_p
-    fn.argtypes = [i, i, p, p, p, p]
-    fn.restype = ctypes.c_double
+    fn = _checks.get(lib._name)
+    if fn is None:  # (one per library and process: each controller built shares it)
+        fn = _checks[lib._name] = ctypes.PyDLL(lib._name).fj_violation
+        i, p = ctypes.c_int, ctypes.c_void_p
+        fn.argtypes = [i, i, p, p, p, p]
+        fn.restype = ctypes.c_double
     return fn
 
 
