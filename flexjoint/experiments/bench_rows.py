@@ -148,6 +148,9 @@ def fast_row(
     if bg is not None and np.any(bg > 0):  # the refresh thread's jobs (the second core)
         row["thread_p50_ms"] = float(np.median(bg[bg > 0]) * 1e3)
         row["thread_max_ms"] = float(bg.max() * 1e3)
+    late = res.metrics.get("n_idle_late_pieces")
+    if late is not None:  # an idle worker's pieces run whatever the room (behind their waits)
+        row["idle_late_pieces"] = int(late)
     st_s = "not settled" if row["settling_time"] is None else f"{row['settling_time']:.3f} s"
     extra = (
         f"  propagation p50 {row['propagation_p50_ms']:.3f} ms"
@@ -161,6 +164,8 @@ def fast_row(
         )
     if "thread_p50_ms" in row:
         extra += f"  (thread p50 {row['thread_p50_ms']:.3f} max {row['thread_max_ms']:.3f} ms)"
+    if "idle_late_pieces" in row:
+        extra += f"  (idle worker: {row['idle_late_pieces']} pieces behind their waits)"
     if "estimator_p50_ms" in row:
         extra += f"  (estimator included: p50 {row['estimator_p50_ms']:.3f} ms)"
     note = (getattr(res, "provenance", None) or {}).get("realtime_wait_note")

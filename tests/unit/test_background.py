@@ -895,3 +895,21 @@ def test_the_torques_ahead_of_a_job_are_the_loops(configs_dir, L):
     assert np.array_equal(u_prev, ctrl.clip(V[0]))
     assert np.array_equal(U_L, ctrl.shifted(V))
     ctrl.close()
+
+
+def test_an_idle_rows_late_pieces_reach_its_bench_row(configs_dir):
+    """A bench row of an idle worker (``background_worker: idle``) carries the run's pieces
+    started behind their waits (``n_idle_late_pieces``) and says it in its line; a row of
+    another worker has no such field."""
+    from flexjoint.config import load
+    from flexjoint.experiments.bench_rows import fast_row
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    paced = ["sim.realtime=true", "sim.realtime_wait=spin"]
+    lines: list[str] = []
+    idle = load(base, [*EVERY, BG, "mpc.background_worker=idle", *paced])
+    row = fast_row(idle, "idle", lines.append, 0.05)
+    assert isinstance(row["idle_late_pieces"], int) and row["idle_late_pieces"] >= 0
+    assert "pieces behind their waits" in lines[-1]
+    thread = fast_row(load(base, [*EVERY, BG, *paced]), "thread", lines.append, 0.05)
+    assert "idle_late_pieces" not in thread and "behind their waits" not in lines[-1]
