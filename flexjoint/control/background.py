@@ -243,6 +243,16 @@ class BackgroundRefresh(SecondSolve):
             first = ctrl.clip(U[np.minimum(np.arange(L), N - 1)])  # (L, n)
             np.add(first, pr.tau_ff, out=taus)
             return taus, first[L - 1].copy(), U[np.minimum(np.arange(N) + L, N - 1)]
+        if pr.tracking is None:  # a set point whose shift interpolates (the near-limit
+            # design): the plan shifted period by period, its firsts clipped at once (the
+            # online GP row's _ahead 37 -> 34-36 us p50 in a fast phase of the VM)
+            for j in range(L):
+                taus[j] = U[0]
+                if j < L - 1:
+                    U = ctrl.shifted(U)
+            first = ctrl.clip(taus)
+            np.add(first, pr.tau_ff, out=taus)
+            return taus, first[L - 1].copy(), ctrl.shifted(U)
         for j in range(L):
             pr.at_step(k + j)
             taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)

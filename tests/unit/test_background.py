@@ -873,17 +873,21 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
 
 
 @pytest.mark.parametrize("L", [1, 4, 30, 33])  # (30, 33: up to and past the horizon N = 30)
-def test_the_torques_ahead_of_a_job_are_the_loops(configs_dir, L):
-    """A job's torques over its L periods (``_ahead``; for a set point with a plan shifted
-    by whole rows all at once since stop 37) equal those of the loop that applies the plan's
-    first, clipped, plus the feedforward and shifts the plan each period, bit for bit; with
-    the clipping at work (a plan beyond the bounds)."""
+@pytest.mark.parametrize("design", ["report", "near_limit"])
+def test_the_torques_ahead_of_a_job_are_the_loops(configs_dir, L, design):
+    """A job's torques over its L periods (``_ahead``; for a set point since stop 37 the
+    plan's firsts clipped at once, and where the plan shifts by whole rows, the report
+    design's, taken at once too; the near-limit design's shift interpolates) equal those of
+    the loop that applies the plan's first, clipped, plus the feedforward and shifts the plan
+    each period, bit for bit; with the clipping at work (a plan beyond the bounds)."""
     from flexjoint.config import load
     from flexjoint.experiments.simulate import _build
 
-    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", [*EVERY, BG])
+    mpc = [f"mpc={configs_dir / 'mpc' / 'near_limit.yaml'}"] if design == "near_limit" else []
+    cfg = load(configs_dir / "experiments" / "case1_nominal.yaml", [*mpc, *EVERY, BG])
     _, _, ctrl, _ = _build(cfg, None, None)
     pr = ctrl.prob
+    assert (abs(ctrl._shift - 1.0) < 1e-12) == (design == "report")  # (which path)
     U = 150.0 * np.random.default_rng(1).standard_normal((pr.N, pr.n))  # |u| <= 100 Nm
     taus, u_prev, U_L = ctrl._bg._ahead(0, U, L)
     want, V = [], U
