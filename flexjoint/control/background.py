@@ -235,21 +235,19 @@ class BackgroundRefresh(SecondSolve):
         problem is left at step k + L - 1's references."""
         ctrl, pr = self.ctrl, self.ctrl.prob
         taus = np.empty((L, pr.n))
-        if pr.tracking is None and abs(ctrl._shift - 1.0) < 1e-12:
-            # a set point (the bounds and feedforward the same at every step) and a shift
-            # that copies rows: the L periods at once, the loop's numbers (58 -> 27-33 us in
-            # the report design's loop, L = 7: its submission 80 -> 40-50 us)
+        if pr.tracking is None:  # a set point: the same bounds and feedforward at every step,
+            # so the L firsts clipped at once (the loop's numbers; the report design's _ahead
+            # 58 -> 27-33 us, L = 7, its submission 80 -> 40-50 us; the near-limit's 37 ->
+            # 34-36 us)
             N = U.shape[0]
-            first = ctrl.clip(U[np.minimum(np.arange(L), N - 1)])  # (L, n)
-            np.add(first, pr.tau_ff, out=taus)
-            return taus, first[L - 1].copy(), U[np.minimum(np.arange(N) + L, N - 1)]
-        if pr.tracking is None:  # a set point whose shift interpolates (the near-limit
-            # design): the plan shifted period by period, its firsts clipped at once (the
-            # online GP row's _ahead 37 -> 34-36 us p50 in a fast phase of the VM)
-            for j in range(L):
-                taus[j] = U[0]
-                if j < L - 1:
-                    U = ctrl.shifted(U)
+            if abs(ctrl._shift - 1.0) < 1e-12:  # a shift copies rows: U shifted j times is
+                taus[:] = U[np.minimum(np.arange(L), N - 1)]  # U[min(i + j, N - 1)]
+                U = U[np.minimum(np.arange(N) + L - 1, N - 1)]
+            else:  # (it interpolates: period by period)
+                for j in range(L):
+                    taus[j] = U[0]
+                    if j < L - 1:
+                        U = ctrl.shifted(U)
             first = ctrl.clip(taus)
             np.add(first, pr.tau_ff, out=taus)
             return taus, first[L - 1].copy(), ctrl.shifted(U)
