@@ -17,6 +17,9 @@ refresh's G, H, g and the sensitivities to x_0 come from C instead (``condense_k
 the Hessian by the backward recursion P_k = C'C + A_k' P_{k+1} A_k, block (i, j <= i) of Y'Y
 being B_i' P_{i+1} G_i[:, block j], so no Y is formed; the same QP to rounding (1e-15
 relative), not bit for bit the numpy one's.
+
+The split phases' side, the QP's sensitivities to x_0 and its first-order move to the
+measured state, is :class:`~flexjoint.control.qp_feedback.QPFeedback`, mixed in.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 from .base import finite
 from .native import CompiledCondensing, address
 from .problem import Problem
+from .qp_feedback import QPFeedback
 
 
 def smooth_matrices(n: int, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -50,7 +54,7 @@ def stage_matrices(roll: tuple, n: int, N: int) -> tuple[np.ndarray, np.ndarray,
     return X, A, B
 
 
-class CondensedQP:
+class CondensedQP(QPFeedback):
     """Buffers and fill rules of the condensed QP of ``prob`` (module docstring).
 
     Attributes (filled in place): H (nv, nv), g (nv,), A (ncon, nv), lba, uba (ncon,),
@@ -81,19 +85,7 @@ class CondensedQP:
         self.box_lo, self.box_hi = np.full(n * K, -eps), np.full(n * K, eps)  # [rad]
         self._backoff_q: np.ndarray | None = None
         self._backoff_theta: np.ndarray | None = None
-        # split phases: the sensitivities of the residuals, box and link rows to x_0, kept by
-        # linearised() for feedback() (a first-order correction to the measured state)
-        self.sensitivity = False
-        self.prepared_steps = False  # gradient steps prepared too (feedback_prepared)
-        self._Gx = np.zeros((N, nx, nx))
-        self._Wx = np.zeros((n * N + ncon, nx))  # [d g / d x_0; d row / d x_0]
-        self._Arx = self._Wx[n * N :]  # the rows' sensitivities to x_0 (a view)
-        self._dW = np.zeros(n * N + ncon)  # feedback_prepared's _Wx dx0
-        self._sens_args: tuple | None = None  # linearised(sensitivities=False)'s, kept for later
-        self._Y: np.ndarray | None = None  # the residuals' Jacobians in dU and x_0 (numpy)
-        self._Yx: np.ndarray | None = None
-        # keep_prepared()'s copies: g and the rows' bounds of a prepared gradient step
-        self._gp, self._lbap, self._ubap = np.zeros(n * N), np.zeros(ncon), np.zeros(ncon)
+        self._init_feedback(n, N, ncon)  # split phases' buffers (QPFeedback)
         self._D, _ = smooth_matrices(n, N)  # the smoothing rows (the Hessian's constant)
         self._srow, self._gD = np.zeros(n * N), np.zeros(n * N)  # _input_terms buffers
         self._Hs = 2.0 * cost.smooth * (self._D.T @ self._D)
@@ -311,64 +303,6 @@ class CondensedQP:
         """The address of ``a``'s data (C-contiguous float64), looked up once per array."""
         return self._once(a, "ptr", address)
 
-    def keep_sensitivities(self) -> None:
-        """The sensitivities of the last :meth:`linearised` (``sensitivities=False``), kept:
-        call before anything writes g or the stage matrices it read."""
-        args, self._sens_args = self._sens_args, None
-        if args is not None:
-            self._keep_sensitivities(*args)
-
-    def _keep_sensitivities(self, A: np.ndarray, Y: np.ndarray, dX, X) -> None:
-        """Gx[k] = d x_{k+1} / d x_0 = A_k ... A_0 and the rows of the residuals (Yx), the
-        box (theta rows) and the link limits (q rows) in x_0, with Y and the box / link
-        values at the linearisation point."""
-        pr = self.prob
-        N, nx, n = pr.N, 4 * pr.n, pr.n
-        Gx = self._Gx
-        cost = pr.cost
-        kernel = self.kernel
-        if kernel is not None:  # Gx and 2 Y'Yx = 2 W Gx in C (A: stage-major, contiguous)
-            self._compiled.sensitivities(self, A)
-            self._Y = self._Yx = None
-        else:
-            Gx[0] = A[0]
-            mm = np.matmul
-            for a, (src, dst) in zip(A[1:], self._steps(Gx, False)):
-                mm(a, src, out=dst)
-            if cost.has_stage and N > 1:
-                if self._diag_stage:
-                    Ys = Gx[:-1, self._stage_rows, :] * self._stage_w[None, :, None]
-                else:
-                    Ys = cost.C @ Gx[:-1]
-                self._Yx = np.concatenate([Ys.reshape(-1, nx), cost.L @ Gx[-1]])
-            else:
-                self._Yx = cost.L @ Gx[-1]
-            self._Y = Y  # (a new array of linearised(): no copy needed)
-        K = self.K
-        if K:
-            th = pr.layout.theta
-            self._Gthx = Gx[N - K :, th, :].reshape(n * K, nx)
-            self._e0 = (dX[th, N - K :]).T.reshape(-1).copy()
-        if self.nlink:
-            self._Gqx = Gx[:, pr.layout.q, :].reshape(n * N, nx)
-            self._qs0 = X[pr.layout.q, :].T.reshape(-1).copy()
-        self._g0 = self.g[: self.nU].copy()
-        # every row's value in x_0 (the rows of A in dU, their sensitivity to x_0 instead)
-        Arx = self._Arx
-        if K:
-            m = n * K
-            Arx[:m] = self._Gthx
-            if not pr.box_hard:
-                Arx[m : 2 * m] = self._Gthx
-        if self.nlink:
-            r0, m = self.nbox, n * N
-            Arx[r0 : r0 + m] = self._Gqx
-            Arx[r0 + m : r0 + 2 * m] = self._Gqx
-        if self.prepared_steps and kernel is None:  # feedback_prepared's: [2 Y' Yx; Arx]
-            assert self._Yx is not None
-            np.matmul(Y.T, self._Yx, out=self._Wx[: self.nU])
-            self._Wx[: self.nU] *= 2.0
-
     @property
     def state_sensitivity(self) -> np.ndarray:
         """G (N, 4n, nU): d x_{k+1} / dU of the last :meth:`linearised` (a view)."""
@@ -385,41 +319,6 @@ class CondensedQP:
         if self.sensitivity:
             self._g0 += gr
         return gr
-
-    def feedback(self, dx0: np.ndarray) -> None:
-        """The QP of the last :meth:`linearised` moved to x_0 + dx0 to first order: g gains
-        2 Y' Yx dx0, the box and link rows their sensitivities times dx0; H and A stay (so a
-        solver keeps its factorisation). Needs ``sensitivity`` on before linearised."""
-        nU = self.nU
-        if self.kernel is not None:  # (2 Y'Yx kept as one matrix)
-            self.g[:nU] = self._g0 + self._Wx[:nU] @ dx0
-        else:
-            assert self._Y is not None and self._Yx is not None
-            self.g[:nU] = self._g0 + 2.0 * (self._Y.T @ (self._Yx @ dx0))
-        if self.K:
-            self._box_bounds(self._e0 + self._Gthx @ dx0)
-        if self.nlink:
-            self._link_bounds(self._qs0 + self._Gqx @ dx0)
-
-    def keep_prepared(self) -> None:
-        """Remember g and the rows' bounds of a gradient step prepared at a predicted state
-        (split phases, every step prepared) for :meth:`feedback_prepared`."""
-        self._gp[:] = self.g[: self.nU]
-        if self.ncon:
-            self._lbap[:] = self.lba
-            self._ubap[:] = self.uba
-
-    def feedback_prepared(self, dx0: np.ndarray) -> None:
-        """The gradient step of :meth:`keep_prepared` moved to x_0 + dx0 to first order with
-        the sensitivities of the last :meth:`linearised` (as :meth:`feedback`): g gains
-        2 Y' Yx dx0, each row's bounds lose the row's value change (d row / d x_0) dx0; the
-        bounds on dU do not depend on x_0. Needs ``sensitivity`` on before linearised."""
-        nU, d = self.nU, self._dW  # (nU + ncon,): g's change, then each row's value change
-        np.dot(self._Wx, dx0, out=d)
-        np.add(self._gp, d[:nU], out=self.g[:nU])
-        if self.ncon:
-            np.subtract(self._lbap, d[nU:], out=self.lba)
-            np.subtract(self._ubap, d[nU:], out=self.uba)
 
     def gradient_only(
         self,
