@@ -330,7 +330,7 @@ def test_bench_leaves_no_temporary_folder(configs_dir, monkeypatch, tmp_path):
 def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     """``flexjoint bench --only``: of the extra rows only those whose label holds the text
     (any case), in their order; the first row (the baseline) runs anyway."""
-    from flexjoint.experiments import bench
+    from flexjoint.experiments import bench, bench_gp  # (bench_gp: the rows with a GP)
 
     ran = []
     monkeypatch.setattr(bench, "run_bench", lambda cfg, **k: {"fast_deadline_misses": 0})
@@ -340,7 +340,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     monkeypatch.setattr(
         bench, "fast_row", lambda c, label, *a: ran.append(label) or {"label": label}
     )
-    monkeypatch.setattr(bench, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
+    monkeypatch.setattr(bench_gp, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
     summary = bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r ARM",))
     assert ran == [
         "3R arm (N = 30)",
@@ -361,8 +361,8 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     assert prov["machine_logical_cpus"] >= 1 and prov["machine_cpu"]
     ran.clear()
     said: list[str] = []
-    monkeypatch.setattr(bench, "refit_row", lambda m, echo: {"label": "online retrain"})
-    monkeypatch.setattr(bench, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
+    monkeypatch.setattr(bench_gp, "refit_row", lambda m, echo: {"label": "online retrain"})
+    monkeypatch.setattr(bench_gp, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
     bench.bench_command(_cfg(configs_dir), echo=said.append)
     assert len(ran) > 10 and "3R arm (N = 30)" in ran  # no filter: every row
     assert set(bench.PACED_LABELS) <= set(ran)  # the paced rows too, each built
@@ -379,7 +379,7 @@ def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
     """Each paced bench row is a background row with sim.realtime and a spinning wait; the
     report design's and the exact RTI's are built on the bench's own config (its --set items
     reach them, as the unpaced rows'), and PACED_LABELS names exactly the rows built."""
-    from flexjoint.experiments import bench
+    from flexjoint.experiments import bench, bench_gp  # (bench_gp: the rows with a GP)
 
     cfg = _cfg(configs_dir).with_overrides("mpc.horizon=20")
     root = bench.packaged_configs() / "experiments"
@@ -390,7 +390,7 @@ def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
         "scenario.predictor.model=",
         "scenario.online.retrain_delay=10",
         *bench.EVERY,
-        *bench.CHAINED,
+        *bench_gp.CHAINED,
     ]
     rows = bench.paced_rows(cfg, root, tmp_path / "m.h5", tmp_path / "s.h5", near, [], online)
     assert tuple(label for label, _, _ in rows) == bench.PACED_LABELS
@@ -709,7 +709,7 @@ def test_bench_hands_each_recommended_rows_work_across_the_runs(configs_dir, mon
     from typer.testing import CliRunner
 
     from flexjoint.cli import app
-    from flexjoint.experiments import bench
+    from flexjoint.experiments import bench, bench_gp  # (bench_gp: the rows with a GP)
     from flexjoint.experiments.targets import RECOMMENDED
 
     def row(c, label, echo=None, dur=None, work_out=None):
@@ -719,9 +719,9 @@ def test_bench_hands_each_recommended_rows_work_across_the_runs(configs_dir, mon
 
     monkeypatch.setattr(bench, "fast_row", row)
     monkeypatch.setattr(bench, "run_bench", lambda *a, **k: {"rows": []})
-    monkeypatch.setattr(bench, "refit_row", lambda m, echo: {"label": "online retrain"})
-    monkeypatch.setattr(bench, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
-    monkeypatch.setattr(bench, "gp_model_for_bench", lambda *a, **k: tmp_path / "m.h5")
+    monkeypatch.setattr(bench_gp, "refit_row", lambda m, echo: {"label": "online retrain"})
+    monkeypatch.setattr(bench_gp, "shared_model_for_bench", lambda *a, **k: tmp_path / "s.h5")
+    monkeypatch.setattr(bench_gp, "gp_model_for_bench", lambda *a, **k: tmp_path / "m.h5")
     monkeypatch.setattr(bench, "machine_stalls", lambda **k: {})
     monkeypatch.setattr(bench, "with_deadline_check", lambda s, echo: s)
     monkeypatch.setattr("flexjoint.experiments.simulate.run", lambda c: None)
