@@ -121,7 +121,7 @@ def _condense_message(bg: Any, msg: tuple) -> tuple:
     copies of everything."""
     x, taus, U, u_prev, p, inputs, var = msg
     if var is not None:  # a retrained GP: its variance from here on (as the parent's)
-        from ..learning.gp import variance_evaluator
+        from ..learning.gp_variance import variance_evaluator
 
         bg.ctrl._variance = variance_evaluator(var)
     S, t_prop = bg._condense(x, taus, U, u_prev, p, None, inputs)

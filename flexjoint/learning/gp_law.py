@@ -43,11 +43,8 @@ from .gp import (
     KERNELS,
     STRUCTURES,
     GPData,
-    cholesky_factors,
     gp_mean_numpy,
-    gp_variance_numpy,
     solve_alpha,
-    variance_evaluator,
 )
 from .gp_expression import (
     KERNEL_SCALE,
@@ -55,6 +52,7 @@ from .gp_expression import (
     unpack_params,
 )
 from .gp_sklearn import export_sklearn, fit_sklearn
+from .gp_variance import cholesky_factors, gp_variance_numpy, variance_evaluator
 
 
 def fit_gp(

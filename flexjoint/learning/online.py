@@ -30,8 +30,8 @@ import numpy as np
 from ..model.layout import StateLayout
 from .dataset import motor_label
 from .evaluate import prediction_error
-from .gp import gp_variance_numpy
 from .gp_law import GPLaw
+from .gp_variance import gp_variance_numpy
 
 
 def _with_inputs(data, X: np.ndarray):

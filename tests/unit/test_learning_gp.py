@@ -20,13 +20,10 @@ from flexjoint.config.learning import (
 )
 from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.dataset import collect_dataset
-from flexjoint.learning.gp import (
-    cholesky_factors,
-    log_marginal_likelihood,
-    mean_rounding_bound,
-)
+from flexjoint.learning.gp import log_marginal_likelihood, mean_rounding_bound
 from flexjoint.learning.gp_law import GPLaw, fit_gp
 from flexjoint.learning.gp_sklearn import export_sklearn, fit_sklearn, sklearn_predict
+from flexjoint.learning.gp_variance import cholesky_factors
 from flexjoint.learning.models import load_law, read_model, write_model
 from flexjoint.learning.nn import fit_nn
 from flexjoint.model import build_robot
@@ -357,7 +354,7 @@ def test_a_shared_kernel_is_one_fit_and_one_kernel_row_in_the_expression():
     shared; a shared model whose rows differ is refused."""
     import dataclasses
 
-    from flexjoint.learning.gp import gp_variance_numpy
+    from flexjoint.learning.gp_variance import gp_variance_numpy
 
     X, Y, Z = smooth_data()
     cfg = GPConfig(n_restarts=0, shared_kernel=True)

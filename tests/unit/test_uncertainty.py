@@ -91,7 +91,7 @@ def test_variance_trace_gradient_is_its_derivative(kernel, structure):
     """VarianceEvaluator.trace_gradient (closed form) against central differences of the
     variance's trace, away from the data and next to a training input (where the variance is
     smallest and its differences lose the most)."""
-    from flexjoint.learning.gp import variance_evaluator
+    from flexjoint.learning.gp_variance import variance_evaluator
 
     data = _synthetic_gp(kernel, structure)
     ev = variance_evaluator(data)
@@ -145,7 +145,7 @@ def test_casadi_variance_equals_numpy_and_follows_retrains(gp):
     solve) agree within the variance's rounding bound: y_std^2 s2 m cond(L) eps. (This tiny
     GP of nearly linear data is badly conditioned: the bound is ~1e-4 Nm^2 on a scale of
     ~1e5; measured differences are ~1e-7.)"""
-    from flexjoint.learning.gp import variance_rounding_bound
+    from flexjoint.learning.gp_variance import variance_rounding_bound
 
     f = gp.variance_function()
     Z = np.random.default_rng(2).uniform(-0.05, 0.05, (6, gp.n))
