@@ -49,7 +49,7 @@ def _ranges(cov: dict, tag: str, key: str, fmt: str) -> str:
 def _print_collect(con: Any, ds: Any, max_z: dict, out_path: Any, elapsed: float) -> None:
     from rich.table import Table
 
-    from .dataset import coverage
+    from .dataset_file import coverage
 
     cov = coverage(ds)
     tab = Table(title="dataset (ranges per joint)")
@@ -117,7 +117,8 @@ def collect(
     from ..config.learning import load_collect_config
     from ..io.h5 import provenance
     from ..model import build_robot
-    from .dataset import PlantDiverged, collect_dataset, write_dataset
+    from .dataset import PlantDiverged, collect_dataset
+    from .dataset_file import write_dataset
 
     t0 = time.perf_counter()
     loaded = load_collect_config(config_path, overrides)
@@ -196,7 +197,7 @@ def train(
     from ..config.experiment import stored_law
     from ..config.learning import load_train_config
     from ..io.h5 import FileFormatError, provenance
-    from .dataset import read_dataset
+    from .dataset_file import read_dataset
     from .evaluate import curve_arrays, evaluate, learning_curve
     from .gp_law import fit_gp
     from .models import write_model

@@ -152,7 +152,7 @@ def load_dataset_coverage(results_dir: Path) -> list[dict[str, Any]]:
     elastic-torque range of its training points (``/coverage`` of the file; older files:
     computed from ``/points``)."""
     from ..experiments.results import stored_law
-    from ..learning.dataset import coverage, read_dataset
+    from ..learning.dataset_file import coverage, read_dataset
 
     d = results_dir / "data"
     rows: list[dict[str, Any]] = []

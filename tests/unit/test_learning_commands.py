@@ -10,7 +10,7 @@ import pytest
 from flexjoint.config import ConfigError
 from flexjoint.io.h5 import FileFormatError
 from flexjoint.learning.commands import collect, train
-from flexjoint.learning.dataset import read_dataset
+from flexjoint.learning.dataset_file import read_dataset
 from flexjoint.learning.models import load_law, read_model
 from flexjoint.model import build_robot
 

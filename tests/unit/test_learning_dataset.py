@@ -24,9 +24,8 @@ from flexjoint.learning.dataset import (
     exciting_test_set,
     misaligned_labels,
     motor_labels,
-    read_dataset,
-    write_dataset,
 )
+from flexjoint.learning.dataset_file import read_dataset, write_dataset
 from flexjoint.learning.excitation import rigid_inverse_dynamics, rollout
 from flexjoint.model import build_robot
 
