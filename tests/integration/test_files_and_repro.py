@@ -25,6 +25,82 @@ def test_same_config_same_numbers(configs_dir):
     np.testing.assert_array_equal(a.solver.status, b.solver.status)
 
 
+def _datasets(f) -> list[str]:
+    names: list[str] = []
+    f.visititems(lambda name, o: names.append(name) if isinstance(o, h5py.Dataset) else None)
+    return names
+
+
+# the clock's fields of each variant's files: each must be present and differ between the two
+# runs (else the test would not show that the comparer leaves them out)
+CLOCK_VARIANTS = {
+    "background": ["/solver/preparation_time", "/solver/work_time", "/solver/cpu_time"],
+    "encoders": ["/estimator/time", "/metrics@estimator_time_max"],
+    "online": ["/learning/loop_time_s", "/solver/backoff_time", "/metrics@standby_time"],
+}
+
+
+@pytest.mark.parametrize("variant", sorted(CLOCK_VARIANTS))
+def test_two_runs_differ_only_on_the_clock(variant, configs_dir, model_and_data, tmp_path):
+    """The same config and seed twice, written to two folders: scripts/compare_results.py
+    (flexjoint.io.compare) finds them equal, which holds only if every field that differs is
+    one of the clock's it leaves out (WALL_CLOCK): a nondeterministic number, or a new clock
+    field it does not know, fails here. The clock's fields are there and do differ."""
+    from conftest import loop_variant_sets
+
+    from flexjoint.experiments.bench_options import BACKGROUND, EVERY, INTERLEAVED
+    from flexjoint.io.compare import compare_folders, numbers, on_the_clock
+
+    sets = {
+        "background": [*EVERY, *BACKGROUND, *INTERLEAVED, "sim.duration=0.1"],
+        "encoders": ["sim.sensors={counts_per_rev: 131072}", "sim.duration=0.05"],
+        "online": [*loop_variant_sets("online", configs_dir, model_and_data[0])[:-1],
+                   "sim.duration=0.2"],
+    }[variant]  # fmt: skip
+    cfg = load(configs_dir / "experiments/case1_nominal.yaml", sets)
+    for side in ("a", "b"):
+        write_run(tmp_path / side / "r.h5", run(cfg))
+    cmp = compare_folders(tmp_path / "a", tmp_path / "b")
+    assert cmp.compared == 1 and cmp.same, cmp.lines
+    raw = []  # every float field, the clock's included
+    for side in ("a", "b"):
+        with h5py.File(tmp_path / side / "r.h5") as f:
+            got = {f"/metrics@{k}": v for k, v in f["metrics"].attrs.items()}
+            for name in _datasets(f):
+                if f[name].dtype.kind == "f":
+                    got[f"/{name}"] = f[name][()]
+            raw.append(got)
+            assert len(numbers(f)) > 10  # (the comparer sees the run's numbers)
+    for key in CLOCK_VARIANTS[variant]:
+        assert on_the_clock(key.replace("/metrics@", ""))
+        assert not np.array_equal(raw[0][key], raw[1][key]), key  # measured anew each run
+
+
+def test_the_comparer_finds_a_moved_number(configs_dir, tmp_path):
+    """A result file with one link angle moved by 1e-8 rad, a metric by 1e-6 and a file on
+    one side only: each reported; the tolerance lets the smaller through."""
+    import shutil
+
+    from flexjoint.io.compare import compare_folders
+
+    res = run(load(configs_dir / "experiments/case1_nominal.yaml", ["sim.duration=0.03"]))
+    for name in ("x.h5", "y.h5"):
+        write_run(tmp_path / "a" / name, res)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    assert compare_folders(tmp_path / "a", tmp_path / "b").same
+    with h5py.File(tmp_path / "b" / "x.h5", "a") as f:
+        f["trajectory/q"][5, 0] += 1e-8
+        f["metrics"].attrs["final_error"] += 1e-6
+    write_run(tmp_path / "b" / "z.h5", res)
+    cmp = compare_folders(tmp_path / "a", tmp_path / "b")
+    assert cmp.compared == 2 and not cmp.same
+    assert cmp.lines[0] == "only in after: z.h5"
+    assert cmp.lines[1].startswith("differs: x.h5: max |diff| 1e-06 at /metrics@final_error")
+    loose = compare_folders(tmp_path / "a", tmp_path / "b", tol=1e-7)  # the 1e-8 is let through
+    assert loose.lines[1].startswith("differs: x.h5: max |diff| 1e-06")
+    assert compare_folders(tmp_path / "a", tmp_path / "b", tol=1e-5).lines == cmp.lines[:1]
+
+
 def test_round_trip_and_schema_check(configs_dir, tmp_path):
     res = run(load(configs_dir / "experiments/case1_nominal.yaml", ["sim.duration=0.03"]))
     p = write_run(tmp_path / "r.h5", res)
