@@ -167,7 +167,13 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         self.discard()
         if not pr.covers_step(k + L):  # the run ends before that step: no job
             return
-        taus, u_prev, U = self._ahead(k, Ubar, L)
+        # an idle worker's set-point job makes its torques ahead itself, in its first window
+        # (a pure function of the plan, the bounds, the shift and the feedforward; stop 38)
+        ahead_later = self.idle and pr.tracking is None
+        if ahead_later:
+            Ubar, tau_ff = Ubar.copy(), pr.tau_ff.copy()
+        else:
+            taus, u_prev, U = self._ahead(k, Ubar, L)
         pr.at_step(k + L)
         p = pr.p.copy()
         # the job's references and feedforward, put into the worker's buffers where they are
@@ -188,10 +194,19 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
                 msg = self._message(x0, taus, U, u_prev, p, inputs)
                 self._job = self._pool.submit(self._proc.run, msg)
             elif self.idle:  # (its windows: the loop's waits before steps k + 1 .. k + L)
-                assert self.gate is not None
+                assert self.gate is not None  # posted: the worker takes it at the next window
                 last = self.gate.window + L
-                args = (x0, taus, U, u_prev, p, var, inputs, last)
-                self._job = self._pool.submit(self._run_idle, *args)
+                job: Future = Future()
+                if ahead_later:
+                    item: tuple = (
+                        job,
+                        self._run_idle_set_point,
+                        (x0, Ubar, tau_ff, p, var, inputs, last),
+                    )
+                else:
+                    item = (job, self._run_idle, (x0, taus, U, u_prev, p, var, inputs, last))
+                self.gate.post(item)
+                self._job = job
             else:
                 self._job = self._pool.submit(self._run, x0, taus, U, u_prev, p, var, inputs)
         self.step, self._submitted = k + L, k
@@ -257,9 +272,26 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
             self._start_helper()
 
     def _start_helper(self) -> None:
-        """The helper thread, started once (:func:`started_pool`)."""
+        """The helper thread, started once (:func:`started_pool`); an idle worker's runs
+        :meth:`_serve_idle` on it from then on."""
         if self._pool is None:
             self._pool = started_pool("rti-background")
+            if self.idle:
+                self._pool.submit(self._serve_idle)
+
+    def _serve_idle(self) -> None:
+        """The idle worker's loop (its pool's thread): the jobs posted to the gate, in order
+        (:meth:`IdleGate.next_job`), each (future, run, args) run into its future
+        (:meth:`_run_idle`, :meth:`_run_idle_set_point`); ends at the None that :meth:`close`
+        posts."""
+        assert self.gate is not None
+        while (item := self.gate.next_job()) is not None:
+            job, run, args = item
+            if job.set_running_or_notify_cancel():
+                try:
+                    job.set_result(run(*args))
+                except BaseException as e:  # (the job's failure is its future's)
+                    job.set_exception(e)
 
     def start(self, x0: np.ndarray | None = None) -> None:
         """Process mode: fork the worker process now, before the loop's clock starts (see
@@ -363,6 +395,8 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         self.drain()
         if self._pool is not None:
             with self._needed():
+                if self.gate is not None:  # the idle worker's loop ends after the jobs posted
+                    self.gate.post(None)
                 self._pool.shutdown(wait=True)
             self._pool = None
         if self._proc is not None:

@@ -19,6 +19,13 @@ wait for room", held pieces until the take-up forced them, since a worker finds 
 left than the window had). A take-up (or a drain) that needs the job now opens the gate for
 good while it waits (:meth:`~IdleGate.forced`). Before the loop starts and after it ends the
 gate is open without an end (:meth:`~IdleGate.release`): the standby's jobs are not held.
+
+The jobs reach the worker through the gate too (:meth:`~IdleGate.post`,
+:meth:`~IdleGate.next_job`, stop 38): a job posted while the control thread works wakes
+nobody; the worker, waiting in :meth:`~IdleGate.next_job`, takes it when the next window
+opens. Handed to a thread pool instead (until stop 38), each submission woke the worker at
+once, in the take-up's preparation: ``submit`` 0.044 ms p50 of that preparation on the
+near-limit GP 100 idle row, the worker's first Python taking the GIL meanwhile.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ import contextlib
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
+from typing import Any
 
 
 class IdleGate:
@@ -49,6 +58,24 @@ class IdleGate:
         self._forced = 0  # nested forced() contexts
         self.waited = 0.0  # [s] the worker's time waiting for room (its job's wall time)
         self.late = 0  # pieces started at once, their job behind its windows (wait_room)
+        self._jobs: deque[Any] = deque()  # posted jobs, in order (post, next_job)
+
+    def post(self, job: Any) -> None:
+        """Queue ``job`` for the worker's :meth:`next_job` (in order). Where the gate is
+        closed (the control thread works) nobody is woken: the worker takes it when the next
+        window opens; open (released, a window) or forced, it is woken now."""
+        with self._cv:
+            self._jobs.append(job)
+            if self._open or self._forced:
+                self._cv.notify_all()
+
+    def next_job(self) -> Any:
+        """In the worker: the next posted job, returned once the gate is open (a window,
+        released) or forced; waits for one."""
+        with self._cv:
+            while not (self._jobs and (self._open or self._forced)):
+                self._cv.wait(self.POLL)
+            return self._jobs.popleft()
 
     def open(self, end: float) -> None:
         """The control thread is idle from now until ``end`` [s] (time.perf_counter)."""

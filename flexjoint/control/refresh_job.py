@@ -37,6 +37,7 @@ class RefreshJob:
     _rollout: Any
     _predict: Any
     _zo: Any
+    lead: int
 
     def _total(self) -> int:
         """A job's pieces: prediction, rollout (in two parts), (propagation,) condensing
@@ -51,23 +52,9 @@ class RefreshJob:
         step k + L) and the plan shifted L times: (taus (L, n), u_prev (n,), U (N, n)). The
         problem is left at step k + L - 1's references."""
         ctrl, pr = self.ctrl, self.ctrl.prob
+        if pr.tracking is None:  # a set point: the same bounds and feedforward at every step
+            return self._ahead_set_point(U, L, pr.tau_ff)
         taus = np.empty((L, pr.n))
-        if pr.tracking is None:  # a set point: the same bounds and feedforward at every step,
-            # so the L firsts clipped at once (the loop's numbers; the report design's _ahead
-            # 58 -> 27-33 us, L = 7, its submission 80 -> 40-50 us; the near-limit's 37 ->
-            # 34-36 us)
-            N = U.shape[0]
-            if abs(ctrl._shift - 1.0) < 1e-12:  # a shift copies rows: U shifted j times is
-                taus[:] = U[np.minimum(np.arange(L), N - 1)]  # U[min(i + j, N - 1)]
-                U = U[np.minimum(np.arange(N) + L - 1, N - 1)]
-            else:  # (it interpolates: period by period)
-                for j in range(L):
-                    taus[j] = U[0]
-                    if j < L - 1:
-                        U = ctrl.shifted(U)
-            first = ctrl.clip(taus)
-            np.add(first, pr.tau_ff, out=taus)
-            return taus, first[L - 1].copy(), ctrl.shifted(U)
         for j in range(L):
             pr.at_step(k + j)
             taus[j] = ctrl.clip(U[0]) + pr.tau_ff  # (as the loop applies the plan's first)
@@ -75,6 +62,28 @@ class RefreshJob:
                 U = ctrl.shifted(U)
         u_prev = ctrl.clip(U[0])  # the torque step k + L - 1 applies (its plan's first)
         return taus, u_prev, ctrl.shifted(U)
+
+    def _ahead_set_point(self, U: np.ndarray, L: int, tau_ff: np.ndarray) -> tuple:
+        """:meth:`_ahead` of a set point, where the bounds and the feedforward ``tau_ff``
+        (n,) are the same at every step: the L firsts clipped at once (the loop's numbers;
+        the report design's _ahead 58 -> 27-33 us, L = 7, its submission 80 -> 40-50 us; the
+        near-limit's 37 -> 34-36 us, stop 37). A function of U, L, tau_ff and the
+        controller's constant bounds and shift only: an idle worker runs it, in its job's
+        first window (:meth:`_run_idle`)."""
+        ctrl = self.ctrl
+        taus = np.empty((L, tau_ff.size))
+        N = U.shape[0]
+        if abs(ctrl._shift - 1.0) < 1e-12:  # a shift copies rows: U shifted j times is
+            taus[:] = U[np.minimum(np.arange(L), N - 1)]  # U[min(i + j, N - 1)]
+            U = U[np.minimum(np.arange(N) + L - 1, N - 1)]
+        else:  # (it interpolates: period by period)
+            for j in range(L):
+                taus[j] = U[0]
+                if j < L - 1:
+                    U = ctrl.shifted(U)
+        first = ctrl.clip(taus)
+        np.add(first, tau_ff, out=taus)
+        return taus, first[L - 1].copy(), ctrl.shifted(U)
 
     def _run(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
              variance: Any, inputs: tuple):  # fmt: skip
@@ -101,6 +110,15 @@ class RefreshJob:
             self.schedule.run_timed(job)
         ok, S, t_prop, _ = job.result()
         return ok, S, t_prop, time.perf_counter() - t0
+
+    def _run_idle_set_point(self, x: np.ndarray, Ubar: np.ndarray, tau_ff: np.ndarray, p,
+                            variance: Any, inputs: tuple, last: int):  # fmt: skip
+        """:meth:`_run_idle` of a set point's job, its torques ahead made first, here, from
+        the plan Ubar (N, n) and the feedforward tau_ff (n,) of the submission
+        (:meth:`_ahead_set_point`): off the submitting preparation (stop 38: 0.05 ms of it on
+        the near-limit design, L = 10), in the job's first window. The same numbers."""
+        taus, u_prev, U = self._ahead_set_point(Ubar, self.lead, tau_ff)
+        return self._run_idle(x, taus, U, u_prev, p, variance, inputs, last)
 
     def _pieces(self, x: np.ndarray, taus: np.ndarray, U: np.ndarray, u_prev: np.ndarray, p,
                 variance: Any, inputs: tuple):  # fmt: skip

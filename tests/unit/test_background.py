@@ -872,6 +872,52 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
     assert not gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY)
 
 
+def test_the_idle_gate_hands_a_posted_job_over_at_the_next_window():
+    """A job posted while the gate is closed (the control thread at work) is not taken until
+    a window opens; posted in a window (or released) it is taken at once; forced, while
+    closed; jobs come out in the order posted."""
+    import threading
+    import time
+
+    from flexjoint.control.idle_gate import IdleGate
+
+    gate = IdleGate()
+    got: list = []
+
+    def worker():
+        while (job := gate.next_job()) is not None:
+            got.append((job, gate.window))
+
+    t = threading.Thread(target=worker, daemon=True)
+    t.start()
+    gate.post("standby")  # released (before the loop): at once
+    time.sleep(0.05)
+    assert got == [("standby", 0)]
+    gate.close()
+    gate.post("a")
+    gate.post("b")
+    time.sleep(0.05)
+    assert len(got) == 1  # closed: nobody takes them
+    gate.open(time.perf_counter() + 0.01)  # the next window: both, in order
+    time.sleep(0.05)
+    assert got[1:] == [("a", 1), ("b", 1)]
+    gate.post("in the window")  # open: at once
+    time.sleep(0.05)
+    assert got[-1] == ("in the window", 1)
+    gate.close()
+    gate.post("forced")
+    time.sleep(0.05)
+    assert len(got) == 4
+    with gate.forced():  # a take-up waiting for the job
+        t0 = time.perf_counter()
+        while len(got) < 5 and time.perf_counter() - t0 < WAKE:
+            time.sleep(0.001)
+        assert got[-1] == ("forced", 1)
+        gate.post(None)  # (close(): the worker's loop ends)
+        t.join(WAKE)
+    assert not t.is_alive()
+
+
 @pytest.mark.parametrize("L", [1, 4, 30, 33])  # (30, 33: up to and past the horizon N = 30)
 @pytest.mark.parametrize("design", ["report", "near_limit"])
 def test_the_torques_ahead_of_a_job_are_the_loops(configs_dir, L, design):
