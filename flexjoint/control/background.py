@@ -31,6 +31,7 @@ sample instant (:mod:`.idle_gate`), and never holds the lock while the control t
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from typing import Any
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from ..io.child import ChildEnded
-from ..io.pool import started_pool
+from ..io.pool import started_pool, started_thread
 from .condense import CondensedQP
 from .functions import Buffered
 from .idle_gate import IdleGate
@@ -140,6 +141,7 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         if worker not in self.WORKERS:
             raise ValueError(f"background_worker must be one of {self.WORKERS}, got {worker!r}")
         self._pool: ThreadPoolExecutor | None = None
+        self._server: threading.Thread | None = None  # the idle worker's (_serve_idle)
         self._job: Future | Pieces | None = None
         # discarded jobs (and second solves) of the thread or the process, not waited for:
         # the one worker thread runs them out before the next job, in order (drain() waits)
@@ -188,10 +190,10 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
             self._job = Pieces(self._pieces(x0, taus, U, u_prev, p, var, inputs), self._total())
         else:
             self._start_helper()
-            assert self._pool is not None
             if self.process:  # (the child has its own buffers and builds its own variance)
                 self.start()  # (normally done already, by the controller's reset)
                 msg = self._message(x0, taus, U, u_prev, p, inputs)
+                assert self._pool is not None
                 self._job = self._pool.submit(self._proc.run, msg)
             elif self.idle:  # (its windows: the loop's waits before steps k + 1 .. k + L)
                 assert self.gate is not None  # posted: the worker takes it at the next window
@@ -208,6 +210,7 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
                 self.gate.post(item)
                 self._job = job
             else:
+                assert self._pool is not None
                 self._job = self._pool.submit(self._run, x0, taus, U, u_prev, p, var, inputs)
         self.step, self._submitted = k + L, k
 
@@ -273,14 +276,16 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
 
     def _start_helper(self) -> None:
         """The helper thread, started once (:func:`started_pool`); an idle worker's runs
-        :meth:`_serve_idle` on it from then on."""
-        if self._pool is None:
+        :meth:`_serve_idle` (:func:`started_thread`, a daemon: an idle worker never closed
+        does not hold up the interpreter's exit)."""
+        if self.idle:
+            if self._server is None:
+                self._server = started_thread("rti-background-idle", self._serve_idle)
+        elif self._pool is None:
             self._pool = started_pool("rti-background")
-            if self.idle:
-                self._pool.submit(self._serve_idle)
 
     def _serve_idle(self) -> None:
-        """The idle worker's loop (its pool's thread): the jobs posted to the gate, in order
+        """The idle worker's loop (its own thread): the jobs posted to the gate, in order
         (:meth:`IdleGate.next_job`), each (future, run, args) run into its future
         (:meth:`_run_idle`, :meth:`_run_idle_set_point`); ends at the None that :meth:`close`
         posts."""
@@ -395,10 +400,14 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         self.drain()
         if self._pool is not None:
             with self._needed():
-                if self.gate is not None:  # the idle worker's loop ends after the jobs posted
-                    self.gate.post(None)
                 self._pool.shutdown(wait=True)
             self._pool = None
+        if self._server is not None:
+            assert self.gate is not None
+            with self._needed():  # the idle worker's loop ends after the jobs posted
+                self.gate.post(None)
+                self._server.join()
+            self._server = None
         if self._proc is not None:
             self._proc.close()
             self._proc = None

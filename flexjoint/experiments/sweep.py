@@ -16,6 +16,7 @@ status, key metrics and file of every point) is written at the end and on Ctrl-C
 from __future__ import annotations
 
 import csv
+import logging
 import math
 import os
 import time
@@ -148,7 +149,11 @@ class Engine:
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=None,
-                silence_logs=40,
+                # Dask's own log lines up to ERROR silenced: after a Ctrl-C a worker's
+                # heartbeat racing the closing scheduler logged a traceback at ERROR (2 of ~8
+                # full test runs, stop 38: the Ctrl-C test's flake since stop 36); the sweep
+                # reports each point's failure itself (its manifest, its summary)
+                silence_logs=logging.CRITICAL,
             )
             self.client = Client(self.cluster)
             # Ctrl-C reaches the whole process group: only the driver handles it (it writes

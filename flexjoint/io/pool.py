@@ -3,6 +3,8 @@ thread and the online retrains)."""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 
@@ -18,4 +20,25 @@ def started_pool(prefix: str) -> ThreadPoolExecutor:
     return pool
 
 
-__all__ = ["started_pool"]
+def started_thread(name: str, target: Callable[[], None]) -> threading.Thread:
+    """A daemon thread running ``target`` (a helper's loop that waits for its work), running
+    already when this returns, as :func:`started_pool`'s (call it before the clock), on the
+    helpers' CPUs in a pinned run. A daemon: where its owner is never closed, a loop waiting
+    for work does not hold up the interpreter's exit (a pool's thread running such a loop
+    does: the pool joins its threads at exit)."""
+    from .affinity import as_helper
+
+    running = threading.Event()
+
+    def run() -> None:
+        as_helper()
+        running.set()
+        target()
+
+    thread = threading.Thread(target=run, name=name, daemon=True)
+    thread.start()
+    running.wait()
+    return thread
+
+
+__all__ = ["started_pool", "started_thread"]

@@ -143,7 +143,9 @@ def test_ctrl_c_keeps_the_manifest_and_prints_no_worker_tracebacks(tmp_path):
     manifest of the finished points written, no KeyboardInterrupt tracebacks of the workers."""
     # (200 points, not 12: still running at the interrupt whatever the machine's speed; with
     # 12 this test failed in 2 of 6 full-suite runs at stop 36, message not kept, and passed
-    # in every run alone)
+    # in every run alone; at stop 38 it failed in 2 of ~8 full runs with 200, the message
+    # kept: a Dask worker's heartbeat racing the closing scheduler, logged with a traceback at
+    # ERROR; the embedded cluster's logs are silenced up to ERROR since, experiments/sweep.py)
     p = _sweep(tmp_path, TINY.replace("0.03", "0.3") + "axes: {sim.seed: {seeds: 200}}\n")
     out = tmp_path / "out"
     script = Path(sys.executable).with_name("flexjoint")

@@ -872,6 +872,34 @@ def test_the_idle_gate_holds_a_piece_until_a_window_has_room():
     assert not gate.fits(1e-3, 0.0, 1e-3 * IdleGate.SAFETY)
 
 
+def test_an_idle_worker_never_closed_does_not_hold_up_the_exit(configs_dir):
+    """A Python script that arms a controller with an idle worker (its thread started) and
+    ends without ``close()`` exits (stop 38: its loop ran on a pool's thread at first, which
+    the pool joins at the interpreter's exit: the script hung)."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        f"""
+        import numpy as np
+        from flexjoint.config import load
+        from flexjoint.experiments.simulate import _build
+        cfg = load({str(configs_dir / "experiments" / "case1_nominal.yaml")!r},
+                   {[*EVERY, BG, *IDLE]!r})
+        ctrl = _build(cfg, None, None)[2]
+        ctrl.standby(np.zeros(8))
+        import threading
+        assert any(t.name.startswith("rti-background") for t in threading.enumerate())
+        print("armed")
+        """
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60
+    )  # (a hang: TimeoutExpired)
+    assert done.returncode == 0 and "armed" in done.stdout, done.stderr[-2000:]
+
+
 def test_the_idle_gate_hands_a_posted_job_over_at_the_next_window():
     """A job posted while the gate is closed (the control thread at work) is not taken until
     a window opens; posted in a window (or released) it is taken at once; forced, while
