@@ -284,20 +284,6 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         elif self._pool is None:
             self._pool = started_pool("rti-background")
 
-    def _serve_idle(self) -> None:
-        """The idle worker's loop (its own thread): the jobs posted to the gate, in order
-        (:meth:`IdleGate.next_job`), each (future, run, args) run into its future
-        (:meth:`_run_idle`, :meth:`_run_idle_set_point`); ends at the None that :meth:`close`
-        posts."""
-        assert self.gate is not None
-        while (item := self.gate.next_job()) is not None:
-            job, run, args = item
-            if job.set_running_or_notify_cancel():
-                try:
-                    job.set_result(run(*args))
-                except BaseException as e:  # (the job's failure is its future's)
-                    job.set_exception(e)
-
     def start(self, x0: np.ndarray | None = None) -> None:
         """Process mode: fork the worker process now, before the loop's clock starts (see
         :class:`~flexjoint.control.worker_process.WorkerProcess`); where this process may

@@ -4,7 +4,8 @@ torques the loop applies before the job's step (:meth:`~RefreshJob._ahead`), and
 itself as a generator that yields between its pieces (prediction | rollout | propagation |
 condensing | sensitivities | factorisation | solve, :meth:`~RefreshJob._pieces`), which a
 worker thread runs through (:meth:`~RefreshJob._run`), an idle worker in the loop's waits
-(:meth:`~RefreshJob._run_idle`), the control thread piece by piece (``interleaved``:
+(:meth:`~RefreshJob._run_idle`; its loop, :meth:`~RefreshJob._serve_idle`, takes the jobs
+from the gate), the control thread piece by piece (``interleaved``:
 :class:`~flexjoint.control.pieces.Pieces`) and a worker process in two parts
 (:meth:`~RefreshJob._condense`, :meth:`~RefreshJob._factorise`). The refresh's handing over
 (submission, take-up, discarding, waits) stays in :mod:`.background`. (Moved out of
@@ -110,6 +111,20 @@ class RefreshJob:
             self.schedule.run_timed(job)
         ok, S, t_prop, _ = job.result()
         return ok, S, t_prop, time.perf_counter() - t0
+
+    def _serve_idle(self) -> None:
+        """The idle worker's loop (its own thread): the jobs posted to the gate, in order
+        (:meth:`IdleGate.next_job`), each (future, run, args) run into its future
+        (:meth:`_run_idle`, :meth:`_run_idle_set_point`); ends at the None that :meth:`close`
+        posts."""
+        assert self.gate is not None
+        while (item := self.gate.next_job()) is not None:
+            job, run, args = item
+            if job.set_running_or_notify_cancel():
+                try:
+                    job.set_result(run(*args))
+                except BaseException as e:  # (the job's failure is its future's)
+                    job.set_exception(e)
 
     def _run_idle_set_point(self, x: np.ndarray, Ubar: np.ndarray, tau_ff: np.ndarray, p,
                             variance: Any, inputs: tuple, last: int):  # fmt: skip

@@ -77,10 +77,8 @@ def largest_difference(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> tu
         if key not in a or key not in b or a[key].shape != b[key].shape:
             return float("inf"), f"{key} (on one side only, or reshaped)"
         x, y = a[key], b[key]
-        d = np.where(np.isnan(x) & np.isnan(y), 0.0, np.abs(x - y))
-        m = float(np.nanmax(d)) if d.size else 0.0
-        if np.isnan(d).any():  # a number against a NaN
-            m = float("inf")
+        d = np.where(np.isnan(x) & np.isnan(y), 0.0, np.abs(x - y))  # (NaN: against a number)
+        m = 0.0 if not d.size else float("inf") if np.isnan(d).any() else float(d.max())
         if m > worst:
             worst, where = m, key
     return worst, where

@@ -172,6 +172,14 @@ def _corr_scaled(kernel: str, As: np.ndarray, Bs: np.ndarray) -> np.ndarray:
     return (1.0 + a + a**2 / 3.0) * np.exp(-a)
 
 
+def kernel_matrix(data: GPData, j: int, Xi: np.ndarray) -> np.ndarray:
+    """Output j's kernel matrix (m, m) of its training inputs Xi (m, d): s2_j R + (noise_j +
+    jitter) I, the matrix that the refit, the likelihood and the variance factorise."""
+    K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
+    K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+    return K
+
+
 def gp_mean_numpy(data: GPData, Z: np.ndarray) -> np.ndarray:
     """Posterior mean psi (k, n) [Nm] at Z (k, n) [rad]."""
     Z = np.atleast_2d(np.asarray(Z, dtype=float))
@@ -224,9 +232,7 @@ def solve_alpha(data: GPData, X: np.ndarray, Y: np.ndarray) -> GPData:
     for j in range(data.n):
         if c is None or data.structure != "shared":  # (shared: one factor for all outputs)
             Xi = data.inputs(j, X)
-            K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-            K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
-            c = scipy.linalg.cho_factor(K, lower=True, check_finite=False)
+            c = scipy.linalg.cho_factor(kernel_matrix(data, j, Xi), lower=True, check_finite=False)
         alpha[:, j] = scipy.linalg.cho_solve(c, (Y[:, j] - mean[j]) / std[j], check_finite=False)
     return dataclasses.replace(data, X=X.copy(), Y=Y.copy(), alpha=alpha, y_mean=mean, y_std=std)
 
@@ -261,9 +267,7 @@ def log_marginal_likelihood(data: GPData) -> np.ndarray:
     out = np.empty(data.n)
     for j in range(data.n):
         Xi = data.inputs(j, data.X)
-        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
-        L = scipy.linalg.cholesky(K, lower=True)
+        L = scipy.linalg.cholesky(kernel_matrix(data, j, Xi), lower=True)
         y = (data.Y[:, j] - data.y_mean[j]) / data.y_std[j]
         a = scipy.linalg.cho_solve((L, True), y)
         out[j] = -0.5 * y @ a - np.log(np.diag(L)).sum() - 0.5 * data.m * np.log(2 * np.pi)
@@ -271,6 +275,7 @@ def log_marginal_likelihood(data: GPData) -> np.ndarray:
 
 
 __all__ = [
+    "kernel_matrix",
     "GPData",
     "solve_alpha",
     "gp_mean_numpy",

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gp import GPData, _corr
+from .gp import GPData, _corr, kernel_matrix
 
 
 def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]:
@@ -32,9 +32,8 @@ def cholesky_factors(data: GPData) -> list[tuple[np.ndarray, np.ndarray] | None]
             out.append(out[0])
             continue
         Xi = data.inputs(j, data.X)
-        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
-        out.append((Xi, scipy.linalg.cholesky(K, lower=True, check_finite=False)))
+        L = scipy.linalg.cholesky(kernel_matrix(data, j, Xi), lower=True, check_finite=False)
+        out.append((Xi, L))
     return out
 
 
@@ -157,9 +156,7 @@ def variance_rounding_bound(data: GPData) -> np.ndarray:
     for j in range(data.n):
         if not data.m:
             continue
-        Xi = data.inputs(j, data.X)
-        K = data.signal_variance[j] * _corr(data.kernel, Xi, Xi, data.lengthscales[j])
-        K[np.diag_indices_from(K)] += data.noise[j] + data.jitter
+        K = kernel_matrix(data, j, data.inputs(j, data.X))
         cond = np.linalg.cond(np.linalg.cholesky(K))
         out[j] = data.y_std[j] ** 2 * data.signal_variance[j] * data.m * cond
     return np.finfo(float).eps * out
