@@ -129,6 +129,22 @@ def gp_rows(
             "online GP near-limit shared, chained+background, compiled, retrain process",
             [*BACKGROUND, *COMPILED, RETRAIN_PROCESS],
         ),
+        # the interleaved row paced (stop 39): unpaced, the retrain's 10 steps of delay pass
+        # in 3-4 ms of wall time, against the child's 2.2-4.9 ms for a refit, its set point
+        # and its reply, and a late reply is waited for at the hand-over (0.4-1 ms, the
+        # row's steps over Ts); on the wall clock, as on a robot, the 10 steps are 10 ms.
+        # Its twin with the retrain process pinned to the other CPU (the control thread's
+        # CPU kept to itself)
+        (
+            "online GP near-limit shared, chained+background interleaved, retrain process, "
+            "paced (spin_c)",
+            [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS, *PACED, *SPIN_C],
+        ),
+        (
+            "online GP near-limit shared, chained+background interleaved, retrain process, "
+            "paced (spin_c), pinned",
+            [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS, *PACED, *SPIN_C, *PINNED],
+        ),
     )
     taken_shared_online = [(label, more) for label, more in online_shared if taken(label)]
     if taken_shared_online:

@@ -95,6 +95,15 @@ SLOW_SPELL = 1.5
 # runs, each at a take-up (its job late there, the machine slower than in the 13), where its
 # recommended row had missed in 1 of the 18 `--targets` runs earlier in the stop (plain and
 # under SCHED_FIFO): its target (the period only) stays on the thread's row.
+# At stop 39 the online GP target moved to its interleaved row paced (spin_c): unpaced, the
+# retrain's delay of 10 steps passed in 3-4 ms of wall time while the child's refit, set point
+# and reply took 2.2-4.9 ms, and a reply not yet come was waited for at the hand-over (0.4-1.2
+# ms of the loop's learning part: that row's steps over Ts); paced, the 10 steps are 10 ms, as
+# on a robot. In 10 runs of the three rows (`bench --only "online GP near-limit shared,
+# chained+background interleaved" --repeat 5 --no-check`, twice): steps over Ts in 4 of 10
+# runs (1 each) for the unpaced row, 1 of 10 (2 steps, both off-CPU) paced, 1 of 10 (16
+# steps, a slow spell from k = 731 on) paced and pinned; the paced rows' learning part max
+# 0.15-0.33 ms against 0.17-1.16 (docs/realtime.md, stop 39).
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
@@ -110,7 +119,8 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
      "pinned"),
     ("online GP near-limit, retrains included (full or shared kernel)",
      lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
-     "online GP near-limit shared, chained+background interleaved, retrain process"),
+     "online GP near-limit shared, chained+background interleaved, retrain process, "
+     "paced (spin_c)"),
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
