@@ -11,7 +11,7 @@ and ``fj_violation`` (each RTI step's check of its QP solution, with ``mpc.jit``
 
 :func:`condense_kernel` compiles ``condense_kernel.c`` (shipped with the package) once per
 machine with the system compiler into the cache folder of the CasADi functions
-(:func:`flexjoint.control.functions.cache_dir`), with ``-O3 -march=native``: the kernel's
+(:func:`flexjoint.control.compile_cache.cache_dir`), with ``-O3 -march=native``: the kernel's
 small loops vectorise (at N = 30 the refresh's condensing and sensitivities 55 us against
 180 us in numpy, measured in one process; without ``-march`` 90 us). The library's name
 holds a hash of the source, the flags, the compiler and this CPU's model and instruction-set
@@ -107,7 +107,7 @@ def violation_check(lib: ctypes.CDLL) -> Any:
 def condense_kernel() -> tuple[ctypes.CDLL | None, str]:
     """(the loaded kernel, "") or (None, why there is none); (the kernel, a note) where it
     was built without -march=native (slower: the note says why)."""
-    from .functions import compiler_and_cache
+    from .compile_cache import compiler_and_cache
 
     cc, cache, why = compiler_and_cache()
     if why:
@@ -138,9 +138,9 @@ def condense_kernel() -> tuple[ctypes.CDLL | None, str]:
 
 def _build(cc: str, flags: list[str], src: str, lib: Path, cache: Path) -> str:
     """Compile ``src`` into ``lib`` unless a verified one is there; "" or why it failed
-    (:func:`~flexjoint.control.functions.build_library`: nothing deleted first, the library
+    (:func:`~flexjoint.control.compile_cache.build_library`: nothing deleted first, the library
     renamed into place whole, its checksum last)."""
-    from .functions import _verified, build_library
+    from .compile_cache import _verified, build_library
 
     if _verified(lib):
         return ""

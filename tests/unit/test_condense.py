@@ -119,9 +119,9 @@ def test_compiled_condensing_keeps_the_closed_loop(configs_dir, design, sets):
 
 def test_without_a_compiler_the_refresh_condenses_in_numpy(configs_dir, monkeypatch):
     """No C compiler: no kernel, the reason in jit_error, and the numpy path's numbers."""
-    from flexjoint.control import functions, native
+    from flexjoint.control import compile_cache, native
 
-    monkeypatch.setattr(functions, "_compiler", lambda: None)
+    monkeypatch.setattr(compile_cache, "_compiler", lambda: None)
     monkeypatch.setattr(native, "_loaded", {})
     cfg, robot, (a, b) = _pair(configs_dir, "case1_nominal.yaml", ["mpc.jit=false"])
     assert b.qp.kernel is None and b.jit_used["condense_kernel"] is False
@@ -137,9 +137,9 @@ def test_without_a_compiler_the_refresh_condenses_in_numpy(configs_dir, monkeypa
 def test_a_truncated_kernel_library_is_built_again(monkeypatch, tmp_path):
     """A cached kernel cut off mid-write (its checksum no longer matches) is compiled again,
     never loaded."""
-    from flexjoint.control import functions, native
+    from flexjoint.control import compile_cache, native
 
-    if functions._compiler() is None:
+    if compile_cache._compiler() is None:
         pytest.skip("no C compiler here")
     monkeypatch.setenv("FLEXJOINT_CACHE", str(tmp_path))
     monkeypatch.setattr(native, "_loaded", {})
@@ -153,7 +153,7 @@ def test_a_truncated_kernel_library_is_built_again(monkeypatch, tmp_path):
     monkeypatch.setattr(native, "_loaded", {})
     again, why = native.condense_kernel()
     assert again is not None, why
-    assert so.stat().st_size == size and functions._verified(so)
+    assert so.stat().st_size == size and compile_cache._verified(so)
 
 
 def test_the_kernels_factorisation_is_lapacks(configs_dir):
@@ -215,9 +215,9 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
     whole."""
     import subprocess
 
-    from flexjoint.control import functions, native
+    from flexjoint.control import compile_cache, native
 
-    if functions._compiler() is None:
+    if compile_cache._compiler() is None:
         pytest.skip("no C compiler here")
     monkeypatch.setenv("FLEXJOINT_CACHE", str(tmp_path))
     monkeypatch.setattr(native, "_loaded", {})
@@ -230,7 +230,7 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
         calls.append(cmd)
         return real(cmd, **kw)
 
-    monkeypatch.setattr(functions.subprocess, "run", run)  # (the build: functions.build_library)
+    monkeypatch.setattr(compile_cache.subprocess, "run", run)  # (the build: build_library)
     lib, note = native.condense_kernel()
     assert lib is not None and "built without -march=native" in note, note
     assert len(calls) == 2  # the refused build, then the plain one
@@ -242,11 +242,11 @@ def test_a_refused_march_native_builds_without_it_and_says_so(monkeypatch, tmp_p
         assert so.is_file()
         return run(cmd, **kw)
 
-    monkeypatch.setattr(functions.subprocess, "run", run_checking)
+    monkeypatch.setattr(compile_cache.subprocess, "run", run_checking)
     again, note = native.condense_kernel()
     assert again is not None and "built without -march=native" in note
     assert len(calls) == 3  # only the plain build again: the refused one is remembered
-    assert functions._verified(so)
+    assert compile_cache._verified(so)
 
 
 _KERNEL_PROBE = (
@@ -265,9 +265,9 @@ def test_a_verified_kernel_that_does_not_load_is_built_again(tmp_path):
     import subprocess
     import sys
 
-    from flexjoint.control import functions
+    from flexjoint.control import compile_cache
 
-    if functions._compiler() is None:
+    if compile_cache._compiler() is None:
         pytest.skip("no C compiler here")
     env = {**os.environ, "FLEXJOINT_CACHE": str(tmp_path)}
 
@@ -282,10 +282,10 @@ def test_a_verified_kernel_that_does_not_load_is_built_again(tmp_path):
     assert len(libs) == 1
     so = libs[0]
     so.write_bytes(b"not a library" * 100)
-    so.with_name(so.name + ".sha256").write_text(functions._sha256(so) + "\n")
-    assert functions._verified(so)
+    so.with_name(so.name + ".sha256").write_text(compile_cache._sha256(so) + "\n")
+    assert compile_cache._verified(so)
     out = probe()  # falls back to the build without -march=native, says why
     assert out.startswith("True") and "loading" in out, out
     assert not so.with_name(so.name + ".sha256").exists()
     assert probe() == "True ''"  # the next process: built again and loaded
-    assert functions._verified(so)
+    assert compile_cache._verified(so)
