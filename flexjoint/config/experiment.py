@@ -16,11 +16,11 @@ import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
-import numpy as np
 import yaml
 
+from .experiment_checks import input_weight, state_weight, validate_experiment
 from .files import apply_overrides, read_sections
 from .mpc import (  # the mpc section
     MAX_ANGLE,
@@ -29,29 +29,23 @@ from .mpc import (  # the mpc section
     PDConfig,
     StateWeights,
     UncertaintyConfig,
-    validate_mpc,
 )
-from .reference import ReferenceConfig, reference_case, resolve_reference
+from .reference import ReferenceConfig
 from .robot import (  # the robot section
     MAX_GP_POINTS,
     ElasticConfig,
     RobotConfig,
-    resolve_law,
     validate_robot,
 )
 from .schema import (
     ConfigError,
     Context,
     Vec,
-    broadcast,
     check_name,
     parse_section,
     plain,
     spec,
-    weight_matrix,
 )
-
-MAX_STEPS = 2_000_000  # control steps of one run (600 s at 0.3 ms): the trajectory fits memory
 
 
 @dataclass(frozen=True)
@@ -247,133 +241,6 @@ class Config:
 
 
 TOP_KEYS = ["name", *SECTIONS]
-BYTES_PER_STEP_AND_LINK = 80  # states, torques and the per-step solver log, per link
-
-
-def state_weight(Q: Any, n: int, ctx: Context | None = None, path: str = "") -> np.ndarray:
-    """The 4n x 4n state weight of a ``StateWeights`` block form, a diagonal or a matrix."""
-    if isinstance(Q, StateWeights):
-        return np.diag(Q.diagonal())
-    return weight_matrix(Q, 4 * n, ctx, path)
-
-
-def input_weight(R: Any, n: int, ctx: Context | None = None, path: str = "") -> np.ndarray:
-    """The n x n (positive definite) input weight of a diagonal or a matrix."""
-    return weight_matrix(R, n, ctx, path, definite=True)
-
-
-def _validate(cfg: Config, ctx: Context, case_keys: set | None = None) -> Config:
-    n = cfg.robot.n_links
-    robot = validate_robot(cfg.robot, ctx)
-    mpc = broadcast(cfg.mpc, n, ctx, "mpc")
-    case = broadcast(cfg.case, n, ctx, "case")
-    if case.reference is not None:
-        case = dataclasses.replace(case, reference=resolve_reference(case.reference, n, ctx))
-        case = reference_case(case, robot, case_keys or set(), ctx)
-    scenario = broadcast(cfg.scenario, n, ctx, "scenario")
-    if scenario.online.retrain_worker is not None and scenario.online.retrain_delay is None:
-        raise ctx.error(
-            "scenario.online.retrain_worker",
-            "where the retrains run off the control path: needs retrain_delay",
-            other="scenario.online.retrain_delay",
-        )
-    state_weight(mpc.lqr.Q, n, ctx, "mpc.lqr.Q")
-    input_weight(mpc.lqr.R, n, ctx, "mpc.lqr.R")
-    pred = scenario.predictor
-    if pred is not None:
-        pred = resolve_law(pred, n, ctx, "scenario.predictor")
-        if pred.prior is not None:
-            if pred.law != "gp":
-                raise ctx.error(
-                    "scenario.predictor.prior",
-                    "only law gp takes a prior (its residual is learned)",
-                )
-            pred = dataclasses.replace(
-                pred, prior=resolve_law(pred.prior, n, ctx, "scenario.predictor.prior")
-            )
-        scenario = dataclasses.replace(scenario, predictor=pred)
-    if pred is not None and pred.law in ("gp", "nn"):
-        if not pred.model:
-            raise ctx.error("scenario.predictor.model", f"law {pred.law} needs a model file")
-        if pred.subset_seed is not None and pred.n_points is None:
-            raise ctx.error("scenario.predictor.subset_seed", "needs n_points (how many to draw)")
-        if pred.n_points == 0 and pred.prior is None:
-            raise ctx.error(
-                "scenario.predictor.n_points",
-                "0 points needs a prior (the GP alone would predict zero)",
-            )
-    elif pred is not None and pred.model is not None:
-        raise ctx.error("scenario.predictor.model", "only laws gp and nn take a model file")
-    if pred is not None and pred.sparse is not None and scenario.online.enabled:
-        raise ctx.error(
-            "scenario.predictor.sparse",
-            "not with online learning (a retrain would refit a plain GP on the pseudo-labels)",
-            other="scenario.online.enabled",
-        )
-    if pred is not None and pred.law != "gp":
-        for key in ("n_points", "subset_seed", "max_points", "sparse", "structure"):
-            if getattr(pred, key) is not None:
-                raise ctx.error(f"scenario.predictor.{key}", "only law gp takes it")
-    if scenario.online.enabled and (pred is None or pred.law != "gp"):
-        raise ctx.error("scenario.online.enabled", "online learning needs predictor law gp")
-    if mpc.solver == "rti" and mpc.qp_solver != "daqp" and mpc.hessian_refresh > 1:
-        raise ctx.error(
-            "mpc.hessian_refresh",
-            f"must be 1 with qp_solver {mpc.qp_solver} (the fixed-Hessian steps need daqp)",
-            other="mpc.qp_solver",
-        )
-    validate_mpc(mpc, case, pred, ctx)
-    sim = cfg.sim
-    dt_pred = mpc.dt_pred if mpc.dt_pred is not None else sim.dt
-    if dt_pred < sim.dt * (1 - 1e-9):
-        raise ctx.error(
-            "mpc.dt_pred", f"must be >= the control period sim.dt = {sim.dt:g} s", other="sim.dt"
-        )
-    if sim.realtime_wait is not None and not sim.realtime:
-        raise ctx.error(
-            "sim.realtime_wait", "needs a paced loop (sim.realtime: true)", other="sim.realtime"
-        )
-    if mpc.background_worker == "idle" and not sim.realtime:
-        raise ctx.error(
-            "mpc.background_worker",
-            "idle runs the jobs while the loop waits for its sample instants: needs a paced "
-            "loop (sim.realtime: true)",
-            other="sim.realtime",
-        )
-    if mpc.horizon * dt_pred > sim.duration + 1e-12:
-        raise ctx.error(
-            "mpc.horizon",
-            f"horizon {mpc.horizon} x {dt_pred:g} s is longer than "
-            f"the run (sim.duration = {sim.duration:g} s)",
-            other="sim.duration",
-        )
-    if case.reference is not None:
-        m = dt_pred / sim.dt
-        if abs(m - round(m)) > 1e-9 * m:
-            raise ctx.error(
-                "mpc.dt_pred",
-                f"tracking needs a whole number of control periods per prediction interval "
-                f"(dt_pred / sim.dt = {m:.6g})",
-                other="case.reference",
-            )
-    if mpc.terminal_box.steps > mpc.horizon:
-        raise ctx.error(
-            "mpc.terminal_box.steps", f"must be <= mpc.horizon = {mpc.horizon}", other="mpc.horizon"
-        )
-    steps = sim.duration / sim.dt
-    if steps > MAX_STEPS:
-        raise ctx.error(
-            "sim.dt",
-            f"{steps:.3g} control steps (sim.duration / sim.dt) exceed {MAX_STEPS:.0e}: about "
-            f"{steps * BYTES_PER_STEP_AND_LINK * n / 2**30:.3g} GiB of trajectory; use a "
-            f"larger sim.dt or a shorter run",
-            other="sim.duration",
-        )
-    if abs(steps - round(steps)) > 1e-6 * steps:
-        raise ctx.error(
-            "sim.duration", f"must be a whole number of control periods sim.dt = {sim.dt:g} s"
-        )
-    return dataclasses.replace(cfg, robot=robot, mpc=mpc, case=case, scenario=scenario)
 
 
 def _build(
@@ -404,7 +271,7 @@ def _build(
         origins=tuple(ctx.origins.items()),
     )
     raw_case = data.get("case")
-    cfg = _validate(cfg, ctx, set(raw_case) if isinstance(raw_case, dict) else set())
+    cfg = validate_experiment(cfg, ctx, set(raw_case) if isinstance(raw_case, dict) else set())
     resolved = {"name": name, **{k: plain(getattr(cfg, k)) for k in SECTIONS}}
     text = yaml.safe_dump(resolved, sort_keys=False, default_flow_style=None, width=100)
     return dataclasses.replace(cfg, text=text)

@@ -34,7 +34,7 @@ from typing import Any
 
 import yaml
 
-from .experiment import MAX_STEPS
+from .experiment_checks import MAX_STEPS
 from .files import read_sections
 from .learning_schema import (
     CollectConfig,
