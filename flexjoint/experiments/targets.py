@@ -24,86 +24,10 @@ SLOW_SPELL = 1.5
 # with one kernel for both outputs; not the subset-of-regressors rows, 30 inducing points) and
 # its RECOMMENDED row: the configuration flexjoint names for that target, which judges it. A
 # target is met by its recommended row within its limits and with no step over the period.
-# The recommended rows were chosen once, at stop 26, from the 30 bench runs of stops 23-26
-# (fast and slow VM spells): per target the row that met it in the most runs (the 3R arm,
-# which has no latency limits: the row with no step over Ts in every run it had). They are
-# fixed: a bad run does not re-choose them (until stop 25 the best of a target's rows in each
-# run judged it, a best-of-many that flatters the machine's luck); the best of the others is
-# printed beside each, for information. At stop 27 a new option came with new rows: each paced
-# row's twin with the threads pinned apart (sim.pin_threads, "..., pinned"). In 8 runs of both
-# (`bench --only paced --repeat 4`, twice) the twin met its target in more runs than the paced
-# row for five targets (GP 100 report 5 / 2, 3R arm 6 / 2, zero-order GP 20 report 5 / 0 and
-# near-limit 5 / 3, zero-order GP 100 report 3 / 1), which it now judges; N = 100's twin met
-# in 1 against 0 of 8 with more steps over (127 against 57): not taken (docs/realtime.md).
-# N = 100 moved later in stop 27 to a second new row, the worker's second solve before each
-# take-up (mpc.background_resolve, "..., re-solved"): in 10 runs of the three N = 100 paced
-# rows (`bench --only "N = 100, background 9, compiled condensing, paced" --repeat 5`,
-# twice) met in 6 against 5 (paced) and 3 (pinned), 15 steps over against 43 and 26.
-# At stop 28 the paced rows' wait in C came (sim.realtime_wait: spin_c, the GIL released, no
-# system call; each time.sleep(0) of the spin sleeps for the timer slack, and the latency p50
-# was 0.008-0.069 ms higher with it in the 12 paced rows), with a twin of each pinned row and
-# of N = 100's re-solved one ("paced (spin_c)"). In 7 runs of both (`bench --only pinned
-# --only re-solved --repeat 3`, then 4 runs alternating each pair row by row) the twin met
-# its target in more runs for all six targets judged on such a row (spin_c / spin): GP 100
-# report 6 / 2, N = 100 4 / 1, 3R arm 6 / 5, zero-order GP 20 report 4 / 2 and near-limit
-# 6 / 5, zero-order GP 100 report 5 / 2; it judges them since (docs/realtime.md).
-# At stop 31 a lead of hessian_refresh came (mpc.background_refresh: 10 at N = 100: each job
-# submitted by the take-up's preparation, a period more for it) with a new N = 100 row. In 12
-# runs of both (`bench --only "N = 100, background" --repeat 3`, 5 pairs alternated in one
-# process, `bench --only re-solved --repeat 4`) it met in 4 against 1 (0 / 0, 1 / 0, 3 / 1),
-# 136 steps over against 291 (its second solve in time at 85-91 of 100 take-ups against 2-4):
-# it judges N = 100 since.
-# At stop 32 (the slow VM of stops 30-31) the near-limit GP 100 targets moved to new rows with
-# the refresh on a worker thread and its condensing in C ("..., chained+background,
-# compiled"): the in-line row's spread refresh doubles the work of 2 steps in 10 (0.51 and
-# 0.32-0.45 ms of preparation against 0.25), which a slow spell pushes over Ts, while the
-# worker leaves each step its gradient step. In 9 standalone runs of each (3 sets alternated,
-# one in the reverse order) and 3 `bench --only ... --repeat 3` runs: offline 56 against 504
-# and 19 against 199 steps over Ts (met in 1 against 1 of the bench's 3), zero-order 129
-# against 386 and 12 against 729 (met in 1 against 0) (docs/realtime.md, stop 32).
-# At stop 33 the zero-order GP 100 report target moved to its interleaved row with the pieces
-# in C and LAPACK ("zero-order GP 100, report, background interleaved, compiled + lapack"):
-# its paced worker-thread row missed at k = 3 mod 10, the period after each submission, where
-# the worker's numpy GP variance holds the GIL (a Python loop beside it ran at 0.13-0.16 of
-# its speed); the interleaved row's pieces run on the control thread, in the slack. In 6 runs
-# of both (`bench --only "zero-order GP 100, report" --repeat 3`, then the two rows alone
-# --repeat 3): 0 steps over Ts in all 6 against 16 / 5 / 11 / 9 / 13 / 13 (met 6 against 0).
-# At stop 34 the two zero-order GP 20 targets moved to their interleaved rows ("zero-order GP
-# 20, <design>, background interleaved"), for the same reason: their paced worker-thread rows
-# missed at k = 3 mod 10 too. In 6 runs of the four rows (`bench --only` the four, --repeat 3,
-# twice; the machine 2.7-3.0 ms at its fastest, one run in a slow spell): report 0 steps over
-# Ts in all 6 against 1 / 3 / 0 / 3 / 0 / 0 (met 6 against 3), near-limit 0 in all 6 against
-# 2 / 0 / 3 / 12 / 0 / 1 (met 6 against 2; stop 33's 3 runs: 0 / 0 / 0 against 4 / 0 / 0);
-# the interleaved rows' latency p99 0.08-0.15 ms, max 0.12-0.23 (the paced rows' 0.12-0.56,
-# 0.42-2.04). The GP 100 report target moved to its interleaved row ("offline GP 100,
-# background interleaved") too: in 7 runs of both (`bench --only` the two, --repeat 3, then
-# --repeat 4) 0 steps over Ts in all 7 against 0 / 1 / 0 / 0 / 0 / 0 / 0 (met 7 against 6;
-# the paced row had 2 / 0 / 0 in the stop's `--targets --repeat 3`), latency max 0.12-0.22 ms
-# against 0.16-0.55 (lower in 7 of 7).
-# At stop 36 the near-limit GP 100 pair moved to paced rows whose worker runs
-# the job's pieces only while the loop waits for its sample instant (background_worker: idle,
-# control/idle_gate.py): on the worker-thread rows the control thread was blocked 0.2-0.5 ms
-# in the worst steps after each submission, waiting for the GIL behind the worker. The pair
-# with L = 10 (ten waits for a job; L = 7 had jobs late at their take-up before the gate let a
-# job behind its windows run whatever the room). In 10 runs of each (`bench --only` the rows,
-# --repeat 5, twice): offline 0 steps over Ts in all 10 against 0 / 0 / 1 / 1 / 0 / 0 / 0 /
-# 0 / 1 / 0 (the worker-thread row), zero-order 0 / 2 / 0 / 0 / 0 / 0 / 0 / 0 / 0 / 2 against
-# 1 / 1 / 0 / 1 / 0 / 0 / 0 / 1 / 1 / 0, latency p99 0.08-0.21 ms against 0.10-0.39 and max
-# 0.12-0.36 against 0.15-2.23 (docs/realtime.md, "In the loop's waits"). The 3R arm's idle row
-# had 0 in 13 of 13 (`bench --only`) like its recommended row, latency max 0.13-0.29 ms against
-# 0.18-0.66, and judged it for two `--targets --repeat 5`: 1-2 steps over Ts in 3 of the 10
-# runs, each at a take-up (its job late there, the machine slower than in the 13), where its
-# recommended row had missed in 1 of the 18 `--targets` runs earlier in the stop (plain and
-# under SCHED_FIFO): its target (the period only) stays on the thread's row.
-# At stop 39 the online GP target moved to its interleaved row paced (spin_c): unpaced, the
-# retrain's delay of 10 steps passed in 3-4 ms of wall time while the child's refit, set point
-# and reply took 2.2-4.9 ms, and a reply not yet come was waited for at the hand-over (0.4-1.2
-# ms of the loop's learning part: that row's steps over Ts); paced, the 10 steps are 10 ms, as
-# on a robot. In 10 runs of the three rows (`bench --only "online GP near-limit shared,
-# chained+background interleaved" --repeat 5 --no-check`, twice): steps over Ts in 4 of 10
-# runs (1 each) for the unpaced row, 1 of 10 (2 steps, both off-CPU) paced, 1 of 10 (16
-# steps, a slow spell from k = 731 on) paced and pinned; the paced rows' learning part max
-# 0.15-0.33 ms against 0.17-1.16 (docs/realtime.md, stop 39).
+# The recommended rows were chosen once, at stop 26, from the bench runs then (per target the
+# row that met it in the most runs), and are fixed: a bad run does not re-choose them; a row
+# moves only on the evidence of alternated runs against the row it replaces. Each move and
+# its numbers: docs/realtime.md, *How each target's recommended row was chosen*.
 TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = (
     ("report design, true law", lambda s: s.startswith("report design"),
      {"p50": 0.05, "max": 0.5}, "report design, background interleaved"),
