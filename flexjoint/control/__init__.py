@@ -29,7 +29,8 @@ from .base import (
     SolveResult,
     StepInfo,
 )
-from .problem import Cost, Problem, ProblemError, SetPointError, build_problem
+from .problem import Cost, Problem, ProblemError, SetPointError
+from .problem_builder import build_problem
 
 
 def build_controller(
