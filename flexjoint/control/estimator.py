@@ -135,7 +135,7 @@ class KalmanEstimator:
     x0: initial estimate (4n,); ``None``: the first :meth:`correct` starts from (y, 0).
     velocity_std: prior std of the velocities at reset [rad/s] (1, n or 2n values); the
         positions start with the measurement variances r. Default 1 rad/s.
-    jit: compile the model Function to C (:func:`~flexjoint.control.functions.compiled`)
+    jit: compile the model Function to C (:func:`~flexjoint.control.compile_cache.compiled`)
         for faster calls; falls back to CasADi's VM (reason in ``jit_error``).
 
     The default q_std = 10 rad/s^2. The process noise stands for what the prediction model

@@ -131,7 +131,7 @@ def gp_rows(
         ),
         # the interleaved row paced (stop 39): unpaced, the retrain's 10 steps of delay pass
         # in 3-4 ms of wall time, against the child's 2.2-4.9 ms for a refit, its set point
-        # and its reply, and a late reply is waited for at the hand-over (0.4-1 ms, the
+        # and its reply, and a late reply is waited for at the hand-over (0.4-1.2 ms, the
         # row's steps over Ts); on the wall clock, as on a robot, the 10 steps are 10 ms.
         # Its twin with the retrain process pinned to the other CPU (the control thread's
         # CPU kept to itself)
