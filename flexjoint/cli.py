@@ -196,6 +196,8 @@ def bench(
             raise ConfigError(
                 "--targets", "--no-extra", "the recommended rows are extra rows: not both"
             )
+        if only and not extra:
+            raise ConfigError("--only", "--no-extra", "it picks among the extra rows: not both")
     if out is not None:
         from .io.h5 import check_output_file
 
@@ -208,17 +210,18 @@ def bench(
     for i in range(repeat):
         if repeat > 1:
             typer.echo(f"== bench run {i + 1} of {repeat}")
-        runs.append(
-            bench_command(
-                cfg,
-                duration=duration,
-                extra=extra,
-                echo=typer.echo,
-                only=tuple(only),
-                targets=targets,
-                step_work=step_work,
-            )  # fmt: skip
-        )
+        with _cli_errors("bench summary", out):  # (an --only that names no row)
+            runs.append(
+                bench_command(
+                    cfg,
+                    duration=duration,
+                    extra=extra,
+                    echo=typer.echo,
+                    only=tuple(only),
+                    targets=targets,
+                    step_work=step_work,
+                )  # fmt: skip
+            )
     if repeat == 1:  # (the JSON as it always was: one run's summary)
         text = json.dumps(runs[0])
     else:

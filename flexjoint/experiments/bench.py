@@ -92,8 +92,10 @@ def bench_command(
     wanted = [t.lower() for t in only]
 
     rows: list[dict] = []
+    offered: list[str] = []  # every row's label the catalogue asked about (--only's check)
 
     def taken(label: str) -> bool:  # by ``only`` and ``targets``
+        offered.append(label)
         if targets and label not in RECOMMENDED:
             return False
         return not wanted or any(t in label.lower() for t in wanted)
@@ -219,11 +221,30 @@ def bench_command(
         gp_rows(add, taken, rows, cfg, root, results_dir, tmp, echo, duration)
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
+    else:
+        _check_only(only, offered, targets)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
     return with_deadline_check(summary, echo)
+
+
+def _check_only(only: tuple[str, ...], offered: list[str], targets: bool) -> None:
+    """An ``--only`` text that no row's label holds (of the recommended rows with
+    ``targets``) is the user's mistake, not a row that met its targets: ConfigError, so the
+    command says so in one line and exits 2 (its summary not written), rather than passing
+    its check on the baseline alone."""
+    labels = [lab for lab in dict.fromkeys(offered) if not targets or lab in RECOMMENDED]
+    for text in only:
+        if not any(text.lower() in lab.lower() for lab in labels):
+            some = "; ".join(repr(lab) for lab in labels[:: max(1, len(labels) // 3)][:3])
+            kind = "recommended row's" if targets else "row's"
+            from ..config import ConfigError
+
+            raise ConfigError(
+                "--only", "", f"{text!r}: no {kind} label holds it (any case; such as {some})"
+            )
 
 
 __all__ = [

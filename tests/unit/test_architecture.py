@@ -375,6 +375,41 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     assert len(ran) == len(bench.RECOMMENDED)
 
 
+def test_bench_only_that_names_no_row_is_an_error(configs_dir, monkeypatch, tmp_path):
+    """An ``--only`` text that no row's label holds (a typo) is the user's mistake: one line
+    naming it, exit 2, no summary file; before this the run passed its deadline check on the
+    baseline alone. With ``--targets`` a text must name a recommended row."""
+    from typer.testing import CliRunner
+
+    from flexjoint.cli import app
+    from flexjoint.experiments import bench, bench_gp
+
+    ran: list[str] = []
+    monkeypatch.setattr(bench, "run_bench", lambda cfg, **k: {"fast_deadline_misses": 0})
+    monkeypatch.setattr(
+        bench, "machine_stalls", lambda **k: {"stalls": 0, "max_gap_ms": 0.0, "seconds": 1.0}
+    )
+    monkeypatch.setattr(
+        bench, "fast_row", lambda c, label, *a: ran.append(label) or {"label": label}
+    )
+    monkeypatch.setattr(bench_gp, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
+    with pytest.raises(ConfigError, match="'exact rti x': no row's label holds it"):
+        bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r arm", "exact rti x"))
+    assert "3R arm (N = 30)" in ran  # (the rows it named ran before the check)
+    with pytest.raises(ConfigError, match="no recommended row's label holds it"):
+        bench.bench_command(  # a row, but not a recommended one
+            _cfg(configs_dir), echo=lambda s: None, only=("3R arm (N = 30)",), targets=True
+        )
+    bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("EXACT rti",))  # fine
+    out = tmp_path / "bench.json"
+    res = CliRunner().invoke(app, ["bench", "--only", "no such row", "--out", str(out)])
+    assert res.exit_code == 2, res.output
+    assert "error: --only: 'no such row': no row's label holds it" in res.output
+    assert "Traceback" not in res.output and not out.exists()
+    res = CliRunner().invoke(app, ["bench", "--only", "exact RTI", "--no-extra"])
+    assert res.exit_code == 2 and "error: --only: --no-extra:" in res.output, res.output
+
+
 def test_the_paced_rows_are_the_unpaced_ones_paced(configs_dir, tmp_path):
     """Each paced bench row is a background row with sim.realtime and a spinning wait; the
     report design's and the exact RTI's are built on the bench's own config (its --set items
