@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -65,15 +66,41 @@ def bench_command(
     per recommended row (label), this run's per-step work [ms] appended (``flexjoint bench
     --repeat K``: the worst period at best over the runs, :func:`targets_over_runs`). The
     summary carries its ``provenance`` (the config, versions, git revision, time and the
-    machine). Leaves no files."""
-    from ..config import ConfigError, load
-    from ..io.h5 import FileFormatError
+    machine). Leaves no files. An ``only`` text that no row's label holds (of the
+    recommended rows with ``targets``) raises ConfigError before any row runs."""
     from .results import provenance
 
     prov = provenance(  # (the config text, versions, git revision, time, the machine)
         cfg.text, seed=cfg.sim.seed, config_source=str(cfg.source), bench_extra=extra,
         bench_only=list(only), bench_targets=targets, **machine_info(),
     )  # fmt: skip
+    tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))  # (models trained once, for both
+    try:  # passes over the catalogue)
+        if only and extra:  # an --only text that names no row: an error before any row runs
+            _check_only(only, _labels(cfg, results_dir, tmp, echo, duration), targets)
+        return _bench_rows(cfg, duration, extra, echo, results_dir, only, targets, step_work,
+                           prov, tmp)  # fmt: skip
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _bench_rows(
+    cfg: Config,
+    duration: float | None,
+    extra: bool,
+    echo: Echo,
+    results_dir: Path,
+    only: tuple[str, ...],
+    targets: bool,
+    step_work: dict[str, list] | None,
+    prov: dict,
+    tmp: Path,
+) -> dict[str, Any]:
+    """:func:`bench_command`'s runs: the baseline, the warm-up and the extra rows it takes
+    (``tmp``: its temporary folder, removed by the caller)."""
+    from ..config import ConfigError
+    from ..io.h5 import FileFormatError
+
     probe = [machine_stalls(dt=cfg.sim.dt)]
     summary = run_bench(cfg, duration=duration, echo=echo)
     summary["provenance"] = prov
@@ -92,10 +119,8 @@ def bench_command(
     wanted = [t.lower() for t in only]
 
     rows: list[dict] = []
-    offered: list[str] = []  # every row's label the catalogue asked about (--only's check)
 
     def taken(label: str) -> bool:  # by ``only`` and ``targets``
-        offered.append(label)
         if targets and label not in RECOMMENDED:
             return False
         return not wanted or any(t in label.lower() for t in wanted)
@@ -111,123 +136,163 @@ def bench_command(
         rows.append(fast_row(c, label, echo, dur, sink))
         step_work.setdefault(label, []).extend(sink)
 
-    root = packaged_configs() / "experiments"
-    tmp = Path(tempfile.mkdtemp(prefix="flexjoint-bench-"))
     try:
-        # the gradient steps prepared too: at the measurement only the QP
-        add(cfg.with_overrides(*EVERY), "report design, every step prepared")
-        # + the refresh in pieces in the periods' slack (its gradient steps are cheap)
-        add(
-            cfg.with_overrides(*EVERY, *BACKGROUND, *INTERLEAVED),
-            "report design, background interleaved",
-        )
-        add(cfg.with_overrides("mpc.hessian_refresh=1"), "exact RTI (Hessian every step)")
-        # the baseline of the row above: DAQP factorises H itself
-        add(
-            cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
-            "exact RTI, DAQP factorises H",
-        )
-        add(
-            cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
-            "exact RTI, split phases",
-        )
-        # + the refresh's QP solved once at the predicted state
-        add(cfg.with_overrides("mpc.hessian_refresh=1", *EVERY), "exact RTI, every step prepared")
-        # + the refresh's condensing in C (control/condense_kernel.c)
-        add(
-            cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED),
-            "exact RTI, every step prepared, compiled condensing",
-        )
-        add(
-            load(root / "case1_nominal_near_limit.yaml"),
-            "near-limit design (30 x 10 ms, RK4)",
-            None,
-        )
-        add(
-            load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
-            "near-limit design, split phases",
-            None,
-        )
-        # the gradient steps prepared too: the latency is the QP's
-        add(
-            load(root / "case1_nominal_near_limit.yaml", EVERY),
-            "near-limit design, every step prepared",
-            None,
-        )
-        add(
-            load(root / "case1_nominal_near_limit.yaml", [*EVERY, *BACKGROUND, *INTERLEAVED]),
-            "near-limit design, background interleaved",
-            None,
-        )
-        for label, sets in (  # issue 13: the 3R arm (90 inputs at N = 30), plain and prepared
-            ("3R arm (N = 30)", []),
-            ("3R arm, every step prepared", EVERY),
-            ("3R arm, background", [*EVERY, *BACKGROUND]),
-            ("3R arm, background interleaved", [*EVERY, *BACKGROUND, *INTERLEAVED]),
-            (
-                "3R arm, background interleaved, compiled condensing",
-                [*EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED],
-            ),
-            # the job's pieces only in the paced loop's waits (stop 36; the recommended
-            # row's twin, "3R arm, background, paced (spin_c), pinned")
-            (
-                "3R arm, background idle, paced (spin_c), pinned",
-                [*EVERY, *BACKGROUND, *IDLE, *PACED, *PINNED, *SPIN_C],
-            ),
-            (
-                "3R arm, background 10 idle, paced (spin_c), pinned",
-                [*EVERY, "mpc.background_refresh=10", *IDLE, *PACED, *PINNED, *SPIN_C],
-            ),
-        ):
-            add(load(root / "3r_nominal.yaml", sets), label)
-        # issue 13's "p99 <= 1 ms at N = 100" (2R, report design, horizon 100: 200 inputs):
-        # every step prepared (each refresh's 4-9 ms in its period), the refresh on a worker
-        # thread 9 periods ahead with the condensing in C, and the same paced (spin)
-        n100 = ["mpc.horizon=100", *EVERY]
-        bg9 = [*n100, "mpc.background_refresh=9", *COMPILED]
-        # + the worker's second solve at the loop's plan 3 periods before each take-up
-        resolved = [*bg9, *PACED, "mpc.background_resolve=true"]
-        bg9_label = "2R, N = 100, background 9, compiled condensing"
-        for label, sets in (
-            ("2R, N = 100, every step prepared", n100),
-            (bg9_label, bg9),
-            (f"{bg9_label}, paced (spin)", [*bg9, *PACED]),
-            (f"{bg9_label}, paced (spin), pinned", [*bg9, *PACED, *PINNED]),
-            (f"{bg9_label}, paced (spin), re-solved", resolved),
-            (f"{bg9_label}, paced (spin_c), re-solved", [*resolved, *SPIN_C]),  # (the wait in C)
-            # L = hessian_refresh: each job from the take-up's preparation, a period more
-            (
-                "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved",
-                [*resolved, *SPIN_C, "mpc.background_refresh=10"],
-            ),
-            (  # (stop 36: the job's pieces only in the paced loop's waits; no second solve)
-                "2R, N = 100, background 10 idle, compiled condensing, paced (spin_c), pinned",
-                [*n100, "mpc.background_refresh=10", *COMPILED, *IDLE, *PACED, *PINNED, *SPIN_C],
-            ),
-        ):
-            add(cfg.with_overrides(*sets), label)
-        # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
-        circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
-        enc = ["sim.sensors={counts_per_rev: 131072}"]
-        for label, sets in (
-            ("tracking circle, report design", circle),
-            ("tracking circle + encoders + EKF", [*circle, *enc]),
-            (
-                "tracking circle + EKF, near-limit",
-                [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}", *circle, *enc],
-            ),
-        ):
-            add(cfg.with_overrides(sets), label)
-        gp_rows(add, taken, rows, cfg, root, results_dir, tmp, echo, duration)
+        _catalogue(add, taken, rows, cfg, results_dir, tmp, echo, duration)
     except (ConfigError, FileFormatError) as e:
         echo(f"  (extra rows skipped: {e})")
-    else:
-        _check_only(only, offered, targets)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
     return with_deadline_check(summary, echo)
+
+
+def _catalogue(
+    add: Callable[..., None],
+    taken: Callable[[str], bool],
+    rows: list[dict],
+    cfg: Config,
+    results_dir: Path,
+    tmp: Path,
+    echo: Echo,
+    duration: float | None,
+) -> None:
+    """The bench's extra rows, in their order: ``add(config, label[, duration])`` for each
+    (which runs it where ``taken(label)``), ``taken`` asked first where a row needs more
+    than its config (a model trained, a row of its own appended to ``rows``); the GP rows
+    by :func:`~.bench_gp.gp_rows`. ``tmp``: the bench's temporary folder (models trained
+    there once, for both passes of :func:`bench_command`)."""
+    from ..config import load
+
+    root = packaged_configs() / "experiments"
+    # the gradient steps prepared too: at the measurement only the QP
+    add(cfg.with_overrides(*EVERY), "report design, every step prepared")
+    # + the refresh in pieces in the periods' slack (its gradient steps are cheap)
+    add(
+        cfg.with_overrides(*EVERY, *BACKGROUND, *INTERLEAVED),
+        "report design, background interleaved",
+    )
+    add(cfg.with_overrides("mpc.hessian_refresh=1"), "exact RTI (Hessian every step)")
+    # the baseline of the row above: DAQP factorises H itself
+    add(
+        cfg.with_overrides("mpc.hessian_refresh=1", "mpc.qp_factorization=daqp"),
+        "exact RTI, DAQP factorises H",
+    )
+    add(
+        cfg.with_overrides("mpc.hessian_refresh=1", "mpc.split_phases=true"),
+        "exact RTI, split phases",
+    )
+    # + the refresh's QP solved once at the predicted state
+    add(cfg.with_overrides("mpc.hessian_refresh=1", *EVERY), "exact RTI, every step prepared")
+    # + the refresh's condensing in C (control/condense_kernel.c)
+    add(
+        cfg.with_overrides("mpc.hessian_refresh=1", *EVERY, *COMPILED),
+        "exact RTI, every step prepared, compiled condensing",
+    )
+    add(
+        load(root / "case1_nominal_near_limit.yaml"),
+        "near-limit design (30 x 10 ms, RK4)",
+        None,
+    )
+    add(
+        load(root / "case1_nominal_near_limit.yaml", ["mpc.split_phases=true"]),
+        "near-limit design, split phases",
+        None,
+    )
+    # the gradient steps prepared too: the latency is the QP's
+    add(
+        load(root / "case1_nominal_near_limit.yaml", EVERY),
+        "near-limit design, every step prepared",
+        None,
+    )
+    add(
+        load(root / "case1_nominal_near_limit.yaml", [*EVERY, *BACKGROUND, *INTERLEAVED]),
+        "near-limit design, background interleaved",
+        None,
+    )
+    for label, sets in (  # issue 13: the 3R arm (90 inputs at N = 30), plain and prepared
+        ("3R arm (N = 30)", []),
+        ("3R arm, every step prepared", EVERY),
+        ("3R arm, background", [*EVERY, *BACKGROUND]),
+        ("3R arm, background interleaved", [*EVERY, *BACKGROUND, *INTERLEAVED]),
+        (
+            "3R arm, background interleaved, compiled condensing",
+            [*EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED],
+        ),
+        # the job's pieces only in the paced loop's waits (stop 36; the recommended
+        # row's twin, "3R arm, background, paced (spin_c), pinned")
+        (
+            "3R arm, background idle, paced (spin_c), pinned",
+            [*EVERY, *BACKGROUND, *IDLE, *PACED, *PINNED, *SPIN_C],
+        ),
+        (
+            "3R arm, background 10 idle, paced (spin_c), pinned",
+            [*EVERY, "mpc.background_refresh=10", *IDLE, *PACED, *PINNED, *SPIN_C],
+        ),
+    ):
+        add(load(root / "3r_nominal.yaml", sets), label)
+    # issue 13's "p99 <= 1 ms at N = 100" (2R, report design, horizon 100: 200 inputs):
+    # every step prepared (each refresh's 4-9 ms in its period), the refresh on a worker
+    # thread 9 periods ahead with the condensing in C, and the same paced (spin)
+    n100 = ["mpc.horizon=100", *EVERY]
+    bg9 = [*n100, "mpc.background_refresh=9", *COMPILED]
+    # + the worker's second solve at the loop's plan 3 periods before each take-up
+    resolved = [*bg9, *PACED, "mpc.background_resolve=true"]
+    bg9_label = "2R, N = 100, background 9, compiled condensing"
+    for label, sets in (
+        ("2R, N = 100, every step prepared", n100),
+        (bg9_label, bg9),
+        (f"{bg9_label}, paced (spin)", [*bg9, *PACED]),
+        (f"{bg9_label}, paced (spin), pinned", [*bg9, *PACED, *PINNED]),
+        (f"{bg9_label}, paced (spin), re-solved", resolved),
+        (f"{bg9_label}, paced (spin_c), re-solved", [*resolved, *SPIN_C]),  # (the wait in C)
+        # L = hessian_refresh: each job from the take-up's preparation, a period more
+        (
+            "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved",
+            [*resolved, *SPIN_C, "mpc.background_refresh=10"],
+        ),
+        (  # (stop 36: the job's pieces only in the paced loop's waits; no second solve)
+            "2R, N = 100, background 10 idle, compiled condensing, paced (spin_c), pinned",
+            [*n100, "mpc.background_refresh=10", *COMPILED, *IDLE, *PACED, *PINNED, *SPIN_C],
+        ),
+    ):
+        add(cfg.with_overrides(*sets), label)
+    # tracking (issue 15): the fast circle, exact state and 17-bit encoders + EKF
+    circle = [f"case={packaged_configs() / 'cases' / 'track_circle_fast.yaml'}"]
+    enc = ["sim.sensors={counts_per_rev: 131072}"]
+    for label, sets in (
+        ("tracking circle, report design", circle),
+        ("tracking circle + encoders + EKF", [*circle, *enc]),
+        (
+            "tracking circle + EKF, near-limit",
+            [f"mpc={packaged_configs() / 'mpc' / 'near_limit.yaml'}", *circle, *enc],
+        ),
+    ):
+        add(cfg.with_overrides(sets), label)
+    gp_rows(add, taken, rows, cfg, root, results_dir, tmp, echo, duration)
+
+
+def _labels(
+    cfg: Config, results_dir: Path, tmp: Path, echo: Echo, duration: float | None
+) -> list[str]:
+    """Every extra row's label, in order, from a pass of :func:`_catalogue` that runs no row
+    (the rows' configs are built, the GP models found or trained into ``tmp``); empty where
+    a row's config cannot be built (the bench's own pass then says so)."""
+    from ..config import ConfigError
+    from ..io.h5 import FileFormatError
+
+    offered: list[str] = []
+
+    def taken(label: str) -> bool:
+        offered.append(label)
+        return False
+
+    def add(c: Config, label: str, dur: float | None = None) -> None:
+        taken(label)
+
+    try:
+        _catalogue(add, taken, [], cfg, results_dir, tmp, echo, duration)
+    except (ConfigError, FileFormatError):
+        return []
+    return offered
 
 
 def _check_only(only: tuple[str, ...], offered: list[str], targets: bool) -> None:
@@ -235,6 +300,8 @@ def _check_only(only: tuple[str, ...], offered: list[str], targets: bool) -> Non
     ``targets``) is the user's mistake, not a row that met its targets: ConfigError, so the
     command says so in one line and exits 2 (its summary not written), rather than passing
     its check on the baseline alone."""
+    if not offered:  # (the catalogue could not be listed: the bench's pass says why)
+        return
     labels = [lab for lab in dict.fromkeys(offered) if not targets or lab in RECOMMENDED]
     for text in only:
         if not any(text.lower() in lab.lower() for lab in labels):

@@ -377,15 +377,18 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
 
 def test_bench_only_that_names_no_row_is_an_error(configs_dir, monkeypatch, tmp_path):
     """An ``--only`` text that no row's label holds (a typo) is the user's mistake: one line
-    naming it, exit 2, no summary file; before this the run passed its deadline check on the
-    baseline alone. With ``--targets`` a text must name a recommended row."""
+    naming it, exit 2, no summary file, before any row runs (the baseline included); before
+    this the run passed its deadline check on the baseline alone. With ``--targets`` a text
+    must name a recommended row."""
     from typer.testing import CliRunner
 
     from flexjoint.cli import app
     from flexjoint.experiments import bench, bench_gp
 
     ran: list[str] = []
-    monkeypatch.setattr(bench, "run_bench", lambda cfg, **k: {"fast_deadline_misses": 0})
+    monkeypatch.setattr(
+        bench, "run_bench", lambda cfg, **k: ran.append("baseline") or {"fast_deadline_misses": 0}
+    )
     monkeypatch.setattr(
         bench, "machine_stalls", lambda **k: {"stalls": 0, "max_gap_ms": 0.0, "seconds": 1.0}
     )
@@ -395,12 +398,14 @@ def test_bench_only_that_names_no_row_is_an_error(configs_dir, monkeypatch, tmp_
     monkeypatch.setattr(bench_gp, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
     with pytest.raises(ConfigError, match="'exact rti x': no row's label holds it"):
         bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r arm", "exact rti x"))
-    assert "3R arm (N = 30)" in ran  # (the rows it named ran before the check)
+    assert ran == []  # (before any row: the labels listed without running one)
     with pytest.raises(ConfigError, match="no recommended row's label holds it"):
         bench.bench_command(  # a row, but not a recommended one
             _cfg(configs_dir), echo=lambda s: None, only=("3R arm (N = 30)",), targets=True
         )
+    assert ran == []
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("EXACT rti",))  # fine
+    assert ran[0] == "baseline" and ran[1:] and all("exact rti" in r.lower() for r in ran[1:])
     out = tmp_path / "bench.json"
     res = CliRunner().invoke(app, ["bench", "--only", "no such row", "--out", str(out)])
     assert res.exit_code == 2, res.output
