@@ -148,7 +148,10 @@ class Engine:
                 n_workers=n,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                # its HTTP server on a free port: with None this Dask still served it on
+                # :8787 and warned on stderr where that port was taken (another sweep, or a
+                # test beside it: the Ctrl-C test's stderr began with that warning, stop 39)
+                dashboard_address=":0",
                 # Dask's own log lines up to ERROR silenced: after a Ctrl-C a worker's
                 # heartbeat racing the closing scheduler logged a traceback at ERROR (2 of ~8
                 # full test runs, stop 38: the Ctrl-C test's flake since stop 36); the sweep

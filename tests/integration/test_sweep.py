@@ -235,3 +235,29 @@ def test_the_study_matrices_name_the_report_runs():
         assert expected in names
     assert len(names) == len(set(names))
     assert parse_sweep({"base": "x.yaml", "axes": {"sim.seed": [1]}}, "f", Path("."), "d")
+
+
+def test_the_embedded_cluster_takes_no_fixed_port(tmp_path):
+    """The embedded cluster's HTTP server goes on a free port: with Dask's default (8787)
+    taken, by another sweep or anything else, a second one warned on stderr (the Ctrl-C
+    test's flake of stop 39: its stderr began with that warning). A subprocess, so that the
+    warning, printed by Dask once per process, is seen."""
+    code = (
+        "import socket, warnings\n"
+        "s = socket.socket()\n"
+        "try:\n"
+        "    s.bind(('', 8787)); s.listen()\n"
+        "except OSError:\n"
+        "    pass  # (taken already: the same test)\n"
+        "from flexjoint.experiments.sweep import Engine\n"
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    with Engine(jobs=1) as e:\n"
+        "        assert e.workers == 1\n"
+        "print([str(x.message) for x in w if 'in use' in str(x.message)])\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+    assert "already in use" not in r.stderr, r.stderr
