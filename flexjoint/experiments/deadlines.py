@@ -123,7 +123,8 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     alone exceeds the period (the work does not fit, whatever the machine does). A wait
     for a worker thread (/solver/worker_wait) counts as the work's, with the CPU time.
     ``over_steps``: the steps over the period (their index k in the run; the first
-    :data:`OVER_STEPS_KEPT`), so that runs of the same row can be compared step by step
+    :data:`OVER_STEPS_KEPT`; ``off_cpu_steps``: those of them off the CPU), so that runs of
+    the same row can be compared step by step
     (:func:`~flexjoint.experiments.targets.targets_over_runs`: the closed loop is the same in
     each run, so work that does not fit misses at the same steps, the machine's gaps not)."""
     over = wall_ms > dt_ms
@@ -136,8 +137,11 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
         if "worker_wait" in ex:
             cpu = cpu + np.asarray(ex["worker_wait"])[first : first + n] * 1e3
         win = np.asarray(ex["work_time"])[first : first + n] * 1e3
-        out["off_cpu_misses"] = int(np.count_nonzero(over & (cpu < 0.5 * win)))
+        off = over & (cpu < 0.5 * win)
+        out["off_cpu_misses"] = int(np.count_nonzero(off))
         out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
+        # (which of the steps over: targets._unexplained sets them apart)
+        out["off_cpu_steps"] = [int(k) + first for k in np.flatnonzero(off)[:OVER_STEPS_KEPT]]
     return out
 
 

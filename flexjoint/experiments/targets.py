@@ -79,6 +79,7 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "max_ms": row["max_ms"],
         "deadline_misses": int(row.get("deadline_misses", 0)),
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
+        **({"off_cpu_steps": list(row["off_cpu_steps"])} if "off_cpu_steps" in row else {}),
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -208,6 +209,26 @@ def targets_over_runs(
         spells = _spells((step_work or {}).get(rec, []), dt_ms)
         if spells is not None:
             out[-1]["spells"] = spells
+        out[-1]["unexplained"] = _unexplained(per_run, spells)
+    return out
+
+
+def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
+    """The recommended row's steps over Ts spent on the CPU at full speed, as [run, k] (run
+    from 1): neither off the CPU (``off_cpu_steps``: the thread ran under half the step's
+    window: descheduled by the machine, or waiting for the GIL behind a worker thread) nor
+    in a slow spell of the machine (``spells``' ``slow_steps``; without them, the off-CPU
+    test alone). None where a run recorded no off-CPU steps (summaries from before stop
+    39). What is left is where the row's own work may not fit its period."""
+    if any(t is not None and "off_cpu_steps" not in t for t in per_run):
+        return None
+    slow = spells["slow_steps"] if spells is not None else [[] for _ in per_run]
+    out = []
+    for i, (t, sl) in enumerate(zip(per_run, slow), start=1):
+        if t is None:
+            continue
+        machine = set(t["off_cpu_steps"]) | set(sl)
+        out += [[i, int(k)] for k in t.get("over_steps", []) if k not in machine]
     return out
 
 
@@ -220,7 +241,8 @@ def _spells(works: list, dt_ms: float, window: int = SPELL_WINDOW) -> dict | Non
     steps, a run whose median work is over SLOW_SPELL x the least median of that window over
     the runs ran it in a slow spell (the closed loop, so the work, is the same in every run:
     the machine was slower). {over (per run, the steps over), in_slow (per run, those in a
-    slow spell), slow_share (per run, the share of its windows in a slow spell), window};
+    slow spell; slow_steps: which, as step k), slow_share (per run, the share of its windows
+    in a slow spell), window};
     None with under 2 runs or under one window of steps."""
     W = _aligned(works)  # (runs, steps)
     if W is None or W.shape[1] < window:
@@ -237,6 +259,9 @@ def _spells(works: list, dt_ms: float, window: int = SPELL_WINDOW) -> dict | Non
     return {
         "over": [int(o.sum()) for o in over],
         "in_slow": [int((o & sl).sum()) for o, sl in zip(over, slow_step)],
+        "slow_steps": [
+            [int(j) + 1 for j in np.flatnonzero(o & sl)] for o, sl in zip(over, slow_step)
+        ],
         "slow_share": [float(x) for x in slow.mean(axis=1)],
         "window": window,
     }
@@ -305,6 +330,7 @@ def print_targets_over_runs(agg: list[dict], echo: Echo) -> None:
             )
         echo(line)
     _print_spells(agg, echo)
+    _print_unexplained(agg, echo)
     missed = [t for t in agg if any(t["misses"]) and t.get("repeated") is not None]
     if k > 1 and missed:
         again = [t["target"] for t in missed if t.get("repeated")]
@@ -329,6 +355,26 @@ def _print_spells(agg: list[dict], echo: Echo) -> None:
         f"steps over {SLOW_SPELL:g}x the least of the runs there; {share:.0%} of the rows' "
         f"windows): {slow} of the {over} steps over Ts fell in them, {over - slow} at full "
         "speed"
+    )
+
+
+def _print_unexplained(agg: list[dict], echo: Echo) -> None:
+    """Over the targets' recommended rows: which of their steps over Ts ran on the CPU at
+    full speed (:func:`_unexplained`), against those off the CPU or in a slow spell, for
+    information (the deadline check counts every step over)."""
+    rec = [t for t in agg if t.get("unexplained") is not None]
+    over = sum(sum(m or 0 for m in t["misses"]) for t in rec)
+    if not rec or not over:
+        return
+    left = [(t, r, k) for t in rec for r, k in t["unexplained"]]
+    where = "; ".join(f"{t['label']} k = {k} (run {r})" for t, r, k in left[:6])
+    more = f" and {len(left) - 6} more" if len(left) > 6 else ""
+    echo(
+        f"on the CPU at full speed (information: not in the exit code): {len(left)} of the "
+        f"{over} steps over Ts of the recommended rows"
+        + (f": {where}{more}" if left else "")
+        + f"; the other {over - len(left)} off the CPU (descheduled, or waiting for the GIL "
+        "behind a worker) or in a slow spell of the machine"
     )
 
 

@@ -479,11 +479,13 @@ def test_misses_split_by_the_control_thread_cpu_time():
     res = SimpleNamespace(solver=SimpleNamespace(extra=ex))
     m = miss_counts(wall, 1.0, res)
     steps = [2, 3, 4]  # (the steps k over the period: wall[0] is step 1's)
-    assert m == {"deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 1, "cpu_over": 2}
+    assert m == {"deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 1, "cpu_over": 2,
+                 "off_cpu_steps": [3]}  # fmt: skip
     assert miss_counts(wall, 1.0) == {"deadline_misses": 3, "over_steps": steps}
     ex["worker_wait"] = np.array([0.0, 0.0, 0.0, 1.5, 0.0]) * 1e-3  # step 3 waited on a job
     assert miss_counts(wall, 1.0, res) == {
         "deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 0, "cpu_over": 3,
+        "off_cpu_steps": [],
     }  # fmt: skip
     summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
     assert work_check(summary) == ["a (2 steps)"]

@@ -110,3 +110,43 @@ def test_over_the_runs_the_misses_split_into_full_speed_and_slow_spells():
     lines.clear()
     print_targets_over_runs([t], lines.append)
     assert not any("slow spell" in x for x in lines)
+
+
+def test_over_the_runs_the_steps_over_on_the_cpu_at_full_speed_are_named():
+    """Of the recommended row's steps over Ts, those neither off the CPU (the row's
+    ``off_cpu_steps``) nor in a slow spell are named, run and step (where the row's own work
+    may not fit): three runs, run 2 a step over in a slow spell (151), run 3 one off the CPU
+    (401) and one at full speed on the CPU (701)."""
+    base = 0.3 + 0.05 * np.random.default_rng(1).random(1000)  # [ms] per step
+    w1, w2, w3 = base.copy(), base.copy(), base.copy()
+    w2[100:300] *= 2.0
+    w2[150] = 1.2
+    w3[400], w3[700] = 1.3, 1.1
+
+    def run(steps, off):
+        s = _summary([_row(REC, len(steps), (3.4, 3.4))])
+        s["rows"][0]["over_steps"], s["rows"][0]["off_cpu_steps"] = list(steps), list(off)
+        s["targets"] = targets_check(s)
+        return s
+
+    runs = [run([], []), run([151], []), run([401, 701], [401])]
+    (t,) = targets_over_runs(runs, {REC: [w1, w2, w3]}, 1.0)
+    assert t["spells"]["slow_steps"] == [[], [151], []]
+    assert t["unexplained"] == [[3, 701]]
+    lines: list[str] = []
+    print_targets_over_runs([t], lines.append)
+    assert (
+        "on the CPU at full speed (information: not in the exit code): 1 of the 3 steps over "
+        f"Ts of the recommended rows: {REC} k = 701 (run 3); the other 2 off the CPU "
+        "(descheduled, or waiting for the GIL behind a worker) or in a slow spell of the "
+        "machine"
+    ) in lines
+    # summaries without the off-CPU steps (before stop 39): no such line
+    for s in runs:
+        del s["rows"][0]["off_cpu_steps"]
+        s["targets"] = targets_check(s)
+    (t,) = targets_over_runs(runs, {REC: [w1, w2, w3]}, 1.0)
+    assert t["unexplained"] is None
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    assert not any(x.startswith("on the CPU at full speed") for x in lines)
