@@ -219,7 +219,9 @@ def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
     window: descheduled by the machine, or waiting for the GIL behind a worker thread) nor
     in a slow spell of the machine (``spells``' ``slow_steps``; without them, the off-CPU
     test alone). None where a run recorded no off-CPU steps (summaries from before stop
-    39). What is left is where the row's own work may not fit its period."""
+    39). What is left is where the row's own work may not fit its period, or a gap of the
+    machine that its clock charged to the thread as CPU time (scripts/machine_probe.py: two
+    thirds of this VM's gaps were); ``repeated`` tells them apart over the runs."""
     if any(t is not None and "off_cpu_steps" not in t for t in per_run):
         return None
     slow = spells["slow_steps"] if spells is not None else [[] for _ in per_run]
@@ -374,7 +376,9 @@ def _print_unexplained(agg: list[dict], echo: Echo) -> None:
         f"{over} steps over Ts of the recommended rows"
         + (f": {where}{more}" if left else "")
         + f"; the other {over - len(left)} off the CPU (descheduled, or waiting for the GIL "
-        "behind a worker) or in a slow spell of the machine"
+        "behind a worker) or in a slow spell of the machine (a machine's gap charged to the "
+        "thread as CPU time looks like work: work that does not fit misses at the same step "
+        "in every run)"
     )
 
 

@@ -139,7 +139,8 @@ def test_over_the_runs_the_steps_over_on_the_cpu_at_full_speed_are_named():
         "on the CPU at full speed (information: not in the exit code): 1 of the 3 steps over "
         f"Ts of the recommended rows: {REC} k = 701 (run 3); the other 2 off the CPU "
         "(descheduled, or waiting for the GIL behind a worker) or in a slow spell of the "
-        "machine"
+        "machine (a machine's gap charged to the thread as CPU time looks like work: work that "
+        "does not fit misses at the same step in every run)"
     ) in lines
     # summaries without the off-CPU steps (before stop 39): no such line
     for s in runs:
