@@ -3,8 +3,9 @@
 * :mod:`.schema`: the field/validation framework (``spec``, ``parse_section``, ``ConfigError``).
 * :mod:`.experiment`: one closed-loop experiment (robot, mpc, case, scenario, sim); its
   robot section in :mod:`.robot`, its mpc section in :mod:`.mpc`, the tracking reference in
-  :mod:`.reference`.
-* :mod:`.learning`: ``collect`` and ``train`` configs.
+  :mod:`.reference`, the checks between its sections in :mod:`.experiment_checks`.
+* :mod:`.learning`: ``collect`` and ``train`` configs (their fields in
+  :mod:`.learning_schema`).
 * :mod:`.study`: the study file of ``flexjoint reproduce``.
 """
 
