@@ -49,6 +49,7 @@ from .problem import Problem
 from .qp import DAQPBackend
 from .refresh_job import RefreshJob
 from .second_solve import SecondSolve
+from .worker_process import ProcessSide
 
 # the per-linearisation matrices of a CondensedQP (the rest: g, the bounds and the rows'
 # limits, which the gradient steps write in the loop's QP, stay)
@@ -89,7 +90,7 @@ def swap_matrices(a: CondensedQP, b: CondensedQP) -> None:
             da[name], db[name] = db.get(name), da.get(name)
 
 
-class BackgroundRefresh(RefreshJob, SecondSolve):
+class BackgroundRefresh(RefreshJob, SecondSolve, ProcessSide):
     """The worker's side of a background refresh (module docstring) for ``ctrl``, an
     :class:`~flexjoint.control.rti.RTIController` with every step prepared; ``lead``: L,
     the periods between a job's submission and its take-up (1 <= L <= hessian_refresh; at
@@ -284,33 +285,6 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         elif self._pool is None:
             self._pool = started_pool("rti-background")
 
-    def start(self, x0: np.ndarray | None = None) -> None:
-        """Process mode: fork the worker process now, before the loop's clock starts (see
-        :class:`~flexjoint.control.worker_process.WorkerProcess`); where this process may
-        not have children the jobs stay on a thread (``kind`` says which)."""
-        if not self.process or self._proc is not None:
-            return
-        from .worker_process import WorkerProcess
-
-        worker = WorkerProcess(self)
-        if worker.start(x0):
-            self._proc = worker
-        else:
-            self.process, self.kind = False, "thread (no child processes here)"
-
-    def variance_changed(self, data: Any) -> None:
-        """A retrained GP's variance (its GPData) takes effect in the jobs submitted from now
-        on: on the thread through the controller's own evaluator; the process gets the data
-        with its next job and builds the same evaluator there."""
-        if self.process:
-            self._variance_data = data
-
-    def _message(self, x, taus, U, u_prev, p, inputs: tuple) -> tuple:
-        """A job for the worker process: its inputs (the step's references and feedforward
-        among them) and a retrained GP's data (once, after a retrain; else None)."""
-        var, self._variance_data = self._variance_data, None
-        return x, taus, U, u_prev, p, inputs, var
-
     def take_up(self, k: int) -> tuple | None:
         """At the preparation of step k: the job for step k, waited for if still running,
         swapped in (the loop's QP gets its matrices and the controller its DAQP workspace).
@@ -338,17 +312,6 @@ class BackgroundRefresh(RefreshJob, SecondSolve):
         swap_matrices(ctrl.qp, self.qp)
         ctrl.backend, self.backend = self.backend, ctrl.backend
         return S, t_prop, t_job
-
-    def _lose_process(self, why: str) -> None:
-        """The worker process ended mid-run: recorded as a failed preparation (this step
-        refreshes on the control thread), and the next jobs run on the thread."""
-        ctrl = self.ctrl
-        ctrl.preparation_failures += 1
-        ctrl.preparation_error = f"{why}; its jobs go on on a thread"
-        if self._proc is not None:
-            self._proc.close()
-            self._proc = None
-        self.process, self.kind = False, "thread"
 
     def discard(self) -> None:
         """Forget the pending job and its second solve. Neither is waited for (until stop 32

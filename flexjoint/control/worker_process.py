@@ -116,6 +116,58 @@ class WorkerProcess:
         self._proc = self._conn = None
 
 
+class ProcessSide:
+    """The worker process's side of a :class:`~flexjoint.control.background.BackgroundRefresh`
+    (mixed into it; moved out of background.py at stop 39: the same code): the process
+    forked before the clock (:meth:`start`), a retrained GP's variance sent with the next
+    job (:meth:`variance_changed`, :meth:`_message`) and the jobs moved to the thread where
+    the process ended mid-run (:meth:`_lose_process`). It reads and sets the refresh's
+    ``process``, ``kind``, ``_proc``, ``_variance_data`` and its controller."""
+
+    # (the refresh's, set in its constructor)
+    ctrl: Any
+    process: bool
+    kind: str
+    _proc: Any
+    _variance_data: Any
+
+    def start(self, x0: np.ndarray | None = None) -> None:
+        """Process mode: fork the worker process now, before the loop's clock starts (see
+        :class:`~flexjoint.control.worker_process.WorkerProcess`); where this process may
+        not have children the jobs stay on a thread (``kind`` says which)."""
+        if not self.process or self._proc is not None:
+            return
+        worker = WorkerProcess(self)
+        if worker.start(x0):
+            self._proc = worker
+        else:
+            self.process, self.kind = False, "thread (no child processes here)"
+
+    def variance_changed(self, data: Any) -> None:
+        """A retrained GP's variance (its GPData) takes effect in the jobs submitted from now
+        on: on the thread through the controller's own evaluator; the process gets the data
+        with its next job and builds the same evaluator there."""
+        if self.process:
+            self._variance_data = data
+
+    def _message(self, x, taus, U, u_prev, p, inputs: tuple) -> tuple:
+        """A job for the worker process: its inputs (the step's references and feedforward
+        among them) and a retrained GP's data (once, after a retrain; else None)."""
+        var, self._variance_data = self._variance_data, None
+        return x, taus, U, u_prev, p, inputs, var
+
+    def _lose_process(self, why: str) -> None:
+        """The worker process ended mid-run: recorded as a failed preparation (this step
+        refreshes on the control thread), and the next jobs run on the thread."""
+        ctrl = self.ctrl
+        ctrl.preparation_failures += 1
+        ctrl.preparation_error = f"{why}; its jobs go on on a thread"
+        if self._proc is not None:
+            self._proc.close()
+            self._proc = None
+        self.process, self.kind = False, "thread"
+
+
 def _condense_message(bg: Any, msg: tuple) -> tuple:
     """The child's part of a job: (the QP's arrays, S, the propagation's time), on its own
     copies of everything."""
@@ -129,4 +181,4 @@ def _condense_message(bg: Any, msg: tuple) -> tuple:
     return {k: d[k] for k in TRANSFERRED if isinstance(d.get(k), np.ndarray)}, S, t_prop
 
 
-__all__ = ["WorkerProcess", "TRANSFERRED"]
+__all__ = ["ProcessSide", "WorkerProcess", "TRANSFERRED"]
