@@ -224,11 +224,13 @@ def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
     thirds of this VM's gaps were); ``repeated`` tells them apart over the runs."""
     if any(t is not None and "off_cpu_steps" not in t for t in per_run):
         return None
-    slow = spells["slow_steps"] if spells is not None else [[] for _ in per_run]
+    ran = [(i, t) for i, t in enumerate(per_run, start=1) if t is not None]
+    # (the spells' lists follow the runs the row ran in, as its per-step work does)
+    slow = spells["slow_steps"] if spells is not None else []
+    if len(slow) != len(ran):
+        slow = [[] for _ in ran]
     out = []
-    for i, (t, sl) in enumerate(zip(per_run, slow), start=1):
-        if t is None:
-            continue
+    for (i, t), sl in zip(ran, slow):
         machine = set(t["off_cpu_steps"]) | set(sl)
         out += [[i, int(k)] for k in t.get("over_steps", []) if k not in machine]
     return out
