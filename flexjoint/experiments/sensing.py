@@ -18,7 +18,8 @@ class Sensing:
     def __init__(self, cfg: Any, robot: Any, law: Any, p: np.ndarray, steps: int, jit: bool = True):
         """cfg: the SimConfig (its sensors section, seed and dt); jit: the EKF compiled."""
         from ..control.base import NUMERICAL_FAILURES
-        from ..control.estimator import DifferenceEstimator, KalmanEstimator
+        from ..control.difference_estimator import DifferenceEstimator
+        from ..control.estimator import KalmanEstimator
         from ..model.integrators import discretize
         from ..model.sensors import Encoders
 

@@ -5,7 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexjoint.control.estimator import DifferenceEstimator, KalmanEstimator
+from flexjoint.control.difference_estimator import DifferenceEstimator
+from flexjoint.control.estimator import KalmanEstimator
 from flexjoint.control.functions import Buffered
 from flexjoint.control.zero_order import DisturbedLaw
 from flexjoint.model import build_robot
