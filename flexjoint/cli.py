@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import sys
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -55,40 +54,6 @@ def _cli_errors(
         raise typer.Exit(130) from None
 
 
-@contextmanager
-def _progress(label: str, quiet: bool) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar (done / total, elapsed, remaining); yields the callback."""
-    from rich.progress import (
-        BarColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    with Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} steps"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        disable=quiet,
-        transient=True,
-        auto_refresh=False,  # no refresh thread: a worker process forked mid-run (fork copies
-    ) as prog:  # only the forking thread) must not inherit a lock that thread holds
-        task = prog.add_task(label, total=1)
-        last = [0.0]
-
-        def update(k: int, total: int) -> None:
-            prog.update(task, completed=k, total=total)
-            now = time.monotonic()
-            if now - last[0] >= 0.1 or k == total:  # (at most ten refreshes a second)
-                last[0] = now
-                prog.refresh()
-
-        yield update
-
-
 @app.command()
 def simulate(
     config: Path = typer.Argument(..., help="experiment YAML"),
@@ -110,8 +75,9 @@ def simulate(
     with _cli_errors("result", out):
         from .experiments.results import write_run
         from .experiments.simulate import run
+        from .io.progress import step_progress
 
-        with _progress(f"simulate {cfg.name}", quiet) as cb:
+        with step_progress(f"simulate {cfg.name}", quiet) as cb:
             res = run(cfg, progress=cb)
         write_run(out, res, replace_ok=run_replace_ok(cfg.digest, force))
     print_summary(res)
@@ -182,7 +148,7 @@ def bench(
     no recommended row in the run, any row), unless --no-check; with --repeat K, when one
     missed in any run."""
     from .config import ConfigError, load
-    from .experiments.bench import bench_command, packaged_configs
+    from .experiments.bench import packaged_configs
 
     path = config or packaged_configs() / "experiments" / "case1_nominal.yaml"
     with _cli_errors("file"):
@@ -203,31 +169,14 @@ def bench(
 
         with _cli_errors("file"):
             check_output_file(out)  # before any row runs
-    from .experiments.targets import print_targets_over_runs, targets_over_runs
+    from .experiments.bench import bench_repeated
 
-    runs = []
-    step_work: dict[str, list] = {}  # (per recommended row, each run's per-step work)
-    for i in range(repeat):
-        if repeat > 1:
-            typer.echo(f"== bench run {i + 1} of {repeat}")
-        with _cli_errors("bench summary", out):  # (an --only that names no row)
-            runs.append(
-                bench_command(
-                    cfg,
-                    duration=duration,
-                    extra=extra,
-                    echo=typer.echo,
-                    only=tuple(only),
-                    targets=targets,
-                    step_work=step_work,
-                )  # fmt: skip
-            )
-    if repeat == 1:  # (the JSON as it always was: one run's summary)
-        text = json.dumps(runs[0])
-    else:
-        agg = targets_over_runs(runs, step_work, cfg.sim.dt * 1e3)
-        print_targets_over_runs(agg, typer.echo)
-        text = json.dumps({"runs": runs, "targets_over_runs": agg})
+    with _cli_errors("bench summary", out):  # (an --only that names no row)
+        runs, summary = bench_repeated(
+            cfg, repeat, duration=duration, extra=extra, echo=typer.echo, only=tuple(only),
+            targets=targets,
+        )  # fmt: skip
+    text = json.dumps(summary)
     typer.echo(text)
     if out is not None:
         from .io.h5 import atomic_text

@@ -84,6 +84,43 @@ def bench_command(
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def bench_repeated(
+    cfg: Config,
+    repeat: int = 1,
+    duration: float | None = None,
+    extra: bool = True,
+    echo: Echo = print,
+    only: tuple[str, ...] = (),
+    targets: bool = False,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """``flexjoint bench --repeat K``: :func:`bench_command` K times, one after the other,
+    with the targets over the runs printed (K > 1, :func:`targets_over_runs`). Returns the
+    runs' summaries and the JSON summary: one run's as it is, else {runs, targets_over_runs}."""
+    from .targets import print_targets_over_runs, targets_over_runs
+
+    runs = []
+    step_work: dict[str, list] = {}  # (per recommended row, each run's per-step work)
+    for i in range(repeat):
+        if repeat > 1:
+            echo(f"== bench run {i + 1} of {repeat}")
+        runs.append(
+            bench_command(
+                cfg,
+                duration=duration,
+                extra=extra,
+                echo=echo,
+                only=only,
+                targets=targets,
+                step_work=step_work,
+            )  # fmt: skip
+        )
+    if repeat == 1:  # (the JSON as it always was: one run's summary)
+        return runs, runs[0]
+    agg = targets_over_runs(runs, step_work, cfg.sim.dt * 1e3)
+    print_targets_over_runs(agg, echo)
+    return runs, {"runs": runs, "targets_over_runs": agg}
+
+
 def _bench_rows(
     cfg: Config,
     duration: float | None,
@@ -316,6 +353,7 @@ def _check_only(only: tuple[str, ...], offered: list[str], targets: bool) -> Non
 
 __all__ = [
     "run_bench",
+    "bench_repeated",
     "fast_row",
     "bench_command",
     "deadline_check",
