@@ -25,6 +25,7 @@ import numpy as np
 
 from ..config.experiment import stored_law  # re-exported for the report
 from ..io import h5 as _h5
+from ..io import provenance as _prov
 from ..io.h5 import FileFormatError
 
 UNITS = {
@@ -120,7 +121,7 @@ class RunResult:
 
 
 # ---------------------------------------------------------------------------------------------
-# provenance and files (shared helpers in flexjoint.io.h5)
+# provenance and files (shared helpers in flexjoint.io.h5 and flexjoint.io.provenance)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -128,7 +129,7 @@ def provenance(config_text: str = "", seed: int | None = None, **extra: Any) -> 
     """Provenance of a run: versions, git revision, time, the resolved config and its digest."""
     import hashlib
 
-    prov = _h5.provenance(
+    prov = _prov.provenance(
         {"config": config_text, "config_digest": hashlib.sha256(config_text.encode()).hexdigest()}
     )
     if seed is not None:

@@ -115,7 +115,7 @@ def collect(
     Returns {out, name, seed, n_train, n_test, counts, label_check (per source: relative,
     rms_error, relative_misaligned), max_abs_z (per source, (n,) rad), elapsed_s}."""
     from ..config.learning import load_collect_config
-    from ..io.h5 import provenance
+    from ..io.provenance import provenance
     from ..model import build_robot
     from .dataset import PlantDiverged, collect_dataset
     from .dataset_file import write_dataset
@@ -196,7 +196,8 @@ def train(
     rmse_norm, relative, max_abs}}, table: learning-curve rows, elapsed_s}."""
     from ..config.experiment import stored_law
     from ..config.learning import load_train_config
-    from ..io.h5 import FileFormatError, provenance
+    from ..io.h5 import FileFormatError
+    from ..io.provenance import provenance
     from .dataset_file import read_dataset
     from .evaluate import curve_arrays, evaluate, learning_curve
     from .gp_law import fit_gp

@@ -25,6 +25,7 @@ import yaml
 
 from ..config import Config
 from ..io import h5 as _h5
+from ..io import provenance as _prov
 from .results import LimitsError, MinTimeResult, SettlingResult
 
 KIND = "limits"
@@ -62,7 +63,7 @@ def write_limits(
         for name, r in results.items()
     }
     with _h5.atomic_h5(path, KIND, replace_ok) as fh:
-        _h5.write_group(fh, "provenance", _h5.provenance(dict(provenance or {})))
+        _h5.write_group(fh, "provenance", _prov.provenance(dict(provenance or {})))
         _h5.write_group(fh, "results", content)
     return path
 
