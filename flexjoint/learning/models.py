@@ -24,7 +24,8 @@ from ..io.h5 import (
     read_group,
     write_group,
 )
-from .gp_law import GPLaw, gp_from_h5, gp_to_h5
+from .gp_file import gp_from_h5, gp_to_h5
+from .gp_law import GPLaw
 from .nn import NNLaw, nn_from_h5, nn_to_h5
 
 KIND = "model"
