@@ -174,7 +174,7 @@ _PARAMETER_FIELDS = ("k1", "k2", "k3", "t1", "t2", "b", "k_in", "smooth")
 def resolve_law(e: Any, n: int, ctx: Context, path: str) -> Any:
     """An ElasticConfig / PriorConfig with its law's parameters only, the missing ones set to
     the law's defaults (so the resolved text shows what runs), broadcast to n joints."""
-    from ..model.elastic import LAW_PARAMETERS
+    from ..model.laws import LAW_PARAMETERS
 
     allowed = LAW_PARAMETERS[e.law]
     changes = {}
@@ -200,7 +200,7 @@ def resolve_law(e: Any, n: int, ctx: Context, path: str) -> Any:
 def validate_robot(robot: RobotConfig, ctx: Context, path: str = "robot") -> RobotConfig:
     """The checks every robot passes, whatever the entry point (experiment, learning config,
     ``build_robot``): per-joint lengths, an analytic plant law, CoM within its link."""
-    from ..model.elastic import ANALYTIC_LAWS
+    from ..model.laws import ANALYTIC_LAWS
 
     robot = broadcast(robot, robot.n_links, ctx, path)
     if robot.elastic.law not in ANALYTIC_LAWS:

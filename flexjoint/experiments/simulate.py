@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
-from ..model.elastic import law_from_config
+from ..model.laws import law_from_config
 from .loop import SimulationError, closed_loop
 from .pacing import pinned, resolved_wait
 from .results import RunResult, Trajectory, provenance

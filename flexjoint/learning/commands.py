@@ -231,7 +231,7 @@ def train(
             f"[bold]train[/bold] {loaded.name}: {len(train_ds)} training points, "
             f"{len(test_ds)} test points, structures {', '.join(cfg.structures)}"
         )
-    from ..model.elastic import law_from_config
+    from ..model.laws import law_from_config
 
     prior = law_from_config(cfg.prior) if cfg.prior is not None else None
     models: dict[str, Any] = {}

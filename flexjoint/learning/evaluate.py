@@ -60,7 +60,7 @@ def learning_curve(
     nn_relative, gp_fit_s, nn_fit_s} for each size (<= len(train); larger ones are skipped)
     and structure. Subsets are the first ``size`` points of one seeded permutation (nested).
     ``progress``: optional callable(str) for status lines."""
-    from ..model.elastic import law_from_config
+    from ..model.laws import law_from_config
     from .gp_law import fit_gp
     from .nn import fit_nn
 

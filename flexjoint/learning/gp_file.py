@@ -30,7 +30,7 @@ def gp_to_h5(group: Any, law: GPLaw) -> None:
         group.create_dataset(name, data=np.asarray(getattr(d, name), dtype=float))
     if law.prior is not None:  # Y above are the residual labels then
         from ..io.h5 import write_group
-        from ..model.elastic import law_parameters
+        from ..model.laws import law_parameters
 
         write_group(group, "prior", law_parameters(law.prior))
 
@@ -52,7 +52,7 @@ def gp_from_h5(group: Any) -> GPLaw:
     prior = None
     if "prior" in group:
         from ..io.h5 import read_group
-        from ..model.elastic import law_from_parameters
+        from ..model.laws import law_from_parameters
 
         prior = law_from_parameters(read_group(group["prior"]))
     data.check()

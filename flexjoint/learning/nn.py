@@ -238,7 +238,7 @@ def nn_to_h5(group: Any, law: NNLaw) -> None:
             g.create_dataset(f, data=np.asarray(getattr(net, f), dtype=float))
     if law.prior is not None:
         from ..io.h5 import write_group
-        from ..model.elastic import law_parameters
+        from ..model.laws import law_parameters
 
         write_group(group, "prior", law_parameters(law.prior))
 
@@ -254,7 +254,7 @@ def nn_from_h5(group: Any) -> NNLaw:
     prior = None
     if "prior" in group:
         from ..io.h5 import read_group
-        from ..model.elastic import law_from_parameters
+        from ..model.laws import law_from_parameters
 
         prior = law_from_parameters(read_group(group["prior"]))
     return NNLaw(data, prior=prior)

@@ -25,7 +25,8 @@ import numpy as np
 
 from ..config import Context, RobotConfig, read_yaml, validate_robot
 from ..config.schema import parse_section
-from .elastic import AnalyticLaw, ElasticLaw, law_from_config
+from .elastic import AnalyticLaw, ElasticLaw
+from .laws import law_from_config
 from .layout import StateLayout
 
 

@@ -6,13 +6,8 @@ from scipy.optimize import brentq
 
 from flexjoint.config import ConfigError, load
 from flexjoint.model import build_robot
-from flexjoint.model.elastic import (
-    BacklashLaw,
-    CubicLaw,
-    HarmonicDriveLaw,
-    law_from_parameters,
-    law_parameters,
-)
+from flexjoint.model.elastic import BacklashLaw, CubicLaw, HarmonicDriveLaw
+from flexjoint.model.laws import law_from_parameters, law_parameters
 
 HD = HarmonicDriveLaw((550.0, 550.0), (880.0, 880.0), (1e3, 1e3), (20.0, 20.0), (70.0, 70.0))
 LAWS = {
