@@ -63,7 +63,7 @@ def run_bench(cfg: Config, duration: float | None = None, echo: Echo = print) ->
         f"  fast (rti, {cfg.mpc.qp_solver}):  p50 {out['fast_p50_ms']:.3f} ms  p99 "
         f"{out['fast_p99_ms']:.3f} ms  max {out['fast_max_ms']:.3f} ms  real-time factor "
         f"{out['fast_rtf']:.2f}  over Ts {out['fast_deadline_misses']}"
-        + off_cpu_note({"off_cpu_misses": out.get("fast_off_cpu_misses", 0)})
+        + off_cpu_note({k[5:]: v for k, v in out.items() if k.startswith("fast_")})
     )
     echo(
         f"  reference (ipopt): p50 {out['ref_p50_ms']:.3f} ms  p99 {out['ref_p99_ms']:.3f} ms"

@@ -142,13 +142,35 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
         out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
         # (which of the steps over: targets._unexplained sets them apart)
         out["off_cpu_steps"] = [int(k) + first for k in np.flatnonzero(off)[:OVER_STEPS_KEPT]]
+    if "context_switches" in ex:  # (Linux) the steps over by the thread's context switches
+        sw = np.asarray(ex["context_switches"])[first : first + wall_ms.size]
+        waited = over & (sw[:, 0] > 0)
+        preempted = over & (sw[:, 0] == 0) & (sw[:, 1] > 0)
+        out["waited_misses"] = int(np.count_nonzero(waited))
+        out["preempted_misses"] = int(np.count_nonzero(preempted))
+        out["waited_steps"] = [int(k) + first for k in np.flatnonzero(waited)[:OVER_STEPS_KEPT]]
+        out["preempted_steps"] = [
+            int(k) + first for k in np.flatnonzero(preempted)[:OVER_STEPS_KEPT]
+        ]
     return out
+
+
+def switch_note(row: dict) -> str:
+    """', w waited, p preempted' for a row's steps over the period with a context switch of
+    the control thread in their window (:func:`miss_counts`): waited, a voluntary one (for
+    the GIL behind a worker thread, or a lock: the program's own); preempted, only
+    involuntary ones (the kernel gave the CPU to another thread or process). A step over
+    with neither lost its time to the machine (a VM's host took the vCPU, which the guest's
+    kernel does not see) or to its own work. Empty where there is none, or no record."""
+    parts = [f"{row[k]} {name}" for k, name in (("waited_misses", "waited"),
+             ("preempted_misses", "preempted")) if row.get(k)]  # fmt: skip
+    return "".join(f", {p}" for p in parts)
 
 
 def off_cpu_note(row: dict) -> str:
     """' (k off-CPU)' where some of a row's misses were spent mostly off the CPU."""
     k = row.get("off_cpu_misses", 0)
-    return f" ({k} off-CPU)" if k else ""
+    return f" ({k} off-CPU{switch_note(row)})" if k else ""
 
 
 def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list[str]:
@@ -163,7 +185,9 @@ def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list
         k = r.get("deadline_misses")
         if k:
             j = r.get("off_cpu_misses", 0)
-            missed.append(f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''})")
+            missed.append(
+                f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''}{switch_note(r)})"
+            )
     return missed
 
 
@@ -182,7 +206,13 @@ def _all_rows(summary: dict) -> list[dict]:
     names), then the other rows."""
     fast = {
         k[5:]: summary[k]
-        for k in ("fast_deadline_misses", "fast_off_cpu_misses", "fast_cpu_over")
+        for k in (
+            "fast_deadline_misses",
+            "fast_off_cpu_misses",
+            "fast_cpu_over",
+            "fast_waited_misses",
+            "fast_preempted_misses",
+        )
         if k in summary
     }
     if "machine_ms" in summary:
@@ -222,6 +252,7 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
                                      "scope": "every row"}  # fmt: skip
         _verdict(echo, "deadline check (no recommended row in this run: every row)", every, n,
                  "missed the period", "no step over the period")  # fmt: skip
+    _print_switches(summary, checked, echo)
     over = work_check(summary)
     summary["work_check"] = {"passed": not over, "over": over}
     _verdict(
@@ -242,6 +273,31 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
         )
     _print_speed(summary, checked, echo)
     return summary
+
+
+def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None:
+    """One line (where the rows carry the record, Linux): the steps over the period of the
+    ``checked`` rows (none: of every row) by the control thread's context switches in their
+    window (:func:`switch_note`), into ``summary`` as ``over_switches``."""
+    rows = [r for r in _all_rows(summary) if "waited_misses" in r
+            and (not checked or r["label"].strip() in checked)]  # fmt: skip
+    if not rows:
+        return
+    over = sum(r.get("deadline_misses", 0) for r in rows)
+    waited = sum(r["waited_misses"] for r in rows)
+    preempted = sum(r.get("preempted_misses", 0) for r in rows)
+    summary["over_switches"] = {"over": over, "waited": waited, "preempted": preempted,
+                                "scope": "recommended" if checked else "every row"}  # fmt: skip
+    if not over:
+        return
+    echo(
+        f"the {over} steps over Ts of the {'recommended ' if checked else ''}rows by the "
+        f"control thread's context switches (information): {waited} waited (a voluntary "
+        f"switch: for the GIL behind a worker, or a lock), {preempted} preempted (only "
+        f"involuntary ones: the kernel gave the CPU to another thread or process), "
+        f"{over - waited - preempted} with neither (the machine's host took the vCPU, unseen by "
+        "the kernel, or the work itself)"
+    )
 
 
 def _print_speed(summary: dict, checked: tuple[str, ...], echo: Echo) -> None:
@@ -288,6 +344,7 @@ __all__ = [
     "charged",
     "miss_counts",
     "off_cpu_note",
+    "switch_note",
     "deadline_check",
     "work_check",
     "with_deadline_check",

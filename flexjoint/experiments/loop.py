@@ -17,7 +17,7 @@ import numpy as np
 from .pacing import GIL_SWITCH
 from .pacing import switch_interval as _switch_interval
 from .pacing import wait_until as _wait_until  # (a module global: tests spy on it)
-from .step_log import StepLog
+from .step_log import StepLog, thread_switches
 
 
 class SimulationError(RuntimeError):
@@ -124,6 +124,8 @@ def _steps(
     every = max(1, steps // 100)
     split_log = getattr(log, "preparation_time", None)
     bg_log = getattr(log, "background_time", None)
+    switches = getattr(log, "context_switches", None)  # (Linux)
+    v0 = i0 = 0
     plan0: Any = None  # the first plan: the fixed yardstick of the back-offs per retrain
     t_wall = time.perf_counter()
     for k in range(steps):
@@ -133,6 +135,8 @@ def _steps(
             _wait_until(t_wall + k * dt, pace)
             if gate is not None:
                 gate.close()
+        if switches is not None:
+            v0, i0 = thread_switches()
         w0, c0 = time.perf_counter(), time.thread_time()
         info = ctrl.step(xm, k)  # k: the step of a tracking reference (a set point ignores it)
         if k == 0 and learner is not None and ctrl.backoff is not None:
@@ -148,6 +152,9 @@ def _steps(
                 log.worker_wait[k] = ctrl.worker_wait
         log.cpu_time[k] = time.thread_time() - c0
         log.work_time[k] = time.perf_counter() - w0
+        if switches is not None:
+            v1, i1 = thread_switches()
+            switches[k, 0], switches[k, 1] = v1 - v0, i1 - i0
         x_next = step(x, tau)
         if not np.abs(x_next).max() <= DIVERGED:  # (NaN fails the comparison too)
             # the plant left any physical range: the run ends here, recorded, not lost

@@ -75,6 +75,7 @@ EXTRA_SOLVER_FIELDS = (  # only where they exist
     "work_time",
     "cpu_time",
     "worker_wait",
+    "context_switches",
 )
 
 

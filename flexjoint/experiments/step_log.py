@@ -9,6 +9,21 @@ import numpy as np
 
 from .results import EXTRA_SOLVER_FIELDS, SolverLog
 
+try:
+    import resource
+except ImportError:  # (not on Windows)
+    resource = None  # type: ignore[assignment]
+# the calling thread's resource usage (Linux only)
+THREAD_USAGE = getattr(resource, "RUSAGE_THREAD", None)
+
+
+def thread_switches() -> tuple[int, int]:
+    """The calling thread's context switches so far, (voluntary, involuntary)
+    (``getrusage(RUSAGE_THREAD)``, ~0.5 us; Linux only: :data:`THREAD_USAGE` is None
+    elsewhere)."""
+    r = resource.getrusage(THREAD_USAGE)  # type: ignore[arg-type]
+    return r.ru_nvcsw, r.ru_nivcsw
+
 
 class StepLog:
     """Per-step buffers of a closed loop of ``steps`` steps for n joints (allocated once)."""
@@ -30,6 +45,12 @@ class StepLog:
         # thread was off the CPU (descheduled by the machine, or waiting for the GIL)
         self.work_time = np.zeros(steps)
         self.cpu_time = np.zeros(steps)
+        if THREAD_USAGE is not None:  # (Linux) and the thread's context switches in that
+            # window, (voluntary, involuntary): a voluntary one is a wait (for the GIL behind
+            # a worker, a lock), an involuntary one the kernel giving the CPU to another
+            # thread or process; a window off the CPU with neither is the machine's (a VM's
+            # host took the vCPU: the guest's kernel does not see it)
+            self.context_switches = np.zeros((steps, 2), dtype=np.int32)
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))
         self.solve_time = np.empty(steps)
@@ -77,4 +98,4 @@ class StepLog:
         )
 
 
-__all__ = ["StepLog"]
+__all__ = ["StepLog", "THREAD_USAGE", "thread_switches"]

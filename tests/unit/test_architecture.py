@@ -491,6 +491,25 @@ def test_misses_split_by_the_control_thread_cpu_time():
     assert work_check(summary) == ["a (2 steps)"]
 
 
+def test_steps_over_split_by_the_threads_context_switches():
+    """/solver/context_switches (voluntary, involuntary) per step: a step over with a
+    voluntary switch 'waited' (the GIL, a lock), with only involuntary ones 'preempted';
+    a step within the period is not counted, whatever its switches."""
+    from types import SimpleNamespace
+
+    from flexjoint.experiments.deadlines import deadline_check, miss_counts, off_cpu_note
+
+    wall = np.array([1.5, 0.5, 2.0, 1.1, 1.3])  # [ms] steps 1-5: 1, 3, 4 and 5 over
+    sw = np.array([[0, 0], [2, 1], [3, 0], [0, 4], [0, 0], [0, 0]])  # from step 0
+    res = SimpleNamespace(solver=SimpleNamespace(extra={"context_switches": sw}))
+    m = miss_counts(wall, 1.0, res)
+    assert m["waited_steps"] == [1] and m["preempted_steps"] == [3]  # (step 2: within Ts)
+    assert (m["waited_misses"], m["preempted_misses"]) == (1, 1)  # steps 4, 5: neither
+    row = {"label": "r", "deadline_misses": 4, "off_cpu_misses": 2, **m}
+    assert deadline_check({"rows": [row]}) == ["r (4 steps, 2 off-CPU, 1 waited, 1 preempted)"]
+    assert off_cpu_note(row) == " (2 off-CPU, 1 waited, 1 preempted)"
+
+
 def test_machine_probe_counts_gaps_of_a_clock_loop():
     """machine_stalls: a loop reading the clocks; a stall only where the thread was off the
     CPU for a gap over the period (not asserted to occur: that is the machine's)."""

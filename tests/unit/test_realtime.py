@@ -67,6 +67,38 @@ def test_the_loop_restores_the_collector(tiny_experiment):
     assert gc.isenabled() and res.metrics["standby_time"] > 0
 
 
+@pytest.mark.skipif(
+    not hasattr(__import__("resource"), "RUSAGE_THREAD"), reason="per-thread usage: Linux only"
+)
+def test_the_loop_records_a_wait_in_a_step_as_a_voluntary_switch(tiny_experiment, monkeypatch):
+    """/solver/context_switches (steps, 2): the control thread's (voluntary, involuntary)
+    context switches in each step's window; a step that blocks (here a 3 ms sleep, as a
+    wait for the GIL or a lock would) has a voluntary one, and the bench names that step's
+    miss 'waited'."""
+    import time as _time
+
+    from flexjoint.config import load
+    from flexjoint.control.base import Controller
+    from flexjoint.experiments.deadlines import miss_counts
+    from flexjoint.experiments.simulate import run
+
+    step = Controller.step
+
+    def blocking(self, x, k=None):
+        if k == 5:
+            _time.sleep(3e-3)
+        return step(self, x, k)
+
+    monkeypatch.setattr(Controller, "step", blocking)
+    res = run(load(tiny_experiment(duration=0.04)))
+    sw = res.solver.extra["context_switches"]
+    assert sw.shape == (40, 2) and sw.dtype.kind == "i"
+    assert sw[5, 0] >= 1  # the sleep gave the CPU up
+    work = np.asarray(res.solver.extra["work_time"])[1:] * 1e3  # [ms] from step 1
+    m = miss_counts(work, 1.0, res)
+    assert 5 in m["over_steps"] and 5 in m["waited_steps"] and 5 not in m["preempted_steps"]
+
+
 # split phases: with the Euler plant equal to the Euler predictor the predicted state is the
 # measured one (to rounding), so the first-order correction is zero and the loop is the plain
 # one (measured 3e-16 rad); with the RK4 10 ms predictor the correction is first order in the
