@@ -64,7 +64,8 @@ def bench_command(
     as the baseline); ``targets``: of those, only the targets' recommended rows
     (:data:`~flexjoint.experiments.targets.RECOMMENDED`); ``step_work``: a dict that gets,
     per recommended row (label), this run's per-step work [ms] appended (``flexjoint bench
-    --repeat K``: the worst period at best over the runs, :func:`targets_over_runs`). The
+    --repeat K``: the worst period at best over the runs,
+    :func:`~flexjoint.experiments.target_runs.targets_over_runs`). The
     summary carries its ``provenance`` (the config, versions, git revision, time and the
     machine). Leaves no files. An ``only`` text that no row's label holds (of the
     recommended rows with ``targets``) raises ConfigError before any row runs."""
@@ -96,7 +97,7 @@ def bench_repeated(
     """``flexjoint bench --repeat K``: :func:`bench_command` K times, one after the other,
     with the targets over the runs printed (K > 1, :func:`targets_over_runs`). Returns the
     runs' summaries and the JSON summary: one run's as it is, else {runs, targets_over_runs}."""
-    from .targets import print_targets_over_runs, targets_over_runs
+    from .target_runs import print_targets_over_runs, targets_over_runs
 
     runs = []
     step_work: dict[str, list] = {}  # (per recommended row, each run's per-step work)

@@ -94,7 +94,7 @@ def fast_row(
     """Solve-time statistics of one more configuration (fast solver only). ``work_out``: a
     list that gets the row's per-step work (steps - 1,) [ms] (what the period holds, from
     step 1: the numbers the row's misses count), for a comparison across runs
-    (:func:`~flexjoint.experiments.targets.targets_over_runs`). ``machine_ms``: the machine's
+    (:func:`~flexjoint.experiments.target_runs.targets_over_runs`). ``machine_ms``: the machine's
     speed before and after the run (:func:`~flexjoint.experiments.deadlines.machine_speed`,
     [ms]), which tells a row run in a slow spell of the machine."""
     from .simulate import run

@@ -125,7 +125,7 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     ``over_steps``: the steps over the period (their index k in the run; the first
     :data:`OVER_STEPS_KEPT`; ``off_cpu_steps``: those of them off the CPU), so that runs of
     the same row can be compared step by step
-    (:func:`~flexjoint.experiments.targets.targets_over_runs`: the closed loop is the same in
+    (:func:`~flexjoint.experiments.target_runs.targets_over_runs`: the closed loop is the same in
     each run, so work that does not fit misses at the same steps, the machine's gaps not)."""
     over = wall_ms > dt_ms
     out: dict[str, Any] = {"deadline_misses": int(np.count_nonzero(over))}
@@ -140,7 +140,7 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
         off = over & (cpu < 0.5 * win)
         out["off_cpu_misses"] = int(np.count_nonzero(off))
         out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
-        # (which of the steps over: targets._unexplained sets them apart)
+        # (which of the steps over: target_runs._unexplained sets them apart)
         out["off_cpu_steps"] = [int(k) + first for k in np.flatnonzero(off)[:OVER_STEPS_KEPT]]
     if "context_switches" in ex:  # (Linux) the steps over by the thread's context switches
         sw = np.asarray(ex["context_switches"])[first : first + wall_ms.size]

@@ -679,11 +679,8 @@ def test_bench_targets_over_runs_count_the_runs_that_held(monkeypatch):
 
     from flexjoint.cli import app
     from flexjoint.experiments import bench
-    from flexjoint.experiments.targets import (
-        print_targets_over_runs,
-        targets_check,
-        targets_over_runs,
-    )
+    from flexjoint.experiments.target_runs import print_targets_over_runs, targets_over_runs
+    from flexjoint.experiments.targets import targets_check
 
     def run_summary(over, steps=()):
         rows = [{"label": "exact RTI, every step prepared, compiled condensing", "p50_ms": 0.05,

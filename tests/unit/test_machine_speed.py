@@ -8,12 +8,8 @@ import numpy as np
 import pytest
 
 from flexjoint.experiments import deadlines
-from flexjoint.experiments.targets import (
-    RECOMMENDED,
-    print_targets_over_runs,
-    targets_check,
-    targets_over_runs,
-)
+from flexjoint.experiments.target_runs import print_targets_over_runs, targets_over_runs
+from flexjoint.experiments.targets import RECOMMENDED, targets_check
 
 REC = "exact RTI, every step prepared, compiled condensing"  # a recommended row's label
 
@@ -151,3 +147,32 @@ def test_over_the_runs_the_steps_over_on_the_cpu_at_full_speed_are_named():
     lines.clear()
     print_targets_over_runs([t], lines.append)
     assert not any(x.startswith("on the CPU at full speed") for x in lines)
+
+
+def test_over_the_runs_the_steps_over_that_waited_are_named():
+    """The steps over Ts by the control thread's context switches over the runs: those with
+    a voluntary switch (waited: the GIL, a lock) named, run and step, the preempted ones
+    counted; without the record in every run (summaries before stop 40): no line."""
+
+    def run(steps, waited, preempted):
+        s = _summary([_row(REC, len(steps), (3.4, 3.4))])
+        s["rows"][0].update(over_steps=list(steps), waited_steps=list(waited),
+                            preempted_steps=list(preempted))  # fmt: skip
+        s["targets"] = targets_check(s)
+        return s
+
+    runs = [run([], [], []), run([151, 152], [152], []), run([401, 701], [], [401])]
+    (t,) = targets_over_runs(runs, None, 1.0)
+    assert t["switches"] == {"waited": [[2, 152]], "preempted": [[3, 401]]}
+    lines: list[str] = []
+    print_targets_over_runs([t], lines.append)
+    (line,) = [x for x in lines if x.startswith("context switches")]
+    assert "of the 4 steps over Ts of the recommended rows, 1 waited" in line
+    assert f"{REC} k = 152 (run 2)), 1 preempted" in line and "2 with neither" in line
+    del runs[1]["rows"][0]["waited_steps"]
+    runs[1]["targets"] = targets_check(runs[1])
+    (t,) = targets_over_runs(runs, None, 1.0)
+    assert t["switches"] is None
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    assert not any(x.startswith("context switches") for x in lines)
