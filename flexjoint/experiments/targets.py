@@ -1,8 +1,8 @@
 """The bench's targets (issues 13 and 12): each judged on one recommended row named in
 advance (:data:`TARGETS`, :data:`RECOMMENDED`), with the best of the target's other rows
 beside it where that did better (:func:`targets_check`), and over the runs of ``flexjoint
-bench --repeat K`` (:mod:`flexjoint.experiments.target_runs`). The deadline accounting that uses them is
-:mod:`flexjoint.experiments.deadlines`.
+bench --repeat K`` (:mod:`flexjoint.experiments.target_runs`). The deadline accounting that
+uses them is :mod:`flexjoint.experiments.deadlines`.
 """
 
 from __future__ import annotations
