@@ -8,7 +8,10 @@ gap wherever the machine took the CPU from it: the host, an interrupt, another t
 gap over ``--gap-ms`` is counted, in bins of its length, as *charged* (the thread's CPU time
 advanced by at least half the gap: the thread's CPU clock cannot tell it from work) or *off
 the CPU*. A controller whose worst period holds w ms of work misses its deadline where a gap
-over (period - w) lands in that period; ``flexjoint bench`` runs the same loop for 1 s
+over (period - w) lands in that period. Each gap's context switches of the thread (Linux)
+say whose it was: *preempted* (an involuntary switch: this machine's kernel ran another
+thread or process there, which pinned threads or an isolated CPU would keep away) or not
+(the host took the vCPU, or an interrupt). ``flexjoint bench`` runs the same loop for 1 s
 before and after its rows (``machine_stalls``). Prints the counts, the rate per second and
 the largest gaps; the baseline is the loop itself (a gap-free machine shows none).
 
@@ -28,7 +31,13 @@ import time
 
 import numpy as np
 
-from flexjoint.experiments.deadlines import SLOW_SPELL, charged, clock_gaps, machine_speed
+from flexjoint.experiments.deadlines import (
+    SLOW_SPELL,
+    charged,
+    clock_gaps,
+    machine_speed,
+    preempted,
+)
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -46,18 +55,24 @@ def main() -> None:
         ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
     gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
     n_charged = sum(map(charged, gaps))
+    n_preempted = sum(map(preempted, gaps))
     print(
         f"{a.seconds:g} s of a clock loop: {len(gaps)} gaps over {a.gap_ms:g} ms "
         f"({len(gaps) / a.seconds:.2f} per second), {n_charged} of them charged as CPU "
-        f"time; largest {worst * 1e3:.2f} ms"
+        f"time, {n_preempted} preempted (an involuntary context switch: this machine's kernel "
+        f"ran another thread or process; the others without one: the host took the vCPU, "
+        f"or an interrupt); largest {worst * 1e3:.2f} ms"
     )
     edges = [b for b in BINS_MS if b >= a.gap_ms]
     if edges[0] > a.gap_ms:
         edges.insert(0, a.gap_ms)
     for lo, hi in zip(edges, edges[1:]):
         sel = [g for g in gaps if lo < g[1] * 1e3 <= hi]
-        on = sum(map(charged, sel))
-        print(f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU)")
+        on, pre = sum(map(charged, sel)), sum(map(preempted, sel))
+        print(
+            f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU; "
+            f"{pre} preempted)"
+        )
     for w in (0.25, 0.5, 0.75):
         over = sum(1 for g in gaps if g[1] * 1e3 > a.period_ms * (1 - w))
         print(

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .step_log import THREAD_USAGE, thread_switches
 from .targets import RECOMMENDED, SLOW_SPELL, Echo, print_targets, targets_check
 
 HICCUP = 2e-4  # [s] a clock loop's gap counted as the machine's (its loop turns take < 1 us)
@@ -32,20 +33,40 @@ _SPEED_OUT = np.empty((60, 60))
 
 def clock_gaps(seconds: float = 1.0, hiccup: float = HICCUP) -> tuple[list, float]:
     """A loop that only reads the wall and the thread's CPU clock for ``seconds``: its gaps
-    over ``hiccup`` [s] as (time since the start, gap, CPU time advanced) [s], and the
-    largest gap [s]."""
+    over ``hiccup`` [s] as (time since the start, gap, CPU time advanced [s], voluntary,
+    involuntary context switches), and the largest gap [s]. The switches (Linux; 0
+    elsewhere) are the thread's since the last gap over a quarter of ``hiccup`` (read after
+    each such gap, so that a short one's switch is not counted in the next): an involuntary
+    one, the kernel gave the CPU to another thread or process; none in a gap off the CPU,
+    the machine's host took the vCPU (the guest's kernel does not see it)."""
     wall, cpu = time.perf_counter, time.thread_time
+    switches = thread_switches if THREAD_USAGE is not None else _no_switches
     t0 = last = wall()
     c_last = cpu()
+    v_last, i_last = switches()
     out, worst = [], 0.0
     while last - t0 < seconds:
         now, c_now = wall(), cpu()
         gap = now - last
-        if gap > hiccup:
-            out.append((now - t0, gap, c_now - c_last))
+        if gap > 0.25 * hiccup:
+            v, i = switches()
+            if gap > hiccup:
+                out.append((now - t0, gap, c_now - c_last, v - v_last, i - i_last))
+            v_last, i_last = v, i  # (the read's own 0.5 us falls in the next turn)
         worst = max(worst, gap)
         last, c_last = now, c_now
     return out, worst
+
+
+def _no_switches() -> tuple[int, int]:
+    return 0, 0
+
+
+def preempted(gap: tuple) -> bool:
+    """A :func:`clock_gaps` gap with an involuntary context switch of the thread: the kernel
+    gave its CPU to another thread or process (one of this machine's, which a quieter
+    machine, pinned threads or an isolated CPU would not have), not the host."""
+    return len(gap) > 4 and gap[4] > 0
 
 
 def charged(gap: tuple[float, float, float]) -> bool:
@@ -62,13 +83,15 @@ def machine_stalls(seconds: float = 1.0, dt: float = 1e-3, hiccup: float = HICCU
     ``hiccup`` [s], of which ``gaps_charged`` advanced the thread's CPU time by at least half
     the gap: time the machine took (the host, an interrupt) that the thread's CPU clock
     cannot tell from its own work, so that a step meeting one looks like work over Ts to the
-    work check. Returns {stalls, max_gap_ms, seconds, gaps, gaps_charged, gap_ms (the
-    ``hiccup`` threshold in ms)}."""
+    work check; ``gaps_preempted``: with an involuntary context switch (:func:`preempted`:
+    the kernel ran another thread or process there). Returns {stalls, max_gap_ms, seconds,
+    gaps, gaps_charged, gaps_preempted, gap_ms (the ``hiccup`` threshold in ms)}."""
     gaps, worst = clock_gaps(seconds, hiccup)
     n_charged = sum(map(charged, gaps))
     stalls = sum(1 for g in gaps if g[1] > dt and not charged(g))
     return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds, "gaps": len(gaps),
-            "gaps_charged": n_charged, "gap_ms": hiccup * 1e3}  # fmt: skip
+            "gaps_charged": n_charged, "gaps_preempted": sum(map(preempted, gaps)),
+            "gap_ms": hiccup * 1e3}  # fmt: skip
 
 
 def machine_speed(tries: int = 3) -> float:
@@ -267,7 +290,9 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
                 f"{m['stalls']} stalls over the period in {m['seconds']:g} s (max gap "
                 f"{m['max_gap_ms']:.2f} ms; {m.get('gaps', 0)} gaps over "
                 f"{m.get('gap_ms', HICCUP * 1e3):g} ms, {m.get('gaps_charged', 0)} of them "
-                "charged as CPU time)"
+                "charged as CPU time"
+                + (f", {m['gaps_preempted']} preempted" if "gaps_preempted" in m else "")
+                + ")"
                 for m in stalls
             )
         )
@@ -342,6 +367,7 @@ __all__ = [
     "speed_summary",
     "clock_gaps",
     "charged",
+    "preempted",
     "miss_counts",
     "off_cpu_note",
     "switch_note",

@@ -544,6 +544,26 @@ def test_machine_probe_tells_charged_gaps_from_stalls(monkeypatch):
     deadlines.with_deadline_check({"rows": [], "machine_stalls": [m]}, lines.append)
     assert "4 gaps over 0.2 ms, 2 of them charged as CPU time" in lines[-1]
 
+    # the thread's context switches (voluntary, involuntary so far), read at the start and
+    # after each gap over a quarter of the threshold: an involuntary one in the 0.1 ms gap
+    # before the 2 ms one is that short gap's; the 2 ms gap's own makes it preempted
+    switches = iter([(0, 0), (0, 0), (0, 0), (0, 1), (0, 2), (0, 2), (0, 2), (0, 2)])
+    monkeypatch.setattr(deadlines, "THREAD_USAGE", 1)
+    monkeypatch.setattr(deadlines, "thread_switches", lambda: next(switches))
+    wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
+    cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
+    gaps, _ = deadlines.clock_gaps(seconds=0.5)
+    assert [g[3:] for g in gaps] == [(0, 0), (0, 1), (0, 0), (0, 0)]
+    assert [deadlines.preempted(g) for g in gaps] == [False, True, False, False]
+    switches = iter([(0, 0), (0, 0), (0, 0), (0, 1), (0, 2), (0, 2), (0, 2), (0, 2)])
+    wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
+    cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
+    m = deadlines.machine_stalls(seconds=0.5, dt=1e-3)
+    assert m["gaps_preempted"] == 1
+    lines.clear()
+    deadlines.with_deadline_check({"rows": [], "machine_stalls": [m]}, lines.append)
+    assert "4 gaps over 0.2 ms, 2 of them charged as CPU time, 1 preempted)" in lines[-1]
+
 
 def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     """A bench row of an online-learning run counts the loop's own learning time (observe,
