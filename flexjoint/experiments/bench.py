@@ -255,8 +255,8 @@ def _catalogue(
             "3R arm, background interleaved, compiled condensing",
             [*EVERY, *BACKGROUND, *INTERLEAVED, *COMPILED],
         ),
-        # the job's pieces only in the paced loop's waits (stop 36; the recommended
-        # row's twin, "3R arm, background, paced (spin_c), pinned")
+        # the job's pieces only in the paced loop's waits (stop 36; the twins of
+        # "3R arm, background, paced (spin_c), pinned", the recommended row until stop 40)
         (
             "3R arm, background idle, paced (spin_c), pinned",
             [*EVERY, *BACKGROUND, *IDLE, *PACED, *PINNED, *SPIN_C],

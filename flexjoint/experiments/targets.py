@@ -47,7 +47,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
      "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
-     "3R arm, background, paced (spin_c), pinned"),
+     "3R arm, background interleaved, compiled condensing"),
     *(
         (f"zero-order GP {m}, {d} (issue 12{'; full or shared kernel' * (m == '100')})",
          lambda s, m=m, d=d: s.startswith(f"zero-order GP {m}") and f", {d}" in s

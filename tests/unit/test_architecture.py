@@ -594,7 +594,7 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
 
 # (recommended rows, test_bench_targets_are_judged_on_their_recommended_rows)
 ZO100_REPORT = "zero-order GP 100, report, background interleaved, compiled + lapack"
-ARM_3R = "3R arm, background, paced (spin_c), pinned"
+ARM_3R = "3R arm, background interleaved, compiled condensing"
 
 
 def test_bench_targets_are_judged_on_their_recommended_rows():
