@@ -38,6 +38,7 @@ from flexjoint.experiments.deadlines import (
     machine_speed,
     preempted,
 )
+from flexjoint.experiments.step_log import THREAD_USAGE
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -55,13 +56,20 @@ def main() -> None:
         ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
     gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
     n_charged = sum(map(charged, gaps))
+    switches = THREAD_USAGE is not None  # (the thread's context switches: Linux)
     n_preempted = sum(map(preempted, gaps))
     print(
         f"{a.seconds:g} s of a clock loop: {len(gaps)} gaps over {a.gap_ms:g} ms "
         f"({len(gaps) / a.seconds:.2f} per second), {n_charged} of them charged as CPU "
-        f"time, {n_preempted} preempted (an involuntary context switch: this machine's kernel "
-        f"ran another thread or process; the others without one: the host took the vCPU, "
-        f"or an interrupt); largest {worst * 1e3:.2f} ms"
+        "time"
+        + (
+            f", {n_preempted} preempted (an involuntary context switch: this machine's kernel "
+            "ran another thread or process; the others without one: the host took the vCPU, "
+            "or an interrupt)"
+            if switches
+            else ""
+        )
+        + f"; largest {worst * 1e3:.2f} ms"
     )
     edges = [b for b in BINS_MS if b >= a.gap_ms]
     if edges[0] > a.gap_ms:
@@ -70,8 +78,8 @@ def main() -> None:
         sel = [g for g in gaps if lo < g[1] * 1e3 <= hi]
         on, pre = sum(map(charged, sel)), sum(map(preempted, sel))
         print(
-            f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU; "
-            f"{pre} preempted)"
+            f"  {lo:g}-{hi:g} ms: {len(sel)} ({on} charged, {len(sel) - on} off the CPU"
+            + (f"; {pre} preempted)" if switches else ")")
         )
     for w in (0.25, 0.5, 0.75):
         over = sum(1 for g in gaps if g[1] * 1e3 > a.period_ms * (1 - w))

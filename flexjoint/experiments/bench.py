@@ -95,7 +95,8 @@ def bench_repeated(
     targets: bool = False,
 ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """``flexjoint bench --repeat K``: :func:`bench_command` K times, one after the other,
-    with the targets over the runs printed (K > 1, :func:`targets_over_runs`). Returns the
+    with the targets over the runs printed (K > 1,
+    :func:`~flexjoint.experiments.target_runs.targets_over_runs`). Returns the
     runs' summaries and the JSON summary: one run's as it is, else {runs, targets_over_runs}."""
     from .target_runs import print_targets_over_runs, targets_over_runs
 

@@ -36,9 +36,10 @@ def clock_gaps(seconds: float = 1.0, hiccup: float = HICCUP) -> tuple[list, floa
     over ``hiccup`` [s] as (time since the start, gap, CPU time advanced [s], voluntary,
     involuntary context switches), and the largest gap [s]. The switches (Linux; 0
     elsewhere) are the thread's since the last gap over a quarter of ``hiccup`` (read after
-    each such gap, so that a short one's switch is not counted in the next): an involuntary
-    one, the kernel gave the CPU to another thread or process; none in a gap off the CPU,
-    the machine's host took the vCPU (the guest's kernel does not see it)."""
+    each such gap, so that a short one's switch is not counted in the next; one in a gap
+    shorter than that goes with the next gap read): an involuntary one, the kernel gave the
+    CPU to another thread or process; none in a gap off the CPU, the machine's host took the
+    vCPU (the guest's kernel does not see it)."""
     wall, cpu = time.perf_counter, time.thread_time
     switches = thread_switches if THREAD_USAGE is not None else _no_switches
     t0 = last = wall()
@@ -69,8 +70,8 @@ def preempted(gap: tuple) -> bool:
     return len(gap) > 4 and gap[4] > 0
 
 
-def charged(gap: tuple[float, float, float]) -> bool:
-    """A :func:`clock_gaps` gap (t, gap, CPU time) that advanced the thread's CPU time by at
+def charged(gap: tuple) -> bool:
+    """A :func:`clock_gaps` gap (t, gap, CPU time, ...) that advanced the thread's CPU time by at
     least half its length: time the machine took that the thread's CPU clock counts as its
     own."""
     return gap[2] >= 0.5 * gap[1]
@@ -83,15 +84,17 @@ def machine_stalls(seconds: float = 1.0, dt: float = 1e-3, hiccup: float = HICCU
     ``hiccup`` [s], of which ``gaps_charged`` advanced the thread's CPU time by at least half
     the gap: time the machine took (the host, an interrupt) that the thread's CPU clock
     cannot tell from its own work, so that a step meeting one looks like work over Ts to the
-    work check; ``gaps_preempted``: with an involuntary context switch (:func:`preempted`:
-    the kernel ran another thread or process there). Returns {stalls, max_gap_ms, seconds,
-    gaps, gaps_charged, gaps_preempted, gap_ms (the ``hiccup`` threshold in ms)}."""
+    work check; ``gaps_preempted`` (Linux only): with an involuntary context switch
+    (:func:`preempted`: the kernel ran another thread or process there). Returns {stalls,
+    max_gap_ms, seconds, gaps, gaps_charged, gaps_preempted, gap_ms (the ``hiccup``
+    threshold in ms)}."""
     gaps, worst = clock_gaps(seconds, hiccup)
     n_charged = sum(map(charged, gaps))
     stalls = sum(1 for g in gaps if g[1] > dt and not charged(g))
     return {"stalls": stalls, "max_gap_ms": worst * 1e3, "seconds": seconds, "gaps": len(gaps),
-            "gaps_charged": n_charged, "gaps_preempted": sum(map(preempted, gaps)),
-            "gap_ms": hiccup * 1e3}  # fmt: skip
+            "gaps_charged": n_charged, "gap_ms": hiccup * 1e3,
+            **({"gaps_preempted": sum(map(preempted, gaps))}
+               if THREAD_USAGE is not None else {})}  # fmt: skip
 
 
 def machine_speed(tries: int = 3) -> float:
@@ -149,9 +152,15 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     :data:`OVER_STEPS_KEPT`; ``off_cpu_steps``: those of them off the CPU), so that runs of
     the same row can be compared step by step
     (:func:`~flexjoint.experiments.target_runs.targets_over_runs`: the closed loop is the same in
-    each run, so work that does not fit misses at the same steps, the machine's gaps not)."""
+    each run, so work that does not fit misses at the same steps, the machine's gaps not).
+    With the thread's context switches (/solver/context_switches, Linux): ``waited_misses``
+    and ``preempted_misses`` (and their ``_steps``): the steps over whose CPU time fits in
+    the period (where it is recorded) with a voluntary switch in their loop iteration (a
+    wait: for the GIL behind a worker, a lock, a pipe), or only involuntary ones (the kernel
+    gave the CPU to another thread or process)."""
     over = wall_ms > dt_ms
     out: dict[str, Any] = {"deadline_misses": int(np.count_nonzero(over))}
+    fits: Any = True  # (without the CPU times: every step over may be the switches')
     out["over_steps"] = [int(k) + first for k in np.flatnonzero(over)[:OVER_STEPS_KEPT]]
     ex = {} if res is None else res.solver.extra
     if "cpu_time" in ex and "work_time" in ex:
@@ -161,14 +170,15 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
             cpu = cpu + np.asarray(ex["worker_wait"])[first : first + n] * 1e3
         win = np.asarray(ex["work_time"])[first : first + n] * 1e3
         off = over & (cpu < 0.5 * win)
+        fits = cpu <= dt_ms  # (a switch explains a miss only where the CPU time fits)
         out["off_cpu_misses"] = int(np.count_nonzero(off))
         out["cpu_over"] = int(np.count_nonzero(cpu > dt_ms))
         # (which of the steps over: target_runs._unexplained sets them apart)
         out["off_cpu_steps"] = [int(k) + first for k in np.flatnonzero(off)[:OVER_STEPS_KEPT]]
     if "context_switches" in ex:  # (Linux) the steps over by the thread's context switches
         sw = np.asarray(ex["context_switches"])[first : first + wall_ms.size]
-        waited = over & (sw[:, 0] > 0)
-        preempted = over & (sw[:, 0] == 0) & (sw[:, 1] > 0)
+        waited = over & fits & (sw[:, 0] > 0)
+        preempted = over & fits & (sw[:, 0] == 0) & (sw[:, 1] > 0)
         out["waited_misses"] = int(np.count_nonzero(waited))
         out["preempted_misses"] = int(np.count_nonzero(preempted))
         out["waited_steps"] = [int(k) + first for k in np.flatnonzero(waited)[:OVER_STEPS_KEPT]]
@@ -191,9 +201,12 @@ def switch_note(row: dict) -> str:
 
 
 def off_cpu_note(row: dict) -> str:
-    """' (k off-CPU)' where some of a row's misses were spent mostly off the CPU."""
+    """' (k off-CPU, w waited, p preempted)' for a row's misses spent mostly off the CPU and
+    those with a context switch (:func:`switch_note`), each part where it is not zero;
+    empty where all are."""
     k = row.get("off_cpu_misses", 0)
-    return f" ({k} off-CPU{switch_note(row)})" if k else ""
+    inner = (f"{k} off-CPU" if k else "") + switch_note(row)
+    return f" ({inner.removeprefix(', ')})" if inner else ""
 
 
 def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list[str]:
@@ -318,8 +331,9 @@ def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None
     echo(
         f"the {over} steps over Ts of the {'recommended ' if checked else ''}rows by the "
         f"control thread's context switches (information): {waited} waited (a voluntary "
-        f"switch: for the GIL behind a worker, or a lock), {preempted} preempted (only "
-        f"involuntary ones: the kernel gave the CPU to another thread or process), "
+        f"switch, the CPU time within Ts: for the GIL behind a worker, or a lock), {preempted} "
+        f"preempted (only involuntary ones: the kernel gave the CPU to another thread or "
+        f"process), "
         f"{over - waited - preempted} with neither (the machine's host took the vCPU, unseen by "
         "the kernel, or the work itself)"
     )

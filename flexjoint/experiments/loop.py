@@ -152,9 +152,6 @@ def _steps(
                 log.worker_wait[k] = ctrl.worker_wait
         log.cpu_time[k] = time.thread_time() - c0
         log.work_time[k] = time.perf_counter() - w0
-        if switches is not None:
-            v1, i1 = thread_switches()
-            switches[k, 0], switches[k, 1] = v1 - v0, i1 - i0
         x_next = step(x, tau)
         if not np.abs(x_next).max() <= DIVERGED:  # (NaN fails the comparison too)
             # the plant left any physical range: the run ends here, recorded, not lost
@@ -186,6 +183,10 @@ def _steps(
                 _apply_model(ctrl, learner, sensing, p, theta_d)
                 p_history.append((k + 1, np.array(p)))
             learn_time[k] = time.perf_counter() - t_learn
+        if switches is not None:  # the iteration's: the step, its preparation, the plant,
+            v1, i1 = thread_switches()  # the estimator and the learning (what a bench
+            switches[k, 0], switches[k, 1] = v1 - v0, i1 - i0  # row's period holds)
+        if learner is not None:
             if p is not None and ctrl.backoff is not None and plan0 is not None:
                 # (a record for U3, not the loop's work: outside its learning time)
                 S = ctrl.propagate(*plan0)

@@ -45,11 +45,13 @@ class StepLog:
         # thread was off the CPU (descheduled by the machine, or waiting for the GIL)
         self.work_time = np.zeros(steps)
         self.cpu_time = np.zeros(steps)
-        if THREAD_USAGE is not None:  # (Linux) and the thread's context switches in that
-            # window, (voluntary, involuntary): a voluntary one is a wait (for the GIL behind
-            # a worker, a lock), an involuntary one the kernel giving the CPU to another
-            # thread or process; a window off the CPU with neither is the machine's (a VM's
-            # host took the vCPU: the guest's kernel does not see it)
+        if THREAD_USAGE is not None:  # (Linux) and the thread's context switches from the
+            # window's start to its loop iteration's end (the plant, the estimator and the
+            # learning too; the wait for the next instant not), (voluntary, involuntary): a
+            # voluntary one is a wait (for the GIL behind a worker, a lock, a pipe), an
+            # involuntary one the kernel giving the CPU to another thread or process; a window
+            # off the CPU with neither is the machine's (a VM's host took the vCPU: the
+            # guest's kernel does not see it)
             self.context_switches = np.zeros((steps, 2), dtype=np.int32)
         self.tau = np.empty((steps, n))
         self.tau_mpc = np.empty((steps, n))

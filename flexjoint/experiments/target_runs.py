@@ -77,15 +77,21 @@ def targets_over_runs(
 
 def _switches(per_run: list) -> dict | None:
     """The recommended row's steps over Ts by the control thread's context switches in their
-    window, as {waited: [[run, k], ...], preempted: [...]} (run from 1; waited: a voluntary
-    switch, for the GIL behind a worker or a lock, the program's own; preempted: only
-    involuntary ones, the kernel gave the CPU to another thread or process); None where a
-    run has no such record (summaries from before stop 40, or not Linux)."""
+    loop iteration, as {waited: [[run, k], ...], preempted: [...]} (run from 1; the first
+    :data:`~flexjoint.experiments.deadlines.OVER_STEPS_KEPT` of each run) and their counts
+    {waited_n, preempted_n} (all of them; waited: a voluntary switch, for the GIL behind a
+    worker or a lock, the program's own; preempted: only involuntary ones, the kernel gave
+    the CPU to another thread or process); None where a run has no such record (summaries
+    from before stop 40, or not Linux)."""
     ran = [(i, t) for i, t in enumerate(per_run, start=1) if t is not None]
     if any("waited_steps" not in t for _, t in ran):
         return None
-    return {kind: [[i, int(k)] for i, t in ran for k in t.get(f"{kind}_steps", [])]
-            for kind in ("waited", "preempted")}  # fmt: skip
+    out: dict = {kind: [[i, int(k)] for i, t in ran for k in t.get(f"{kind}_steps", [])]
+                 for kind in ("waited", "preempted")}  # fmt: skip
+    for kind in ("waited", "preempted"):  # (the counts: the lists are cut at 100 a run)
+        out[f"{kind}_n"] = sum(int(t.get(f"{kind}_misses", len(t.get(f"{kind}_steps", []))))
+                               for _, t in ran)  # fmt: skip
+    return out
 
 
 def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
@@ -269,16 +275,20 @@ def _print_switches_over_runs(agg: list[dict], echo: Echo) -> None:
     if not rec or not over:
         return
     waited = [(t, r, k) for t in rec for r, k in t["switches"]["waited"]]
-    preempted = sum(len(t["switches"]["preempted"]) for t in rec)
+    n_waited = sum(t["switches"].get("waited_n", len(t["switches"]["waited"])) for t in rec)
+    preempted = sum(t["switches"].get("preempted_n", len(t["switches"]["preempted"]))
+                    for t in rec)  # fmt: skip
     where = "; ".join(f"{t['label']} k = {k} (run {r})" for t, r, k in waited[:6])
-    more = f" and {len(waited) - 6} more" if len(waited) > 6 else ""
+    shown = min(len(waited), 6)
+    more = f" and {n_waited - shown} more" if n_waited > shown else ""
     echo(
         f"context switches (information): of the {over} steps over Ts of the recommended "
-        f"rows, {len(waited)} waited (a voluntary switch: for the GIL behind a worker, or a "
-        f"lock: the program's own" + (f"; {where}{more}" if waited else "") + f"), {preempted}"
-        f" preempted (the kernel gave the CPU to another thread or process), "
-        f"{over - len(waited) - preempted} with neither (the machine's host took the vCPU, "
-        "unseen by the kernel, or the work)"
+        f"rows, {n_waited} waited (a voluntary switch, the CPU time within Ts: for the GIL "
+        f"behind a worker, or a lock: the program's own"
+        + (f"; {where}{more}" if waited else "")
+        + f"), {preempted} preempted (the kernel gave the CPU to another thread or process), "
+        f"{over - n_waited - preempted} with neither (the machine's host took the vCPU, unseen "
+        "by the kernel, or the work itself)"
     )
 
 

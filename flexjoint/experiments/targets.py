@@ -11,8 +11,9 @@ from collections.abc import Callable
 
 Echo = Callable[[str], None]
 # a slow spell of the machine: its work over this factor of the fastest (the fixed work around
-# a row, deadlines.machine_speed; a row's own work against its best of the runs, _spells). On
-# the 2-core VM of stop 30 the fixed work took 3.2-3.4 ms fast, 5-7 ms slow
+# a row, deadlines.machine_speed; a row's own work against its best of the runs,
+# target_runs._spells). On the 2-core VM of stop 30 the fixed work took 3.2-3.4 ms fast,
+# 5-7 ms slow
 SLOW_SPELL = 1.5
 
 
@@ -78,6 +79,7 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
         **({"off_cpu_steps": list(row["off_cpu_steps"])} if "off_cpu_steps" in row else {}),
         **{k: list(row[k]) for k in ("waited_steps", "preempted_steps") if k in row},
+        **{k: int(row[k]) for k in ("waited_misses", "preempted_misses") if k in row},
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }

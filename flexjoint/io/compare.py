@@ -26,7 +26,8 @@ import h5py
 import numpy as np
 
 # the result files' figures measured on a clock (a wall clock, a thread's CPU clock) or
-# counted from such measurements: by the dataset's or metric's own name
+# counted from such measurements, and the thread's context switches (the machine's doing,
+# which differ between two runs as the clocks do): by the dataset's or metric's own name
 WALL_CLOCK = frozenset(
     {
         # per step (/solver, /learning, /evaluation, a sweep's /points)

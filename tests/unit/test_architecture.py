@@ -508,6 +508,42 @@ def test_steps_over_split_by_the_threads_context_switches():
     row = {"label": "r", "deadline_misses": 4, "off_cpu_misses": 2, **m}
     assert deadline_check({"rows": [row]}) == ["r (4 steps, 2 off-CPU, 1 waited, 1 preempted)"]
     assert off_cpu_note(row) == " (2 off-CPU, 1 waited, 1 preempted)"
+    row["off_cpu_misses"] = 0  # a waited step whose thread stayed on the CPU: still named
+    assert off_cpu_note(row) == " (1 waited, 1 preempted)"
+    assert off_cpu_note({"off_cpu_misses": 0}) == ""
+    # with the CPU times: a step whose CPU time alone is over Ts is not the switch's
+    res.solver.extra["cpu_time"] = np.array([0.1, 1.2, 0.3, 0.5, 0.4, 0.4]) * 1e-3  # [s]
+    res.solver.extra["work_time"] = np.array([0.1, 1.5, 0.5, 2.0, 1.1, 1.3]) * 1e-3
+    m = miss_counts(wall, 1.0, res)
+    assert m["cpu_over"] == 1 and m["waited_steps"] == [] and m["preempted_steps"] == [3]
+
+
+def test_the_per_run_line_counts_the_steps_over_by_their_switches():
+    """The bench's per-run line: the recommended rows' steps over Ts by the control
+    thread's context switches (into the summary as ``over_switches``); no line without a
+    step over, none where no row carries the record."""
+    from flexjoint.experiments.deadlines import with_deadline_check
+    from flexjoint.experiments.targets import RECOMMENDED
+
+    rec = {"label": RECOMMENDED[0], "p50_ms": 0.02, "p99_ms": 0.05, "max_ms": 1.3,
+           "deadline_misses": 3, "waited_misses": 1, "preempted_misses": 1}  # fmt: skip
+    lines: list[str] = []
+    s = with_deadline_check({"rows": [rec, {"label": "other", "deadline_misses": 5,
+                                            "waited_misses": 5}]}, lines.append)  # fmt: skip
+    assert s["over_switches"] == {"over": 3, "waited": 1, "preempted": 1, "scope": "recommended"}
+    (line,) = [x for x in lines if "by the control thread's context switches" in x]
+    assert (
+        line.startswith("the 3 steps over Ts of the recommended rows") and "1 with neither" in line
+    )
+    lines.clear()
+    s = with_deadline_check({"rows": [{**rec, "deadline_misses": 0, "waited_misses": 0,
+                                       "preempted_misses": 0}]}, lines.append)  # fmt: skip
+    assert s["over_switches"]["over"] == 0
+    assert not any("context switches" in x for x in lines)
+    lines.clear()
+    s = with_deadline_check({"rows": [{k: v for k, v in rec.items() if "_misses" not in k
+                                       or k == "deadline_misses"}]}, lines.append)  # fmt: skip
+    assert "over_switches" not in s and not any("context switches" in x for x in lines)
 
 
 def test_machine_probe_counts_gaps_of_a_clock_loop():

@@ -163,12 +163,23 @@ def test_over_the_runs_the_steps_over_that_waited_are_named():
 
     runs = [run([], [], []), run([151, 152], [152], []), run([401, 701], [], [401])]
     (t,) = targets_over_runs(runs, None, 1.0)
-    assert t["switches"] == {"waited": [[2, 152]], "preempted": [[3, 401]]}
+    assert t["switches"] == {"waited": [[2, 152]], "preempted": [[3, 401]], "waited_n": 1,
+                             "preempted_n": 1}  # fmt: skip
     lines: list[str] = []
     print_targets_over_runs([t], lines.append)
     (line,) = [x for x in lines if x.startswith("context switches")]
     assert "of the 4 steps over Ts of the recommended rows, 1 waited" in line
     assert f"{REC} k = 152 (run 2)), 1 preempted" in line and "2 with neither" in line
+    # the counts, not the lists (cut at OVER_STEPS_KEPT a run), say how many
+    runs[2]["rows"][0].update(deadline_misses=150, waited_misses=120)
+    runs[2]["targets"] = targets_check(runs[2])
+    (t,) = targets_over_runs(runs, None, 1.0)
+    assert t["switches"]["waited_n"] == 121
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    (line,) = [x for x in lines if x.startswith("context switches")]
+    assert "of the 152 steps over Ts of the recommended rows, 121 waited" in line
+    assert "and 120 more), 1 preempted" in line and "30 with neither" in line
     del runs[1]["rows"][0]["waited_steps"]
     runs[1]["targets"] = targets_check(runs[1])
     (t,) = targets_over_runs(runs, None, 1.0)

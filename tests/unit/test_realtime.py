@@ -67,10 +67,16 @@ def test_the_loop_restores_the_collector(tiny_experiment):
     assert gc.isenabled() and res.metrics["standby_time"] > 0
 
 
-@pytest.mark.skipif(
-    not hasattr(__import__("resource"), "RUSAGE_THREAD"), reason="per-thread usage: Linux only"
-)
-def test_the_loop_records_a_wait_in_a_step_as_a_voluntary_switch(tiny_experiment, monkeypatch):
+def _no_thread_usage() -> bool:
+    from flexjoint.experiments.step_log import THREAD_USAGE
+
+    return THREAD_USAGE is None
+
+
+@pytest.mark.skipif(_no_thread_usage(), reason="per-thread usage: Linux only")
+def test_the_loop_records_a_wait_in_a_step_as_a_voluntary_switch(
+    tiny_experiment, monkeypatch, tmp_path
+):
     """/solver/context_switches (steps, 2): the control thread's (voluntary, involuntary)
     context switches in each step's window; a step that blocks (here a 3 ms sleep, as a
     wait for the GIL or a lock would) has a voluntary one, and the bench names that step's
@@ -97,6 +103,10 @@ def test_the_loop_records_a_wait_in_a_step_as_a_voluntary_switch(tiny_experiment
     work = np.asarray(res.solver.extra["work_time"])[1:] * 1e3  # [ms] from step 1
     m = miss_counts(work, 1.0, res)
     assert 5 in m["over_steps"] and 5 in m["waited_steps"] and 5 not in m["preempted_steps"]
+    from flexjoint.experiments.results import read_run, write_run  # the record in the file
+
+    back = read_run(write_run(tmp_path / "run.h5", res)).solver.extra["context_switches"]
+    assert back.shape == (40, 2) and back.dtype == sw.dtype and np.array_equal(back, sw)
 
 
 # split phases: with the Euler plant equal to the Euler predictor the predicted state is the
