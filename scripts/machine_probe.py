@@ -11,7 +11,9 @@ the CPU*. A controller whose worst period holds w ms of work misses its deadline
 over (period - w) lands in that period. Each gap's context switches of the thread (Linux)
 say whose it was: *preempted* (an involuntary switch: this machine's kernel ran another
 thread or process there, which pinned threads or an isolated CPU would keep away) or not
-(the host took the vCPU, or an interrupt). ``flexjoint bench`` runs the same loop for 1 s
+(the host took the vCPU, or an interrupt). Then the machine's other tasks that ran meanwhile,
+the busiest first, with their CPU time (``/proc/*/task/*/schedstat``): what may take a
+controller's CPU. ``flexjoint bench`` runs the same loop for 1 s
 before and after its rows (``machine_stalls``). Prints the counts, the rate per second and
 the largest gaps; the baseline is the loop itself (a gap-free machine shows none).
 
@@ -38,6 +40,7 @@ from flexjoint.experiments.deadlines import (
     machine_speed,
     preempted,
 )
+from flexjoint.experiments.machine_tasks import busiest_others, others_text, task_times
 from flexjoint.experiments.step_log import THREAD_USAGE
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
@@ -54,7 +57,9 @@ def main() -> None:
     a = ap.parse_args()
     if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0 or a.speed_seconds < 0:
         ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
+    tasks0 = task_times()
     gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
+    others = busiest_others(tasks0, task_times())
     n_charged = sum(map(charged, gaps))
     switches = THREAD_USAGE is not None  # (the thread's context switches: Linux)
     n_preempted = sum(map(preempted, gaps))
@@ -89,6 +94,11 @@ def main() -> None:
         )
     largest = sorted(g[1] * 1e3 for g in gaps)[-5:]
     print(f"  largest: {', '.join(f'{x:.2f}' for x in largest) + ' ms' if largest else 'none'}")
+    if tasks0:  # (Linux)
+        print(
+            "  the machine's other tasks meanwhile (the busiest: what may take a controller's "
+            f"CPU): {others_text(others, a.seconds)}"
+        )
     if a.speed_seconds > 0:
         speed(a.speed_seconds)
 

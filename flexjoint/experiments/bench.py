@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -139,12 +140,20 @@ def _bench_rows(
     (``tmp``: its temporary folder, removed by the caller)."""
     from ..config import ConfigError
     from ..io.h5 import FileFormatError
+    from .machine_tasks import busiest_others, task_times
 
+    tasks0, t0 = task_times(), time.perf_counter()  # (the machine's other tasks meanwhile)
     probe = [machine_stalls(dt=cfg.sim.dt)]
     summary = run_bench(cfg, duration=duration, echo=echo)
     summary["provenance"] = prov
     summary["machine_stalls"] = probe
+
+    def others() -> None:  # the machine's other tasks over the rows (Linux)
+        summary["machine_others"] = {"seconds": time.perf_counter() - t0,
+                                     "tasks": busiest_others(tasks0, task_times())}  # fmt: skip
+
     if not extra:
+        others()
         return with_deadline_check(summary, echo)
     echo("more rows (fast solver only):")
     from .simulate import run
@@ -181,6 +190,7 @@ def _bench_rows(
         echo(f"  (extra rows skipped: {e})")
     summary["rows"] = rows
     probe.append(machine_stalls(dt=cfg.sim.dt))
+    others()
     return with_deadline_check(summary, echo)
 
 

@@ -310,6 +310,15 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
             )
         )
     _print_speed(summary, checked, echo)
+    others = summary.get("machine_others")
+    if others is not None and others.get("tasks") is not None:
+        from .machine_tasks import others_text
+
+        echo(
+            "the machine's other tasks while the rows ran (the busiest; a thread of another "
+            "process or of the kernel that takes the control thread's CPU is a miss however "
+            f"fast the work): {others_text(others['tasks'], others['seconds'])}"
+        )
     return summary
 
 

@@ -544,6 +544,12 @@ def test_the_per_run_line_counts_the_steps_over_by_their_switches():
     s = with_deadline_check({"rows": [{k: v for k, v in rec.items() if "_misses" not in k
                                        or k == "deadline_misses"}]}, lines.append)  # fmt: skip
     assert "over_switches" not in s and not any("context switches" in x for x in lines)
+    # the machine's other tasks over the rows, when the bench measured them
+    lines.clear()
+    others = {"seconds": 30.0, "tasks": [{"name": "kdamond.0", "pid": 350, "tid": 350,
+                                          "ms": 120.0}]}  # fmt: skip
+    with_deadline_check({"rows": [rec], "machine_others": others}, lines.append)
+    assert lines[-1].endswith("kdamond.0 (pid 350) 120.0 ms of CPU time in 30.0 s")
 
 
 def test_machine_probe_counts_gaps_of_a_clock_loop():
