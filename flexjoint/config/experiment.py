@@ -22,14 +22,8 @@ import yaml
 
 from .experiment_checks import input_weight, state_weight, validate_experiment
 from .files import apply_overrides, read_sections
-from .mpc import (  # the mpc section
-    MAX_ANGLE,
-    LinkLimitsConfig,
-    MPCConfig,
-    PDConfig,
-    StateWeights,
-    UncertaintyConfig,
-)
+from .mpc import MPCConfig  # the mpc section
+from .mpc_parts import MAX_ANGLE, LinkLimitsConfig, PDConfig, StateWeights, UncertaintyConfig
 from .reference import ReferenceConfig
 from .robot import (  # the robot section
     MAX_GP_POINTS,

@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .mpc import StateWeights, validate_mpc
+from .mpc import validate_mpc
+from .mpc_parts import StateWeights
 from .reference import reference_case, resolve_reference
 from .robot import resolve_law, validate_robot
 from .schema import Context, broadcast, weight_matrix

@@ -200,13 +200,19 @@ def switch_note(row: dict) -> str:
     return "".join(f", {p}" for p in parts)
 
 
+def _miss_parts(row: dict) -> str:
+    """'k off-CPU, w waited, p preempted' for a row's misses, each part where it is not
+    zero ('' where all are)."""
+    k = row.get("off_cpu_misses", 0)
+    return ((f"{k} off-CPU" if k else "") + switch_note(row)).removeprefix(", ")
+
+
 def off_cpu_note(row: dict) -> str:
     """' (k off-CPU, w waited, p preempted)' for a row's misses spent mostly off the CPU and
     those with a context switch (:func:`switch_note`), each part where it is not zero;
     empty where all are."""
-    k = row.get("off_cpu_misses", 0)
-    inner = (f"{k} off-CPU" if k else "") + switch_note(row)
-    return f" ({inner.removeprefix(', ')})" if inner else ""
+    inner = _miss_parts(row)
+    return f" ({inner})" if inner else ""
 
 
 def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list[str]:
@@ -220,10 +226,8 @@ def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list
             continue
         k = r.get("deadline_misses")
         if k:
-            j = r.get("off_cpu_misses", 0)
-            missed.append(
-                f"{r['label'].strip()} ({k} steps{f', {j} off-CPU' if j else ''}{switch_note(r)})"
-            )
+            parts = _miss_parts(r)
+            missed.append(f"{r['label'].strip()} ({k} steps{', ' + parts if parts else ''})")
     return missed
 
 

@@ -253,12 +253,10 @@ def _print_unexplained(agg: list[dict], echo: Echo) -> None:
     if not rec or not over:
         return
     left = [(t, r, k) for t in rec for r, k in t["unexplained"]]
-    where = "; ".join(f"{t['label']} k = {k} (run {r})" for t, r, k in left[:6])
-    more = f" and {len(left) - 6} more" if len(left) > 6 else ""
     echo(
         f"on the CPU at full speed (information: not in the exit code): {len(left)} of the "
         f"{over} steps over Ts of the recommended rows"
-        + (f": {where}{more}" if left else "")
+        + (f": {_named(left, len(left))}" if left else "")
         + f"; the other {over - len(left)} off the CPU (descheduled, or waiting for the GIL "
         "behind a worker) or in a slow spell of the machine (a machine's gap charged to the "
         "thread as CPU time looks like work: work that does not fit misses at the same step "
@@ -278,18 +276,23 @@ def _print_switches_over_runs(agg: list[dict], echo: Echo) -> None:
     n_waited = sum(t["switches"].get("waited_n", len(t["switches"]["waited"])) for t in rec)
     preempted = sum(t["switches"].get("preempted_n", len(t["switches"]["preempted"]))
                     for t in rec)  # fmt: skip
-    where = "; ".join(f"{t['label']} k = {k} (run {r})" for t, r, k in waited[:6])
-    shown = min(len(waited), 6)
-    more = f" and {n_waited - shown} more" if n_waited > shown else ""
     echo(
         f"context switches (information): of the {over} steps over Ts of the recommended "
         f"rows, {n_waited} waited (a voluntary switch, the CPU time within Ts: for the GIL "
         f"behind a worker, or a lock: the program's own"
-        + (f"; {where}{more}" if waited else "")
+        + (f"; {_named(waited, n_waited)}" if waited else "")
         + f"), {preempted} preempted (the kernel gave the CPU to another thread or process), "
         f"{over - n_waited - preempted} with neither (the machine's host took the vCPU, unseen "
         "by the kernel, or the work itself)"
     )
+
+
+def _named(steps: list, total: int, most: int = 6) -> str:
+    """'label k = 801 (run 5); ...' for the first ``most`` of ``steps`` [(target, run, k)],
+    and ' and m more' where ``total`` (how many there are, listed or not) is larger."""
+    shown = steps[:most]
+    where = "; ".join(f"{t['label']} k = {k} (run {r})" for t, r, k in shown)
+    return where + (f" and {total - len(shown)} more" if total > len(shown) else "")
 
 
 __all__ = ["SPELL_WINDOW", "targets_over_runs", "print_targets_over_runs"]
