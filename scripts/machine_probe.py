@@ -1,7 +1,7 @@
 """The machine's own gaps, measured by a loop that only reads the clocks (issue 13).
 
 Usage: python scripts/machine_probe.py [--seconds 60] [--gap-ms 0.2] [--period-ms 1]
-                                       [--speed-seconds 20]
+                                       [--speed-seconds 20] [--load] [--fifo 50]
 
 A thread that reads the wall clock and its own CPU clock in a loop (each turn < 1 us) sees a
 gap wherever the machine took the CPU from it: the host, an interrupt, another thread. Each
@@ -17,6 +17,14 @@ controller's CPU. ``flexjoint bench`` runs the same loop for 1 s
 before and after its rows (``machine_stalls``). Prints the counts, the rate per second and
 the largest gaps; the baseline is the loop itself (a gap-free machine shows none).
 
+``--load`` keeps every other usable CPU busy meanwhile (a spinning process each, at the normal
+policy): as a worker thread or a retrain process beside a controller does, so that a task
+that wakes must take a CPU from someone, the clock loop's too. ``--fifo P`` runs the clock
+loop's thread at SCHED_FIFO with priority P (``sim.realtime_priority``,
+:mod:`flexjoint.io.priority`; where refused it says why and runs at the normal policy):
+against a plain run with ``--load`` it shows what the priority keeps away (stop 41 on the
+2-core VM: 2.5-3.6 gaps a second, up to 4-6 ms, plain; 0.13-0.2, up to 1.9 ms, at FIFO 50).
+
 Then, for ``--speed-seconds`` (0: not), the machine's speed: a fixed piece of work
 (``machine_speed``: matrix products of a condensed QP's size and a Python loop) timed back
 to back, the CPU kept busy as by a control loop. On a VM the same work can take twice as
@@ -29,7 +37,11 @@ spell).
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import time
+from contextlib import ExitStack
 
 import numpy as np
 
@@ -42,6 +54,7 @@ from flexjoint.experiments.deadlines import (
 )
 from flexjoint.experiments.machine_tasks import busiest_others, others_text, task_times
 from flexjoint.experiments.step_log import THREAD_USAGE
+from flexjoint.io.priority import fifo, resolved_priority
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -54,12 +67,34 @@ def main() -> None:
     ap.add_argument(
         "--speed-seconds", type=float, default=20.0, help="how long the speed is sampled [s]"
     )
+    ap.add_argument(
+        "--load", action="store_true", help="keep every other usable CPU busy meanwhile"
+    )
+    ap.add_argument(
+        "--fifo", type=int, default=None, metavar="P", help="the loop at SCHED_FIFO, priority P"
+    )
     a = ap.parse_args()
     if a.seconds <= 0 or a.gap_ms <= 0 or a.period_ms <= 0 or a.speed_seconds < 0:
         ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
-    tasks0 = task_times()
-    gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
-    others = busiest_others(tasks0, task_times())
+    if a.fifo is not None and not 1 <= a.fifo <= 99:
+        ap.error("--fifo: a priority of 1-99")
+    prio, note = resolved_priority(a.fifo)
+    if a.fifo is not None:
+        print(f"the clock loop at SCHED_FIFO {prio}" if prio else "the clock loop at the "
+              "normal policy", f"({note})" if note else "")  # fmt: skip
+    with ExitStack() as stack:
+        if a.load:
+            n = max(1, len(os.sched_getaffinity(0)) - 1) if hasattr(os, "sched_getaffinity") else 1
+            print(f"{n} spinning process(es) beside the loop (--load)")
+            for _ in range(n):
+                p = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                stack.callback(p.wait)
+                stack.callback(p.kill)
+            time.sleep(0.2)  # (started and spinning)
+        tasks0 = task_times()
+        with fifo(prio):
+            gaps, worst = clock_gaps(a.seconds, a.gap_ms * 1e-3)
+        others = busiest_others(tasks0, task_times())
     n_charged = sum(map(charged, gaps))
     switches = THREAD_USAGE is not None  # (the thread's context switches: Linux)
     n_preempted = sum(map(preempted, gaps))

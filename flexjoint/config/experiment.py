@@ -171,6 +171,17 @@ class SimConfig:
         "CPUs, restored after (Linux; one loop per machine: loops in parallel may share a "
         "CPU); the numbers are the same",
     )
+    realtime_priority: int | None = spec(
+        None,
+        ge=1,
+        le=99,
+        omit_if_none=True,
+        doc="while the loop runs, the control thread at SCHED_FIFO with this priority "
+        "(Linux; root, CAP_SYS_NICE or an rtprio limit: else the run goes on at the normal "
+        "policy and its provenance says why): no normal thread or process then takes its "
+        "CPU; the threads and processes it starts stay at the normal policy; restored "
+        "after; the numbers are the same",
+    )
 
 
 SECTIONS = {

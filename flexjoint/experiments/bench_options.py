@@ -37,9 +37,16 @@ PINNED = ["sim.pin_threads=true"]
 # after the wait 0.008-0.069 ms of its median; rows "... paced (spin_c) ...", the pinned rows'
 # twins and N = 100 re-solved's (stop 28)
 SPIN_C = ["sim.realtime_wait=spin_c"]
+# + the control thread at SCHED_FIFO while the loop runs (sim.realtime_priority; stop 41): no
+# normal thread or process takes its CPU (on this VM a kernel thread, kdamond.0, took bursts
+# of 1.6-4 ms of a CPU twice a second); each recommended row's twin, "<its label>, FIFO"
+FIFO = ["sim.realtime_priority=50"]
+FIFO_LABEL = "FIFO"
 
 
 __all__ = [
+    "FIFO",
+    "FIFO_LABEL",
     "EVERY",
     "THREAD",
     "CHAINED",

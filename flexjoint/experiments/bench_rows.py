@@ -172,6 +172,10 @@ def fast_row(
     if note:  # spin_c asked for, spin run (no C kernel): said in the row and its line
         row["realtime_wait_note"] = str(note)
         extra += f"  (the wait ran as spin: {note})"
+    note = (getattr(res, "provenance", None) or {}).get("realtime_priority_note")
+    if note:  # SCHED_FIFO asked for and refused, or the kernel's real-time throttling on
+        row["realtime_priority_note"] = str(note)
+        extra += f"  ({note})"
     if "learning_p50_ms" in row:
         extra += (
             f"  (learning in the loop p50 {row['learning_p50_ms']:.3f} max "

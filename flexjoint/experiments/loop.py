@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io.priority import fifo as _fifo
 from .pacing import GIL_SWITCH
 from .pacing import switch_interval as _switch_interval
 from .pacing import wait_until as _wait_until  # (a module global: tests spy on it)
@@ -37,13 +38,17 @@ def closed_loop(
     progress,
     sensing=None,
     pace: str | None = None,
+    priority: int | None = None,
 ):
     """The loop: measure, control, step the plant, learn. Returns the states X (steps+1, 4n),
     the per-step log, the predictor's parameter history [(first sample, p)], the wall time
     [s], the time the plant diverged (None; else the arrays end before it) [s] and the
     standby time [s] (the first plan, converged before the clock starts). The garbage
     collector is off during the loop (restored after). With ``sensing`` the controller and
-    the learner see its estimates, the plant the true state."""
+    the learner see its estimates, the plant the true state. With ``priority`` (1-99;
+    ``sim.realtime_priority``, as :func:`~flexjoint.io.priority.resolved_priority` found it)
+    the steps run with this thread at SCHED_FIFO (its helpers, started before, as they were;
+    restored after)."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))
@@ -68,7 +73,7 @@ def closed_loop(
             p_history = [(0, np.array(ctrl.prob.p))]
             return _loop(
                 ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby,
-                sensing, pace, pool, set_point,
+                sensing, pace, pool, set_point, priority,
             )  # fmt: skip
         finally:
             gc.unfreeze()
@@ -79,6 +84,7 @@ def closed_loop(
 def _loop(
     ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
     pace: str | None = None, pool: Any = None, set_point: Any = None,
+    priority: int | None = None,
 ):  # fmt: skip
     """The body of :func:`closed_loop` (with the collector off); xm: the measured state.
     With ``scenario.online.retrain_delay`` the retrains run in ``pool`` (a worker thread or
@@ -92,6 +98,8 @@ def _loop(
             stack.enter_context(_switch_interval(GIL_SWITCH))
         if gate is not None:  # an idle worker's: open for good when the loop ends
             stack.callback(gate.release)
+        # the steps only: the standby and the helpers' start before at the normal policy
+        stack.enter_context(_fifo(priority))
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
             pool=pool, delay=delay, pace=pace, set_point=set_point, gate=gate if pace else None,

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..config import Config
+from ..io.priority import resolved_priority
 from ..model.laws import law_from_config
 from .loop import SimulationError, closed_loop
 from .pacing import pinned, resolved_wait
@@ -168,6 +169,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     )
     # sim.pin_threads: from the controller's build on, so that its helpers start on their CPUs
     # (io/affinity.py: pinned only at the loop's start, the rows stalled 6-12x as often)
+    # sim.realtime_priority: SCHED_FIFO for the control thread's steps, where it can be set
+    priority, priority_note = resolved_priority(cfg.sim.realtime_priority)
     with pinned(bool(cfg.sim.pin_threads)) as control_cpu:
         robot, law, ctrl, learner = _build(cfg, law, learner)
         q_d = np.asarray(cfg.case.q_goal, dtype=float)
@@ -189,6 +192,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
             progress,
             sensing,
             pace=pace,
+            priority=priority,
         )
     t = np.arange(X.shape[0]) * dt
     q, theta, qdot, thetadot = robot.layout.split_rows(X)
@@ -230,6 +234,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     metrics["standby_time"] = float(standby)  # [s] the first plan's convergence, off the clock
     if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
         metrics["control_cpu"] = int(control_cpu)
+    if cfg.sim.realtime_priority is not None:  # the SCHED_FIFO priority its steps ran at (0:
+        metrics["realtime_priority"] = int(priority or 0)  # the normal policy; the note: why)
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)
@@ -289,6 +295,8 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         prov["realtime_wait"] = pace
         if wait_note:
             prov["realtime_wait_note"] = wait_note
+    if priority_note:  # SCHED_FIFO refused here, or the kernel's real-time throttling on
+        prov["realtime_priority_note"] = priority_note
     return RunResult(
         name=cfg.name,
         trajectory=traj,

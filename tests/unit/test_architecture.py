@@ -337,9 +337,13 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     monkeypatch.setattr(
         bench, "machine_stalls", lambda **k: {"stalls": 0, "max_gap_ms": 0.0, "seconds": 1.0}
     )
-    monkeypatch.setattr(
-        bench, "fast_row", lambda c, label, *a: ran.append(label) or {"label": label}
-    )
+    priority: dict[str, int | None] = {}  # each row's sim.realtime_priority
+
+    def fast_row(c, label, *a):
+        priority[label] = c.sim.realtime_priority
+        return ran.append(label) or {"label": label}
+
+    monkeypatch.setattr(bench, "fast_row", fast_row)
     monkeypatch.setattr(bench_gp, "gp_model_for_bench", lambda *a, **k: tmp_path / "none.h5")
     summary = bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("3r ARM",))
     assert ran == [
@@ -348,6 +352,7 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
         "3R arm, background",
         "3R arm, background interleaved",
         "3R arm, background interleaved, compiled condensing",
+        "3R arm, background interleaved, compiled condensing, FIFO",  # (its twin, stop 41)
         "3R arm, background idle, paced (spin_c), pinned",
         "3R arm, background 10 idle, paced (spin_c), pinned",
         "3R arm, background, paced (spin)",  # (the paced rows come last)
@@ -369,6 +374,13 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     assert not any("skipped" in s for s in said), said
     assert set(bench.RECOMMENDED) <= set(ran)  # every target's recommended row is a row
     every = list(ran)
+    for rec in bench.RECOMMENDED:  # each followed by its twin at SCHED_FIFO, and only they
+        assert every[every.index(rec) + 1] == f"{rec}, FIFO"
+        assert priority[rec] is None and priority[f"{rec}, FIFO"] == 50
+    assert sum(p is not None for p in priority.values()) == len(bench.RECOMMENDED)
+    ran.clear()  # --only FIFO: the twins, the GP rows among them (their models loaded)
+    bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("fifo",))
+    assert ran == [f"{label}, FIFO" for label in every if label in bench.RECOMMENDED]
     ran.clear()  # --targets: only the recommended rows, in the catalogue's order
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None, targets=True)
     assert ran == [label for label in every if label in bench.RECOMMENDED]

@@ -1,0 +1,122 @@
+"""The control thread at a real-time priority while the loop runs (``sim.realtime_priority``).
+
+Under Linux's normal policy (``SCHED_OTHER``) the kernel shares a CPU fairly between the
+threads that want it: a kernel thread or another process that wakes on the control thread's
+CPU while the other CPUs are busy (a worker thread, a retrain process, another program) takes
+that CPU for its slice, and the step in it misses its period however fast its work. On the
+2-core VM of stop 41 a loop that only reads the clocks, beside a busy process on the other
+CPU, was preempted 2.5-3.6 times a second for up to 4-6 ms (the kernel's memory monitor
+``kdamond.0`` takes bursts of 1.6-4 ms twice a second; `scripts/machine_probe.py --load`).
+At ``SCHED_FIFO`` no normal thread runs on the control thread's CPU while the thread wants it:
+the same loop met 0.13-0.2 gaps a second, none longer than 1.9 ms (the host's, which no
+guest policy reaches). A real-time controller runs so (ros2_control's controller manager,
+``realtime_tools``: SCHED_FIFO at a priority of 50-90).
+
+:func:`fifo` sets the *calling* thread (Linux's ``sched_setscheduler(0)``: a thread, not the
+process) to ``SCHED_FIFO`` at the given priority for the block and restores its policy after;
+with ``SCHED_RESET_ON_FORK``, so that a thread or process started meanwhile starts at the
+normal policy (the helpers are not meant to outrank the kernel's own threads).
+:func:`resolved_priority` says before a run whether it can be set (root, ``CAP_SYS_NICE`` or
+an ``RLIMIT_RTPRIO`` of at least the priority; Linux only) and notes the kernel's real-time
+throttling: where ``sched_rt_runtime_us`` is less than its period (950 ms of 1 s on most
+distributions), a real-time thread busy for longer than that in a second (an unpaced loop, a
+spinning wait) is stopped for the rest of it, a 50 ms gap.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+RT_RUNTIME = Path("/proc/sys/kernel/sched_rt_runtime_us")
+RT_PERIOD = Path("/proc/sys/kernel/sched_rt_period_us")
+
+
+def _policy() -> int | None:
+    """SCHED_FIFO with SCHED_RESET_ON_FORK, or None where this platform has no such call."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return None
+    return int(os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0))
+
+
+def _set(policy: int, priority: int) -> None:
+    os.sched_setscheduler(0, policy, os.sched_param(priority))
+
+
+@contextlib.contextmanager
+def fifo(priority: int | None) -> Iterator[bool]:
+    """While the block runs: the calling thread at SCHED_FIFO with ``priority`` (1-99; None:
+    nothing changed). Yields whether it was set (False also where the call is refused: check
+    with :func:`resolved_priority` first); its policy and priority restored after, also on
+    an exception."""
+    policy = _policy()
+    if priority is None or policy is None:
+        yield False
+        return
+    old, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        _set(policy, int(priority))
+    except OSError:
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, old, old_param)
+
+
+def throttle_note(runtime: Path = RT_RUNTIME, period: Path = RT_PERIOD) -> str:
+    """A note where the kernel's real-time throttling is on (``sched_rt_runtime_us`` >= 0 and
+    less than ``sched_rt_period_us``), else ""; "" also where the files cannot be read."""
+    try:
+        rt = int(runtime.read_text().split()[0])
+        per = int(period.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return ""
+    if rt < 0 or rt >= per:
+        return ""
+    return (
+        f"the kernel's real-time throttling is on (sched_rt_runtime_us {rt} of {per}): a "
+        f"SCHED_FIFO thread busy for more than {rt / per:.0%} of a period (an unpaced loop, "
+        f"a spinning wait) is stopped for the rest of it"
+    )
+
+
+def resolved_priority(priority: int | None) -> tuple[int | None, str]:
+    """The priority a run asked for (``sim.realtime_priority``; None: none) as it will run,
+    and a note: None with the reason where SCHED_FIFO cannot be set here (tried on the
+    calling thread and restored at once), else the priority with the throttling's note, if
+    any (:func:`throttle_note`)."""
+    if priority is None:
+        return None, ""
+    policy = _policy()
+    if policy is None:
+        return (
+            None,
+            "SCHED_FIFO unavailable on this platform (Linux only): ran at the normal policy",
+        )
+    old, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        _set(policy, int(priority))
+    except PermissionError:
+        return None, (
+            "SCHED_FIFO not permitted (it needs root, CAP_SYS_NICE or an rtprio limit of at "
+            f"least {priority}: ulimit -r): ran at the normal policy"
+        )
+    except OSError as e:
+        return None, f"SCHED_FIFO refused ({e.strerror or e}): ran at the normal policy"
+    os.sched_setscheduler(0, old, old_param)
+    return int(priority), throttle_note()
+
+
+def thread_policy(tid: int = 0) -> tuple[int, int]:
+    """A thread's scheduling policy (its SCHED_RESET_ON_FORK bit cleared) and priority (0:
+    the calling thread)."""
+    reset = int(getattr(os, "SCHED_RESET_ON_FORK", 0))
+    return int(os.sched_getscheduler(tid)) & ~reset, int(os.sched_getparam(tid).sched_priority)
+
+
+__all__ = ["fifo", "resolved_priority", "throttle_note", "thread_policy"]

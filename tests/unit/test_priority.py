@@ -1,0 +1,131 @@
+"""``sim.realtime_priority`` (flexjoint/io/priority.py): the control thread at SCHED_FIFO for
+the loop's steps, its helpers at the normal policy, restored after; refused (no privilege,
+not Linux) the run goes on and says why. What it does for the timings is measured by
+`flexjoint bench` (the recommended rows' "..., FIFO" twins), not asserted here."""
+
+import os
+import threading
+
+import numpy as np
+import pytest
+
+from flexjoint.io import priority as prio
+
+linux = pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux only")
+
+
+def test_the_throttling_note_reads_the_kernels_files(tmp_path):
+    """On where sched_rt_runtime_us is under its period (a real-time thread stopped for the
+    rest of each period); off at -1 (no throttling) or runtime = period; "" unreadable."""
+    rt, per = tmp_path / "rt", tmp_path / "per"
+    per.write_text("1000000\n")
+    rt.write_text("950000\n")
+    note = prio.throttle_note(rt, per)
+    assert "sched_rt_runtime_us 950000 of 1000000" in note and "95%" in note
+    for off in ("-1\n", "1000000\n"):
+        rt.write_text(off)
+        assert prio.throttle_note(rt, per) == ""
+    assert prio.throttle_note(tmp_path / "absent", per) == ""
+
+
+def test_no_priority_asked_changes_nothing(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a), raising=False)
+    assert prio.resolved_priority(None) == (None, "")
+    with prio.fifo(None) as applied:
+        assert applied is False
+    assert calls == []
+
+
+@linux
+def test_a_refused_priority_runs_at_the_normal_policy_and_says_why(monkeypatch):
+    """Without the privilege (EPERM) :func:`resolved_priority` gives None and the reason
+    (what would permit it), and :func:`fifo` yields False: the thread's policy as it was."""
+    before = prio.thread_policy()
+
+    def refuse(pid, policy, param):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    got, note = prio.resolved_priority(50)
+    assert got is None
+    assert "not permitted" in note and "CAP_SYS_NICE" in note and "ulimit -r" in note
+    with prio.fifo(50) as applied:
+        assert applied is False
+    assert prio.thread_policy() == before
+
+
+@linux
+def test_fifo_is_the_calling_threads_for_the_block_and_not_its_helpers():
+    """Where this machine permits it: inside the block the calling thread is at SCHED_FIFO
+    with the priority, a thread started inside at the normal policy (SCHED_RESET_ON_FORK),
+    another thread's policy untouched, and the calling thread's restored after; where it
+    does not (CI as a user), the block changes nothing and the note says why."""
+    before = prio.thread_policy()
+    got, note = prio.resolved_priority(50)
+    assert prio.thread_policy() == before  # (the probe restored it at once)
+    seen: dict[str, tuple[int, int]] = {}
+    ready, done = threading.Event(), threading.Event()
+
+    def other() -> None:  # started before the block: left as it was
+        ready.set()
+        done.wait(10)
+        seen["other"] = prio.thread_policy()
+
+    t0 = threading.Thread(target=other)
+    t0.start()
+    ready.wait(10)
+    with prio.fifo(50) as applied:
+        assert applied is (got is not None)
+        seen["inside"] = prio.thread_policy()
+        t1 = threading.Thread(target=lambda: seen.update(started=prio.thread_policy()))
+        t1.start()
+        t1.join()
+        done.set()
+        t0.join()
+    assert prio.thread_policy() == before
+    if got is None:
+        assert "normal policy" in note
+        assert seen["inside"] == before
+        return
+    assert seen["inside"] == (os.SCHED_FIFO, 50)
+    assert seen["started"][0] == os.SCHED_OTHER  # (reset on fork: a helper is no FIFO)
+    assert seen["other"] == before
+
+
+def test_a_loop_at_fifo_keeps_the_numbers(configs_dir, monkeypatch):
+    """The same closed loop bit for bit with the control thread at SCHED_FIFO (paced, a
+    background refresh on a worker thread); the priority its steps ran at in the metrics
+    (0 where refused, with the reason in the provenance); only when asked for: unset, the
+    field is not in the resolved config, whose digest is kept."""
+    from flexjoint.config import load
+    from flexjoint.experiments import loop
+    from flexjoint.experiments.simulate import run
+
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    sets = ["sim.duration=0.05", "mpc.split_phases=true", "mpc.prepare_every_step=true",
+            "mpc.background_refresh=3", "sim.realtime=true", "sim.realtime_wait=spin"]  # fmt: skip
+    steps = loop._steps
+    policies: list[tuple[int, int]] = []  # the control thread's, as its steps start
+
+    def spy(*a, **k):
+        if hasattr(os, "sched_getscheduler"):
+            policies.append(prio.thread_policy())
+        return steps(*a, **k)
+
+    monkeypatch.setattr(loop, "_steps", spy)
+    a = run(load(base, sets))
+    b = run(load(base, [*sets, "sim.realtime_priority=50"]))
+    np.testing.assert_array_equal(a.trajectory.q, b.trajectory.q)
+    np.testing.assert_array_equal(a.trajectory.tau, b.trajectory.tau)
+    assert "realtime_priority" not in a.metrics and "realtime_priority" not in load(base).text
+    assert "realtime_priority: 50" in b.provenance["config"]
+    allowed, _ = prio.resolved_priority(50)
+    if allowed is None:
+        assert b.metrics["realtime_priority"] == 0
+        assert "normal policy" in b.provenance["realtime_priority_note"]
+    else:
+        assert b.metrics["realtime_priority"] == 50
+        assert policies[1] == (os.SCHED_FIFO, 50) and policies[0] != policies[1]
+    if policies:
+        assert prio.thread_policy() == policies[0]  # (restored after the run)
