@@ -111,6 +111,11 @@ def main() -> None:
         )
         + f"; largest {worst * 1e3:.2f} ms"
     )
+    if switches and n_preempted and a.fifo is None:
+        print(
+            "  (a preempted gap is the machine's other work on this CPU: --fifo 50 shows what "
+            "SCHED_FIFO keeps away, sim.realtime_priority for a controller)"
+        )
     edges = [b for b in BINS_MS if b >= a.gap_ms]
     if edges[0] > a.gap_ms:
         edges.insert(0, a.gap_ms)

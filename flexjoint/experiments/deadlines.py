@@ -326,6 +326,14 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
     return summary
 
 
+# where a step over was preempted: what keeps the machine's normal tasks off the control
+# thread's CPU (stop 41; docs/realtime.md, *The control thread at SCHED_FIFO*)
+PREEMPTED_HINT = (
+    "; a preempted step is the machine's other work: sim.realtime_priority (the control "
+    "thread at SCHED_FIFO) keeps normal threads and processes off its CPU"
+)
+
+
 def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None:
     """One line (where the rows carry the record, Linux): the steps over the period of the
     ``checked`` rows (none: of every row) by the control thread's context switches in their
@@ -348,7 +356,7 @@ def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None
         f"preempted (only involuntary ones: the kernel gave the CPU to another thread or "
         f"process), "
         f"{over - waited - preempted} with neither (the machine's host took the vCPU, unseen by "
-        "the kernel, or the work itself)"
+        "the kernel, or the work itself)" + (PREEMPTED_HINT if preempted else "")
     )
 
 

@@ -547,6 +547,11 @@ def test_the_per_run_line_counts_the_steps_over_by_their_switches():
     assert (
         line.startswith("the 3 steps over Ts of the recommended rows") and "1 with neither" in line
     )
+    assert line.endswith("keeps normal threads and processes off its CPU")  # (1 preempted)
+    lines.clear()
+    with_deadline_check({"rows": [{**rec, "preempted_misses": 0}]}, lines.append)
+    (line,) = [x for x in lines if "by the control thread's context switches" in x]
+    assert "realtime_priority" not in line  # (none preempted: no hint)
     lines.clear()
     s = with_deadline_check({"rows": [{**rec, "deadline_misses": 0, "waited_misses": 0,
                                        "preempted_misses": 0}]}, lines.append)  # fmt: skip
