@@ -54,7 +54,7 @@ from flexjoint.experiments.deadlines import (
 )
 from flexjoint.experiments.machine_tasks import busiest_others, others_text, task_times
 from flexjoint.experiments.step_log import THREAD_USAGE
-from flexjoint.io.priority import fifo, resolved_priority
+from flexjoint.io.priority import fifo, resolved_priority, throttle_note
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))
 
@@ -78,6 +78,10 @@ def main() -> None:
         ap.error("--seconds, --gap-ms and --period-ms must be positive, --speed-seconds >= 0")
     if a.fifo is not None and not 1 <= a.fifo <= 99:
         ap.error("--fifo: a priority of 1-99")
+    one_cpu = hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1
+    if a.fifo is not None and one_cpu and not throttle_note():
+        ap.error("--fifo with one usable CPU and no real-time throttling would keep every other "
+                 "task of the machine waiting for --seconds: not run")  # fmt: skip
     prio, note = resolved_priority(a.fifo)
     if a.fifo is not None:
         print(f"the clock loop at SCHED_FIFO {prio}" if prio else "the clock loop at the "

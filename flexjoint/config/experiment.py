@@ -180,7 +180,9 @@ class SimConfig:
         "(Linux; root, CAP_SYS_NICE or an rtprio limit: else the run goes on at the normal "
         "policy and its provenance says why): no normal thread or process then takes its "
         "CPU; the threads and processes it starts stay at the normal policy; restored "
-        "after; the numbers are the same",
+        "after; one such loop per machine (loops in parallel may starve their helpers); at "
+        "SCHED_FIFO realtime_wait: spin spins hot (no timer slack), spin_c as before; the "
+        "numbers are the same",
     )
 
 

@@ -99,7 +99,8 @@ def _loop(
         if gate is not None:  # an idle worker's: open for good when the loop ends
             stack.callback(gate.release)
         # the steps only: the standby and the helpers' start before at the normal policy
-        stack.enter_context(_fifo(priority))
+        applied = stack.enter_context(_fifo(priority))
+        log.realtime_priority = int(priority) if applied and priority else 0  # (as it ran)
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
             pool=pool, delay=delay, pace=pace, set_point=set_point, gate=gate if pace else None,

@@ -235,7 +235,9 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     if cfg.sim.pin_threads:  # the control thread's CPU (-1: one usable CPU, nothing pinned)
         metrics["control_cpu"] = int(control_cpu)
     if cfg.sim.realtime_priority is not None:  # the SCHED_FIFO priority its steps ran at (0:
-        metrics["realtime_priority"] = int(priority or 0)  # the normal policy; the note: why)
+        metrics["realtime_priority"] = ran_at = int(log.realtime_priority)  # the normal policy;
+        if priority and not ran_at:  # the note: why)
+            priority_note = "SCHED_FIFO refused at the loop's start: ran at the normal policy"
     metrics["status"] = "completed" if diverged is None else "diverged"
     metrics["diverged_at"] = float("nan") if diverged is None else diverged
     # the solvers' own plans against the torque bound, before clipping (NaN: failed steps)

@@ -20,7 +20,17 @@ normal policy (the helpers are not meant to outrank the kernel's own threads).
 an ``RLIMIT_RTPRIO`` of at least the priority; Linux only) and notes the kernel's real-time
 throttling: where ``sched_rt_runtime_us`` is less than its period (950 ms of 1 s on most
 distributions), a real-time thread busy for longer than that in a second (an unpaced loop, a
-spinning wait) is stopped for the rest of it, a 50 ms gap.
+spinning wait) may be stopped for the rest of it, a 50 ms gap (since Linux 6.12 the fair
+server does so only where normal tasks wait for that CPU); and one usable CPU, on which such
+a loop keeps every other task waiting while it runs.
+
+Side effects worth knowing: at SCHED_FIFO the kernel applies no timer slack, so
+``sim.realtime_wait: spin``'s ``time.sleep(0)`` returns at once (0.5 us against 77 us at
+the normal policy on this VM): a hot spin that retakes the GIL each turn (``spin_c``, the
+recommended wait, is unchanged); the threads the control thread starts during the steps get
+the normal policy and nice 0 (reset on fork), whatever the process's nice value. One such loop
+a machine: loops in parallel at SCHED_FIFO (``reproduce --jobs N``) may keep their helpers
+and the parent off every CPU.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ import contextlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 RT_RUNTIME = Path("/proc/sys/kernel/sched_rt_runtime_us")
 RT_PERIOD = Path("/proc/sys/kernel/sched_rt_period_us")
@@ -45,12 +56,24 @@ def _set(policy: int, priority: int) -> None:
     os.sched_setscheduler(0, policy, os.sched_param(priority))
 
 
+def _restore(policy: int, param: Any) -> None:
+    """The calling thread back to ``policy`` / ``param``. An unprivileged thread (one allowed
+    SCHED_FIFO by an rtprio limit) may not clear SCHED_RESET_ON_FORK once set (EPERM): then
+    the old policy with that bit, which for the normal policy changes nothing but the
+    children's nice value (theirs reset to 0). A failure then is raised, not hidden: a
+    thread left at SCHED_FIFO would run every later loop of the process so."""
+    try:
+        os.sched_setscheduler(0, policy, param)
+    except PermissionError:
+        os.sched_setscheduler(0, policy | int(getattr(os, "SCHED_RESET_ON_FORK", 0)), param)
+
+
 @contextlib.contextmanager
 def fifo(priority: int | None) -> Iterator[bool]:
     """While the block runs: the calling thread at SCHED_FIFO with ``priority`` (1-99; None:
     nothing changed). Yields whether it was set (False also where the call is refused: check
     with :func:`resolved_priority` first); its policy and priority restored after, also on
-    an exception."""
+    an exception (:func:`_restore`)."""
     policy = _policy()
     if priority is None or policy is None:
         yield False
@@ -58,14 +81,16 @@ def fifo(priority: int | None) -> Iterator[bool]:
     old, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
         _set(policy, int(priority))
+        applied = True
     except OSError:
+        applied = False
+    if not applied:  # (yielded outside the handler: the block's errors not chained to it)
         yield False
         return
     try:
         yield True
     finally:
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, old, old_param)
+        _restore(old, old_param)
 
 
 def throttle_note(runtime: Path = RT_RUNTIME, period: Path = RT_PERIOD) -> str:
@@ -81,8 +106,21 @@ def throttle_note(runtime: Path = RT_RUNTIME, period: Path = RT_PERIOD) -> str:
     return (
         f"the kernel's real-time throttling is on (sched_rt_runtime_us {rt} of {per}): a "
         f"SCHED_FIFO thread busy for more than {rt / per:.0%} of a period (an unpaced loop, "
-        f"a spinning wait) is stopped for the rest of it"
+        f"a spinning wait) may be stopped for the rest of it where normal tasks wait for its "
+        f"CPU"
     )
+
+
+def _one_cpu_note() -> str:
+    """A note where this process has one usable CPU: a loop at SCHED_FIFO that spins or runs
+    unpaced then keeps every normal task of the machine (its own helpers too) waiting while
+    it runs, bar what the throttling lets through."""
+    if hasattr(os, "sched_getaffinity") and len(os.sched_getaffinity(0)) == 1:
+        return (
+            "one usable CPU: a SCHED_FIFO loop that spins or runs unpaced keeps every normal "
+            "task, its helpers too, off the machine while it runs"
+        )
+    return ""
 
 
 def resolved_priority(priority: int | None) -> tuple[int | None, str]:
@@ -108,8 +146,8 @@ def resolved_priority(priority: int | None) -> tuple[int | None, str]:
         )
     except OSError as e:
         return None, f"SCHED_FIFO refused ({e.strerror or e}): ran at the normal policy"
-    os.sched_setscheduler(0, old, old_param)
-    return int(priority), throttle_note()
+    _restore(old, old_param)
+    return int(priority), "; ".join(n for n in (throttle_note(), _one_cpu_note()) if n)
 
 
 def thread_policy(tid: int = 0) -> tuple[int, int]:

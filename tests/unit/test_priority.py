@@ -84,13 +84,73 @@ def test_fifo_is_the_calling_threads_for_the_block_and_not_its_helpers():
         done.set()
         t0.join()
     assert prio.thread_policy() == before
-    if got is None:
-        assert "normal policy" in note
-        assert seen["inside"] == before
-        return
+    if got is None:  # (refused: nothing changed; what FIFO does is not checked here)
+        assert "normal policy" in note and seen["inside"] == before
+        pytest.skip(f"SCHED_FIFO refused on this machine: {note}")
     assert seen["inside"] == (os.SCHED_FIFO, 50)
     assert seen["started"][0] == os.SCHED_OTHER  # (reset on fork: a helper is no FIFO)
     assert seen["other"] == before
+
+
+class _Kernel:
+    """Linux's rule for a thread without CAP_SYS_NICE (SCHED_FIFO allowed by an rtprio
+    limit): SCHED_RESET_ON_FORK, once set, may not be cleared (EPERM); ``stubborn``: the
+    restore refused whatever it asks."""
+
+    def __init__(self, stubborn: bool = False):
+        self.policy, self.prio, self.stubborn = os.SCHED_OTHER, 0, stubborn
+
+    def get(self, pid):
+        return self.policy
+
+    def param(self, pid):
+        return os.sched_param(self.prio)
+
+    def set(self, pid, policy, param):
+        reset = os.SCHED_RESET_ON_FORK
+        if (self.policy & reset and not policy & reset) or (self.stubborn and self.prio):
+            raise PermissionError(1, "Operation not permitted")
+        self.policy, self.prio = policy, param.sched_priority
+
+
+@linux
+def test_the_policy_comes_back_where_the_reset_bit_cannot_be_cleared(monkeypatch):
+    """An unprivileged thread may not clear SCHED_RESET_ON_FORK: the restore then keeps the
+    bit with the old policy (the normal policy, priority 0), for the probe of
+    :func:`resolved_priority` and after :func:`fifo`; where even that is refused the error is
+    raised, not hidden (a thread left at SCHED_FIFO would run every later loop so)."""
+    k = _Kernel()
+    monkeypatch.setattr(os, "sched_getscheduler", k.get)
+    monkeypatch.setattr(os, "sched_getparam", k.param)
+    monkeypatch.setattr(os, "sched_setscheduler", k.set)
+    assert prio.resolved_priority(50)[0] == 50
+    assert prio.thread_policy() == (os.SCHED_OTHER, 0)
+    with prio.fifo(50) as applied:
+        assert applied and prio.thread_policy() == (os.SCHED_FIFO, 50)
+    assert prio.thread_policy() == (os.SCHED_OTHER, 0)
+    stubborn = _Kernel(stubborn=True)
+    monkeypatch.setattr(os, "sched_getscheduler", stubborn.get)
+    monkeypatch.setattr(os, "sched_getparam", stubborn.param)
+    monkeypatch.setattr(os, "sched_setscheduler", stubborn.set)
+    with pytest.raises(PermissionError), prio.fifo(50):
+        pass
+
+
+def test_a_refused_priority_is_said_on_the_bench_row(configs_dir, monkeypatch):
+    """A bench row of a config that asks for SCHED_FIFO where it is refused: the run goes on,
+    its row carries the reason and its line says it."""
+    from flexjoint.config import load
+    from flexjoint.experiments import simulate
+    from flexjoint.experiments.bench_rows import fast_row
+
+    why = "SCHED_FIFO not permitted (scripted): ran at the normal policy"
+    monkeypatch.setattr(simulate, "resolved_priority", lambda p: (None, why))
+    base = configs_dir / "experiments" / "case1_nominal.yaml"
+    lines: list[str] = []
+    row = fast_row(
+        load(base, ["sim.duration=0.03", "sim.realtime_priority=50"]), "a row", lines.append
+    )
+    assert row["realtime_priority_note"] == why and f"({why})" in lines[-1]
 
 
 def test_a_loop_at_fifo_keeps_the_numbers(configs_dir, monkeypatch):
