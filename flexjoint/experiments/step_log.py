@@ -80,9 +80,10 @@ class StepLog:
             self.backoff_time[k] = info.backoff_time
 
     def head(self, k: int) -> StepLog:
-        """The first k steps only (a run that ended early)."""
+        """The first k steps only (a run that ended early); its scalars as they are."""
         for name, v in vars(self).items():
-            setattr(self, name, v[:k])
+            if not np.isscalar(v):
+                setattr(self, name, v[:k])
         return self
 
     def solver_log(self, ctrl: Any) -> SolverLog:
