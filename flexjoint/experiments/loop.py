@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..io.priority import fifo as _fifo
+from ..io.priority import helpers_fifo as _helpers_fifo
 from .pacing import GIL_SWITCH
 from .pacing import switch_interval as _switch_interval
 from .pacing import wait_until as _wait_until  # (a module global: tests spy on it)
@@ -101,6 +102,8 @@ def _loop(
         # the steps only: the standby and the helpers' start before at the normal policy
         applied = stack.enter_context(_fifo(priority))
         log.realtime_priority = int(priority) if applied and priority else 0  # (as it ran)
+        if applied:  # its helpers one below it (priority inversion through the GIL)
+            log.realtime_helpers = stack.enter_context(_helpers_fifo(priority))
         return _steps(
             ctrl, step, learner, x, xm, X, log, p_history, steps, dt, progress, standby, sensing,
             pool=pool, delay=delay, pace=pace, set_point=set_point, gate=gate if pace else None,

@@ -236,6 +236,7 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
         metrics["control_cpu"] = int(control_cpu)
     if cfg.sim.realtime_priority is not None:  # the SCHED_FIFO priority its steps ran at (0:
         metrics["realtime_priority"] = ran_at = int(log.realtime_priority)  # the normal policy;
+        metrics["realtime_helpers"] = int(log.realtime_helpers)  # (raised one below it)
         if priority and not ran_at:  # the note: why)
             priority_note = "SCHED_FIFO refused at the loop's start: ran at the normal policy"
     metrics["status"] = "completed" if diverged is None else "diverged"

@@ -59,6 +59,7 @@ class StepLog:
         self.status = np.empty(steps, dtype=np.int8)
         self.ok = np.empty(steps, dtype=bool)
         self.realtime_priority = 0  # the SCHED_FIFO priority the steps ran at (0: normal policy)
+        self.realtime_helpers = 0  # the helper threads and processes raised one below it
         self.iterations = np.empty(steps, dtype=np.int32)
         self.cost = np.empty(steps)
         self.message = np.full(steps, "", dtype=object)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -56,16 +57,16 @@ def _set(policy: int, priority: int) -> None:
     os.sched_setscheduler(0, policy, os.sched_param(priority))
 
 
-def _restore(policy: int, param: Any) -> None:
+def _restore(policy: int, param: Any, tid: int = 0) -> None:
     """The calling thread back to ``policy`` / ``param``. An unprivileged thread (one allowed
     SCHED_FIFO by an rtprio limit) may not clear SCHED_RESET_ON_FORK once set (EPERM): then
     the old policy with that bit, which for the normal policy changes nothing but the
     children's nice value (theirs reset to 0). A failure then is raised, not hidden: a
     thread left at SCHED_FIFO would run every later loop of the process so."""
     try:
-        os.sched_setscheduler(0, policy, param)
+        os.sched_setscheduler(tid, policy, param)
     except PermissionError:
-        os.sched_setscheduler(0, policy | int(getattr(os, "SCHED_RESET_ON_FORK", 0)), param)
+        os.sched_setscheduler(tid, policy | int(getattr(os, "SCHED_RESET_ON_FORK", 0)), param)
 
 
 @contextlib.contextmanager
@@ -91,6 +92,50 @@ def fifo(priority: int | None) -> Iterator[bool]:
         yield True
     finally:
         _restore(old, old_param)
+
+
+def helper_priority(priority: int) -> int:
+    """The helpers' SCHED_FIFO priority under a control thread at ``priority``: one below
+    it (at least 1)."""
+    return max(1, int(priority) - 1)
+
+
+@contextlib.contextmanager
+def helpers_fifo(priority: int | None) -> Iterator[int]:
+    """While the block runs: every other thread of this process and of its children (the
+    helpers started before the loop: a background worker, its pool's threads, a retrain
+    thread or process) at SCHED_FIFO with :func:`helper_priority` (reset on fork), one
+    below the control thread's ``priority`` (None: nothing changed). Yields how many were
+    set; each restored after (one that ended meanwhile skipped). Why (stop 41): a helper
+    thread shares the GIL with the control thread, and one descheduled while it holds it
+    (another task woke on its CPU) holds up the control thread for as long: priority
+    inversion through the lock; raised above the normal tasks, below the control thread,
+    it keeps its CPU (the priority ceiling's remedy)."""
+    policy = _policy()
+    if priority is None or policy is None:
+        yield 0
+        return
+    from .affinity import _children, _threads
+
+    me = threading.get_native_id()
+    tids = [t for t in _threads("self") if t != me]
+    for child in _children():
+        tids += _threads(child)
+    saved: dict[int, tuple[int, Any]] = {}
+    param = os.sched_param(helper_priority(priority))
+    try:
+        for tid in tids:
+            try:
+                old = os.sched_getscheduler(tid), os.sched_getparam(tid)
+                os.sched_setscheduler(tid, policy, param)
+            except OSError:  # (ended meanwhile, or not ours to raise)
+                continue
+            saved[tid] = old
+        yield len(saved)
+    finally:
+        for tid, (pol, par) in saved.items():
+            with contextlib.suppress(ProcessLookupError):  # (a helper that ended: gone)
+                _restore(pol, par, tid)
 
 
 def throttle_note(runtime: Path = RT_RUNTIME, period: Path = RT_PERIOD) -> str:
@@ -157,4 +202,11 @@ def thread_policy(tid: int = 0) -> tuple[int, int]:
     return int(os.sched_getscheduler(tid)) & ~reset, int(os.sched_getparam(tid).sched_priority)
 
 
-__all__ = ["fifo", "resolved_priority", "throttle_note", "thread_policy"]
+__all__ = [
+    "fifo",
+    "helpers_fifo",
+    "helper_priority",
+    "resolved_priority",
+    "throttle_note",
+    "thread_policy",
+]

@@ -92,6 +92,42 @@ def test_fifo_is_the_calling_threads_for_the_block_and_not_its_helpers():
     assert seen["other"] == before
 
 
+@linux
+def test_the_helpers_go_one_below_the_control_thread_for_the_block():
+    """:func:`helpers_fifo`: every other thread of the process (a helper waiting for work)
+    at SCHED_FIFO one below the control thread's priority for the block, as it was after;
+    refused (CI as a user), none raised and the helper as it was."""
+    ready, done = threading.Event(), threading.Event()
+    tid: dict[str, int] = {}
+
+    def helper() -> None:
+        tid["t"] = threading.get_native_id()
+        ready.set()
+        done.wait(10)
+
+    t = threading.Thread(target=helper)
+    t.start()
+    ready.wait(10)
+    try:
+        before = prio.thread_policy(tid["t"])
+        allowed, _ = prio.resolved_priority(50)
+        with prio.helpers_fifo(50) as n:
+            inside = prio.thread_policy(tid["t"])
+            assert prio.thread_policy() != (os.SCHED_FIFO, 49)  # (not the calling thread)
+        after = prio.thread_policy(tid["t"])
+    finally:
+        done.set()
+        t.join()
+    assert after == before
+    if allowed is None:
+        assert n == 0 and inside == before
+        pytest.skip("SCHED_FIFO refused on this machine")
+    assert n >= 1 and inside == (os.SCHED_FIFO, prio.helper_priority(50)) == (os.SCHED_FIFO, 49)
+    assert prio.helper_priority(1) == 1
+    with prio.helpers_fifo(None) as none:
+        assert none == 0
+
+
 class _Kernel:
     """Linux's rule for a thread without CAP_SYS_NICE (SCHED_FIFO allowed by an rtprio
     limit): SCHED_RESET_ON_FORK, once set, may not be cleared (EPERM); ``stubborn``: the
@@ -186,6 +222,7 @@ def test_a_loop_at_fifo_keeps_the_numbers(configs_dir, monkeypatch):
         assert "normal policy" in b.provenance["realtime_priority_note"]
     else:
         assert b.metrics["realtime_priority"] == 50
+        assert b.metrics["realtime_helpers"] >= 1  # (the background worker, one below)
         assert policies[1] == (os.SCHED_FIFO, 50) and policies[0] != policies[1]
     if policies:
         assert prio.thread_policy() == policies[0]  # (restored after the run)
