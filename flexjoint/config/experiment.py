@@ -181,7 +181,8 @@ class SimConfig:
         "policy and its provenance says why): no normal thread or process then takes its "
         "CPU; its helpers started before the loop (a background worker, a retrain process) "
         "one below it (a helper descheduled while it holds the GIL holds up the control "
-        "thread), those it starts meanwhile at the normal policy; restored after; one such loop per machine (loops in parallel may starve their helpers); at "
+        "thread), those it starts meanwhile at the normal policy; restored after; one such "
+        "loop per machine (loops in parallel may starve their helpers); at "
         "SCHED_FIFO realtime_wait: spin spins hot (no timer slack), spin_c as before; the "
         "numbers are the same",
     )
