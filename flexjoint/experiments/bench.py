@@ -326,23 +326,27 @@ def _catalogue(
 def _with_fifo_twins(
     add: Callable[..., None], taken: Callable[[str], bool]
 ) -> tuple[Callable[..., None], Callable[[str], bool]]:
-    """``add`` that follows each recommended row (:data:`~.targets.RECOMMENDED`) with its
-    twin, the same config with the control thread at SCHED_FIFO while the loop runs
+    """``add`` that follows each recommended row (:data:`~.targets.RECOMMENDED`), and each
+    row whose twin is the recommended one (N = 100's since stop 41), with its twin: the same
+    config with the control thread and its helpers at SCHED_FIFO while the loop runs
     (``sim.realtime_priority``, :data:`~.bench_options.FIFO`), labelled "<label>, FIFO",
-    with the same duration; and ``taken`` that lets a recommended row through where its
-    twin is wanted (the rows that load a model only where taken)."""
+    with the same duration; and ``taken`` that lets such a row through where its twin is
+    wanted (the rows that load a model only where taken)."""
 
     def twin(label: str) -> str:
         return f"{label}, {FIFO_LABEL}"
 
+    def twinned(label: str) -> bool:  # (a recommended row, or one whose twin is: stop 41)
+        return label in RECOMMENDED or twin(label) in RECOMMENDED
+
     def both(c: Config, label: str, *dur: float | None) -> None:
         add(c, label, *dur)
-        if label in RECOMMENDED:
+        if twinned(label):
             add(c.with_overrides(*FIFO), twin(label), *dur)
 
     def either(label: str) -> bool:
         mine = taken(label)  # (asked first: the catalogue's listing pass records it)
-        return (label in RECOMMENDED and taken(twin(label))) or mine
+        return (twinned(label) and taken(twin(label))) or mine
 
     return both, either
 

@@ -46,7 +46,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
     ("2R, N = 100", lambda s: s.startswith("2R, N = 100"), {"p99": 1.0},
-     "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved"),
+     "2R, N = 100, background 10, compiled condensing, paced (spin_c), re-solved, FIFO"),
     ("3R arm, N = 30 (90 inputs)", lambda s: s.startswith("3R arm"), {},
      "3R arm, background interleaved, compiled condensing"),
     *(

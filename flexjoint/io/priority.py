@@ -15,7 +15,12 @@ guest policy reaches). A real-time controller runs so (ros2_control's controller
 :func:`fifo` sets the *calling* thread (Linux's ``sched_setscheduler(0)``: a thread, not the
 process) to ``SCHED_FIFO`` at the given priority for the block and restores its policy after;
 with ``SCHED_RESET_ON_FORK``, so that a thread or process started meanwhile starts at the
-normal policy (the helpers are not meant to outrank the kernel's own threads).
+normal policy. :func:`helpers_fifo` raises the helpers that exist when the loop starts (the
+process's other threads and its children: a background worker, a retrain process) to one
+below it for the block: a helper thread shares the GIL with the control thread, and one
+descheduled while it holds it (a normal task woke on its CPU) held the control thread up for
+as long (N = 100's re-solved row alone, 20 alternated runs: steps over 1 ms in 8 runs at the
+normal policy, in 1 with both raised; the control thread alone raised did not help: 3 of 30).
 :func:`resolved_priority` says before a run whether it can be set (root, ``CAP_SYS_NICE`` or
 an ``RLIMIT_RTPRIO`` of at least the priority; Linux only) and notes the kernel's real-time
 throttling: where ``sched_rt_runtime_us`` is less than its period (950 ms of 1 s on most

@@ -374,13 +374,15 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     assert not any("skipped" in s for s in said), said
     assert set(bench.RECOMMENDED) <= set(ran)  # every target's recommended row is a row
     every = list(ran)
-    for rec in bench.RECOMMENDED:  # each followed by its twin at SCHED_FIFO, and only they
-        assert every[every.index(rec) + 1] == f"{rec}, FIFO"
-        assert priority[rec] is None and priority[f"{rec}, FIFO"] == 50
+    bases = [rec.removesuffix(", FIFO") for rec in bench.RECOMMENDED]  # (N = 100's: its twin)
+    assert sum(rec.endswith(", FIFO") for rec in bench.RECOMMENDED) == 1
+    for base in bases:  # each followed by its twin at SCHED_FIFO, and only they
+        assert every[every.index(base) + 1] == f"{base}, FIFO"
+        assert priority[base] is None and priority[f"{base}, FIFO"] == 50
     assert sum(p is not None for p in priority.values()) == len(bench.RECOMMENDED)
     ran.clear()  # --only FIFO: the twins, the GP rows among them (their models loaded)
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("fifo",))
-    assert ran == [f"{label}, FIFO" for label in every if label in bench.RECOMMENDED]
+    assert ran == [f"{label}, FIFO" for label in every if label in bases]
     ran.clear()  # --targets: only the recommended rows, in the catalogue's order
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None, targets=True)
     assert ran == [label for label in every if label in bench.RECOMMENDED]
