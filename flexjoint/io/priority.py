@@ -109,15 +109,20 @@ def helper_priority(priority: int) -> int:
 def helpers_fifo(priority: int | None) -> Iterator[int]:
     """While the block runs: every other thread of this process and of its children (the
     helpers started before the loop: a background worker, its pool's threads, a retrain
-    thread or process) at SCHED_FIFO with :func:`helper_priority` (reset on fork), one
-    below the control thread's ``priority`` (None: nothing changed). Yields how many were
-    set; each restored after (one that ended meanwhile skipped). Why (stop 41): a helper
-    thread shares the GIL with the control thread, and one descheduled while it holds it
-    (another task woke on its CPU) holds up the control thread for as long: priority
-    inversion through the lock; raised above the normal tasks, below the control thread,
-    it keeps its CPU (the priority ceiling's remedy)."""
+    thread or process) that runs at the normal policy (SCHED_OTHER or SCHED_BATCH: one
+    already at a real-time policy is left as it is) at SCHED_FIFO with
+    :func:`helper_priority` (reset on fork), one below the control thread's ``priority``
+    (None, or a priority of 1, which leaves no room below it: nothing changed). Yields how
+    many were set. After, each that still runs at that FIFO priority is restored (one that
+    ended, or that another hand changed meanwhile, is left alone); every one is tried, and
+    a refused restore is raised after the others. Why (stop 41): a helper thread shares the
+    GIL with the control thread, and one descheduled while it holds it (another task woke on
+    its CPU) holds up the control thread for as long: priority inversion through the lock;
+    raised above the normal tasks, below the control thread, it keeps its CPU (the priority
+    ceiling's remedy). Helpers at one priority are not time-sliced against each other (a
+    retrain process and a worker process on one CPU run one after the other)."""
     policy = _policy()
-    if priority is None or policy is None:
+    if priority is None or policy is None or int(priority) <= 1:
         yield 0
         return
     from .affinity import _children, _threads
@@ -126,21 +131,32 @@ def helpers_fifo(priority: int | None) -> Iterator[int]:
     tids = [t for t in _threads("self") if t != me]
     for child in _children():
         tids += _threads(child)
+    normal = {os.SCHED_OTHER, getattr(os, "SCHED_BATCH", os.SCHED_OTHER)}
+    raised = (os.SCHED_FIFO, helper_priority(priority))
     saved: dict[int, tuple[int, Any]] = {}
-    param = os.sched_param(helper_priority(priority))
     try:
         for tid in tids:
             try:
                 old = os.sched_getscheduler(tid), os.sched_getparam(tid)
-                os.sched_setscheduler(tid, policy, param)
+                if old[0] & ~int(getattr(os, "SCHED_RESET_ON_FORK", 0)) not in normal:
+                    continue  # (a real-time thread of its own: not ours to move)
+                saved[tid] = old
+                os.sched_setscheduler(tid, policy, os.sched_param(raised[1]))
             except OSError:  # (ended meanwhile, or not ours to raise)
-                continue
-            saved[tid] = old
+                saved.pop(tid, None)
         yield len(saved)
     finally:
+        failed: list[OSError] = []
         for tid, (pol, par) in saved.items():
-            with contextlib.suppress(ProcessLookupError):  # (a helper that ended: gone)
-                _restore(pol, par, tid)
+            try:
+                if thread_policy(tid) == raised:  # (still as this block set it)
+                    _restore(pol, par, tid)
+            except ProcessLookupError:  # (a helper that ended: gone)
+                continue
+            except OSError as e:
+                failed.append(e)
+        if failed:
+            raise failed[0]
 
 
 def throttle_note(runtime: Path = RT_RUNTIME, period: Path = RT_PERIOD) -> str:

@@ -128,6 +128,48 @@ def test_the_helpers_go_one_below_the_control_thread_for_the_block():
         assert none == 0
 
 
+@linux
+def test_the_helpers_restore_is_careful(monkeypatch):
+    """Scripted threads: one already at a real-time policy is not raised; after the block
+    only those still at the helpers' priority are restored (one another hand changed
+    meanwhile is left); a refused restore does not stop the others, and is raised after
+    them; a priority of 1 leaves no room below: nothing raised."""
+    from flexjoint.io import affinity
+
+    me = threading.get_native_id()
+    state = {me: (os.SCHED_FIFO, 50), 11: (os.SCHED_OTHER, 0), 12: (os.SCHED_FIFO, 70),
+             13: (os.SCHED_OTHER, 0), 14: (os.SCHED_OTHER, 0)}  # fmt: skip
+    refuse = {13}  # (its restore refused)
+
+    def get(tid):
+        return state[tid or me][0]
+
+    def param(tid):
+        return os.sched_param(state[tid or me][1])
+
+    def set_(tid, policy, p):
+        if tid in refuse and policy & ~os.SCHED_RESET_ON_FORK == os.SCHED_OTHER:
+            raise PermissionError(1, "Operation not permitted")
+        state[tid or me] = (policy & ~os.SCHED_RESET_ON_FORK, p.sched_priority)
+
+    monkeypatch.setattr(os, "sched_getscheduler", get)
+    monkeypatch.setattr(os, "sched_getparam", param)
+    monkeypatch.setattr(os, "sched_setscheduler", set_)
+    monkeypatch.setattr(affinity, "_threads", lambda pid: [me, 11, 12, 13, 14])
+    monkeypatch.setattr(affinity, "_children", lambda: [])
+    with pytest.raises(PermissionError):
+        with prio.helpers_fifo(50) as n:
+            assert n == 3  # (11, 13, 14: not 12, at FIFO 70 already, nor the caller)
+            assert state[11] == state[13] == state[14] == (os.SCHED_FIFO, 49)
+            assert state[12] == (os.SCHED_FIFO, 70)
+            state[14] = (os.SCHED_FIFO, 20)  # (changed meanwhile by another hand)
+    assert state[11] == (os.SCHED_OTHER, 0)  # (restored, although 13's restore failed)
+    assert state[13] == (os.SCHED_FIFO, 49) and state[14] == (os.SCHED_FIFO, 20)
+    assert state[12] == (os.SCHED_FIFO, 70) and state[me] == (os.SCHED_FIFO, 50)
+    with prio.helpers_fifo(1) as n:
+        assert n == 0 and state[11] == (os.SCHED_OTHER, 0)
+
+
 class _Kernel:
     """Linux's rule for a thread without CAP_SYS_NICE (SCHED_FIFO allowed by an rtprio
     limit): SCHED_RESET_ON_FORK, once set, may not be cleared (EPERM); ``stubborn``: the
