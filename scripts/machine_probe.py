@@ -45,15 +45,10 @@ from contextlib import ExitStack
 
 import numpy as np
 
-from flexjoint.experiments.deadlines import (
-    SLOW_SPELL,
-    charged,
-    clock_gaps,
-    machine_speed,
-    preempted,
-)
+from flexjoint.experiments.machine_gaps import charged, clock_gaps, machine_speed, preempted
 from flexjoint.experiments.machine_tasks import busiest_others, others_text, task_times
 from flexjoint.experiments.step_log import THREAD_USAGE
+from flexjoint.experiments.targets import SLOW_SPELL
 from flexjoint.io.priority import fifo, resolved_priority, throttle_note
 
 BINS_MS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 2.0, 5.0, float("inf"))

@@ -29,13 +29,12 @@ from .bench_options import (
     BACKGROUND,
     COMPILED,
     EVERY,
-    FIFO,
-    FIFO_LABEL,
     IDLE,
     INTERLEAVED,
     PACED,
     PINNED,
     SPIN_C,
+    with_fifo_twins,
 )
 from .bench_paced import PACED_LABELS, paced_rows, spin_c_label
 from .bench_rows import fast_row, run_bench
@@ -211,10 +210,11 @@ def _catalogue(
     than its config (a model trained, a row of its own appended to ``rows``); the GP rows
     by :func:`~.bench_gp.gp_rows`. ``tmp``: the bench's temporary folder (models trained
     there once, for both passes of :func:`bench_command`). Each recommended row is followed
-    by its twin with the control thread at SCHED_FIFO (:func:`_with_fifo_twins`)."""
+    by its twin with the control thread at SCHED_FIFO
+    (:func:`~.bench_options.with_fifo_twins`)."""
     from ..config import load
 
-    add, taken = _with_fifo_twins(add, taken)
+    add, taken = with_fifo_twins(add, taken)
     root = packaged_configs() / "experiments"
     # the gradient steps prepared too: at the measurement only the QP
     add(cfg.with_overrides(*EVERY), "report design, every step prepared")
@@ -321,34 +321,6 @@ def _catalogue(
     ):
         add(cfg.with_overrides(sets), label)
     gp_rows(add, taken, rows, cfg, root, results_dir, tmp, echo, duration)
-
-
-def _with_fifo_twins(
-    add: Callable[..., None], taken: Callable[[str], bool]
-) -> tuple[Callable[..., None], Callable[[str], bool]]:
-    """``add`` that follows each recommended row (:data:`~.targets.RECOMMENDED`), and each
-    row whose twin is the recommended one (N = 100's since stop 41), with its twin: the same
-    config with the control thread and its helpers at SCHED_FIFO while the loop runs
-    (``sim.realtime_priority``, :data:`~.bench_options.FIFO`), labelled "<label>, FIFO",
-    with the same duration; and ``taken`` that lets such a row through where its twin is
-    wanted (the rows that load a model only where taken)."""
-
-    def twin(label: str) -> str:
-        return f"{label}, {FIFO_LABEL}"
-
-    def twinned(label: str) -> bool:  # (a recommended row, or one whose twin is: stop 41)
-        return label in RECOMMENDED or twin(label) in RECOMMENDED
-
-    def both(c: Config, label: str, *dur: float | None) -> None:
-        add(c, label, *dur)
-        if twinned(label):
-            add(c.with_overrides(*FIFO), twin(label), *dur)
-
-    def either(label: str) -> bool:
-        mine = taken(label)  # (asked first: the catalogue's listing pass records it)
-        return (twinned(label) and taken(twin(label))) or mine
-
-    return both, either
 
 
 def _labels(

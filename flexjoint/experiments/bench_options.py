@@ -4,6 +4,14 @@ the catalogue (:mod:`flexjoint.experiments.bench`) and of its paced rows
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from .targets import RECOMMENDED
+
+if TYPE_CHECKING:
+    from ..config import Config
+
 EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]  # every step prepared
 # + a refresh's rollout on a second thread, beside the gradient step of the same preparation
 # (unpaced: on this VM a loop that sleeps to each sample instant, sim.realtime, ran its
@@ -44,7 +52,37 @@ FIFO = ["sim.realtime_priority=50"]
 FIFO_LABEL = "FIFO"
 
 
+def with_fifo_twins(
+    add: Callable[..., None], taken: Callable[[str], bool]
+) -> tuple[Callable[..., None], Callable[[str], bool]]:
+    """``add`` that follows each recommended row
+    (:data:`~flexjoint.experiments.targets.RECOMMENDED`), and each row whose twin is the
+    recommended one (N = 100's since stop 41), with its twin: the same config with the
+    control thread and its helpers at SCHED_FIFO while the loop runs
+    (``sim.realtime_priority``, :data:`FIFO`), labelled "<label>, FIFO", with the same
+    duration; and ``taken`` that lets such a row through where its twin is
+    wanted (the rows that load a model only where taken)."""
+
+    def twin(label: str) -> str:
+        return f"{label}, {FIFO_LABEL}"
+
+    def twinned(label: str) -> bool:  # (a recommended row, or one whose twin is: stop 41)
+        return label in RECOMMENDED or twin(label) in RECOMMENDED
+
+    def both(c: Config, label: str, *dur: float | None) -> None:
+        add(c, label, *dur)
+        if twinned(label):
+            add(c.with_overrides(*FIFO), twin(label), *dur)
+
+    def either(label: str) -> bool:
+        mine = taken(label)  # (asked first: the catalogue's listing pass records it)
+        return (twinned(label) and taken(twin(label))) or mine
+
+    return both, either
+
+
 __all__ = [
+    "with_fifo_twins",
     "FIFO",
     "FIFO_LABEL",
     "EVERY",

@@ -48,8 +48,8 @@ def closed_loop(
     collector is off during the loop (restored after). With ``sensing`` the controller and
     the learner see its estimates, the plant the true state. With ``priority`` (1-99;
     ``sim.realtime_priority``, as :func:`~flexjoint.io.priority.resolved_priority` found it)
-    the steps run with this thread at SCHED_FIFO (its helpers, started before, as they were;
-    restored after)."""
+    the steps run with this thread at SCHED_FIFO and its helpers, started before, one below
+    it (:func:`~flexjoint.io.priority.helpers_fifo`); restored after."""
     x = x0
     X = np.empty((steps + 1, x0.size))
     split = bool(getattr(ctrl, "split", False))

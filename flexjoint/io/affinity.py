@@ -90,6 +90,16 @@ def plan(usable: set[int], current: int | None) -> tuple[int, set[int]] | None:
     return control, usable - {control}
 
 
+def other_threads() -> list[int]:
+    """The thread ids of this process other than the calling thread's, and of its children
+    (the helpers of a run: a background worker, a pool's thread, a retrain process)."""
+    me = threading.get_native_id()
+    out = [t for t in _threads("self") if t != me]
+    for child in _children():
+        out += _threads(child)
+    return out
+
+
 @contextlib.contextmanager
 def pinned_threads() -> Iterator[int]:
     """While the block runs: the calling thread on one CPU, every other thread of this
@@ -106,9 +116,7 @@ def pinned_threads() -> Iterator[int]:
         yield -1
         return
     control, helpers = split
-    others = [t for t in _threads("self") if t != me]
-    for child in _children():
-        others += _threads(child)
+    others = other_threads()
     global _helpers
     saved: dict[int, set[int]] = {}
     try:
@@ -131,4 +139,4 @@ def pinned_threads() -> Iterator[int]:
                 os.sched_setaffinity(tid, cpus)
 
 
-__all__ = ["pinned_threads", "as_helper", "plan"]
+__all__ = ["pinned_threads", "as_helper", "plan", "other_threads"]

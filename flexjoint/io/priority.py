@@ -42,20 +42,20 @@ from __future__ import annotations
 
 import contextlib
 import os
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 RT_RUNTIME = Path("/proc/sys/kernel/sched_rt_runtime_us")
 RT_PERIOD = Path("/proc/sys/kernel/sched_rt_period_us")
+_RESET = int(getattr(os, "SCHED_RESET_ON_FORK", 0))  # (0 where the platform has none)
 
 
 def _policy() -> int | None:
     """SCHED_FIFO with SCHED_RESET_ON_FORK, or None where this platform has no such call."""
     if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
         return None
-    return int(os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0))
+    return int(os.SCHED_FIFO) | _RESET
 
 
 def _set(policy: int, priority: int) -> None:
@@ -71,7 +71,7 @@ def _restore(policy: int, param: Any, tid: int = 0) -> None:
     try:
         os.sched_setscheduler(tid, policy, param)
     except PermissionError:
-        os.sched_setscheduler(tid, policy | int(getattr(os, "SCHED_RESET_ON_FORK", 0)), param)
+        os.sched_setscheduler(tid, policy | _RESET, param)
 
 
 @contextlib.contextmanager
@@ -125,12 +125,9 @@ def helpers_fifo(priority: int | None) -> Iterator[int]:
     if priority is None or policy is None or int(priority) <= 1:
         yield 0
         return
-    from .affinity import _children, _threads
+    from .affinity import other_threads
 
-    me = threading.get_native_id()
-    tids = [t for t in _threads("self") if t != me]
-    for child in _children():
-        tids += _threads(child)
+    tids = other_threads()
     normal = {os.SCHED_OTHER, getattr(os, "SCHED_BATCH", os.SCHED_OTHER)}
     raised = (os.SCHED_FIFO, helper_priority(priority))
     saved: dict[int, tuple[int, Any]] = {}
@@ -138,7 +135,7 @@ def helpers_fifo(priority: int | None) -> Iterator[int]:
         for tid in tids:
             try:
                 old = os.sched_getscheduler(tid), os.sched_getparam(tid)
-                if old[0] & ~int(getattr(os, "SCHED_RESET_ON_FORK", 0)) not in normal:
+                if old[0] & ~_RESET not in normal:
                     continue  # (a real-time thread of its own: not ours to move)
                 saved[tid] = old
                 os.sched_setscheduler(tid, policy, os.sched_param(raised[1]))
@@ -219,8 +216,7 @@ def resolved_priority(priority: int | None) -> tuple[int | None, str]:
 def thread_policy(tid: int = 0) -> tuple[int, int]:
     """A thread's scheduling policy (its SCHED_RESET_ON_FORK bit cleared) and priority (0:
     the calling thread)."""
-    reset = int(getattr(os, "SCHED_RESET_ON_FORK", 0))
-    return int(os.sched_getscheduler(tid)) & ~reset, int(os.sched_getparam(tid).sched_priority)
+    return int(os.sched_getscheduler(tid)) & ~_RESET, int(os.sched_getparam(tid).sched_priority)
 
 
 __all__ = [

@@ -585,12 +585,12 @@ def test_machine_probe_tells_charged_gaps_from_stalls(monkeypatch):
     """On scripted clocks [s]: a 0.5 ms gap whose CPU time advanced with it is a gap
     *charged* as CPU time (no stall: it is under the period, and the thread's clock ran); a
     2 ms gap without CPU time is a stall; a 0.1 ms gap is under the threshold (0.2 ms)."""
-    from flexjoint.experiments import deadlines
+    from flexjoint.experiments import deadlines, machine_gaps  # (the clock loop's module)
 
     wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
     cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
-    monkeypatch.setattr(deadlines.time, "perf_counter", lambda: next(wall))
-    monkeypatch.setattr(deadlines.time, "thread_time", lambda: next(cpu))
+    monkeypatch.setattr(machine_gaps.time, "perf_counter", lambda: next(wall))
+    monkeypatch.setattr(machine_gaps.time, "thread_time", lambda: next(cpu))
     gaps, worst = deadlines.clock_gaps(seconds=0.5)
     # (the last turn: a 0.9968 s gap off the CPU ends the loop)
     assert [round(g[1] * 1e4) for g in gaps] == [5, 20, 4, 9968]
@@ -609,8 +609,8 @@ def test_machine_probe_tells_charged_gaps_from_stalls(monkeypatch):
     # after each gap over a quarter of the threshold: an involuntary one in the 0.1 ms gap
     # before the 2 ms one is that short gap's; the 2 ms gap's own makes it preempted
     switches = iter([(0, 0), (0, 0), (0, 0), (0, 1), (0, 2), (0, 2), (0, 2), (0, 2)])
-    monkeypatch.setattr(deadlines, "THREAD_USAGE", 1)
-    monkeypatch.setattr(deadlines, "thread_switches", lambda: next(switches))
+    monkeypatch.setattr(machine_gaps, "THREAD_USAGE", 1)
+    monkeypatch.setattr(machine_gaps, "thread_switches", lambda: next(switches))
     wall = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0027, 0.0028, 0.0032, 1.0])
     cpu = iter([0.0, 0.0, 0.0001, 0.0006, 0.0007, 0.0007, 0.0008, 0.0012, 0.0012])
     gaps, _ = deadlines.clock_gaps(seconds=0.5)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexjoint.experiments import deadlines
+from flexjoint.experiments import deadlines, machine_gaps
 from flexjoint.experiments.target_runs import print_targets_over_runs, targets_over_runs
 from flexjoint.experiments.targets import RECOMMENDED, targets_check
 
@@ -19,7 +19,7 @@ def test_machine_speed_is_the_least_of_its_tries_in_ms(monkeypatch):
     one try does not count); on the real clock a positive, finite time."""
     clock = iter([0.0, 0.006, 1.0, 1.0034, 2.0, 2.005])
     with monkeypatch.context() as m:
-        m.setattr(deadlines.time, "perf_counter", lambda: next(clock))
+        m.setattr(machine_gaps.time, "perf_counter", lambda: next(clock))
         assert deadlines.machine_speed(3) == pytest.approx(3.4)
     ms = deadlines.machine_speed(1)
     assert 0 < ms < 1e4
