@@ -199,6 +199,7 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
         self._bg_resubmit = False  # a new model: submit a job at the next preparation
         self._took_up = False  # the prepared step takes a background refresh up
         self._age = 0  # steps since the QP's matrices were built (a refresh or a take-up)
+        self._next_prep: int | None = None  # the step the next preparation is for
         if background_refresh:
             lead = int(background_refresh)
             if not (
@@ -259,6 +260,7 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
             self._bg.drain()  # (the discarded jobs finished first)
             self._bg.start(x0)  # a worker process forks now, before the loop's clock starts
         self._bg_resubmit = self._took_up = False
+        self._next_prep = None
 
     def rollout(self, x0: np.ndarray, Ubar: np.ndarray, copy: bool = False) -> tuple:
         """A refresh's first half: ``rti_lin`` along Ubar (N, n) from x0, (Xf, Af, Bf) and in
@@ -362,7 +364,12 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
             # at the next preparation (its step prepared with the old model is applied, as
             # with every step prepared); kept where the matrices in use are a whole refresh
             # period old (retrains closer than L steps would otherwise starve the refreshes)
-            if self._age < self.hessian_refresh:
+            # and where the next preparation takes it up (since stop 42: dropped there, that
+            # preparation refreshed on this thread, a whole refresh in one period: 0.55-0.66
+            # ms, the online GP row's worst period; its matrices are the old model's for one
+            # refresh period, as where they are kept for their age)
+            due_next = self._bg.step is not None and self._bg.step == self._next_prep
+            if self._age < self.hessian_refresh and not due_next:
                 self._bg.discard()
             self._bg_resubmit = True
             return

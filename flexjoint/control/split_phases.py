@@ -51,6 +51,7 @@ class SplitPhases:
     _spread: bool
     _took_up: bool
     _bg_resubmit: bool
+    _next_prep: int | None
     _age: int
     _bg: Any
     _zo: Any
@@ -179,6 +180,7 @@ class SplitPhases:
         bg = self._bg
         assert bg is not None
         self.background_time = 0.0
+        self._next_prep = k + 1  # (a new model's set_params keeps a job due then)
         x_hat, Ubar = self._predicted(k)
         if bg.step == k:
             got = bg.take_up(k)

@@ -145,6 +145,15 @@ def gp_rows(
             "paced (spin_c), pinned",
             [*BACKGROUND, *INTERLEAVED, RETRAIN_PROCESS, *PACED, *SPIN_C, *PINNED],
         ),
+        # L = hessian_refresh (stop 42): each job from the take-up's preparation, its 8
+        # pieces over the 9 periods after it, one a period; with L = 7 over 6 periods, two
+        # in some (the gradient step and two pieces: 0.75-0.86 ms, against 0.62-0.67)
+        (
+            "online GP near-limit shared, chained+background 10 interleaved, retrain process, "
+            "paced (spin_c)",
+            [*BACKGROUND, "mpc.background_refresh=10", *INTERLEAVED, RETRAIN_PROCESS, *PACED,
+             *SPIN_C],
+        ),
     )
     taken_shared_online = [(label, more) for label, more in online_shared if taken(label)]
     if taken_shared_online:

@@ -16,6 +16,8 @@ EVERY = ["mpc.split_phases=true", "mpc.prepare_every_step=true"]
 BG = "mpc.background_refresh=4"
 NEAR_SPREAD = 1e-5  # [rad] the loop with Hessians 4 periods older against the spread's (seen:
 # 3e-7 on the zero-order GP-100 near-limit row, ~1e-9 on the report design)
+NEAR_OLD_MODEL = 5e-5  # [rad] the loop whose take-up after a retrain kept the old model's
+# matrices for a refresh period, against a refresh with the new one there (seen: 8e-6)
 
 
 class InlineExecutor:
@@ -477,6 +479,53 @@ def test_a_discarded_job_is_not_waited_for_until_the_next_take_up(configs_dir):
     bg.drain()  # waits for both
     assert job.done() and after.done() and bg._discarded == []
     ctrl.close()
+
+
+def test_a_new_model_keeps_the_job_the_next_preparation_takes_up(
+    configs_dir, model_and_data, monkeypatch
+):
+    """A retrain taken up right before a pending job's take-up keeps that job (since stop
+    42): dropped, the next preparation found no job at its refresh step and refreshed on the
+    control thread, a whole refresh in one period (0.55-0.66 ms on the online GP bench row,
+    its worst period). Over an online loop whose retrains land at every phase of the
+    refresh period: no refresh on the control thread after arming, every job taken up at its
+    step, and the loop next to the one under the old rule (which refreshed on the control
+    thread once here)."""
+    from flexjoint.control.split_phases import SplitPhases
+    from flexjoint.experiments.simulate import run
+
+    sets = [*_sets("online", configs_dir, model_and_data), *EVERY, "mpc.background_refresh=10",
+            "scenario.online.period=0.013", "scenario.online.retrains=8", "scenario.online.start=0.25",
+            "sim.duration=0.4"]  # fmt: skip
+    cfg = load_cfg(configs_dir, sets)
+    refreshes: list[int] = []
+    orig = SplitPhases._prepare_refresh
+
+    def counted(self, *args):
+        refreshes.append(1)
+        return orig(self, *args)
+
+    monkeypatch.setattr(SplitPhases, "_prepare_refresh", counted)
+    kept = run(cfg)
+    assert kept.learning["retrains_done"] == 8 and refreshes == []  # (the arming's are not these)
+    from flexjoint.control import rti
+
+    def drop_always(self, p, theta_d=None):  # the rule before stop 42 (the age alone)
+        super(rti.RTIController, self).set_params(p, theta_d)
+        if self._age < self.hessian_refresh:
+            self._bg.discard()
+        self._bg_resubmit = True
+
+    monkeypatch.setattr(rti.RTIController, "set_params", drop_always)
+    dropped = run(cfg)
+    assert refreshes  # (the old rule refreshed on the control thread: the test can fail)
+    assert np.max(np.abs(kept.trajectory.q - dropped.trajectory.q)) < NEAR_OLD_MODEL
+
+
+def load_cfg(configs_dir, sets):
+    from flexjoint.config import load
+
+    return load(configs_dir / "experiments" / "case1_nominal.yaml", sets)
 
 
 INTERLEAVED = "mpc.background_worker=interleaved"
