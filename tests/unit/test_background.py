@@ -494,9 +494,11 @@ def test_a_new_model_keeps_the_job_the_next_preparation_takes_up(
     from flexjoint.control.split_phases import SplitPhases
     from flexjoint.experiments.simulate import run
 
+    # retrains 13 steps apart: their hand-overs at every phase of the 10-step refresh period
+    online = ["scenario.online.period=0.013", "scenario.online.retrains=8",
+              "scenario.online.start=0.25", "sim.duration=0.4"]  # fmt: skip
     sets = [*_sets("online", configs_dir, model_and_data), *EVERY, "mpc.background_refresh=10",
-            "scenario.online.period=0.013", "scenario.online.retrains=8", "scenario.online.start=0.25",
-            "sim.duration=0.4"]  # fmt: skip
+            *online]  # fmt: skip
     cfg = load_cfg(configs_dir, sets)
     refreshes: list[int] = []
     orig = SplitPhases._prepare_refresh
