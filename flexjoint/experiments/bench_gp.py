@@ -119,6 +119,7 @@ def gp_rows(
         add(load(root / "case1_nominal.yaml", [*online, *more]), label)
     # the same with the 20-point GP of one kernel for both outputs (train.gp.shared_kernel):
     # each kernel value computed once in the NMPC's expression and in every retrain
+    BG10 = ["mpc.background_refresh=10"]  # (after BACKGROUND's 7: L = hessian_refresh)
     online_shared = (
         ("online GP near-limit shared, chained, retrain process", [RETRAIN_PROCESS]),
         (
@@ -151,8 +152,7 @@ def gp_rows(
         (
             "online GP near-limit shared, chained+background 10 interleaved, retrain process, "
             "paced (spin_c)",
-            [*BACKGROUND, "mpc.background_refresh=10", *INTERLEAVED, RETRAIN_PROCESS, *PACED,
-             *SPIN_C],
+            [*BACKGROUND, *BG10, *INTERLEAVED, RETRAIN_PROCESS, *PACED, *SPIN_C],
         ),
     )
     taken_shared_online = [(label, more) for label, more in online_shared if taken(label)]
