@@ -96,7 +96,8 @@ def fast_row(
     step 1: the numbers the row's misses count), for a comparison across runs
     (:func:`~flexjoint.experiments.target_runs.targets_over_runs`). ``machine_ms``: the machine's
     speed before and after the run (:func:`~flexjoint.experiments.deadlines.machine_speed`,
-    [ms]), which tells a row run in a slow spell of the machine."""
+    [ms]), which tells a row run in a slow spell of the machine. ``period_p99_ms``,
+    ``period_max_ms``: that per-step work's 99th percentile and maximum [ms]."""
     from .simulate import run
 
     cfg = _timed(cfg, duration)
@@ -139,6 +140,10 @@ def fast_row(
         row["learning_max_ms"] = float(learn.max())
         work = work + learn
     row.update(miss_counts(work, cfg.sim.dt * 1e3, res))
+    # what the period holds at its 99th percentile and worst (since stop 42): the margin
+    # left to the machine, which the count of misses shows only once it is gone
+    row["period_p99_ms"] = float(np.percentile(work, 99))
+    row["period_max_ms"] = float(work.max())
     if work_out is not None:
         work_out.append(np.array(work, dtype=float))
     bt = res.solver.extra.get("backoff_time")

@@ -649,6 +649,10 @@ def test_an_online_rows_period_holds_the_loops_learning(monkeypatch):
     (work,) = sink  # the per-step work the misses count, from step 1 [ms]
     np.testing.assert_allclose(work, [0.5, 1.2, 0.35])
     assert row["learning_max_ms"] == pytest.approx(0.7)
+    # the period's margin: its worst and 99th percentile of the same work (numpy's linear
+    # interpolation: 0.5 + 0.98 (1.2 - 0.5))
+    assert row["period_max_ms"] == pytest.approx(1.2)
+    assert row["period_p99_ms"] == pytest.approx(0.5 + 0.98 * 0.7)
     res.learning = {}  # without learning: the solve alone, no miss
     assert bench.fast_row(cfg, "plain", echo=lambda s: None)["deadline_misses"] == 0
 
