@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from .targets import RECOMMENDED
+from .targets import FORMER_RECOMMENDED, RECOMMENDED
 
 if TYPE_CHECKING:
     from ..config import Config
@@ -57,7 +57,9 @@ def with_fifo_twins(
 ) -> tuple[Callable[..., None], Callable[[str], bool]]:
     """``add`` that follows each recommended row
     (:data:`~flexjoint.experiments.targets.RECOMMENDED`), and each row whose twin is the
-    recommended one (N = 100's since stop 41), with its twin: the same config with the
+    recommended one (N = 100's since stop 41), and each row recommended when the twins came
+    that has moved since (:data:`~flexjoint.experiments.targets.FORMER_RECOMMENDED`), with
+    its twin: the same config with the
     control thread and its helpers at SCHED_FIFO while the loop runs
     (``sim.realtime_priority``, :data:`FIFO`), labelled "<label>, FIFO", with the same
     duration; and ``taken`` that lets such a row through where its twin is
@@ -66,8 +68,9 @@ def with_fifo_twins(
     def twin(label: str) -> str:
         return f"{label}, {FIFO_LABEL}"
 
-    def twinned(label: str) -> bool:  # (a recommended row, or one whose twin is: stop 41)
-        return label in RECOMMENDED or twin(label) in RECOMMENDED
+    def twinned(label: str) -> bool:  # (a recommended row, or one whose twin is: stop 41,
+        # or one that was when the twins came: stop 42)
+        return label in RECOMMENDED or twin(label) in RECOMMENDED or label in FORMER_RECOMMENDED
 
     def both(c: Config, label: str, *dur: float | None) -> None:
         add(c, label, *dur)

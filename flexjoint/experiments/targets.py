@@ -41,7 +41,7 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
      "pinned"),
     ("online GP near-limit, retrains included (full or shared kernel)",
      lambda s: s.startswith("online GP near-limit"), {"max": 1.0},
-     "online GP near-limit shared, chained+background interleaved, retrain process, "
+     "online GP near-limit shared, chained+background 10 interleaved, retrain process, "
      "paced (spin_c)"),
     ("exact RTI", lambda s: s.startswith("exact RTI"), {"p50": 0.09, "p99": 0.2},
      "exact RTI, every step prepared, compiled condensing"),
@@ -66,6 +66,12 @@ TARGETS: tuple[tuple[str, Callable[[str], bool], dict[str, float], str], ...] = 
 )  # fmt: skip
 
 RECOMMENDED: tuple[str, ...] = tuple(t[3] for t in TARGETS)  # the rows that judge the targets
+# the rows recommended when the FIFO twins came (stop 41) that have moved since: their twins
+# stay in the bench (a move adds rows, it takes none away)
+FORMER_RECOMMENDED: tuple[str, ...] = (
+    # the online GP target's until stop 42 (its pieces two in some periods, with L = 7)
+    "online GP near-limit shared, chained+background interleaved, retrain process, paced (spin_c)",
+)
 
 
 def _row_verdict(row: dict, limits: dict[str, float]) -> dict:

@@ -376,10 +376,14 @@ def test_bench_only_runs_the_rows_it_names(configs_dir, monkeypatch, tmp_path):
     every = list(ran)
     bases = [rec.removesuffix(", FIFO") for rec in bench.RECOMMENDED]  # (N = 100's: its twin)
     assert sum(rec.endswith(", FIFO") for rec in bench.RECOMMENDED) == 1
+    from flexjoint.experiments.targets import FORMER_RECOMMENDED  # (their twins kept)
+
+    assert FORMER_RECOMMENDED and not set(FORMER_RECOMMENDED) & set(bases)
+    bases += FORMER_RECOMMENDED
     for base in bases:  # each followed by its twin at SCHED_FIFO, and only they
         assert every[every.index(base) + 1] == f"{base}, FIFO"
         assert priority[base] is None and priority[f"{base}, FIFO"] == 50
-    assert sum(p is not None for p in priority.values()) == len(bench.RECOMMENDED)
+    assert sum(p is not None for p in priority.values()) == len(bases)
     ran.clear()  # --only FIFO: the twins, the GP rows among them (their models loaded)
     bench.bench_command(_cfg(configs_dir), echo=lambda s: None, only=("fifo",))
     assert ran == [f"{label}, FIFO" for label in every if label in bases]
