@@ -74,12 +74,22 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     and ``preempted_misses`` (and their ``_steps``): the steps over whose CPU time fits in
     the period (where it is recorded) with a voluntary switch in their loop iteration (a
     wait: for the GIL behind a worker, a lock, a pipe), or only involuntary ones (the kernel
-    gave the CPU to another thread or process)."""
+    gave the CPU to another thread or process). ``helper_misses`` (and ``helper_steps``;
+    since stop 42): the steps over that would have fitted but for a wait for a helper that
+    was late, the background worker's job at its take-up (/solver/worker_wait) or a
+    retrain's reply at its hand-over (/learning/handover_wait_s): neither waited nor
+    preempted then, whatever the switches."""
     over = wall_ms > dt_ms
     out: dict[str, Any] = {"deadline_misses": int(np.count_nonzero(over))}
     fits: Any = True  # (without the CPU times: every step over may be the switches')
     out["over_steps"] = [int(k) + first for k in np.flatnonzero(over)[:OVER_STEPS_KEPT]]
     ex = {} if res is None else res.solver.extra
+    helper = _helper_waits(res, first, wall_ms.size)
+    late = np.zeros(over.shape, dtype=bool)
+    if helper is not None:
+        late = over & (wall_ms - helper <= dt_ms)
+        out["helper_misses"] = int(np.count_nonzero(late))
+        out["helper_steps"] = [int(k) + first for k in np.flatnonzero(late)[:OVER_STEPS_KEPT]]
     if "cpu_time" in ex and "work_time" in ex:
         n = wall_ms.size
         cpu = np.asarray(ex["cpu_time"])[first : first + n] * 1e3
@@ -94,8 +104,8 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
         out["off_cpu_steps"] = [int(k) + first for k in np.flatnonzero(off)[:OVER_STEPS_KEPT]]
     if "context_switches" in ex:  # (Linux) the steps over by the thread's context switches
         sw = np.asarray(ex["context_switches"])[first : first + wall_ms.size]
-        waited = over & fits & (sw[:, 0] > 0)
-        preempted = over & fits & (sw[:, 0] == 0) & (sw[:, 1] > 0)
+        waited = over & fits & (sw[:, 0] > 0) & ~late
+        preempted = over & fits & (sw[:, 0] == 0) & (sw[:, 1] > 0) & ~late
         out["waited_misses"] = int(np.count_nonzero(waited))
         out["preempted_misses"] = int(np.count_nonzero(preempted))
         out["waited_steps"] = [int(k) + first for k in np.flatnonzero(waited)[:OVER_STEPS_KEPT]]
@@ -105,15 +115,35 @@ def miss_counts(wall_ms: np.ndarray, dt_ms: float, res: Any = None, first: int =
     return out
 
 
+def _helper_waits(res: Any, first: int, n: int) -> np.ndarray | None:
+    """(n,) [ms] each step's wait for a helper from step ``first`` on: the background
+    worker's job (/solver/worker_wait) and a retrain's reply at its hand-over
+    (/learning/handover_wait_s); None where the run has neither."""
+    if res is None:
+        return None
+    learning = getattr(res, "learning", None) or {}
+    parts = [res.solver.extra.get("worker_wait"), learning.get("handover_wait_s")]
+    waits = [np.asarray(w)[first : first + n] * 1e3 for w in parts if w is not None and len(w)]
+    if not waits:
+        return None
+    total = np.zeros(n)
+    for w in waits:
+        total[: w.size] += w
+    return total
+
+
 def switch_note(row: dict) -> str:
     """', w waited, p preempted' for a row's steps over the period with a context switch of
     the control thread in their window (:func:`miss_counts`): waited, a voluntary one (for
     the GIL behind a worker thread, or a lock: the program's own); preempted, only
-    involuntary ones (the kernel gave the CPU to another thread or process). A step over
-    with neither lost its time to the machine (a VM's host took the vCPU, which the guest's
-    kernel does not see) or to its own work. Empty where there is none, or no record."""
+    involuntary ones (the kernel gave the CPU to another thread or process); and ', h helper
+    late' for those that waited for a late helper (the worker's job, a retrain's reply:
+    :func:`miss_counts`). A step over with none of them lost its time to the machine (a
+    VM's host took the vCPU, which the guest's kernel does not see) or to its own work.
+    Empty where there is none, or no record."""
     parts = [f"{row[k]} {name}" for k, name in (("waited_misses", "waited"),
-             ("preempted_misses", "preempted")) if row.get(k)]  # fmt: skip
+             ("preempted_misses", "preempted"), ("helper_misses", "helper late"))
+             if row.get(k)]  # fmt: skip
     return "".join(f", {p}" for p in parts)
 
 
@@ -262,18 +292,26 @@ def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None
     over = sum(r.get("deadline_misses", 0) for r in rows)
     waited = sum(r["waited_misses"] for r in rows)
     preempted = sum(r.get("preempted_misses", 0) for r in rows)
+    helper = sum(r.get("helper_misses", 0) for r in rows)  # (a late helper's: stop 42)
     summary["over_switches"] = {"over": over, "waited": waited, "preempted": preempted,
+                                "helper": helper,
                                 "scope": "recommended" if checked else "every row"}  # fmt: skip
     if not over:
         return
+    late = (
+        f"{helper} behind a late helper (the background worker's job at its take-up, or a "
+        "retrain's reply at its hand-over, not done: its time, not the control thread's), "
+        if helper
+        else ""
+    )
     echo(
         f"the {over} steps over Ts of the {'recommended ' if checked else ''}rows by the "
         f"control thread's context switches (information): {waited} waited (a voluntary "
         f"switch, the CPU time within Ts: for the GIL behind a worker, or a lock), {preempted} "
         f"preempted (only involuntary ones: the kernel gave the CPU to another thread or "
-        f"process), "
-        f"{over - waited - preempted} with neither (the machine's host took the vCPU, unseen by "
-        "the kernel, or the work itself)" + (PREEMPTED_HINT if preempted else "")
+        f"process), {late}"
+        f"{over - waited - preempted - helper} with neither (the machine's host took the vCPU, "
+        "unseen by the kernel, or the work itself)" + (PREEMPTED_HINT if preempted else "")
     )
 
 

@@ -129,6 +129,8 @@ def _steps(
     step starts at its sample instant k dt of the wall clock (``sim.realtime``), as on a
     robot; ``gate``: an idle worker's (mpc.background_worker: idle), opened while it waits."""
     learn_time = np.zeros(steps if learner is not None else 0)
+    # the hand-overs' waits for a retrain not yet done (worker or process: within learn_time)
+    handover = np.zeros(steps if learner is not None and pool is not None else 0)
     job: Any = None
     job_step = 0
     from ..control.base import finite
@@ -170,6 +172,7 @@ def _steps(
             wall = time.perf_counter() - t_wall
             if learner is not None:
                 learner.loop_time = learn_time[:k]
+                learner.handover_waits = handover[:k]
             return X[: k + 1], log.head(k), p_history, wall, (k + 1) * dt, standby
         if sensing is None:
             xm_next = x_next
@@ -185,6 +188,7 @@ def _steps(
             else:  # the worker's model takes effect `delay` steps after its data were taken
                 if job is not None and k + 1 >= job_step:
                     p, theta_d = learner.finish_retrain(job)
+                    handover[k] = learner.handover_wait
                     job = None
                 elif job is not None and hasattr(job, "advance"):  # a retrain process's
                     job.advance()  # reply taken in ahead, a stage a step
@@ -210,6 +214,7 @@ def _steps(
             progress(k + 1, steps)
     if learner is not None:
         learner.loop_time = learn_time
+        learner.handover_waits = handover
     return X, log, p_history, time.perf_counter() - t_wall, None, standby
 
 

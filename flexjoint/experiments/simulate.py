@@ -286,6 +286,9 @@ def _run(cfg: Config, progress, law, learner) -> RunResult:
     if learner is not None and getattr(learner, "loop_time", None) is not None:
         lt = np.asarray(learner.loop_time)
         learning["loop_time_s"] = lt  # (steps,) [s] the loop's own learning work per step
+        hw = getattr(learner, "handover_waits", None)
+        if hw is not None and len(hw):  # (steps,) [s] of it, the hand-overs' waits for a
+            learning["handover_wait_s"] = np.asarray(hw)  # retrain not done (worker, process)
         metrics["learning_loop_time_max"] = float(lt.max()) if lt.size else 0.0
     if learner is not None:
         learning.update(trajectory_errors(law, z, robot.law.numpy(z), p_history))

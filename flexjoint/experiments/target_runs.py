@@ -81,14 +81,17 @@ def _switches(per_run: list) -> dict | None:
     :data:`~flexjoint.experiments.deadlines.OVER_STEPS_KEPT` of each run) and their counts
     {waited_n, preempted_n} (all of them; waited: a voluntary switch, for the GIL behind a
     worker or a lock, the program's own; preempted: only involuntary ones, the kernel gave
-    the CPU to another thread or process); None where a run has no such record (summaries
-    from before stop 40, or not Linux)."""
+    the CPU to another thread or process), and likewise ``helper``: those that waited for a
+    late helper, the worker's job or a retrain's reply (since stop 42; none in summaries from
+    before); None where a run has no such record (summaries from before stop 40, or not
+    Linux)."""
     ran = [(i, t) for i, t in enumerate(per_run, start=1) if t is not None]
     if any("waited_steps" not in t for _, t in ran):
         return None
+    kinds = ("waited", "preempted", "helper")  # (helper: a late helper's wait, stop 42)
     out: dict = {kind: [[i, int(k)] for i, t in ran for k in t.get(f"{kind}_steps", [])]
-                 for kind in ("waited", "preempted")}  # fmt: skip
-    for kind in ("waited", "preempted"):  # (the counts: the lists are cut at 100 a run)
+                 for kind in kinds}  # fmt: skip
+    for kind in kinds:  # (the counts: the lists are cut at 100 a run)
         out[f"{kind}_n"] = sum(int(t.get(f"{kind}_misses", len(t.get(f"{kind}_steps", []))))
                                for _, t in ran)  # fmt: skip
     return out
@@ -97,12 +100,13 @@ def _switches(per_run: list) -> dict | None:
 def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
     """The recommended row's steps over Ts spent on the CPU at full speed, as [run, k] (run
     from 1): neither off the CPU (``off_cpu_steps``: the thread ran under half the step's
-    window: descheduled by the machine, or waiting for the GIL behind a worker thread) nor
+    window: descheduled by the machine, or waiting for the GIL behind a worker thread), nor
     in a slow spell of the machine (``spells``' ``slow_steps``; without them, the off-CPU
-    test alone). None where a run recorded no off-CPU steps (summaries from before stop
-    39). What is left is where the row's own work may not fit its period, or a gap of the
-    machine that its clock charged to the thread as CPU time (scripts/machine_probe.py: two
-    thirds of this VM's gaps were); ``repeated`` tells them apart over the runs."""
+    test alone), nor behind a late helper (``helper_steps``, since stop 42). None where a
+    run recorded no off-CPU steps (summaries from before stop 39). What is left is where the
+    row's own work may not fit its period, or a gap of the machine that its clock charged to
+    the thread as CPU time (scripts/machine_probe.py: two thirds of this VM's gaps were);
+    ``repeated`` tells them apart over the runs."""
     if any(t is not None and "off_cpu_steps" not in t for t in per_run):
         return None
     ran = [(i, t) for i, t in enumerate(per_run, start=1) if t is not None]
@@ -112,7 +116,7 @@ def _unexplained(per_run: list, spells: dict | None) -> list[list[int]] | None:
         slow = [[] for _ in ran]
     out = []
     for (i, t), sl in zip(ran, slow):
-        machine = set(t["off_cpu_steps"]) | set(sl)
+        machine = set(t["off_cpu_steps"]) | set(sl) | set(t.get("helper_steps", []))
         out += [[i, int(k)] for k in t.get("over_steps", []) if k not in machine]
     return out
 
@@ -258,9 +262,9 @@ def _print_unexplained(agg: list[dict], echo: Echo) -> None:
         f"{over} steps over Ts of the recommended rows"
         + (f": {_named(left, len(left))}" if left else "")
         + f"; the other {over - len(left)} off the CPU (descheduled, or waiting for the GIL "
-        "behind a worker) or in a slow spell of the machine (a machine's gap charged to the "
-        "thread as CPU time looks like work: work that does not fit misses at the same step "
-        "in every run)"
+        "behind a worker), behind a late helper or in a slow spell of the machine (a "
+        "machine's gap charged to the thread as CPU time looks like work: work that does not "
+        "fit misses at the same step in every run)"
     )
 
 
@@ -276,14 +280,24 @@ def _print_switches_over_runs(agg: list[dict], echo: Echo) -> None:
     n_waited = sum(t["switches"].get("waited_n", len(t["switches"]["waited"])) for t in rec)
     preempted = sum(t["switches"].get("preempted_n", len(t["switches"]["preempted"]))
                     for t in rec)  # fmt: skip
+    helper = [(t, r, k) for t in rec for r, k in t["switches"].get("helper", [])]
+    n_helper = sum(t["switches"].get("helper_n", 0) for t in rec)
+    late = (
+        f", {n_helper} behind a late helper (the background worker's job at its take-up, or a "
+        f"retrain's reply at its hand-over, not done: the helper's time, not this thread's; "
+        f"{_named(helper, n_helper)})"
+        if n_helper
+        else ""
+    )
     echo(
         f"context switches (information): of the {over} steps over Ts of the recommended "
         f"rows, {n_waited} waited (a voluntary switch, the CPU time within Ts: for the GIL "
         f"behind a worker, or a lock: the program's own"
         + (f"; {_named(waited, n_waited)}" if waited else "")
-        + f"), {preempted} preempted (the kernel gave the CPU to another thread or process), "
-        f"{over - n_waited - preempted} with neither (the machine's host took the vCPU, unseen "
-        "by the kernel, or the work itself)"
+        + f"), {preempted} preempted (the kernel gave the CPU to another thread or process)"
+        + late
+        + f", {over - n_waited - preempted - n_helper} with neither (the machine's host took "
+        "the vCPU, unseen by the kernel, or the work itself)"
     )
 
 

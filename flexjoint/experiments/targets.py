@@ -74,6 +74,11 @@ FORMER_RECOMMENDED: tuple[str, ...] = (
 )
 
 
+# a row's steps over by their cause (deadlines.miss_counts), kept in its target's verdict
+_SWITCH_KINDS = tuple(f"{kind}_{what}" for kind in ("waited", "preempted", "helper")
+                      for what in ("steps", "misses"))  # fmt: skip
+
+
 def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
     ok = _within(row, limits)
     return {
@@ -84,8 +89,8 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "deadline_misses": int(row.get("deadline_misses", 0)),
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
         **({"off_cpu_steps": list(row["off_cpu_steps"])} if "off_cpu_steps" in row else {}),
-        **{k: list(row[k]) for k in ("waited_steps", "preempted_steps") if k in row},
-        **{k: int(row[k]) for k in ("waited_misses", "preempted_misses") if k in row},
+        **{k: list(row[k]) for k in _SWITCH_KINDS if k in row and k.endswith("_steps")},
+        **{k: int(row[k]) for k in _SWITCH_KINDS if k in row and k.endswith("_misses")},
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }

@@ -33,6 +33,7 @@ WALL_CLOCK = frozenset(
         # per step (/solver, /learning, /evaluation, a sweep's /points)
         "solve_time", "preparation_time", "background_time", "backoff_time", "work_time",
         "cpu_time", "worker_wait", "context_switches", "loop_time_s", "retrain_time_s",
+        "handover_wait_s",
         "curve_gp_fit_s", "curve_nn_fit_s", "wall_s",
         # /metrics (and their copies in a sweep's /points)
         "solve_time_max", "solve_time_p50", "solve_time_p99", "real_time_factor", "wall_time",

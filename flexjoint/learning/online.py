@@ -107,6 +107,7 @@ class OnlineLearner:
         self.backoffs: list[np.ndarray] = []
         self.retrain_worker = "loop"  # where the retrains ran: loop, thread or process
         self.retrain_worker_error = ""  # why a retrain process was lost mid-run (if it was)
+        self.handover_wait = 0.0  # [s] the last hand-over's wait for its retrain
         self._record_error()
 
     # --- data ---------------------------------------------------------------------------------
@@ -319,8 +320,15 @@ class OnlineLearner:
         return fut
 
     def finish_retrain(self, fut: Any) -> tuple[np.ndarray, Any]:
-        """Wait for a background retrain and take its model: (p, theta_d or None)."""
-        return self._take(fut.result(), fut.t_retrain)
+        """Wait for a background retrain and take its model: (p, theta_d or None).
+        ``handover_wait`` [s]: how long the control thread waited for it (0 where its result
+        had come: ``fut.done()``; since stop 42, so that a step over the period behind a late
+        retrain is told from the loop's own work)."""
+        ready = fut.done()
+        t0 = time.perf_counter()
+        result = fut.result()
+        self.handover_wait = 0.0 if ready else time.perf_counter() - t0
+        return self._take(result, fut.t_retrain)
 
     def _record_error(self, law: GPLaw | None = None) -> None:
         """The test error of ``law`` (default: the learner's) appended to the records."""

@@ -140,6 +140,13 @@ class _Retrain:
             self._error = e
             self._owner._pending = None  # (done with, as after result())
 
+    def done(self) -> bool:
+        """Whether :meth:`result` returns without waiting for the child: the retrain sent
+        and its reply come (taken in, or waiting in the pipe), or an error kept."""
+        if self._result is not None or self._error is not None or self._stage > 0:
+            return True
+        return self._out is None and self._owner._readable()
+
     def result(self) -> tuple:
         """The retrain's result (waited for), or its exception raised (every call)."""
         if self._result is None and self._error is None:

@@ -503,7 +503,7 @@ def test_misses_split_by_the_control_thread_cpu_time():
     ex["worker_wait"] = np.array([0.0, 0.0, 0.0, 1.5, 0.0]) * 1e-3  # step 3 waited on a job
     assert miss_counts(wall, 1.0, res) == {
         "deadline_misses": 3, "over_steps": steps, "off_cpu_misses": 0, "cpu_over": 3,
-        "off_cpu_steps": [],
+        "off_cpu_steps": [], "helper_misses": 1, "helper_steps": [3],  # (2.0 - 1.5 ms fits)
     }  # fmt: skip
     summary = {"fast_cpu_over": 0, "rows": [{"label": "a", **m}, {"label": "b", "cpu_over": 0}]}
     assert work_check(summary) == ["a (2 steps)"]
@@ -536,6 +536,40 @@ def test_steps_over_split_by_the_threads_context_switches():
     assert m["cpu_over"] == 1 and m["waited_steps"] == [] and m["preempted_steps"] == [3]
 
 
+def test_a_step_over_behind_a_late_helper_is_the_helpers():
+    """A step over the period that would have fitted but for its wait for a helper (the
+    background worker's job at its take-up, /solver/worker_wait; a retrain's reply at its
+    hand-over, /learning/handover_wait_s) is counted ``helper`` (since stop 42), not waited
+    nor preempted whatever its switches, nor among the steps on the CPU at full speed; a step
+    whose wait does not cover its excess stays the work's."""
+    from types import SimpleNamespace
+
+    from flexjoint.experiments.deadlines import miss_counts, off_cpu_note, with_deadline_check
+    from flexjoint.experiments.target_runs import _unexplained
+    from flexjoint.experiments.targets import RECOMMENDED
+
+    wall = np.array([1.5, 0.5, 2.0, 1.1, 1.4])  # [ms] steps 1-5: 1, 3, 4 and 5 over
+    sw = np.array([[0, 0], [2, 0], [0, 0], [3, 0], [1, 0], [0, 1]])  # from step 0
+    ww = np.array([0.0, 0.6, 0.0, 0.5, 0.0, 0.0]) * 1e-3  # [s] step 1's 0.6 ms: fits without
+    hand = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.45]) * 1e-3  # step 5: a late retrain's reply
+    res = SimpleNamespace(solver=SimpleNamespace(extra={"context_switches": sw,
+                          "worker_wait": ww}), learning={"handover_wait_s": hand})  # fmt: skip
+    m = miss_counts(wall, 1.0, res)
+    # step 3 waited 0.5 ms but needed 1.0 less: the work's (a voluntary switch: waited)
+    assert m["helper_steps"] == [1, 5] and m["helper_misses"] == 2
+    assert m["waited_steps"] == [3, 4] and m["preempted_steps"] == []
+    assert off_cpu_note({"off_cpu_misses": 0, **m}) == " (2 waited, 2 helper late)"
+    runs = [{"over_steps": m["over_steps"], "off_cpu_steps": [], **m}]
+    assert _unexplained(runs, None) == [[1, 3], [1, 4]]  # (the helpers' left out)
+    lines: list[str] = []
+    row = {"label": RECOMMENDED[0], "p50_ms": 0.02, "p99_ms": 0.05, "max_ms": 1.3,
+           "deadline_misses": 4, **m}  # fmt: skip
+    s = with_deadline_check({"rows": [row]}, lines.append)
+    assert s["over_switches"]["helper"] == 2
+    (line,) = [x for x in lines if "by the control thread's context switches" in x]
+    assert "2 behind a late helper" in line and "0 with neither" in line
+
+
 def test_the_per_run_line_counts_the_steps_over_by_their_switches():
     """The bench's per-run line: the recommended rows' steps over Ts by the control
     thread's context switches (into the summary as ``over_switches``); no line without a
@@ -548,7 +582,8 @@ def test_the_per_run_line_counts_the_steps_over_by_their_switches():
     lines: list[str] = []
     s = with_deadline_check({"rows": [rec, {"label": "other", "deadline_misses": 5,
                                             "waited_misses": 5}]}, lines.append)  # fmt: skip
-    assert s["over_switches"] == {"over": 3, "waited": 1, "preempted": 1, "scope": "recommended"}
+    assert s["over_switches"] == {"over": 3, "waited": 1, "preempted": 1, "helper": 0,
+                                  "scope": "recommended"}  # fmt: skip
     (line,) = [x for x in lines if "by the control thread's context switches" in x]
     assert (
         line.startswith("the 3 steps over Ts of the recommended rows") and "1 with neither" in line

@@ -313,6 +313,44 @@ def _delayed_sets(model_and_data, *more: str) -> list[str]:
     ]
 
 
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_a_late_retrain_is_waited_for_and_the_wait_recorded(
+    configs_dir, model_and_data, monkeypatch, worker
+):
+    """A hand-over whose retrain is not done waits for it, and the wait is recorded at its
+    step (/learning/handover_wait_s, since stop 42: the bench names such a step over the
+    period the late helper's); a retrain done in time is taken without a wait (0). Each
+    retrain slowed by 30 ms (patched before the child's fork: it runs there too), taken up 3
+    steps (unpaced: well under a millisecond) after it starts."""
+    import functools
+    import time
+
+    from flexjoint.config import load
+    from flexjoint.experiments.simulate import run
+
+    retrain = OnlineLearner._retrain
+
+    @functools.wraps(retrain)  # (its name: the process runs its learner's _retrain only)
+    def slow(self, *args, **kwargs):
+        time.sleep(0.03)
+        return retrain(self, *args, **kwargs)
+
+    base = configs_dir / "experiments/case2_online_gp.yaml"
+    sets = _delayed_sets(model_and_data, f"scenario.online.retrain_worker={worker}")
+    quick = run(load(base, sets))
+    monkeypatch.setattr(OnlineLearner, "_retrain", slow)
+    late = run(load(base, sets))
+    for res in (quick, late):
+        wait = res.learning["handover_wait_s"]
+        assert wait.shape == (res.trajectory.tau.shape[0],) and np.all(wait >= 0)
+    waited = np.flatnonzero(late.learning["handover_wait_s"] > 0)
+    assert waited.size == late.learning["retrains_done"] >= 3  # every hand-over waited
+    assert np.all(late.learning["handover_wait_s"][waited] > 0.02)  # (most of the 30 ms)
+    # (not timing-bound: at most that the quick run's waits are far shorter)
+    assert quick.learning["handover_wait_s"].max() < 0.02
+    np.testing.assert_array_equal(late.trajectory.q, quick.trajectory.q)  # the same numbers
+
+
 @pytest.mark.parametrize("selection", ["spread", "random", "variance"])
 def test_a_retrain_process_gives_the_threads_numbers(configs_dir, model_and_data, selection):
     """retrain_worker: process: the retrains in a forked child (its mirror of the learner,

@@ -134,9 +134,9 @@ def test_over_the_runs_the_steps_over_on_the_cpu_at_full_speed_are_named():
     assert (
         "on the CPU at full speed (information: not in the exit code): 1 of the 3 steps over "
         f"Ts of the recommended rows: {REC} k = 701 (run 3); the other 2 off the CPU "
-        "(descheduled, or waiting for the GIL behind a worker) or in a slow spell of the "
-        "machine (a machine's gap charged to the thread as CPU time looks like work: work that "
-        "does not fit misses at the same step in every run)"
+        "(descheduled, or waiting for the GIL behind a worker), behind a late helper or in a "
+        "slow spell of the machine (a machine's gap charged to the thread as CPU time looks "
+        "like work: work that does not fit misses at the same step in every run)"
     ) in lines
     # summaries without the off-CPU steps (before stop 39): no such line
     for s in runs:
@@ -164,7 +164,7 @@ def test_over_the_runs_the_steps_over_that_waited_are_named():
     runs = [run([], [], []), run([151, 152], [152], []), run([401, 701], [], [401])]
     (t,) = targets_over_runs(runs, None, 1.0)
     assert t["switches"] == {"waited": [[2, 152]], "preempted": [[3, 401]], "waited_n": 1,
-                             "preempted_n": 1}  # fmt: skip
+                             "preempted_n": 1, "helper": [], "helper_n": 0}  # fmt: skip
     lines: list[str] = []
     print_targets_over_runs([t], lines.append)
     (line,) = [x for x in lines if x.startswith("context switches")]
@@ -180,6 +180,16 @@ def test_over_the_runs_the_steps_over_that_waited_are_named():
     (line,) = [x for x in lines if x.startswith("context switches")]
     assert "of the 152 steps over Ts of the recommended rows, 121 waited" in line
     assert "and 120 more), 1 preempted" in line and "30 with neither" in line
+    # a step behind a late helper (stop 42): named apart, not among those with neither
+    runs[2]["rows"][0].update(helper_steps=[701], helper_misses=1)
+    runs[2]["targets"] = targets_check(runs[2])
+    (t,) = targets_over_runs(runs, None, 1.0)
+    assert t["switches"]["helper"] == [[3, 701]] and t["switches"]["helper_n"] == 1
+    lines.clear()
+    print_targets_over_runs([t], lines.append)
+    (line,) = [x for x in lines if x.startswith("context switches")]
+    assert "1 behind a late helper" in line and f"{REC} k = 701 (run 3))" in line
+    assert "29 with neither" in line
     del runs[1]["rows"][0]["waited_steps"]
     runs[1]["targets"] = targets_check(runs[1])
     (t,) = targets_over_runs(runs, None, 1.0)
