@@ -366,8 +366,8 @@ class RTIController(SplitPhases, VarianceInTheLoop, Controller):
             # period old (retrains closer than L steps would otherwise starve the refreshes)
             # and where the next preparation takes it up (since stop 42: dropped there, that
             # preparation refreshed on this thread, a whole refresh in one period: 0.55-0.66
-            # ms, the online GP row's worst period; its matrices are the old model's for one
-            # refresh period, as where they are kept for their age)
+            # ms, the online GP row's worst period; its matrices are the old model's until
+            # the next job's take-up, as where they are kept for their age)
             due_next = self._bg.step is not None and self._bg.step == self._next_prep
             if self._age < self.hessian_refresh and not due_next:
                 self._bg.discard()

@@ -179,8 +179,11 @@ def deadline_check(summary: dict, labels: tuple[str, ...] | None = None) -> list
 
 
 def work_check(summary: dict) -> list[str]:
-    """The rows with a step whose control-thread CPU time alone exceeded the period (the
-    work does not fit in it, whatever the machine does), as "label (k steps)"."""
+    """The rows with a step whose control-thread CPU time, with its wait for the worker's
+    job, exceeded the period (the program's work does not fit in it, whatever the machine
+    does; the wait counts as the work's: a job that does not fit its periods is the
+    program's, and since stop 42 such a step over is also counted ``helper late``), as
+    "label (k steps)"."""
     return [
         f"{r['label'].strip()} ({r['cpu_over']} steps)"
         for r in _all_rows(summary)
@@ -199,6 +202,7 @@ def _all_rows(summary: dict) -> list[dict]:
             "fast_cpu_over",
             "fast_waited_misses",
             "fast_preempted_misses",
+            "fast_helper_misses",
         )
         if k in summary
     }
@@ -244,7 +248,8 @@ def with_deadline_check(summary: dict, echo: Echo) -> dict:
     summary["work_check"] = {"passed": not over, "over": over}
     _verdict(
         echo, "work check (information: not in the exit code)", over, n,
-        "had a step with more CPU time than Ts", "no step's own CPU time over the period",
+        "had a step with more CPU time than Ts (a wait for the worker's job included)",
+        "no step's own CPU time over the period",
     )  # fmt: skip
     stalls = summary.get("machine_stalls")
     if stalls:

@@ -60,22 +60,29 @@ def _ended(proc: Any, what: str) -> ChildEnded:
     return ChildEnded(f"{what} ended (exit code {proc.exitcode})")
 
 
-def receive(proc: Any, conn: Any, what: str) -> Any:
+def receive(proc: Any, conn: Any, what: str, waited: list | None = None) -> Any:
     """In the parent: the child's next message, waited for while the child lives; a child
     that has died (or dies while waited for) raises ChildEnded (a ChildProcessError) naming
     ``what`` and its exit code, instead of a wait without end; so does one that has not
-    answered within REPLY_TIMEOUT seconds (hung: it is terminated)."""
+    answered within REPLY_TIMEOUT seconds (hung: it is terminated). ``waited``: a list that
+    gets the seconds spent waiting for the message (its reading and unpickling not; also
+    where ChildEnded is raised)."""
     limit = REPLY_TIMEOUT
+    t0 = time.perf_counter()
     t_end = time.monotonic() + limit
-    while not conn.poll(0.05):
-        if not proc.is_alive():
-            if conn.poll():  # (its last message came just before it went)
-                break
-            raise _ended(proc, what)
-        if time.monotonic() > t_end:
-            proc.terminate()
-            proc.join(timeout=2.0)  # (reaped: no zombie left)
-            raise ChildEnded(f"{what} did not answer within {limit:g} s (terminated)")
+    try:
+        while not conn.poll(0.05):
+            if not proc.is_alive():
+                if conn.poll():  # (its last message came just before it went)
+                    break
+                raise _ended(proc, what)
+            if time.monotonic() > t_end:
+                proc.terminate()
+                proc.join(timeout=2.0)  # (reaped: no zombie left)
+                raise ChildEnded(f"{what} did not answer within {limit:g} s (terminated)")
+    finally:
+        if waited is not None:
+            waited.append(time.perf_counter() - t0)
     try:
         return conn.recv()
     except (EOFError, OSError) as e:

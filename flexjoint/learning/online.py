@@ -23,6 +23,7 @@ Use (one control period dt)::
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, wait
 from typing import Any
 
 import numpy as np
@@ -321,14 +322,22 @@ class OnlineLearner:
 
     def finish_retrain(self, fut: Any) -> tuple[np.ndarray, Any]:
         """Wait for a background retrain and take its model: (p, theta_d or None).
-        ``handover_wait`` [s]: how long the control thread waited for it (0 where its result
-        had come: ``fut.done()``; since stop 42, so that a step over the period behind a late
-        retrain is told from the loop's own work)."""
-        ready = fut.done()
-        t0 = time.perf_counter()
-        result = fut.result()
-        self.handover_wait = 0.0 if ready else time.perf_counter() - t0
-        return self._take(result, fut.t_retrain)
+        ``handover_wait`` [s]: how long the control thread waited for it, the wait alone (0
+        where its result had come; a retrain process's sending, its reply's reading and a
+        lost process's retrain run here are the loop's own work: ``_Retrain.waited``); since
+        stop 42, so that a step over the period behind a late retrain is told from the
+        loop's own work."""
+        t_retrain = float(fut.t_retrain)
+        if isinstance(fut, Future):  # a worker thread's
+            self.handover_wait = 0.0
+            if not fut.done():
+                t0 = time.perf_counter()
+                wait([fut])
+                self.handover_wait = time.perf_counter() - t0
+            return self._take(fut.result(), t_retrain)
+        result = fut.result()  # a retrain process's (retrain_process._Retrain)
+        self.handover_wait = fut.waited
+        return self._take(result, t_retrain)
 
     def _record_error(self, law: GPLaw | None = None) -> None:
         """The test error of ``law`` (default: the learner's) appended to the records."""

@@ -101,6 +101,9 @@ class _Retrain:
         # rows Z, label rows Y, the snapshot's end, the generator's state), then packed
         self._stage = 0  # the reply: 0 not read, 1 its bytes read, 2 unpickled
         self._data: Any = None  # its bytes, then the message
+        # [s] result()'s wait for the child's reply (its sending, reading and unpickling, and
+        # a lost process's retrain run here, are the loop's own work: not counted; stop 42)
+        self.waited = 0.0
 
     def _post(self) -> bool:
         """The next stage of sending the retrain, where it is not sent yet (True: one ran)."""
@@ -140,13 +143,6 @@ class _Retrain:
             self._error = e
             self._owner._pending = None  # (done with, as after result())
 
-    def done(self) -> bool:
-        """Whether :meth:`result` returns without waiting for the child: the retrain sent
-        and its reply come (taken in, or waiting in the pipe), or an error kept."""
-        if self._result is not None or self._error is not None or self._stage > 0:
-            return True
-        return self._out is None and self._owner._readable()
-
     def result(self) -> tuple:
         """The retrain's result (waited for), or its exception raised (every call)."""
         if self._result is None and self._error is None:
@@ -155,7 +151,12 @@ class _Retrain:
                     pass
                 if self._stage == 1:
                     self._data, self._stage = pickle.loads(self._data), 2
-                self._result = self._owner._receive(self._data if self._stage == 2 else None)
+                waited: list[float] = []
+                try:
+                    reply = self._data if self._stage == 2 else None
+                    self._result = self._owner._receive(reply, waited)
+                finally:
+                    self.waited = sum(waited)
             except BaseException as e:  # noqa: BLE001 - kept, raised at each call
                 self._error = e
         if self._error is not None:
@@ -223,16 +224,17 @@ class RetrainProcess:
             self._poller.register(self._conn.fileno(), select.POLLIN)
         return bool(self._poller.poll(0))
 
-    def _receive(self, reply: tuple | None = None) -> tuple:
+    def _receive(self, reply: tuple | None = None, waited: list | None = None) -> tuple:
         """The pending retrain's result, as :meth:`OnlineLearner._retrain` returns it, from
-        the child's ``reply`` (read and unpickled already) or waited for; the learner's
+        the child's ``reply`` (read and unpickled already) or waited for (the wait's seconds
+        appended to ``waited``, :func:`~flexjoint.io.child.receive`); the learner's
         generator moves on as the child's did."""
         self._pending = None
         if self._thread is not None:  # lost at the submission
             return self.learner._retrain(self._end, self._set_point)
         if reply is None:
             try:
-                reply = receive(self._proc, self._conn, WHAT)
+                reply = receive(self._proc, self._conn, WHAT, waited)
             except ChildEnded as e:  # ended or hung: this retrain runs here, the next on a
                 self._lose(str(e))  # thread
                 return self.learner._retrain(self._end, self._set_point)

@@ -57,7 +57,8 @@ def test_the_worker_computes_what_the_jobs_compute_inline(
     same jobs run at submission on the control thread: each job's inputs (state, plan,
     torques, references, parameters) are copied when it starts. Every refresh after arming
     is a take-up (the control thread condenses only while arming), also across retrains
-    (a new model drops the pending job and submits one at the next preparation)."""
+    (a new model drops the pending job, unless the next preparation takes it up, and
+    submits one at the next preparation)."""
     from flexjoint.config import load
     from flexjoint.control import background, condense
     from flexjoint.experiments.simulate import run
@@ -481,36 +482,44 @@ def test_a_discarded_job_is_not_waited_for_until_the_next_take_up(configs_dir):
     ctrl.close()
 
 
+@pytest.mark.parametrize("lead, start", [(10, 0.25), (7, 0.249)])
 def test_a_new_model_keeps_the_job_the_next_preparation_takes_up(
-    configs_dir, model_and_data, monkeypatch
+    configs_dir, model_and_data, monkeypatch, lead, start
 ):
     """A retrain taken up right before a pending job's take-up keeps that job (since stop
     42): dropped, the next preparation found no job at its refresh step and refreshed on the
     control thread, a whole refresh in one period (0.55-0.66 ms on the online GP bench row,
-    its worst period). Over an online loop whose retrains land at every phase of the
-    refresh period: no refresh on the control thread after arming, every job taken up at its
-    step, and the loop next to the one under the old rule (which refreshed on the control
-    thread once here)."""
+    its worst period). The first retrain's hand-over is placed one step before a take-up
+    (``start``; the later ones are re-phased by the resubmission after each new model), with
+    a lead of hessian_refresh (the next job submitted at the take-up) and a shorter one (at
+    the preparation after it): the job is kept there, no refresh runs on the control thread
+    after arming, and the loop is next to the one under the old rule, which refreshed there."""
+    from flexjoint.control import rti
     from flexjoint.control.split_phases import SplitPhases
     from flexjoint.experiments.simulate import run
 
-    # retrains 13 steps apart: their hand-overs at every phase of the 10-step refresh period
     online = ["scenario.online.period=0.013", "scenario.online.retrains=8",
-              "scenario.online.start=0.25", "sim.duration=0.4"]  # fmt: skip
-    sets = [*_sets("online", configs_dir, model_and_data), *EVERY, "mpc.background_refresh=10",
-            *online]  # fmt: skip
+              f"scenario.online.start={start}", "sim.duration=0.4"]  # fmt: skip
+    sets = [*_sets("online", configs_dir, model_and_data), *EVERY,
+            f"mpc.background_refresh={lead}", *online]  # fmt: skip
     cfg = load_cfg(configs_dir, sets)
     refreshes: list[int] = []
-    orig = SplitPhases._prepare_refresh
+    kept: list[int] = []  # the hand-overs one step before their job's take-up
+    orig, set_params = SplitPhases._prepare_refresh, rti.RTIController.set_params
 
     def counted(self, *args):
         refreshes.append(1)
         return orig(self, *args)
 
+    def watched(self, p, theta_d=None):
+        if self._bg.step is not None and self._bg.step == self._next_prep:
+            kept.append(self._bg.step)
+        return set_params(self, p, theta_d)
+
     monkeypatch.setattr(SplitPhases, "_prepare_refresh", counted)
-    kept = run(cfg)
-    assert kept.learning["retrains_done"] == 8 and refreshes == []  # (the arming's are not these)
-    from flexjoint.control import rti
+    monkeypatch.setattr(rti.RTIController, "set_params", watched)
+    new = run(cfg)
+    assert new.learning["retrains_done"] == 8 and kept and refreshes == []
 
     def drop_always(self, p, theta_d=None):  # the rule before stop 42 (the age alone)
         super(rti.RTIController, self).set_params(p, theta_d)
@@ -519,9 +528,9 @@ def test_a_new_model_keeps_the_job_the_next_preparation_takes_up(
         self._bg_resubmit = True
 
     monkeypatch.setattr(rti.RTIController, "set_params", drop_always)
-    dropped = run(cfg)
+    old = run(cfg)
     assert refreshes  # (the old rule refreshed on the control thread: the test can fail)
-    assert np.max(np.abs(kept.trajectory.q - dropped.trajectory.q)) < NEAR_OLD_MODEL
+    assert np.max(np.abs(new.trajectory.q - old.trajectory.q)) < NEAR_OLD_MODEL
 
 
 def load_cfg(configs_dir, sets):

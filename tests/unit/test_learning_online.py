@@ -313,6 +313,37 @@ def _delayed_sets(model_and_data, *more: str) -> list[str]:
     ]
 
 
+def test_a_retrain_process_counts_only_its_wait_for_the_reply(setting, robot):
+    """``_Retrain.waited`` (stop 42): the seconds ``result()`` waited for the child's reply
+    only (the hand-over's wait for a late helper); a reply already in the pipe is read and
+    unpickled, the loop's own work, with next to no wait."""
+    import time
+
+    retrain = OnlineLearner._retrain  # (the child's class is patched: call the original)
+
+    def slow(self, *args, **kwargs):  # (the child's: 80 ms a retrain)
+        time.sleep(0.08)
+        return retrain(self, *args, **kwargs)
+
+    slow.__name__ = "_retrain"  # (the process runs its learner's _retrain only)
+    lrn, worker = _worker_with(slow, setting, robot)
+    with worker:
+        fut = lrn.start_retrain(1.0, worker.submit)
+        fut.result()
+        assert 0.05 < fut.waited < 5.0  # (most of the child's 80 ms; not a timing bound)
+        lrn.finish_retrain(fut)
+        assert lrn.handover_wait == fut.waited
+        motion = setting[1]
+        for k in range(20, 30):  # candidates for a second retrain
+            lrn.observe(motion.x[k], motion.tau[k], motion.x[k + 1])
+        fut = lrn.start_retrain(2.0, worker.submit)
+        fut.advance()  # (its message packed, then sent: as the loop's steps do)
+        fut.advance()
+        time.sleep(0.5)  # the reply comes meanwhile
+        fut.result()
+        assert fut.waited < 0.02  # (read at once: a few microseconds of poll)
+
+
 @pytest.mark.parametrize("worker", ["thread", "process"])
 def test_a_late_retrain_is_waited_for_and_the_wait_recorded(
     configs_dir, model_and_data, monkeypatch, worker
@@ -474,6 +505,7 @@ def test_a_retrain_process_that_ends_or_hangs_leaves_the_retrains_to_a_thread(
         _same_retrain(got, twin._retrain(20))
         if how == "hung":
             assert 0.5 <= time.perf_counter() - t0 < 5.0
+            assert fut.waited >= 0.5  # (the hung child's wait: a late helper's, stop 42)
         why = (
             f"the retrain process ended (exit code {-signal.SIGKILL})"
             if how == "killed"
