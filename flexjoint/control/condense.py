@@ -19,7 +19,9 @@ being B_i' P_{i+1} G_i[:, block j], so no Y is formed; the same QP to rounding (
 relative), not bit for bit the numpy one's.
 
 The split phases' side, the QP's sensitivities to x_0 and its first-order move to the
-measured state, is :class:`~flexjoint.control.qp_feedback.QPFeedback`, mixed in.
+measured state, is :class:`~flexjoint.control.qp_feedback.QPFeedback`, mixed in; the rows'
+bounds, their zero-order back-offs and the check of a solution against every bound are
+:class:`~flexjoint.control.qp_bounds.QPBounds`, mixed in too.
 """
 
 from __future__ import annotations
@@ -28,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from .base import finite
 from .native import CompiledCondensing, address
 from .problem import Problem
+from .qp_bounds import QPBounds
 from .qp_feedback import QPFeedback
 
 
@@ -54,7 +56,7 @@ def stage_matrices(roll: tuple, n: int, N: int) -> tuple[np.ndarray, np.ndarray,
     return X, A, B
 
 
-class CondensedQP(QPFeedback):
+class CondensedQP(QPBounds, QPFeedback):
     """Buffers and fill rules of the condensed QP of ``prob`` (module docstring).
 
     Attributes (filled in place): H (nv, nv), g (nv,), A (ncon, nv), lba, uba (ncon,),
@@ -150,35 +152,6 @@ class CondensedQP(QPFeedback):
             self._upper = np.tile(np.asarray(prob.link_upper, dtype=float), N)
         self.link_lo = self._lower.copy() if self.nlink else np.zeros(0)  # [rad] (nN,)
         self.link_hi = self._upper.copy() if self.nlink else np.zeros(0)
-
-    @property
-    def backoff_q(self) -> np.ndarray | None:
-        """Zero-order back-offs (nN,) [rad] of the link limits, (k, joint) order; None: none."""
-        return self._backoff_q
-
-    @backoff_q.setter
-    def backoff_q(self, b: np.ndarray | None) -> None:
-        self._backoff_q = b
-        if self.nlink:  # (lower + b) - q: the operations of the rows' bounds before
-            self.link_lo[:] = self._lower if b is None else self._lower + b
-            self.link_hi[:] = self._upper if b is None else self._upper - b
-
-    @property
-    def backoff_theta(self) -> np.ndarray | None:
-        """Zero-order back-offs (nK,) [rad] of the terminal box; None: none applied."""
-        return self._backoff_theta
-
-    @backoff_theta.setter
-    def backoff_theta(self, b: np.ndarray | None) -> None:
-        self._backoff_theta = b
-        eps = self.prob.box_eps
-        if b is None:
-            self.box_lo[:], self.box_hi[:] = -eps, eps
-        elif self.prob.box_hard:  # a hard box cannot shrink below zero width
-            bb = np.minimum(b, eps)
-            self.box_lo[:], self.box_hi[:] = -eps + bb, eps - bb
-        else:
-            self.box_lo[:], self.box_hi[:] = -eps + b, eps - b
 
     def fused_outputs(self) -> dict[int, np.ndarray]:
         """The QP's buffers that the fused gradient function (functions.rti_grad_qp) writes,
@@ -346,24 +319,6 @@ class CondensedQP(QPFeedback):
             self._link_bounds(qs)
         return cost0
 
-    def _box_bounds(self, e: np.ndarray) -> None:
-        """Bounds of the terminal box's rows from the values e (nK,) = theta_k - theta_ref_k:
-        (the limit, back-off applied) - e; a soft box's other half of rows is unbounded."""
-        m = self.prob.n * self.K
-        if self.prob.box_hard:
-            np.subtract(self.box_lo, e, out=self.lba[:m])
-            np.subtract(self.box_hi, e, out=self.uba[:m])
-        else:
-            np.subtract(self.box_hi, e, out=self.uba[:m])
-            np.subtract(self.box_lo, e, out=self.lba[m : 2 * m])
-
-    def _link_bounds(self, qs: np.ndarray) -> None:
-        """Bounds of the link rows from the link angles qs (nN,) of the rollout, (k, joint)
-        order, tightened by the back-offs if set."""
-        r0, m = self.nbox, qs.size
-        np.subtract(self.link_lo, qs, out=self.lba[r0 : r0 + m])
-        np.subtract(self.link_hi, qs, out=self.uba[r0 + m : r0 + 2 * m])
-
     def _input_terms(self, u_flat: np.ndarray, u_prev: np.ndarray) -> float:
         """Add the input costs (smoothness, u'Ru) to g and set the bounds on dU; returns
         their cost at the linearisation point. g[:nU] holds the state-cost gradient."""
@@ -388,34 +343,6 @@ class CondensedQP(QPFeedback):
         np.subtract(pr.stage_lb.reshape(-1), u_flat, out=self.lbx[:nU])
         np.subtract(pr.stage_ub.reshape(-1), u_flat, out=self.ubx[:nU])
         return cost
-
-    def use_violation_check(self, check: Any) -> None:
-        """:meth:`violation` by the kernel's ``fj_violation`` (``check``:
-        :func:`~flexjoint.control.native.violation_check`) from now on."""
-        self._check = check
-        self._check_ptrs = (address(self._av), address(self._lb_all), address(self._ub_all))
-
-    def violation(self, v: np.ndarray) -> float:
-        """Largest violation of the QP's bounds and rows by the solution v (nv,) (0 inside;
-        NaN where v is not finite). This runs every step, in its latency: by the kernel's
-        one C call where :meth:`use_violation_check` gave it (``mpc.jit``: 2.3 against 7.2
-        us measured alone, 4 of the report design's 30 us of latency in the loop, stop 37),
-        else ufunc reductions on preallocated buffers, one maximum over both sides of every
-        bound and row (two until stop 37). The two agree to rounding (A v summed in another
-        order): a check, not the controller's numbers."""
-        nv, av = self.nv, self._av  # av = (v, A v) against (lb, ub) stacked
-        av[:nv] = v
-        if self._check is not None:
-            pav, plb, pub = self._check_ptrs
-            return float(self._check(nv, self.ncon, self._ptr(self.A), pav, plb, pub))
-        if not finite(v):
-            return float("nan")
-        t = self._vbuf
-        if self.ncon:
-            np.dot(self.A, v, out=av[nv:])
-        np.subtract(self._lb_all, av, out=t[0])
-        np.subtract(av, self._ub_all, out=t[1])
-        return max(0.0, float(t.max()))
 
 
 __all__ = ["CondensedQP", "smooth_matrices", "stage_matrices"]
