@@ -28,7 +28,7 @@ from .machine_gaps import (  # (the machine's own gaps and speed; here for the b
     machine_stalls,
     preempted,
 )
-from .targets import RECOMMENDED, SLOW_SPELL, Echo, print_targets, targets_check
+from .targets import HELPER_LATE, RECOMMENDED, SLOW_SPELL, Echo, print_targets, targets_check
 
 OVER_STEPS_KEPT = 100  # a row's steps over the period named in its summary (the first ones)
 
@@ -303,12 +303,7 @@ def _print_switches(summary: dict, checked: tuple[str, ...], echo: Echo) -> None
                                 "scope": "recommended" if checked else "every row"}  # fmt: skip
     if not over:
         return
-    late = (
-        f"{helper} behind a late helper (the background worker's job at its take-up, or a "
-        "retrain's reply at its hand-over, not done: its time, not the control thread's), "
-        if helper
-        else ""
-    )
+    late = HELPER_LATE.format(k=helper) + "), " if helper else ""
     echo(
         f"the {over} steps over Ts of the {'recommended ' if checked else ''}rows by the "
         f"control thread's context switches (information): {waited} waited (a voluntary "

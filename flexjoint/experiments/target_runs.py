@@ -12,7 +12,7 @@ from collections import Counter
 
 import numpy as np
 
-from .targets import SLOW_SPELL, TARGETS, Echo, _limits_text
+from .targets import HELPER_LATE, SLOW_SPELL, SWITCH_KINDS, TARGETS, Echo, _limits_text
 
 
 def targets_over_runs(
@@ -88,10 +88,9 @@ def _switches(per_run: list) -> dict | None:
     ran = [(i, t) for i, t in enumerate(per_run, start=1) if t is not None]
     if any("waited_steps" not in t for _, t in ran):
         return None
-    kinds = ("waited", "preempted", "helper")  # (helper: a late helper's wait, stop 42)
     out: dict = {kind: [[i, int(k)] for i, t in ran for k in t.get(f"{kind}_steps", [])]
-                 for kind in kinds}  # fmt: skip
-    for kind in kinds:  # (the counts: the lists are cut at 100 a run)
+                 for kind in SWITCH_KINDS}  # fmt: skip
+    for kind in SWITCH_KINDS:  # (the counts: the lists are cut at 100 a run)
         out[f"{kind}_n"] = sum(int(t.get(f"{kind}_misses", len(t.get(f"{kind}_steps", []))))
                                for _, t in ran)  # fmt: skip
     return out
@@ -282,13 +281,7 @@ def _print_switches_over_runs(agg: list[dict], echo: Echo) -> None:
                     for t in rec)  # fmt: skip
     helper = [(t, r, k) for t in rec for r, k in t["switches"].get("helper", [])]
     n_helper = sum(t["switches"].get("helper_n", 0) for t in rec)
-    late = (
-        f", {n_helper} behind a late helper (the background worker's job at its take-up, or a "
-        f"retrain's reply at its hand-over, not done: the helper's time, not this thread's; "
-        f"{_named(helper, n_helper)})"
-        if n_helper
-        else ""
-    )
+    late = f", {HELPER_LATE.format(k=n_helper)}; {_named(helper, n_helper)})" if n_helper else ""
     echo(
         f"context switches (information): of the {over} steps over Ts of the recommended "
         f"rows, {n_waited} waited (a voluntary switch, the CPU time within Ts: for the GIL "

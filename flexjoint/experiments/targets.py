@@ -74,9 +74,15 @@ FORMER_RECOMMENDED: tuple[str, ...] = (
 )
 
 
-# a row's steps over by their cause (deadlines.miss_counts), kept in its target's verdict
-_SWITCH_KINDS = tuple(f"{kind}_{what}" for kind in ("waited", "preempted", "helper")
-                      for what in ("steps", "misses"))  # fmt: skip
+# a row's steps over by their cause (deadlines.miss_counts: waited, preempted, behind a late
+# helper), kept in its target's verdict and counted over the runs (target_runs._switches)
+SWITCH_KINDS = ("waited", "preempted", "helper")
+_SWITCH_KEYS = tuple(f"{kind}_{what}" for kind in SWITCH_KINDS for what in ("steps", "misses"))
+# what a step over "behind a late helper" is, in the bench's lines (k: how many)
+HELPER_LATE = (
+    "{k} behind a late helper (the background worker's job at its take-up, or a retrain's "
+    "reply at its hand-over, not done: the helper's time, not the control thread's"
+)
 
 
 def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
@@ -89,8 +95,8 @@ def _row_verdict(row: dict, limits: dict[str, float]) -> dict:
         "deadline_misses": int(row.get("deadline_misses", 0)),
         **({"over_steps": list(row["over_steps"])} if "over_steps" in row else {}),
         **({"off_cpu_steps": list(row["off_cpu_steps"])} if "off_cpu_steps" in row else {}),
-        **{k: list(row[k]) for k in _SWITCH_KINDS if k in row and k.endswith("_steps")},
-        **{k: int(row[k]) for k in _SWITCH_KINDS if k in row and k.endswith("_misses")},
+        **{k: list(row[k]) for k in _SWITCH_KEYS if k in row and k.endswith("_steps")},
+        **{k: int(row[k]) for k in _SWITCH_KEYS if k in row and k.endswith("_misses")},
         "latency_met": ok,
         "met": ok and not row.get("deadline_misses"),
     }
@@ -170,6 +176,9 @@ __all__ = [
     "SLOW_SPELL",
     "TARGETS",
     "RECOMMENDED",
+    "FORMER_RECOMMENDED",
+    "SWITCH_KINDS",
+    "HELPER_LATE",
     "targets_check",
     "print_targets",
 ]
